@@ -1,0 +1,352 @@
+"""Typed, immutable model parameters (seed Appendix B) and their loader.
+
+`load_parameters()` reads `config/locomotive.yaml` into a `LocoParameters`.
+Every field declares its unit and its admissible range; a missing key, an
+unknown key, a wrong type or an out-of-range value raises `ConfigError` with
+one line naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from loco_core.errors import ConfigError
+
+CONFIG_DIR = Path(__file__).resolve().parents[3] / "config"
+DEFAULT_PARAMETERS_FILE = CONFIG_DIR / "locomotive.yaml"
+
+
+def _p(unit: str, *, minimum: float | None = 0.0, strict: bool = True, integer: bool = False):
+    """A parameter field: `unit` for messages, value must be > minimum (>= if not strict)."""
+    return field(metadata={"unit": unit, "minimum": minimum, "strict": strict, "integer": integer})
+
+
+@dataclass(frozen=True)
+class PolachConstants:
+    """Table B.1."""
+
+    a: float = _p("m")
+    b: float = _p("m")
+    G: float = _p("Pa")
+    C1: float = _p("-")
+    mu_inf_over_mu_0: float = _p("-")
+
+
+@dataclass(frozen=True)
+class AdhesionLevel:
+    """One column of Table B.2."""
+
+    name: str
+    k_A: float = _p("-")
+    k_S: float = _p("-")
+    mu_0: float = _p("-")
+    B: float = _p("s/m", strict=False)
+
+
+@dataclass(frozen=True)
+class Masses:
+    """Table B.3 (m_MH, m_WW assumed: see config)."""
+
+    m_V: float = _p("kg")
+    m_B1: float = _p("kg")
+    m_B2: float = _p("kg")
+    m_W: float = _p("kg")
+    m_MH: float = _p("kg")
+    m_WW: float = _p("kg")
+
+    @property
+    def locomotive(self) -> float:
+        """m_L of (4.18): body, bogies and four wheelsets."""
+        return self.m_V + self.m_B1 + self.m_B2 + 4.0 * self.m_W
+
+
+@dataclass(frozen=True)
+class Inertias:
+    """Table B.4."""
+
+    I_V: float = _p("kg m^2")
+    I_B1: float = _p("kg m^2")
+    I_B2: float = _p("kg m^2")
+    I_L: float = _p("kg m^2")
+    I_R: float = _p("kg m^2")
+    I_G: float = _p("kg m^2")
+    I_P: float = _p("kg m^2")
+    I_M: float = _p("kg m^2")
+
+
+@dataclass(frozen=True)
+class Stiffness:
+    """Table B.5 (one value for each of the identical suspension elements)."""
+
+    k_1: float = _p("N m/rad")
+    k_2: float = _p("N m/rad")
+    k_3: float = _p("N m/rad")
+    k_P: float = _p("N/m")
+    k_PX: float = _p("N/m")
+    k_S: float = _p("N/m")
+    k_T: float = _p("N/m")
+
+
+@dataclass(frozen=True)
+class Damping:
+    """Table B.6."""
+
+    c_1: float = _p("N m s/rad", strict=False)
+    c_2: float = _p("N m s/rad", strict=False)
+    c_3: float = _p("N m s/rad", strict=False)
+    c_P: float = _p("N s/m", strict=False)
+    c_S: float = _p("N s/m", strict=False)
+    c_T: float = _p("N s/m", strict=False)
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Table B.7."""
+
+    r: float = _p("m")
+    H_VT: float = _p("m", strict=False)
+    H_C: float = _p("m", strict=False)
+    H_BT: float = _p("m", strict=False)
+    H_P: float = _p("m", strict=False)
+    L_B1: float = _p("m")
+    L_B2: float = _p("m")
+    L_C: float = _p("m", strict=False)
+    L_P: float = _p("m")
+    L_S: float = _p("m", strict=False)
+    L_MB: float = _p("m", strict=False)
+    L_V11: float = _p("m")
+    L_V12: float = _p("m")
+    L_V21: float = _p("m")
+    L_V22: float = _p("m")
+    L_MP: float = _p("m")
+    L_MW: float = _p("m")
+
+
+@dataclass(frozen=True)
+class Traction:
+    """Table B.8."""
+
+    R: float = _p("-")
+    P_max: float = _p("W")
+    F_max: float = _p("N")
+    k_f: float = _p("N s/m", strict=False)
+    n_axles: int = _p("-", integer=True)
+    tau_M: float = _p("s")
+
+
+@dataclass(frozen=True)
+class Wagons:
+    """Table B.9 (r_W, axles_per_wagon assumed)."""
+
+    n_wagons: int = _p("-", integer=True)
+    m_W: float = _p("kg")
+    I_W: float = _p("kg m^2")
+    k_C: float = _p("N/m")
+    c_C: float = _p("N s/m", strict=False)
+    r_W: float = _p("m")
+    axles_per_wagon: int = _p("-", integer=True)
+
+    @property
+    def n_axles(self) -> int:
+        return self.n_wagons * self.axles_per_wagon
+
+    @property
+    def n_wheels(self) -> int:
+        """n_W of (3.48a)-(3.49): wheels of all the wagons."""
+        return 2 * self.n_axles
+
+
+@dataclass(frozen=True)
+class RollingResistance:
+    """Table B.10."""
+
+    K_a: float = _p("-", strict=False)
+    k_ad: float = _p("-", strict=False)
+
+
+@dataclass(frozen=True)
+class EstimationGeometry:
+    """Table B.11."""
+
+    H_CT: float = _p("m", minimum=None)
+    H_BR: float = _p("m")
+    H_TR: float = _p("m")
+    L_VT1: float = _p("m")
+    L_VT2: float = _p("m")
+    L_BN: float = _p("m")
+
+
+@dataclass(frozen=True)
+class ControllerGains:
+    """Table B.12."""
+
+    tau_LPF: float = _p("s")
+    K_P: float = _p("N s/rad", strict=False)
+    K_D: float = _p("N s^2/rad", strict=False)
+    tau_D: float = _p("s")
+    K_p: float = _p("N s/m", strict=False)
+    K_i: float = _p("N/m", strict=False)
+    K_a: float = _p("m/(s N)", strict=False)
+    K_pfast: float = _p("N s/m", strict=False)
+    K_ifast: float = _p("N/m", strict=False)
+    K_afast: float = _p("m/(s N)", strict=False)
+
+
+@dataclass(frozen=True)
+class Environment:
+    g: float = _p("m/s^2")
+
+
+@dataclass(frozen=True)
+class LocoParameters:
+    """All of Appendix B, grouped as the seed's tables."""
+
+    polach: PolachConstants
+    adhesion_levels: tuple[AdhesionLevel, ...]
+    masses: Masses
+    inertias: Inertias
+    stiffness: Stiffness
+    damping: Damping
+    geometry: Geometry
+    traction: Traction
+    wagons: Wagons
+    rolling_resistance: RollingResistance
+    estimation_geometry: EstimationGeometry
+    controller: ControllerGains
+    environment: Environment
+    source: str = "<memory>"
+
+    @property
+    def level_names(self) -> tuple[str, ...]:
+        return tuple(level.name for level in self.adhesion_levels)
+
+    def level(self, name: str) -> AdhesionLevel:
+        for level in self.adhesion_levels:
+            if level.name == name:
+                return level
+        raise ConfigError(f"unknown adhesion level {name!r}; known: {', '.join(self.level_names)}")
+
+
+_SECTIONS: dict[str, type] = {
+    "polach": PolachConstants,
+    "masses": Masses,
+    "inertias": Inertias,
+    "stiffness": Stiffness,
+    "damping": Damping,
+    "geometry": Geometry,
+    "traction": Traction,
+    "wagons": Wagons,
+    "rolling_resistance": RollingResistance,
+    "estimation_geometry": EstimationGeometry,
+    "controller": ControllerGains,
+    "environment": Environment,
+}
+ADHESION_LEVEL_NAMES = ("very_low", "low", "wet", "dry")
+
+
+def read_yaml(path: Path | str) -> Mapping[str, Any]:
+    """Read a YAML mapping; any failure becomes a one-line ConfigError naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except OSError as error:
+        raise ConfigError(f"{path}: cannot read: {error.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        raise ConfigError(f"{path}: not valid YAML{where}") from None
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path}: expected a mapping at the top level")
+    return data
+
+
+def check_keys(data: Mapping[str, Any], expected: set[str], where: str, *, optional: set[str] = frozenset()) -> None:
+    """Reject unknown and missing keys, naming the first of each."""
+    unknown = sorted(set(data) - expected - optional)
+    if unknown:
+        raise ConfigError(f"{where}.{unknown[0]}: unknown key (expected one of: {', '.join(sorted(expected | optional))})")
+    missing = sorted(expected - set(data))
+    if missing:
+        raise ConfigError(f"{where}.{missing[0]}: missing key")
+
+
+_EXPONENT_FLOAT = re.compile(r"^[-+]?(\d+(\.\d*)?|\.\d+)[eE][-+]?\d+$")
+
+
+def _yaml11_float(text: str):
+    """PyYAML (YAML 1.1) reads `82.677e9` as a string; accept that spelling as a number."""
+    return float(text) if _EXPONENT_FLOAT.match(text.strip()) else text
+
+
+def number(value: Any, where: str, *, unit: str = "", minimum: float | None = None, strict: bool = False,
+           integer: bool = False, maximum: float | None = None) -> float | int:
+    """Validate one scalar: type, finiteness and range."""
+    if isinstance(value, str):
+        value = _yaml11_float(value)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where}: expected a number, got {value!r}")
+    if integer and not (isinstance(value, int) or float(value).is_integer()):
+        raise ConfigError(f"{where}: expected a whole number, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(f"{where}: must be finite, got {value!r}")
+    suffix = f" {unit}" if unit and unit != "-" else ""
+    if minimum is not None:
+        if strict and not value > minimum:
+            raise ConfigError(f"{where}: must be > {minimum:g}{suffix}, got {value!r}")
+        if not strict and not value >= minimum:
+            raise ConfigError(f"{where}: must be >= {minimum:g}{suffix}, got {value!r}")
+    if maximum is not None and value > maximum:
+        raise ConfigError(f"{where}: must be <= {maximum:g}{suffix}, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def _build(cls: type, data: Any, where: str, **fixed: Any):
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where}: expected a mapping, got {data!r}")
+    fields = [f for f in dataclasses.fields(cls) if f.name not in fixed]
+    check_keys(data, {f.name for f in fields}, where)
+    values = {
+        f.name: number(data[f.name], f"{where}.{f.name}", unit=f.metadata["unit"], minimum=f.metadata["minimum"],
+                       strict=f.metadata["strict"], integer=f.metadata["integer"])
+        for f in fields
+    }
+    return cls(**fixed, **values)
+
+
+def parameters_from_mapping(data: Mapping[str, Any], source: str) -> LocoParameters:
+    check_keys(data, set(_SECTIONS) | {"adhesion_levels"}, source)
+    sections = {name: _build(cls, data[name], f"{source}: {name}") for name, cls in _SECTIONS.items()}
+    levels_data = data["adhesion_levels"]
+    where = f"{source}: adhesion_levels"
+    if not isinstance(levels_data, Mapping):
+        raise ConfigError(f"{where}: expected a mapping of level names")
+    check_keys(levels_data, set(ADHESION_LEVEL_NAMES), where)
+    levels = tuple(_build(AdhesionLevel, levels_data[name], f"{where}.{name}", name=name)
+                   for name in ADHESION_LEVEL_NAMES)
+    masses = sections["masses"]
+    if not math.isclose(masses.m_MH + masses.m_WW, masses.m_W, rel_tol=1e-9):
+        raise ConfigError(f"{source}: masses.m_MH: m_MH + m_WW must equal m_W ({masses.m_W:g} kg), "
+                          f"got {masses.m_MH + masses.m_WW:g} kg")
+    if not sections["polach"].mu_inf_over_mu_0 <= 1.0:
+        raise ConfigError(f"{source}: polach.mu_inf_over_mu_0: must be <= 1, got {sections['polach'].mu_inf_over_mu_0}")
+    traction = sections["traction"]
+    if traction.F_max**2 < 4.0 * traction.k_f * traction.P_max:
+        raise ConfigError(f"{source}: traction.k_f: (2.2) has no crossover velocity unless "
+                          f"F_max^2 >= 4 k_f P_max; got k_f = {traction.k_f:g} N s/m")
+    return LocoParameters(adhesion_levels=levels, source=source, **sections)
+
+
+def load_parameters(path: Path | str = DEFAULT_PARAMETERS_FILE) -> LocoParameters:
+    """Load and validate the Appendix B parameter file."""
+    return parameters_from_mapping(read_yaml(path), str(path))

@@ -1,0 +1,90 @@
+"""What a PCC (or the simulator standing in for it) exchanges with the estimator and controller.
+
+These are the ROS-free forms of the topics in docs/interfaces.md; the nodes
+convert messages to and from them. Per-axle arrays are ordered AXLES =
+[11, 12, 21, 22]. Times are integer nanoseconds (as builtin_interfaces/Time).
+Angles follow the seed: pitch positive nose-up, rail angle positive uphill.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Estimate status bits (AdhesionEstimate.status)
+STATUS_OK = 0
+STATUS_RADAR_STALE = 1
+STATUS_RADAR_INVALID = 2
+STATUS_IMU_INVALID = 4
+STATUS_MOTOR_INVALID = 8
+STATUS_NOT_CONVERGED = 16
+
+# Detected adhesion level codes (TorqueCommand.detected_adhesion_level)
+LEVEL_CODES = {"unknown": 0, "wet": 1, "dry": 2, "low": 3, "very_low": 4}
+
+# Command modes and fault bits (TorqueCommand.mode, .fault_flags)
+MODE_TRACTIVE_EFFORT = 0
+MODE_SLIP_CONTROL = 1
+MODE_FALLBACK = 2
+FAULT_NONE = 0
+FAULT_ESTIMATE_INVALID = 1
+FAULT_ESTIMATE_STALE = 2
+FAULT_INPUT_NAN = 4
+
+
+def _axles() -> np.ndarray:
+    return np.zeros(4)
+
+
+@dataclass(slots=True)
+class Measurements:
+    """One PCC sample: what the sensors and drives report at time stamp_ns.
+
+    motor_velocity: encoder angular velocities (rad/s, motor shaft).
+    motor_torque: the drives' applied-torque estimates T_M (N m).
+    radar_speed: Doppler ground speed (m/s) of the latest radar sample, taken at
+        radar_stamp_ns; NaN when the radar has reported nothing valid.
+    acceleration: longitudinal acceleration dv_V/dt along the track (m/s^2),
+        gravity removed, as the seed's accelerometer measurement (4.40).
+    pitch: IMU body angle beta + theta_V (4.19), rad; pitch_rate in rad/s.
+    """
+
+    stamp_ns: int
+    motor_velocity: np.ndarray = field(default_factory=_axles)
+    motor_torque: np.ndarray = field(default_factory=_axles)
+    radar_speed: float = float("nan")
+    radar_stamp_ns: int = 0
+    acceleration: float = 0.0
+    pitch: float = 0.0
+    pitch_rate: float = 0.0
+
+
+@dataclass(slots=True)
+class Estimate:
+    """The estimator's output for one PCC period (Sections 4.5-4.7)."""
+
+    stamp_ns: int
+    velocity: float = 0.0
+    acceleration: float = 0.0
+    rail_angle: float = 0.0
+    coupler_force: float = 0.0
+    adhesion_force: np.ndarray = field(default_factory=_axles)
+    normal_force: np.ndarray = field(default_factory=_axles)
+    adhesion_coefficient: np.ndarray = field(default_factory=_axles)
+    slip_ratio: np.ndarray = field(default_factory=_axles)
+    wheel_surface_velocity: np.ndarray = field(default_factory=_axles)
+    status: int = STATUS_OK
+
+
+@dataclass(slots=True)
+class TorqueCommand:
+    """The controller's command for one PCC period; stamp_ns echoes the sample it answers."""
+
+    stamp_ns: int
+    torque_setpoint: np.ndarray = field(default_factory=_axles)
+    reaction_torque: float = 0.0
+    slip_ratio_reference: float = 0.0
+    detected_level: int = 0
+    mode: int = MODE_TRACTIVE_EFFORT
+    fault_flags: int = FAULT_NONE
