@@ -8,7 +8,7 @@ uint8 REPLAY=2
 # Stamp: simulation time. frame_id: empty.
 std_msgs/Header header
 
-uint64 period            # simulation step count since start
+uint64 period            # number of PCC periods (simulation steps) since start
 uint32 deadline_misses   # steps whose torque command arrived late
 float64 last_latency_s   # latency of the last torque command, s
 uint8 timing_mode
