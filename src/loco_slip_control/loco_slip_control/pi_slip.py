@@ -1,0 +1,103 @@
+"""PI slip controller with anti-windup for the reference wheelset 22 (seed Section 5.4, Fig 5.3, (5.14)-(5.20)).
+
+    e      = v_hat (lambda_hat - lambda_R)                       m/s     (2.15), (5.15)
+    u      = K_p e + I                                           N m
+    T_react = sat(u) = clip(u, 0, T*)                            N m     (Fig 5.3)
+    dI/dt  = K_i (e + K_a (T_react - u))                         back-calculation, K_a = 1/K_p
+    gains  = (K_pfast, K_ifast, K_afast) while lambda_hat < lambda_R, else (K_p, K_i, K_a)
+
+Gain units. Multiplying the slip-ratio error by the estimated velocity (5.15)
+makes the error a slip-velocity error, v_hat lambda_hat - v_hat lambda_R =
+v_s - v_sR (m/s), so K_p is N m per m/s and K_i N m per m (Table B.12's "N s/m"
+and "N/m" with the metre of the torque dropped). The design plant is G_new of
+(5.19), T_M (N m) -> v_dL (m/s). Check (test/control/test_pi_slip.py): on G_new
+the closed-loop dominant poles are -4.31 +/- 0.82j (K_p, K_i) and
+-7.80 +/- 7.85j (K_pfast, K_ifast), i.e. 2 % envelope settling times
+ln(50)/sigma = 0.91 s and 0.50 s against the seed's 0.88 s and 0.5 s.
+K_a = 1/K_p is Table B.12's own relation (1/2261.9 = 442.1e-6): the
+anti-windup term K_a (T_react - u) is the output excess expressed as an
+equivalent slip-velocity error, so the tracking time constant is K_p/K_i.
+
+Error law. (2.15) says the controller reduces torque only when lambda_hat > lambda_R.
+Taken literally (e = 0 below the reference) the integrator would freeze and the
+reaction torque would stay latched after any slip, contradicting Section 5.4
+("the reaction torque should be reduced as far as possible without causing
+unstable slip to reoccur"), Section 2.5.5 ("anti-windup is needed to gradually
+reduce the reactive torque") and the very existence of a fast gain set for
+lambda_hat < lambda_R. Here the error is signed; the saturation 0 <= T_react
+realises (2.15): below the reference the fast PI unwinds the reaction to zero,
+where it saturates and the back-calculation stops the integrator from winding
+negative, so no torque is ever added and none is removed once the reaction has
+decayed. The operating point settles on lambda_R while a reaction is needed.
+
+Discretisation (period dt): output from the current state, then a forward
+Euler update of the integrator (the standard computer PI with tracking):
+
+    u_k = K_p e_k + I_k;  T_k = clip(u_k, 0, T*_k);  I_{k+1} = I_k + dt K_i (e_k + K_a (T_k - u_k))
+
+The tracking loop's discrete pole is 1 - dt K_i K_a = 1 - dt K_i/K_p (0.992 for
+the fast set at 1 kHz); the PI's zero-crossing gain switch is bumpless because
+e = 0 there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from loco_core.params import ControllerGains
+
+
+@dataclass(frozen=True)
+class PIGains:
+    K_p: float  # N m per m/s
+    K_i: float  # N m per m
+    K_a: float  # (m/s) per N m
+
+    @classmethod
+    def slow(cls, gains: ControllerGains) -> "PIGains":
+        return cls(gains.K_p, gains.K_i, gains.K_a)
+
+    @classmethod
+    def fast(cls, gains: ControllerGains) -> "PIGains":
+        return cls(gains.K_pfast, gains.K_ifast, gains.K_afast)
+
+
+class PISlipController:
+    """Fig 5.3 in discrete time; one `step` per PCC period."""
+
+    def __init__(self, slow: PIGains, fast: PIGains, dt: float):
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        self.slow = slow
+        self.fast = fast
+        self.dt = float(dt)
+        self.integrator = 0.0  # I, N m
+        self.reaction = 0.0  # T_react of the last step, N m
+        self.fast_active = True
+
+    def reset(self) -> None:
+        self.integrator = 0.0
+        self.reaction = 0.0
+        self.fast_active = True
+
+    def step(self, slip_ratio: float, reference: float, velocity: float, upper: float) -> float:
+        """T_react (N m) in [0, upper] for estimated slip ratio, reference, velocity (m/s); inputs finite."""
+        e = velocity * (slip_ratio - reference)  # (5.15): slip-velocity error, m/s
+        gains = self.fast if e < 0.0 else self.slow  # fast set while lambda_hat < lambda_R
+        self.fast_active = e < 0.0
+        u = gains.K_p * e + self.integrator
+        upper = upper if upper > 0.0 else 0.0
+        t = u if u < upper else upper
+        t = t if t > 0.0 else 0.0
+        self.integrator += self.dt * gains.K_i * (e + gains.K_a * (t - u))
+        self.reaction = t
+        return t
+
+    def hold(self, upper: float) -> float:
+        """Fallback when the estimate is unusable: keep the reaction (clipped to the new T*), freeze I."""
+        upper = upper if upper > 0.0 else 0.0
+        t = self.reaction if self.reaction < upper else upper
+        self.reaction = t
+        if self.integrator > t:
+            self.integrator = t
+        return t
