@@ -1,0 +1,161 @@
+"""The per-period step: initialisation, invalid inputs, flags, and agreement with the filter matrices."""
+
+import math
+
+import numpy as np
+import pytest
+
+from loco_core.signals import (STATUS_IMU_INVALID, STATUS_MOTOR_INVALID, STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID,
+                               STATUS_RADAR_STALE, Measurements)
+from loco_estimator.core import EstimatorConfig
+from loco_estimator.full import FullEstimator
+from loco_estimator.simplified import SimplifiedEstimator
+
+DT = 1e-3
+
+
+@pytest.fixture(scope="module", params=["simplified", "full"])
+def estimator(request, params, reduced):
+    cls = SimplifiedEstimator if request.param == "simplified" else FullEstimator
+    return cls(params, DT, reduced=reduced)
+
+
+def _sample(params, k, v=5.0, torque=2000.0, **overrides):
+    omega = v * params.traction.R / params.geometry.r
+    stamp = k * 1_000_000
+    m = Measurements(stamp_ns=stamp, motor_velocity=np.full(4, omega), motor_torque=np.full(4, torque),
+                     radar_speed=v, radar_stamp_ns=stamp, acceleration=0.0, pitch=0.0175, pitch_rate=0.0)
+    for key, value in overrides.items():
+        setattr(m, key, value)
+    return m
+
+
+def _finite(est):
+    values = [est.velocity, est.acceleration, est.rail_angle, est.coupler_force]
+    arrays = [est.adhesion_force, est.normal_force, est.adhesion_coefficient, est.slip_ratio,
+              est.wheel_surface_velocity]
+    return all(math.isfinite(x) for x in values) and all(np.all(np.isfinite(a)) for a in arrays)
+
+
+def _run(estimator, params, n, start=0, **overrides):
+    est = None
+    for k in range(start, start + n):
+        est = estimator.step(_sample(params, k, **overrides))
+    return est
+
+
+def test_steady_running_estimates(estimator, params):
+    """Constant speed and torque: F_a -> T_M R / r (4.61), slip -> 0, mu = F_a / F_N, flags clear."""
+    estimator.reset()
+    est = _run(estimator, params, 1500)
+    assert est.status == 0
+    np.testing.assert_allclose(est.adhesion_force, 2000.0 * params.traction.R / params.geometry.r, rtol=1e-3)
+    np.testing.assert_allclose(est.velocity, 5.0, atol=1e-3)
+    assert np.all(np.abs(est.slip_ratio) < 1e-3)
+    np.testing.assert_allclose(est.adhesion_coefficient, est.adhesion_force / est.normal_force, rtol=1e-12)
+    np.testing.assert_allclose(est.rail_angle, 0.0175 - 0.0, atol=1e-3)
+
+
+def test_not_converged_flag_until_settle_time(estimator, params):
+    estimator.reset()
+    first = estimator.step(_sample(params, 0))
+    assert first.status & STATUS_NOT_CONVERGED
+    est = _run(estimator, params, 250, start=1)
+    assert not est.status & STATUS_NOT_CONVERGED
+
+
+@pytest.mark.parametrize("field,value,flag", [
+    ("radar_speed", float("nan"), STATUS_RADAR_INVALID),
+    ("acceleration", float("nan"), STATUS_IMU_INVALID),
+    ("pitch", float("nan"), STATUS_IMU_INVALID),
+])
+def test_invalid_scalar_inputs_are_flagged_and_skipped(estimator, params, field, value, flag):
+    estimator.reset()
+    _run(estimator, params, 500)
+    beta_before = estimator.rail_angle
+    for k in range(500, 700):
+        est = estimator.step(_sample(params, k, **{field: value}))
+        assert est.status & flag
+        assert _finite(est)
+    if field == "pitch":
+        assert estimator.rail_angle == beta_before          # the rail-angle filter holds
+    np.testing.assert_allclose(est.velocity, 5.0, atol=0.01)
+    est = estimator.step(_sample(params, 700))
+    assert est.status == 0
+
+
+def test_stale_radar(estimator, params):
+    estimator.reset()
+    _run(estimator, params, 300)
+    for k in range(300, 600):
+        m = _sample(params, k)
+        m.radar_stamp_ns = 300 * 1_000_000 - 1              # last radar sample frozen
+        est = estimator.step(m)
+        late = (m.stamp_ns - m.radar_stamp_ns) > 0.1e9
+        assert bool(est.status & STATUS_RADAR_STALE) == late
+        assert _finite(est)
+
+
+def test_nan_motor_signals(estimator, params):
+    estimator.reset()
+    _run(estimator, params, 500)
+    for k in range(500, 600):
+        m = _sample(params, k)
+        m.motor_velocity = m.motor_velocity.copy()
+        m.motor_torque = m.motor_torque.copy()
+        m.motor_velocity[0] = np.nan
+        m.motor_torque[3] = np.nan
+        est = estimator.step(m)
+        assert est.status & STATUS_MOTOR_INVALID
+        assert _finite(est)
+    # held torque and prediction keep the affected axles near their last estimate
+    np.testing.assert_allclose(est.adhesion_force, 2000.0 * params.traction.R / params.geometry.r, rtol=0.02)
+
+
+def test_no_estimate_before_a_valid_sample(estimator, params):
+    estimator.reset()
+    m = _sample(params, 0)
+    m.motor_velocity = np.full(4, np.nan)
+    est = estimator.step(m)
+    assert est.status & STATUS_NOT_CONVERGED and est.status & STATUS_MOTOR_INVALID
+    assert _finite(est) and not estimator.initialised
+
+
+def test_step_equals_filter_matrix_product(estimator, params):
+    """step() is x+ = x- + K (y - C x- - D u), x-_next = Phi x+ + Gamma u with the precomputed matrices."""
+    estimator.reset()
+    _run(estimator, params, 10)
+    kf = estimator.kalman
+    x_prior = estimator._x_prior.copy()
+    m = _sample(params, 10, acceleration=0.02, radar_speed=5.03)
+    est = estimator.step(m)
+    beta = estimator.rail_angle
+    u = np.concatenate([[np.sin(beta), np.cos(beta)], m.motor_torque])
+    y = np.zeros(kf.p)
+    y[estimator.ROW_ACCEL] = m.acceleration
+    y[estimator.ROW_RADAR] = m.radar_speed
+    y[list(estimator.MOTOR_ROWS)] = m.motor_velocity
+    for row, value in zip(estimator.PITCH_ROWS, (m.pitch - beta, m.pitch_rate)):
+        y[row] = value
+    model = kf.model
+    x_post = x_prior + kf.K @ (y - model.C @ x_prior - model.D @ u)
+    np.testing.assert_allclose(est.velocity, x_post[0], rtol=1e-12)
+    np.testing.assert_allclose(est.adhesion_force, x_post[estimator.FORCE_SLICE], rtol=1e-9)
+    np.testing.assert_allclose(estimator._x_prior, kf.Phi @ x_post + kf.Gamma @ u, rtol=1e-9, atol=1e-9)
+
+
+def test_precomputed_masks_are_not_unstable(estimator):
+    """Every row subset's error transition has spectral radius <= 1 (skipped rows: marginal, never divergent)."""
+    kf = estimator.kalman
+    for mask in range(2 ** kf.p):
+        assert np.max(np.abs(np.linalg.eigvals(kf.error_dynamics(mask)))) <= 1.0 + 1e-9
+    assert np.max(np.abs(np.linalg.eigvals(kf.error_dynamics(2 ** kf.p - 1)))) < 1.0
+
+
+def test_radar_timeout_is_configurable(params, reduced):
+    est = SimplifiedEstimator(params, config=EstimatorConfig(dt=DT, radar_timeout_s=0.01), reduced=reduced)
+    m = _sample(params, 0)
+    est.step(m)
+    m = _sample(params, 20)
+    m.radar_stamp_ns = 0
+    assert est.step(m).status & STATUS_RADAR_STALE

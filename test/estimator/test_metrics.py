@@ -1,0 +1,66 @@
+"""estimator_metrics on synthetic arrays with known answers."""
+
+import numpy as np
+import pytest
+
+from loco_estimator.metrics import convergence_time, estimator_metrics
+
+
+def _arrays(n=2001, dt=1e-3):
+    t = np.arange(n) * dt
+    force = np.tile(np.array([10e3, 12e3, 14e3, 16e3]), (n, 1))
+    truth = {"adhesion_force": force, "adhesion_coefficient": np.full((n, 4), 0.05),
+             "slip_ratio": np.full((n, 4), 0.01), "velocity": 5 + 0.1 * t, "acceleration": np.full(n, 0.1),
+             "rail_angle": np.full(n, 0.0175)}
+    return t, truth
+
+
+def test_convergence_time_definition():
+    t = np.arange(1001) * 1e-3
+    truth = np.full(1001, 10e3)
+    estimate = truth + 1000.0 * np.exp(-t / 0.02)          # |error| <= 150 N (1.5 %) once 1000 e^-t/0.02 <= 150
+    expected = -0.02 * np.log(0.15)
+    assert abs(convergence_time(t, truth, estimate) - expected) <= 1e-3
+    estimate[900] += 500.0                                  # a late excursion restarts convergence
+    assert convergence_time(t, truth, estimate) == pytest.approx(0.901)
+    estimate[-1] = np.nan                                   # never converged
+    assert convergence_time(t, truth, estimate) is None
+
+
+def test_metrics_windows_and_keys():
+    t, truth = _arrays()
+    est = {k: np.array(v, dtype=float, copy=True) for k, v in truth.items()}
+    est["adhesion_force"][:100] += 5e3                      # converges at 0.1 s
+    est["adhesion_force"][500:, 3] += 100.0                 # after convergence: 100 N on axle 22
+    est["adhesion_coefficient"][:499, 0] += 0.5             # before the 0.5 s window: ignored
+    est["adhesion_coefficient"][600, 1] += 0.003
+    est["slip_ratio"][:349] += 1.0
+    est["slip_ratio"][400, 2] -= 0.02
+    est["velocity"][0] += 0.2
+    est["acceleration"][:799] += 1.0
+    est["acceleration"][1000] += 0.004
+    est["rail_angle"][50] += 0.001
+    m = estimator_metrics(t, truth, est)
+    assert m["adhesion_force_convergence_s"] == {"11": 0.1, "12": 0.1, "21": 0.1, "22": 0.1}
+    assert m["adhesion_force_max_abs_error_N"]["22"] == pytest.approx(100.0)
+    assert m["adhesion_force_max_abs_error_N"]["11"] == pytest.approx(0.0)
+    assert m["mu_max_abs_error"] == pytest.approx({"11": 0.0, "12": 0.003, "21": 0.0, "22": 0.0})
+    assert m["slip_ratio_max_abs_error"] == pytest.approx({"11": 0.0, "12": 0.0, "21": 0.02, "22": 0.0})
+    assert m["velocity_max_abs_error_mps"] == pytest.approx(0.2)
+    assert m["acceleration_max_abs_error_mps2"] == pytest.approx(0.004)
+    assert m["rail_angle_max_abs_error_rad"] == pytest.approx(0.001)
+
+
+def test_nan_estimate_counts_as_infinite_error():
+    t, truth = _arrays()
+    est = {k: np.array(v, dtype=float, copy=True) for k, v in truth.items()}
+    est["velocity"][1500] = np.nan
+    assert estimator_metrics(t, truth, est)["velocity_max_abs_error_mps"] == float("inf")
+
+
+def test_length_mismatch_is_rejected():
+    t, truth = _arrays()
+    est = dict(truth)
+    est["velocity"] = truth["velocity"][:-1]
+    with pytest.raises(ValueError, match="expected 2001 samples"):
+        estimator_metrics(t, truth, est)
