@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from types import ModuleType
 
 from loco_cli.commands import COMMAND_MODULES
+from loco_core.errors import LocoError
 
 PROG = "loco"
 #: Exit code for a user error (bad file, bad value), as argparse uses for bad arguments.
@@ -23,7 +24,7 @@ class CliError(Exception):
 
 #: Exceptions that report a user mistake: printed as one line ``loco: error: <message>``,
 #: exit code 2, no traceback. Anything else is a bug and keeps its traceback.
-USER_ERRORS: tuple[type[BaseException], ...] = (CliError,)
+USER_ERRORS: tuple[type[BaseException], ...] = (CliError, LocoError)
 
 _REQUIRED_ATTRS = ("NAME", "HELP", "add_arguments", "run")
 

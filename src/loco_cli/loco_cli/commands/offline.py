@@ -1,0 +1,28 @@
+"""``loco offline SCENARIO --out DIR``: the whole run in one process, no ROS runtime."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+NAME = "offline"
+HELP = "run a scenario in one process (sim + estimator + controller) and write DIR/bag, metrics.json, plots"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", type=Path, help="scenario file, e.g. config/scenarios/sec3_8.yaml")
+    parser.add_argument("--out", type=Path, required=True, help="output directory (must not hold a bag already)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+
+
+def run(args: argparse.Namespace) -> int:
+    from loco_cli.report import report_run
+    from loco_cli.runs import run_offline
+
+    started = time.perf_counter()
+    bag = run_offline(args.scenario, args.out)
+    metrics = report_run(bag, args.out, plots=not args.no_plots)
+    print(f"{metrics['scenario']}: {metrics['duration_s']:.1f} s simulated in {time.perf_counter() - started:.1f} s; "
+          f"wrote {args.out / 'bag'}, {args.out / 'metrics.json'}")
+    return 0

@@ -1,0 +1,150 @@
+"""PNG plots of a run, after the seed's figures (3.8-3.12, 4.5-4.11, 5.5-5.8)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from loco_cli.analysis import RunData  # noqa: E402
+from loco_core import AXLES  # noqa: E402
+
+COLOURS = {"11": "tab:blue", "12": "tab:orange", "21": "tab:green", "22": "tab:red"}
+
+
+def _figure(rows: int, title: str):
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.6 * rows + 0.6), sharex=True, squeeze=False)
+    fig.suptitle(title)
+    return fig, axes[:, 0]
+
+
+def _save(fig, path: Path) -> None:
+    for ax in fig.axes:
+        ax.grid(True, alpha=0.3)
+    fig.axes[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _per_axle(ax, t, values, label: str, axles=AXLES, style="-") -> None:
+    for a, axle in enumerate(AXLES):
+        if axle in axles:
+            ax.plot(t, values[:, a], style, color=COLOURS[axle], lw=1, label=f"{label}{axle}")
+
+
+def plot_sim(run: RunData, out: Path) -> list[Path]:
+    t, tr, r = run.time_s, run.truth, run.params.geometry.r
+    paths = []
+    fig, (ax,) = _figure(1, f"{run.scenario.name}: locomotive and left wheel surface velocities (Fig 3.8)")
+    ax.plot(t, tr["velocity"], "k", lw=1.5, label="v_V")
+    _per_axle(ax, t, tr["wheel_surface_velocity"], "v_dL")
+    ax.set_ylabel("m/s"); ax.legend(ncol=5, fontsize=8)
+    paths.append(out / "fig3_8_velocities.png"); _save(fig, paths[-1])
+
+    fig, (ax1, ax2) = _figure(2, "Motor torques (Fig 3.9) and wheelset normal forces (Fig 3.10)")
+    _per_axle(ax1, t, tr["motor_torque"], "T_")
+    ax1.set_ylabel("N m"); ax1.legend(ncol=4, fontsize=8)
+    _per_axle(ax2, t, tr["normal_force"] / 1e3, "F_N")
+    ax2.set_ylabel("kN"); ax2.legend(ncol=4, fontsize=8)
+    paths.append(out / "fig3_9_10_torques_normal_forces.png"); _save(fig, paths[-1])
+
+    fig, (ax,) = _figure(1, "Wheelset adhesion forces and coupler force (Fig 3.11)")
+    _per_axle(ax, t, tr["adhesion_force"] / 1e3, "F_a")
+    ax.plot(t, tr["coupler_force"] / 1e3, "k--", lw=1, label="F_C")
+    ax.set_ylabel("kN"); ax.legend(ncol=5, fontsize=8)
+    paths.append(out / "fig3_11_adhesion_coupler.png"); _save(fig, paths[-1])
+
+    fig, (ax,) = _figure(1, "Wheelset 11: left and right wheel surface velocities (Fig 3.12, torsional vibration)")
+    ax.plot(t, tr["velocity"], "k", lw=1.2, label="v_V")
+    ax.plot(t, tr["wheel_left_velocity"][:, 0] * r, lw=0.8, label="v_dL11")
+    ax.plot(t, tr["wheel_right_velocity"][:, 0] * r, lw=0.8, label="v_dR11")
+    ax.set_ylabel("m/s"); ax.legend(fontsize=8)
+    paths.append(out / "fig3_12_wheelset11_left_right.png"); _save(fig, paths[-1])
+    return paths
+
+
+def plot_estimator(run: RunData, out: Path) -> list[Path]:
+    t, tr = run.time_s, run.truth
+    paths = []
+    names = list(run.estimates)
+    main = run.estimates[names[0]]
+    fig, (ax1, ax2) = _figure(2, f"Adhesion forces and estimates ({names[0]}; Fig 4.6) and coupler force (Fig 4.9)")
+    _per_axle(ax1, t, tr["adhesion_force"] / 1e3, "F_a", axles=("11", "22"))
+    _per_axle(ax1, t, main["adhesion_force"] / 1e3, "est F_a", axles=("11", "22"), style="--")
+    ax1.set_ylabel("kN"); ax1.legend(ncol=4, fontsize=8)
+    ax2.plot(t, tr["coupler_force"] / 1e3, "k", label="F_C")
+    ax2.plot(t, main["coupler_force"] / 1e3, "--", label="est F_C")
+    ax2.set_ylabel("kN"); ax2.legend(fontsize=8)
+    paths.append(out / "fig4_6_9_adhesion_coupler_estimates.png"); _save(fig, paths[-1])
+
+    fig, axes = _figure(2, "Normal forces: truth, full and simplified estimates (Fig 4.7)")
+    for ax, axle in zip(axes, ("11", "22")):
+        a = AXLES.index(axle)
+        ax.plot(t, tr["normal_force"][:, a] / 1e3, "k", lw=1.2, label=f"F_N{axle}")
+        for name, est in run.estimates.items():
+            ax.plot(t, est["normal_force"][:, a] / 1e3, lw=0.8, label=f"{name}")
+        ax.set_ylabel("kN"); ax.legend(fontsize=8)
+    paths.append(out / "fig4_7_normal_forces.png"); _save(fig, paths[-1])
+
+    fig, (ax1, ax2) = _figure(2, "Adhesion coefficients (Fig 4.8) and slip ratios (Fig 4.11) with estimates")
+    _per_axle(ax1, t, tr["adhesion_coefficient"], "mu", axles=("11", "22"))
+    for name, est in run.estimates.items():
+        _per_axle(ax1, t, est["adhesion_coefficient"], f"{name} mu", axles=("11", "22"), style="--")
+    ax1.set_ylim(0, max(0.1, float(np.nanmax(tr["adhesion_coefficient"])) * 1.3)); ax1.legend(ncol=3, fontsize=7)
+    _per_axle(ax2, t, tr["slip_ratio"], "lambda", axles=("11", "22"))
+    _per_axle(ax2, t, main["slip_ratio"], "est lambda", axles=("11", "22"), style="--")
+    ax2.set_ylim(-0.1, min(2.0, float(np.nanmax(tr["slip_ratio"])) * 1.2 + 0.05)); ax2.legend(ncol=4, fontsize=7)
+    paths.append(out / "fig4_8_11_mu_slip_ratio.png"); _save(fig, paths[-1])
+
+    fig, (ax1, ax2, ax3) = _figure(3, "Velocity, acceleration and rail angle with estimates (Fig 4.10)")
+    ax1.plot(t, tr["velocity"], "k", label="v_V"); ax1.plot(t, main["velocity"], "--", label="est")
+    ax1.set_ylabel("m/s"); ax1.legend(fontsize=8)
+    ax2.plot(t, tr["acceleration"], "k", label="a_V"); ax2.plot(t, main["acceleration"], "--", label="est")
+    ax2.set_ylabel("m/s^2"); ax2.legend(fontsize=8)
+    ax3.plot(t, tr["rail_angle"], "k", label="beta"); ax3.plot(t, main["rail_angle"], "--", label="est")
+    ax3.set_ylabel("rad"); ax3.legend(fontsize=8)
+    paths.append(out / "fig4_10_velocity_acceleration_rail_angle.png"); _save(fig, paths[-1])
+    return paths
+
+
+def plot_control(run: RunData, out: Path) -> list[Path]:
+    t, tr, cmd = run.time_s, run.truth, run.command
+    paths = []
+    fig, (ax1, ax2, ax3) = _figure(3, f"{run.scenario.name}: closed loop (Figs 5.5-5.7)")
+    ax1.plot(t, tr["velocity"], "k", label="v_V")
+    _per_axle(ax1, t, tr["wheel_surface_velocity"], "v_dL", axles=("11", "22"))
+    ax1.set_ylabel("m/s"); ax1.legend(fontsize=8)
+    _per_axle(ax2, t, tr["slip_ratio"], "lambda", axles=("11", "22"))
+    ax2.plot(t, cmd["slip_ratio_reference"], "k--", lw=1, label="lambda_R")
+    ax2.set_ylim(-0.02, max(0.1, float(np.nanmax(cmd["slip_ratio_reference"])) * 3)); ax2.legend(fontsize=8)
+    _per_axle(ax3, t, tr["motor_torque"], "T_", axles=("11", "22"))
+    ax3.plot(t, cmd["reaction_torque"], "k:", lw=1, label="T_react")
+    ax3.set_ylabel("N m"); ax3.legend(fontsize=8)
+    paths.append(out / "fig5_5_7_closed_loop.png"); _save(fig, paths[-1])
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    a = AXLES.index("22")
+    ax.plot(tr["slip_ratio"][:, a], tr["adhesion_coefficient"][:, a], "r.", ms=1, label="actual")
+    if run.estimates:
+        est = next(iter(run.estimates.values()))
+        ax.plot(est["slip_ratio"][:, a], est["adhesion_coefficient"][:, a], "b.", ms=1, label="estimated")
+    ax.set_xlim(0, 0.3); ax.set_ylim(0, 0.6); ax.set_xlabel("slip ratio"); ax.set_ylabel("adhesion coefficient")
+    ax.set_title("Wheelset 22 operating points (Fig 5.8)"); ax.legend(); ax.grid(True, alpha=0.3)
+    fig.tight_layout(); paths.append(out / "fig5_8_operating_points.png"); fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def plot_run(run: RunData, out: Path) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = plot_sim(run, out)
+    if run.estimates:
+        paths += plot_estimator(run, out)
+    if run.scenario.controller["kind"] != "none" and run.command:
+        paths += plot_control(run, out)
+    return paths

@@ -1,0 +1,50 @@
+"""Running scenarios into output directories (shared by `loco offline`, `loco compare`, benchmarks)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from loco_cli.bag import BagError, write_recording
+from loco_cli.closed_loop import OfflineLoop, Recording
+from loco_cli.progress import ProgressBar
+from loco_core.errors import ConfigError
+from loco_sim.scenario import Scenario, load_scenario
+
+
+def prepare_out_dir(out: Path) -> Path:
+    """Create `out`; refuse to overwrite a previous run's bag (nothing is lost)."""
+    bag = out / "bag"
+    if bag.exists():
+        raise BagError(f"{bag}: already exists (choose a new --out directory or remove it)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f"{out}: cannot create output directory: {error.strerror}") from None
+    return bag
+
+
+def simulate(scenario: Scenario, *, label: str | None = None) -> Recording:
+    progress = ProgressBar(label or scenario.name)
+    try:
+        return OfflineLoop(scenario).run(progress)
+    finally:
+        progress.close()
+
+
+def run_offline(scenario_path: Path, out: Path, overrides: dict | None = None) -> Path:
+    """Run a scenario file offline and write out/bag; returns the bag path."""
+    scenario = load_scenario(scenario_path)
+    text = Path(scenario_path).read_text()
+    if overrides:
+        import yaml
+
+        data = yaml.safe_load(text)
+        data.update(overrides)
+        text = yaml.safe_dump(data, sort_keys=False)
+        from loco_sim.scenario import scenario_from_mapping
+
+        scenario = scenario_from_mapping(data, str(scenario_path))
+    bag = prepare_out_dir(out)
+    recording = simulate(scenario)
+    write_recording(recording, bag, text)
+    return bag

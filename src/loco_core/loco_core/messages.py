@@ -1,0 +1,175 @@
+"""Conversions between the core signal types and the ROS messages of docs/interfaces.md.
+
+Written once for two class systems with the same field layout: rosbags'
+typestore classes (offline bags, analysis) and rclpy's generated classes (the
+nodes). A `types` argument maps a full type name such as
+"sensor_msgs/msg/JointState" to its class; both systems construct messages from
+keyword arguments. Nothing here imports rclpy.
+
+Sign conventions at the message boundary (docs/interfaces.md): the IMU follows
+REP 103/145 (y left, z up), so its pitch is the negative of the seed's nose-up
+angle beta + theta_V, and linear_acceleration.x is specific force. The PCC's
+IMU removes gravity with its own attitude, so the acceleration the estimator
+gets back is a = f_x - g sin(beta + theta_V) with the attitude it published.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from loco_core.signals import Estimate, Measurements, TorqueCommand
+
+TypeResolver = Callable[[str], Any]
+MOTOR_NAMES = ["motor_11", "motor_12", "motor_21", "motor_22"]
+RADAR_INVALID_VARIANCE = -1.0
+ESTIMATOR_CODES = {"simplified": 0, "full": 1}
+
+TRUTH_SCALARS = ("position", "velocity", "acceleration", "rail_angle", "body_pitch", "coupler_force",
+                 "wagon_velocity")
+TRUTH_AXLES = ("adhesion_force", "normal_force", "adhesion_coefficient", "slip_ratio", "slip_velocity",
+               "wheel_surface_velocity", "wheel_left_velocity", "wheel_right_velocity", "motor_velocity",
+               "motor_torque", "torque_command")
+ESTIMATE_SCALARS = ("velocity", "acceleration", "rail_angle", "coupler_force")
+ESTIMATE_AXLES = ("adhesion_force", "normal_force", "adhesion_coefficient", "slip_ratio", "wheel_surface_velocity")
+
+
+def split_stamp(stamp_ns: int) -> tuple[int, int]:
+    return int(stamp_ns // 1_000_000_000), int(stamp_ns % 1_000_000_000)
+
+
+def stamp_of(msg: Any) -> int:
+    """Nanoseconds of a message's header stamp."""
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def header(types: TypeResolver, stamp_ns: int, frame_id: str = "base_link"):
+    sec, nanosec = split_stamp(stamp_ns)
+    return types("std_msgs/msg/Header")(stamp=types("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec),
+                                        frame_id=frame_id)
+
+
+def _vector3(types: TypeResolver, x: float = 0.0, y: float = 0.0, z: float = 0.0):
+    return types("geometry_msgs/msg/Vector3")(x=float(x), y=float(y), z=float(z))
+
+
+# ------------------------------------------------------------------ sensors
+def motor_feedback_msg(types: TypeResolver, m: Measurements):
+    return types("sensor_msgs/msg/JointState")(
+        header=header(types, m.stamp_ns), name=list(MOTOR_NAMES), position=np.zeros(0),
+        velocity=np.asarray(m.motor_velocity, dtype=float), effort=np.asarray(m.motor_torque, dtype=float))
+
+
+def radar_msg(types: TypeResolver, speed: float, stamp_ns: int, variance: float):
+    valid = math.isfinite(speed)
+    covariance = np.zeros(36)
+    covariance[0] = variance if valid else RADAR_INVALID_VARIANCE
+    twist = types("geometry_msgs/msg/Twist")(linear=_vector3(types, speed if valid else 0.0), angular=_vector3(types))
+    return types("geometry_msgs/msg/TwistWithCovarianceStamped")(
+        header=header(types, stamp_ns, "radar_link"),
+        twist=types("geometry_msgs/msg/TwistWithCovariance")(twist=twist, covariance=covariance))
+
+
+def imu_msg(types: TypeResolver, m: Measurements, g: float, pitch_variance: float = 0.0,
+            rate_variance: float = 0.0, accel_variance: float = 0.0):
+    """sensor_msgs/Imu from the seed's IMU quantities (pitch nose-up = beta + theta_V)."""
+    rep_pitch = -m.pitch                      # REP 103: rotation about +y (left) is nose-down
+    orientation = types("geometry_msgs/msg/Quaternion")(x=0.0, y=math.sin(rep_pitch / 2.0), z=0.0,
+                                                        w=math.cos(rep_pitch / 2.0))
+    specific_force = m.acceleration + g * math.sin(m.pitch)
+    return types("sensor_msgs/msg/Imu")(
+        header=header(types, m.stamp_ns, "imu_link"),
+        orientation=orientation, orientation_covariance=_diagonal(pitch_variance),
+        angular_velocity=_vector3(types, 0.0, -m.pitch_rate, 0.0), angular_velocity_covariance=_diagonal(rate_variance),
+        linear_acceleration=_vector3(types, specific_force, 0.0, g * math.cos(m.pitch)),
+        linear_acceleration_covariance=_diagonal(accel_variance))
+
+
+def _diagonal(variance: float) -> np.ndarray:
+    c = np.zeros(9)
+    c[0] = c[4] = c[8] = variance
+    return c
+
+
+def imu_pitch(msg: Any) -> float:
+    """The seed's nose-up body angle beta + theta_V from an Imu orientation (pure pitch assumed)."""
+    q = msg.orientation
+    rep_pitch = math.asin(max(-1.0, min(1.0, 2.0 * (q.w * q.y - q.z * q.x))))
+    return -rep_pitch
+
+
+def measurements_from_msgs(joint_state: Any, radar: Any | None, imu: Any | None, g: float) -> Measurements:
+    """Measurements for the estimator from the latest motor feedback, radar and IMU messages.
+
+    A missing radar/IMU message, an invalid radar sample (covariance[0] < 0), or
+    a NaN field leaves the quantity NaN, which the estimator flags.
+    """
+    velocity = np.asarray(joint_state.velocity, dtype=float)
+    effort = np.asarray(joint_state.effort, dtype=float)
+    if velocity.shape != (4,):
+        velocity = np.full(4, np.nan)
+    if effort.shape != (4,):
+        effort = np.full(4, np.nan)
+    m = Measurements(stamp_ns=stamp_of(joint_state), motor_velocity=velocity, motor_torque=effort)
+    if radar is not None and radar.twist.covariance[0] >= 0.0:
+        m.radar_speed = float(radar.twist.twist.linear.x)
+        m.radar_stamp_ns = stamp_of(radar)
+    if imu is not None:
+        pitch = imu_pitch(imu)
+        m.pitch = pitch
+        m.pitch_rate = -float(imu.angular_velocity.y)
+        m.acceleration = float(imu.linear_acceleration.x) - g * math.sin(pitch)
+    else:
+        m.pitch = m.pitch_rate = m.acceleration = float("nan")
+    return m
+
+
+def notch_msg(types: TypeResolver, stamp_ns: int, notch: int):
+    return types("loco_msgs/msg/NotchCommand")(header=header(types, stamp_ns), notch=int(notch))
+
+
+# ------------------------------------------------------- estimate, command
+def estimate_msg(types: TypeResolver, e: Estimate, estimator: str = "simplified"):
+    fields = {name: float(getattr(e, name)) for name in ESTIMATE_SCALARS}
+    fields.update({name: np.asarray(getattr(e, name), dtype=float) for name in ESTIMATE_AXLES})
+    return types("loco_msgs/msg/AdhesionEstimate")(header=header(types, e.stamp_ns), estimator=ESTIMATOR_CODES[estimator],
+                                                   status=int(e.status), **fields)
+
+
+def estimate_from_msg(msg: Any) -> Estimate:
+    e = Estimate(stamp_ns=stamp_of(msg), status=int(msg.status))
+    for name in ESTIMATE_SCALARS:
+        setattr(e, name, float(getattr(msg, name)))
+    for name in ESTIMATE_AXLES:
+        setattr(e, name, np.array(getattr(msg, name), dtype=float))
+    return e
+
+
+def torque_command_msg(types: TypeResolver, c: TorqueCommand):
+    return types("loco_msgs/msg/TorqueCommand")(
+        header=header(types, c.stamp_ns), torque_setpoint=np.asarray(c.torque_setpoint, dtype=float),
+        reaction_torque=float(c.reaction_torque), slip_ratio_reference=float(c.slip_ratio_reference),
+        detected_adhesion_level=int(c.detected_level), mode=int(c.mode), fault_flags=int(c.fault_flags))
+
+
+def torque_command_from_msg(msg: Any) -> TorqueCommand:
+    return TorqueCommand(stamp_ns=stamp_of(msg), torque_setpoint=np.array(msg.torque_setpoint, dtype=float),
+                         reaction_torque=float(msg.reaction_torque), slip_ratio_reference=float(msg.slip_ratio_reference),
+                         detected_level=int(msg.detected_adhesion_level), mode=int(msg.mode),
+                         fault_flags=int(msg.fault_flags))
+
+
+# ------------------------------------------------------------ ground truth
+def ground_truth_msg(types: TypeResolver, truth: Any):
+    """SimGroundTruth from an object with the SimGroundTruth field names (loco_sim.simulator.SimTruth)."""
+    fields: dict[str, Any] = {name: float(getattr(truth, name)) for name in TRUTH_SCALARS}
+    fields.update({name: np.asarray(getattr(truth, name), dtype=float) for name in TRUTH_AXLES})
+    return types("loco_msgs/msg/SimGroundTruth")(header=header(types, truth.stamp_ns),
+                                                 adhesion_level=int(truth.adhesion_level),
+                                                 sim_flags=int(truth.sim_flags), **fields)
+
+
+def fields_of(msg: Any, names: tuple[str, ...]) -> Mapping[str, Any]:
+    return {name: getattr(msg, name) for name in names}
