@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from loco_core.params import LocoParameters
-from loco_core.polach import V_REGULARISATION
+from loco_core.polach import slip_ratio
 from loco_core.signals import (STATUS_IMU_INVALID, STATUS_MOTOR_INVALID, STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID,
                                STATUS_RADAR_STALE, Estimate, Measurements)
 
@@ -195,7 +195,7 @@ class SteadyStateEstimator:
         normal = out[d + 5:d + 9]
         force = out[self.FORCE_SLICE]
         # (4.59) with loco_core.polach's standstill regularisation of the denominator
-        slip = (v_wheel - v) / math.sqrt(v * v + V_REGULARISATION * V_REGULARISATION)
+        slip = slip_ratio(v_wheel - v, v)
         mu = force / np.maximum(normal, MIN_NORMAL_FORCE)                      # (4.60)
         return Estimate(stamp_ns=t, velocity=float(v), acceleration=float(out[d]), rail_angle=beta,
                         coupler_force=float(out[self.COUPLER_INDEX]), adhesion_force=force, normal_force=normal,
