@@ -132,10 +132,12 @@ def transfer_function(sys: ct.StateSpace, *, integrator_tol: float = 1e-9) -> ct
     poles = np.where(np.abs(poles) < integrator_tol * scale, 0.0, poles)
     zeros = np.asarray(sys.zeros())
     zeros = zeros[np.isfinite(zeros) & (np.abs(zeros) < 1e6 * scale)]
-    shape = ct.zpk(zeros, poles, 1.0)
+    num = np.real(np.poly(zeros)) if zeros.size else np.array([1.0])
+    den = np.real(np.poly(poles))
     w0 = 1.0
-    gain = frequency_response(sys, np.array([w0]))[0] / complex(shape(1j * w0))
-    return ct.tf(shape * float(gain.real))
+    shape = np.polyval(num, 1j * w0) / np.polyval(den, 1j * w0)
+    gain = frequency_response(sys, np.array([w0]))[0] / shape
+    return ct.tf(num * float(gain.real), den)
 
 
 def rigid_body_gain(params: LocoParameters) -> float:
