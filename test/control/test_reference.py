@@ -1,0 +1,103 @@
+"""Slip-ratio reference adaptation (Section 5.5, Fig 5.4, (5.21), Algorithm 1)."""
+
+import numpy as np
+import pytest
+
+from loco_core.polach import curves
+from loco_slip_control.reference import AdhesionLevelDetector, SlipRatioReference, plot_reference_curves, static_wheel_load
+
+
+def test_tables_match_polach_peak_at_grid_points(params, tables):
+    # Golden section on a flat maximum locates lambda to ~sqrt(eps) relative; 1e-5 leaves margin.
+    by_level = curves(params)
+    for n, name in enumerate(tables.level_names):
+        for i in (0, 10, 20):
+            for j in (0, 14, 50, 200, 400):
+                lam, mu = by_level[name].peak(tables.wheel_load[i], tables.velocity[j])
+                assert tables.lambda_peak[n, i, j] == pytest.approx(lam, rel=1e-5)
+                assert tables.mu_peak[n, i, j] == pytest.approx(mu, rel=1e-9)
+                node = (tables.lambda_peak[n, i, j], tables.mu_peak[n, i, j])
+                assert tables.peak(n, tables.wheel_load[i], tables.velocity[j]) == pytest.approx(node, rel=1e-12)
+
+
+def test_tables_are_finite_and_monotone(tables):
+    lam = tables.lambda_peak
+    assert np.isfinite(lam).all() and np.isfinite(tables.mu_peak).all()
+    assert (lam > 0).all() and (lam <= 1.0).all()
+    # peak slip ratio falls with speed (friction decay (2.11)) and rises with wheel load (eps ~ lambda/Q (2.13))
+    assert (np.diff(lam[:, :, 1:], axis=2) < 0).all()
+    assert (np.diff(lam[:, :, 1:], axis=1) > 0).all()
+    # at standstill there is no interior maximum: the search returns its bound (the wet/dry curves are
+    # saturated there, flat to ~1e-14, so the bound is found to ~1e-7)
+    np.testing.assert_allclose(lam[:, :, 0], 1.0, rtol=1e-6)
+    # the levels' peak adhesion is ordered very_low < low < wet < dry everywhere
+    assert (np.diff(tables.mu_peak, axis=0) > 0).all()
+
+
+def test_interpolation_between_nodes_is_bounded_by_them(tables):
+    q = 0.5 * (tables.wheel_load[9] + tables.wheel_load[10])
+    v = 0.5 * (tables.velocity[100] + tables.velocity[101])
+    lam, _ = tables.peak(1, q, v)
+    corners = tables.lambda_peak[1, 9:11, 100:102]
+    assert corners.min() <= lam <= corners.max()
+    arr, _ = tables.peak_arrays(np.array([1]), np.array([q]), np.array([v]))
+    assert arr[0] == pytest.approx(lam, rel=1e-12)
+    # clamped outside the grid
+    assert tables.peak(1, 1e9, 1e3) == pytest.approx((tables.lambda_peak[1, -1, -1], tables.mu_peak[1, -1, -1]))
+
+
+def test_algorithm_1_detects_the_true_level_beyond_the_peak(params):
+    # Polach-generated operating points beyond the peak (lambda = 1..4 lambda_peak), 2..35 m/s,
+    # wheel loads 0.8..1.2 of static: the detector (from its initial level N = dry) finds the true one.
+    rng = np.random.default_rng(5)
+    by_level = curves(params)
+    q0 = static_wheel_load(params)
+    for n, name in enumerate(params.level_names):
+        for _ in range(25):
+            v = rng.uniform(2.0, 35.0)
+            q = q0 * rng.uniform(0.8, 1.2)
+            lam_peak, _ = by_level[name].peak(q, v)
+            lam = lam_peak * rng.uniform(1.0, 4.0)
+            mu = float(by_level[name].adhesion_coefficient_at(q, lam, v))
+            detector = AdhesionLevelDetector(params)
+            assert detector.update(mu, 2.0 * q, lam, v) == n, (name, v, q, lam)
+
+
+def test_algorithm_1_follows_a_drop_and_a_rise(params):
+    by_level = curves(params)
+    q, v = static_wheel_load(params), 12.0
+    detector = AdhesionLevelDetector(params)
+    sequence = ["dry", "very_low", "low", "wet", "very_low"]
+    for name in sequence:
+        lam = 1.5 * by_level[name].peak(q, v)[0]
+        mu = float(by_level[name].adhesion_coefficient_at(q, lam, v))
+        assert params.level_names[detector.update(mu, 2 * q, lam, v)] == name
+
+
+def test_expected_mu_vectorised_matches_each_curve(params):
+    detector = AdhesionLevelDetector(params)
+    by_level = curves(params)
+    q, lam, v = 1.1e5, 0.03, 15.0
+    expected = [float(by_level[name].adhesion_coefficient_at(q, lam, v)) for name in params.level_names]
+    np.testing.assert_allclose(detector.expected(2 * q, lam, v), expected, rtol=1e-14)
+
+
+def test_reference_scale_and_modes(params, tables):
+    q, v = static_wheel_load(params), 12.0
+    by_level = curves(params)
+    lam = 2.0 * by_level["very_low"].peak(q, v)[0]
+    mu = float(by_level["very_low"].adhesion_coefficient_at(q, lam, v))
+    adaptive = SlipRatioReference(params, tables, mode="adaptive", scale={"very_low": 1.15})
+    peak = tables.peak(0, q, v)[0]
+    assert adaptive.update(mu, 2 * q, lam, v) == pytest.approx(1.15 * peak)
+    single = SlipRatioReference(params, tables, mode="single_curve", single_level="low")
+    assert single.update(mu, 2 * q, lam, v) == pytest.approx(tables.peak(1, q, v)[0])
+    constant = SlipRatioReference(params, tables, mode="constant", constant=0.025)
+    assert constant.update(mu, 2 * q, lam, v) == 0.025
+    with pytest.raises(KeyError, match="unknown level"):
+        SlipRatioReference(params, tables, scale={"icy": 1.0})
+
+
+def test_fig_5_4_plot_is_written(tables, tmp_path):
+    out = plot_reference_curves(tables, tmp_path / "fig5_4.png", scale={"very_low": 1.15})
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
