@@ -7,7 +7,7 @@ description: Simplified and full estimators against the truth (seed Figs 4.5-4.1
 duration_s: 10.0
 pcc_rate_hz: 1000.0
 substeps: 1
-initial_velocity_mps: 0.0
+initial_velocity_mps: 0.5
 rail_angle_rad: 0.017453292519943295   # 1 degree, uphill
 wagons: {count: 1, mass_each_kg: 15000.0}
 notch:

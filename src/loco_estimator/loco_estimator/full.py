@@ -54,6 +54,14 @@ I_DQ = slice(12, 18)         # dz, dtheta
 WHEELSET_OFFSET = 18
 
 
+def static_body_pitch(vp) -> float:
+    """theta_V of the vertical/pitch model at rest on level track with zero torque: K q = G_u u0."""
+    _, K, _, _, G_u = vp
+    u0 = np.zeros(G_u.shape[1])
+    u0[1] = 1.0                       # cos(beta) = 1, sin(beta) = 0, no torque
+    return float(np.linalg.solve(K, G_u @ u0)[3])
+
+
 def vertical_pitch_matrices(params: LocoParameters):
     """M (6x6), K (6x6), C (6x6), G_F (6x5), G_u (6x6) of the vertical/pitch estimation model.
 
@@ -167,11 +175,16 @@ class FullEstimator(SteadyStateEstimator):
         # the pair detectable; radar or an encoder lost -> zeroed gain columns (see kalman.DiscreteKalman)
         subsets = detectable_subsets(8, ((self.ROW_ACCEL,), self.PITCH_ROWS))
         self._vp = vertical_pitch_matrices(params)
+        self.level_body_pitch = static_body_pitch(self._vp)
         super().__init__(params, model, reduced, H, subsets, config)
 
     def _pitch_measurements(self, meas) -> tuple[float, float]:
-        """p = [theta_V, dtheta_V]: IMU angle minus the rail-angle estimate (4.19), and the pitch rate."""
-        return meas.pitch - self._beta, meas.pitch_rate
+        """p = [theta_V, dtheta_V]: IMU angle minus the rail-angle estimate (4.19), and the pitch rate.
+
+        The IMU is aligned at installation to read zero at rest on level track (the
+        body's static pitch then is level_body_pitch); the model's theta_V is absolute.
+        """
+        return meas.pitch - self._beta + self.level_body_pitch, meas.pitch_rate
 
     def _initial_state(self, velocity: float, omega: np.ndarray, torque: np.ndarray, accel: float) -> np.ndarray:
         force, x_red = self._wheelset_initial_states(omega, torque)

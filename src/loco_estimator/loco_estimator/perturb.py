@@ -7,9 +7,11 @@ equal probability (a random sign: every parameter is off by exactly the
 stated fraction, as the seed's "errors of 2 %" reads).
 
 Perturbed: all inertias (Table B.4), stiffness (B.5) and damping (B.6)
-coefficients, all geometry of Table B.7 except the wheel radius r, the gear
-ratio R (B.8; the wheelset model uses it), and the estimation geometry
-(B.11). Not perturbed: masses (B.3), r, the Polach, traction-curve, wagon,
+coefficients, all geometry of Table B.7 except the wheel radius r, and the
+estimation geometry (B.11). Not perturbed: the gear ratio R = 115/17 (a ratio of
+tooth counts, known exactly: an error in it would be a wrong gearbox, not a
+model error; a 2 % error in R alone biases every adhesion force by 2 % and every
+slip ratio by about 0.02), masses (B.3), r, the Polach, traction-curve, wagon,
 rolling-resistance and controller parameters (not part of the estimation
 models; tau_LPF is a design choice of the estimator, not a model parameter),
 and g.
@@ -29,7 +31,6 @@ PERTURBED_SECTIONS: dict[str, tuple[str, ...] | None] = {
     "damping": None,
     "geometry": None,
     "estimation_geometry": None,
-    "traction": ("R",),
 }
 EXCLUDED_FIELDS = {("geometry", "r")}
 

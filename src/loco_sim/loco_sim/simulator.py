@@ -79,6 +79,12 @@ class Simulator:
         self._motor = _rows("theta_M")
         self._wheelset = _rows("x_W")
         self._body_velocity = v_index("x_V")
+        # The IMU is aligned at installation to read zero at rest on level track: it reports
+        # beta + (theta_V - level_body_pitch). With Table B.5's soft primary springs the body
+        # sits 7 mrad nose-up at rest (the rear bogie carries more), which an unaligned IMU
+        # would add to every rail-angle estimate.
+        level = self.model.initial_state(0.0, Environment(rail_angle=0.0, level=self.environment().level))
+        self.level_body_pitch = float(level[q_index("theta_V")])
 
     # ------------------------------------------------------------------ timing
     @property
@@ -135,7 +141,7 @@ class Simulator:
             radar_speed=self._radar[0],
             radar_stamp_ns=self._radar[1],
             acceleration=self._acceleration() + noise.acceleration_mps2 * rng.standard_normal(),
-            pitch=rail + float(x[q_index("theta_V")]) + noise.pitch_rad * rng.standard_normal(),
+            pitch=rail + float(x[q_index("theta_V")]) - self.level_body_pitch + noise.pitch_rad * rng.standard_normal(),
             pitch_rate=float(x[v_index("theta_V")]) + noise.pitch_rate_radps * rng.standard_normal(),
         )
 
