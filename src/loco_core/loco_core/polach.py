@@ -67,19 +67,21 @@ class PolachCurve:
         The slope is the contact's slip stiffness per unit load, which the
         simulator's implicit integrator uses in its Jacobian.
         """
-        decay = np.exp(-self.B * np.abs(slip_velocity))
+        speed = np.abs(slip_velocity)
+        decay = np.exp(-self.B * speed)
         mu = self.mu_0 * ((1.0 - self.ratio) * decay + self.ratio)
-        dmu = -self.mu_0 * (1.0 - self.ratio) * self.B * np.sign(slip_velocity) * decay
-        q = np.maximum(wheel_load, MIN_WHEEL_LOAD)
-        gain = self.contact / (velocity_ref * q)
-        eps = gain * slip_velocity / mu
-        deps = gain / mu - eps * dmu / mu
+        # d mu / d v_s = -mu_0 (1 - A) B sign(v_s) exp(-B |v_s|), written as a ratio to mu
+        dmu_over_mu = (-self.mu_0 * (1.0 - self.ratio) * self.B) * decay * np.sign(slip_velocity) / mu
+        gain = self.contact / (velocity_ref * np.maximum(wheel_load, MIN_WHEEL_LOAD) * mu)
+        eps = gain * slip_velocity
+        deps = gain - eps * dmu_over_mu
         ka_eps = self.k_A * eps
+        ka2 = ka_eps * ka_eps
         ks_eps = self.k_S * eps
-        shape = ka_eps / (1.0 + ka_eps**2) + np.arctan(ks_eps)
-        dshape = self.k_A * (1.0 - ka_eps**2) / (1.0 + ka_eps**2) ** 2 + self.k_S / (1.0 + ks_eps**2)
+        shape = ka_eps / (1.0 + ka2) + np.arctan(ks_eps)
+        dshape = self.k_A * (1.0 - ka2) / (1.0 + ka2) ** 2 + self.k_S / (1.0 + ks_eps * ks_eps)
         coefficient = (2.0 / math.pi) * mu * shape
-        slope = (2.0 / math.pi) * (dmu * shape + mu * dshape * deps)
+        slope = coefficient * dmu_over_mu + (2.0 / math.pi) * mu * dshape * deps
         return coefficient, slope
 
     def peak(self, wheel_load: float, velocity: float, max_slip_ratio: float = 1.0, samples: int = 2001):
