@@ -135,7 +135,8 @@ def test_step_equals_filter_matrix_product(estimator, params):
     y[estimator.ROW_ACCEL] = m.acceleration
     y[estimator.ROW_RADAR] = m.radar_speed
     y[list(estimator.MOTOR_ROWS)] = m.motor_velocity
-    for row, value in zip(estimator.PITCH_ROWS, (m.pitch - beta, m.pitch_rate)):
+    level_pitch = getattr(estimator, "level_body_pitch", 0.0)   # IMU aligned on level track (full only)
+    for row, value in zip(estimator.PITCH_ROWS, (m.pitch - beta + level_pitch, m.pitch_rate)):
         y[row] = value
     model = kf.model
     x_post = x_prior + kf.K @ (y - model.C @ x_prior - model.D @ u)

@@ -105,5 +105,6 @@ def test_perturbation_is_seeded_and_spares_masses_and_radius(params):
     for section, name in perturbed_fields(params):
         ratio = getattr(getattr(a, section), name) / getattr(getattr(params, section), name)
         assert abs(abs(ratio - 1.0) - 0.02) < 1e-12, (section, name)
-    assert ("traction", "R") in perturbed_fields(params)
+    # the gear ratio is a ratio of tooth counts, known exactly: not a model error
+    assert ("traction", "R") not in perturbed_fields(params) and a.traction.R == params.traction.R
     assert all(section != "masses" for section, _ in perturbed_fields(params))
