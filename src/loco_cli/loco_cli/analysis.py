@@ -107,10 +107,14 @@ def estimator_section(run: RunData) -> dict[str, Any]:
     return {name: estimator_metrics(run.time_s, run.truth, est) for name, est in run.estimates.items()}
 
 
-def control_section(run: RunData) -> dict[str, Any]:
+def control_section(run: RunData, tables=None) -> dict[str, Any]:
     from loco_slip_control.metrics import control_metrics
+    from loco_slip_control.reference import build_reference_tables
 
-    return control_metrics(run.time_s, run.truth, run.command, adhesion_drops(run.scenario), run.params)
+    command = dict(run.command, detected_level=run.command["detected_adhesion_level"])
+    tables = tables if tables is not None else build_reference_tables(run.params)
+    return control_metrics(run.time_s, run.truth, command, adhesion_drops(run.scenario), tables,
+                           wheel_radius=run.params.geometry.r)
 
 
 def adhesion_drops(scenario: Scenario) -> list[float]:

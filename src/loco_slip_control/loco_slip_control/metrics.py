@@ -16,7 +16,8 @@ reference: the ReferenceTables of reference.py (pseudo-static peaks per level on
 Definitions
  * slip_suppression_time_s: per drop, in time order, the time from the drop to the
    first sample after which the rear wheelset's (22) true slip ratio stays at or
-   below its reference until the next drop (or the end); 0.0 if it never exceeded
+   below its reference (within the settling band SUPPRESSION_BAND, 10 %) until the
+   next drop (or the end); 0.0 if it never exceeded
    it; None if it is still above at the window's end. "Its reference" is the
    command's slip_ratio_reference where that is > 0, else (controllers without a
    reference: 'none', 'rule_based', or a fallback sample) the pseudo-static peak
@@ -85,9 +86,14 @@ def _drops_from_levels(reference: ReferenceTables, time_s: np.ndarray, codes: np
     return drops
 
 
+SUPPRESSION_BAND = 0.10
+"""A regulator that holds lambda at lambda_R crosses it both ways with the sensor noise, so
+"back under its reference" means under (1 + SUPPRESSION_BAND) lambda_R, a settling band."""
+
+
 def suppression_times(time_s: np.ndarray, slip_ratio: np.ndarray, reference: np.ndarray,
-                      drops: Sequence[float]) -> list[float | None]:
-    """Per drop: time until slip_ratio <= reference for good within the drop's window (see module docstring)."""
+                      drops: Sequence[float], band: float = SUPPRESSION_BAND) -> list[float | None]:
+    """Per drop: time until slip_ratio <= (1 + band) reference for good within the drop's window."""
     out: list[float | None] = []
     drops = sorted(float(d) for d in drops)
     for i, t_drop in enumerate(drops):
@@ -97,7 +103,7 @@ def suppression_times(time_s: np.ndarray, slip_ratio: np.ndarray, reference: np.
         if idx.size == 0:
             out.append(None)
             continue
-        above = slip_ratio[idx] > reference[idx]
+        above = slip_ratio[idx] > (1.0 + band) * reference[idx]
         if not above.any():
             out.append(0.0)
         elif above[-1]:

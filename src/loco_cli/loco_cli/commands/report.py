@@ -1,0 +1,23 @@
+"""``loco report BAG --out DIR``: metrics.json and plots from any run's bag (offline, graph or replay)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+NAME = "report"
+HELP = "compute metrics.json and the plots from a recorded bag"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bag", type=Path, help="bag directory (e.g. out/sec5_6/bag)")
+    parser.add_argument("--out", type=Path, required=True, help="directory for metrics.json and the PNG plots")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+
+
+def run(args: argparse.Namespace) -> int:
+    from loco_cli.report import report_run
+
+    metrics = report_run(args.bag, args.out, plots=not args.no_plots)
+    print(f"{metrics['scenario']}: {metrics['periods']} periods; wrote {args.out / 'metrics.json'}")
+    return 0
