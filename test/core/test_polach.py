@@ -61,11 +61,13 @@ def test_slope_matches_finite_difference(setup):
     v_ref = 3.0
     s = np.array([-0.3, -0.01, 0.001, 0.01, 0.05, 0.3, 1.5])
     for curve in c.values():
-        mu, slope = curve.coefficient_and_slope(Q, s, v_ref)
+        mu, slope, slope_ref = curve.coefficient_and_slope(Q, s, v_ref)
         np.testing.assert_allclose(mu, curve.adhesion_coefficient(Q, s / v_ref, s), rtol=1e-12)
         h = 1e-7
         fd = (curve.adhesion_coefficient(Q, (s + h) / v_ref, s + h) - curve.adhesion_coefficient(Q, (s - h) / v_ref, s - h)) / (2 * h)
         np.testing.assert_allclose(slope, fd, rtol=1e-5, atol=1e-9)
+        fd_ref = (curve.adhesion_coefficient(Q, s / (v_ref + h), s) - curve.adhesion_coefficient(Q, s / (v_ref - h), s)) / (2 * h)
+        np.testing.assert_allclose(slope_ref, fd_ref, rtol=1e-5, atol=1e-9)
 
 
 def test_slip_ratio_regularisation_is_finite_at_rest_and_exact_when_moving():

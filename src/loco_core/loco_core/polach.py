@@ -62,10 +62,11 @@ class PolachCurve:
         return self.adhesion_coefficient(wheel_load, slip_ratio_, slip_ratio_ * velocity)
 
     def coefficient_and_slope(self, wheel_load, slip_velocity, velocity_ref):
-        """mu_actual and d(mu_actual)/d(v_s) at constant velocity_ref (lambda = v_s / velocity_ref).
+        """mu_actual with its derivatives with respect to v_s and to velocity_ref (lambda = v_s / velocity_ref).
 
-        The slope is the contact's slip stiffness per unit load, which the
-        simulator's implicit integrator uses in its Jacobian.
+        Returns (mu_actual, d mu_actual / d v_s, d mu_actual / d velocity_ref): the
+        contact's slip stiffness per unit load, which the simulator's implicit
+        integrator puts in its Jacobian.
         """
         speed = np.abs(slip_velocity)
         decay = np.exp(-self.B * speed)
@@ -82,7 +83,8 @@ class PolachCurve:
         dshape = self.k_A * (1.0 - ka2) / (1.0 + ka2) ** 2 + self.k_S / (1.0 + ks_eps * ks_eps)
         coefficient = (2.0 / math.pi) * mu * shape
         slope = coefficient * dmu_over_mu + (2.0 / math.pi) * mu * dshape * deps
-        return coefficient, slope
+        slope_ref = -(2.0 / math.pi) * mu * dshape * eps / velocity_ref
+        return coefficient, slope, slope_ref
 
     def peak(self, wheel_load: float, velocity: float, max_slip_ratio: float = 1.0, samples: int = 2001):
         """(lambda_peak, mu_peak): the pseudo-static maximum of (2.14) over 0 < lambda <= max_slip_ratio.

@@ -218,7 +218,11 @@ class TrainModel:
 
     # ------------------------------------------------------------------ dynamics
     def contact_forces(self, observed: np.ndarray, env: Environment, with_slope: bool):
-        """The nine contact forces (N) and, optionally, d F / d s (N s/m), from `observed` = self.observe @ x."""
+        """The nine contact forces (N) and, optionally, their slopes, from `observed` = self.observe @ x.
+
+        The slopes (18) are d F / d s (N s/m) and d F / d v (N s/m): with s = S x and
+        v = V x, the forces' Jacobian is B_F [diag(first 9) S + diag(last 9) V].
+        """
         s = observed[0:9]
         v = observed[9:18]
         if self._cos_cache[0] != env.rail_angle:
@@ -234,8 +238,9 @@ class TrainModel:
         np.maximum(scale, 0.0, out=scale)     # a lifted wheel carries no force
         curve = self.curves[env.level]
         if with_slope:
-            mu, slope = curve.coefficient_and_slope(load, s, v_ref)
-            return mu * scale, slope * scale
+            mu, slope, slope_ref = curve.coefficient_and_slope(load, s, v_ref)
+            # d F / d x = slope S + slope_ref (v / v_ref) V: both rows enter the integrator's Jacobian
+            return mu * scale, np.concatenate([slope * scale, slope_ref * (v / v_ref) * scale])
         return curve.adhesion_coefficient(load, s / v_ref, s) * scale, None
 
     def add_nonlinear_terms(self, f: np.ndarray, x: np.ndarray, coupler_force: float) -> None:

@@ -16,7 +16,7 @@ from loco_core import AXLES
 from loco_core.params import LocoParameters
 from loco_core.polach import slip_ratio
 from loco_core.signals import LEVEL_CODES, Measurements
-from loco_sim.integrator import Ros2Integrator
+from loco_sim.integrator import ExponentialIntegrator
 from loco_sim.model import TORQUE, V_WAG, Environment, TrainModel, q_index, v_index
 from loco_sim.scenario import Scenario
 
@@ -66,7 +66,7 @@ class Simulator:
         self.scenario = scenario
         self.params = params if params is not None else scenario.parameters()
         self.model = TrainModel(self.params)
-        self.integrator = Ros2Integrator(self.model, scenario.dt / scenario.substeps)
+        self.integrator = ExponentialIntegrator(self.model, scenario.dt / scenario.substeps)
         self.rng = np.random.default_rng(scenario.seed)
         self.period = 0
         initial = self.model.initial_state(scenario.initial_velocity_mps, self.environment())
