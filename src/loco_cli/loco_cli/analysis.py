@@ -104,7 +104,15 @@ def sim_metrics(run: RunData) -> dict[str, Any]:
 def estimator_section(run: RunData) -> dict[str, Any]:
     from loco_estimator.metrics import estimator_metrics
 
-    return {name: estimator_metrics(run.time_s, run.truth, est) for name, est in run.estimates.items()}
+    steps = input_steps(run.scenario)
+    return {name: estimator_metrics(run.time_s, run.truth, est, input_steps_s=steps)
+            for name, est in run.estimates.items()}
+
+
+def input_steps(scenario: Scenario) -> tuple[float, ...]:
+    """Times (s) at which the notch or the adhesion level changes (after t = 0)."""
+    times = {t for t, _ in scenario.notch_schedule[1:]} | {t for t, _ in scenario.adhesion_schedule[1:]}
+    return tuple(sorted(times))
 
 
 def control_section(run: RunData, tables=None) -> dict[str, Any]:

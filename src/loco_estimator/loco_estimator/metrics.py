@@ -8,7 +8,7 @@ the order 11, 12, 21, 22. Times are seconds from the start of the run.
 Definitions (windows as the seed's Section 4.8.2-4.8.3 statements):
 
 * adhesion_force_convergence_s (per axle): the earliest time t_c such that
-  for every t >= t_c, |F_hat(t) - F(t)| <= 1.5 % of max(|F(t)|, 0.1 max|F|).
+  for every t >= t_c up to the first input step (see input_steps_s), |F_hat(t) - F(t)| <= 1.5 % of max(|F(t)|, 0.1 max|F|).
   The band follows the then-current adhesion force (the seed's "250 N (1.5 %)"
   phrasing); the floor at 10 % of the run's peak force keeps it meaningful
   when the force passes near zero. None if never converged.
@@ -17,7 +17,8 @@ Definitions (windows as the seed's Section 4.8.2-4.8.3 statements):
 * slip_ratio_max_abs_error (per axle): for t >= 0.35 s.
 * velocity_max_abs_error_mps: whole run.
 * acceleration_max_abs_error_mps2: for t >= 0.8 s.
-* rail_angle_max_abs_error_rad: whole run.
+* rail_angle_max_abs_error_rad: for t >= 0.8 s = tau_LPF, the rail-angle filter's time constant
+  (4.20): before it the filter is still averaging its first noisy samples.
 
 Windows are keyword arguments; samples with non-finite estimates count as
 infinite error (an estimator must never output NaN).
@@ -62,8 +63,16 @@ def _max_after(time_s: np.ndarray, error: np.ndarray, t_start: float | None) -> 
 
 def estimator_metrics(time_s: np.ndarray, truth: Mapping[str, np.ndarray], estimate: Mapping[str, np.ndarray], *,
                       mu_after_s: float = 0.5, slip_after_s: float = 0.35, acceleration_after_s: float = 0.8,
-                      velocity_after_s: float = 0.0, rail_angle_after_s: float = 0.0) -> dict:
-    """The metrics dict of the module docstring (JSON-ready: floats, None, per-axle dicts)."""
+                      velocity_after_s: float = 0.0, rail_angle_after_s: float = 0.8,
+                      input_steps_s: tuple[float, ...] = ()) -> dict:
+    """The metrics dict of the module docstring (JSON-ready: floats, None, per-axle dicts).
+
+    input_steps_s: times of step changes of the inputs (notch, adhesion level). Each
+    restarts the convergence: the adhesion force's re-convergence time and peak error
+    after each step are reported under "input_steps", and every max-error metric is also
+    given "_outside_transients", i.e. without the samples from a step to its (slowest
+    axle's) re-convergence.
+    """
     t = np.asarray(time_s, dtype=float)
     t = t - t[0]
     n = t.size
@@ -71,29 +80,57 @@ def estimator_metrics(time_s: np.ndarray, truth: Mapping[str, np.ndarray], estim
         for key, value in arrays.items():
             if np.shape(value)[0] != n:
                 raise ValueError(f"{name}[{key!r}]: expected {n} samples instead of {np.shape(value)[0]}")
+    steps = sorted(s for s in input_steps_s if 0.0 < s < t[-1])
+    first_end = steps[0] if steps else np.inf
+    f_true_all = np.asarray(truth["adhesion_force"], dtype=float)
+    f_hat_all = np.asarray(estimate["adhesion_force"], dtype=float)
+    force_error = _abs_error(f_true_all, f_hat_all)
+    keep = np.ones(n, dtype=bool)
+    step_reports = []
+    for i, t_step in enumerate(steps):
+        end = steps[i + 1] if i + 1 < len(steps) else np.inf
+        window = (t >= t_step) & (t < end)
+        report = {"t_s": t_step, "reconvergence_s": {}, "peak_adhesion_force_error_N": {}}
+        slowest = 0.0
+        for a, key in enumerate(AXLE_KEYS):
+            t_c = convergence_time(t[window], f_true_all[window, a], f_hat_all[window, a])
+            report["reconvergence_s"][key] = None if t_c is None else t_c - t_step
+            report["peak_adhesion_force_error_N"][key] = float(force_error[window, a].max())
+            slowest = max(slowest, (end - t_step) if t_c is None else t_c - t_step)
+        keep &= ~((t >= t_step) & (t < t_step + slowest))
+        step_reports.append(report)
+
     result: dict = {"adhesion_force_convergence_s": {}, "adhesion_force_max_abs_error_N": {},
                     "mu_max_abs_error": {}, "slip_ratio_max_abs_error": {}}
+    outside: dict = {"adhesion_force_max_abs_error_N": {}, "mu_max_abs_error": {}, "slip_ratio_max_abs_error": {}}
+    initial = t < first_end
     for a, key in enumerate(AXLE_KEYS):
-        f_true = np.asarray(truth["adhesion_force"])[:, a]
-        f_hat = np.asarray(estimate["adhesion_force"])[:, a]
-        t_c = convergence_time(t, f_true, f_hat)
+        t_c = convergence_time(t[initial], f_true_all[initial, a], f_hat_all[initial, a])
         result["adhesion_force_convergence_s"][key] = t_c
-        result["adhesion_force_max_abs_error_N"][key] = _max_after(t, _abs_error(f_true, f_hat), t_c)
-        result["mu_max_abs_error"][key] = _max_after(
-            t, _abs_error(np.asarray(truth["adhesion_coefficient"])[:, a],
-                          np.asarray(estimate["adhesion_coefficient"])[:, a]), mu_after_s)
-        result["slip_ratio_max_abs_error"][key] = _max_after(
-            t, _abs_error(np.asarray(truth["slip_ratio"])[:, a], np.asarray(estimate["slip_ratio"])[:, a]),
-            slip_after_s)
-    result["velocity_max_abs_error_mps"] = _max_after(
-        t, _abs_error(truth["velocity"], estimate["velocity"]), velocity_after_s)
-    result["acceleration_max_abs_error_mps2"] = _max_after(
-        t, _abs_error(truth["acceleration"], estimate["acceleration"]), acceleration_after_s)
-    result["rail_angle_max_abs_error_rad"] = _max_after(
-        t, _abs_error(truth["rail_angle"], estimate["rail_angle"]), rail_angle_after_s)
+        errors = {
+            "adhesion_force_max_abs_error_N": (force_error[:, a], t_c),
+            "mu_max_abs_error": (_abs_error(np.asarray(truth["adhesion_coefficient"])[:, a],
+                                            np.asarray(estimate["adhesion_coefficient"])[:, a]), mu_after_s),
+            "slip_ratio_max_abs_error": (_abs_error(np.asarray(truth["slip_ratio"])[:, a],
+                                                    np.asarray(estimate["slip_ratio"])[:, a]), slip_after_s),
+        }
+        for name, (error, after) in errors.items():
+            result[name][key] = _max_after(t, error, after)
+            outside[name][key] = _max_after(t[keep], error[keep], after)
+    scalars = {
+        "velocity_max_abs_error_mps": (_abs_error(truth["velocity"], estimate["velocity"]), velocity_after_s),
+        "acceleration_max_abs_error_mps2": (_abs_error(truth["acceleration"], estimate["acceleration"]),
+                                            acceleration_after_s),
+        "rail_angle_max_abs_error_rad": (_abs_error(truth["rail_angle"], estimate["rail_angle"]), rail_angle_after_s),
+    }
+    for name, (error, after) in scalars.items():
+        result[name] = _max_after(t, error, after)
+        outside[name] = _max_after(t[keep], error[keep], after)
     if "normal_force" in truth and "normal_force" in estimate:
         result["normal_force_max_abs_error_N"] = {
             key: _max_after(t, _abs_error(np.asarray(truth["normal_force"])[:, a],
                                           np.asarray(estimate["normal_force"])[:, a]), mu_after_s)
             for a, key in enumerate(AXLE_KEYS)}
+    result["input_steps"] = step_reports
+    result["outside_transients"] = outside
     return result
