@@ -39,7 +39,8 @@ def test_metrics_windows_and_keys():
     est["velocity"][0] += 0.2
     est["acceleration"][:799] += 1.0
     est["acceleration"][1000] += 0.004
-    est["rail_angle"][50] += 0.001
+    est["rail_angle"][50] += 0.5          # inside the filter's first tau_LPF = 0.8 s: not counted
+    est["rail_angle"][900] += 0.001
     m = estimator_metrics(t, truth, est)
     assert m["adhesion_force_convergence_s"] == {"11": 0.1, "12": 0.1, "21": 0.1, "22": 0.1}
     assert m["adhesion_force_max_abs_error_N"]["22"] == pytest.approx(100.0)
@@ -64,3 +65,22 @@ def test_length_mismatch_is_rejected():
     est["velocity"] = truth["velocity"][:-1]
     with pytest.raises(ValueError, match="expected 2001 samples"):
         estimator_metrics(t, truth, est)
+
+
+def test_input_steps_restart_convergence_and_are_reported_apart():
+    """A 2 kN error for 50 ms after a step at 0.5 s is the step's transient: reported under
+    input_steps, counted in the plain maximum, and left out of outside_transients."""
+    t = np.arange(1001) * 1e-3
+    truth = {"adhesion_force": np.full((1001, 4), 15e3), "adhesion_coefficient": np.full((1001, 4), 0.06),
+             "slip_ratio": np.full((1001, 4), 0.05), "velocity": np.full(1001, 5.0),
+             "acceleration": np.zeros(1001), "rail_angle": np.full(1001, 0.0175)}
+    est = {k: v.copy() for k, v in truth.items()}
+    est["adhesion_force"][500:550] += 2000.0
+    est["adhesion_force"][700] += 100.0
+    m = estimator_metrics(t, truth, est, input_steps_s=(0.5,))
+    (step,) = m["input_steps"]
+    assert step["t_s"] == 0.5
+    assert step["reconvergence_s"]["11"] == pytest.approx(0.05)
+    assert step["peak_adhesion_force_error_N"]["11"] == pytest.approx(2000.0)
+    assert m["adhesion_force_max_abs_error_N"]["11"] == pytest.approx(2000.0)
+    assert m["outside_transients"]["adhesion_force_max_abs_error_N"]["11"] == pytest.approx(100.0)
