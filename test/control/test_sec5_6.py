@@ -1,0 +1,82 @@
+"""Scenario sec5_6 closed loop (seed Section 5.6) against the seed's result and the issue's targets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from loco_cli.closed_loop import OfflineLoop
+from loco_core import messages
+from loco_core.params import CONFIG_DIR
+from loco_core.polach import curves
+from loco_sim.scenario import load_scenario
+from loco_slip_control.metrics import control_metrics
+from loco_slip_control.reference import build_reference_tables
+
+
+@pytest.fixture(scope="module")
+def closed_loop():
+    scenario = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml")
+    recording = OfflineLoop(scenario).run()
+    truth = {name: np.array([getattr(x, name) for x in recording.truths])
+             for name in messages.TRUTH_SCALARS + messages.TRUTH_AXLES + ("adhesion_level",)}
+    command = {"torque_setpoint": np.array([c.torque_setpoint for c in recording.commands]),
+               "reaction_torque": np.array([c.reaction_torque for c in recording.commands]),
+               "slip_ratio_reference": np.array([c.slip_ratio_reference for c in recording.commands]),
+               "detected_level": np.array([c.detected_level for c in recording.commands])}
+    t = np.arange(scenario.periods) * scenario.dt
+    tables = build_reference_tables(recording.params)
+    metrics = control_metrics(t, truth, command, [6.0, 14.0], tables, wheel_radius=recording.params.geometry.r)
+    return scenario, recording, t, truth, command, metrics
+
+
+def test_rear_wheelset_slip_suppressed_within_the_seeds_1_4_s(closed_loop):
+    *_, metrics = closed_loop
+    low, very_low = metrics["slip_suppression_time_s"]
+    assert low is not None and low <= 1.4
+    assert very_low is not None and very_low <= 1.4
+
+
+def test_no_runaway_slip_anywhere(closed_loop):
+    """Issue target: no wheel's slip velocity above 3 m/s in the whole run."""
+    *_, metrics = closed_loop
+    assert max(metrics["max_slip_velocity_mps"].values()) < 3.0
+
+
+def test_adhesion_utilisation_on_low_and_very_low(closed_loop):
+    """Issue target: >= 0.90 averaged over each of the low and very-low phases, transients included."""
+    *_, metrics = closed_loop
+    assert metrics["adhesion_utilisation"]["low"] >= 0.90
+    assert metrics["adhesion_utilisation"]["very_low"] >= 0.90
+
+
+def test_front_wheelset_slip_in_wet_is_suppressed_by_the_speed_differential_controller(closed_loop):
+    """Seed: in wet the front wheelset slips and the PD cuts T_11 below the rear wheelset's torque;
+    the slip then ends well before the change to dry at 3 s."""
+    scenario, recording, t, truth, command, _ = closed_loop
+    wet = t < 3.0
+    lam = truth["slip_ratio"]
+    peak = curves(recording.params)["wet"]
+    v = truth["velocity"]
+    beyond = [lam[k, 0] > peak.peak(0.5 * truth["normal_force"][k, 0], v[k])[0] for k in np.flatnonzero(wet)[::20]]
+    assert any(beyond)                                           # the front wheelset does slip in wet
+    cut = command["torque_setpoint"][wet, 0] < command["torque_setpoint"][wet, 3] - 100.0
+    assert cut.any()                                             # the PD reduced T_11 relative to T_22
+    late_wet = (t > 2.0) & (t < 3.0)
+    assert np.all(truth["slip_velocity"][late_wet, 0] < 0.05)
+
+
+def test_slip_does_not_recur_after_suppression(closed_loop):
+    """Seed: after the reaction the slip controller prevents unstable slip from recurring: the rear
+    wheelset's slip ratio stays within the 10 % band of its reference to the end of each phase."""
+    scenario, recording, t, truth, command, metrics = closed_loop
+    for t_drop, suppression, t_end in ((6.0, metrics["slip_suppression_time_s"][0], 14.0),
+                                       (14.0, metrics["slip_suppression_time_s"][1], 20.0)):
+        after = (t > t_drop + suppression) & (t < t_end)
+        assert np.all(truth["slip_ratio"][after, 3] <= 1.1 * command["slip_ratio_reference"][after])
+
+
+def test_commands_are_finite_and_within_the_setpoint(closed_loop):
+    _, recording, *_ = closed_loop
+    torques = np.array([c.torque_setpoint for c in recording.commands])
+    assert np.all(np.isfinite(torques)) and np.all(torques >= 0.0)
