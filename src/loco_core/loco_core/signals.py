@@ -33,7 +33,8 @@ FAULT_ESTIMATE_STALE = 2
 FAULT_INPUT_NAN = 4
 
 
-def _axles() -> np.ndarray:
+def per_axle_zeros() -> np.ndarray:
+    """Default factory of the per-axle array fields: [11, 12, 21, 22]."""
     return np.zeros(4)
 
 
@@ -51,8 +52,8 @@ class Measurements:
     """
 
     stamp_ns: int
-    motor_velocity: np.ndarray = field(default_factory=_axles)
-    motor_torque: np.ndarray = field(default_factory=_axles)
+    motor_velocity: np.ndarray = field(default_factory=per_axle_zeros)
+    motor_torque: np.ndarray = field(default_factory=per_axle_zeros)
     radar_speed: float = float("nan")
     radar_stamp_ns: int = 0
     acceleration: float = 0.0
@@ -69,11 +70,11 @@ class Estimate:
     acceleration: float = 0.0
     rail_angle: float = 0.0
     coupler_force: float = 0.0
-    adhesion_force: np.ndarray = field(default_factory=_axles)
-    normal_force: np.ndarray = field(default_factory=_axles)
-    adhesion_coefficient: np.ndarray = field(default_factory=_axles)
-    slip_ratio: np.ndarray = field(default_factory=_axles)
-    wheel_surface_velocity: np.ndarray = field(default_factory=_axles)
+    adhesion_force: np.ndarray = field(default_factory=per_axle_zeros)
+    normal_force: np.ndarray = field(default_factory=per_axle_zeros)
+    adhesion_coefficient: np.ndarray = field(default_factory=per_axle_zeros)
+    slip_ratio: np.ndarray = field(default_factory=per_axle_zeros)
+    wheel_surface_velocity: np.ndarray = field(default_factory=per_axle_zeros)
     status: int = STATUS_OK
 
 
@@ -82,7 +83,7 @@ class TorqueCommand:
     """The controller's command for one PCC period; stamp_ns echoes the sample it answers."""
 
     stamp_ns: int
-    torque_setpoint: np.ndarray = field(default_factory=_axles)
+    torque_setpoint: np.ndarray = field(default_factory=per_axle_zeros)
     reaction_torque: float = 0.0
     slip_ratio_reference: float = 0.0
     detected_level: int = 0

@@ -15,17 +15,13 @@ import numpy as np
 from loco_core import AXLES
 from loco_core.params import LocoParameters
 from loco_core.polach import slip_ratio
-from loco_core.signals import LEVEL_CODES, Measurements
+from loco_core.signals import LEVEL_CODES, Measurements, per_axle_zeros
 from loco_sim.integrator import ExponentialIntegrator
 from loco_sim.model import TORQUE, V_WAG, Environment, TrainModel, q_index, v_index
 from loco_sim.scenario import Scenario
 
 SIM_OK = 0
 SIM_FALLBACK_TORQUE = 1
-
-
-def _axles() -> np.ndarray:
-    return np.zeros(4)
 
 
 @dataclass(slots=True)
@@ -40,17 +36,17 @@ class SimTruth:
     body_pitch: float = 0.0
     coupler_force: float = 0.0
     wagon_velocity: float = 0.0
-    adhesion_force: np.ndarray = field(default_factory=_axles)
-    normal_force: np.ndarray = field(default_factory=_axles)
-    adhesion_coefficient: np.ndarray = field(default_factory=_axles)
-    slip_ratio: np.ndarray = field(default_factory=_axles)
-    slip_velocity: np.ndarray = field(default_factory=_axles)
-    wheel_surface_velocity: np.ndarray = field(default_factory=_axles)
-    wheel_left_velocity: np.ndarray = field(default_factory=_axles)
-    wheel_right_velocity: np.ndarray = field(default_factory=_axles)
-    motor_velocity: np.ndarray = field(default_factory=_axles)
-    motor_torque: np.ndarray = field(default_factory=_axles)
-    torque_command: np.ndarray = field(default_factory=_axles)
+    adhesion_force: np.ndarray = field(default_factory=per_axle_zeros)
+    normal_force: np.ndarray = field(default_factory=per_axle_zeros)
+    adhesion_coefficient: np.ndarray = field(default_factory=per_axle_zeros)
+    slip_ratio: np.ndarray = field(default_factory=per_axle_zeros)
+    slip_velocity: np.ndarray = field(default_factory=per_axle_zeros)
+    wheel_surface_velocity: np.ndarray = field(default_factory=per_axle_zeros)
+    wheel_left_velocity: np.ndarray = field(default_factory=per_axle_zeros)
+    wheel_right_velocity: np.ndarray = field(default_factory=per_axle_zeros)
+    motor_velocity: np.ndarray = field(default_factory=per_axle_zeros)
+    motor_torque: np.ndarray = field(default_factory=per_axle_zeros)
+    torque_command: np.ndarray = field(default_factory=per_axle_zeros)
     adhesion_level: int = 0
     sim_flags: int = SIM_OK
 
