@@ -140,6 +140,22 @@ def plot_control(run: RunData, out: Path) -> list[Path]:
     return paths
 
 
+def plot_models(run: RunData, out: Path) -> list[Path]:
+    """The design figures behind the run: Fig 4.2 (wheelset model reduction) and Fig 5.4 (references)."""
+    paths = []
+    if run.estimates:
+        from loco_estimator.reduction import plot_bode, reduce_wheelset
+
+        paths.append(plot_bode(reduce_wheelset(run.params), out / "fig4_2_wheelset_bode.png"))
+    if run.scenario.controller["kind"] in ("seed", "pi_single_curve"):
+        from loco_slip_control.reference import build_reference_tables, plot_reference_curves
+
+        scale = run.scenario.controller.get("reference_scale")
+        paths.append(plot_reference_curves(build_reference_tables(run.params), out / "fig5_4_slip_ratio_references.png",
+                                           scale=scale))
+    return paths
+
+
 def plot_run(run: RunData, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = plot_sim(run, out)
@@ -147,4 +163,4 @@ def plot_run(run: RunData, out: Path) -> list[Path]:
         paths += plot_estimator(run, out)
     if run.scenario.controller["kind"] != "none" and run.command:
         paths += plot_control(run, out)
-    return paths
+    return paths + plot_models(run, out)
