@@ -52,8 +52,9 @@ def run(args) -> dict:
     duration = args.duration or (1.0 if args.quick else scenario.duration_s)
     periods = int(round(duration / scenario.dt))
     model = TrainModel(scenario.parameters())
-    integrator = ExponentialIntegrator(model, scenario.dt)
-    ours, ours_wall = _run(scenario, model, periods, lambda x, c, env: integrator.advance(x, c, env, 1).x)
+    substeps = args.substeps
+    integrator = ExponentialIntegrator(model, scenario.dt / substeps)
+    ours, ours_wall = _run(scenario, model, periods, lambda x, c, env: integrator.advance(x, c, env, substeps).x)
     evaluations = 0
 
     def rk45(x, command, env):
@@ -68,7 +69,8 @@ def run(args) -> dict:
     deviation = np.abs(ours - reference)
     return {
         "scenario": scenario.name, "simulated_s": duration, "pcc_rate_hz": scenario.pcc_rate_hz,
-        "ours": {"method": "exponential linearly implicit Euler, h = 1 ms", "wall_s": ours_wall,
+        "ours": {"method": f"exponential linearly implicit Euler, h = {scenario.dt / substeps * 1e3:g} ms",
+                 "wall_s": ours_wall,
                  "realtime_factor": duration / ours_wall, "us_per_period": ours_wall / periods * 1e6},
         "rk45": {"method": f"scipy RK45, rtol {RK45_RTOL:g}, atol {RK45_ATOL:g}", "wall_s": rk45_wall,
                  "realtime_factor": duration / rk45_wall, "rhs_evaluations": evaluations},

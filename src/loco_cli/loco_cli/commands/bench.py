@@ -20,6 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, help="JSON file to write (default out/bench/TARGET.json)")
     parser.add_argument("--duration", type=float, default=None,
                         help="simulated seconds (default: the whole scenario; graph realtime: 60 s)")
+    parser.add_argument("--substeps", type=int, default=1, help="sim: integrator steps per PCC period (default 1)")
     parser.add_argument("--quick", action="store_true", help="a short run for a smoke check, not for numbers")
 
 
