@@ -44,6 +44,11 @@ class PolachCurve:
         self.k_A = level.k_A
         self.k_S = level.k_S
         self.contact = constants.G * math.pi * constants.a * constants.b * constants.C1 / 4.0
+        self._minus_B = -self.B
+        self._falling = self.mu_0 * (1.0 - self.ratio)
+        self._floor = self.mu_0 * self.ratio
+        self._dmu = -self.mu_0 * (1.0 - self.ratio) * self.B
+        self._two_over_pi = 2.0 / math.pi
 
     def friction(self, slip_velocity):
         """mu of (2.11): the friction coefficient at slip velocity v_s."""
@@ -66,24 +71,25 @@ class PolachCurve:
 
         Returns (mu_actual, d mu_actual / d v_s, d mu_actual / d velocity_ref): the
         contact's slip stiffness per unit load, which the simulator's implicit
-        integrator puts in its Jacobian.
+        integrator puts in its Jacobian. Written for few array operations (it runs
+        once per integration step on nine contacts).
         """
-        speed = np.abs(slip_velocity)
-        decay = np.exp(-self.B * speed)
-        mu = self.mu_0 * ((1.0 - self.ratio) * decay + self.ratio)
-        # d mu / d v_s = -mu_0 (1 - A) B sign(v_s) exp(-B |v_s|), written as a ratio to mu
-        dmu_over_mu = (-self.mu_0 * (1.0 - self.ratio) * self.B) * decay * np.sign(slip_velocity) / mu
+        decay = np.exp(self._minus_B * np.abs(slip_velocity))
+        mu = self._falling * decay + self._floor                       # (2.11)
+        # (d mu / d v_s) / mu = -mu_0 (1 - A) B sign(v_s) exp(-B |v_s|) / mu
+        dmu_over_mu = self._dmu * decay * np.sign(slip_velocity) / mu
         gain = self.contact / (velocity_ref * np.maximum(wheel_load, MIN_WHEEL_LOAD) * mu)
-        eps = gain * slip_velocity
-        deps = gain - eps * dmu_over_mu
+        eps = gain * slip_velocity                                     # (2.13)
         ka_eps = self.k_A * eps
-        ka2 = ka_eps * ka_eps
         ks_eps = self.k_S * eps
-        shape = ka_eps / (1.0 + ka2) + np.arctan(ks_eps)
-        dshape = self.k_A * (1.0 - ka2) / (1.0 + ka2) ** 2 + self.k_S / (1.0 + ks_eps * ks_eps)
-        coefficient = (2.0 / math.pi) * mu * shape
-        slope = coefficient * dmu_over_mu + (2.0 / math.pi) * mu * dshape * deps
-        slope_ref = -(2.0 / math.pi) * mu * dshape * eps / velocity_ref
+        inv_a = 1.0 / (1.0 + ka_eps * ka_eps)
+        inv_s = 1.0 / (1.0 + ks_eps * ks_eps)
+        two_mu_pi = self._two_over_pi * mu
+        coefficient = two_mu_pi * (ka_eps * inv_a + np.arctan(ks_eps))  # (2.14)
+        # d shape / d eps = k_A (1 - (k_A eps)^2) / (1 + (k_A eps)^2)^2 + k_S / (1 + (k_S eps)^2)
+        dcoef_deps = two_mu_pi * (self.k_A * (2.0 * inv_a - 1.0) * inv_a + self.k_S * inv_s)
+        slope = coefficient * dmu_over_mu + dcoef_deps * (gain - eps * dmu_over_mu)
+        slope_ref = -dcoef_deps * eps / velocity_ref
         return coefficient, slope, slope_ref
 
     def peak(self, wheel_load: float, velocity: float, max_slip_ratio: float = 1.0, samples: int = 2001):
