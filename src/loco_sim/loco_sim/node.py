@@ -250,6 +250,10 @@ class SimNode(rc.Node):
 
     # ------------------------------------------------------------ start-up
     def start(self) -> None:
+        # The scenario goes out first (latched): the estimator and controller build their cores
+        # from it, and only then subscribe to the sensors the sim waits for.
+        self.pub["scenario"](rc.rclpy_types("std_msgs/msg/String")(data=self.source.text))
+
         def connected() -> bool:
             return (self.command_sub.get_publisher_count() >= (1 if self.wait_for else 0)
                     and self._matched("motor_feedback") >= self.wait_for)
@@ -261,8 +265,6 @@ class SimNode(rc.Node):
         return self.raw_pub[topic].get_subscription_count()
 
     def _begin(self) -> None:
-        t = rc.rclpy_types
-        self.pub["scenario"](t("std_msgs/msg/String")(data=self.source.text))
         self.started = True
         self.wall_started = time.perf_counter()
         self.get_logger().info(f"graph connected; {self.mode} run of {self.scenario.name}, "

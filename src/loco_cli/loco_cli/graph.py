@@ -1,0 +1,269 @@
+"""Plain-Python orchestration of the node graph (no launch): sim, estimator, controller, recorder.
+
+Each node runs as its own process (`python -m <package>.node --ros-args --params-file
+config/<node>.yaml ...`) on a ROS domain reserved for this run (domain_coordinator), with
+discovery limited to this machine, so two runs at once do not see each other. Start-up
+order: recorder, controller, estimator, sim; every node waits until its outputs have
+matched their subscribers before it subscribes to its inputs, and the sim waits for the
+motor_feedback subscribers of all three before it publishes period 0 — so in lock-step
+no message can be published before its readers exist.
+
+Stopping: when the sim reports it has finished (a JSON line on its stdout), the recorder
+gets SIGINT first (it drains and closes the bag while the publishers are still alive), then
+the nodes; each is sent SIGINT, then SIGTERM, then SIGKILL after timeouts. Logs go to
+DIR/logs/<node>.{out,err}.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from loco_core.errors import LocoError
+
+ROOT = Path(__file__).resolve().parents[3]
+CONFIG_DIR = ROOT / "config"
+GRAPH_LINE_PREFIX = "loco-graph: "
+NODES = ("loco_recorder", "loco_slip_control", "loco_estimator", "loco_sim")
+SIGINT_TIMEOUT_S = 10.0
+SIGTERM_TIMEOUT_S = 5.0
+MODES = ("lockstep", "realtime")
+
+
+class GraphError(LocoError):
+    """A node of the graph failed or the graph did not connect/finish in time."""
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    argv: list[str]
+    log_dir: Path
+    process: subprocess.Popen | None = None
+    returncode: int | None = None
+    stopped_by_us: bool = False
+
+    @property
+    def out_path(self) -> Path:
+        return self.log_dir / f"{self.name}.out"
+
+    @property
+    def err_path(self) -> Path:
+        return self.log_dir / f"{self.name}.err"
+
+    def start(self, env: dict[str, str]) -> None:
+        with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:
+            self.process = subprocess.Popen(self.argv, stdout=out, stderr=err, env=env, cwd=ROOT,
+                                            start_new_session=True)
+
+    def poll(self) -> int | None:
+        if self.process is not None and self.returncode is None:
+            self.returncode = self.process.poll()
+        return self.returncode
+
+    def summary_lines(self) -> list[dict[str, Any]]:
+        lines = []
+        if self.out_path.exists():
+            for line in self.out_path.read_text(errors="replace").splitlines():
+                if line.startswith(GRAPH_LINE_PREFIX):
+                    try:
+                        lines.append(json.loads(line[len(GRAPH_LINE_PREFIX):]))
+                    except json.JSONDecodeError:
+                        pass
+        return lines
+
+    def last_stderr_line(self) -> str:
+        if not self.err_path.exists():
+            return ""
+        lines = [ln.strip() for ln in self.err_path.read_text(errors="replace").splitlines() if ln.strip()]
+        errors = [ln for ln in lines if f"{self.name}: error:" in ln]
+        return (errors or lines or [""])[-1]
+
+    def stop(self) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
+        if self.process is None or self.poll() is not None:
+            return self.returncode
+        self.stopped_by_us = True
+        for sig, timeout in ((signal.SIGINT, SIGINT_TIMEOUT_S), (signal.SIGTERM, SIGTERM_TIMEOUT_S),
+                             (signal.SIGKILL, SIGTERM_TIMEOUT_S)):
+            try:
+                self.process.send_signal(sig)
+            except ProcessLookupError:
+                break
+            try:
+                self.returncode = self.process.wait(timeout)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        return self.poll()
+
+
+@dataclass
+class GraphConfig:
+    scenario: Path | None
+    out: Path
+    mode: str = "lockstep"
+    replay: Path | None = None
+    executor: str = "events"
+    sim_params: dict[str, Any] = field(default_factory=dict)
+    estimator_params: dict[str, Any] = field(default_factory=dict)
+    controller_params: dict[str, Any] = field(default_factory=dict)
+    record: bool = True
+
+
+def _param_args(params: dict[str, Any]) -> list[str]:
+    args = []
+    for key, value in params.items():
+        if isinstance(value, bool):
+            value = "true" if value else "false"
+        args += ["-p", f"{key}:={value}"]
+    return args
+
+
+class Graph:
+    """The processes of one run; use as a context manager (always stops everything)."""
+
+    def __init__(self, config: GraphConfig):
+        self.config = config
+        self.log_dir = config.out / "logs"
+        self.bag = config.out / "bag"
+        self.nodes: dict[str, NodeProcess] = {}
+        self.domain_id: int | None = None
+        self._stack = ExitStack()
+
+    # ------------------------------------------------------------ commands
+    def _argv(self) -> dict[str, list[str]]:
+        c = self.config
+        py = sys.executable
+        common = ["-p", f"executor:={c.executor}"]
+        sync = "stamp" if c.mode == "lockstep" else "latest"
+        sim = {"timing_mode": c.mode, "wait_for_subscribers": 3 if c.record else 2, **c.sim_params}
+        if c.replay is not None:
+            sim["replay_bag"] = str(c.replay.resolve())
+        elif c.scenario is not None:
+            sim["scenario"] = str(c.scenario.resolve())
+        est = {"sync": sync, "wait_for_subscribers": 2 if c.record else 1, **c.estimator_params}
+        ctl = {"wait_for_subscribers": 2 if c.record else 1, **c.controller_params}
+        argv = {
+            "loco_recorder": [py, "-m", "loco_cli.recorder", "--out", str(self.bag), "--ros-args",
+                              "-p", "use_sim_time:=true", *common],
+            "loco_slip_control": [py, "-m", "loco_slip_control.node", "--ros-args", "--params-file",
+                                  str(CONFIG_DIR / "loco_slip_control.yaml"), *common, *_param_args(ctl)],
+            "loco_estimator": [py, "-m", "loco_estimator.node", "--ros-args", "--params-file",
+                               str(CONFIG_DIR / "loco_estimator.yaml"), *common, *_param_args(est)],
+            "loco_sim": [py, "-m", "loco_sim.node", "--ros-args", "--params-file", str(CONFIG_DIR / "loco_sim.yaml"),
+                         *common, *_param_args(sim)],
+        }
+        if not c.record:
+            del argv["loco_recorder"]
+        return argv
+
+    def __enter__(self) -> "Graph":
+        from domain_coordinator import domain_id
+
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.domain_id = self._stack.enter_context(domain_id(selector=_PidSelector()))
+        env = dict(os.environ)
+        env.update(ROS_DOMAIN_ID=str(self.domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                   RMW_IMPLEMENTATION=env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
+                   PYTHONUNBUFFERED="1")
+        env.pop("ROS_LOCALHOST_ONLY", None)
+        self._stack.callback(self.stop)
+        for name, argv in self._argv().items():
+            node = NodeProcess(name, argv, self.log_dir)
+            node.start(env)
+            self.nodes[name] = node
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stack.close()
+
+    # ------------------------------------------------------------ running
+    def sim_finished(self) -> dict[str, Any] | None:
+        for line in self.nodes["loco_sim"].summary_lines():
+            if line.get("event") == "finished":
+                return line
+        return None
+
+    def failed(self, *, ignore: tuple[str, ...] = ()) -> list[NodeProcess]:
+        return [n for n in self.nodes.values()
+                if n.name not in ignore and n.poll() is not None and not n.stopped_by_us]
+
+    def wait_finished(self, timeout_s: float, *, ignore: tuple[str, ...] = ()) -> dict[str, Any]:
+        """Wait until the sim reports the end of the run; GraphError if a node dies first or on timeout."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            done = self.sim_finished()
+            if done is not None:
+                return done
+            dead = self.failed(ignore=ignore)
+            if dead:
+                raise GraphError(self.describe_failure(dead[0]))
+            if time.monotonic() > deadline:
+                raise GraphError(f"the run did not finish within {timeout_s:.0f} s (logs: {self.log_dir})")
+            time.sleep(0.05)
+
+    def describe_failure(self, node: NodeProcess) -> str:
+        code = node.poll()
+        line = node.last_stderr_line() or "(no stderr)"
+        return f"{node.name} exited with code {code}: {line}"
+
+    def stop(self) -> dict[str, int | None]:
+        """Recorder first (it drains while the publishers live), then the nodes, sim last."""
+        codes = {}
+        for name in ("loco_recorder", "loco_slip_control", "loco_estimator", "loco_sim"):
+            if name in self.nodes:
+                codes[name] = self.nodes[name].stop()
+        return codes
+
+    def summaries(self) -> dict[str, list[dict[str, Any]]]:
+        return {name: node.summary_lines() for name, node in self.nodes.items()}
+
+
+class _PidSelector:
+    """domain_coordinator selector starting at a pid-dependent id (1..100): concurrent runs
+    probe different ids first (the coordinator's port lock makes the final choice safe)."""
+
+    def __init__(self) -> None:
+        self._value = os.getpid() * 7
+
+    def __call__(self) -> int:
+        value = self._value % 100 + 1
+        self._value += 1
+        return value
+
+
+def run_graph(config: GraphConfig, *, timeout_s: float | None = None) -> dict[str, Any]:
+    """Run the graph to the end of the scenario (or the replayed bag); returns the run summary.
+
+    Raises GraphError naming the node that failed (and its last stderr line).
+    """
+    if timeout_s is None:
+        timeout_s = _default_timeout(config)
+    started = time.perf_counter()
+    with Graph(config) as graph:
+        finished = graph.wait_finished(timeout_s)
+        codes = graph.stop()
+        summaries = graph.summaries()
+        bad = [n for n in graph.nodes.values() if codes.get(n.name) not in (0,)]
+        if bad:
+            raise GraphError(graph.describe_failure(bad[0]))
+    return {"domain_id": graph.domain_id, "wall_s": time.perf_counter() - started, "sim": finished,
+            "nodes": summaries, "exit_codes": codes}
+
+
+def _default_timeout(config: GraphConfig) -> float:
+    periods = 20_000
+    if config.scenario is not None and config.replay is None:
+        from loco_sim.scenario import load_scenario
+
+        periods = load_scenario(config.scenario).periods
+    return 60.0 + periods / 100.0      # start-up (core builds) + at least 100 periods/s

@@ -1,0 +1,109 @@
+"""The graph's recorder: every topic of loco_cli.bag.TOPIC_TYPES into an MCAP rosbag2.
+
+    python -m loco_cli.recorder --out BAGDIR [--ros-args ...]
+
+Subscribes raw (the CDR bytes go into the bag untouched) with each topic's QoS profile
+(LATCHED for notch and scenario, STREAM otherwise), so it matches every publisher and
+gets the latched ones however late it starts.
+
+Log time: the message's **header stamp** (sample time; simulation time from the sim),
+read straight from the CDR bytes; the headerless `scenario` String is logged at 0. So
+offline, graph and replay bags line up on the same time axis (analysis aligns on
+header stamps anyway), and a replay of a graph bag groups its frames by log time.
+
+SIGINT/SIGTERM: stop accepting new work, keep draining until no message has arrived for
+DRAIN_QUIET_S (the publishers are still alive, so reliable samples still in flight
+arrive), then close the bag (writes the MCAP summary and metadata.yaml) and exit 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import struct
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+DRAIN_QUIET_S = 0.3
+DRAIN_MAX_S = 10.0
+NODE_NAME = "loco_recorder"
+
+
+def header_stamp_ns(data: bytes) -> int:
+    """builtin_interfaces/Time at the start of a CDR message that begins with a std_msgs/Header."""
+    fmt = "<iI" if data[1] == 1 else ">iI"      # encapsulation: 0x0001 = CDR little endian
+    sec, nanosec = struct.unpack_from(fmt, data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv if argv is None else argv)
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    from rclpy.utilities import remove_ros_args
+
+    from loco_cli import ros_common as rc
+    from loco_cli.bag import TOPIC_TYPES, BagWriter
+    from loco_core.errors import LocoError
+
+    parser = argparse.ArgumentParser(prog="python -m loco_cli.recorder", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True, help="bag directory to create")
+    args = parser.parse_args(remove_ros_args(argv)[1:])
+
+    stop = {"requested": False}
+
+    def on_signal(signum, frame) -> None:
+        stop["requested"] = True
+
+    try:
+        # Our own handlers: rclpy's would shut the context down before the drain.
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as error:
+        rc.fatal(NODE_NAME, rc._rcl_message(error, argv))
+        return rc.EXIT_FATAL
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    node = None
+    code = 0
+    try:
+        with BagWriter(args.out) as bag:
+            node = rclpy.create_node(NODE_NAME)
+            counts = {topic: 0 for topic in TOPIC_TYPES}
+            last = {"t": time.monotonic()}
+
+            def writer(topic: str):
+                headerless = TOPIC_TYPES[topic] == "std_msgs/msg/String"
+
+                def on_message(data: bytes) -> None:
+                    bag.write_raw(topic, 0 if headerless else header_stamp_ns(data), data)
+                    counts[topic] += 1
+                    last["t"] = time.monotonic()
+
+                return on_message
+
+            for topic, type_name in TOPIC_TYPES.items():
+                rc.subscription(node, type_name, topic, writer(topic), raw=True)
+            executor = rc.make_executor(rc.executor_kind_from_args(argv))
+            executor.add_node(node)
+            print(f"{NODE_NAME}: recording {len(TOPIC_TYPES)} topics to {args.out}", flush=True)
+            while not stop["requested"]:
+                executor.spin_once(timeout_sec=0.05)
+            drain_until = time.monotonic() + DRAIN_MAX_S
+            while time.monotonic() - last["t"] < DRAIN_QUIET_S and time.monotonic() < drain_until:
+                executor.spin_once(timeout_sec=0.02)
+            executor.shutdown()
+        rc.report_line({"node": NODE_NAME, "event": "stopped", "recorded": counts})
+    except LocoError as error:
+        rc.fatal(NODE_NAME, str(error))
+        code = rc.EXIT_FATAL
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

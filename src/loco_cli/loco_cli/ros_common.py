@@ -1,0 +1,295 @@
+"""rclpy helpers shared by the graph's nodes: types, QoS by role, parameters, the Jazzy main().
+
+Nothing here knows physics or control; the nodes convert messages, parameters and
+timers into calls of the ROS-free cores (loco_sim, loco_estimator, loco_slip_control).
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import rclpy
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+from loco_core.errors import LocoError
+
+EXIT_FATAL = 1
+"""Exit code of a node that stopped on a fatal error (bad parameter, missing file, lost graph)."""
+
+GRAPH_LINE_PREFIX = "loco-graph: "
+"""Nodes print one JSON line with this prefix on stdout when they finish (the orchestrator reads it)."""
+
+
+class NodeError(LocoError):
+    """A fatal, user-facing problem of a node: printed as one line, exit code EXIT_FATAL."""
+
+
+# ------------------------------------------------------------------ types
+@functools.cache
+def rclpy_types(name: str) -> Any:
+    """The rclpy class of a full type name ("sensor_msgs/msg/JointState"): loco_core.messages' resolver."""
+    package, kind, cls = name.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), cls)
+
+
+# -------------------------------------------------------------------- QoS
+STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)
+"""Per-sample topics. RELIABLE: a reliable publisher matches every subscriber and no sample of the
+1 kHz loop is lost between matched endpoints (lock-step and recordings depend on it). Depth 100 =
+100 ms at 1 kHz: how long a subscriber (the recorder) may stall before a KEEP_LAST writer has to
+drop what it has not acknowledged. VOLATILE: a late joiner gets no old samples as new ones."""
+
+LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""State, not a stream (notch, scenario text): a node that starts later gets the current value at once."""
+
+CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.VOLATILE)
+"""/clock publisher: only the newest time matters; reliable so that it also matches reliable readers
+(rclpy's own time source subscribes best-effort, depth 1, which a reliable writer serves)."""
+
+
+def topic_qos(topic: str) -> QoSProfile:
+    """The profile of a graph topic (docs/interfaces.md)."""
+    if topic in ("notch", "scenario"):
+        return LATCHED
+    if topic == "/clock":
+        return CLOCK
+    return STREAM
+
+
+def publisher(node: Node, type_name: str, topic: str):
+    """A publisher with the topic's profile and no default QoS-event callbacks.
+
+    Every endpoint of a topic uses the same profile, so an incompatible-QoS event cannot
+    happen; leaving the event handlers out also avoids the EventsExecutor/QoS-event lock
+    ordering issue of rmw_fastrtps (ros2/rmw_fastrtps#890).
+    """
+    return node.create_publisher(rclpy_types(type_name), topic, topic_qos(topic),
+                                 event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+
+
+def fail(node: Node, message: str) -> None:
+    """Stop the node on a fatal error from inside a callback: main() prints `message` as one line, exit 1.
+
+    (Raising out of a callback would work too, but the EventsExecutor prints a traceback first.)
+    """
+    if getattr(node, "fatal_error", None) is None:
+        node.fatal_error = message
+    node.context.try_shutdown()
+
+
+def guarded(node: Node, callback: Callable[..., None]) -> Callable[..., None]:
+    """`callback` with user errors (LocoError) turned into fail(node, ...)."""
+
+    def run(*args: Any) -> None:
+        try:
+            callback(*args)
+        except LocoError as error:
+            fail(node, str(error))
+
+    return run
+
+
+def subscription(node: Node, type_name: str, topic: str, callback: Callable[[Any], None], *, raw: bool = False):
+    return node.create_subscription(rclpy_types(type_name), topic, guarded(node, callback), topic_qos(topic), raw=raw,
+                                    event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+
+
+# -------------------------------------------------------------- parameters
+def declare(node: Node, name: str, default: Any, description: str, *, minimum: float | None = None,
+            maximum: float | None = None, choices: Sequence[str] | None = None) -> Any:
+    """Declare a read-only parameter with a descriptor (units in the description) and return its value.
+
+    Ranges become FloatingPointRange/IntegerRange (rclpy rejects values outside with a
+    message); `choices` are checked here. Any rejection is a NodeError naming the parameter.
+    """
+    descriptor = ParameterDescriptor(description=description, read_only=True)
+    if minimum is not None or maximum is not None:
+        if isinstance(default, bool) or not isinstance(default, (int, float)):
+            raise TypeError(f"{name}: a range needs a numeric default")
+        if isinstance(default, int):
+            descriptor.integer_range = [IntegerRange(from_value=int(minimum if minimum is not None else -2**62),
+                                                     to_value=int(maximum if maximum is not None else 2**62), step=1)]
+        else:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(minimum if minimum is not None else -math.inf),
+                to_value=float(maximum if maximum is not None else math.inf), step=0.0)]
+    try:
+        value = node.declare_parameter(name, default, descriptor).value
+    except rclpy.exceptions.ParameterException as error:
+        raise NodeError(f"parameter {name}: {' '.join(str(error).split())} ({description})") from None
+    if isinstance(default, float) and isinstance(value, int):
+        value = float(value)
+    if choices is not None and value not in choices:
+        raise NodeError(f"parameter {name}: {value!r} is not one of {', '.join(choices)}")
+    return value
+
+
+def existing_file(value: str, parameter: str) -> Path:
+    path = Path(value)
+    if not value:
+        raise NodeError(f"parameter {parameter}: not set (expected a file path)")
+    if not path.is_file():
+        raise NodeError(f"parameter {parameter}: {value}: no such file")
+    return path
+
+
+# ---------------------------------------------------------------- executor
+EXECUTORS = ("events", "single_threaded")
+DEFAULT_EXECUTOR = "events"
+"""EventsExecutor: measured ~1.7x the lock-step rate of the SingleThreadedExecutor here
+(see loco_cli.benchmarks.graph and docs/interfaces.md "Timing modes")."""
+
+
+def spin(executor, context) -> None:
+    """Spin until the context shuts down (a signal or rclpy.shutdown).
+
+    A spin_once loop, not executor.spin(): rclpy 7.1.6's EventsExecutor.spin() never
+    dispatches here (timers and subscriptions stay silent, a core busy), whereas its
+    spin_once() does; the loop costs the same for the SingleThreadedExecutor.
+    """
+    while context.ok():
+        executor.spin_once(timeout_sec=0.1)
+
+
+def make_executor(kind: str):
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor()
+
+
+def executor_kind_from_args(argv: Sequence[str]) -> str:
+    """`-p executor:=...` or the LOCO_EXECUTOR environment variable picks the executor (default events)."""
+    import os
+
+    kind = os.environ.get("LOCO_EXECUTOR", DEFAULT_EXECUTOR)
+    for i, arg in enumerate(argv):
+        if arg.startswith("executor:="):
+            kind = arg.split(":=", 1)[1]
+    if kind not in EXECUTORS:
+        raise NodeError(f"executor: {kind!r} is not one of {', '.join(EXECUTORS)}")
+    return kind
+
+
+# ------------------------------------------------------------------- main
+def report_line(payload: dict[str, Any]) -> None:
+    """The node's summary for the orchestrator: one JSON line on stdout."""
+    print(GRAPH_LINE_PREFIX + json.dumps(payload, sort_keys=True), flush=True)
+
+
+def fatal(node_name: str, message: str) -> None:
+    print(f"{node_name}: error: {' '.join(message.split())}", file=sys.stderr, flush=True)
+
+
+class Counter:
+    """Counts what a node publishes per topic (lock-step check: published == recorded)."""
+
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = {}
+
+    def wrap(self, pub, topic: str) -> Callable[[Any], None]:
+        self.counts.setdefault(topic, 0)
+
+        def publish(msg: Any) -> None:
+            pub.publish(msg)
+            self.counts[topic] += 1
+
+        return publish
+
+
+def main(node_name: str, factory: Callable[[], Node], argv: Sequence[str] | None = None) -> int:
+    """The Jazzy main() pattern: init; spin; KeyboardInterrupt/ExternalShutdownException; destroy; try_shutdown.
+
+    rclpy.init installs its SIGINT and SIGTERM handlers (SignalHandlerOptions.ALL): either
+    signal shuts the context down, spin raises ExternalShutdownException and the node is
+    destroyed cleanly (exit 0). A NodeError/LocoError (bad parameter, missing file) or an
+    rclpy error while parsing --ros-args prints one line `<node>: error: <reason>` and exits 1.
+    The node may define `finish()` (called before destruction) to print its summary.
+    """
+    argv = list(sys.argv if argv is None else argv)
+    try:
+        kind = executor_kind_from_args(argv)
+        rclpy.init(args=argv)
+    except NodeError as error:
+        fatal(node_name, str(error))
+        return EXIT_FATAL
+    except Exception as error:   # rcl's argument / params-file parser
+        fatal(node_name, _rcl_message(error, argv))
+        return EXIT_FATAL
+    node = None
+    code = 0
+    executor = None
+    try:
+        node = factory()
+        executor = make_executor(kind)
+        executor.add_node(node)
+        start = getattr(node, "start", None)
+        if start is not None:
+            start()
+        spin(executor, node.context)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except LocoError as error:
+        fatal(node_name, str(error))
+        code = EXIT_FATAL
+    finally:
+        if node is not None and getattr(node, "fatal_error", None):
+            fatal(node_name, node.fatal_error)
+            code = EXIT_FATAL
+        if node is not None:
+            finish = getattr(node, "finish", None)
+            if finish is not None:
+                try:
+                    finish()
+                except Exception as error:   # a summary must not hide the exit status
+                    fatal(node_name, f"while finishing: {error}")
+            if executor is not None:
+                executor.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def _rcl_message(error: Exception, argv: Sequence[str]) -> str:
+    text = " ".join(str(error).split())
+    for i, arg in enumerate(argv):
+        if arg == "--params-file" and i + 1 < len(argv) and not Path(argv[i + 1]).is_file():
+            return f"--params-file {argv[i + 1]}: no such file"
+    # rcl's messages end with ", at ./src/rcl/arguments.c:..." — keep the reason only
+    return text.split(", at ")[0]
+
+
+def wait_then(node: Node, ready: Callable[[], bool], then: Callable[[], None], timeout_s: float,
+              what: str, period_s: float = 0.01) -> None:
+    """Poll `ready()` on a wall-clock timer; call `then()` once it holds, or fail with a NodeError."""
+    from rclpy.clock import Clock, ClockType
+
+    deadline = time.monotonic() + timeout_s
+    state: dict[str, Any] = {}
+
+    def poll() -> None:
+        if ready():
+            state["timer"].cancel()
+            then()
+        elif time.monotonic() > deadline:
+            state["timer"].cancel()
+            fail(node, f"timed out after {timeout_s:g} s waiting for {what}")
+
+    state["timer"] = node.create_timer(period_s, guarded(node, poll), clock=Clock(clock_type=ClockType.STEADY_TIME))
