@@ -14,6 +14,7 @@ top-level imports light (import ROS, numpy and friends inside ``run``).
 
 COMMAND_MODULES: tuple[str, ...] = (
     "loco_cli.commands.offline",
+    "loco_cli.commands.run",
     "loco_cli.commands.report",
     "loco_cli.commands.compare",
     "loco_cli.commands.bench",

@@ -1,0 +1,119 @@
+"""Lock-step graph runs (real processes): equal to the offline loop, nothing lost, replay."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from loco_cli.bag import TOPIC_TYPES, read_bag
+from loco_cli.closed_loop import OfflineLoop
+from loco_core import messages as m
+from loco_core.signals import FAULT_INPUT_NAN
+from loco_sim.scenario import load_scenario
+
+# Tolerances of graph vs offline. The graph's estimator gets its IMU sample through
+# sensor_msgs/Imu (pitch -> quaternion -> asin, acceleration -> specific force -> minus
+# g sin(pitch)): each conversion rounds at ~1 ulp, so an estimate differs from the offline one
+# by a few ulp of the quantity, amplified at most by the Kalman gain and the force scale
+# (forces ~1e5 N: ulp ~1.5e-11 N). Relative 1e-9 and absolute 1e-6 (N, m/s, rad) leave three
+# orders of magnitude above what was seen (max 2e-10 N, 1e-15 m/s^2) and are still far below
+# any physical meaning (sensor noise is 0.1 m/s, 0.01 rad).
+RTOL = 1e-9
+ATOL = 1e-6
+
+
+def _compare_estimates(graph_msgs, reference):
+    assert [m.stamp_of(x) for x in graph_msgs] == [e.stamp_ns for e in reference]
+    for msg, ref in zip(graph_msgs, reference):
+        got = m.estimate_from_msg(msg)
+        assert got.status == ref.status, f"status at {ref.stamp_ns}"
+        for name in m.ESTIMATE_SCALARS + m.ESTIMATE_AXLES:
+            np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=RTOL, atol=ATOL,
+                                       err_msg=f"estimate.{name} at {ref.stamp_ns}")
+
+
+def _compare_commands(graph_msgs, reference):
+    assert [m.stamp_of(x) for x in graph_msgs] == [c.stamp_ns for c in reference]
+    for msg, ref in zip(graph_msgs, reference):
+        got = m.torque_command_from_msg(msg)
+        assert (got.mode, got.fault_flags, got.detected_level) == (ref.mode, ref.fault_flags, ref.detected_level)
+        np.testing.assert_allclose(got.torque_setpoint, ref.torque_setpoint, rtol=RTOL, atol=ATOL)
+        np.testing.assert_allclose(got.slip_ratio_reference, ref.slip_ratio_reference, rtol=RTOL, atol=ATOL)
+
+
+def test_lockstep_equals_offline_closed_loop(lockstep_run):
+    scenario_path, out, _ = lockstep_run
+    recording = OfflineLoop(load_scenario(scenario_path)).run()
+    bag = read_bag(out / "bag")
+    assert len(bag.topic("motor_feedback")) == load_scenario(scenario_path).periods
+    _compare_estimates(bag.topic("estimate"), recording.estimates["simplified"])
+    _compare_commands(bag.topic("torque_command"), recording.commands)
+    truth = bag.topic("sim/ground_truth")
+    np.testing.assert_allclose([t.velocity for t in truth], [t.velocity for t in recording.truths], rtol=RTOL,
+                               atol=ATOL)
+
+
+def test_lockstep_nothing_lost(lockstep_run):
+    _, out, summary = lockstep_run
+    published: dict[str, int] = {}
+    for node in ("loco_sim", "loco_estimator", "loco_slip_control"):
+        last = summary["nodes"][node][-1]
+        for topic, count in last["published"].items():
+            published[topic] = published.get(topic, 0) + count
+    recorded = summary["nodes"]["loco_recorder"][-1]["recorded"]
+    bag = read_bag(out / "bag")
+    for topic in TOPIC_TYPES:
+        assert recorded[topic] == published.get(topic, 0), topic
+        assert len(bag.messages.get(topic, [])) == published.get(topic, 0), topic
+    assert published["motor_feedback"] == published["torque_command"] == published["estimate"] > 0
+
+
+def test_replay_runs_estimator_and_controller_on_a_recorded_bag(lockstep_run, tmp_path):
+    """Replaying the graph's own bag gives the same estimates and commands (same inputs, same cores)."""
+    from loco_cli.graph import GraphConfig, run_graph
+
+    _, out, _ = lockstep_run
+    original = read_bag(out / "bag")
+    summary = run_graph(GraphConfig(scenario=None, out=tmp_path / "replay", replay=out / "bag"), timeout_s=120)
+    assert summary["sim"]["replay"] is True
+    replayed = read_bag(tmp_path / "replay" / "bag")
+    for topic in ("motor_feedback", "imu", "radar/ground_speed", "sim/ground_truth"):
+        assert len(replayed.topic(topic)) == len(original.topic(topic)), topic
+    ref_estimates = [m.estimate_from_msg(x) for x in original.topic("estimate")]
+    ref_commands = [m.torque_command_from_msg(x) for x in original.topic("torque_command")]
+    _compare_estimates(replayed.topic("estimate"), ref_estimates)
+    _compare_commands(replayed.topic("torque_command"), ref_commands)
+    assert all(s.timing_mode == 2 for s in replayed.topic("sim/status"))
+
+
+@pytest.mark.parametrize("fault", ["motor_nan", "imu_nan", "radar_out_of_range"])
+def test_bad_sensor_values_never_reach_a_torque_command(tmp_path, fault):
+    from conftest import short_scenario
+    from loco_cli.graph import GraphConfig, run_graph
+    from loco_core.traction import torque_setpoint
+
+    scenario = short_scenario(tmp_path, 0.3)
+    run_graph(GraphConfig(scenario=scenario, out=tmp_path / "run", sim_params={
+        "fault": fault, "fault_start_s": 0.1, "fault_end_s": 0.2}), timeout_s=120)
+    bag = read_bag(tmp_path / "run" / "bag")
+    commands = bag.topic("torque_command")
+    assert len(commands) == 300
+    torque = np.array([c.torque_setpoint for c in commands])
+    assert np.all(np.isfinite(torque))
+    assert np.all(torque >= 0.0)
+    params = load_scenario(scenario).parameters()
+    ceiling = torque_setpoint(8, np.zeros(4), params.traction, params.geometry)   # tractive-effort curve at rest
+    assert np.all(torque <= ceiling + 1e-9)
+    flags = np.array([e.status for e in bag.topic("estimate")])
+    window = slice(100, 200)
+    if fault == "motor_nan":
+        assert np.all(flags[window] & m_status("MOTOR_INVALID"))
+        assert all(c.fault_flags & FAULT_INPUT_NAN for c in commands[100:200])
+    elif fault == "imu_nan":
+        assert np.all(flags[window] & m_status("IMU_INVALID"))
+
+
+def m_status(name: str) -> int:
+    from loco_core import signals
+
+    return getattr(signals, f"STATUS_{name}")
