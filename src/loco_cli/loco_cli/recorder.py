@@ -58,8 +58,12 @@ def main(argv: list[str] | None = None) -> int:
         stop["requested"] = True
 
     try:
+        rc.check_params_files(argv)
         # Our own handlers: rclpy's would shut the context down before the drain.
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except rc.NodeError as error:
+        rc.fatal(NODE_NAME, str(error))
+        return rc.EXIT_FATAL
     except Exception as error:
         rc.fatal(NODE_NAME, rc._rcl_message(error, argv))
         return rc.EXIT_FATAL

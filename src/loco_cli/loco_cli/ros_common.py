@@ -226,6 +226,7 @@ def main(node_name: str, factory: Callable[[], Node], argv: Sequence[str] | None
     argv = list(sys.argv if argv is None else argv)
     try:
         kind = executor_kind_from_args(argv)
+        check_params_files(argv)
         rclpy.init(args=argv)
     except NodeError as error:
         fatal(node_name, str(error))
@@ -265,6 +266,16 @@ def main(node_name: str, factory: Callable[[], Node], argv: Sequence[str] | None
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def check_params_files(argv: Sequence[str]) -> None:
+    """A missing --params-file as a NodeError (rcl would log its own ERROR line before failing)."""
+    for i, arg in enumerate(argv):
+        if arg == "--params-file":
+            if i + 1 >= len(argv):
+                raise NodeError("--params-file: expected a file after it")
+            if not Path(argv[i + 1]).is_file():
+                raise NodeError(f"--params-file {argv[i + 1]}: no such file")
 
 
 def _rcl_message(error: Exception, argv: Sequence[str]) -> str:

@@ -1,0 +1,108 @@
+"""Real-time runs with faults, and user errors of the node processes (one line, non-zero exit)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, short_scenario
+from loco_cli.bag import read_bag
+from loco_cli.graph import Graph, GraphConfig, run_graph
+from loco_core.signals import STATUS_RADAR_STALE
+from loco_core.traction import torque_setpoint
+from loco_sim.scenario import load_scenario
+
+SIM_FALLBACK_TORQUE = 1
+FALLBACK_PERIODS = 10
+
+
+def test_controller_killed_in_realtime_sim_falls_back(tmp_path):
+    scenario = short_scenario(tmp_path, 2.0)
+    config = GraphConfig(scenario=scenario, out=tmp_path / "run", mode="realtime",
+                         sim_params={"fallback_periods": FALLBACK_PERIODS})
+    with Graph(config) as graph:
+        sim_log = graph.nodes["loco_sim"].err_path
+        deadline = time.monotonic() + 60
+        while "graph connected" not in sim_log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.8)                                   # ~800 periods of real time
+        graph.nodes["loco_slip_control"].process.kill()
+        finished = graph.wait_finished(60, ignore=("loco_slip_control",))
+        codes = graph.stop()
+    assert codes["loco_recorder"] == 0 and codes["loco_sim"] == 0
+    assert finished["fallback_entries"] >= 1
+    bag = read_bag(tmp_path / "run" / "bag")               # still readable
+    truth = bag.topic("sim/ground_truth")
+    commands = bag.topic("torque_command")
+    stamps = [t.header.stamp.sec * 10**9 + t.header.stamp.nanosec for t in truth]
+    last_command = max(c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in commands)
+    flagged = [s for s, t in zip(stamps, truth) if t.sim_flags & SIM_FALLBACK_TORQUE and s > last_command]
+    assert flagged, "no fallback flagged after the controller died"
+    period_ns = 10**6
+    # the command for period k is applied at tick k+1; fallback after FALLBACK_PERIODS misses in a row,
+    # flagged in the truth sample one period later
+    assert (flagged[0] - last_command) // period_ns <= FALLBACK_PERIODS + 2
+    applied = np.array([t.torque_command for t in truth])
+    assert np.all(np.isfinite(applied))
+    assert np.all(applied[-1] <= applied[stamps.index(flagged[0])] + 1e-9)  # ramping down, never up
+    status = bag.topic("sim/status")
+    assert status[-1].fallback_active
+
+
+def test_radar_silent_one_second_is_flagged_and_control_stays_bounded(tmp_path):
+    scenario = short_scenario(tmp_path, 1.8)
+    run_graph(GraphConfig(scenario=scenario, out=tmp_path / "run", mode="realtime",
+                          sim_params={"fault": "radar_silent", "fault_start_s": 0.4, "fault_end_s": 1.4}),
+              timeout_s=120)
+    bag = read_bag(tmp_path / "run" / "bag")
+    radar_stamps = np.array([r.header.stamp.sec + 1e-9 * r.header.stamp.nanosec for r in bag.topic("radar/ground_speed")])
+    assert not np.any((radar_stamps >= 0.4) & (radar_stamps < 1.4 - 1e-9))
+    estimates = bag.topic("estimate")
+    t = np.array([e.header.stamp.sec + 1e-9 * e.header.stamp.nanosec for e in estimates])
+    stale = np.array([bool(e.status & STATUS_RADAR_STALE) for e in estimates])
+    silent = (t > 0.4 + 0.1 + 0.01) & (t < 1.4)           # radar_timeout_s = 0.1 s after the last sample
+    assert silent.sum() > 500 and np.all(stale[silent])
+    assert not np.any(stale[t < 0.4])
+    torque = np.array([c.torque_setpoint for c in bag.topic("torque_command")])
+    params = load_scenario(scenario).parameters()
+    assert np.all(np.isfinite(torque)) and np.all(torque >= 0.0)
+    assert np.all(torque <= torque_setpoint(8, np.zeros(4), params.traction, params.geometry) + 1e-9)
+
+
+def _node(module: str, *ros_args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", module, "--ros-args", *ros_args], capture_output=True, text=True,
+                          timeout=60, cwd=ROOT)
+
+
+@pytest.mark.parametrize("module", ["loco_sim.node", "loco_estimator.node", "loco_slip_control.node"])
+def test_missing_params_file_is_one_line_and_nonzero(module, tmp_path):
+    result = _node(module, "--params-file", str(tmp_path / "nope.yaml"))
+    assert result.returncode != 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "nope.yaml" in lines[0] and "Traceback" not in result.stderr, result.stderr
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["-p", "fallback_periods:=0"], "fallback_periods"),
+    (["-p", "timing_mode:=fast"], "timing_mode"),
+    (["-p", "scenario:=/nonexistent.yaml"], "no such file"),
+    (["-p", "fallback_ramp_s:=abc"], "fallback_ramp_s"),
+])
+def test_bad_sim_parameter_is_one_line_and_nonzero(args, words):
+    result = _node("loco_sim.node", "--params-file", str(ROOT / "config" / "loco_sim.yaml"), *args)
+    assert result.returncode != 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in result.stderr, result.stderr
+
+
+def test_loco_run_with_a_bad_scenario_is_one_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\n")
+    result = subprocess.run([sys.executable, "-m", "loco_cli.main", "run", str(bad), "--out", str(tmp_path / "o")],
+                            capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert result.returncode == 2
+    assert len(result.stderr.strip().splitlines()) == 1 and "loco: error:" in result.stderr
