@@ -165,14 +165,14 @@ def spin(executor, context) -> None:
         executor.spin_once(timeout_sec=0.1)
 
 
-def make_executor(kind: str):
+def make_executor(kind: str, context=None):
     if kind == "events":
         from rclpy.experimental import EventsExecutor
 
-        return EventsExecutor()
+        return EventsExecutor(context=context)
     from rclpy.executors import SingleThreadedExecutor
 
-    return SingleThreadedExecutor()
+    return SingleThreadedExecutor(context=context)
 
 
 def executor_kind_from_args(argv: Sequence[str]) -> str:

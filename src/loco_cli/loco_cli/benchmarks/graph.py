@@ -1,0 +1,163 @@
+"""`loco bench graph`: the node graph against a two-process rclpy floor.
+
+- floor: ping-pong of one motor-feedback-sized message (sensor_msgs/JointState, four motors)
+  between this process and a child process, per executor: round trips/s, latency p50/p99;
+- lock-step throughput of the whole graph (sim, estimator, controller, recorder) over sec5_6,
+  per executor, in PCC periods/s, and its ratio to the hop-adjusted floor: a loop period has
+  three hops (sim -> estimator -> controller -> sim), a round trip two, so the floor's
+  periods/s = round trips/s * 2/3;
+- real time at the scenario's PCC rate (1 kHz) for 60 s with the chosen executor:
+  deadline-miss rate, sensor-to-command latency p50/p99/max (sim side: motor_feedback
+  published -> matching torque_command received).
+
+Run the pong side alone: python -m loco_cli.benchmarks.graph pong EXECUTOR
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SEC5_6 = Path(__file__).resolve().parents[4] / "config" / "scenarios" / "sec5_6.yaml"
+EXECUTORS = ("single_threaded", "events")
+PING_ROUND_TRIPS = 5000
+PING_WARMUP = 200
+
+
+def _pong(executor_kind: str) -> int:
+    import rclpy
+
+    from loco_cli import ros_common as rc
+
+    rclpy.init()
+    node = rclpy.create_node("bench_pong")
+    pub = rc.publisher(node, "sensor_msgs/msg/JointState", "bench/pong")
+    rc.subscription(node, "sensor_msgs/msg/JointState", "bench/ping", pub.publish)
+    executor = rc.make_executor(executor_kind)
+    executor.add_node(node)
+    try:
+        rc.spin(executor, node.context)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def ping_pong(executor_kind: str, domain: int, round_trips: int) -> dict[str, Any]:
+    import rclpy
+    from rclpy.context import Context
+
+    from loco_cli import ros_common as rc
+    from loco_core import messages as m
+    from loco_core.signals import Measurements
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    child = subprocess.Popen([sys.executable, "-m", "loco_cli.benchmarks.graph", "pong", executor_kind], env=env)
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    try:
+        node = rclpy.create_node("bench_ping", context=context)
+        executor = rc.make_executor(executor_kind, context)
+        got: list[int] = []
+        pub = rc.publisher(node, "sensor_msgs/msg/JointState", "bench/ping")
+        sub = rc.subscription(node, "sensor_msgs/msg/JointState", "bench/pong", lambda msg: got.append(1))
+        executor.add_node(node)
+        deadline = time.monotonic() + 30
+        while pub.get_subscription_count() < 1 or sub.get_publisher_count() < 1:
+            executor.spin_once(timeout_sec=0.01)
+            if time.monotonic() > deadline:
+                raise RuntimeError("ping-pong: no match in 30 s")
+        time.sleep(0.3)
+        msg = m.motor_feedback_msg(rc.rclpy_types, Measurements(stamp_ns=0, motor_velocity=np.ones(4),
+                                                                  motor_torque=np.ones(4)))
+        rtt = []
+        for i in range(round_trips + PING_WARMUP):
+            expected = len(got) + 1
+            t0 = time.perf_counter_ns()
+            pub.publish(msg)
+            while len(got) < expected:
+                executor.spin_once(timeout_sec=1.0)
+            if i >= PING_WARMUP:
+                rtt.append(time.perf_counter_ns() - t0)
+        lat = np.array(rtt) * 1e-9
+        executor.shutdown()
+        node.destroy_node()
+        return {"round_trips": len(rtt), "round_trips_per_s": float(len(lat) / lat.sum()),
+                "latency_p50_s": float(np.percentile(lat, 50)), "latency_p99_s": float(np.percentile(lat, 99)),
+                "message": "sensor_msgs/JointState, 4 motors"}
+    finally:
+        context.try_shutdown()
+        child.terminate()
+        child.wait(10)
+
+
+def _scenario(directory: Path, duration_s: float | None) -> Path:
+    import yaml
+
+    data = yaml.safe_load(SEC5_6.read_text())
+    if duration_s is not None:
+        data["duration_s"] = float(duration_s)
+    path = directory / "sec5_6_bench.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def graph_run(scenario: Path, out: Path, mode: str, executor: str) -> dict[str, Any]:
+    from loco_cli.graph import GraphConfig, run_graph
+
+    result = run_graph(GraphConfig(scenario=scenario, out=out, mode=mode, executor=executor))
+    sim = result["sim"]
+    out_dict = {"periods": sim["periods"], "wall_s": sim["wall_s"], "periods_per_s": sim["periods_per_s"],
+                "latency_s": sim["latency_s"]}
+    if mode == "realtime":
+        out_dict.update(deadline_misses=sim["deadline_misses"],
+                        deadline_miss_rate=sim["deadline_misses"] / max(1, sim["periods"]),
+                        fallback_periods=sim["fallback_periods"], tick_overruns=sim["tick_overruns"])
+    return out_dict
+
+
+def run(args) -> dict[str, Any]:
+    from domain_coordinator import domain_id
+
+    quick = bool(getattr(args, "quick", False))
+    duration = getattr(args, "duration", None)
+    lockstep_s = 1.0 if quick else duration
+    realtime_s = 3.0 if quick else (duration or 60.0)
+    round_trips = 500 if quick else PING_ROUND_TRIPS
+    results: dict[str, Any] = {"floor": {}, "lockstep": {}, "hop_adjusted_ratio": {}}
+    with tempfile.TemporaryDirectory(prefix="loco-bench-graph-") as tmp:
+        tmp_path = Path(tmp)
+        with domain_id() as domain:
+            for kind in EXECUTORS:
+                results["floor"][kind] = ping_pong(kind, domain, round_trips)
+        scenario = _scenario(tmp_path, lockstep_s)
+        for kind in EXECUTORS:
+            lock = graph_run(scenario, tmp_path / f"lockstep_{kind}", "lockstep", kind)
+            results["lockstep"][kind] = lock
+            floor_periods = results["floor"][kind]["round_trips_per_s"] * 2.0 / 3.0
+            results["hop_adjusted_ratio"][kind] = {"floor_periods_per_s": floor_periods,
+                                                   "ratio": lock["periods_per_s"] / floor_periods}
+        chosen = max(EXECUTORS, key=lambda k: results["lockstep"][k]["periods_per_s"])
+        results["chosen_executor"] = chosen
+        rt_scenario = _scenario(Path(tempfile.mkdtemp(dir=tmp)), realtime_s)
+        results["realtime"] = {"executor": chosen, "duration_s": realtime_s,
+                               **graph_run(rt_scenario, tmp_path / "realtime", "realtime", chosen)}
+    results["notes"] = ("lock-step includes the recorder (4 processes on this machine's cores); the period cost "
+                        "includes the simulator, estimator and controller cores")
+    return results
+
+
+if __name__ == "__main__":
+    if len(sys.argv) >= 3 and sys.argv[1] == "pong":
+        sys.exit(_pong(sys.argv[2]))
+    print("usage: python -m loco_cli.benchmarks.graph pong EXECUTOR", file=sys.stderr)
+    sys.exit(2)
