@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import ROOT, short_scenario
+from graph_helpers import ROOT, short_scenario
 from loco_cli.bag import read_bag
 from loco_cli.graph import Graph, GraphConfig, run_graph
 from loco_core.signals import STATUS_RADAR_STALE

@@ -88,7 +88,7 @@ def test_replay_runs_estimator_and_controller_on_a_recorded_bag(lockstep_run, tm
 
 @pytest.mark.parametrize("fault", ["motor_nan", "imu_nan", "radar_out_of_range"])
 def test_bad_sensor_values_never_reach_a_torque_command(tmp_path, fault):
-    from conftest import short_scenario
+    from graph_helpers import short_scenario
     from loco_cli.graph import GraphConfig, run_graph
     from loco_core.traction import torque_setpoint
 
