@@ -10,6 +10,7 @@ import functools
 import importlib
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -244,7 +245,17 @@ def main(node_name: str, factory: Callable[[], Node], argv: Sequence[str] | None
         start = getattr(node, "start", None)
         if start is not None:
             start()
-        spin(executor, node.context)
+        profile_dir = os.environ.get("LOCO_PROFILE_DIR")
+        if profile_dir:             # developer aid: a cProfile of the node's spin per process
+            import cProfile
+
+            profiler = cProfile.Profile()
+            try:
+                profiler.runcall(spin, executor, node.context)
+            finally:
+                profiler.dump_stats(os.path.join(profile_dir, f"{node_name}.prof"))
+        else:
+            spin(executor, node.context)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except LocoError as error:

@@ -290,9 +290,16 @@ class SimNode(rc.Node):
                                                                                               nanosec=nanosec)))
         if frame.notch is not None:
             self.pub["notch"](frame.notch[1])
+        # The estimator's inputs first (the loop's critical path), the analysis-only truth after
+        deferred = []
         for topic, msg in frame.messages:
+            if topic == "sim/ground_truth":
+                deferred.append((topic, msg))
+                continue
             if topic == "motor_feedback":
                 self._remember_publish(frame.stamp_ns)
+            self.pub[topic](msg)
+        for topic, msg in deferred:
             self.pub[topic](msg)
         self.current_stamp = frame.stamp_ns
         if self.k % self.status_every == 0:
