@@ -100,18 +100,24 @@ def imu_pitch(msg: Any) -> float:
     return -rep_pitch
 
 
-def measurements_from_msgs(joint_state: Any, radar: Any | None, imu: Any | None, g: float) -> Measurements:
-    """Measurements for the estimator from the latest motor feedback, radar and IMU messages.
-
-    A missing radar/IMU message, an invalid radar sample (covariance[0] < 0), or
-    a NaN field leaves the quantity NaN, which the estimator flags.
-    """
+def motor_feedback_arrays(joint_state: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(velocity, effort) of a motor-feedback JointState; a field without four entries becomes NaN (invalid)."""
     velocity = np.asarray(joint_state.velocity, dtype=float)
     effort = np.asarray(joint_state.effort, dtype=float)
     if velocity.shape != (4,):
         velocity = np.full(4, np.nan)
     if effort.shape != (4,):
         effort = np.full(4, np.nan)
+    return velocity, effort
+
+
+def measurements_from_msgs(joint_state: Any, radar: Any | None, imu: Any | None, g: float) -> Measurements:
+    """Measurements for the estimator from the latest motor feedback, radar and IMU messages.
+
+    A missing radar/IMU message, an invalid radar sample (covariance[0] < 0), or
+    a NaN field leaves the quantity NaN, which the estimator flags.
+    """
+    velocity, effort = motor_feedback_arrays(joint_state)
     m = Measurements(stamp_ns=stamp_of(joint_state), motor_velocity=velocity, motor_torque=effort)
     if radar is not None and radar.twist.covariance[0] >= 0.0:
         m.radar_speed = float(radar.twist.twist.linear.x)

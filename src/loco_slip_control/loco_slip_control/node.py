@@ -16,7 +16,6 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-import numpy as np
 
 from loco_cli import ros_common as rc
 from loco_core import messages as m
@@ -96,12 +95,7 @@ class ControllerNode(rc.Node):
 
     def _command(self, estimate_msg: Any, frame: Any) -> None:
         estimate = m.estimate_from_msg(estimate_msg)
-        velocity = np.asarray(frame.velocity, dtype=float)
-        effort = np.asarray(frame.effort, dtype=float)
-        if velocity.shape != (4,):
-            velocity = np.full(4, np.nan)
-        if effort.shape != (4,):
-            effort = np.full(4, np.nan)
+        velocity, effort = m.motor_feedback_arrays(frame)
         command = self.controller.step(estimate, velocity, effort, self.notch)
         self.publish(m.torque_command_msg(rc.rclpy_types, command))
         self.processed += 1
