@@ -5,7 +5,7 @@ import numpy as np
 from loco_core.suspension import suspension_elements
 from loco_estimator.full import full_model, full_normal_force_rows, vertical_pitch_matrices
 from loco_estimator.perturb import perturb_parameters, perturbed_fields
-from loco_estimator.simplified import simplified_model, simplified_normal_forces
+from loco_estimator.simplified import simplified_normal_forces
 
 
 def test_simplified_normal_forces_sum_to_weight(params):

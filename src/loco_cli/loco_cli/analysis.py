@@ -15,7 +15,6 @@ from loco_cli.bag import BagContents, BagError, read_bag
 from loco_core import AXLES
 from loco_core import messages as m
 from loco_core.params import LocoParameters
-from loco_core.signals import LEVEL_CODES
 from loco_sim.scenario import Scenario, scenario_from_mapping
 
 COMMAND_FIELDS = ("torque_setpoint", "reaction_torque", "slip_ratio_reference", "detected_adhesion_level", "mode",
@@ -166,10 +165,3 @@ def _json_safe(value: Any) -> Any:
 
 def write_metrics(metrics: dict[str, Any], path: Path | str) -> None:
     Path(path).write_text(json.dumps(_json_safe(metrics), indent=2) + "\n")
-
-
-def level_name(code: int) -> str:
-    for name, value in LEVEL_CODES.items():
-        if value == int(code):
-            return name
-    return "unknown"

@@ -24,7 +24,6 @@ import struct
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 DRAIN_QUIET_S = 0.3
 DRAIN_MAX_S = 10.0

@@ -16,7 +16,7 @@ gets back is a = f_x - g sin(beta + theta_V) with the attitude it published.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Mapping
+from typing import Any, Callable
 
 import numpy as np
 
@@ -175,7 +175,3 @@ def ground_truth_msg(types: TypeResolver, truth: Any):
     return types("loco_msgs/msg/SimGroundTruth")(header=header(types, truth.stamp_ns),
                                                  adhesion_level=int(truth.adhesion_level),
                                                  sim_flags=int(truth.sim_flags), **fields)
-
-
-def fields_of(msg: Any, names: tuple[str, ...]) -> Mapping[str, Any]:
-    return {name: getattr(msg, name) for name in names}

@@ -78,13 +78,6 @@ def suspension_elements(params: LocoParameters) -> list[ForceElement]:
     return elements
 
 
-def element(params: LocoParameters, name: str) -> ForceElement:
-    for e in suspension_elements(params):
-        if e.name == name:
-            return e
-    raise KeyError(name)
-
-
 def assemble(elements: list[ForceElement], coordinates: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """K and C over `coordinates` (rows = equations of the same names).
 

@@ -28,7 +28,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from loco_core import AXLES
 from loco_core.params import LocoParameters
@@ -263,7 +262,3 @@ class TrainModel:
         f = self.A @ x + self.B_u @ torque_command + gravity + self.B_F @ forces
         self.add_nonlinear_terms(f, x, observed[22])
         return f
-
-    def linear_propagator(self, h: float) -> np.ndarray:
-        """expm(A h), for tests of the linear part."""
-        return scipy.linalg.expm(self.A * h)

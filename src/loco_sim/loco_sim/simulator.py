@@ -7,7 +7,6 @@ hold) and advances the state to t_k+1.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
