@@ -9,7 +9,7 @@ import sys
 import yaml
 
 from loco_core.params import CONFIG_DIR
-from loco_sim.scenario import CONTROLLER_KINDS
+from loco_core.scenario import CONTROLLER_KINDS
 
 
 def test_compare_runs_every_controller_and_writes_the_table(tmp_path):

@@ -9,7 +9,7 @@ from loco_cli.closed_loop import OfflineLoop
 from loco_core import messages
 from loco_core.params import CONFIG_DIR
 from loco_core.polach import curves
-from loco_sim.scenario import load_scenario
+from loco_core.scenario import load_scenario
 from loco_slip_control.metrics import control_metrics
 from loco_slip_control.reference import build_reference_tables
 

@@ -14,7 +14,7 @@ from loco_cli.bag import read_bag
 from loco_cli.graph import Graph, GraphConfig, run_graph
 from loco_core.signals import STATUS_RADAR_STALE
 from loco_core.traction import torque_setpoint
-from loco_sim.scenario import load_scenario
+from loco_core.scenario import load_scenario
 
 SIM_FALLBACK_TORQUE = 1
 FALLBACK_PERIODS = 10

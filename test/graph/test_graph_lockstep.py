@@ -9,7 +9,7 @@ from loco_cli.bag import TOPIC_TYPES, read_bag
 from loco_cli.closed_loop import OfflineLoop
 from loco_core import messages as m
 from loco_core.signals import FAULT_INPUT_NAN
-from loco_sim.scenario import load_scenario
+from loco_core.scenario import load_scenario
 
 # Tolerances of graph vs offline. The graph's estimator gets its IMU sample through
 # sensor_msgs/Imu (pitch -> quaternion -> asin, acceleration -> specific force -> minus

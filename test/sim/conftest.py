@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from loco_sim.scenario import scenario_from_mapping
+from loco_core.scenario import scenario_from_mapping
 
 ONE_DEGREE = math.radians(1.0)
 

@@ -9,7 +9,7 @@ import yaml
 
 from loco_core.errors import ConfigError
 from loco_core.params import CONFIG_DIR
-from loco_sim.scenario import load_scenario
+from loco_core.scenario import load_scenario
 
 SCENARIOS = sorted((CONFIG_DIR / "scenarios").glob("*.yaml"))
 

@@ -8,7 +8,7 @@ import pytest
 from loco_core.params import CONFIG_DIR
 from loco_core.polach import curves
 from loco_core.traction import torque_setpoint
-from loco_sim.scenario import load_scenario
+from loco_core.scenario import load_scenario
 from loco_sim.simulator import Simulator
 
 FIELDS = ("velocity", "slip_velocity", "slip_ratio", "normal_force", "wheel_left_velocity", "wheel_right_velocity")

@@ -9,13 +9,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
-
-from loco_cli.bag import BagContents, BagError, read_bag
+from loco_cli.bag import BagContents, read_bag
 from loco_core import AXLES
 from loco_core import messages as m
 from loco_core.params import LocoParameters
-from loco_sim.scenario import Scenario, scenario_from_mapping
+from loco_core.scenario import Scenario, scenario_from_text
 
 COMMAND_FIELDS = ("torque_setpoint", "reaction_torque", "slip_ratio_reference", "detected_adhesion_level", "mode",
                   "fault_flags")
@@ -67,11 +65,7 @@ def _aligned(stamps: np.ndarray, msgs: list[Any], names: tuple[str, ...], where:
 
 def load_run(bag_path: Path | str) -> RunData:
     contents: BagContents = read_bag(bag_path)
-    try:
-        scenario_data = yaml.safe_load(contents.scenario_text)
-    except yaml.YAMLError:
-        raise BagError(f"{bag_path}: the scenario record is not valid YAML") from None
-    scenario = scenario_from_mapping(scenario_data, f"{bag_path} (scenario)")
+    scenario = scenario_from_text(contents.scenario_text, f"{bag_path} (scenario)")
     params = scenario.parameters()
     truth_msgs = contents.topic("sim/ground_truth")
     stamps = _times(truth_msgs)

@@ -18,7 +18,7 @@ import numpy as np
 from loco_core.errors import ConfigError
 from loco_core.params import LocoParameters
 from loco_core.signals import Estimate, Measurements, TorqueCommand
-from loco_sim.scenario import Scenario
+from loco_core.scenario import Scenario
 from loco_sim.simulator import SimTruth, Simulator
 
 MODEL_ERROR_SEED_OFFSET = 1_000_003
@@ -50,23 +50,32 @@ def estimator_parameters(scenario: Scenario, params: LocoParameters) -> LocoPara
     return perturb_parameters(params, np.random.default_rng(scenario.seed + MODEL_ERROR_SEED_OFFSET), fraction)
 
 
-def build_estimators(scenario: Scenario, params: LocoParameters) -> dict[str, Any]:
-    """{'simplified': ..., 'full': ...} as the scenario's estimator.kind asks (first one feeds the controller)."""
-    kind = scenario.estimator["kind"]
+def build_estimators(scenario: Scenario, params: LocoParameters, *, kind: str | None = None,
+                     radar_timeout_s: float | None = None) -> dict[str, Any]:
+    """{'simplified': ..., 'full': ...} as `kind` (default: the scenario's estimator.kind) asks.
+
+    The first one feeds the controller. The offline loop and the estimator node both build
+    their cores here, so they get the same perturbed parameters from the same scenario.
+    """
+    kind = scenario.estimator["kind"] if kind is None else kind
     unknown = set(scenario.estimator) - {"kind", "model_error"}
     if unknown:
         raise ConfigError(f"{scenario.source}: estimator.{sorted(unknown)[0]}: unknown key (expected kind, model_error)")
     if kind == "none":
         return {}
+    from loco_estimator.core import EstimatorConfig
     from loco_estimator.full import FullEstimator
     from loco_estimator.simplified import SimplifiedEstimator
 
+    config = EstimatorConfig(dt=scenario.dt)
+    if radar_timeout_s is not None:
+        config = dataclasses.replace(config, radar_timeout_s=radar_timeout_s)
     est_params = estimator_parameters(scenario, params)
     estimators: dict[str, Any] = {}
     if kind in ("simplified", "both"):
-        estimators["simplified"] = SimplifiedEstimator(est_params, scenario.dt)
+        estimators["simplified"] = SimplifiedEstimator(est_params, scenario.dt, config=config)
     if kind in ("full", "both"):
-        estimators["full"] = FullEstimator(est_params, scenario.dt)
+        estimators["full"] = FullEstimator(est_params, scenario.dt, config=config)
     return estimators
 
 

@@ -11,7 +11,7 @@ from loco_cli.analysis import _json_safe, compute_metrics, load_run, write_metri
 from loco_cli.runs import run_offline
 from loco_core.params import read_yaml
 
-ORDER = ("none", "rule_based", "pi_constant", "pi_single_curve", "seed")   # = loco_sim.scenario.CONTROLLER_KINDS
+ORDER = ("none", "rule_based", "pi_constant", "pi_single_curve", "seed")   # = loco_core.scenario.CONTROLLER_KINDS
 LEVELS = ("wet", "dry", "low", "very_low")
 
 

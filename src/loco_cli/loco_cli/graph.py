@@ -263,7 +263,7 @@ def run_graph(config: GraphConfig, *, timeout_s: float | None = None) -> dict[st
 def _default_timeout(config: GraphConfig) -> float:
     periods = 20_000
     if config.scenario is not None and config.replay is None:
-        from loco_sim.scenario import load_scenario
+        from loco_core.scenario import load_scenario
 
         periods = load_scenario(config.scenario).periods
     return 60.0 + periods / 100.0      # start-up (core builds) + at least 100 periods/s

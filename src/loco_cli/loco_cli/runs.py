@@ -8,7 +8,7 @@ from loco_cli.bag import BagError, write_recording
 from loco_cli.closed_loop import OfflineLoop, Recording
 from loco_cli.progress import ProgressBar
 from loco_core.errors import ConfigError
-from loco_sim.scenario import Scenario, load_scenario
+from loco_core.scenario import Scenario, load_scenario
 
 
 def prepare_out_dir(out: Path) -> Path:
@@ -41,7 +41,7 @@ def run_offline(scenario_path: Path, out: Path, overrides: dict | None = None) -
         data = yaml.safe_load(text)
         data.update(overrides)
         text = yaml.safe_dump(data, sort_keys=False)
-        from loco_sim.scenario import scenario_from_mapping
+        from loco_core.scenario import scenario_from_mapping
 
         scenario = scenario_from_mapping(data, str(scenario_path))
     bag = prepare_out_dir(out)

@@ -35,39 +35,15 @@ KEEP_SAMPLES = 1000
 """IMU samples kept by stamp while frames wait (1 s at 1 kHz)."""
 
 
-def scenario_from_text(text: str, source: str):
-    import yaml
-
-    from loco_core.errors import ConfigError
-    from loco_sim.scenario import scenario_from_mapping
-
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        raise ConfigError(f"{source}: not valid YAML: {error}") from None
-    return scenario_from_mapping(data, source)
-
-
 def build_cores(scenario, kind: str, radar_timeout_s: float) -> dict[str, Any]:
     """{'simplified'|'full': core} in publishing order (the first publishes on `estimate`)."""
-    from loco_cli.closed_loop import estimator_parameters
-    from loco_estimator.core import EstimatorConfig
-    from loco_estimator.full import FullEstimator
-    from loco_estimator.simplified import SimplifiedEstimator
+    from loco_cli.closed_loop import build_estimators
 
-    if kind == "scenario":
-        kind = scenario.estimator["kind"]
+    kind = scenario.estimator["kind"] if kind == "scenario" else kind
     if kind == "none":
         raise rc.NodeError(f"{scenario.source}: estimator.kind is 'none': nothing to run "
                            "(set estimator_kind or choose a scenario with an estimator)")
-    params = estimator_parameters(scenario, scenario.parameters())
-    config = EstimatorConfig(dt=scenario.dt, radar_timeout_s=radar_timeout_s)
-    cores: dict[str, Any] = {}
-    if kind in ("simplified", "both"):
-        cores["simplified"] = SimplifiedEstimator(params, scenario.dt, config=config)
-    if kind in ("full", "both"):
-        cores["full"] = FullEstimator(params, scenario.dt, config=config)
-    return cores
+    return build_estimators(scenario, scenario.parameters(), kind=kind, radar_timeout_s=radar_timeout_s)
 
 
 class EstimatorNode(rc.Node):
@@ -112,6 +88,8 @@ class EstimatorNode(rc.Node):
             self._configure(msg.data, "scenario topic")
 
     def _configure(self, text: str, source: str) -> None:
+        from loco_core.scenario import scenario_from_text
+
         scenario = scenario_from_text(text, source)
         self.cores = build_cores(scenario, self.kind, self.radar_timeout_s)
         self.g = scenario.parameters().environment.g

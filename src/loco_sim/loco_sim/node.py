@@ -117,7 +117,7 @@ class ReplaySource:
         from rosbags.rosbag2 import Reader
         from rosbags.rosbag2.errors import ReaderError
 
-        from loco_sim.scenario import scenario_from_mapping
+        from loco_core.scenario import scenario_from_text
 
         by_stamp: dict[int, dict[str, bytes]] = {}
         notches: dict[int, bytes] = {}
@@ -136,9 +136,7 @@ class ReplaySource:
             raise rc.NodeError(f"parameter replay_bag: {bag_path}: not a readable rosbag2: {error}") from None
         if not self.text:
             raise rc.NodeError(f"parameter replay_bag: {bag_path}: no 'scenario' message")
-        import yaml
-
-        self.scenario = scenario_from_mapping(yaml.safe_load(self.text), f"{bag_path} (scenario)")
+        self.scenario = scenario_from_text(self.text, f"{bag_path} (scenario)")
         self._stamps = sorted(s for s, topics in by_stamp.items() if "motor_feedback" in topics)
         if not self._stamps:
             raise rc.NodeError(f"parameter replay_bag: {bag_path}: no motor_feedback messages")
@@ -205,7 +203,7 @@ class SimNode(rc.Node):
             self.source: Any = ReplaySource(replay)
             self.timing_code = REPLAY
         else:
-            from loco_sim.scenario import load_scenario
+            from loco_core.scenario import load_scenario
 
             path = rc.existing_file(scenario_path, "scenario")
             self.source = SimSource(load_scenario(path), path.read_text(), fault, (fault_start, fault_end))

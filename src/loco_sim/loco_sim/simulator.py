@@ -17,7 +17,7 @@ from loco_core.polach import slip_ratio
 from loco_core.signals import LEVEL_CODES, Measurements, per_axle_zeros
 from loco_sim.integrator import ExponentialIntegrator
 from loco_sim.model import TORQUE, V_WAG, Environment, TrainModel, q_index, v_index
-from loco_sim.scenario import Scenario
+from loco_core.scenario import Scenario
 
 SIM_OK = 0
 SIM_FALLBACK_TORQUE = 1

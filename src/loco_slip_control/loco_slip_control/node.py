@@ -58,7 +58,7 @@ class ControllerNode(rc.Node):
 
     def _configure(self, text: str, source: str) -> None:
         from loco_cli.closed_loop import build_controller
-        from loco_estimator.node import scenario_from_text
+        from loco_core.scenario import scenario_from_text
 
         scenario = scenario_from_text(text, source)
         self.controller = build_controller(scenario, scenario.parameters())

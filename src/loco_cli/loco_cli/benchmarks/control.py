@@ -6,7 +6,7 @@ import time
 
 from loco_cli.closed_loop import OfflineLoop
 from loco_core.params import CONFIG_DIR
-from loco_sim.scenario import load_scenario, scenario_from_mapping
+from loco_core.scenario import load_scenario, scenario_from_mapping
 from loco_slip_control.bench import bench_controller
 
 

@@ -10,7 +10,7 @@ from loco_core.params import CONFIG_DIR
 from loco_core.traction import torque_setpoint
 from loco_estimator.full import FullEstimator
 from loco_estimator.simplified import SimplifiedEstimator
-from loco_sim.scenario import load_scenario
+from loco_core.scenario import load_scenario
 from loco_sim.simulator import Simulator
 
 

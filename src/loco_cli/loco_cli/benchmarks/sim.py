@@ -19,7 +19,7 @@ from loco_core.params import CONFIG_DIR
 from loco_core.traction import torque_setpoint
 from loco_sim.integrator import ExponentialIntegrator
 from loco_sim.model import Environment, TrainModel, v_index
-from loco_sim.scenario import load_scenario
+from loco_core.scenario import load_scenario
 
 RK45_RTOL = 1e-6
 RK45_ATOL = 1e-8

@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     if args.replay is not None and not args.replay.is_dir():
         raise CliError(f"--replay {args.replay}: no such bag directory")
     if args.scenario is not None:
-        from loco_sim.scenario import load_scenario
+        from loco_core.scenario import load_scenario
 
         load_scenario(args.scenario)             # one-line error before any process starts
     bag = prepare_out_dir(args.out)

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+import yaml
+
 from loco_core.errors import ConfigError
 from loco_core.params import (ADHESION_LEVEL_NAMES, CONFIG_DIR, LocoParameters, check_keys, load_parameters,
                               number, read_yaml)
@@ -171,6 +173,17 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str) -> Scenario:
         parameters_file=parameters,
         source=source,
     )
+
+
+def scenario_from_text(text: str, source: str) -> Scenario:
+    """A scenario from its YAML text (as carried by a bag's or the graph's `scenario` topic)."""
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError:
+        raise ConfigError(f"{source}: the scenario is not valid YAML") from None
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{source}: the scenario is not a mapping")
+    return scenario_from_mapping(data, source)
 
 
 def load_scenario(path: Path | str) -> Scenario:
