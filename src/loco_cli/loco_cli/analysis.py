@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass, field
@@ -108,12 +109,19 @@ def input_steps(scenario: Scenario) -> tuple[float, ...]:
     return tuple(sorted(times))
 
 
-def control_section(run: RunData, tables=None) -> dict[str, Any]:
-    from loco_slip_control.metrics import control_metrics
+@functools.lru_cache(maxsize=4)
+def reference_tables(params: LocoParameters):
+    """The pseudo-static peak tables (Fig 5.4) of a parameter set, built once per process (~1 s)."""
     from loco_slip_control.reference import build_reference_tables
 
+    return build_reference_tables(params)
+
+
+def control_section(run: RunData) -> dict[str, Any]:
+    from loco_slip_control.metrics import control_metrics
+
     command = dict(run.command, detected_level=run.command["detected_adhesion_level"])
-    tables = tables if tables is not None else build_reference_tables(run.params)
+    tables = reference_tables(run.params)
     return control_metrics(run.time_s, run.truth, command, adhesion_drops(run.scenario), tables,
                            wheel_radius=run.params.geometry.r)
 

@@ -148,10 +148,11 @@ def plot_models(run: RunData, out: Path) -> list[Path]:
 
         paths.append(plot_bode(reduce_wheelset(run.params), out / "fig4_2_wheelset_bode.png"))
     if run.scenario.controller["kind"] in ("seed", "pi_single_curve"):
-        from loco_slip_control.reference import build_reference_tables, plot_reference_curves
+        from loco_cli.analysis import reference_tables
+        from loco_slip_control.reference import plot_reference_curves
 
         scale = run.scenario.controller.get("reference_scale")
-        paths.append(plot_reference_curves(build_reference_tables(run.params), out / "fig5_4_slip_ratio_references.png",
+        paths.append(plot_reference_curves(reference_tables(run.params), out / "fig5_4_slip_ratio_references.png",
                                            scale=scale))
     return paths
 
