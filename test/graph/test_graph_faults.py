@@ -99,6 +99,35 @@ def test_bad_sim_parameter_is_one_line_and_nonzero(args, words):
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in result.stderr, result.stderr
 
 
+def _container(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "loco_cli.container", *argv], capture_output=True, text=True,
+                          timeout=60, cwd=ROOT)
+
+
+@pytest.mark.parametrize(("argv", "words"), [
+    ([], "no components"),
+    (["loco_sim.node:NoSuchNode"], "no such module or class"),
+    (["--ros-args"], "expected a component"),
+])
+def test_container_bad_component_is_one_line(argv, words):
+    result = _container(*argv)
+    assert result.returncode != 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("loco_container: error:") and words in lines[0], result.stderr
+
+
+def test_container_bad_parameter_names_the_node(tmp_path):
+    """A component's bad parameter stops the container with one line naming that node."""
+    result = _container("loco_slip_control.node:ControllerNode", "--ros-args", "--params-file",
+                        str(ROOT / "config" / "loco_slip_control.yaml"), "--",
+                        "loco_sim.node:SimNode", "--ros-args", "--params-file", str(ROOT / "config" / "loco_sim.yaml"),
+                        "-p", "fallback_periods:=0", "--")
+    assert result.returncode != 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("loco_sim: error:") and "fallback_periods" in lines[0], \
+        result.stderr
+
+
 def test_loco_run_with_a_bad_scenario_is_one_line(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\n")

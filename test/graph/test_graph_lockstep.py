@@ -72,9 +72,11 @@ def test_replay_runs_estimator_and_controller_on_a_recorded_bag(lockstep_run, tm
     """Replaying the graph's own bag gives the same estimates and commands (same inputs, same cores)."""
     from loco_cli.graph import GraphConfig, run_graph
 
-    _, out, _ = lockstep_run
+    _, out, first = lockstep_run
     original = read_bag(out / "bag")
-    summary = run_graph(GraphConfig(scenario=None, out=tmp_path / "replay", replay=out / "bag"), timeout_s=120)
+    compose = first["compose"]
+    summary = run_graph(GraphConfig(scenario=None, out=tmp_path / "replay", replay=out / "bag", compose=compose),
+                        timeout_s=120)
     assert summary["sim"]["replay"] is True
     replayed = read_bag(tmp_path / "replay" / "bag")
     for topic in ("motor_feedback", "imu", "radar/ground_speed", "sim/ground_truth"):

@@ -8,6 +8,11 @@ matched their subscribers before it subscribes to its inputs, and the sim waits 
 motor_feedback subscribers of all three before it publishes period 0 — so in lock-step
 no message can be published before its readers exist.
 
+With `compose`, the sim, estimator and controller run as components of one process
+(loco_cli.container: the same nodes, topics and parameters, intra-process delivery) and
+the recorder apart; on this machine that is what makes the 1 kHz loop fast enough
+(docs/interfaces.md, "Timing modes").
+
 Stopping: when the sim reports it has finished (a JSON line on its stdout), the recorder
 gets SIGINT first (it drains and closes the bag while the publishers are still alive), then
 the nodes; each is sent SIGINT, then SIGTERM, then SIGKILL after timeouts. Logs go to
@@ -32,7 +37,13 @@ from loco_core.errors import LocoError
 ROOT = Path(__file__).resolve().parents[3]
 CONFIG_DIR = ROOT / "config"
 GRAPH_LINE_PREFIX = "loco-graph: "
-NODES = ("loco_recorder", "loco_slip_control", "loco_estimator", "loco_sim")
+CONTAINER = "loco_container"
+COMPOSITIONS = {
+    "none": (),                                             # one process per node
+    "control": ("loco_slip_control", "loco_estimator"),     # the control computer apart from the PCC/sim
+    "all": ("loco_slip_control", "loco_estimator", "loco_sim"),
+}
+STOP_ORDER = ("loco_recorder", "loco_slip_control", "loco_estimator", CONTAINER, "loco_sim")
 SIGINT_TIMEOUT_S = 10.0
 SIGTERM_TIMEOUT_S = 5.0
 MODES = ("lockstep", "realtime")
@@ -84,7 +95,7 @@ class NodeProcess:
         if not self.err_path.exists():
             return ""
         lines = [ln.strip() for ln in self.err_path.read_text(errors="replace").splitlines() if ln.strip()]
-        errors = [ln for ln in lines if f"{self.name}: error:" in ln]
+        errors = [ln for ln in lines if ": error: " in ln]     # `<node>: error: <reason>` (ros_common.fatal)
         return (errors or lines or [""])[-1]
 
     def stop(self) -> int | None:
@@ -117,6 +128,8 @@ class GraphConfig:
     estimator_params: dict[str, Any] = field(default_factory=dict)
     controller_params: dict[str, Any] = field(default_factory=dict)
     record: bool = True
+    compose: str = "none"
+    """Which nodes share one process (loco_cli.container), COMPOSITIONS; the recorder always runs apart."""
 
 
 def _param_args(params: dict[str, Any]) -> list[str]:
@@ -152,18 +165,28 @@ class Graph:
             sim["scenario"] = str(c.scenario.resolve())
         est = {"sync": sync, "wait_for_subscribers": 2 if c.record else 1, **c.estimator_params}
         ctl = {"wait_for_subscribers": 2 if c.record else 1, **c.controller_params}
-        argv = {
-            "loco_recorder": [py, "-m", "loco_cli.recorder", "--out", str(self.bag), "--ros-args",
-                              "-p", "use_sim_time:=true", *common],
-            "loco_slip_control": [py, "-m", "loco_slip_control.node", "--ros-args", "--params-file",
-                                  str(CONFIG_DIR / "loco_slip_control.yaml"), *common, *_param_args(ctl)],
-            "loco_estimator": [py, "-m", "loco_estimator.node", "--ros-args", "--params-file",
-                               str(CONFIG_DIR / "loco_estimator.yaml"), *common, *_param_args(est)],
-            "loco_sim": [py, "-m", "loco_sim.node", "--ros-args", "--params-file", str(CONFIG_DIR / "loco_sim.yaml"),
-                         *common, *_param_args(sim)],
+        nodes = {
+            "loco_slip_control": ("loco_slip_control.node", "ControllerNode", ["--params-file",
+                                  str(CONFIG_DIR / "loco_slip_control.yaml"), *common, *_param_args(ctl)]),
+            "loco_estimator": ("loco_estimator.node", "EstimatorNode", ["--params-file",
+                               str(CONFIG_DIR / "loco_estimator.yaml"), *common, *_param_args(est)]),
+            "loco_sim": ("loco_sim.node", "SimNode", ["--params-file", str(CONFIG_DIR / "loco_sim.yaml"),
+                         *common, *_param_args(sim)]),
         }
-        if not c.record:
-            del argv["loco_recorder"]
+        argv: dict[str, list[str]] = {}
+        if c.record:
+            argv["loco_recorder"] = [py, "-m", "loco_cli.recorder", "--out", str(self.bag), "--ros-args",
+                                     "-p", "use_sim_time:=true", *common]
+        composed = COMPOSITIONS[c.compose]
+        if composed:
+            container = [py, "-m", "loco_cli.container"]
+            for name in composed:
+                module, cls, ros_args = nodes[name]
+                container += [f"{module}:{cls}", "--ros-args", *ros_args, "--"]
+            argv[CONTAINER] = container
+        for name, (module, _, ros_args) in nodes.items():
+            if name not in composed:
+                argv[name] = [py, "-m", module, "--ros-args", *ros_args]
         return argv
 
     def __enter__(self) -> "Graph":
@@ -188,7 +211,7 @@ class Graph:
 
     # ------------------------------------------------------------ running
     def sim_finished(self) -> dict[str, Any] | None:
-        for line in self.nodes["loco_sim"].summary_lines():
+        for line in self.summaries().get("loco_sim", []):
             if line.get("event") == "finished":
                 return line
         return None
@@ -219,13 +242,18 @@ class Graph:
     def stop(self) -> dict[str, int | None]:
         """Recorder first (it drains while the publishers live), then the nodes, sim last."""
         codes = {}
-        for name in ("loco_recorder", "loco_slip_control", "loco_estimator", "loco_sim"):
+        for name in STOP_ORDER:
             if name in self.nodes:
                 codes[name] = self.nodes[name].stop()
         return codes
 
     def summaries(self) -> dict[str, list[dict[str, Any]]]:
-        return {name: node.summary_lines() for name, node in self.nodes.items()}
+        """Each node's summary lines by node name (a container prints the lines of all its nodes)."""
+        lines: dict[str, list[dict[str, Any]]] = {}
+        for process in self.nodes.values():
+            for line in process.summary_lines():
+                lines.setdefault(line.get("node", process.name), []).append(line)
+        return lines
 
 
 class _PidSelector:
@@ -256,7 +284,8 @@ def run_graph(config: GraphConfig, *, timeout_s: float | None = None) -> dict[st
         bad = [n for n in graph.nodes.values() if codes.get(n.name) not in (0,)]
         if bad:
             raise GraphError(graph.describe_failure(bad[0]))
-    return {"domain_id": graph.domain_id, "wall_s": time.perf_counter() - started, "sim": finished,
+    return {"domain_id": graph.domain_id, "compose": config.compose, "wall_s": time.perf_counter() - started,
+            "sim": finished,
             "nodes": summaries, "exit_codes": codes}
 
 

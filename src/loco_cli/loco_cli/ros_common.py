@@ -215,68 +215,100 @@ class Counter:
         return publish
 
 
-def main(node_name: str, factory: Callable[[], Node], argv: Sequence[str] | None = None) -> int:
-    """The Jazzy main() pattern: init; spin; KeyboardInterrupt/ExternalShutdownException; destroy; try_shutdown.
+ROS_ARGS_ERRORS = (rclpy._rclpy_pybind11.RCLError, rclpy._rclpy_pybind11.UnknownROSArgsError)
+"""What rcl raises for malformed --ros-args (bad -p/-r rule, unknown flag, unreadable params file)."""
 
-    rclpy.init installs its SIGINT and SIGTERM handlers (SignalHandlerOptions.ALL): either
-    signal shuts the context down, spin raises ExternalShutdownException and the node is
-    destroyed cleanly (exit 0). A NodeError/LocoError (bad parameter, missing file) or an
-    rclpy error while parsing --ros-args prints one line `<node>: error: <reason>` and exits 1.
-    The node may define `finish()` (called before destruction) to print its summary.
+
+def main(node_name: str, factory: Callable[..., Node], argv: Sequence[str] | None = None) -> int:
+    """The Jazzy main() pattern for one node per process (its --ros-args are the process's)."""
+    return run_nodes([(node_name, factory, None)], argv)
+
+
+def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str] | None]],
+              argv: Sequence[str] | None = None) -> int:
+    """Create the nodes, spin them in one executor until shutdown; the process's exit code.
+
+    `components`: (node name, factory, cli_args). cli_args None = the node takes the process's
+    --ros-args (one node per process); a list = the node's own `--ros-args ...` (a container
+    of several nodes, loco_cli.container), parsed for that node alone.
+
+    The Jazzy pattern: init; spin; KeyboardInterrupt/ExternalShutdownException; destroy;
+    try_shutdown. rclpy.init installs its SIGINT and SIGTERM handlers: either signal shuts
+    the context down, spin raises ExternalShutdownException and the nodes are destroyed
+    cleanly (exit 0). A NodeError/LocoError (bad parameter, missing file) or an rcl error
+    while parsing --ros-args prints one line `<node>: error: <reason>` and exits 1. A node
+    may define `start()` (called once the executor has it) and `finish()` (called before
+    destruction, to print its summary).
     """
     argv = list(sys.argv if argv is None else argv)
+    own_args = len(components) == 1 and components[0][2] is None
+    current = components[0][0]
     try:
         kind = executor_kind_from_args(argv)
         check_params_files(argv)
-        rclpy.init(args=argv)
+        rclpy.init(args=argv if own_args else argv[:1])
     except NodeError as error:
-        fatal(node_name, str(error))
+        fatal(current, str(error))
         return EXIT_FATAL
     except Exception as error:   # rcl's argument / params-file parser
-        fatal(node_name, _rcl_message(error, argv))
+        fatal(current, _rcl_message(error, argv))
         return EXIT_FATAL
-    node = None
+    nodes: list[Node] = []
     code = 0
     executor = None
     try:
-        node = factory()
-        executor = make_executor(kind)
-        executor.add_node(node)
-        start = getattr(node, "start", None)
-        if start is not None:
-            start()
-        profile_dir = os.environ.get("LOCO_PROFILE_DIR")
-        if profile_dir:             # developer aid: a cProfile of the node's spin per process
-            import cProfile
-
-            profiler = cProfile.Profile()
+        for current, factory, cli_args in components:
             try:
-                profiler.runcall(spin, executor, node.context)
-            finally:
-                profiler.dump_stats(os.path.join(profile_dir, f"{node_name}.prof"))
-        else:
-            spin(executor, node.context)
+                nodes.append(factory() if cli_args is None
+                             else factory(cli_args=list(cli_args), use_global_arguments=False))
+            except ROS_ARGS_ERRORS as error:
+                raise NodeError(_rcl_message(error, cli_args or argv)) from None
+        executor = make_executor(kind)
+        for node in nodes:
+            executor.add_node(node)
+        for current, node in zip((c[0] for c in components), nodes):
+            start = getattr(node, "start", None)
+            if start is not None:
+                start()
+        _spin_profiled(executor, nodes[0].context, components)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except LocoError as error:
-        fatal(node_name, str(error))
+        fatal(current, str(error))
         code = EXIT_FATAL
     finally:
-        if node is not None and getattr(node, "fatal_error", None):
-            fatal(node_name, node.fatal_error)
-            code = EXIT_FATAL
-        if node is not None:
+        for node in nodes:
+            if getattr(node, "fatal_error", None):
+                fatal(node.get_name(), node.fatal_error)
+                code = EXIT_FATAL
+        for node in nodes:
             finish = getattr(node, "finish", None)
             if finish is not None:
                 try:
                     finish()
                 except Exception as error:   # a summary must not hide the exit status
-                    fatal(node_name, f"while finishing: {error}")
-            if executor is not None:
-                executor.shutdown()
+                    fatal(node.get_name(), f"while finishing: {error}")
+        if executor is not None:
+            executor.shutdown()
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _spin_profiled(executor, context, components) -> None:
+    """spin(); with LOCO_PROFILE_DIR set (developer aid), under cProfile, one file per process."""
+    profile_dir = os.environ.get("LOCO_PROFILE_DIR")
+    if not profile_dir:
+        spin(executor, context)
+        return
+    import cProfile
+
+    profiler = cProfile.Profile()
+    try:
+        profiler.runcall(spin, executor, context)
+    finally:
+        profiler.dump_stats(os.path.join(profile_dir, "+".join(c[0] for c in components) + ".prof"))
 
 
 def check_params_files(argv: Sequence[str]) -> None:

@@ -47,8 +47,8 @@ def build_cores(scenario, kind: str, radar_timeout_s: float) -> dict[str, Any]:
 
 
 class EstimatorNode(rc.Node):
-    def __init__(self) -> None:
-        super().__init__(NODE_NAME)
+    def __init__(self, **node_options: Any) -> None:
+        super().__init__(NODE_NAME, **node_options)
         d = rc.declare
         self.scenario_file = d(self, "scenario_file", "", "scenario file; empty = take the scenario text from "
                                "the latched `scenario` topic")

@@ -173,8 +173,8 @@ def _string_from_cdr(raw: bytes) -> str:
 
 
 class SimNode(rc.Node):
-    def __init__(self) -> None:
-        super().__init__(NODE_NAME)
+    def __init__(self, **node_options: Any) -> None:
+        super().__init__(NODE_NAME, **node_options)
         d = rc.declare
         scenario_path = d(self, "scenario", "", "scenario file (YAML, config/scenarios/); the single source of "
                           "scenario facts: rates, duration, seed, noise, notch and adhesion schedules")
@@ -190,6 +190,9 @@ class SimNode(rc.Node):
                                   "command before the fallback torque applies, periods", minimum=1, maximum=100000)
         self.fallback_ramp_s = d(self, "fallback_ramp_s", 0.5, "fallback: time to ramp the torque from the last "
                                  "applied value to zero, s", minimum=0.0, maximum=60.0)
+        self.clock_rate_hz = d(self, "clock_rate_hz", 100.0, "/clock publish rate, Hz (at most the PCC rate; "
+                               "every node stamps from its inputs, so /clock only drives node time)",
+                               minimum=0.1, maximum=1.0e6)
         self.status_every = d(self, "status_every", 10, "publish sim/status every this many periods, periods",
                               minimum=1, maximum=1000000)
         fault = d(self, "fault", "none", "sensor fault switch for tests (mock hardware)", choices=FAULTS)
@@ -211,6 +214,7 @@ class SimNode(rc.Node):
         self.scenario = self.source.scenario
         self.dt = self.scenario.dt
         self.period_ns = int(round(1e9 / self.scenario.pcc_rate_hz))
+        self.clock_every = max(1, int(round(self.scenario.pcc_rate_hz / self.clock_rate_hz)))
 
         from loco_cli.bag import TOPIC_TYPES
 
@@ -282,13 +286,9 @@ class SimNode(rc.Node):
             self._finish_run()
             return
         frame = self.source.frame()
-        t = rc.rclpy_types
-        sec, nanosec = m.split_stamp(frame.stamp_ns)
-        self.pub["/clock"](t("rosgraph_msgs/msg/Clock")(clock=t("builtin_interfaces/msg/Time")(sec=sec,
-                                                                                              nanosec=nanosec)))
         if frame.notch is not None:
             self.pub["notch"](frame.notch[1])
-        # The estimator's inputs first (the loop's critical path), the analysis-only truth after
+        # The estimator's inputs first (the loop's critical path); truth and /clock after
         deferred = []
         for topic, msg in frame.messages:
             if topic == "sim/ground_truth":
@@ -299,6 +299,11 @@ class SimNode(rc.Node):
             self.pub[topic](msg)
         for topic, msg in deferred:
             self.pub[topic](msg)
+        if self.k % self.clock_every == 0:
+            t = rc.rclpy_types
+            sec, nanosec = m.split_stamp(frame.stamp_ns)
+            self.pub["/clock"](t("rosgraph_msgs/msg/Clock")(clock=t("builtin_interfaces/msg/Time")(
+                sec=sec, nanosec=nanosec)))
         self.current_stamp = frame.stamp_ns
         if self.k % self.status_every == 0:
             self._publish_status(frame.stamp_ns)

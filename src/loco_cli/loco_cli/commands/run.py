@@ -18,6 +18,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="republish the sensor topics of a recorded bag instead of simulating")
     parser.add_argument("--executor", choices=("events", "single_threaded"), default="events",
                         help="rclpy executor of every node (default: events)")
+    parser.add_argument("--compose", choices=("none", "control", "all"), default="none",
+                        help="nodes sharing one process (loco_cli.container; same nodes and topics, intra-process "
+                             "delivery): none (default), control (estimator + controller), all (with the sim)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
 
 
@@ -37,11 +40,13 @@ def run(args: argparse.Namespace) -> int:
         load_scenario(args.scenario)             # one-line error before any process starts
     bag = prepare_out_dir(args.out)
     result = run_graph(GraphConfig(scenario=args.scenario, out=args.out, mode=args.mode, replay=args.replay,
-                                   executor=args.executor))
+                                   executor=args.executor, compose=args.compose))
     metrics = report_run(bag, args.out, plots=not args.no_plots)
     sim = result["sim"]
     latency = sim["latency_s"]
     source = f"replay of {args.replay}" if args.replay is not None else args.mode
+    if args.compose != "none":
+        source += f", composed: {args.compose}"
     line = (f"{metrics['scenario']} ({source}): {sim['periods']} periods in {sim['wall_s']:.1f} s "
             f"({sim['periods_per_s']:.0f} periods/s), graph on ROS domain {result['domain_id']}")
     if args.mode == "realtime":
