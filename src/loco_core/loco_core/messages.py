@@ -51,46 +51,66 @@ def header(types: TypeResolver, stamp_ns: int, frame_id: str = "base_link"):
                                         frame_id=frame_id)
 
 
+def set_stamp(msg: Any, stamp_ns: int) -> None:
+    """Write a message's header stamp in place."""
+    msg.header.stamp.sec, msg.header.stamp.nanosec = split_stamp(stamp_ns)
+
+
 def _vector3(types: TypeResolver, x: float = 0.0, y: float = 0.0, z: float = 0.0):
     return types("geometry_msgs/msg/Vector3")(x=float(x), y=float(y), z=float(z))
 
 
+# The builders below take `reuse`: a message the same builder returned before, updated in
+# place and returned (the nodes publish one per PCC period; rclpy copies it at publish, and
+# building the nested Header/Vector3 objects anew costs more than the conversion itself).
+# Without it a fresh message is built (rosbags classes, tests). Either way the same lines
+# write the per-sample fields.
+
 # ------------------------------------------------------------------ sensors
-def motor_feedback_msg(types: TypeResolver, m: Measurements):
-    return types("sensor_msgs/msg/JointState")(
-        header=header(types, m.stamp_ns), name=list(MOTOR_NAMES), position=np.zeros(0),
-        velocity=np.asarray(m.motor_velocity, dtype=float), effort=np.asarray(m.motor_torque, dtype=float))
+def motor_feedback_msg(types: TypeResolver, m: Measurements, reuse: Any = None):
+    msg = reuse if reuse is not None else types("sensor_msgs/msg/JointState")(
+        header=header(types, 0), name=list(MOTOR_NAMES), position=np.zeros(0), velocity=np.zeros(4),
+        effort=np.zeros(4))
+    set_stamp(msg, m.stamp_ns)
+    msg.velocity = np.asarray(m.motor_velocity, dtype=float)
+    msg.effort = np.asarray(m.motor_torque, dtype=float)
+    return msg
 
 
-def radar_msg(types: TypeResolver, speed: float, stamp_ns: int, variance: float):
+def radar_msg(types: TypeResolver, speed: float, stamp_ns: int, variance: float, reuse: Any = None):
+    msg = reuse if reuse is not None else types("geometry_msgs/msg/TwistWithCovarianceStamped")(
+        header=header(types, 0, "radar_link"),
+        twist=types("geometry_msgs/msg/TwistWithCovariance")(
+            twist=types("geometry_msgs/msg/Twist")(linear=_vector3(types), angular=_vector3(types)),
+            covariance=np.zeros(36)))
     valid = math.isfinite(speed)
-    covariance = np.zeros(36)
-    covariance[0] = variance if valid else RADAR_INVALID_VARIANCE
-    twist = types("geometry_msgs/msg/Twist")(linear=_vector3(types, speed if valid else 0.0), angular=_vector3(types))
-    return types("geometry_msgs/msg/TwistWithCovarianceStamped")(
-        header=header(types, stamp_ns, "radar_link"),
-        twist=types("geometry_msgs/msg/TwistWithCovariance")(twist=twist, covariance=covariance))
+    set_stamp(msg, stamp_ns)
+    msg.twist.twist.linear.x = float(speed) if valid else 0.0
+    msg.twist.covariance[0] = variance if valid else RADAR_INVALID_VARIANCE
+    return msg
 
 
 def imu_msg(types: TypeResolver, m: Measurements, g: float, pitch_variance: float = 0.0,
-            rate_variance: float = 0.0, accel_variance: float = 0.0):
+            rate_variance: float = 0.0, accel_variance: float = 0.0, reuse: Any = None):
     """sensor_msgs/Imu from the seed's IMU quantities (pitch nose-up = beta + theta_V)."""
+    msg = reuse if reuse is not None else types("sensor_msgs/msg/Imu")(
+        header=header(types, 0, "imu_link"),
+        orientation=types("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=0.0, w=1.0),
+        orientation_covariance=np.zeros(9), angular_velocity=_vector3(types),
+        angular_velocity_covariance=np.zeros(9), linear_acceleration=_vector3(types),
+        linear_acceleration_covariance=np.zeros(9))
     rep_pitch = -m.pitch                      # REP 103: rotation about +y (left) is nose-down
-    orientation = types("geometry_msgs/msg/Quaternion")(x=0.0, y=math.sin(rep_pitch / 2.0), z=0.0,
-                                                        w=math.cos(rep_pitch / 2.0))
-    specific_force = m.acceleration + g * math.sin(m.pitch)
-    return types("sensor_msgs/msg/Imu")(
-        header=header(types, m.stamp_ns, "imu_link"),
-        orientation=orientation, orientation_covariance=_diagonal(pitch_variance),
-        angular_velocity=_vector3(types, 0.0, -m.pitch_rate, 0.0), angular_velocity_covariance=_diagonal(rate_variance),
-        linear_acceleration=_vector3(types, specific_force, 0.0, g * math.cos(m.pitch)),
-        linear_acceleration_covariance=_diagonal(accel_variance))
-
-
-def _diagonal(variance: float) -> np.ndarray:
-    c = np.zeros(9)
-    c[0] = c[4] = c[8] = variance
-    return c
+    set_stamp(msg, m.stamp_ns)
+    for covariance, variance in ((msg.orientation_covariance, pitch_variance),
+                                 (msg.angular_velocity_covariance, rate_variance),
+                                 (msg.linear_acceleration_covariance, accel_variance)):
+        covariance[0] = covariance[4] = covariance[8] = variance
+    msg.orientation.y = math.sin(rep_pitch / 2.0)
+    msg.orientation.w = math.cos(rep_pitch / 2.0)
+    msg.angular_velocity.y = -float(m.pitch_rate)
+    msg.linear_acceleration.x = m.acceleration + g * math.sin(m.pitch)      # specific force
+    msg.linear_acceleration.z = g * math.cos(m.pitch)
+    return msg
 
 
 def imu_pitch(msg: Any) -> float:
@@ -137,11 +157,17 @@ def notch_msg(types: TypeResolver, stamp_ns: int, notch: int):
 
 
 # ------------------------------------------------------- estimate, command
-def estimate_msg(types: TypeResolver, e: Estimate, estimator: str = "simplified"):
-    fields = {name: float(getattr(e, name)) for name in ESTIMATE_SCALARS}
-    fields.update({name: np.asarray(getattr(e, name), dtype=float) for name in ESTIMATE_AXLES})
-    return types("loco_msgs/msg/AdhesionEstimate")(header=header(types, e.stamp_ns), estimator=ESTIMATOR_CODES[estimator],
-                                                   status=int(e.status), **fields)
+def estimate_msg(types: TypeResolver, e: Estimate, estimator: str = "simplified", reuse: Any = None):
+    msg = reuse if reuse is not None else types("loco_msgs/msg/AdhesionEstimate")(
+        header=header(types, 0), estimator=ESTIMATOR_CODES[estimator], status=0,
+        **{name: 0.0 for name in ESTIMATE_SCALARS}, **{name: np.zeros(4) for name in ESTIMATE_AXLES})
+    set_stamp(msg, e.stamp_ns)
+    msg.status = int(e.status)
+    for name in ESTIMATE_SCALARS:
+        setattr(msg, name, float(getattr(e, name)))
+    for name in ESTIMATE_AXLES:
+        setattr(msg, name, np.asarray(getattr(e, name), dtype=float))
+    return msg
 
 
 def estimate_from_msg(msg: Any) -> Estimate:
@@ -153,11 +179,18 @@ def estimate_from_msg(msg: Any) -> Estimate:
     return e
 
 
-def torque_command_msg(types: TypeResolver, c: TorqueCommand):
-    return types("loco_msgs/msg/TorqueCommand")(
-        header=header(types, c.stamp_ns), torque_setpoint=np.asarray(c.torque_setpoint, dtype=float),
-        reaction_torque=float(c.reaction_torque), slip_ratio_reference=float(c.slip_ratio_reference),
-        detected_adhesion_level=int(c.detected_level), mode=int(c.mode), fault_flags=int(c.fault_flags))
+def torque_command_msg(types: TypeResolver, c: TorqueCommand, reuse: Any = None):
+    msg = reuse if reuse is not None else types("loco_msgs/msg/TorqueCommand")(
+        header=header(types, 0), torque_setpoint=np.zeros(4), reaction_torque=0.0, slip_ratio_reference=0.0,
+        detected_adhesion_level=0, mode=0, fault_flags=0)
+    set_stamp(msg, c.stamp_ns)
+    msg.torque_setpoint = np.asarray(c.torque_setpoint, dtype=float)
+    msg.reaction_torque = float(c.reaction_torque)
+    msg.slip_ratio_reference = float(c.slip_ratio_reference)
+    msg.detected_adhesion_level = int(c.detected_level)
+    msg.mode = int(c.mode)
+    msg.fault_flags = int(c.fault_flags)
+    return msg
 
 
 def torque_command_from_msg(msg: Any) -> TorqueCommand:
@@ -168,10 +201,16 @@ def torque_command_from_msg(msg: Any) -> TorqueCommand:
 
 
 # ------------------------------------------------------------ ground truth
-def ground_truth_msg(types: TypeResolver, truth: Any):
+def ground_truth_msg(types: TypeResolver, truth: Any, reuse: Any = None):
     """SimGroundTruth from an object with the SimGroundTruth field names (loco_sim.simulator.SimTruth)."""
-    fields: dict[str, Any] = {name: float(getattr(truth, name)) for name in TRUTH_SCALARS}
-    fields.update({name: np.asarray(getattr(truth, name), dtype=float) for name in TRUTH_AXLES})
-    return types("loco_msgs/msg/SimGroundTruth")(header=header(types, truth.stamp_ns),
-                                                 adhesion_level=int(truth.adhesion_level),
-                                                 sim_flags=int(truth.sim_flags), **fields)
+    msg = reuse if reuse is not None else types("loco_msgs/msg/SimGroundTruth")(
+        header=header(types, 0), adhesion_level=0, sim_flags=0,
+        **{name: 0.0 for name in TRUTH_SCALARS}, **{name: np.zeros(4) for name in TRUTH_AXLES})
+    set_stamp(msg, truth.stamp_ns)
+    msg.adhesion_level = int(truth.adhesion_level)
+    msg.sim_flags = int(truth.sim_flags)
+    for name in TRUTH_SCALARS:
+        setattr(msg, name, float(getattr(truth, name)))
+    for name in TRUTH_AXLES:
+        setattr(msg, name, np.asarray(getattr(truth, name), dtype=float))
+    return msg

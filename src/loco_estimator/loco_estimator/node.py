@@ -72,6 +72,7 @@ class EstimatorNode(rc.Node):
         self.radar_stamps: deque[int] = deque(maxlen=KEEP_SAMPLES)
         self.radar_history: deque[Any] = deque(maxlen=KEEP_SAMPLES)
         self.processed = 0
+        self.last_msgs: dict[str, Any] = {}
         self._scenario_sub = None
         if self.scenario_file:
             path = rc.existing_file(self.scenario_file, "scenario_file")
@@ -157,7 +158,8 @@ class EstimatorNode(rc.Node):
             meas = m.measurements_from_msgs(frame, radar, imu, self.g)
             for name, _, publish in self.pubs:
                 estimate = self.cores[name].step(meas)
-                publish(m.estimate_msg(rc.rclpy_types, estimate, name))
+                self.last_msgs[name] = m.estimate_msg(rc.rclpy_types, estimate, name, reuse=self.last_msgs.get(name))
+                publish(self.last_msgs[name])
             self.processed += 1
             if self.sync == "stamp":
                 for old in [s for s in self.imu_by_stamp if s <= stamp]:

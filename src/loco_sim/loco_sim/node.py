@@ -59,6 +59,7 @@ class SimSource:
         self.g = self.sim.params.environment.g
         self.fault, self.fault_window = fault, fault_window
         self._last_notch: int | None = None
+        self._last_msgs: dict[str, Any] = {}
         self._fallback = False
         noise = scenario.noise
         self._variances = (noise.radar_speed_mps ** 2, noise.pitch_rad ** 2, noise.pitch_rate_radps ** 2,
@@ -91,11 +92,14 @@ class SimSource:
             elif self.fault == "radar_out_of_range":
                 meas.radar_speed = OUT_OF_RANGE_SPEED_MPS
         out: list[tuple[str, Any]] = []
+        last = self._last_msgs
         if meas.radar_stamp_ns == stamp and not (faulty and self.fault == "radar_silent"):
-            out.append(("radar/ground_speed", m.radar_msg(t, meas.radar_speed, stamp, radar_variance)))
-        out.append(("imu", m.imu_msg(t, meas, self.g, pitch_var, rate_var, accel_var)))
-        out.append(("sim/ground_truth", m.ground_truth_msg(t, truth)))
-        out.append(("motor_feedback", m.motor_feedback_msg(t, meas)))
+            out.append(("radar/ground_speed", m.radar_msg(t, meas.radar_speed, stamp, radar_variance,
+                                                          reuse=last.get("radar/ground_speed"))))
+        out.append(("imu", m.imu_msg(t, meas, self.g, pitch_var, rate_var, accel_var, reuse=last.get("imu"))))
+        out.append(("sim/ground_truth", m.ground_truth_msg(t, truth, reuse=last.get("sim/ground_truth"))))
+        out.append(("motor_feedback", m.motor_feedback_msg(t, meas, reuse=last.get("motor_feedback"))))
+        last.update(out)                    # published before the next frame overwrites them
         notch = sim.notch()
         change = None
         if notch != self._last_notch:

@@ -42,6 +42,7 @@ class ControllerNode(rc.Node):
         self.feedback: dict[int, Any] = {}
         self.estimates: dict[int, Any] = {}
         self.processed = 0
+        self.last_msg: Any = None
         if self.scenario_file:
             path = rc.existing_file(self.scenario_file, "scenario_file")
             self._configure(path.read_text(), str(path))
@@ -97,7 +98,8 @@ class ControllerNode(rc.Node):
         estimate = m.estimate_from_msg(estimate_msg)
         velocity, effort = m.motor_feedback_arrays(frame)
         command = self.controller.step(estimate, velocity, effort, self.notch)
-        self.publish(m.torque_command_msg(rc.rclpy_types, command))
+        self.last_msg = m.torque_command_msg(rc.rclpy_types, command, reuse=self.last_msg)
+        self.publish(self.last_msg)
         self.processed += 1
         for old in [s for s in self.feedback if s < estimate.stamp_ns]:
             del self.feedback[old]
