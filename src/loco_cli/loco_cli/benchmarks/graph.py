@@ -2,13 +2,14 @@
 
 - floor: ping-pong of one motor-feedback-sized message (sensor_msgs/JointState, four motors)
   between this process and a child process, per executor: round trips/s, latency p50/p99;
-- lock-step throughput of the whole graph (sim, estimator, controller, recorder) over sec5_6,
-  per executor, in PCC periods/s, and its ratio to the hop-adjusted floor: a loop period has
-  three hops (sim -> estimator -> controller -> sim), a round trip two, so the floor's
-  periods/s = round trips/s * 2/3;
-- real time at the scenario's PCC rate (1 kHz) for 60 s with the chosen executor:
-  deadline-miss rate, sensor-to-command latency p50/p99/max (sim side: motor_feedback
-  published -> matching torque_command received).
+- lock-step throughput of the whole graph (sim, estimator, controller, recorder) over sec5_6
+  in PCC periods/s, one process per node (per executor) and composed (sim, estimator and
+  controller in one loco_cli.container, the recorder apart), and its ratio to the
+  hop-adjusted floor: a loop period has three hops (sim -> estimator -> controller -> sim),
+  a round trip two, so the floor's periods/s = round trips/s * 2/3;
+- real time at the scenario's PCC rate (1 kHz) for 60 s with the EventsExecutor, one
+  process per node and composed: deadline-miss rate, sensor-to-command latency
+  p50/p99/max (sim side: motor_feedback published -> matching torque_command received).
 
 Run the pong side alone: python -m loco_cli.benchmarks.graph pong EXECUTOR
 """
@@ -111,10 +112,10 @@ def _scenario(directory: Path, duration_s: float | None) -> Path:
     return path
 
 
-def graph_run(scenario: Path, out: Path, mode: str, executor: str) -> dict[str, Any]:
+def graph_run(scenario: Path, out: Path, mode: str, executor: str, compose: str = "none") -> dict[str, Any]:
     from loco_cli.graph import GraphConfig, run_graph
 
-    result = run_graph(GraphConfig(scenario=scenario, out=out, mode=mode, executor=executor))
+    result = run_graph(GraphConfig(scenario=scenario, out=out, mode=mode, executor=executor, compose=compose))
     sim = result["sim"]
     out_dict = {"periods": sim["periods"], "wall_s": sim["wall_s"], "periods_per_s": sim["periods_per_s"],
                 "latency_s": sim["latency_s"]}
@@ -133,26 +134,27 @@ def run(args) -> dict[str, Any]:
     lockstep_s = 1.0 if quick else duration
     realtime_s = 3.0 if quick else (duration or 60.0)
     round_trips = 500 if quick else PING_ROUND_TRIPS
-    results: dict[str, Any] = {"floor": {}, "lockstep": {}, "hop_adjusted_ratio": {}}
+    results: dict[str, Any] = {"floor": {}, "lockstep": {}, "hop_adjusted_ratio": {}, "realtime": {}}
+    runs = [(f"process_per_node/{kind}", kind, "none") for kind in EXECUTORS] + [("composed/events", "events", "all")]
     with tempfile.TemporaryDirectory(prefix="loco-bench-graph-") as tmp:
         tmp_path = Path(tmp)
         with domain_id() as domain:
             for kind in EXECUTORS:
                 results["floor"][kind] = ping_pong(kind, domain, round_trips)
         scenario = _scenario(tmp_path, lockstep_s)
-        for kind in EXECUTORS:
-            lock = graph_run(scenario, tmp_path / f"lockstep_{kind}", "lockstep", kind)
-            results["lockstep"][kind] = lock
+        for label, kind, compose in runs:
+            lock = graph_run(scenario, tmp_path / f"lockstep_{label.replace('/', '_')}", "lockstep", kind, compose)
+            results["lockstep"][label] = lock
             floor_periods = results["floor"][kind]["round_trips_per_s"] * 2.0 / 3.0
-            results["hop_adjusted_ratio"][kind] = {"floor_periods_per_s": floor_periods,
-                                                   "ratio": lock["periods_per_s"] / floor_periods}
-        chosen = max(EXECUTORS, key=lambda k: results["lockstep"][k]["periods_per_s"])
-        results["chosen_executor"] = chosen
+            results["hop_adjusted_ratio"][label] = {"floor_periods_per_s": floor_periods,
+                                                    "ratio": lock["periods_per_s"] / floor_periods}
         rt_scenario = _scenario(Path(tempfile.mkdtemp(dir=tmp)), realtime_s)
-        results["realtime"] = {"executor": chosen, "duration_s": realtime_s,
-                               **graph_run(rt_scenario, tmp_path / "realtime", "realtime", chosen)}
-    results["notes"] = ("lock-step includes the recorder (4 processes on this machine's cores); the period cost "
-                        "includes the simulator, estimator and controller cores")
+        for label, compose in (("process_per_node/events", "none"), ("composed/events", "all")):
+            results["realtime"][label] = {"duration_s": realtime_s, **graph_run(
+                rt_scenario, tmp_path / f"realtime_{label.replace('/', '_')}", "realtime", "events", compose)}
+    results["notes"] = ("lock-step includes the recorder (its own process in every variant); the period cost "
+                        "includes the simulator, estimator and controller cores; composed = loco_cli.container "
+                        "with sim, estimator and controller (loco run --compose all)")
     return results
 
 
