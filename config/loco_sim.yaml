@@ -10,6 +10,7 @@ loco_sim:
     start_timeout_s: 60.0
     fallback_periods: 10         # realtime: 10 periods (10 ms at 1 kHz) without a command -> fallback
     fallback_ramp_s: 0.5         # fallback torque: linear ramp from the last applied torque to 0 over 0.5 s
+    clock_rate_hz: 100.0         # /clock rate (every 10th period at 1 kHz); outputs carry their inputs' stamps
     status_every: 10             # sim/status at 100 Hz at 1 kHz
     fault: none                  # test fault switch: none | motor_nan | imu_nan | radar_out_of_range | radar_silent
     fault_start_s: 0.0

@@ -91,6 +91,7 @@ def test_missing_params_file_is_one_line_and_nonzero(module, tmp_path):
     (["-p", "timing_mode:=fast"], "timing_mode"),
     (["-p", "scenario:=/nonexistent.yaml"], "no such file"),
     (["-p", "fallback_ramp_s:=abc"], "fallback_ramp_s"),
+    (["-p", "clock_rate_hz:=0.0"], "clock_rate_hz"),
 ])
 def test_bad_sim_parameter_is_one_line_and_nonzero(args, words):
     result = _node("loco_sim.node", "--params-file", str(ROOT / "config" / "loco_sim.yaml"), *args)

@@ -2,9 +2,9 @@
 
     python -m loco_sim.node --ros-args --params-file config/loco_sim.yaml -p scenario:=config/scenarios/sec5_6.yaml
 
-Publishes per period, in this order: /clock, radar/ground_speed (when the radar sampled),
-imu, sim/ground_truth, motor_feedback (the PCC tick, last), and sim/status every
-`status_every` periods; `notch` (latched) when it changes and `scenario` (latched, the
+Publishes per period, in this order: `notch` (latched) when it changes, radar/ground_speed
+(when the radar sampled), imu, motor_feedback (the PCC tick), sim/ground_truth, /clock at
+`clock_rate_hz` and sim/status every `status_every` periods; `scenario` (latched, the
 scenario file's text) once. Subscribes torque_command. The timing modes and the fallback
 torque are specified in docs/interfaces.md ("Timing modes"); this module only maps them onto
 Simulator.measure/truth/step and rclpy timers and callbacks.
