@@ -230,7 +230,7 @@ class SimNode(rc.Node):
                       "motor_feedback", "sim/status"):
             self.raw_pub[topic] = rc.publisher(self, types[topic], topic)
             self.pub[topic] = self.counter.wrap(self.raw_pub[topic], topic)
-        self.command_sub = rc.subscription(self, "loco_msgs/msg/TorqueCommand", "torque_command", self._on_command)
+        self.command_sub = rc.stream_subscription(self, "loco_msgs/msg/TorqueCommand", "torque_command", self._on_command)
 
         # loop state
         self.k = 0                        # period whose samples are out (or about to be)

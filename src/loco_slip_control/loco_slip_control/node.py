@@ -70,8 +70,8 @@ class ControllerNode(rc.Node):
 
     def _subscribe(self) -> None:
         rc.subscription(self, "loco_msgs/msg/NotchCommand", "notch", self._on_notch)
-        rc.subscription(self, "sensor_msgs/msg/JointState", "motor_feedback", self._on_feedback)
-        rc.subscription(self, "loco_msgs/msg/AdhesionEstimate", "estimate", self._on_estimate)
+        rc.stream_subscription(self, "sensor_msgs/msg/JointState", "motor_feedback", self._on_feedback)
+        rc.stream_subscription(self, "loco_msgs/msg/AdhesionEstimate", "estimate", self._on_estimate)
         self.get_logger().info("running the slip controller")
 
     def _on_notch(self, msg: Any) -> None:
