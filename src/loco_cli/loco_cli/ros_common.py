@@ -116,6 +116,20 @@ def _wire_typestore():
     return typestore()
 
 
+def wire_types(name: str) -> Any:
+    """The rosbags class of a full type name: loco_core.messages' resolver for what a node publishes as CDR."""
+    return _wire_typestore().types[name]
+
+
+def to_cdr(msg: Any) -> bytes:
+    """A message built with wire_types as the CDR bytes rclpy publishes as is (publish of serialized data).
+
+    Serialising with rosbags and publishing the bytes costs less than rclpy's conversion of
+    the nested Python message to C and its serialisation; subscribers see the same CDR.
+    """
+    return bytes(_wire_typestore().serialize_cdr(msg, msg.__msgtype__))
+
+
 def stream_subscription(node: Node, type_name: str, topic: str, callback: Callable[[Any], None]):
     """A subscription whose callback gets the sample decoded from its CDR bytes by rosbags.
 

@@ -158,8 +158,8 @@ class EstimatorNode(rc.Node):
             meas = m.measurements_from_msgs(frame, radar, imu, self.g)
             for name, _, publish in self.pubs:
                 estimate = self.cores[name].step(meas)
-                self.last_msgs[name] = m.estimate_msg(rc.rclpy_types, estimate, name, reuse=self.last_msgs.get(name))
-                publish(self.last_msgs[name])
+                self.last_msgs[name] = m.estimate_msg(rc.wire_types, estimate, name, reuse=self.last_msgs.get(name))
+                publish(rc.to_cdr(self.last_msgs[name]))
             self.processed += 1
             if self.sync == "stamp":
                 for old in [s for s in self.imu_by_stamp if s <= stamp]:

@@ -41,7 +41,7 @@ SIM_FALLBACK_TORQUE = 1
 
 @dataclass
 class Frame:
-    """One period's outgoing messages (rclpy objects or raw CDR bytes), in publish order."""
+    """One period's outgoing messages as CDR bytes, in publish order (the notch as an rclpy message or bytes)."""
 
     stamp_ns: int
     messages: list[tuple[str, Any]]
@@ -74,7 +74,7 @@ class SimSource:
         return self.sim.finished
 
     def frame(self) -> Frame:
-        sim, t = self.sim, rc.rclpy_types
+        sim, t = self.sim, rc.wire_types
         meas, truth = sim.measure(), sim.truth()
         if self._fallback:
             truth.sim_flags |= SIM_FALLBACK_TORQUE
@@ -99,13 +99,13 @@ class SimSource:
         out.append(("imu", m.imu_msg(t, meas, self.g, pitch_var, rate_var, accel_var, reuse=last.get("imu"))))
         out.append(("sim/ground_truth", m.ground_truth_msg(t, truth, reuse=last.get("sim/ground_truth"))))
         out.append(("motor_feedback", m.motor_feedback_msg(t, meas, reuse=last.get("motor_feedback"))))
-        last.update(out)                    # published before the next frame overwrites them
+        last.update(out)
         notch = sim.notch()
         change = None
         if notch != self._last_notch:
             self._last_notch = notch
-            change = (notch, m.notch_msg(t, stamp, notch))
-        return Frame(stamp, out, change)
+            change = (notch, m.notch_msg(rc.rclpy_types, stamp, notch))
+        return Frame(stamp, [(topic, rc.to_cdr(msg)) for topic, msg in out], change)
 
     def advance(self, torque: np.ndarray, fallback: bool) -> None:
         self._fallback = fallback

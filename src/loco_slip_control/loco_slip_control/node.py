@@ -98,8 +98,8 @@ class ControllerNode(rc.Node):
         estimate = m.estimate_from_msg(estimate_msg)
         velocity, effort = m.motor_feedback_arrays(frame)
         command = self.controller.step(estimate, velocity, effort, self.notch)
-        self.last_msg = m.torque_command_msg(rc.rclpy_types, command, reuse=self.last_msg)
-        self.publish(self.last_msg)
+        self.last_msg = m.torque_command_msg(rc.wire_types, command, reuse=self.last_msg)
+        self.publish(rc.to_cdr(self.last_msg))
         self.processed += 1
         for old in [s for s in self.feedback if s < estimate.stamp_ns]:
             del self.feedback[old]
