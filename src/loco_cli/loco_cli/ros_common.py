@@ -194,6 +194,19 @@ def existing_file(value: str, parameter: str) -> Path:
     return path
 
 
+def freeze_startup_heap() -> None:
+    """gc.freeze() once a node is built, before its loop starts.
+
+    Moves what start-up allocated (imports, cores, reference tables) out of the cyclic
+    collector's reach, so the full collections that the loop's allocations trigger scan only
+    the loop's own objects. Measured composed at 1 kHz real time: deadline misses 42 -> 32 %;
+    at 500 Hz: p99 latency 2.37 -> 1.69 ms, misses 1.3 -> 0.7 %.
+    """
+    import gc
+
+    gc.freeze()
+
+
 # ---------------------------------------------------------------- executor
 EXECUTORS = ("events", "single_threaded")
 DEFAULT_EXECUTOR = "events"

@@ -105,6 +105,7 @@ class EstimatorNode(rc.Node):
                      self._subscribe, self.start_timeout, f"{self.wait_for} `estimate` subscribers")
 
     def _subscribe(self) -> None:
+        rc.freeze_startup_heap()
         rc.stream_subscription(self, "geometry_msgs/msg/TwistWithCovarianceStamped", "radar/ground_speed", self._on_radar)
         rc.stream_subscription(self, "sensor_msgs/msg/Imu", "imu", self._on_imu)
         rc.stream_subscription(self, "sensor_msgs/msg/JointState", "motor_feedback", self._on_feedback)

@@ -271,6 +271,7 @@ class SimNode(rc.Node):
         return self.raw_pub[topic].get_subscription_count()
 
     def _begin(self) -> None:
+        rc.freeze_startup_heap()
         self.started = True
         self.wall_started = time.perf_counter()
         self.get_logger().info(f"graph connected; {self.mode} run of {self.scenario.name}, "

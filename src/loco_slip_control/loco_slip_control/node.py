@@ -69,6 +69,7 @@ class ControllerNode(rc.Node):
                      self.start_timeout, f"{self.wait_for} `torque_command` subscribers")
 
     def _subscribe(self) -> None:
+        rc.freeze_startup_heap()
         rc.subscription(self, "loco_msgs/msg/NotchCommand", "notch", self._on_notch)
         rc.stream_subscription(self, "sensor_msgs/msg/JointState", "motor_feedback", self._on_feedback)
         rc.stream_subscription(self, "loco_msgs/msg/AdhesionEstimate", "estimate", self._on_estimate)
