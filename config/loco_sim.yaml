@@ -8,6 +8,7 @@ loco_sim:
     replay_bag: ""               # a rosbag2 directory: republish it instead of simulating
     wait_for_subscribers: 2      # motor_feedback subscribers before period 0 (estimator, controller)
     start_timeout_s: 60.0
+    spin_wait: true              # realtime: spin to the next tick once the command is in (no wake-up latency)
     fallback_periods: 10         # realtime: 10 periods (10 ms at 1 kHz) without a command -> fallback
     fallback_ramp_s: 0.5         # fallback torque: linear ramp from the last applied torque to 0 over 0.5 s
     clock_rate_hz: 100.0         # /clock rate (every 10th period at 1 kHz); outputs carry their inputs' stamps

@@ -31,6 +31,8 @@ NODE_NAME = "loco_sim"
 TIMING_MODES = ("lockstep", "realtime")
 FAULTS = ("none", "motor_nan", "imu_nan", "radar_out_of_range", "radar_silent")
 OUT_OF_RANGE_SPEED_MPS = 1.0e6
+TIMER_EARLY_S = 20e-6
+"""A backstop timer event this close before the deadline is taken as the deadline's (timer granularity)."""
 LATENCY_KEEP = 2000
 """Publish times of this many recent periods are kept to match late commands for the latency."""
 
@@ -197,6 +199,9 @@ class SimNode(rc.Node):
         self.clock_rate_hz = d(self, "clock_rate_hz", 100.0, "/clock publish rate, Hz (at most the PCC rate; "
                                "every node stamps from its inputs, so /clock only drives node time)",
                                minimum=0.1, maximum=1.0e6)
+        self.spin_wait = d(self, "spin_wait", True, "realtime: once a period's command is in, spin-wait for "
+                           "the next tick instead of sleeping until the timer (a wake-up costs ~0.1-1 ms on "
+                           "small VMs; costs a core while waiting)")
         self.status_every = d(self, "status_every", 10, "publish sim/status every this many periods, periods",
                               minimum=1, maximum=1000000)
         fault = d(self, "fault", "none", "sensor fault switch for tests (mock hardware)", choices=FAULTS)
@@ -237,6 +242,8 @@ class SimNode(rc.Node):
         self.started = False
         self.done = False
         self.latest: Any = None           # latest TorqueCommand message received
+        self._latest_arrival = 0.0        # perf_counter time it arrived
+        self._deadline = 0.0              # realtime: when the next tick is due (perf_counter)
         self.last_applied = np.zeros(4)
         self.fallback = False
         self.fallback_from = np.zeros(4)
@@ -281,8 +288,8 @@ class SimNode(rc.Node):
         else:
             from rclpy.clock import Clock, ClockType
 
-            self.timer = self.create_timer(self.dt, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
-            self._next_tick = time.perf_counter()
+            self.timer = self.create_timer(self.dt, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self._deadline = time.perf_counter()
             self._tick()
 
     # ------------------------------------------------------------ publishing
@@ -345,8 +352,13 @@ class SimNode(rc.Node):
         else:
             if self.latest is None or stamp >= m.stamp_of(self.latest):
                 self.latest = msg
+                self._latest_arrival = time.perf_counter()
             else:
                 self.stale_commands += 1
+            if self.spin_wait and stamp == self.current_stamp and self._latest_arrival <= self._deadline:
+                while time.perf_counter() < self._deadline:     # spin to the tick: no wake-up to wait for
+                    pass
+                self._tick()
 
     def _fallback_torque(self) -> np.ndarray:
         """Linear ramp from the torque applied when the fallback began to zero over fallback_ramp_s."""
@@ -372,16 +384,35 @@ class SimNode(rc.Node):
         self.last_applied = np.asarray(torque, dtype=float).copy()
         self.k += 1
 
+    def _on_timer(self) -> None:
+        """Realtime backstop: the tick when the period's command has not come by its deadline.
+
+        The timer restarts at every tick, so it fires one period after the last one; an event
+        that was queued behind a tick already made from the command callback is ignored.
+        """
+        if time.perf_counter() >= self._deadline - TIMER_EARLY_S:
+            self._tick()
+
     def _tick(self) -> None:
-        """Realtime: finish period k-1 with the latest command, then publish period k."""
+        """Realtime: finish period k-1 with the latest command, then publish period k.
+
+        Due at `_deadline` (a fixed schedule; after a stall the lost ticks are skipped). A
+        command counts for period k-1 only if it arrived by then. With spin_wait the tick runs
+        from the command callback at the deadline; the timer ticks only when a command is missing.
+        """
         now = time.perf_counter()
-        if now - self._next_tick > self.dt:
+        behind = int((now - self._deadline) // self.dt)
+        if behind >= 1:                          # a stall: skip the lost ticks, keep the timer's phase
             self.tick_overruns += 1
-        self._next_tick = now + self.dt
+            self._deadline += behind * self.dt
+        deadline = self._deadline
+        self._deadline += self.dt
+        self.timer.reset()
         if self.done:
             return
         if hasattr(self, "current_stamp"):
-            on_time = self.latest is not None and m.stamp_of(self.latest) == self.current_stamp
+            on_time = (self.latest is not None and m.stamp_of(self.latest) == self.current_stamp
+                       and self._latest_arrival <= deadline)
             if on_time:
                 self.misses_in_row = 0
                 torque = np.asarray(self.latest.torque_setpoint, dtype=float)

@@ -101,12 +101,14 @@ def ping_pong(executor_kind: str, domain: int, round_trips: int) -> dict[str, An
         child.wait(10)
 
 
-def _scenario(directory: Path, duration_s: float | None) -> Path:
+def _scenario(directory: Path, duration_s: float | None, **changes: Any) -> Path:
     import yaml
 
     data = yaml.safe_load(SEC5_6.read_text())
     if duration_s is not None:
         data["duration_s"] = float(duration_s)
+    data.update(changes)
+    directory.mkdir(parents=True, exist_ok=True)
     path = directory / "sec5_6_bench.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
@@ -148,10 +150,14 @@ def run(args) -> dict[str, Any]:
             floor_periods = results["floor"][kind]["round_trips_per_s"] * 2.0 / 3.0
             results["hop_adjusted_ratio"][label] = {"floor_periods_per_s": floor_periods,
                                                     "ratio": lock["periods_per_s"] / floor_periods}
-        rt_scenario = _scenario(Path(tempfile.mkdtemp(dir=tmp)), realtime_s)
+        rt_scenario = _scenario(tmp_path / "realtime", realtime_s)
         for label, compose in (("process_per_node/events", "none"), ("composed/events", "all")):
-            results["realtime"][label] = {"duration_s": realtime_s, **graph_run(
+            results["realtime"][label] = {"duration_s": realtime_s, "pcc_rate_hz": 1000.0, **graph_run(
                 rt_scenario, tmp_path / f"realtime_{label.replace('/', '_')}", "realtime", "events", compose)}
+        # Where real time does hold on this machine: the same graph, composed, at half the PCC rate
+        half_rate = _scenario(tmp_path / "realtime_500hz", realtime_s, pcc_rate_hz=500.0)
+        results["realtime"]["composed/events/500Hz"] = {"duration_s": realtime_s, "pcc_rate_hz": 500.0, **graph_run(
+            half_rate, tmp_path / "realtime_composed_500hz", "realtime", "events", "all")}
     results["notes"] = ("lock-step includes the recorder (its own process in every variant); the period cost "
                         "includes the simulator, estimator and controller cores; composed = loco_cli.container "
                         "with sim, estimator and controller (loco run --compose all)")
