@@ -52,6 +52,13 @@ STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=Reli
 100 ms at 1 kHz: how long a subscriber (the recorder) may stall before a KEEP_LAST writer has to
 drop what it has not acknowledged. VOLATILE: a late joiner gets no old samples as new ones."""
 
+LATEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)
+"""The estimator's, controller's and sim's own inputs (stream_subscription): a consumer that falls
+behind works on the newest sample instead of a backlog (in real time an overrun then costs the
+periods it lasted, not a growing delay). Lock-step loses nothing: it has at most one sample per
+topic in flight. RELIABLE matches the STREAM writers; the recorder keeps STREAM's depth 100."""
+
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 """State, not a stream (notch, scenario text): a node that starts later gets the current value at once."""
@@ -131,7 +138,7 @@ def to_cdr(msg: Any) -> bytes:
 
 
 def stream_subscription(node: Node, type_name: str, topic: str, callback: Callable[[Any], None]):
-    """A subscription whose callback gets the sample decoded from its CDR bytes by rosbags.
+    """A subscription (QoS LATEST) whose callback gets the sample decoded from its CDR bytes by rosbags.
 
     For the per-sample inputs of the 1 kHz loop. The message has the rclpy class's field
     names (loco_core.messages reads both), and rosbags builds it 2-4x faster than rclpy's
@@ -141,7 +148,9 @@ def stream_subscription(node: Node, type_name: str, topic: str, callback: Callab
     """
     deserialize = _wire_typestore().deserialize_cdr
 
-    def on_raw(data: bytes) -> None:
+    def on_raw(data: bytes | None) -> None:
+        if data is None:                # a sample replaced by a newer one before it was taken (LATEST)
+            return
         try:
             msg = deserialize(data, type_name)
         except Exception as error:     # a foreign publisher's malformed CDR: not ours to crash on
@@ -152,7 +161,8 @@ def stream_subscription(node: Node, type_name: str, topic: str, callback: Callab
             return
         callback(msg)
 
-    return subscription(node, type_name, topic, on_raw, raw=True)
+    return node.create_subscription(rclpy_types(type_name), topic, guarded(node, on_raw), LATEST, raw=True,
+                                    event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
 
 # -------------------------------------------------------------- parameters

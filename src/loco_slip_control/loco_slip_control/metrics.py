@@ -158,7 +158,8 @@ def control_metrics(time_s, truth: Mapping[str, np.ndarray], command: Mapping[st
         if mask.any():
             utilisation[name] = float(np.sum(share[mask] * weights[mask]) / np.sum(weights[mask]))
 
-    beyond = lam22 > lam_peak[:, REAR]
+    # periods without a command (real-time misses leave NaN in the aligned commands) are not scored
+    beyond = (lam22 > lam_peak[:, REAR]) & np.isfinite(cm["detected_level"])
     accuracy = float(np.mean(cm["detected_level"][beyond].astype(int) == codes[beyond])) if beyond.any() else None
 
     result = {
