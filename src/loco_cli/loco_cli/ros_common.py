@@ -224,15 +224,21 @@ DEFAULT_EXECUTOR = "events"
 (see loco_cli.benchmarks.graph and docs/interfaces.md "Timing modes")."""
 
 
+SPIN_BATCH = 50
+
+
 def spin(executor, context) -> None:
     """Spin until the context shuts down (a signal or rclpy.shutdown).
 
     A spin_once loop, not executor.spin(): rclpy 7.1.6's EventsExecutor.spin() never
     dispatches here (timers and subscriptions stay silent, a core busy), whereas its
-    spin_once() does; the loop costs the same for the SingleThreadedExecutor.
+    spin_once() does; the loop costs the same for the SingleThreadedExecutor. The context is
+    checked every SPIN_BATCH events (spin_once itself raises ExternalShutdownException once it
+    is shut down; the check per event was 2 % of the 1 kHz loop).
     """
     while context.ok():
-        executor.spin_once(timeout_sec=0.1)
+        for _ in range(SPIN_BATCH):
+            executor.spin_once(timeout_sec=0.1)
 
 
 def make_executor(kind: str, context=None):
