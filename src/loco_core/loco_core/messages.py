@@ -163,20 +163,21 @@ def estimate_msg(types: TypeResolver, e: Estimate, estimator: str = "simplified"
         **{name: 0.0 for name in ESTIMATE_SCALARS}, **{name: np.zeros(4) for name in ESTIMATE_AXLES})
     set_stamp(msg, e.stamp_ns)
     msg.status = int(e.status)
-    for name in ESTIMATE_SCALARS:
-        setattr(msg, name, float(getattr(e, name)))
-    for name in ESTIMATE_AXLES:
-        setattr(msg, name, np.asarray(getattr(e, name), dtype=float))
-    return msg
+    return _copy_fields(msg, e, ESTIMATE_SCALARS, ESTIMATE_AXLES, np.asarray)
 
 
 def estimate_from_msg(msg: Any) -> Estimate:
-    e = Estimate(stamp_ns=stamp_of(msg), status=int(msg.status))
-    for name in ESTIMATE_SCALARS:
-        setattr(e, name, float(getattr(msg, name)))
-    for name in ESTIMATE_AXLES:
-        setattr(e, name, np.array(getattr(msg, name), dtype=float))
-    return e
+    return _copy_fields(Estimate(stamp_ns=stamp_of(msg), status=int(msg.status)), msg, ESTIMATE_SCALARS,
+                        ESTIMATE_AXLES, np.array)
+
+
+def _copy_fields(target: Any, source: Any, scalars: tuple[str, ...], axles: tuple[str, ...], as_array) -> Any:
+    """target.<name> = source.<name> as float (scalars) or float array (per-axle fields); returns target."""
+    for name in scalars:
+        setattr(target, name, float(getattr(source, name)))
+    for name in axles:
+        setattr(target, name, as_array(getattr(source, name), dtype=float))
+    return target
 
 
 def torque_command_msg(types: TypeResolver, c: TorqueCommand, reuse: Any = None):
@@ -209,8 +210,4 @@ def ground_truth_msg(types: TypeResolver, truth: Any, reuse: Any = None):
     set_stamp(msg, truth.stamp_ns)
     msg.adhesion_level = int(truth.adhesion_level)
     msg.sim_flags = int(truth.sim_flags)
-    for name in TRUTH_SCALARS:
-        setattr(msg, name, float(getattr(truth, name)))
-    for name in TRUTH_AXLES:
-        setattr(msg, name, np.asarray(getattr(truth, name), dtype=float))
-    return msg
+    return _copy_fields(msg, truth, TRUTH_SCALARS, TRUTH_AXLES, np.asarray)
