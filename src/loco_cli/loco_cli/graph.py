@@ -285,8 +285,7 @@ def run_graph(config: GraphConfig, *, timeout_s: float | None = None) -> dict[st
         if bad:
             raise GraphError(graph.describe_failure(bad[0]))
     return {"domain_id": graph.domain_id, "compose": config.compose, "wall_s": time.perf_counter() - started,
-            "sim": finished,
-            "nodes": summaries, "exit_codes": codes}
+            "sim": finished, "nodes": summaries, "exit_codes": codes}
 
 
 def _default_timeout(config: GraphConfig) -> float:

@@ -111,9 +111,11 @@ def guarded(node: Node, callback: Callable[..., None]) -> Callable[..., None]:
     return run
 
 
-def subscription(node: Node, type_name: str, topic: str, callback: Callable[[Any], None], *, raw: bool = False):
-    return node.create_subscription(rclpy_types(type_name), topic, guarded(node, callback), topic_qos(topic), raw=raw,
-                                    event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+def subscription(node: Node, type_name: str, topic: str, callback: Callable[[Any], None], *, raw: bool = False,
+                 qos: QoSProfile | None = None):
+    """A subscription with the topic's profile (or `qos`) and no default QoS-event callbacks."""
+    return node.create_subscription(rclpy_types(type_name), topic, guarded(node, callback), qos or topic_qos(topic),
+                                    raw=raw, event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
 
 @functools.cache
@@ -137,6 +139,11 @@ def to_cdr(msg: Any) -> bytes:
     return bytes(_wire_typestore().serialize_cdr(msg, msg.__msgtype__))
 
 
+def from_cdr(data: bytes, type_name: str) -> Any:
+    """The wire_types message decoded from CDR bytes (rosbags; raises on a malformed payload)."""
+    return _wire_typestore().deserialize_cdr(data, type_name)
+
+
 def stream_subscription(node: Node, type_name: str, topic: str, callback: Callable[[Any], None]):
     """A subscription (QoS LATEST) whose callback gets the sample decoded from its CDR bytes by rosbags.
 
@@ -146,13 +153,11 @@ def stream_subscription(node: Node, type_name: str, topic: str, callback: Callab
     payload that does not decode is dropped like a lost sample, with a warning and a count
     in `node.undecodable`.
     """
-    deserialize = _wire_typestore().deserialize_cdr
-
     def on_raw(data: bytes | None) -> None:
         if data is None:                # a sample replaced by a newer one before it was taken (LATEST)
             return
         try:
-            msg = deserialize(data, type_name)
+            msg = from_cdr(data, type_name)
         except Exception as error:     # a foreign publisher's malformed CDR: not ours to crash on
             count = getattr(node, "undecodable", 0) + 1
             node.undecodable = count
@@ -161,8 +166,7 @@ def stream_subscription(node: Node, type_name: str, topic: str, callback: Callab
             return
         callback(msg)
 
-    return node.create_subscription(rclpy_types(type_name), topic, guarded(node, on_raw), LATEST, raw=True,
-                                    event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+    return subscription(node, type_name, topic, on_raw, raw=True, qos=LATEST)
 
 
 # -------------------------------------------------------------- parameters

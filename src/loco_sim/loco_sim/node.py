@@ -133,7 +133,7 @@ class ReplaySource:
                 wanted = [c for c in reader.connections if c.topic in self.TOPICS + ("notch", "scenario")]
                 for connection, log_ns, raw in reader.messages(connections=wanted):
                     if connection.topic == "scenario":
-                        self.text = self.text or _string_from_cdr(bytes(raw))
+                        self.text = self.text or rc.from_cdr(bytes(raw), "std_msgs/msg/String").data
                     elif connection.topic == "notch":
                         notches[int(log_ns)] = bytes(raw)
                     else:
@@ -168,14 +168,6 @@ class ReplaySource:
 
     def advance(self, torque: np.ndarray, fallback: bool) -> None:
         self.k += 1                          # open loop: the recorded plant does not see the commands
-
-
-def _string_from_cdr(raw: bytes) -> str:
-    """std_msgs/String from CDR (4-byte encapsulation, uint32 length incl. NUL, bytes)."""
-    import struct
-
-    (length,) = struct.unpack_from("<I" if raw[1] == 1 else ">I", raw, 4)
-    return raw[8:8 + length - 1].decode("utf-8")
 
 
 class SimNode(rc.Node):
