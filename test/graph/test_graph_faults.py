@@ -54,8 +54,11 @@ def test_controller_killed_in_realtime_sim_falls_back(tmp_path):
 
 
 def test_radar_silent_one_second_is_flagged_and_control_stays_bounded(tmp_path):
+    # Composed: one process per node cannot keep 1 kHz real time on a 2-core machine, and an
+    # overloaded estimator with depth-1 inputs may pair a new frame with an older radar sample
+    # (rightly flagged stale), which is not the fault this test injects.
     scenario = short_scenario(tmp_path, 1.8)
-    run_graph(GraphConfig(scenario=scenario, out=tmp_path / "run", mode="realtime",
+    run_graph(GraphConfig(scenario=scenario, out=tmp_path / "run", mode="realtime", compose="all",
                           sim_params={"fault": "radar_silent", "fault_start_s": 0.4, "fault_end_s": 1.4}),
               timeout_s=120)
     bag = read_bag(tmp_path / "run" / "bag")
