@@ -3,7 +3,7 @@
 <package format="3">
   <name>loco_sim</name>
   <version>0.1.0</version>
-  <description>Locomotive simulator node: stands in for the PCC (motor feedback, radar, IMU, /clock) and publishes ground truth.</description>
+  <description>Locomotive simulator node: stands in for the PCC (motor feedback, radar, IMU, /clock), applies commands through the PCC supervisor and publishes ground truth.</description>
   <maintainer email="maintainers@loco-slip.dev">loco-slip maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -12,8 +12,12 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>loco_msgs</exec_depend>
+  <exec_depend>loco_core</exec_depend>
+  <exec_depend>loco_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -3,17 +3,20 @@
 <package format="3">
   <name>loco_slip_control</name>
   <version>0.1.0</version>
-  <description>Wheel-slip controller node: computes per-axle torque setpoints from the notch command and the adhesion estimate.</description>
+  <description>Slip controller node: slip-ratio reference adaptation, adaptive PI and speed-differential PD slip control, per-axle torque setpoints.</description>
   <maintainer email="maintainers@loco-slip.dev">loco-slip maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>geometry_msgs</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>loco_msgs</exec_depend>
+  <exec_depend>loco_core</exec_depend>
+  <exec_depend>loco_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-control</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

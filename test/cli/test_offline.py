@@ -44,7 +44,7 @@ def test_metrics_have_the_required_keys(short_run):
 
 
 def test_bag_opens_with_rosbags(short_run):
-    from loco_cli.bag import read_bag
+    from loco_ros.bag import read_bag
 
     bag = read_bag(short_run / "bag")
     for topic in ("motor_feedback", "imu", "radar/ground_speed", "estimate", "torque_command", "sim/ground_truth"):
@@ -61,9 +61,24 @@ def test_bag_opens_with_an_independent_mcap_reader(short_run):
     with path.open("rb") as handle:
         for schema, channel, _, decoded in make_reader(handle, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
-            if channel.topic == "torque_command":
+            if channel.topic == "/torque_command":
                 assert len(decoded.torque_setpoint) == 4
-    assert counts["estimate"] == 400 and counts["sim/ground_truth"] == 400
+    assert counts["/estimate"] == 400 and counts["/sim/ground_truth"] == 400     # absolute names, as rosbag2
+
+
+def test_bag_metadata_is_as_rosbag2_writes_it(short_run):
+    """Absolute topic names, each with its offered QoS (latched topics transient local), ros_distro jazzy."""
+    import yaml
+
+    info = yaml.safe_load((short_run / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["ros_distro"] == "jazzy"
+    topics = {t["topic_metadata"]["name"]: t["topic_metadata"] for t in info["topics_with_message_count"]}
+    assert "/torque_command" in topics and "torque_command" not in topics
+    for name, meta in topics.items():
+        assert name.startswith("/")
+        (qos,) = meta["offered_qos_profiles"]
+        assert qos["reliability"] == 1                                    # RELIABLE
+        assert qos["durability"] == (1 if name in ("/scenario", "/notch") else 2)   # TRANSIENT_LOCAL : VOLATILE
 
 
 def test_plots_are_written(short_run):

@@ -1,13 +1,13 @@
-"""loco_cli.container: components and their own --ros-args; a composed real-time run."""
+"""loco_ros.container: components and their own --ros-args; a composed real-time run."""
 
 from __future__ import annotations
 
 import pytest
 
 from graph_helpers import short_scenario
-from loco_cli.bag import read_bag
-from loco_cli.container import parse_components
-from loco_cli.ros_common import NodeError
+from loco_ros.bag import read_bag
+from loco_ros.container import parse_components
+from loco_ros.node_helpers import NodeError
 from loco_estimator.node import EstimatorNode
 from loco_sim.node import SimNode
 

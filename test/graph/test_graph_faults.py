@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from graph_helpers import ROOT, short_scenario
-from loco_cli.bag import read_bag
+from loco_ros.bag import read_bag
 from loco_cli.graph import Graph, GraphConfig, run_graph
-from loco_core.signals import STATUS_RADAR_STALE
+from loco_core.signals import SIM_FALLBACK_TORQUE, STATUS_RADAR_STALE
 from loco_core.traction import torque_setpoint
 from loco_core.scenario import load_scenario
 
-SIM_FALLBACK_TORQUE = 1
+
 FALLBACK_PERIODS = 10
 
 
@@ -54,7 +54,7 @@ def test_controller_killed_in_realtime_sim_falls_back(tmp_path):
 
 
 def test_radar_silent_one_second_is_flagged_and_control_stays_bounded(tmp_path):
-    # Composed: one process per node cannot keep 1 kHz real time on a 2-core machine, and an
+    # Composed: one process per node may not keep 1 kHz real time on a small machine, and an
     # overloaded estimator with depth-1 inputs may pair a new frame with an older radar sample
     # (rightly flagged stale), which is not the fault this test injects.
     scenario = short_scenario(tmp_path, 1.8)
@@ -104,7 +104,7 @@ def test_bad_sim_parameter_is_one_line_and_nonzero(args, words):
 
 
 def _container(*argv: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "loco_cli.container", *argv], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "loco_ros.container", *argv], capture_output=True, text=True,
                           timeout=60, cwd=ROOT)
 
 

@@ -5,21 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from loco_cli.bag import TOPIC_TYPES, read_bag
+from loco_core.topics import TOPIC_TYPES
+from loco_ros.bag import read_bag
 from loco_cli.closed_loop import OfflineLoop
 from loco_core import messages as m
-from loco_core.signals import FAULT_INPUT_NAN
+from loco_core.signals import FAULT_INPUT_NAN, STATUS_IMU_INVALID, STATUS_MOTOR_INVALID, TIMING_CODES
+from loco_sim.faults import OUT_OF_RANGE_SPEED_MPS
 from loco_core.scenario import load_scenario
 
-# Tolerances of graph vs offline. The graph's estimator gets its IMU sample through
-# sensor_msgs/Imu (pitch -> quaternion -> asin, acceleration -> specific force -> minus
-# g sin(pitch)): each conversion rounds at ~1 ulp, so an estimate differs from the offline one
-# by a few ulp of the quantity, amplified at most by the Kalman gain and the force scale
-# (forces ~1e5 N: ulp ~1.5e-11 N). Relative 1e-9 and absolute 1e-6 (N, m/s, rad) leave three
-# orders of magnitude above what was seen (max 2e-10 N, 1e-15 m/s^2) and are still far below
-# any physical meaning (sensor noise is 0.1 m/s, 0.01 rad).
-RTOL = 1e-9
-ATOL = 1e-6
+# The graph must equal the offline loop bit for bit: the offline estimators take their IMU
+# sample through the Imu message's arithmetic (loco_core.messages.as_received), every other
+# field crosses the wire as the same float64.
 
 
 def _compare_estimates(graph_msgs, reference):
@@ -28,8 +24,8 @@ def _compare_estimates(graph_msgs, reference):
         got = m.estimate_from_msg(msg)
         assert got.status == ref.status, f"status at {ref.stamp_ns}"
         for name in m.ESTIMATE_SCALARS + m.ESTIMATE_AXLES:
-            np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=RTOL, atol=ATOL,
-                                       err_msg=f"estimate.{name} at {ref.stamp_ns}")
+            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name),
+                                          err_msg=f"estimate.{name} at {ref.stamp_ns}")
 
 
 def _compare_commands(graph_msgs, reference):
@@ -37,8 +33,8 @@ def _compare_commands(graph_msgs, reference):
     for msg, ref in zip(graph_msgs, reference):
         got = m.torque_command_from_msg(msg)
         assert (got.mode, got.fault_flags, got.detected_level) == (ref.mode, ref.fault_flags, ref.detected_level)
-        np.testing.assert_allclose(got.torque_setpoint, ref.torque_setpoint, rtol=RTOL, atol=ATOL)
-        np.testing.assert_allclose(got.slip_ratio_reference, ref.slip_ratio_reference, rtol=RTOL, atol=ATOL)
+        np.testing.assert_array_equal(got.torque_setpoint, ref.torque_setpoint)     # bit for bit
+        assert got.slip_ratio_reference == ref.slip_ratio_reference
 
 
 def test_lockstep_equals_offline_closed_loop(lockstep_run):
@@ -49,8 +45,7 @@ def test_lockstep_equals_offline_closed_loop(lockstep_run):
     _compare_estimates(bag.topic("estimate"), recording.estimates["simplified"])
     _compare_commands(bag.topic("torque_command"), recording.commands)
     truth = bag.topic("sim/ground_truth")
-    np.testing.assert_allclose([t.velocity for t in truth], [t.velocity for t in recording.truths], rtol=RTOL,
-                               atol=ATOL)
+    np.testing.assert_array_equal([t.velocity for t in truth], [t.velocity for t in recording.truths])
 
 
 def test_lockstep_nothing_lost(lockstep_run):
@@ -85,14 +80,16 @@ def test_replay_runs_estimator_and_controller_on_a_recorded_bag(lockstep_run, tm
     ref_commands = [m.torque_command_from_msg(x) for x in original.topic("torque_command")]
     _compare_estimates(replayed.topic("estimate"), ref_estimates)
     _compare_commands(replayed.topic("torque_command"), ref_commands)
-    assert all(s.timing_mode == 2 for s in replayed.topic("sim/status"))
+    assert all(s.timing_mode == TIMING_CODES["replay"] for s in replayed.topic("sim/status"))
 
 
 @pytest.mark.parametrize("fault", ["motor_nan", "imu_nan", "radar_out_of_range"])
 def test_bad_sensor_values_never_reach_a_torque_command(tmp_path, fault):
+    """A sensor fault acts in the graph exactly as offline (loco_sim.faults), and no command carries it."""
     from graph_helpers import short_scenario
     from loco_cli.graph import GraphConfig, run_graph
     from loco_core.traction import torque_setpoint
+    from loco_sim.faults import SensorFault
 
     scenario = short_scenario(tmp_path, 0.3)
     run_graph(GraphConfig(scenario=scenario, out=tmp_path / "run", sim_params={
@@ -100,6 +97,9 @@ def test_bad_sensor_values_never_reach_a_torque_command(tmp_path, fault):
     bag = read_bag(tmp_path / "run" / "bag")
     commands = bag.topic("torque_command")
     assert len(commands) == 300
+    offline = OfflineLoop(load_scenario(scenario), fault=SensorFault(fault, 0.1, 0.2)).run()
+    _compare_estimates(bag.topic("estimate"), offline.estimates["simplified"])
+    _compare_commands(commands, offline.commands)
     torque = np.array([c.torque_setpoint for c in commands])
     assert np.all(np.isfinite(torque))
     assert np.all(torque >= 0.0)
@@ -109,13 +109,14 @@ def test_bad_sensor_values_never_reach_a_torque_command(tmp_path, fault):
     flags = np.array([e.status for e in bag.topic("estimate")])
     window = slice(100, 200)
     if fault == "motor_nan":
-        assert np.all(flags[window] & m_status("MOTOR_INVALID"))
+        assert np.all(flags[window] & STATUS_MOTOR_INVALID)
         assert all(c.fault_flags & FAULT_INPUT_NAN for c in commands[100:200])
     elif fault == "imu_nan":
-        assert np.all(flags[window] & m_status("IMU_INVALID"))
-
-
-def m_status(name: str) -> int:
-    from loco_core import signals
-
-    return getattr(signals, f"STATUS_{name}")
+        assert np.all(flags[window] & STATUS_IMU_INVALID)
+        assert not np.any(flags[:100] & STATUS_IMU_INVALID)
+    else:
+        radar = np.array([r.twist.twist.linear.x for r in bag.topic("radar/ground_speed")])
+        stamps = np.array([m.stamp_of(r) for r in bag.topic("radar/ground_speed")]) * 1e-9
+        in_window = (stamps >= 0.1 - 1e-9) & (stamps < 0.2 - 1e-9)
+        assert in_window.any() and np.all(radar[in_window] == OUT_OF_RANGE_SPEED_MPS)
+        assert np.all(radar[~in_window] < 10.0)                         # the train runs at 1.39 m/s

@@ -1,10 +1,11 @@
-"""ros_common.stream_subscription: raw CDR decoded with rosbags; bad payloads dropped, not fatal."""
+"""loco_ros.node_helpers.stream_subscription: raw CDR decoded with rosbags; bad payloads dropped, not fatal."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from loco_cli import ros_common as rc
+from loco_ros import node_helpers as rc
+from loco_ros.cdr import to_cdr, wire_types
 from loco_core import messages as m
 from loco_core.signals import Measurements
 
@@ -22,7 +23,7 @@ def test_a_sample_arrives_decoded_with_the_rclpy_field_names(rclpy_context):
     node, deliver, received = _node_and_inputs(rclpy_context)
     sample = Measurements(stamp_ns=1_500_000_000, motor_velocity=np.array([1.0, 2.0, 3.0, 4.0]),
                           motor_torque=np.array([10.0, 20.0, 30.0, 40.0]))
-    deliver(rc.to_cdr(m.motor_feedback_msg(rc.wire_types, sample)))
+    deliver(to_cdr(m.motor_feedback_msg(wire_types, sample)))
     assert len(received) == 1
     velocity, effort = m.motor_feedback_arrays(received[0])
     assert m.stamp_of(received[0]) == sample.stamp_ns and list(received[0].name) == m.MOTOR_NAMES

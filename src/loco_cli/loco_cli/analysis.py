@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from loco_cli.bag import BagContents, read_bag
+from loco_ros.bag import BagContents, read_bag
 from loco_core import AXLES
 from loco_core import messages as m
 from loco_core.params import LocoParameters

@@ -2,16 +2,16 @@
 
 Each node runs as its own process (`python -m <package>.node --ros-args --params-file
 config/<node>.yaml ...`) on a ROS domain reserved for this run (domain_coordinator), with
-discovery limited to this machine, so two runs at once do not see each other. Start-up
+discovery limited to localhost, so two runs at once do not see each other. Start-up
 order: recorder, controller, estimator, sim; every node waits until its outputs have
 matched their subscribers before it subscribes to its inputs, and the sim waits for the
 motor_feedback subscribers of all three before it publishes period 0 — so in lock-step
 no message can be published before its readers exist.
 
 With `compose`, the sim, estimator and controller run as components of one process
-(loco_cli.container: the same nodes, topics and parameters, intra-process delivery) and
-the recorder apart; on this machine that is what makes the 1 kHz loop fast enough
-(docs/interfaces.md, "Timing modes").
+(loco_ros.container: the same nodes, topics and parameters, intra-process delivery) and
+the recorder apart: a sample then crosses no process boundary on its way round the loop
+(docs/interfaces.md, "Process layouts"; figures in docs/benchmarks.md).
 
 Stopping: when the sim reports it has finished (a JSON line on its stdout), the recorder
 gets SIGINT first (it drains and closes the bag while the publishers are still alive), then
@@ -95,7 +95,7 @@ class NodeProcess:
         if not self.err_path.exists():
             return ""
         lines = [ln.strip() for ln in self.err_path.read_text(errors="replace").splitlines() if ln.strip()]
-        errors = [ln for ln in lines if ": error: " in ln]     # `<node>: error: <reason>` (ros_common.fatal)
+        errors = [ln for ln in lines if ": error: " in ln]     # `<node>: error: <reason>` (loco_ros.node_helpers.fatal)
         return (errors or lines or [""])[-1]
 
     def stop(self) -> int | None:
@@ -129,7 +129,7 @@ class GraphConfig:
     controller_params: dict[str, Any] = field(default_factory=dict)
     record: bool = True
     compose: str = "none"
-    """Which nodes share one process (loco_cli.container), COMPOSITIONS; the recorder always runs apart."""
+    """Which nodes share one process (loco_ros.container), COMPOSITIONS; the recorder always runs apart."""
 
 
 def _param_args(params: dict[str, Any]) -> list[str]:
@@ -175,11 +175,11 @@ class Graph:
         }
         argv: dict[str, list[str]] = {}
         if c.record:
-            argv["loco_recorder"] = [py, "-m", "loco_cli.recorder", "--out", str(self.bag), "--ros-args",
+            argv["loco_recorder"] = [py, "-m", "loco_ros.recorder", "--out", str(self.bag), "--ros-args",
                                      "-p", "use_sim_time:=true", *common]
         composed = COMPOSITIONS[c.compose]
         if composed:
-            container = [py, "-m", "loco_cli.container"]
+            container = [py, "-m", "loco_ros.container"]
             for name in composed:
                 module, cls, ros_args = nodes[name]
                 container += [f"{module}:{cls}", "--ros-args", *ros_args, "--"]

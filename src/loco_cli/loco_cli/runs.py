@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from loco_cli.bag import BagError, write_recording
+from loco_cli.bag import write_recording
+from loco_ros.bag import BagError
 from loco_cli.closed_loop import OfflineLoop, Recording
 from loco_cli.progress import ProgressBar
 from loco_core.errors import ConfigError

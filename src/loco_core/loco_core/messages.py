@@ -15,17 +15,17 @@ gets back is a = f_x - g sin(beta + theta_V) with the attitude it published.
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any, Callable
 
 import numpy as np
 
-from loco_core.signals import Estimate, Measurements, TorqueCommand
+from loco_core.signals import ESTIMATOR_CODES, Estimate, Measurements, TorqueCommand
 
 TypeResolver = Callable[[str], Any]
 MOTOR_NAMES = ["motor_11", "motor_12", "motor_21", "motor_22"]
 RADAR_INVALID_VARIANCE = -1.0
-ESTIMATOR_CODES = {"simplified": 0, "full": 1}
 
 TRUTH_SCALARS = ("position", "velocity", "acceleration", "rail_angle", "body_pitch", "coupler_force",
                  "wagon_velocity")
@@ -99,25 +99,56 @@ def imu_msg(types: TypeResolver, m: Measurements, g: float, pitch_variance: floa
         orientation_covariance=np.zeros(9), angular_velocity=_vector3(types),
         angular_velocity_covariance=np.zeros(9), linear_acceleration=_vector3(types),
         linear_acceleration_covariance=np.zeros(9))
-    rep_pitch = -m.pitch                      # REP 103: rotation about +y (left) is nose-down
     set_stamp(msg, m.stamp_ns)
     for covariance, variance in ((msg.orientation_covariance, pitch_variance),
                                  (msg.angular_velocity_covariance, rate_variance),
                                  (msg.linear_acceleration_covariance, accel_variance)):
         covariance[0] = covariance[4] = covariance[8] = variance
-    msg.orientation.y = math.sin(rep_pitch / 2.0)
-    msg.orientation.w = math.cos(rep_pitch / 2.0)
-    msg.angular_velocity.y = -float(m.pitch_rate)
-    msg.linear_acceleration.x = m.acceleration + g * math.sin(m.pitch)      # specific force
-    msg.linear_acceleration.z = g * math.cos(m.pitch)
+    (msg.orientation.y, msg.orientation.w, msg.angular_velocity.y, msg.linear_acceleration.x,
+     msg.linear_acceleration.z) = imu_wire(m.pitch, m.pitch_rate, m.acceleration, g)
     return msg
+
+
+def imu_wire(pitch: float, pitch_rate: float, acceleration: float, g: float) -> tuple[float, ...]:
+    """(orientation.y, orientation.w, angular_velocity.y, linear_acceleration.x, .z) of an Imu message.
+
+    From the seed's nose-up pitch beta + theta_V: REP 103's rotation about +y (left) is
+    nose-down, and the accelerometer measures specific force (gravity included).
+    """
+    rep_pitch = -pitch
+    return (math.sin(rep_pitch / 2.0), math.cos(rep_pitch / 2.0), -float(pitch_rate),
+            acceleration + g * math.sin(pitch), g * math.cos(pitch))
 
 
 def imu_pitch(msg: Any) -> float:
     """The seed's nose-up body angle beta + theta_V from an Imu orientation (pure pitch assumed)."""
     q = msg.orientation
-    rep_pitch = math.asin(max(-1.0, min(1.0, 2.0 * (q.w * q.y - q.z * q.x))))
-    return -rep_pitch
+    return _pitch_from_quaternion(q.x, q.y, q.z, q.w)
+
+
+def _pitch_from_quaternion(x: float, y: float, z: float, w: float) -> float:
+    sine = 2.0 * (w * y - z * x)
+    if not math.isfinite(sine):
+        return math.nan                      # min/max would turn NaN into a valid-looking angle
+    return -math.asin(max(-1.0, min(1.0, sine)))
+
+
+def imu_received(y: float, w: float, rate_y: float, accel_x: float, g: float) -> tuple[float, float, float]:
+    """(pitch, pitch_rate, acceleration) the estimator takes from Imu fields (pure pitch: x = z = 0)."""
+    pitch = _pitch_from_quaternion(0.0, y, 0.0, w)
+    return pitch, -float(rate_y), float(accel_x) - g * math.sin(pitch)
+
+
+def as_received(m: Measurements, g: float) -> Measurements:
+    """`m` as the estimator node receives it: the IMU quantities through the Imu message's fields.
+
+    The offline loop feeds its estimators this, so that they see bit for bit what the node's
+    estimator sees (the Imu encoding rounds at about one ulp).
+    """
+    y, w, rate_y, accel_x, _ = imu_wire(m.pitch, m.pitch_rate, m.acceleration, g)
+    received = copy.copy(m)
+    received.pitch, received.pitch_rate, received.acceleration = imu_received(y, w, rate_y, accel_x, g)
+    return received
 
 
 def motor_feedback_arrays(joint_state: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -143,10 +174,9 @@ def measurements_from_msgs(joint_state: Any, radar: Any | None, imu: Any | None,
         m.radar_speed = float(radar.twist.twist.linear.x)
         m.radar_stamp_ns = stamp_of(radar)
     if imu is not None:
-        pitch = imu_pitch(imu)
-        m.pitch = pitch
+        m.pitch = imu_pitch(imu)            # the arithmetic of imu_received (x = z = 0 gives the same bits)
         m.pitch_rate = -float(imu.angular_velocity.y)
-        m.acceleration = float(imu.linear_acceleration.x) - g * math.sin(pitch)
+        m.acceleration = float(imu.linear_acceleration.x) - g * math.sin(m.pitch)
     else:
         m.pitch = m.pitch_rate = m.acceleration = float("nan")
     return m

@@ -12,25 +12,43 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# Estimate status bits (AdhesionEstimate.status)
-STATUS_OK = 0
-STATUS_RADAR_STALE = 1
-STATUS_RADAR_INVALID = 2
-STATUS_IMU_INVALID = 4
-STATUS_MOTOR_INVALID = 8
-STATUS_NOT_CONVERGED = 16
+from loco_core.msgdefs import constants
 
-# Detected adhesion level codes (TorqueCommand.detected_adhesion_level)
-LEVEL_CODES = {"unknown": 0, "wet": 1, "dry": 2, "low": 3, "very_low": 4}
+_ESTIMATE = constants("AdhesionEstimate")
+_COMMAND = constants("TorqueCommand")
+_TRUTH = constants("SimGroundTruth")
+_STATUS = constants("SimStatus")
+
+# Estimate status bits (AdhesionEstimate.status)
+STATUS_OK = _ESTIMATE["OK"]
+STATUS_RADAR_STALE = _ESTIMATE["RADAR_STALE"]
+STATUS_RADAR_INVALID = _ESTIMATE["RADAR_INVALID"]
+STATUS_IMU_INVALID = _ESTIMATE["IMU_INVALID"]
+STATUS_MOTOR_INVALID = _ESTIMATE["MOTOR_INVALID"]
+STATUS_NOT_CONVERGED = _ESTIMATE["NOT_CONVERGED"]
+ESTIMATOR_CODES = {"simplified": _ESTIMATE["SIMPLIFIED"], "full": _ESTIMATE["FULL"]}
+
+# Detected adhesion level codes (TorqueCommand.detected_adhesion_level, SimGroundTruth.adhesion_level)
+LEVEL_CODES = {name: _COMMAND[f"LEVEL_{name.upper()}"] for name in ("unknown", "wet", "dry", "low", "very_low")}
+LEVEL_NAMES = {code: name for name, code in LEVEL_CODES.items()}
 
 # Command modes and fault bits (TorqueCommand.mode, .fault_flags)
-MODE_TRACTIVE_EFFORT = 0
-MODE_SLIP_CONTROL = 1
-MODE_FALLBACK = 2
-FAULT_NONE = 0
-FAULT_ESTIMATE_INVALID = 1
-FAULT_ESTIMATE_STALE = 2
-FAULT_INPUT_NAN = 4
+MODE_TRACTIVE_EFFORT = _COMMAND["MODE_TRACTIVE_EFFORT"]
+MODE_SLIP_CONTROL = _COMMAND["MODE_SLIP_CONTROL"]
+MODE_FALLBACK = _COMMAND["MODE_FALLBACK"]
+FAULT_NONE = _COMMAND["FAULT_NONE"]
+FAULT_ESTIMATE_INVALID = _COMMAND["FAULT_ESTIMATE_INVALID"]
+FAULT_ESTIMATE_STALE = _COMMAND["FAULT_ESTIMATE_STALE"]
+FAULT_INPUT_NAN = _COMMAND["FAULT_INPUT_NAN"]
+
+# Simulator flags (SimGroundTruth.sim_flags) and timing modes (SimStatus.timing_mode)
+SIM_OK = _TRUTH["SIM_OK"]
+SIM_FALLBACK_TORQUE = _TRUTH["SIM_FALLBACK_TORQUE"]
+TIMING_CODES = {"lockstep": _STATUS["LOCKSTEP"], "realtime": _STATUS["REALTIME"], "replay": _STATUS["REPLAY"]}
+
+# Notch range (NotchCommand)
+NOTCH_MIN = constants("NotchCommand")["NOTCH_MIN"]
+NOTCH_MAX = constants("NotchCommand")["NOTCH_MAX"]
 
 
 def per_axle_zeros() -> np.ndarray:

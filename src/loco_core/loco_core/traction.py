@@ -7,8 +7,7 @@ import math
 import numpy as np
 
 from loco_core.params import Geometry, Traction
-
-NOTCH_MAX = 8
+from loco_core.signals import NOTCH_MAX
 
 
 def crossover_velocity(notch: float, traction: Traction) -> float:

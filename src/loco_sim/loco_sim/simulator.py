@@ -7,6 +7,7 @@ hold) and advances the state to t_k+1.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -14,13 +15,11 @@ import numpy as np
 from loco_core import AXLES
 from loco_core.params import LocoParameters
 from loco_core.polach import slip_ratio
-from loco_core.signals import LEVEL_CODES, Measurements, per_axle_zeros
+from loco_core.signals import LEVEL_CODES, SIM_FALLBACK_TORQUE, SIM_OK, Measurements, per_axle_zeros
 from loco_sim.integrator import ExponentialIntegrator
+from loco_sim.pcc import command_problem
 from loco_sim.model import TORQUE, V_WAG, Environment, TrainModel, q_index, v_index
 from loco_core.scenario import Scenario
-
-SIM_OK = 0
-SIM_FALLBACK_TORQUE = 1
 
 
 @dataclass(slots=True)
@@ -67,6 +66,7 @@ class Simulator:
         initial = self.model.initial_state(scenario.initial_velocity_mps, self.environment())
         self._evaluation = self.integrator.evaluate(initial, self.environment())
         self.last_command = np.zeros(4)
+        self.fallback = False
         self._radar_every = max(1, int(round(scenario.pcc_rate_hz / scenario.radar_rate_hz)))
         self._radar = (float("nan"), 0)
         self._wheel_left = _rows("theta_L")
@@ -101,12 +101,18 @@ class Simulator:
         return self.scenario.notch_at(self.time_s)
 
     # --------------------------------------------------------------- advancing
-    def step(self, torque_command: np.ndarray) -> None:
-        """Hold `torque_command` (N m per motor) over period k and advance to t_k+1."""
+    def step(self, torque_command: np.ndarray, *, fallback: bool = False) -> None:
+        """Hold `torque_command` (N m per motor) over period k and advance to t_k+1.
+
+        The torque is what the PCC applies (loco_sim.pcc has checked it); `fallback` marks it
+        as the PCC's fallback torque in the next truth sample (SIM_FALLBACK_TORQUE).
+        """
         command = np.asarray(torque_command, dtype=float)
-        if command.shape != (4,) or not np.all(np.isfinite(command)):
-            raise ValueError(f"torque command must be 4 finite values, got {torque_command!r}")
+        problem = command_problem(command, math.inf)
+        if problem is not None:
+            raise ValueError(f"torque command: {problem}: {torque_command!r}")
         self.last_command = command.copy()
+        self.fallback = fallback
         env = self.environment()
         end = self.integrator.advance(self.state, command, env, self.scenario.substeps, self._evaluation)
         self.period += 1
@@ -171,4 +177,5 @@ class Simulator:
             motor_torque=x[TORQUE].copy(),
             torque_command=self.last_command.copy(),
             adhesion_level=LEVEL_CODES[env.level],
+            sim_flags=SIM_FALLBACK_TORQUE if self.fallback else SIM_OK,
         )

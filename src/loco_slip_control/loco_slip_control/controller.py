@@ -36,13 +36,16 @@ Finally every axle is clipped to [0, T*] and any residual NaN replaced by 0.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Literal, Mapping
 
 import numpy as np
 
+from loco_core.errors import ConfigError
 from loco_core.params import LocoParameters
+from loco_core.scenario import Scenario
 from loco_core.signals import (FAULT_ESTIMATE_INVALID, FAULT_ESTIMATE_STALE, FAULT_INPUT_NAN, FAULT_NONE, LEVEL_CODES,
                                MODE_FALLBACK, MODE_SLIP_CONTROL, MODE_TRACTIVE_EFFORT, STATUS_IMU_INVALID,
                                STATUS_MOTOR_INVALID, STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE,
@@ -344,3 +347,25 @@ def make_controller(params: LocoParameters, dt: float, config: ControllerConfig 
     if config.kind == "rule_based":
         return RuleBasedController(params, dt, config)
     return SlipController(params, dt, config, tables=tables)
+
+
+def controller_config(section: Mapping[str, object], source: str) -> ControllerConfig:
+    """ControllerConfig from a scenario's `controller:` mapping; a bad key is a one-line ConfigError."""
+    names = {f.name for f in dataclasses.fields(ControllerConfig)}
+    for key in section:
+        if key not in names:
+            raise ConfigError(f"{source}: controller.{key}: unknown key (expected one of: {', '.join(sorted(names))})")
+    values = dict(section)
+    if "reference_scale" in values:
+        scale = {"very_low": 1.0, "low": 1.0, "wet": 1.0, "dry": 1.0}
+        scale.update(values["reference_scale"])
+        values["reference_scale"] = scale
+    try:
+        return ControllerConfig(**values)
+    except (ValueError, TypeError) as error:
+        raise ConfigError(f"{source}: controller.{error}") from None
+
+
+def build_controller(scenario: Scenario, params: LocoParameters):
+    """The scenario's controller; the offline loop and the controller node both build it here."""
+    return make_controller(params, scenario.dt, controller_config(scenario.controller, scenario.source))

@@ -41,14 +41,11 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from loco_core.signals import LEVEL_CODES
+from loco_core.signals import LEVEL_CODES, LEVEL_NAMES
 from loco_slip_control.reference import ReferenceTables
 
 AXLE_NAMES = ("11", "12", "21", "22")
 REAR = 3
-_CODE_TO_NAME = {code: name for name, code in LEVEL_CODES.items()}
-
-
 def _axles(values: np.ndarray) -> dict[str, float]:
     return {name: float(v) for name, v in zip(AXLE_NAMES, values)}
 
@@ -80,7 +77,7 @@ def _drops_from_levels(reference: ReferenceTables, time_s: np.ndarray, codes: np
     drops = []
     for k in range(1, codes.size):
         if codes[k] != codes[k - 1]:
-            a, b = _CODE_TO_NAME.get(int(codes[k - 1])), _CODE_TO_NAME.get(int(codes[k]))
+            a, b = LEVEL_NAMES.get(int(codes[k - 1])), LEVEL_NAMES.get(int(codes[k]))
             if a in mu_0 and b in mu_0 and mu_0[b] < mu_0[a]:
                 drops.append(float(time_s[k]))
     return drops

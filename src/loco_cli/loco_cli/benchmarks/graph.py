@@ -4,7 +4,7 @@
   between this process and a child process, per executor: round trips/s, latency p50/p99;
 - lock-step throughput of the whole graph (sim, estimator, controller, recorder) over sec5_6
   in PCC periods/s, one process per node (per executor) and composed (sim, estimator and
-  controller in one loco_cli.container, the recorder apart), and its ratio to the
+  controller in one loco_ros.container, the recorder apart), and its ratio to the
   hop-adjusted floor: a loop period has three hops (sim -> estimator -> controller -> sim),
   a round trip two, so the floor's periods/s = round trips/s * 2/3;
 - real time at the scenario's PCC rate (1 kHz) for 60 s with the EventsExecutor, one
@@ -35,16 +35,18 @@ PING_WARMUP = 200
 def _pong(executor_kind: str) -> int:
     import rclpy
 
-    from loco_cli import ros_common as rc
+    from loco_ros import node_helpers as rc
+    from loco_ros.cdr import rclpy_types
+    from loco_ros.process import make_executor, spin
 
     rclpy.init()
     node = rclpy.create_node("bench_pong")
     pub = rc.publisher(node, "sensor_msgs/msg/JointState", "bench/pong")
     rc.subscription(node, "sensor_msgs/msg/JointState", "bench/ping", pub.publish)
-    executor = rc.make_executor(executor_kind)
+    executor = make_executor(executor_kind)
     executor.add_node(node)
     try:
-        rc.spin(executor, node.context)
+        spin(executor, node.context)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     finally:
@@ -57,7 +59,9 @@ def ping_pong(executor_kind: str, domain: int, round_trips: int) -> dict[str, An
     import rclpy
     from rclpy.context import Context
 
-    from loco_cli import ros_common as rc
+    from loco_ros import node_helpers as rc
+    from loco_ros.cdr import rclpy_types
+    from loco_ros.process import make_executor, spin
     from loco_core import messages as m
     from loco_core.signals import Measurements
 
@@ -67,7 +71,7 @@ def ping_pong(executor_kind: str, domain: int, round_trips: int) -> dict[str, An
     rclpy.init(context=context, domain_id=domain)
     try:
         node = rclpy.create_node("bench_ping", context=context)
-        executor = rc.make_executor(executor_kind, context)
+        executor = make_executor(executor_kind, context)
         got: list[int] = []
         pub = rc.publisher(node, "sensor_msgs/msg/JointState", "bench/ping")
         sub = rc.subscription(node, "sensor_msgs/msg/JointState", "bench/pong", lambda msg: got.append(1))
@@ -78,7 +82,7 @@ def ping_pong(executor_kind: str, domain: int, round_trips: int) -> dict[str, An
             if time.monotonic() > deadline:
                 raise RuntimeError("ping-pong: no match in 30 s")
         time.sleep(0.3)
-        msg = m.motor_feedback_msg(rc.rclpy_types, Measurements(stamp_ns=0, motor_velocity=np.ones(4),
+        msg = m.motor_feedback_msg(rclpy_types, Measurements(stamp_ns=0, motor_velocity=np.ones(4),
                                                                   motor_torque=np.ones(4)))
         rtt = []
         for i in range(round_trips + PING_WARMUP):
@@ -154,12 +158,12 @@ def run(args) -> dict[str, Any]:
         for label, compose in (("process_per_node/events", "none"), ("composed/events", "all")):
             results["realtime"][label] = {"duration_s": realtime_s, "pcc_rate_hz": 1000.0, **graph_run(
                 rt_scenario, tmp_path / f"realtime_{label.replace('/', '_')}", "realtime", "events", compose)}
-        # Where real time does hold on this machine: the same graph, composed, at half the PCC rate
+        # The same graph, composed, at half the PCC rate: where real time has the most slack
         half_rate = _scenario(tmp_path / "realtime_500hz", realtime_s, pcc_rate_hz=500.0)
         results["realtime"]["composed/events/500Hz"] = {"duration_s": realtime_s, "pcc_rate_hz": 500.0, **graph_run(
             half_rate, tmp_path / "realtime_composed_500hz", "realtime", "events", "all")}
     results["notes"] = ("lock-step includes the recorder (its own process in every variant); the period cost "
-                        "includes the simulator, estimator and controller cores; composed = loco_cli.container "
+                        "includes the simulator, estimator and controller cores; composed = loco_ros.container "
                         "with sim, estimator and controller (loco run --compose all)")
     return results
 

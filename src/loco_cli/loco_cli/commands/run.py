@@ -19,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--executor", choices=("events", "single_threaded"), default="events",
                         help="rclpy executor of every node (default: events)")
     parser.add_argument("--compose", choices=("none", "control", "all"), default="none",
-                        help="nodes sharing one process (loco_cli.container; same nodes and topics, intra-process "
+                        help="nodes sharing one process (loco_ros.container; same nodes and topics, intra-process "
                              "delivery): none (default), control (estimator + controller), all (with the sim)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
 

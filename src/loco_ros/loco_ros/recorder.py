@@ -1,19 +1,20 @@
-"""The graph's recorder: every topic of loco_cli.bag.TOPIC_TYPES into an MCAP rosbag2.
+"""The graph's recorder: every recorded topic of loco_core.topics into an MCAP rosbag2.
 
-    python -m loco_cli.recorder --out BAGDIR [--ros-args ...]
+    python -m loco_ros.recorder --out BAGDIR [--ros-args ...]
 
 Subscribes raw (the CDR bytes go into the bag untouched) with each topic's QoS profile
-(LATCHED for notch and scenario, STREAM otherwise), so it matches every publisher and
-gets the latched ones however late it starts.
+(LATCHED for notch and scenario, STREAM otherwise), so it matches every publisher and gets
+the latched ones however late it starts. As `ros2 bag record` does, each topic is recorded
+under its resolved (absolute) name with the QoS profiles its publishers offer.
 
-Log time: the message's **header stamp** (sample time; simulation time from the sim),
-read straight from the CDR bytes; the headerless `scenario` String is logged at 0. So
-offline, graph and replay bags line up on the same time axis (analysis aligns on
-header stamps anyway), and a replay of a graph bag groups its frames by log time.
+Log time: the message's **header stamp** (sample time; simulation time from the sim), read
+straight from the CDR bytes; the headerless `scenario` String is logged at 0. So offline,
+graph and replay bags line up on the same time axis, and a replay of a graph bag groups its
+frames by log time.
 
 SIGINT/SIGTERM: stop accepting new work, keep draining until no message has arrived for
-DRAIN_QUIET_S (the publishers are still alive, so reliable samples still in flight
-arrive), then close the bag (writes the MCAP summary and metadata.yaml) and exit 0.
+DRAIN_QUIET_S (the publishers are still alive, so reliable samples still in flight arrive),
+then close the bag (writes the MCAP summary and metadata.yaml) and exit 0.
 """
 
 from __future__ import annotations
@@ -37,17 +38,39 @@ def header_stamp_ns(data: bytes) -> int:
     return sec * 1_000_000_000 + nanosec
 
 
+def offered_qos(node, topic_name: str) -> list:
+    """The QoS profiles the publishers of a topic offer, in rosbags' form (as rosbag2 records them)."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    def duration(d) -> QosTime:
+        ns = d.nanoseconds
+        return QosTime(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+    profiles = []
+    for info in node.get_publishers_info_by_topic(topic_name):
+        q = info.qos_profile
+        profiles.append(Qos(history=QosHistory(int(q.history)), depth=int(q.depth),
+                            reliability=QosReliability(int(q.reliability)),
+                            durability=QosDurability(int(q.durability)), deadline=duration(q.deadline),
+                            lifespan=duration(q.lifespan), liveliness=QosLiveliness(int(q.liveliness)),
+                            liveliness_lease_duration=duration(q.liveliness_lease_duration),
+                            avoid_ros_namespace_conventions=bool(q.avoid_ros_namespace_conventions)))
+    return profiles
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv if argv is None else argv)
     import rclpy
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
 
-    from loco_cli import ros_common as rc
-    from loco_cli.bag import TOPIC_TYPES, BagWriter
     from loco_core.errors import LocoError
+    from loco_core.topics import HEADERLESS, TOPIC_TYPES
+    from loco_ros import node_helpers as rc
+    from loco_ros.bag import BagWriter
+    from loco_ros.process import rcl_message, check_params_files, executor_kind_from_args, make_executor
 
-    parser = argparse.ArgumentParser(prog="python -m loco_cli.recorder", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m loco_ros.recorder", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="bag directory to create")
     args = parser.parse_args(remove_ros_args(argv)[1:])
 
@@ -57,14 +80,14 @@ def main(argv: list[str] | None = None) -> int:
         stop["requested"] = True
 
     try:
-        rc.check_params_files(argv)
+        check_params_files(argv)
         # Our own handlers: rclpy's would shut the context down before the drain.
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except rc.NodeError as error:
         rc.fatal(NODE_NAME, str(error))
         return rc.EXIT_FATAL
     except Exception as error:
-        rc.fatal(NODE_NAME, rc._rcl_message(error, argv))
+        rc.fatal(NODE_NAME, rcl_message(error, argv))
         return rc.EXIT_FATAL
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
@@ -75,11 +98,15 @@ def main(argv: list[str] | None = None) -> int:
             node = rclpy.create_node(NODE_NAME)
             counts = {topic: 0 for topic in TOPIC_TYPES}
             last = {"t": time.monotonic()}
+            subscriptions = {}
 
             def writer(topic: str):
-                headerless = TOPIC_TYPES[topic] == "std_msgs/msg/String"
+                headerless = topic in HEADERLESS
 
                 def on_message(data: bytes) -> None:
+                    if counts[topic] == 0:        # the first sample: its publishers are matched now
+                        name = subscriptions[topic].topic_name
+                        bag.add_topic(topic, bag_name=name, offered_qos=offered_qos(node, name) or None)
                     bag.write_raw(topic, 0 if headerless else header_stamp_ns(data), data)
                     counts[topic] += 1
                     last["t"] = time.monotonic()
@@ -87,8 +114,8 @@ def main(argv: list[str] | None = None) -> int:
                 return on_message
 
             for topic, type_name in TOPIC_TYPES.items():
-                rc.subscription(node, type_name, topic, writer(topic), raw=True)
-            executor = rc.make_executor(rc.executor_kind_from_args(argv))
+                subscriptions[topic] = rc.subscription(node, type_name, topic, writer(topic), raw=True)
+            executor = make_executor(executor_kind_from_args(argv))
             executor.add_node(node)
             print(f"{NODE_NAME}: recording {len(TOPIC_TYPES)} topics to {args.out}", flush=True)
             while not stop["requested"]:

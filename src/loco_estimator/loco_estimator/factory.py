@@ -1,0 +1,57 @@
+"""The estimator cores a scenario asks for, built once for the offline loop and the estimator node alike.
+
+Both get the same perturbed parameters from the same scenario (Section 4.8.1's model error,
+drawn from its own seeded stream), so the graph reproduces the offline run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from loco_core.errors import ConfigError
+from loco_core.params import LocoParameters
+from loco_core.scenario import Scenario
+from loco_estimator.core import EstimatorConfig
+from loco_estimator.full import FullEstimator
+from loco_estimator.perturb import perturb_parameters
+from loco_estimator.simplified import SimplifiedEstimator
+
+MODEL_ERROR_SEED_OFFSET = 1_000_003
+"""The model-error draw uses seed + this, so it is independent of the sensor-noise stream."""
+
+
+def estimator_parameters(scenario: Scenario, params: LocoParameters) -> LocoParameters:
+    """The estimator's own (perturbed) copy of the parameters, Section 4.8.1."""
+    fraction = scenario.estimator.get("model_error", 0.0)
+    if not isinstance(fraction, (int, float)) or not 0.0 <= fraction < 1.0:
+        raise ConfigError(f"{scenario.source}: estimator.model_error: must be in [0, 1), got {fraction!r}")
+    if fraction == 0.0:
+        return params
+    return perturb_parameters(params, np.random.default_rng(scenario.seed + MODEL_ERROR_SEED_OFFSET), fraction)
+
+
+def build_estimators(scenario: Scenario, params: LocoParameters, *, kind: str | None = None,
+                     radar_timeout_s: float | None = None) -> dict[str, Any]:
+    """{'simplified': ..., 'full': ...} as `kind` (default: the scenario's estimator.kind) asks.
+
+    The first one feeds the controller.
+    """
+    kind = scenario.estimator["kind"] if kind is None else kind
+    unknown = set(scenario.estimator) - {"kind", "model_error"}
+    if unknown:
+        raise ConfigError(f"{scenario.source}: estimator.{sorted(unknown)[0]}: unknown key (expected kind, model_error)")
+    if kind == "none":
+        return {}
+    config = EstimatorConfig(dt=scenario.dt)
+    if radar_timeout_s is not None:
+        config = dataclasses.replace(config, radar_timeout_s=radar_timeout_s)
+    est_params = estimator_parameters(scenario, params)
+    estimators: dict[str, Any] = {}
+    if kind in ("simplified", "both"):
+        estimators["simplified"] = SimplifiedEstimator(est_params, scenario.dt, config=config)
+    if kind in ("full", "both"):
+        estimators["full"] = FullEstimator(est_params, scenario.dt, config=config)
+    return estimators

@@ -1,0 +1,1 @@
+"""ROS-side code shared by the graph's nodes: helpers, QoS, CDR and bag types, recorder, container."""

@@ -1,0 +1,240 @@
+"""rclpy helpers shared by the graph's nodes: endpoints with their QoS, parameters, start-up, errors.
+
+Nothing here knows physics or control; the nodes convert messages, parameters and
+timers into calls of the ROS-free cores (loco_sim, loco_estimator, loco_slip_control).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import rclpy
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+from loco_core.errors import LocoError
+from loco_ros.cdr import from_cdr, rclpy_types
+from loco_ros.qos import LATEST, topic_qos
+
+EXIT_FATAL = 1
+"""Exit code of a node that stopped on a fatal error (bad parameter, missing file, lost graph)."""
+
+GRAPH_LINE_PREFIX = "loco-graph: "
+"""Nodes print one JSON line with this prefix on stdout when they finish (the orchestrator reads it)."""
+
+
+class NodeError(LocoError):
+    """A fatal, user-facing problem of a node: printed as one line, exit code EXIT_FATAL."""
+
+
+def publisher(node: Node, type_name: str, topic: str):
+    """A publisher with the topic's profile and no default QoS-event callbacks.
+
+    Every endpoint of a topic uses the same profile, so an incompatible-QoS event cannot
+    happen; leaving the event handlers out also avoids the EventsExecutor/QoS-event lock
+    ordering issue of rmw_fastrtps (ros2/rmw_fastrtps#890).
+    """
+    return node.create_publisher(rclpy_types(type_name), topic, topic_qos(topic),
+                                 event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+
+
+def fail(node: Node, message: str) -> None:
+    """Stop the node on a fatal error from inside a callback: main() prints `message` as one line, exit 1.
+
+    (Raising out of a callback would work too, but the EventsExecutor prints a traceback first.)
+    """
+    if getattr(node, "fatal_error", None) is None:
+        node.fatal_error = message
+    node.context.try_shutdown()
+
+
+def guarded(node: Node, callback: Callable[..., None]) -> Callable[..., None]:
+    """`callback` with user errors (LocoError) turned into fail(node, ...)."""
+
+    def run(*args: Any) -> None:
+        try:
+            callback(*args)
+        except LocoError as error:
+            fail(node, str(error))
+
+    return run
+
+
+def subscription(node: Node, type_name: str, topic: str, callback: Callable[[Any], None], *, raw: bool = False,
+                 qos: QoSProfile | None = None):
+    """A subscription with the topic's profile (or `qos`) and no default QoS-event callbacks."""
+    return node.create_subscription(rclpy_types(type_name), topic, guarded(node, callback), qos or topic_qos(topic),
+                                    raw=raw, event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+
+
+def stream_subscription(node: Node, type_name: str, topic: str, callback: Callable[[Any], None]):
+    """A subscription (QoS LATEST) whose callback gets the sample decoded from its CDR bytes by rosbags.
+
+    For the per-sample inputs of the 1 kHz loop. The message has the rclpy class's field
+    names (loco_core.messages reads both), and rosbags builds it faster than rclpy's typed
+    take (docs/benchmarks.md). A
+    payload that does not decode is dropped like a lost sample, with a warning and a count
+    in `node.undecodable`.
+    """
+    def on_raw(data: bytes | None) -> None:
+        if data is None:                # a sample replaced by a newer one before it was taken (LATEST)
+            return
+        try:
+            msg = from_cdr(data, type_name)
+        except Exception as error:     # a foreign publisher's malformed CDR: not ours to crash on
+            count = getattr(node, "undecodable", 0) + 1
+            node.undecodable = count
+            if count == 1 or count % 1000 == 0:
+                node.get_logger().warn(f"{topic}: dropped {count} undecodable sample(s): {error}")
+            return
+        callback(msg)
+
+    return subscription(node, type_name, topic, on_raw, raw=True, qos=LATEST)
+
+
+# -------------------------------------------------------------- parameters
+def declare(node: Node, name: str, default: Any, description: str, *, minimum: float | None = None,
+            maximum: float | None = None, choices: Sequence[str] | None = None) -> Any:
+    """Declare a read-only parameter with a descriptor (units in the description) and return its value.
+
+    Ranges become FloatingPointRange/IntegerRange (rclpy rejects values outside with a
+    message); `choices` are checked here. Any rejection is a NodeError naming the parameter.
+    """
+    descriptor = ParameterDescriptor(description=description, read_only=True)
+    if minimum is not None or maximum is not None:
+        if isinstance(default, bool) or not isinstance(default, (int, float)):
+            raise TypeError(f"{name}: a range needs a numeric default")
+        if isinstance(default, int):
+            descriptor.integer_range = [IntegerRange(from_value=int(minimum if minimum is not None else -2**62),
+                                                     to_value=int(maximum if maximum is not None else 2**62), step=1)]
+        else:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(minimum if minimum is not None else -math.inf),
+                to_value=float(maximum if maximum is not None else math.inf), step=0.0)]
+    try:
+        value = node.declare_parameter(name, default, descriptor).value
+    except rclpy.exceptions.ParameterException as error:
+        raise NodeError(f"parameter {name}: {' '.join(str(error).split())} ({description})") from None
+    if isinstance(default, float) and isinstance(value, int):
+        value = float(value)
+    if choices is not None and value not in choices:
+        raise NodeError(f"parameter {name}: {value!r} is not one of {', '.join(choices)}")
+    return value
+
+
+def existing_file(value: str, parameter: str) -> Path:
+    path = Path(value)
+    if not value:
+        raise NodeError(f"parameter {parameter}: not set (expected a file path)")
+    if not path.is_file():
+        raise NodeError(f"parameter {parameter}: {value}: no such file")
+    return path
+
+
+def freeze_startup_heap() -> None:
+    """gc.freeze() once a node is built, before its loop starts.
+
+    Moves what start-up allocated (imports, cores, reference tables) out of the cyclic
+    collector's reach, so the full collections that the loop's allocations trigger scan only
+    the loop's own objects: fewer long pauses in the real-time loop (docs/benchmarks.md).
+    """
+    import gc
+
+    gc.freeze()
+
+
+# ------------------------------------------------------------------- main
+def report_line(payload: dict[str, Any]) -> None:
+    """The node's summary for the orchestrator: one JSON line on stdout."""
+    print(GRAPH_LINE_PREFIX + json.dumps(payload, sort_keys=True), flush=True)
+
+
+def fatal(node_name: str, message: str) -> None:
+    print(f"{node_name}: error: {' '.join(message.split())}", file=sys.stderr, flush=True)
+
+
+class Counter:
+    """Counts what a node publishes per topic (lock-step check: published == recorded)."""
+
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = {}
+
+    def wrap(self, pub, topic: str) -> Callable[[Any], None]:
+        self.counts.setdefault(topic, 0)
+
+        def publish(msg: Any) -> None:
+            pub.publish(msg)
+            self.counts[topic] += 1
+
+        return publish
+
+
+def wait_then(node: Node, ready: Callable[[], bool], then: Callable[[], None], timeout_s: float,
+              what: str, period_s: float = 0.01) -> None:
+    """Poll `ready()` on a wall-clock timer; call `then()` once it holds, or fail with a NodeError."""
+    from rclpy.clock import Clock, ClockType
+
+    deadline = time.monotonic() + timeout_s
+    state: dict[str, Any] = {}
+
+    def poll() -> None:
+        if ready():
+            state["timer"].cancel()
+            then()
+        elif time.monotonic() > deadline:
+            state["timer"].cancel()
+            fail(node, f"timed out after {timeout_s:g} s waiting for {what}")
+
+    state["timer"] = node.create_timer(period_s, guarded(node, poll), clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+# ------------------------------------------------------------- start-up
+def declare_startup(node: Node, outputs: str) -> tuple[str, int, float]:
+    """The start-up parameters of a node that builds its cores from the scenario: (file, subscribers, timeout)."""
+    from loco_ros.process import DEFAULT_EXECUTOR, EXECUTORS
+
+    scenario_file = declare(node, "scenario_file", "", "scenario file; empty = take the scenario text from "
+                            "the latched `scenario` topic")
+    wait_for = declare(node, "wait_for_subscribers", 0, f"matched {outputs} subscribers required before "
+                       "subscribing to the inputs, count", minimum=0, maximum=100)
+    timeout = declare(node, "start_timeout_s", 60.0, "give up waiting for the scenario or the subscribers "
+                      "after this long, s", minimum=0.1, maximum=3600.0)
+    declare(node, "executor", DEFAULT_EXECUTOR, "rclpy executor of this process", choices=EXECUTORS)
+    return scenario_file, wait_for, timeout
+
+
+def with_scenario(node: Node, scenario_file: str, timeout_s: float, configure: Callable[[Any], None]) -> None:
+    """Call `configure(scenario)` once: at once from `scenario_file`, else from the latched `scenario` topic.
+
+    The estimator and controller build their cores from the scenario exactly as the offline
+    loop does; against the sim (or a PCC bridge) the topic carries the scenario file's text.
+    """
+    from loco_core.scenario import scenario_from_text
+
+    if scenario_file:
+        path = existing_file(scenario_file, "scenario_file")
+        configure(scenario_from_text(path.read_text(), str(path)))
+        return
+    state = {"configured": False}
+
+    def on_scenario(msg: Any) -> None:
+        if not state["configured"]:
+            state["configured"] = True
+            configure(scenario_from_text(msg.data, "scenario topic"))
+
+    subscription(node, "std_msgs/msg/String", "scenario", on_scenario)
+    wait_then(node, lambda: state["configured"], lambda: None, timeout_s, "the latched `scenario` topic")
+
+
+def when_subscribed(node: Node, publishers: list[Any], count: int, then: Callable[[], None], timeout_s: float,
+                    what: str) -> None:
+    """Call `then()` once every publisher has `count` matched subscribers (or fail after `timeout_s`)."""
+    wait_then(node, lambda: all(p.get_subscription_count() >= count for p in publishers), then, timeout_s,
+              f"{count} {what} subscribers")

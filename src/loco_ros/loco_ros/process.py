@@ -1,0 +1,180 @@
+"""One process of the graph: the executor, the spin loop and the Jazzy main() for one node or several.
+
+    return process.main(NODE_NAME, SimNode)         # a node's own process
+    process.run_nodes([(name, cls, ros_args), ...])  # a container (loco_ros.container)
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Callable, Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from loco_core.errors import LocoError
+from loco_ros.node_helpers import EXIT_FATAL, NodeError, fatal
+
+
+# ---------------------------------------------------------------- executor
+EXECUTORS = ("events", "single_threaded")
+DEFAULT_EXECUTOR = "events"
+"""EventsExecutor: the faster of the two in the lock-step loop (`loco bench graph`, docs/benchmarks.md)."""
+
+
+SPIN_BATCH = 50
+
+
+def spin(executor, context) -> None:
+    """Spin until the context shuts down (a signal or rclpy.shutdown).
+
+    A spin_once loop, not executor.spin(): rclpy 7.1.6's EventsExecutor.spin() never
+    dispatches for these nodes (timers and subscriptions stay silent, a core busy), whereas its
+    spin_once() does; the loop costs the same for the SingleThreadedExecutor. The context is
+    checked every SPIN_BATCH events (spin_once itself raises ExternalShutdownException once it
+    is shut down; a check per event is a measurable share of the 1 kHz loop).
+    """
+    while context.ok():
+        for _ in range(SPIN_BATCH):
+            executor.spin_once(timeout_sec=0.1)
+
+
+def make_executor(kind: str, context=None):
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor(context=context)
+
+
+def executor_kind_from_args(argv: Sequence[str]) -> str:
+    """`-p executor:=...` or the LOCO_EXECUTOR environment variable picks the executor (default events)."""
+    kind = os.environ.get("LOCO_EXECUTOR", DEFAULT_EXECUTOR)
+    for i, arg in enumerate(argv):
+        if arg.startswith("executor:="):
+            kind = arg.split(":=", 1)[1]
+    if kind not in EXECUTORS:
+        raise NodeError(f"executor: {kind!r} is not one of {', '.join(EXECUTORS)}")
+    return kind
+
+
+ROS_ARGS_ERRORS = (rclpy._rclpy_pybind11.RCLError, rclpy._rclpy_pybind11.UnknownROSArgsError)
+"""What rcl raises for malformed --ros-args (bad -p/-r rule, unknown flag, unreadable params file)."""
+
+
+def main(node_name: str, factory: Callable[..., Node], argv: Sequence[str] | None = None) -> int:
+    """The Jazzy main() pattern for one node per process (its --ros-args are the process's)."""
+    return run_nodes([(node_name, factory, None)], argv)
+
+
+def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str] | None]],
+              argv: Sequence[str] | None = None) -> int:
+    """Create the nodes, spin them in one executor until shutdown; the process's exit code.
+
+    `components`: (node name, factory, cli_args). cli_args None = the node takes the process's
+    --ros-args (one node per process); a list = the node's own `--ros-args ...` (a container
+    of several nodes, loco_ros.container), parsed for that node alone.
+
+    The Jazzy pattern: init; spin; KeyboardInterrupt/ExternalShutdownException; destroy;
+    try_shutdown. rclpy.init installs its SIGINT and SIGTERM handlers: either signal shuts
+    the context down, spin raises ExternalShutdownException and the nodes are destroyed
+    cleanly (exit 0). A NodeError/LocoError (bad parameter, missing file) or an rcl error
+    while parsing --ros-args prints one line `<node>: error: <reason>` and exits 1. A node
+    may define `start()` (called once the executor has it) and `finish()` (called before
+    destruction, to print its summary).
+    """
+    argv = list(sys.argv if argv is None else argv)
+    own_args = len(components) == 1 and components[0][2] is None
+    current = components[0][0]
+    try:
+        kind = executor_kind_from_args(argv)
+        check_params_files(argv)
+        rclpy.init(args=argv if own_args else argv[:1])
+    except NodeError as error:
+        fatal(current, str(error))
+        return EXIT_FATAL
+    except Exception as error:   # rcl's argument / params-file parser
+        fatal(current, rcl_message(error, argv))
+        return EXIT_FATAL
+    nodes: list[Node] = []
+    code = 0
+    executor = None
+    try:
+        for current, factory, cli_args in components:
+            try:
+                nodes.append(factory() if cli_args is None
+                             else factory(cli_args=list(cli_args), use_global_arguments=False))
+            except ROS_ARGS_ERRORS as error:
+                raise NodeError(rcl_message(error, cli_args or argv)) from None
+        executor = make_executor(kind)
+        for node in nodes:
+            executor.add_node(node)
+        for current, node in zip((c[0] for c in components), nodes):
+            start = getattr(node, "start", None)
+            if start is not None:
+                start()
+        _spin_profiled(executor, nodes[0].context, components)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except LocoError as error:
+        fatal(current, str(error))
+        code = EXIT_FATAL
+    finally:
+        for node in nodes:
+            if getattr(node, "fatal_error", None):
+                fatal(node.get_name(), node.fatal_error)
+                code = EXIT_FATAL
+        for node in nodes:
+            finish = getattr(node, "finish", None)
+            if finish is not None:
+                try:
+                    finish()
+                except Exception as error:   # a summary must not hide the exit status
+                    fatal(node.get_name(), f"while finishing: {error}")
+        if executor is not None:
+            executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def _spin_profiled(executor, context, components) -> None:
+    """spin(); with LOCO_PROFILE_DIR set (developer aid), under cProfile, one file per process."""
+    profile_dir = os.environ.get("LOCO_PROFILE_DIR")
+    if not profile_dir:
+        spin(executor, context)
+        return
+    import cProfile
+
+    profiler = cProfile.Profile()
+    try:
+        profiler.runcall(spin, executor, context)
+    finally:
+        profiler.dump_stats(os.path.join(profile_dir, "+".join(c[0] for c in components) + ".prof"))
+
+
+def check_params_files(argv: Sequence[str]) -> None:
+    """A missing --params-file as a NodeError (rcl would log its own ERROR line before failing)."""
+    for i, arg in enumerate(argv):
+        if arg == "--params-file":
+            if i + 1 >= len(argv):
+                raise NodeError("--params-file: expected a file after it")
+            if not Path(argv[i + 1]).is_file():
+                raise NodeError(f"--params-file {argv[i + 1]}: no such file")
+
+
+def rcl_message(error: Exception, argv: Sequence[str]) -> str:
+    text = " ".join(str(error).split())
+    for i, arg in enumerate(argv):
+        if arg == "--params-file" and i + 1 < len(argv) and not Path(argv[i + 1]).is_file():
+            return f"--params-file {argv[i + 1]}: no such file"
+    # rcl's messages end with ", at ./src/rcl/arguments.c:..." — keep the reason only
+    return text.split(", at ")[0]
+
+
