@@ -1,58 +1,139 @@
 """`loco offline`: a short closed-loop run writes a bag that rosbags and an independent MCAP reader open,
-metrics.json with the required keys, and plots; bad input is one line."""
+metrics.json equal to the metrics computed directly from the same run in-process, and plots;
+bad input is one line."""
 
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import yaml
 
+from loco_cli.closed_loop import OfflineLoop
 from loco_core.params import CONFIG_DIR
+from loco_core.scenario import load_scenario
+from loco_estimator.metrics import estimator_metrics
+from loco_slip_control.metrics import control_metrics
+from loco_slip_control.reference import build_reference_tables
 
 LOCO = [sys.executable, "-m", "loco_cli.main"]
+AXLE_KEYS = ("11", "12", "21", "22")
+TRUTH_NAMES = ("velocity", "acceleration", "rail_angle", "adhesion_force", "normal_force", "adhesion_coefficient",
+               "slip_ratio", "slip_velocity", "wheel_left_velocity", "wheel_right_velocity", "adhesion_level")
+ESTIMATE_NAMES = ("velocity", "acceleration", "rail_angle", "adhesion_force", "normal_force", "adhesion_coefficient",
+                  "slip_ratio")
 
 
 @pytest.fixture(scope="module")
-def short_run(tmp_path_factory):
+def short_scenario(tmp_path_factory):
     """sec5_6 cut to 0.4 s (estimator, controller, noise, model errors all on)."""
-    tmp = tmp_path_factory.mktemp("offline")
     data = yaml.safe_load((CONFIG_DIR / "scenarios" / "sec5_6.yaml").read_text())
     data.update(duration_s=0.4, name="sec5_6_short")
-    scenario = tmp / "short.yaml"
+    scenario = tmp_path_factory.mktemp("scenario") / "short.yaml"
     scenario.write_text(yaml.safe_dump(data))
-    out = tmp / "out"
-    result = subprocess.run(LOCO + ["offline", str(scenario), "--out", str(out)], capture_output=True, text=True,
-                            timeout=300)
+    return scenario
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory, short_scenario):
+    out = tmp_path_factory.mktemp("offline") / "out"
+    result = subprocess.run(LOCO + ["offline", str(short_scenario), "--out", str(out)], capture_output=True,
+                            text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     return out
 
 
-def test_metrics_have_the_required_keys(short_run):
+@pytest.fixture(scope="module")
+def direct(short_scenario):
+    """The same scenario run in-process, and its metrics computed straight from the Recording with the
+    cores' metric functions (no bag, no loco_cli.analysis)."""
+    scenario = load_scenario(short_scenario)
+    recording = OfflineLoop(scenario).run()
+    t = np.arange(scenario.periods) * scenario.dt
+    truth = {name: np.array([getattr(x, name) for x in recording.truths], dtype=float) for name in TRUTH_NAMES}
+    (estimates,) = recording.estimates.values()
+    estimate = {name: np.array([getattr(e, name) for e in estimates], dtype=float) for name in ESTIMATE_NAMES}
+    command = {name: np.array([getattr(c, name) for c in recording.commands], dtype=float)
+               for name in ("torque_setpoint", "reaction_torque", "slip_ratio_reference", "detected_level")}
+    r = recording.params.geometry.r
+    per_axle = lambda values: dict(zip(AXLE_KEYS, map(float, values)))  # noqa: E731
+    steps = (3.0, 6.0, 14.0)           # sec5_6's adhesion changes; none inside 0.4 s
+    metrics = {
+        "sim": {
+            "max_slip_velocity_mps": per_axle(truth["slip_velocity"].max(axis=0)),
+            "mean_normal_force_N": per_axle(truth["normal_force"].mean(axis=0)),
+            "final_velocity_mps": float(truth["velocity"][-1]),
+            "max_velocity_mps": float(truth["velocity"].max()),
+            "max_left_right_wheel_speed_difference_mps": per_axle(
+                np.abs(truth["wheel_left_velocity"] - truth["wheel_right_velocity"]).max(axis=0) * r),
+        },
+        "estimator": {"simplified": estimator_metrics(t, truth, estimate, input_steps_s=steps)},
+        "control": control_metrics(t, truth, command, [6.0, 14.0], build_reference_tables(recording.params),
+                                   wheel_radius=r),
+    }
+    return SimpleNamespace(recording=recording, truth=truth, estimate=estimate, command=command, metrics=metrics)
+
+
+def _assert_same(recorded, computed, where="metrics"):
+    """recorded (from metrics.json) == computed (floats to 1e-9; NaN/inf are null in JSON)."""
+    if isinstance(computed, dict):
+        assert set(recorded) == set(map(str, computed)), where
+        for key, value in computed.items():
+            _assert_same(recorded[str(key)], value, f"{where}.{key}")
+    elif isinstance(computed, (list, tuple)):
+        assert len(recorded) == len(computed), where
+        for i, (a, b) in enumerate(zip(recorded, computed)):
+            _assert_same(a, b, f"{where}[{i}]")
+    elif computed is None or (isinstance(computed, float) and not math.isfinite(computed)):
+        assert recorded is None, where
+    else:
+        assert recorded == pytest.approx(computed, rel=1e-9, abs=1e-12), where
+
+
+def test_metrics_equal_those_computed_from_the_run(short_run, direct):
+    """metrics.json went sim -> bag -> loco_cli.analysis; every entry equals the direct computation."""
     m = json.loads((short_run / "metrics.json").read_text())
-    assert m["scenario"] == "sec5_6_short" and m["pcc_rate_hz"] == 1000.0
+    assert (m["scenario"], m["pcc_rate_hz"], m["periods"], m["controller"]) == ("sec5_6_short", 1000.0, 400, "seed")
     assert m["duration_s"] == pytest.approx(0.4)
-    for key in ("max_slip_velocity_mps", "mean_normal_force_N"):
-        assert set(m["sim"][key]) == {"11", "12", "21", "22"}
-    assert isinstance(m["sim"]["final_velocity_mps"], float)
-    assert set(m["estimator"]) == {"simplified"}
-    for key in ("slip_suppression_time_s", "max_slip_ratio", "max_slip_velocity_mps", "adhesion_utilisation",
-                "tractive_impulse_Ns", "level_detection_accuracy"):
-        assert key in m["control"]
+    for section in ("sim", "estimator", "control"):
+        _assert_same(m[section], direct.metrics[section], section)
 
 
-def test_bag_opens_with_rosbags(short_run):
+def test_metrics_are_physical(short_run, direct):
+    """Checks that do not depend on the implementation: the tractive impulse is the integral of the
+    true adhesion forces and below the tractive-effort ceiling F_max t; the velocity gain matches it
+    (impulse over the train's mass, less the 1 deg grade, within 10 % for the coupler's and wheels' share)."""
+    m = json.loads((short_run / "metrics.json").read_text())
+    p = direct.recording.params
+    impulse = m["control"]["tractive_impulse_Ns"]
+    assert 0.0 < impulse < p.traction.F_max * 0.4
+    mass = p.masses.locomotive + p.wagons.m_W
+    expected_gain = (impulse - mass * p.environment.g * math.sin(direct.recording.scenario.rail_angle_rad) * 0.4) / mass
+    gain = m["sim"]["final_velocity_mps"] - direct.truth["velocity"][0]
+    assert gain == pytest.approx(expected_gain, rel=0.1)
+    assert set(m["control"]["adhesion_utilisation"]) == {"wet"}
+
+
+def test_bag_opens_with_rosbags_and_holds_the_run(short_run, direct):
+    """Every period on every topic, and the recorded estimate and command are the in-process ones exactly."""
     from loco_ros.bag import read_bag
 
     bag = read_bag(short_run / "bag")
     for topic in ("motor_feedback", "imu", "radar/ground_speed", "estimate", "torque_command", "sim/ground_truth"):
         assert len(bag.topic(topic)) == 400, topic
     assert "sec5_6_short" in bag.scenario_text
+    recorded = np.array([list(msg.adhesion_force) for msg in bag.topic("estimate")])
+    np.testing.assert_array_equal(recorded, direct.estimate["adhesion_force"])
+    recorded = np.array([list(msg.torque_setpoint) for msg in bag.topic("torque_command")])
+    np.testing.assert_array_equal(recorded, direct.command["torque_setpoint"])
 
 
-def test_bag_opens_with_an_independent_mcap_reader(short_run):
+def test_bag_opens_with_an_independent_mcap_reader(short_run, direct):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -62,8 +143,9 @@ def test_bag_opens_with_an_independent_mcap_reader(short_run):
         for schema, channel, _, decoded in make_reader(handle, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic == "/torque_command":
-                assert len(decoded.torque_setpoint) == 4
+                last_command = list(decoded.torque_setpoint)
     assert counts["/estimate"] == 400 and counts["/sim/ground_truth"] == 400     # absolute names, as rosbag2
+    assert last_command == list(direct.command["torque_setpoint"][-1])
 
 
 def test_bag_metadata_is_as_rosbag2_writes_it(short_run):
@@ -77,8 +159,8 @@ def test_bag_metadata_is_as_rosbag2_writes_it(short_run):
     for name, meta in topics.items():
         assert name.startswith("/")
         (qos,) = meta["offered_qos_profiles"]
-        assert qos["reliability"] == 1                                    # RELIABLE
-        assert qos["durability"] == (1 if name in ("/scenario", "/notch") else 2)   # TRANSIENT_LOCAL : VOLATILE
+        assert qos["reliability"] == "reliable"
+        assert qos["durability"] == ("transient_local" if name in ("/scenario", "/notch") else "volatile")
 
 
 def test_plots_are_written(short_run):

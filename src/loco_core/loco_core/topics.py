@@ -54,6 +54,7 @@ TOPICS: tuple[Topic, ...] = (
     Topic("torque_command", "loco_msgs/msg/TorqueCommand", "stream"),
     Topic("sim/ground_truth", "loco_msgs/msg/SimGroundTruth", "stream"),
     Topic("sim/status", "loco_msgs/msg/SimStatus", "stream"),
+    Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", "stream"),   # the PCC bridge's link health
     Topic("/clock", "rosgraph_msgs/msg/Clock", "clock", recorded=False),
 )
 BY_NAME: dict[str, Topic] = {topic.name: topic for topic in TOPICS}

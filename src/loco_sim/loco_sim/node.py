@@ -1,15 +1,12 @@
-"""loco_sim node: the simulator (or a recorded bag) standing in for the PCC.
+"""loco_sim node: the simulator (or a recorded bag, `replay_bag`) standing in for the PCC.
 
     python -m loco_sim.node --ros-args --params-file config/loco_sim.yaml -p scenario:=config/scenarios/sec5_6.yaml
 
 Publishes per period, in this order: `notch` (latched) when it changes, radar/ground_speed
 (when the radar sampled), imu, motor_feedback (the PCC tick), sim/ground_truth, /clock at
-`clock_rate_hz` and sim/status every `status_every` periods; `scenario` (latched, the
-scenario file's text) once. Subscribes torque_command. What is applied is decided by the
-PCC supervisor (loco_sim.pcc); the timing modes are specified in docs/interfaces.md.
-
-Sources: `replay_bag` empty -> the Simulator; set -> the sensor topics, ground truth, notch
-and scenario of that bag, republished period by period (the commands do not act on it).
+`clock_rate_hz`, sim/status every `status_every` periods; `scenario` (latched) once.
+Subscribes torque_command; the PCC supervisor (loco_sim.pcc) decides what is applied.
+Timing modes: docs/interfaces.md. Frames: loco_sim.sources.
 """
 
 from __future__ import annotations
@@ -26,6 +23,7 @@ from loco_ros import node_helpers as rc
 from loco_ros.cdr import rclpy_types
 from loco_ros.process import DEFAULT_EXECUTOR, EXECUTORS, main as process_main
 from loco_sim.faults import FAULT_KINDS, SensorFault
+from loco_sim.pacing import TickSchedule
 from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, PccConfig, PccSupervisor
 from loco_sim.sources import ReplaySource, SimSource
 
@@ -84,13 +82,11 @@ class SimNode(rc.Node):
         self.counter = rc.Counter()
         self.raw_pub = {topic: rc.publisher(self, BY_NAME[topic].type, topic) for topic in OUTPUTS}
         self.pub = {topic: self.counter.wrap(pub, topic) for topic, pub in self.raw_pub.items()}
-        self.command_sub = rc.stream_subscription(self, "loco_msgs/msg/TorqueCommand", "torque_command",
-                                                  self._on_command)
+        self.command_sub = rc.stream_subscription(self, "loco_msgs/msg/TorqueCommand", "torque_command", self._on_command)
         self.k = 0                        # period whose samples are out (or about to be)
         self.current_stamp: int | None = None
         self.started = self.done = False
-        self._deadline_ns = 0             # realtime: when the next tick is due (perf_counter_ns)
-        self.tick_overruns = 0
+        self.schedule: TickSchedule | None = None       # realtime only
         self.wall_started_ns = self.wall_finished_ns = 0
 
     # ------------------------------------------------------------ start-up
@@ -99,10 +95,8 @@ class SimNode(rc.Node):
         # from it, and only then subscribe to the sensors the sim waits for.
         self.pub["scenario"](rclpy_types("std_msgs/msg/String")(data=self.source.text))
 
-        def connected() -> bool:
-            return (self.command_sub.get_publisher_count() >= (1 if self.wait_for else 0)
-                    and self.raw_pub["motor_feedback"].get_subscription_count() >= self.wait_for)
-
+        connected = lambda: (self.command_sub.get_publisher_count() >= min(self.wait_for, 1)  # noqa: E731
+                             and self.raw_pub["motor_feedback"].get_subscription_count() >= self.wait_for)
         rc.wait_then(self, connected, self._begin, self.start_timeout,
                      f"{self.wait_for} motor_feedback subscribers and a torque_command publisher")
 
@@ -119,7 +113,7 @@ class SimNode(rc.Node):
 
         self.timer = self.create_timer(self.period_ns * 1e-9, self._on_timer,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._deadline_ns = time.perf_counter_ns()
+        self.schedule = TickSchedule(self.period_ns, time.perf_counter_ns())
         self._tick()
 
     # ------------------------------------------------------------ publishing
@@ -158,8 +152,8 @@ class SimNode(rc.Node):
         if self.mode == "lockstep":
             self._apply(self.pcc.close_period(stamp))
             self._publish_period()
-        elif self.spin_wait and time.perf_counter_ns() <= self._deadline_ns:
-            while time.perf_counter_ns() < self._deadline_ns:     # spin to the tick: no wake-up to wait for
+        elif self.spin_wait and time.perf_counter_ns() <= self.schedule.next_ns:
+            while time.perf_counter_ns() < self.schedule.next_ns:     # spin to the tick: no wake-up to wait for
                 pass
             self._tick()
 
@@ -176,19 +170,14 @@ class SimNode(rc.Node):
         """Realtime backstop: the tick when the period's command has not come by its deadline.
 
         The timer restarts at every tick, so it fires one period after the last one; an event
-        that was queued behind a tick already made from the command callback is ignored.
+        queued behind a tick already made from the command callback is ignored.
         """
-        if time.perf_counter_ns() >= self._deadline_ns - TIMER_EARLY_NS:
+        if time.perf_counter_ns() >= self.schedule.next_ns - TIMER_EARLY_NS:
             self._tick()
 
     def _tick(self) -> None:
-        """Realtime: close period k-1 at its deadline (fixed schedule; lost ticks skipped), publish period k."""
-        behind = (time.perf_counter_ns() - self._deadline_ns) // self.period_ns
-        if behind >= 1:
-            self.tick_overruns += 1
-            self._deadline_ns += behind * self.period_ns
-        deadline = self._deadline_ns
-        self._deadline_ns += self.period_ns
+        """Realtime: close period k-1 at its deadline (loco_sim.pacing), publish period k."""
+        deadline = self.schedule.tick(time.perf_counter_ns())
         self.timer.reset()
         if self.done:
             return
@@ -211,7 +200,8 @@ class SimNode(rc.Node):
         wall = (end - self.wall_started_ns) * 1e-9 if self.started else 0.0
         return {**self.pcc.summary(), "periods": self.k, "mode": self.mode,
                 "replay": self.timing_code == TIMING_CODES["replay"], "wall_s": wall,
-                "periods_per_s": self.k / wall if wall > 0 else None, "tick_overruns": self.tick_overruns,
+                "periods_per_s": self.k / wall if wall > 0 else None,
+                "tick_overruns": self.schedule.overruns if self.schedule else 0,
                 "published": dict(self.counter.counts)}
 
     def finish(self) -> None:
