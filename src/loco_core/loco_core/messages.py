@@ -15,7 +15,6 @@ gets back is a = f_x - g sin(beta + theta_V) with the attitude it published.
 
 from __future__ import annotations
 
-import copy
 import math
 from typing import Any, Callable
 
@@ -146,9 +145,9 @@ def as_received(m: Measurements, g: float) -> Measurements:
     estimator sees (the Imu encoding rounds at about one ulp).
     """
     y, w, rate_y, accel_x, _ = imu_wire(m.pitch, m.pitch_rate, m.acceleration, g)
-    received = copy.copy(m)
-    received.pitch, received.pitch_rate, received.acceleration = imu_received(y, w, rate_y, accel_x, g)
-    return received
+    pitch, pitch_rate, acceleration = imu_received(y, w, rate_y, accel_x, g)
+    return Measurements(m.stamp_ns, m.motor_velocity, m.motor_torque, m.radar_speed, m.radar_stamp_ns,
+                        acceleration, pitch, pitch_rate)
 
 
 def motor_feedback_arrays(joint_state: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -88,16 +88,24 @@ class PccCounters:
 
 
 def command_problem(torque, ceiling_Nm: float) -> str | None:
-    """Why a torque setpoint may not be applied (None: it may): shape, finiteness, sign, ceiling."""
-    values = np.asarray(torque, dtype=float)
-    if values.shape != (4,):
-        return f"expected 4 setpoints, got shape {values.shape}"
-    if not np.all(np.isfinite(values)):
-        return "non-finite setpoint"
-    if np.any(values < 0.0):
-        return "negative setpoint"
-    if np.any(values > ceiling_Nm * (1.0 + CEILING_TOLERANCE)):
-        return f"setpoint above the tractive-effort ceiling {ceiling_Nm:.1f} N m"
+    """Why a torque setpoint may not be applied (None: it may): shape, finiteness, sign, ceiling.
+
+    Plain float comparisons rather than numpy reductions: this runs twice per PCC period.
+    """
+    try:
+        values = [float(v) for v in torque]
+    except (TypeError, ValueError):
+        return f"expected 4 setpoints, got {torque!r}"
+    if len(values) != 4:
+        return f"expected 4 setpoints, got shape ({len(values)},)"
+    limit = ceiling_Nm * (1.0 + CEILING_TOLERANCE)
+    for v in values:
+        if not 0.0 <= v <= limit:           # False for NaN too
+            if not math.isfinite(v):
+                return "non-finite setpoint"
+            if v < 0.0:
+                return "negative setpoint"
+            return f"setpoint above the tractive-effort ceiling {ceiling_Nm:.1f} N m"
     return None
 
 
