@@ -1,11 +1,64 @@
-"""Shared test fixtures: an isolated ROS 2 domain per test run, a fresh rclpy context per test."""
+"""Shared test fixtures: an isolated ROS 2 domain per test run, a fresh rclpy context per test.
+
+Markers (registered in pytest.ini, --strict-markers):
+
+* ``ros``: the test needs the ROS 2 runtime. Set here, automatically, on every test in
+  test/graph and test/msgs and on every test that uses the ``rclpy_context`` or
+  ``ros_domain_id`` fixture (directly or through another fixture); elsewhere by hand.
+* ``slow``: set in the test files on the tests that run whole scenarios.
+
+``-m "not ros and not slow"`` is the fast ROS-free subset. When the -m expression
+deselects every ``ros`` test, test/graph and test/msgs are not even imported (their
+modules import rclpy and the graph at collection), so the subset runs without ROS.
+"""
 
 from __future__ import annotations
 
 import os
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
+
+TEST_ROOT = Path(__file__).resolve().parent
+ROS_FOLDERS = ("graph", "msgs")
+ROS_FIXTURES = frozenset({"rclpy_context", "ros_domain_id"})
+
+
+def _in_ros_folder(path: Path) -> bool:
+    try:
+        relative = Path(path).resolve().relative_to(TEST_ROOT)
+    except ValueError:
+        return False
+    return bool(relative.parts) and relative.parts[0] in ROS_FOLDERS
+
+
+def _expression_deselects_ros(config: pytest.Config) -> bool:
+    """True if the -m expression is false for every test carrying `ros` (with or without `slow`)."""
+    text = config.getoption("markexpr", default="") or ""
+    if not text:
+        return False
+    try:
+        from _pytest.mark.expression import Expression
+
+        expression = Expression.compile(text)
+        return not any(expression.evaluate(lambda name, /, **kwargs: name in marks)
+                       for marks in ({"ros"}, {"ros", "slow"}))
+    except Exception:   # a pytest without this (internal) API: collect everything, -m still filters
+        return False
+
+
+def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
+    if _in_ros_folder(collection_path) and _expression_deselects_ros(config):
+        return True
+    return None
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if _in_ros_folder(item.path) or ROS_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.ros)
+
 
 # Discovery stays on this machine whatever the caller's shell says; ROS_LOCALHOST_ONLY is
 # deprecated in Jazzy and would override the range. rmw reads both at rclpy.init().

@@ -52,6 +52,7 @@ def test_every_command_module_has_the_registry_interface() -> None:
         assert callable(module.add_arguments) and callable(module.run)
 
 
+@pytest.mark.ros   # imports rclpy and the built loco_msgs rclpy classes
 def test_env_reports_versions_and_loco_msgs() -> None:
     result = _run_loco("env")
     assert result.returncode == 0, result.stderr

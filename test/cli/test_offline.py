@@ -80,9 +80,10 @@ def direct(short_scenario):
 
 
 def _assert_same(recorded, computed, where="metrics"):
-    """recorded (from metrics.json) == computed (floats to 1e-9; NaN/inf are null in JSON)."""
+    """Every computed entry is in recorded (from metrics.json) and equal (floats to 1e-9; NaN/inf are null in
+    JSON). The analysis may add entries of its own (e.g. estimate_coverage)."""
     if isinstance(computed, dict):
-        assert set(recorded) == set(map(str, computed)), where
+        assert set(map(str, computed)) <= set(recorded), (where, set(map(str, computed)) - set(recorded))
         for key, value in computed.items():
             _assert_same(recorded[str(key)], value, f"{where}.{key}")
     elif isinstance(computed, (list, tuple)):
@@ -95,6 +96,7 @@ def _assert_same(recorded, computed, where="metrics"):
         assert recorded == pytest.approx(computed, rel=1e-9, abs=1e-12), where
 
 
+@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
 def test_metrics_equal_those_computed_from_the_run(short_run, direct):
     """metrics.json went sim -> bag -> loco_cli.analysis; every entry equals the direct computation."""
     m = json.loads((short_run / "metrics.json").read_text())
@@ -102,8 +104,11 @@ def test_metrics_equal_those_computed_from_the_run(short_run, direct):
     assert m["duration_s"] == pytest.approx(0.4)
     for section in ("sim", "estimator", "control"):
         _assert_same(m[section], direct.metrics[section], section)
+    assert set(m["estimator"]) == {"simplified"}
+    assert m["estimator"]["simplified"]["estimate_coverage"] == 1.0      # offline: an estimate every period
 
 
+@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
 def test_metrics_are_physical(short_run, direct):
     """Checks that do not depend on the implementation: the tractive impulse is the integral of the
     true adhesion forces and below the tractive-effort ceiling F_max t; the velocity gain matches it
@@ -119,6 +124,7 @@ def test_metrics_are_physical(short_run, direct):
     assert set(m["control"]["adhesion_utilisation"]) == {"wet"}
 
 
+@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
 def test_bag_opens_with_rosbags_and_holds_the_run(short_run, direct):
     """Every period on every topic, and the recorded estimate and command are the in-process ones exactly."""
     from loco_ros.bag import read_bag
@@ -133,6 +139,7 @@ def test_bag_opens_with_rosbags_and_holds_the_run(short_run, direct):
     np.testing.assert_array_equal(recorded, direct.command["torque_setpoint"])
 
 
+@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
 def test_bag_opens_with_an_independent_mcap_reader(short_run, direct):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -148,6 +155,7 @@ def test_bag_opens_with_an_independent_mcap_reader(short_run, direct):
     assert last_command == list(direct.command["torque_setpoint"][-1])
 
 
+@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
 def test_bag_metadata_is_as_rosbag2_writes_it(short_run):
     """Absolute topic names, each with its offered QoS (latched topics transient local), ros_distro jazzy."""
     import yaml
@@ -163,11 +171,13 @@ def test_bag_metadata_is_as_rosbag2_writes_it(short_run):
         assert qos["durability"] == ("transient_local" if name in ("/scenario", "/notch") else "volatile")
 
 
+@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
 def test_plots_are_written(short_run):
     names = {p.name for p in short_run.glob("*.png")}
     assert {"fig3_8_velocities.png", "fig4_7_normal_forces.png", "fig5_5_7_closed_loop.png"} <= names
 
 
+@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
 def test_existing_bag_is_not_overwritten(short_run):
     result = subprocess.run(LOCO + ["offline", str(CONFIG_DIR / "scenarios" / "sec3_8.yaml"), "--out", str(short_run)],
                             capture_output=True, text=True, timeout=60)

@@ -123,6 +123,13 @@ def test_seed_command_structure(params, tables):
     fast[0] *= 1.02
     cmd = ctrl.step(_estimate(params, lam22=0.01), fast, np.zeros(4), 8)
     assert cmd.torque_setpoint[0] < cmd.torque_setpoint[1]
+    # with a reaction on the rear wheelset (slipping past its reference) the front axles, at the rear's
+    # speed, get the rear's reduced command T_22 = T* - T_react, not T* (Fig 2.6 load sharing)
+    ctrl.reset()
+    cmd = ctrl.step(_estimate(params, lam22=0.2), omega, np.zeros(4), 8)
+    assert cmd.reaction_torque > 100.0
+    assert cmd.torque_setpoint[3] == pytest.approx(t_star[3] - cmd.reaction_torque)
+    np.testing.assert_allclose(cmd.torque_setpoint[:3], cmd.torque_setpoint[3], rtol=1e-12)
 
 
 def test_rule_based_cuts_fast_and_recovers_stepwise(params, tables):

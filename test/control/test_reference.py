@@ -101,3 +101,28 @@ def test_reference_scale_and_modes(params, tables):
 def test_fig_5_4_plot_is_written(tables, tmp_path):
     out = plot_reference_curves(tables, tmp_path / "fig5_4.png", scale={"very_low": 1.15})
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_static_wheel_load_and_the_table_load_grid(params, tables):
+    """Q0 = m g / 8 with Table B.3's m = 97 720 kg; the tables span 0.5-1.5 Q0 in 21 rows (Q = F_N / 2)."""
+    assert params.masses.locomotive == 97720.0
+    q0 = static_wheel_load(params)
+    assert q0 == pytest.approx(97720.0 * params.environment.g / 8.0, rel=1e-12)
+    assert tables.wheel_load.size == 21
+    assert tables.wheel_load[0] == pytest.approx(0.5 * q0) and tables.wheel_load[-1] == pytest.approx(1.5 * q0)
+    assert tables.wheel_load[10] == pytest.approx(q0)
+
+
+def test_algorithm_1_switches_at_the_midpoints(params):
+    """Steps 3-7: from level n the detector moves up as soon as mu_hat exceeds (mu_n+1 + mu_n) / 2 of (5.21)
+    and stays just below it; it moves down as soon as mu_hat is below (mu_n + mu_n-1) / 2."""
+    q, v, lam = static_wheel_load(params), 12.0, 0.05
+    detector = AdhesionLevelDetector(params)
+    mu = detector.expected(2 * q, lam, v)
+    assert np.all(np.diff(mu) > 0)
+    for n in range(len(mu) - 1):
+        middle = 0.5 * (mu[n] + mu[n + 1])
+        for factor, level_from, expected in ((1 + 1e-6, n, n + 1), (1 - 1e-6, n, n),
+                                             (1 - 1e-6, n + 1, n), (1 + 1e-6, n + 1, n + 1)):
+            detector.level = level_from
+            assert detector.update(factor * middle, 2 * q, lam, v) == expected, (n, factor, level_from)

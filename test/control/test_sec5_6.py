@@ -10,8 +10,11 @@ from loco_core import messages
 from loco_core.params import CONFIG_DIR
 from loco_core.polach import curves
 from loco_core.scenario import load_scenario
+from loco_core.traction import torque_setpoint
 from loco_slip_control.metrics import control_metrics
 from loco_slip_control.reference import build_reference_tables
+
+pytestmark = pytest.mark.slow      # the whole 20 s scenario
 
 
 @pytest.fixture(scope="module")
@@ -77,6 +80,12 @@ def test_slip_does_not_recur_after_suppression(closed_loop):
 
 
 def test_commands_are_finite_and_within_the_setpoint(closed_loop):
+    """0 <= T_ij <= T*_ij every period, T* from the notch and each motor's measured speed (2.3), (3.38);
+    and the controller does cut: some command is well below its T* (the slip control acted)."""
     _, recording, *_ = closed_loop
+    p = recording.params
     torques = np.array([c.torque_setpoint for c in recording.commands])
+    ceiling = np.array([torque_setpoint(8, m.motor_velocity, p.traction, p.geometry) for m in recording.measurements])
     assert np.all(np.isfinite(torques)) and np.all(torques >= 0.0)
+    assert np.all(torques <= ceiling + 1e-6)
+    assert np.any(torques[:, 3] < 0.8 * ceiling[:, 3])

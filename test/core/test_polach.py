@@ -73,3 +73,19 @@ def test_slope_matches_finite_difference(setup):
 def test_slip_ratio_regularisation_is_finite_at_rest_and_exact_when_moving():
     assert slip_ratio(0.1, 0.0) == pytest.approx(0.1 / V_REGULARISATION)
     assert slip_ratio(0.1, 1.39) == pytest.approx(0.1 / 1.39, rel=1e-3)   # 5 km/h: within 0.1 %
+
+
+def test_small_creep_is_kalkers_linear_theory(setup):
+    """(2.13)-(2.14) as lambda -> 0: mu_act Q -> (k_A + k_S) / 2 G a b C11 lambda, independent of the load,
+    of mu_0 and of B. With k_A = k_S = 1 (wet, dry) that is Kalker's linear creep force G a b C11 lambda,
+    the limit Polach's model is built to have; it pins the contact constant G pi a b C11 / 4 of (2.13)."""
+    p, c, Q = setup
+    k = p.polach
+    lam = 1e-7
+    for name, curve in c.items():
+        level = p.level(name)
+        expected = 0.5 * (level.k_A + level.k_S) * k.G * k.a * k.b * k.C1 * lam
+        for load in (0.5 * Q, Q, 2.0 * Q):
+            assert curve.adhesion_coefficient_at(load, lam, 5.0) * load == pytest.approx(expected, rel=1e-4), name
+    for name in ("wet", "dry"):
+        assert (p.level(name).k_A, p.level(name).k_S) == (1.0, 1.0)

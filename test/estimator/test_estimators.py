@@ -56,6 +56,22 @@ def test_steady_running_estimates(estimator, params):
     np.testing.assert_allclose(est.rail_angle, 0.0175 - 0.0, atol=1e-3)
 
 
+def test_radar_anchors_the_velocity_against_an_accelerometer_bias(estimator, params):
+    """A constant accelerometer offset b at constant speed: only the radar row tells it from a real
+    acceleration. b = 0.01 m/s^2 is the sensor's noise sigma in sec4_8 (a 1 mrad mounting tilt gives
+    g 1e-3). With the radar weighted as (4.51)/(4.42) (R = 10 against the accelerometer's 5) the
+    velocity error settles at 0.81 s x b (0.0081 m/s) within 5 s; the bound is 1 s x b. A radar
+    R 10 times larger gives ~2.6 s x b, 100 times larger 0.058 m/s at 10 s and still growing.
+    sec4_8 cannot show this: its accelerometer is unbiased, so a less trusted radar only lowers the
+    velocity error there (0.0017 m/s with R x 100)."""
+    estimator.reset()
+    bias = 0.01
+    at_5_s = _run(estimator, params, 5000, acceleration=bias).velocity - 5.0
+    at_10_s = _run(estimator, params, 5000, start=5000, acceleration=bias).velocity - 5.0
+    assert 0.0 < at_10_s <= 1.0 * bias
+    assert abs(at_10_s - at_5_s) <= 0.02 * at_10_s
+
+
 def test_not_converged_flag_until_settle_time(estimator, params):
     estimator.reset()
     first = estimator.step(_sample(params, 0))
@@ -82,6 +98,20 @@ def test_invalid_scalar_inputs_are_flagged_and_skipped(estimator, params, field,
     np.testing.assert_allclose(est.velocity, 5.0, atol=0.01)
     est = estimator.step(_sample(params, 700))
     assert est.status == 0
+
+
+@pytest.mark.xfail(strict=True, reason="no plausibility check on the radar: a finite out-of-range reading "
+                   "(loco_sim.faults.OUT_OF_RANGE_SPEED_MPS = 1e6 m/s) enters the filter unflagged and drives the "
+                   "velocity estimate to ~1e5 m/s (sec5_6 cut to 0.3 s, fault at 0.1-0.2 s: 114 779 m/s)")
+def test_out_of_range_radar_is_flagged_and_skipped(estimator, params):
+    """A radar reading no locomotive can have (1e6 m/s against wheels at 5 m/s) must be treated as an
+    invalid one: STATUS_RADAR_INVALID, the radar row skipped, the velocity held by the model."""
+    estimator.reset()
+    _run(estimator, params, 500)
+    for k in range(500, 600):
+        est = estimator.step(_sample(params, k, radar_speed=1.0e6))
+        assert est.status & STATUS_RADAR_INVALID
+    np.testing.assert_allclose(est.velocity, 5.0, atol=0.01)
 
 
 def test_stale_radar(estimator, params):

@@ -9,7 +9,7 @@ import pytest
 
 from loco_core.params import load_parameters
 from loco_core.traction import torque_setpoint
-from loco_sim.model import N_STATES, TORQUE, V_WAG, Environment, TrainModel, q_index, v_index
+from loco_sim.model import N_STATES, TORQUE, V_WAG, X_WAG, Environment, TrainModel, q_index, v_index
 from loco_sim.simulator import Simulator
 
 
@@ -91,3 +91,43 @@ def test_standstill_start_does_not_blow_up(scenario_factory):
     # 2 s at up to F_max = 287.6 kN on 112.7 t: the train cannot exceed F_max t / m
     assert 0.0 < truth.velocity < p.traction.F_max * 2.0 / (p.masses.locomotive + p.wagons.m_W)
     assert np.all(truth.slip_velocity < 2.0)
+
+
+@pytest.mark.parametrize("v", [2.0, 10.0, 25.0])
+def test_davis_resistance_is_3_50_with_the_seeds_constants(model, v):
+    """(3.50), F_r = (m_W/1000) K_a (2.943 + 89000/m_a + 0.0305 v + 1718 k_ad v^2 / (m_a n)), v in km/h
+    (the SI Modified Davis form), m_a = m_W / n per axle, Table B.10's K_a, k_ad; it opposes the motion
+    and vanishes at rest. (One 15 t wagon at 10 m/s: 487 N.)"""
+    w, rr = model.params.wagons, model.params.rolling_resistance
+    n = w.n_axles
+    m_a = w.m_W / n
+    v_kmh = 3.6 * v
+    expected = w.m_W / 1000.0 * rr.K_a * (2.943 + 89000.0 / m_a + 0.0305 * v_kmh
+                                          + 1718.0 * rr.k_ad * v_kmh**2 / (m_a * n))
+    assert model.davis_resistance(v) == pytest.approx(expected, rel=1e-6)   # tanh(v / 0.01 m/s) = 1 here
+    assert model.davis_resistance(-v) == pytest.approx(-expected, rel=1e-6)
+    assert model.davis_resistance(0.0) == 0.0
+    if v == 10.0:
+        assert (w.m_W, n) == (15000.0, 4) and expected == pytest.approx(486.6, abs=0.5)
+
+
+def test_the_coupler_force_acts_as_3_6a_3_13a_3_19a_and_3_31a(model):
+    """Stretch the coupler statically by delta (wagon moved back): F_C = k_C delta pulls the body back,
+    down and pitches it by -(H_C cos theta_V + L_C sin theta_V) F_C / I_V (3.19a); the wagon is pulled
+    forward by F_C / m_W (3.31a). Nothing else changes."""
+    p = model.params
+    env = Environment(math.radians(1.0), "dry")
+    x = model.initial_state(0.0, env)
+    delta = 1e-4
+    stretched = x.copy()
+    stretched[X_WAG] -= delta
+    change = model.derivative(stretched, np.zeros(4), env) - model.derivative(x, np.zeros(4), env)
+    force = p.wagons.k_C * delta
+    theta = x[q_index("theta_V")]
+    g = p.geometry
+    expected = np.zeros(N_STATES)
+    expected[v_index("x_V")] = -force * math.cos(theta) / p.masses.m_V
+    expected[v_index("z_V")] = -force * math.sin(theta) / p.masses.m_V
+    expected[v_index("theta_V")] = -(g.H_C * math.cos(theta) + g.L_C * math.sin(theta)) * force / p.inertias.I_V
+    expected[V_WAG] = force / p.wagons.m_W
+    np.testing.assert_allclose(change, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
