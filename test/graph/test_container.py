@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from graph_helpers import short_scenario
+from loco_core.signals import TIMING_CODES
 from loco_ros.bag import read_bag
 from loco_ros.container import parse_components
 from loco_ros.node_helpers import NodeError
@@ -44,10 +46,17 @@ def test_composed_realtime_run_records_every_period(tmp_path):
     summary = run_graph(GraphConfig(scenario=scenario, out=tmp_path / "run", mode="realtime", compose="all"),
                         timeout_s=120)
     sim = summary["sim"]
-    assert sim["periods"] == 500 and sim["deadline_misses"] <= sim["periods"]
     bag = read_bag(tmp_path / "run" / "bag")
+    assert sim["periods"] == 500
+    status = bag.topic("sim/status")
+    misses = np.array([s.deadline_misses for s in status])
+    periods = np.array([s.period for s in status])
+    assert misses[-1] == sim["deadline_misses"]                    # the summary is the counter it published
+    assert np.all(np.diff(misses) >= 0) and np.all(np.diff(misses) <= np.diff(periods))   # at most one a period
+    assert sim["stale_commands"] == 0                              # one reliable writer: commands come in order
     frames = {int(f.header.stamp.sec) * 10**9 + int(f.header.stamp.nanosec) for f in bag.topic("motor_feedback")}
     commands = bag.topic("torque_command")
     assert len(frames) == 500 and commands
     assert all(int(c.header.stamp.sec) * 10**9 + int(c.header.stamp.nanosec) in frames for c in commands)
-    assert all(s.timing_mode == 1 for s in bag.topic("sim/status"))
+    assert all(s.timing_mode == TIMING_CODES["realtime"] for s in status)
+    assert sim["invalid_commands"] == 0                            # every command that came was fit to apply

@@ -4,7 +4,7 @@ ROS-free, so the offline bag writer, the analysis, the recorder and the nodes sh
 `loco_ros.qos` maps each role to its rclpy QoS profile.
 
 Roles (the reasons are beside the profiles in `loco_ros.qos`):
-- stream: per-sample topics as published and recorded (reliable, keep last 100, volatile);
+- stream: per-sample topics as published and recorded (reliable, keep last 1000, volatile);
 - latest: the nodes' own per-sample inputs (reliable, keep last 1, volatile);
 - latched: state, not a stream (reliable, keep last 1, transient local);
 - clock: /clock (reliable, keep last 1, volatile).
@@ -28,7 +28,7 @@ class QosSpec:
 
 
 QOS_ROLES: dict[str, QosSpec] = {
-    "stream": QosSpec(depth=100, reliable=True, transient_local=False),
+    "stream": QosSpec(depth=1000, reliable=True, transient_local=False),
     "latest": QosSpec(depth=1, reliable=True, transient_local=False),
     "latched": QosSpec(depth=1, reliable=True, transient_local=True),
     "clock": QosSpec(depth=1, reliable=True, transient_local=False),

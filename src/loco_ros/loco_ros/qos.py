@@ -3,8 +3,8 @@
 The reasons for each role:
 - STREAM, per-sample topics. RELIABLE: a reliable publisher matches every subscriber and no
   sample of the 1 kHz loop is lost between matched endpoints (lock-step and recordings depend
-  on it). Depth 100 = 100 ms at 1 kHz: how long a subscriber (the recorder) may stall before
-  a KEEP_LAST writer has to drop what it has not acknowledged. VOLATILE: a late joiner gets no
+  on it). Depth 1000 = 1 s at 1 kHz: how long a subscriber (the recorder, in a process of its
+  own) may stall before a KEEP_LAST writer has to drop what it has not acknowledged. VOLATILE: a late joiner gets no
   old samples as new ones.
 - LATEST, the estimator's, controller's and sim's own inputs (stream_subscription): a
   consumer that falls behind works on the newest sample instead of a backlog (in real time an
