@@ -77,4 +77,8 @@ def main(argv: Sequence[str] | None = None, *, commands: Sequence[ModuleType] | 
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m loco_cli.main`: run the imported module's main(), not this __main__ copy, so that
+    # the commands' `from loco_cli.main import CliError` is the class USER_ERRORS catches.
+    from loco_cli.main import main as _main
+
+    sys.exit(_main())

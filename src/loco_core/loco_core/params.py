@@ -222,6 +222,10 @@ class LocoParameters:
     controller: ControllerGains
     environment: Environment
     source: str = "<memory>"
+    wheel_radius_error: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    """The train's true rolling radius of each wheelset over geometry.r, minus 1 (wear), axles [11, 12, 21, 22].
+    Set by a scenario (Scenario.parameters); only the simulator's model uses it: the PCC's estimator
+    and controller know the nominal geometry.r alone."""
 
     @property
     def level_names(self) -> tuple[str, ...]:

@@ -50,6 +50,8 @@ class Scenario:
     wagon_mass_each_kg: float = 15000.0
     parameters_file: str = "locomotive.yaml"
     source: str = "<memory>"
+    wheel_radius_error: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    """Per wheelset [11, 12, 21, 22]: true rolling radius / geometry.r - 1 (wear); the simulator's only."""
 
     @property
     def dt(self) -> float:
@@ -73,9 +75,12 @@ class Scenario:
         params = load_parameters(path)
         wagons = params.wagons
         per_wagon_inertia = wagons.I_W / wagons.n_wagons
-        return dataclasses.replace(params, wagons=dataclasses.replace(
+        params = dataclasses.replace(params, wagons=dataclasses.replace(
             wagons, n_wagons=self.wagon_count, m_W=self.wagon_count * self.wagon_mass_each_kg,
             I_W=self.wagon_count * per_wagon_inertia))
+        if any(self.wheel_radius_error):
+            params = dataclasses.replace(params, wheel_radius_error=self.wheel_radius_error)
+        return params
 
 
 def _schedule_value(schedule, t: float):
@@ -89,7 +94,9 @@ def _schedule_value(schedule, t: float):
 _TOP_KEYS = {"name", "duration_s", "pcc_rate_hz", "initial_velocity_mps", "rail_angle_rad", "notch", "adhesion",
              "seed"}
 _OPTIONAL_KEYS = {"description", "substeps", "noise", "radar_rate_hz", "controller", "estimator", "wagons",
-                  "parameters"}
+                  "parameters", "wheel_radius_error"}
+MAX_WHEEL_RADIUS_ERROR = 0.1
+"""A rolling radius more than 10 % off geometry.r is a different wheel, not wear."""
 
 
 def _schedule(data: Any, where: str, key: str, check) -> tuple:
@@ -117,6 +124,13 @@ def _level(value: Any, where: str) -> str:
 
 def _notch(value: Any, where: str) -> int:
     return int(number(value, where, minimum=0, integer=True, maximum=NOTCH_MAX))
+
+
+def _radius_errors(data: Any, where: str) -> tuple[float, float, float, float]:
+    if not isinstance(data, list) or len(data) != 4:
+        raise ConfigError(f"{where}: expected 4 fractions, one per wheelset [11, 12, 21, 22], got {data!r}")
+    return tuple(number(v, f"{where}[{i}]", minimum=-MAX_WHEEL_RADIUS_ERROR, maximum=MAX_WHEEL_RADIUS_ERROR)
+                 for i, v in enumerate(data))
 
 
 def _kind_section(data: Any, where: str, kinds: tuple[str, ...]) -> Mapping[str, Any]:
@@ -172,6 +186,7 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str) -> Scenario:
                                   strict=True),
         parameters_file=parameters,
         source=source,
+        wheel_radius_error=_radius_errors(data.get("wheel_radius_error", [0.0] * 4), f"{where} wheel_radius_error"),
     )
 
 

@@ -20,6 +20,16 @@ Polach contact forces (eight locomotive wheels, the wagons' wheels lumped
 cos/sin(theta_V) terms in (3.6a), (3.13a), (3.19a) and the Davis resistance
 (3.50). Each contact force depends on the state through its slip velocity
 s = S x, its reference velocity and its wheel load, all linear in x.
+
+Worn wheels (params.wheel_radius_error e_j: wheelset j rolls on r_j = r (1 + e_j)).
+The wheel and gear angles of wheelset j are then taken as phi = (1 + e_j) theta for
+theta_L, theta_R, theta_G (the motor's theta_M stays as it is): with theta = T phi the
+equations M q'' + C q' + K q = f become (T M T) q'' + (T C T) q' + (T K T) q = T f, an
+exact change of coordinates, in which the contact acts through the nominal r (its
+torque -r_j F on theta_L is -r F on phi_L) and the slip velocity is r phi_L' - v (=
+r_j theta_L' - v). So S, the truth's wheel surface speed r phi' and every sensor keep
+their form, the motor encoder reads the true theta_M', and the gear mesh sees R / (1 + e_j).
+A zero error leaves every matrix as it was.
 """
 
 from __future__ import annotations
@@ -65,6 +75,7 @@ class TrainModel:
 
     def __init__(self, params: LocoParameters):
         self.params = params
+        self.radius_scale = 1.0 + np.asarray(params.wheel_radius_error, dtype=float)   # r_j / r
         self.curves: dict[str, PolachCurve] = curves(params)
         self._build_linear()
         self._build_contacts()
@@ -80,6 +91,12 @@ class TrainModel:
     def _build_linear(self) -> None:
         p = self.params
         M, C, K = locomotive_matrices(p)
+        if np.any(self.radius_scale != 1.0):   # worn wheels: the scaled coordinates of the docstring
+            t = np.ones(N_Q)
+            for a, axle in enumerate(AXLES):
+                for angle in ("theta_L", "theta_R", "theta_G"):
+                    t[q_index(f"{angle}{axle}")] = 1.0 / self.radius_scale[a]
+            M, C, K = (t[:, None] * X * t[None, :] for X in (M, C, K))
         m_inv = 1.0 / np.diag(M)
         self.mass_vector = np.diag(M).copy()
         A = np.zeros((N_STATES, N_STATES))
@@ -140,13 +157,13 @@ class TrainModel:
         V = np.zeros((N_CONTACTS, N_STATES))       # reference velocity (the wheelset's, (3.46c))
         B_F = np.zeros((N_STATES, N_CONTACTS))     # where each contact force acts
         for a, axle in enumerate(AXLES):
-            for side, angle, I_wheel in ((0, "theta_L", p.inertias.I_L), (1, "theta_R", p.inertias.I_R)):
+            for side, angle in ((0, "theta_L"), (1, "theta_R")):
                 c = 2 * a + side
                 S[c, v_index(f"{angle}{axle}")] = r
                 S[c, v_index(f"x_W{axle}")] = -1.0
                 V[c, v_index(f"x_W{axle}")] = 1.0
                 B_F[v_index(f"x_W{axle}"), c] = 1.0 / p.masses.m_W              # (3.6c)
-                B_F[v_index(f"{angle}{axle}"), c] = -r / I_wheel                  # (3.23a,b)
+                B_F[v_index(f"{angle}{axle}"), c] = -r / self.mass_vector[q_index(f"{angle}{axle}")]  # (3.23a,b)
         w = p.wagons
         S[8, W_WAG] = w.r_W
         S[8, V_WAG] = -1.0
@@ -206,7 +223,7 @@ class TrainModel:
             elif name.startswith("theta_G"):
                 x[v_index(name)] = velocity / p.geometry.r
             elif name.startswith("theta_M"):
-                x[v_index(name)] = velocity / p.geometry.r * p.traction.R
+                x[v_index(name)] = velocity / p.geometry.r * p.traction.R / self.radius_scale[AXLES.index(name[-2:])]
         x[V_WAG] = velocity
         x[W_WAG] = velocity / p.wagons.r_W
         vp = [q_index(name) for name in VERTICAL_PITCH]

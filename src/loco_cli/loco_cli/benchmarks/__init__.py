@@ -8,4 +8,6 @@ TARGETS = {
     "estimator": "loco_cli.benchmarks.estimator",
     "control": "loco_cli.benchmarks.control",
     "graph": "loco_cli.benchmarks.graph",
+    "period": "loco_cli.benchmarks.period",
+    "sweep": "loco_cli.benchmarks.sweep",
 }

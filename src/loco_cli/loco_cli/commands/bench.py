@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 
 NAME = "bench"
-HELP = "benchmarks: sim (vs scipy RK45), estimator, control (step cost, closed loop), graph (ROS 2 nodes)"
+HELP = ("benchmarks: sim (vs scipy RK45), estimator, control (step cost, closed loop), graph (ROS 2 nodes), "
+        "period (the cost model of one PCC period), sweep (Dask local cluster vs a sequential loop)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,0 +1,47 @@
+# Robustness of the slip controllers (issue 13; the seed's future work: noise, parameter
+# errors, wheel-radius errors). Every controller kind meets the same 64 random draws of
+# operating conditions (paired cases): 5 x 64 = 320 closed loops of 8 s at 1 kHz.
+#
+#   loco sweep config/sweeps/robustness.yaml --out out/sweeps/robustness
+#
+# Draws: adhesion sequences of 1-3 switches among the four levels (so drops and rises,
+# at least 1.5 s apart), one of four notch profiles (full notch; an increase 4 -> 8 at 3 s,
+# often into low adhesion; a reduction 8 -> 5; 6 -> 8 -> 6), 1-6 wagons of 15-40 t, a
+# 0-1 degree grade, 5-29 km/h initial speed, sensor noise 0.5-2 x the seed's, the seed's
+# 2 % estimator model errors or none, +-1 % wear on each wheelset's rolling radius (the
+# estimator and controller assume the nominal radius), the simplified or full estimator,
+# and the noise seed.
+name: robustness
+description: >-
+  Five controller kinds x 64 paired random draws of adhesion, notch, train, grade, speed,
+  sensor noise, model errors, per-axle wheel-radius errors, estimator and seed.
+base: ../scenarios/sec5_6.yaml
+set:
+  duration_s: 8.0
+draws: 64
+seed: 13
+worst: 3
+factors:
+  controller:
+    - none
+    - rule_based
+    - pi_constant
+    - pi_single_curve
+    - {kind: seed, reference_scale: {very_low: 1.15}}   # as the seed tuned it (Section 5.6)
+  adhesion:
+    random_sequence: {values: [dry, wet, low, very_low], first: [dry, wet, low], switches: [1, 3], min_dwell_s: 1.5}
+  notch:
+    choice:
+      - 8
+      - [{t: 0.0, notch: 4}, {t: 3.0, notch: 8}]
+      - [{t: 0.0, notch: 8}, {t: 4.0, notch: 5}]
+      - [{t: 0.0, notch: 6}, {t: 2.0, notch: 8}, {t: 5.5, notch: 6}]
+  wagon_count: {integers: [1, 6]}
+  wagon_mass_each_kg: {uniform: [15000.0, 40000.0]}
+  rail_angle_rad: {uniform: [0.0, 0.01745]}
+  initial_velocity_mps: {uniform: [1.39, 8.0]}
+  noise_scale: {uniform: [0.5, 2.0]}
+  model_error: {choice: [0.0, 0.02]}
+  wheel_radius_error: {uniform: [-0.01, 0.01]}
+  estimator: {choice: [simplified, full]}
+  seed: {integers: [0, 999999]}

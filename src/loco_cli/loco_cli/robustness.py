@@ -1,0 +1,237 @@
+"""Robustness metrics of one closed-loop run, from ground truth (issue 13; the robust controller's yardstick).
+
+ROS-free: plain numpy arrays, n samples (one per PCC period), per-axle columns in the
+order [11, 12, 21, 22], SI units. `run_metrics()` gives a case's whole JSON-ready dict;
+the functions it is made of take arrays and are tested on synthetic signals.
+
+Input events. Every change of the notch or of the true adhesion level is an input step;
+an *adhesion drop* is a change to a level with a lower mu_0, a *notch increase* a change
+to a higher notch. The start counts as a notch increase when the first notch is above 0
+(the train starts with zero motor torque).
+
+Definitions
+ * excursion_time_s: after each adhesion drop or notch increase ("excursion event"), per
+   axle, the time the true slip ratio spends above EXCURSION_FACTOR (1.25) times its true
+   Polach peak lambda_peak(level, Q, v) at the actual wheel load Q = F_N / 2 and speed v,
+   counted until the next excursion event (or the end): sum of the sample periods of the
+   samples above. `recovered` is False when the axle is still above at the window's end.
+   The peak comes from the pseudo-static tables of loco_slip_control.reference (PolachCurve
+   maxima on a (Q, v) grid, bilinear; within 0.03 % of PolachCurve.peak).
+ * max_slip_velocity_mps: per axle, the maximum true slip velocity.
+ * adhesion_utilisation: the time average of sum_j F_a,j / sum_j mu_peak,j F_N,j over the
+   samples where the notch's demand F_t(notch, v) of (2.1) exceeds that available adhesion
+   sum_j mu_peak,j F_N,j (None if it never does); demand_exceeds_share is the share of the
+   run's time where it does.
+ * tractive_impulse_Ns: trapezoidal integral of sum_j F_a,j; impulse_share_of_possible is
+   it over the integral of min(demand, available): 1 delivers all the notch asks for or the
+   rail allows.
+ * torsional_amplitude_mps: per axle, r (omega_L - omega_R) (the left and right wheel surface
+   speeds' difference): maximum absolute value and RMS about its mean.
+ * estimator errors (per estimator, against the truth): from loco_estimator.metrics (one
+   definition of the estimator's convergence band): the re-convergence time of the adhesion
+   force after every input step (max over axles; None where an axle never re-converged
+   before the next step), the initial convergence, and the max and RMS slip-ratio errors,
+   velocity, mu and adhesion-force errors outside the transients.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+AXLE_NAMES = ("11", "12", "21", "22")
+EXCURSION_FACTOR = 1.25
+"""Slip ratio over its true Polach peak beyond which an axle counts as slipping away."""
+SLIP_ERROR_AFTER_S = 0.35
+"""The slip-ratio error counts from 0.35 s, the seed's convergence statement (Section 4.8)."""
+
+
+@dataclass(frozen=True)
+class InputEvent:
+    t_s: float
+    kind: str   # "notch_increase", "notch_decrease", "adhesion_drop", "adhesion_rise"
+
+    @property
+    def excursion(self) -> bool:
+        """An event after which slip excursions are counted."""
+        return self.kind in ("notch_increase", "adhesion_drop")
+
+
+def input_events(notch_schedule: Sequence[tuple[float, int]], adhesion_schedule: Sequence[tuple[float, str]],
+                 level_mu_0: Mapping[str, float]) -> list[InputEvent]:
+    """Every change of the notch or adhesion level, in time order (see module docstring)."""
+    events = []
+    if notch_schedule and notch_schedule[0][1] > 0:
+        events.append(InputEvent(float(notch_schedule[0][0]), "notch_increase"))
+    for (_, a), (t, b) in zip(notch_schedule, notch_schedule[1:]):
+        if b != a:
+            events.append(InputEvent(float(t), "notch_increase" if b > a else "notch_decrease"))
+    for (_, a), (t, b) in zip(adhesion_schedule, adhesion_schedule[1:]):
+        if b != a and level_mu_0[b] != level_mu_0[a]:
+            events.append(InputEvent(float(t), "adhesion_drop" if level_mu_0[b] < level_mu_0[a] else "adhesion_rise"))
+    return sorted(events, key=lambda e: (e.t_s, e.kind))
+
+
+def sample_periods(time_s: np.ndarray) -> np.ndarray:
+    """The duration each sample stands for: the step to the next sample (the last repeats the one before)."""
+    t = np.asarray(time_s, dtype=float)
+    if t.size < 2:
+        return np.ones_like(t)
+    return np.diff(t, append=2.0 * t[-1] - t[-2])
+
+
+def excursion_times(time_s: np.ndarray, slip_ratio: np.ndarray, threshold: np.ndarray,
+                    starts: Sequence[float]) -> list[dict]:
+    """Per start time: per axle, time above `threshold` until the next start, and whether it ended below.
+
+    slip_ratio, threshold: (n, 4). A NaN threshold never counts as exceeded.
+    """
+    t = np.asarray(time_s, dtype=float)
+    lam, limit = np.asarray(slip_ratio, dtype=float), np.asarray(threshold, dtype=float)
+    dt = sample_periods(t)
+    above = lam > limit
+    starts = sorted(float(s) for s in starts)
+    out = []
+    for i, t0 in enumerate(starts):
+        t1 = starts[i + 1] if i + 1 < len(starts) else math.inf
+        window = (t >= t0 - 1e-12) & (t < t1 - 1e-12)
+        if not window.any():
+            continue
+        inside = above[window]
+        time_above = (dt[window, None] * inside).sum(axis=0)
+        out.append({"t_s": t0,
+                    "time_above_s": {a: float(v) for a, v in zip(AXLE_NAMES, time_above)},
+                    "recovered": {a: bool(not inside[-1, j]) for j, a in enumerate(AXLE_NAMES)}})
+    return out
+
+
+def utilisation_where_limited(time_s: np.ndarray, delivered: np.ndarray, available: np.ndarray,
+                              demand: np.ndarray) -> tuple[float | None, float]:
+    """(time average of delivered / available where demand > available or None, share of time so limited)."""
+    dt = sample_periods(time_s)
+    delivered, available, demand = (np.asarray(x, dtype=float) for x in (delivered, available, demand))
+    limited = (demand > available) & (available > 0.0) & np.isfinite(delivered)
+    share = float(dt[limited].sum() / dt.sum()) if dt.size else 0.0
+    if not limited.any():
+        return None, share
+    return float(np.sum(dt[limited] * delivered[limited] / available[limited]) / dt[limited].sum()), share
+
+
+def tractive_impulse(time_s: np.ndarray, force: np.ndarray) -> float:
+    """Trapezoidal integral (N s) of a force (n,) or of the row sums of (n, k)."""
+    f = np.asarray(force, dtype=float)
+    if f.ndim == 2:
+        f = f.sum(axis=1)
+    t = np.asarray(time_s, dtype=float)
+    return float(np.trapezoid(f, t)) if t.size > 1 else 0.0
+
+
+def torsional_amplitude(wheel_left: np.ndarray, wheel_right: np.ndarray, wheel_radius: float) -> dict:
+    """Per axle: max |r (omega_L - omega_R)| and its RMS about the mean, m/s."""
+    diff = wheel_radius * (np.asarray(wheel_left, dtype=float) - np.asarray(wheel_right, dtype=float))
+    rms = np.sqrt(np.mean((diff - diff.mean(axis=0)) ** 2, axis=0))
+    return {"max_mps": _axles(np.max(np.abs(diff), axis=0)), "rms_mps": _axles(rms)}
+
+
+def estimator_errors(time_s: np.ndarray, truth: Mapping[str, np.ndarray], estimate: Mapping[str, np.ndarray],
+                     steps: Sequence[float]) -> dict:
+    """The estimator summary of the module docstring (loco_estimator.metrics does the band and windows)."""
+    from loco_estimator.metrics import estimator_metrics
+
+    t = np.asarray(time_s, dtype=float)
+    m = estimator_metrics(t, truth, estimate, input_steps_s=tuple(steps), slip_after_s=SLIP_ERROR_AFTER_S)
+    reconvergence = []
+    for step in m["input_steps"]:
+        values = list(step["reconvergence_s"].values())
+        reconvergence.append({"t_s": step["t_s"],
+                              "reconvergence_s": None if any(v is None for v in values) else float(max(values))})
+    converged = [r["reconvergence_s"] for r in reconvergence if r["reconvergence_s"] is not None]
+    initial = list(m["adhesion_force_convergence_s"].values())
+    after = t - t[0] >= SLIP_ERROR_AFTER_S
+    slip_error = np.asarray(estimate["slip_ratio"], dtype=float)[after] - np.asarray(truth["slip_ratio"])[after]
+    slip_error = np.where(np.isfinite(slip_error), slip_error, np.inf)
+    outside = m["outside_transients"]
+    return {
+        "initial_convergence_s": None if any(v is None for v in initial) else float(max(initial)),
+        "reconvergence": reconvergence,
+        "max_reconvergence_s": max(converged) if converged else None,
+        "unconverged_steps": sum(r["reconvergence_s"] is None for r in reconvergence),
+        "slip_ratio_max_abs_error": _max_of(m["slip_ratio_max_abs_error"].values()),
+        "slip_ratio_rms_error": float(np.sqrt(np.mean(slip_error ** 2))) if slip_error.size else None,
+        "velocity_max_abs_error_mps": m["velocity_max_abs_error_mps"],
+        "mu_max_abs_error": _max_of(m["mu_max_abs_error"].values()),
+        "adhesion_force_max_abs_error_outside_transients_N": _max_of(outside["adhesion_force_max_abs_error_N"].values()),
+    }
+
+
+PeakFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+"""(level codes (n,), wheel load Q (n,), velocity (n,)) -> (lambda_peak, mu_peak), NaN for an unknown level."""
+DemandFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""(notch (n,), velocity (n,)) -> the locomotive's demanded tractive effort (n,), N."""
+
+
+def run_metrics(time_s: np.ndarray, truth: Mapping[str, np.ndarray], notch: np.ndarray,
+                estimates: Mapping[str, Mapping[str, np.ndarray]], events: Sequence[InputEvent],
+                peaks: PeakFunction, demand: DemandFunction, wheel_radius: float) -> dict:
+    """All the metrics of the module docstring for one run (JSON-ready: floats, None, dicts, lists).
+
+    truth: velocity (n,); slip_ratio, slip_velocity, adhesion_force, normal_force,
+    wheel_left_velocity, wheel_right_velocity (n, 4); adhesion_level (n,) codes.
+    """
+    t = np.asarray(time_s, dtype=float)
+    t = t - t[0]
+    v = np.asarray(truth["velocity"], dtype=float)
+    f_a = np.asarray(truth["adhesion_force"], dtype=float)
+    f_n = np.asarray(truth["normal_force"], dtype=float)
+    codes = np.asarray(truth["adhesion_level"]).astype(int)
+    lam_peak, mu_peak = np.empty_like(f_n), np.empty_like(f_n)
+    for j in range(4):
+        lam_peak[:, j], mu_peak[:, j] = peaks(codes, 0.5 * f_n[:, j], v)
+
+    kinds_at: dict[float, list[str]] = {}
+    for e in events:
+        if e.excursion:
+            kinds_at.setdefault(e.t_s, []).append(e.kind)
+    windows = excursion_times(t, truth["slip_ratio"], EXCURSION_FACTOR * lam_peak, list(kinds_at))
+    for w in windows:
+        w["kind"] = "+".join(sorted(kinds_at[w["t_s"]]))
+    per_event_max = [max(w["time_above_s"].values()) for w in windows]
+
+    available = np.sum(mu_peak * f_n, axis=1)
+    delivered = f_a.sum(axis=1)
+    wanted = np.asarray(demand(np.asarray(notch, dtype=float), v), dtype=float)
+    utilisation, limited_share = utilisation_where_limited(t, delivered, available, wanted)
+    impulse = tractive_impulse(t, delivered)
+    possible = tractive_impulse(t, np.minimum(wanted, available))
+    slip_velocity = np.asarray(truth["slip_velocity"], dtype=float)
+
+    result = {
+        "excursion_events": windows,
+        "max_excursion_time_s": max(per_event_max) if per_event_max else 0.0,
+        "total_excursion_time_s": float(sum(per_event_max)),
+        "unrecovered_excursions": sum(not all(w["recovered"].values()) for w in windows),
+        "max_slip_velocity_mps": _axles(np.max(slip_velocity, axis=0)),
+        "max_slip_velocity_all_mps": float(np.max(slip_velocity)),
+        "adhesion_utilisation": utilisation,
+        "demand_exceeds_share": limited_share,
+        "tractive_impulse_Ns": impulse,
+        "impulse_share_of_possible": impulse / possible if possible > 0.0 else None,
+        "torsional_amplitude_mps": torsional_amplitude(truth["wheel_left_velocity"], truth["wheel_right_velocity"],
+                                                       wheel_radius),
+        "final_velocity_mps": float(v[-1]),
+    }
+    steps = sorted({e.t_s for e in events if e.t_s > 0.0})
+    result["estimators"] = {name: estimator_errors(t, truth, est, steps) for name, est in estimates.items()}
+    return result
+
+
+def _axles(values) -> dict[str, float]:
+    return {a: float(v) for a, v in zip(AXLE_NAMES, values)}
+
+
+def _max_of(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(max(values)) if values else None

@@ -1,0 +1,173 @@
+"""Sweep specs: expansion into cases (grid x paired draws, ids), and bad specs as one-line errors naming the key."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import yaml
+
+from loco_cli.sweep.spec import case_id, load_spec, spec_from_mapping
+from loco_core.errors import ConfigError
+from loco_core.params import CONFIG_DIR
+from loco_core.scenario import load_scenario, scenario_from_text
+
+SWEEPS = CONFIG_DIR / "sweeps"
+BASE = {"name": "t", "base": "../scenarios/sec5_6.yaml", "set": {"duration_s": 4.0}, "draws": 3, "seed": 5,
+        "factors": {"controller": ["none", "seed"], "noise_scale": {"uniform": [0.5, 2.0]},
+                    "wheel_radius_error": {"uniform": [-0.01, 0.01]}}}
+
+
+def spec(**changes):
+    data = copy.deepcopy(BASE)
+    for key, value in changes.items():
+        if value is None:
+            data.pop(key, None)
+        else:
+            data[key] = value
+    return spec_from_mapping(data, "t.yaml", SWEEPS)
+
+
+def factors(**changes):
+    f = copy.deepcopy(BASE["factors"])
+    for key, value in changes.items():
+        if value is None:
+            f.pop(key)
+        else:
+            f[key] = value
+    return spec(factors=f)
+
+
+def test_grid_times_draws_and_every_controller_meets_the_same_draw():
+    s = spec()
+    assert len(s.cases) == 6
+    assert [c.controller for c in s.cases] == ["none", "seed"] * 3
+    for draw in range(3):
+        a, b = s.cases[2 * draw], s.cases[2 * draw + 1]
+        assert a.factors["noise_scale"] == b.factors["noise_scale"]
+        assert a.factors["wheel_radius_error"] == b.factors["wheel_radius_error"]
+    assert len({c.factors["noise_scale"] for c in s.cases}) == 3
+    for c in s.cases:
+        assert 0.5 <= c.factors["noise_scale"] <= 2.0
+        assert len(c.factors["wheel_radius_error"]) == 4
+        assert all(-0.01 <= e <= 0.01 for e in c.factors["wheel_radius_error"])
+
+
+def test_a_factor_draws_from_its_own_stream():
+    """Adding a factor leaves the other factors' draws as they were."""
+    before = [c.factors["noise_scale"] for c in spec().cases]
+    after = [c.factors["noise_scale"] for c in factors(seed={"integers": [0, 99]}).cases]
+    assert before == after
+
+
+def test_the_id_is_a_hash_of_the_scenario_without_its_name():
+    s = spec()
+    c = s.cases[0]
+    assert c.id == case_id(c.scenario) and len({x.id for x in s.cases}) == len(s.cases)
+    renamed = dict(c.scenario, name="other", description="other")
+    assert case_id(renamed) == c.id
+    assert case_id(dict(c.scenario, seed=c.scenario["seed"] + 1)) != c.id
+    assert [x.id for x in spec().cases] == [x.id for x in s.cases]   # reproducible
+
+
+def test_factors_land_in_the_scenario():
+    s = factors(model_error=[0.0, 0.02], estimator=["full"], wagon_count=[3], wagon_mass_each_kg=[20000.0],
+                notch=[5], adhesion=["low"], rail_angle_rad=[0.01], initial_velocity_mps=[3.0],
+                wheel_radius_error=[0.004])
+    base = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml")
+    c = s.cases[3]   # draw 0, controller seed, model_error 0.02
+    sc = scenario_from_text(c.text, "case")
+    assert sc.controller == {"kind": "seed"} and sc.estimator == {"kind": "full", "model_error": 0.02}
+    assert sc.wagon_count == 3 and sc.wagon_mass_each_kg == 20000.0
+    assert sc.notch_schedule == ((0.0, 5),) and sc.adhesion_schedule == ((0.0, "low"),)
+    assert sc.rail_angle_rad == 0.01 and sc.initial_velocity_mps == 3.0
+    assert sc.wheel_radius_error == (0.004,) * 4
+    scale = c.factors["noise_scale"]
+    assert sc.noise.radar_speed_mps == pytest.approx(base.noise.radar_speed_mps * scale, rel=1e-5)
+    assert sc.duration_s == 4.0 and sc.seed == base.seed
+
+
+def test_random_sequences_respect_their_switches_and_dwell():
+    seq = {"random_sequence": {"values": ["dry", "wet", "low", "very_low"], "first": ["dry"], "switches": [1, 3],
+                               "min_dwell_s": 0.9}}
+    s = spec(draws=40, factors={"adhesion": seq, "notch": {"random_sequence": {
+        "values": [3, 8], "switches": [0, 2], "min_dwell_s": 1.0}}})
+    counts = set()
+    for c in s.cases:
+        schedule = c.scenario["adhesion"]
+        times = [e["t"] for e in schedule]
+        counts.add(len(schedule) - 1)
+        assert schedule[0]["level"] == "dry" and 1 <= len(schedule) - 1 <= 3
+        assert all(b - a >= 0.9 - 1e-3 for a, b in zip(times, times[1:]))
+        assert times[-1] <= 4.0 - 0.9 + 1e-3
+        assert all(a["level"] != b["level"] for a, b in zip(schedule, schedule[1:]))
+        assert 1 <= len(c.scenario["notch"]) <= 3
+    assert counts == {1, 2, 3}
+
+
+def test_the_shipped_sweeps_expand():
+    smoke = load_spec(SWEEPS / "smoke.yaml")
+    robustness = load_spec(SWEEPS / "robustness.yaml")
+    assert len(smoke.cases) <= 6
+    assert len(robustness.cases) >= 300
+    kinds = {"none", "rule_based", "pi_constant", "pi_single_curve", "seed"}
+    assert {c.controller for c in smoke.cases} == kinds and {c.controller for c in robustness.cases} == kinds
+    for c in robustness.cases[:10]:
+        scenario_from_text(c.text, c.id)
+
+
+@pytest.mark.parametrize("change, key", [
+    ({"factor": {}}, "t.yaml.factor: unknown key"),
+    ({"factors": None}, "t.yaml.factors: missing key"),
+    ({"name": "a b"}, "name: expected letters"),
+    ({"base": "../scenarios/nope.yaml"}, "base: scenario file not found"),
+    ({"set": {"duration_s": -1}}, "duration_s: must be > 0"),
+    ({"set": {"colour": 1}}, "colour: unknown key"),
+    ({"draws": 0}, "draws: must be >= 1"),
+    ({"keep_bags": "yes"}, "keep_bags: expected true or false"),
+    ({"factors": {"controller": ["seed"]}}, "draws: 3 draws but no random factor"),
+    ({"factors": {"noise": [1.0]}}, "factors.noise: unknown factor"),
+    ({"factors": {"controller": ["seed", "pid"]}}, "factors.controller[1]: expected a controller kind"),
+    ({"factors": {"controller": []}}, "factors.controller: expected a non-empty list"),
+    ({"factors": {"controller": "seed"}}, "factors.controller: expected a list (grid) or a one-key mapping"),
+    ({"factors": {"controller": {"uniform": [0, 1]}}}, "factors.controller.uniform: not a distribution for controller"),
+    ({"factors": {"noise_scale": {"uniform": [2.0, 1.0]}}}, "factors.noise_scale.uniform: low must be <= high"),
+    ({"factors": {"noise_scale": {"uniform": [-1.0, 1.0]}}}, "factors.noise_scale.uniform[0]: must be >= 0"),
+    ({"factors": {"noise_scale": {"normal": [0, 1]}}}, "factors.noise_scale.normal: not a distribution"),
+    ({"factors": {"noise_scale": {"uniform": [0, 1], "choice": [1]}}}, "factors.noise_scale: a random factor is one of"),
+    ({"factors": {"wheel_radius_error": {"uniform": [-0.2, 0.01]}}}, "factors.wheel_radius_error.uniform[0][0]: must be >= -0.1"),
+    ({"factors": {"wheel_radius_error": [[0.01, 0.0]]}}, "factors.wheel_radius_error[0]: expected one fraction or 4"),
+    ({"factors": {"adhesion": [[{"t": 0, "level": "dry"}, {"t": 1, "level": "ice"}]]}},
+     "factors.adhesion[0][1].level: unknown adhesion level 'ice'"),
+    ({"factors": {"notch": [9]}}, "factors.notch[0]: must be <= 8"),
+    ({"factors": {"adhesion": {"random_sequence": {"values": ["dry", "low"], "switches": [1, 5],
+                                                   "min_dwell_s": 1.0}}}},
+     "factors.adhesion.random_sequence.min_dwell_s: 5 switches at least 1 s apart do not fit"),
+    ({"factors": {"adhesion": {"random_sequence": {"values": ["dry"], "switches": [1, 1], "min_dwell_s": 1.0}}}},
+     "factors.adhesion.random_sequence.values: expected at least two different values"),
+    ({"factors": {"adhesion": {"random_sequence": {"values": ["dry", "low"], "min_dwell_s": 1.0}}}},
+     "factors.adhesion.random_sequence.switches: missing key"),
+    ({"draws": 1, "factors": {"controller": ["seed", "seed"]}}, "factors: cases 0 and 1 are the same scenario"),
+    ({"draws": 1, "factors": {"adhesion": [[{"t": 1.0, "level": "dry"}]]}}, "case 0 (adhesion=dry@1): adhesion: times must start at 0"),
+])
+def test_bad_specs_are_one_line_errors_naming_the_key(change, key):
+    with pytest.raises(ConfigError) as error:
+        spec(**change)
+    message = str(error.value)
+    assert key in message, message
+    assert "\n" not in message
+
+
+def test_a_spec_that_is_not_yaml(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("name: [unclosed\n")
+    with pytest.raises(ConfigError, match=r"bad.yaml: not valid YAML"):
+        load_spec(path)
+
+
+def test_case_files_are_scenario_files(tmp_path):
+    for c in spec().cases:
+        path = tmp_path / f"{c.id}.yaml"
+        path.write_text(c.text)
+        assert yaml.safe_load(path.read_text()) == dict(c.scenario)
+        load_scenario(path)
