@@ -48,7 +48,8 @@ def build_estimators(scenario: Scenario, params: LocoParameters, *, kind: str | 
     config = EstimatorConfig(dt=scenario.dt)
     if radar_timeout_s is not None:
         config = dataclasses.replace(config, radar_timeout_s=radar_timeout_s)
-    est_params = estimator_parameters(scenario, params)
+    # The PCC's estimator knows the nominal wheel radius only, never the simulated wear.
+    est_params = estimator_parameters(scenario, dataclasses.replace(params, wheel_radius_error=(0.0,) * 4))
     estimators: dict[str, Any] = {}
     if kind in ("simplified", "both"):
         estimators["simplified"] = SimplifiedEstimator(est_params, scenario.dt, config=config)
