@@ -33,8 +33,10 @@ def _entries(venv: Path) -> tuple[list[tuple[str, str]], dict[str, str]]:
         ("PYTHONPATH", str(INSTALL / "lib" / python / "site-packages")),
     ]
     # Discovery stays on localhost; ROS_LOCALHOST_ONLY is deprecated and would override the range.
+    # Fast DDS defaults that ROS QoS cannot set (config/fastdds.xml: the reliable writers' heartbeat).
     values = {"VIRTUAL_ENV": str(venv), "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
-              "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+              "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+              "FASTRTPS_DEFAULT_PROFILES_FILE": str(ROOT / "config" / "fastdds.xml")}
     return prepend, values
 
 

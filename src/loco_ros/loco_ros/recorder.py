@@ -13,8 +13,9 @@ graph and replay bags line up on the same time axis, and a replay of a graph bag
 frames by log time.
 
 SIGINT/SIGTERM: stop accepting new work, keep draining until no message has arrived for
-DRAIN_QUIET_S (the publishers are still alive, so reliable samples still in flight arrive),
-then close the bag (writes the MCAP summary and metadata.yaml) and exit 0.
+DRAIN_QUIET_S (the publishers are still alive, so reliable samples still in flight arrive;
+one the recorder missed while descheduled is resent after the writer's next heartbeat, 50 ms
+with config/fastdds.xml), then close the bag (MCAP summary, metadata.yaml) and exit 0.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import sys
 import time
 from pathlib import Path
 
-DRAIN_QUIET_S = 0.3
+DRAIN_QUIET_S = 0.5
 DRAIN_MAX_S = 10.0
 NODE_NAME = "loco_recorder"
 
