@@ -79,7 +79,9 @@ class Engine:
         started = time.perf_counter()
         if scheduler is None:
             n = workers or os.cpu_count() or 1
-            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+            # The scheduler serves HTTP even without a dashboard: on a free port (":0"), so that a
+            # second sweep (or test) at once neither clashes on 8787 nor warns about it.
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                         local_directory=str(self.tmp), silence_logs=logging.ERROR,
                                         preload=["loco_cli.sweep.worker"])
             self.client = Client(self.cluster)
