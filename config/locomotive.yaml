@@ -113,3 +113,9 @@ controller:                  # Table B.12
 
 environment:
   g: 9.81                    # m/s^2
+
+# What each axle-hung motor's housing reacts on the bogie, (3.40) and through it (3.44):
+#   seed:   T_M, as the seed writes (3.40)/(3.44) (and its full estimator's (4.52)); reproduces the seed.
+#   geared: R T_M, the geared torque the housing carries (pinion reaction + stator torque).
+# Evidence for the default: docs/controller.md, "Motor-housing reaction".
+motor_housing_reaction: seed

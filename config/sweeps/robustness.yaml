@@ -1,6 +1,7 @@
 # Robustness of the slip controllers (issue 13; the seed's future work: noise, parameter
-# errors, wheel-radius errors). Every controller kind meets the same 64 random draws of
-# operating conditions (paired cases): 5 x 64 = 320 closed loops of 8 s at 1 kHz.
+# errors, wheel-radius errors; issue 14: the robust controller). Every controller meets the
+# same 64 random draws of operating conditions (paired cases): 7 x 64 = 448 closed loops of
+# 8 s at 1 kHz (the draws are those of the 5-kind sweep: adding grid entries leaves them).
 #
 #   loco sweep config/sweeps/robustness.yaml --out out/sweeps/robustness
 #
@@ -13,7 +14,7 @@
 # and the noise seed.
 name: robustness
 description: >-
-  Five controller kinds x 64 paired random draws of adhesion, notch, train, grade, speed,
+  Seven controllers (five kinds, the seed's, robust and robust without its rate limit) x 64 paired random draws of adhesion, notch, train, grade, speed,
   sensor noise, model errors, per-axle wheel-radius errors, estimator and seed.
 base: ../scenarios/sec5_6.yaml
 set:
@@ -28,6 +29,8 @@ factors:
     - pi_constant
     - pi_single_curve
     - {kind: seed, reference_scale: {very_low: 1.15}}   # as the seed tuned it (Section 5.6)
+    - robust                                             # issue 14 (docs/controller.md)
+    - {kind: robust, robust: {ceiling_rise_time_s: null}}   # ablation: robust without the ceiling's rate limit
   adhesion:
     random_sequence: {values: [dry, wet, low, very_low], first: [dry, wet, low], switches: [1, 3], min_dwell_s: 1.5}
   notch:

@@ -1,6 +1,11 @@
-"""Scenario sec5_6 closed loop (seed Section 5.6) against the seed's result and the issue's targets."""
+"""Scenario sec5_6 closed loop (seed Section 5.6) against the seed's result and the issue's targets.
+
+Run twice: with the scenario's own controller (the seed's, very-low reference x 1.15) and with
+kind 'robust' (issue 14: sec5_6 with the robust controller must still meet the seed's results)."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -17,9 +22,11 @@ from loco_slip_control.reference import build_reference_tables
 pytestmark = pytest.mark.slow      # the whole 20 s scenario
 
 
-@pytest.fixture(scope="module")
-def closed_loop():
+@pytest.fixture(scope="module", params=["scenario", "robust"])
+def closed_loop(request):
     scenario = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml")
+    if request.param == "robust":
+        scenario = dataclasses.replace(scenario, controller={"kind": "robust"})
     recording = OfflineLoop(scenario).run()
     truth = {name: np.array([getattr(x, name) for x in recording.truths])
              for name in messages.TRUTH_SCALARS + messages.TRUTH_AXLES + ("adhesion_level",)}

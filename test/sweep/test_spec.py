@@ -10,7 +10,7 @@ import yaml
 from loco_cli.sweep.spec import case_id, load_spec, spec_from_mapping
 from loco_core.errors import ConfigError
 from loco_core.params import CONFIG_DIR
-from loco_core.scenario import load_scenario, scenario_from_text
+from loco_core.scenario import CONTROLLER_KINDS, load_scenario, scenario_from_text
 
 SWEEPS = CONFIG_DIR / "sweeps"
 BASE = {"name": "t", "base": "../scenarios/sec5_6.yaml", "set": {"duration_s": 4.0}, "draws": 3, "seed": 5,
@@ -110,7 +110,7 @@ def test_the_shipped_sweeps_expand():
     robustness = load_spec(SWEEPS / "robustness.yaml")
     assert len(smoke.cases) <= 6
     assert len(robustness.cases) >= 300
-    kinds = {"none", "rule_based", "pi_constant", "pi_single_curve", "seed"}
+    kinds = set(CONTROLLER_KINDS)                       # every kind, in both
     assert {c.controller for c in smoke.cases} == kinds and {c.controller for c in robustness.cases} == kinds
     for c in robustness.cases[:10]:
         scenario_from_text(c.text, c.id)

@@ -21,6 +21,7 @@ from loco_cli.sweep.case import metrics_from_bag
 from loco_cli.sweep.spec import load_spec
 from loco_cli.sweep.store import json_safe
 from loco_core.params import CONFIG_DIR
+from loco_core.scenario import CONTROLLER_KINDS
 
 LOCO = [sys.executable, "-m", "loco_cli.main"]
 SMOKE = CONFIG_DIR / "sweeps" / "smoke.yaml"
@@ -56,7 +57,7 @@ def test_the_smoke_sweep_writes_results_report_and_plots(smoke):
     records = _records(out)
     assert sorted(r["id"] for r in records) == sorted(c.id for c in spec.cases)
     assert all(r["status"] == "ok" for r in records), [r["error"] for r in records]
-    kinds = {"none", "rule_based", "pi_constant", "pi_single_curve", "seed"}
+    kinds = set(CONTROLLER_KINDS)                                      # one case per kind
     assert {r["controller"] for r in records} == kinds
     for r in records:
         m = r["metrics"]
@@ -80,7 +81,7 @@ def test_the_smoke_sweep_writes_results_report_and_plots(smoke):
         assert w["reproduced"] is True                                   # the bag's rerun gave the same metrics
         assert (out / "cases" / w["id"] / "bag" / "metadata.yaml").exists()
     assert not (out / "dask-tmp").exists() and not (out / "inflight").exists()
-    assert "LocalCluster, " in result.stdout and "5 run, 0 already done, 0 failed" in result.stdout
+    assert "LocalCluster, " in result.stdout and f"{len(spec.cases)} run, 0 already done, 0 failed" in result.stdout
 
 
 @pytest.mark.slow
@@ -114,7 +115,7 @@ def test_a_finished_sweep_resumes_to_nothing_and_is_not_overwritten(smoke):
     result = subprocess.run(LOCO + ["sweep", str(SMOKE), "--out", str(out), "--resume"], capture_output=True,
                             text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    assert "0 run, 5 already done" in result.stdout
+    assert f"0 run, {len(load_spec(SMOKE).cases)} already done" in result.stdout
     assert (out / "results.jsonl").read_bytes() == before
     again = subprocess.run(LOCO + ["sweep", str(SMOKE), "--out", str(out)], capture_output=True, text=True,
                            timeout=300)

@@ -226,6 +226,17 @@ class LocoParameters:
     """The train's true rolling radius of each wheelset over geometry.r, minus 1 (wear), axles [11, 12, 21, 22].
     Set by a scenario (Scenario.parameters); only the simulator's model uses it: the PCC's estimator
     and controller know the nominal geometry.r alone."""
+    motor_housing_reaction: str = "seed"
+    """What the motor housing of each axle-hung motor reacts on the bogie, (3.40) and hence (3.44):
+    "seed": T_M, as the seed's (3.40)/(3.44) write it; "geared": R T_M, the torque the gear
+    puts on the axle (the housing carries the pinion's reaction and the motor's stator torque,
+    T_M + (R - 1) T_M = R T_M; the simplified estimator's static balance (4.55)-(4.58b) implies it).
+    Key `motor_housing_reaction` of the parameter file; evidence and the default: docs/controller.md."""
+
+    @property
+    def housing_reaction_factor(self) -> float:
+        """Torque reacted by the housing per N m of motor torque: 1 ("seed") or R ("geared"), dimensionless."""
+        return 1.0 if self.motor_housing_reaction == "seed" else self.traction.R
 
     @property
     def level_names(self) -> tuple[str, ...]:
@@ -253,6 +264,7 @@ _SECTIONS: dict[str, type] = {
     "environment": Environment,
 }
 ADHESION_LEVEL_NAMES = ("very_low", "low", "wet", "dry")
+HOUSING_REACTIONS = ("seed", "geared")
 
 
 def read_yaml(path: Path | str) -> Mapping[str, Any]:
@@ -329,7 +341,11 @@ def _build(cls: type, data: Any, where: str, **fixed: Any):
 
 
 def parameters_from_mapping(data: Mapping[str, Any], source: str) -> LocoParameters:
-    check_keys(data, set(_SECTIONS) | {"adhesion_levels"}, source)
+    check_keys(data, set(_SECTIONS) | {"adhesion_levels"}, source, optional={"motor_housing_reaction"})
+    reaction = data.get("motor_housing_reaction", "seed")
+    if reaction not in HOUSING_REACTIONS:
+        raise ConfigError(f"{source}: motor_housing_reaction: expected one of {', '.join(HOUSING_REACTIONS)}, "
+                          f"got {reaction!r}")
     sections = {name: _build(cls, data[name], f"{source}: {name}") for name, cls in _SECTIONS.items()}
     levels_data = data["adhesion_levels"]
     where = f"{source}: adhesion_levels"
@@ -348,7 +364,7 @@ def parameters_from_mapping(data: Mapping[str, Any], source: str) -> LocoParamet
     if traction.F_max**2 < 4.0 * traction.k_f * traction.P_max:
         raise ConfigError(f"{source}: traction.k_f: (2.2) has no crossover velocity unless "
                           f"F_max^2 >= 4 k_f P_max; got k_f = {traction.k_f:g} N s/m")
-    return LocoParameters(adhesion_levels=levels, source=source, **sections)
+    return LocoParameters(adhesion_levels=levels, source=source, motor_housing_reaction=reaction, **sections)
 
 
 def load_parameters(path: Path | str = DEFAULT_PARAMETERS_FILE) -> LocoParameters:

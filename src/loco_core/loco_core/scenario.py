@@ -14,7 +14,7 @@ from loco_core.params import (ADHESION_LEVEL_NAMES, CONFIG_DIR, LocoParameters, 
                               number, read_yaml)
 from loco_core.traction import NOTCH_MAX
 
-CONTROLLER_KINDS = ("none", "seed", "rule_based", "pi_constant", "pi_single_curve")
+CONTROLLER_KINDS = ("none", "seed", "rule_based", "pi_constant", "pi_single_curve", "robust")
 ESTIMATOR_KINDS = ("none", "simplified", "full", "both")
 
 

@@ -116,15 +116,17 @@ class TrainModel:
         A[V_WAG] += self.coupler_row / w.m_W                                    # (3.31a)
         A[X_WAG, V_WAG] = 1.0
 
-        # Motor housing to bogie force (3.40): F_MB = T_M / (L_MP + L_MW) - L_MW/(L_MP + L_MW) F_gMH cos(beta)
+        # Motor housing to bogie force (3.40): F_MB = T_M / (L_MP + L_MW) - L_MW/(L_MP + L_MW) F_gMH cos(beta);
+        # with motor_housing_reaction "geared" the housing reacts R T_M (factor k = R; "seed": k = 1, the seed's text)
         lever = g.L_MP + g.L_MW
+        k = p.housing_reaction_factor
         for a, axle in enumerate(AXLES):
             bogie = axle[0]
             front = 1.0 if axle[1] == "1" else -1.0
             T = TORQUE.start + a
             m_B, I_B = (p.masses.m_B1, p.inertias.I_B1) if bogie == "1" else (p.masses.m_B2, p.inertias.I_B2)
-            A[v_index(f"z_B{bogie}"), T] -= 1.0 / lever / m_B                     # (3.13b)
-            A[v_index(f"theta_B{bogie}"), T] += front * g.L_MB / lever / I_B      # (3.19b)
+            A[v_index(f"z_B{bogie}"), T] -= k / lever / m_B                       # (3.13b)
+            A[v_index(f"theta_B{bogie}"), T] += front * k * g.L_MB / lever / I_B  # (3.19b)
             A[v_index(f"theta_M{axle}"), T] += 1.0 / p.inertias.I_M               # (3.23c)
             A[T, T] = -1.0 / p.traction.tau_M                                     # (3.39)
         self.A = A
@@ -172,14 +174,14 @@ class TrainModel:
         B_F[W_WAG, 8] = -w.r_W / w.I_W                                            # (3.31b)
         self.S, self.V, self.B_F = S, V, B_F
 
-        # Normal forces (3.44): F_N = F_P + T_M / (L_MP + L_MW) + (L_MP/(L_MP+L_MW) m_MH g + m_WW g) cos(beta)
+        # Normal forces (3.44): F_N = F_P + k T_M / (L_MP + L_MW) + (L_MP/(L_MP+L_MW) m_MH g + m_WW g) cos(beta)
         N = np.zeros((4, N_STATES))
         lever = p.geometry.L_MP + p.geometry.L_MW
         for a, e in enumerate(primary_vertical_elements(p)):
             for name, coefficient in e.deflection.items():
                 N[a, q_index(name)] += e.k * coefficient
                 N[a, v_index(name)] += e.c * coefficient
-            N[a, TORQUE.start + a] = 1.0 / lever
+            N[a, TORQUE.start + a] = p.housing_reaction_factor / lever      # k T_M / (L_MP + L_MW), k of (3.40)
         self.normal_rows = N
         self._load_to_force = np.ones(N_CONTACTS)
         self._load_to_force[8] = p.wagons.n_wheels

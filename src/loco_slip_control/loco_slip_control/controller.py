@@ -5,7 +5,7 @@
 
 Per axle order [11, 12, 21, 22]; wheelset 22 (index 3) is the reference wheelset.
 
-'seed' / 'pi_constant' / 'pi_single_curve' (class SlipController), per period:
+'seed' / 'pi_constant' / 'pi_single_curve' / 'robust' (class SlipController), per period:
  1. T*_ij from the notch and each motor's own speed, (2.1)-(2.3), (3.38).
  2. lambda_R from the rear wheelset's estimates: Algorithm 1 + pseudo-static table
     times the level's scale ('seed'), one table ('pi_single_curve') or a constant.
@@ -14,6 +14,14 @@ Per axle order [11, 12, 21, 22]; wheelset 22 (index 3) is the reference wheelset
     (Fig 5.1, speed_differential.py). The feed-forward is the torque commanded to
     wheelset 22 this period (T_Mref = T of Fig 2.6; `feedforward="measured"` uses
     the drive's applied-torque feedback instead).
+
+'robust' (SlipController with RobustSettings; issue 14, evidence in docs/controller.md): the
+seed's steps 1-4 with three changes:
+ a. lambda_R = reference_margin x scale[level] x lambda_peak (step 2; default margin 0.7).
+ b. T* is replaced by a ceiling T_c that follows T* down at once and up at most at
+    T_Mmax / ceiling_rise_time_s (steps 3-4: the PI's upper limit, T_22 = T_c - T_react, the PD's clip).
+ c. anti-windup against the notch ceiling: while T_react > 0, a rise of T_c shifts T_react and the
+    PI integrator by the same amount, so T_22 stays where the slip loop had it.
 
 'none' (TractiveEffortController): T_ij = T*_ij.
 'rule_based' (RuleBasedController, Section 2.5.3): see its docstring.
@@ -50,15 +58,16 @@ from loco_core.signals import (FAULT_ESTIMATE_INVALID, FAULT_ESTIMATE_STALE, FAU
                                MODE_FALLBACK, MODE_SLIP_CONTROL, MODE_TRACTIVE_EFFORT, STATUS_IMU_INVALID,
                                STATUS_MOTOR_INVALID, STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE,
                                Estimate, TorqueCommand)
-from loco_core.traction import NOTCH_MAX, torque_setpoint
+from loco_core.traction import NOTCH_MAX, max_motor_torque, torque_setpoint
 from loco_slip_control.pi_slip import PIGains, PISlipController
-from loco_slip_control.reference import ReferenceTables, SlipRatioReference, build_reference_tables
+from loco_slip_control.reference import ReferenceTables, SlipRatioReference, cached_reference_tables
 from loco_slip_control.speed_differential import SpeedDifferentialPD
 
 REAR = 3
 FRONT = slice(0, 3)
-ControllerKind = Literal["seed", "none", "rule_based", "pi_constant", "pi_single_curve"]
-KINDS = ("seed", "none", "rule_based", "pi_constant", "pi_single_curve")
+ControllerKind = Literal["seed", "none", "rule_based", "pi_constant", "pi_single_curve", "robust"]
+KINDS = ("seed", "none", "rule_based", "pi_constant", "pi_single_curve", "robust")
+SLIP_KINDS = ("seed", "pi_constant", "pi_single_curve", "robust")
 DEFAULT_INVALID_STATUS = STATUS_RADAR_INVALID | STATUS_IMU_INVALID | STATUS_MOTOR_INVALID | STATUS_NOT_CONVERGED
 
 
@@ -90,6 +99,39 @@ class RuleBasedThresholds:
     accel_filter_s: float = 0.02
 
 
+@dataclass(frozen=True)
+class RobustSettings:
+    """The choices of kind 'robust' (issue 14; evidence in docs/controller.md).
+
+    reference_margin: lambda_R = reference_margin x scale[level] x lambda_peak (Algorithm 1 +
+        Fig 5.4 as 'seed'), below the estimated peak by the estimator's slip error and wear.
+        The Polach curve is flat about its peak: at 0.7 lambda_peak mu is within 1.1 % of
+        mu_peak at every level from 2 to 10 m/s, so the margin costs almost no adhesion.
+    ceiling_rise_time_s: the torque ceiling T_c used in place of T* (Fig 2.6, the PI's upper
+        limit and the PD's) follows T* down at once but up at most at T_Mmax / ceiling_rise_time_s
+        (T_Mmax = F_max r / (n_axles R), loco_core.traction.max_motor_torque); None: T_c = T*.
+    hold_on_ceiling_rise: anti-windup against the notch ceiling: while a reaction acts
+        (T_react > 0), a rise of T_c shifts T_react and the PI's integrator by the same amount
+        (PISlipController.shift), so the applied torque stays where the slip loop had it.
+    """
+
+    reference_margin: float = 0.7
+    ceiling_rise_time_s: float | None = 0.5
+    hold_on_ceiling_rise: bool = True
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.reference_margin, (int, float)) and math.isfinite(self.reference_margin)
+                and 0.0 < self.reference_margin <= 2.0):
+            raise ValueError(f"robust.reference_margin: must be in (0, 2], got {self.reference_margin!r}")
+        if self.ceiling_rise_time_s is not None and not (
+                isinstance(self.ceiling_rise_time_s, (int, float)) and math.isfinite(self.ceiling_rise_time_s)
+                and self.ceiling_rise_time_s > 0.0):
+            raise ValueError(f"robust.ceiling_rise_time_s: must be a finite number > 0 or null, "
+                             f"got {self.ceiling_rise_time_s!r}")
+        if not isinstance(self.hold_on_ceiling_rise, bool):
+            raise ValueError(f"robust.hold_on_ceiling_rise: must be true or false, got {self.hold_on_ceiling_rise!r}")
+
+
 def _default_scale() -> dict[str, float]:
     return {"very_low": 1.0, "low": 1.0, "wet": 1.0, "dry": 1.0}
 
@@ -98,11 +140,12 @@ def _default_scale() -> dict[str, float]:
 class ControllerConfig:
     """Which controller, and its few choices (see module docstring).
 
-    reference_scale: lambda_R = scale[level] lambda_peak ('seed' only); 1.0 for a level not given.
+    reference_scale: lambda_R = scale[level] lambda_peak ('seed' and 'robust'); 1.0 for a level not given.
     constant_slip_ratio: 'pi_constant' reference, default 0.025 = the low-adhesion
         peak near 12 m/s at the static wheel load (Fig 5.4), a mid-run value of Section 5.6.
     single_curve_level: the one pseudo-static curve of 'pi_single_curve' (default
         'low', the poorest condition a designer would plan for besides very low).
+    robust: the settings of kind 'robust' (RobustSettings; ignored by the other kinds).
     """
 
     kind: ControllerKind = "seed"
@@ -110,6 +153,7 @@ class ControllerConfig:
     constant_slip_ratio: float = 0.025
     single_curve_level: str = "low"
     rule_based: RuleBasedThresholds = field(default_factory=RuleBasedThresholds)
+    robust: RobustSettings = field(default_factory=RobustSettings)
     feedforward: Literal["command", "measured"] = "command"
     invalid_status_mask: int = DEFAULT_INVALID_STATUS
     table_v_max: float = 40.0
@@ -265,23 +309,31 @@ class RuleBasedController(_Base):
 
 
 class SlipController(_Base):
-    """'seed', 'pi_constant', 'pi_single_curve': PI on wheelset 22 + speed-differential PD on the others."""
+    """'seed', 'pi_constant', 'pi_single_curve', 'robust': PI on wheelset 22 + speed-differential PD on the others."""
 
     def __init__(self, params: LocoParameters, dt: float, config: ControllerConfig | None = None,
                  tables: ReferenceTables | None = None):
         super().__init__(params, dt)
         config = config or ControllerConfig()
-        if config.kind not in ("seed", "pi_constant", "pi_single_curve"):
-            raise ValueError(f"SlipController runs 'seed', 'pi_constant' or 'pi_single_curve', not {config.kind!r}; "
-                             "use make_controller")
+        if config.kind not in SLIP_KINDS:
+            raise ValueError(f"SlipController runs {', '.join(SLIP_KINDS)}, not {config.kind!r}; use make_controller")
         self.kind = config.kind
         self.config = config
         c = params.controller
-        self.tables = tables or build_reference_tables(params, v_max=config.table_v_max, dv=config.table_dv,
-                                                       n_loads=config.table_n_loads)
-        mode = {"seed": "adaptive", "pi_constant": "constant", "pi_single_curve": "single_curve"}[config.kind]
-        self.reference = SlipRatioReference(params, self.tables, mode=mode,
-                                            scale=config.reference_scale if mode == "adaptive" else None,
+        self.tables = tables or cached_reference_tables(params, v_max=config.table_v_max, dv=config.table_dv,
+                                                        n_loads=config.table_n_loads)
+        mode = {"seed": "adaptive", "pi_constant": "constant", "pi_single_curve": "single_curve",
+                "robust": "adaptive"}[config.kind]
+        scale = dict(config.reference_scale) if mode == "adaptive" else None
+        robust = config.robust if config.kind == "robust" else None
+        if robust is not None:
+            scale = {name: robust.reference_margin * scale.get(name, 1.0) for name in self.tables.level_names}
+        self.robust = robust
+        t_max = max_motor_torque(params.traction, params.geometry)
+        self._ceiling_rate = (t_max / robust.ceiling_rise_time_s
+                              if robust is not None and robust.ceiling_rise_time_s is not None else math.inf)
+        self._ceiling = np.zeros(4)
+        self.reference = SlipRatioReference(params, self.tables, mode=mode, scale=scale,
                                             constant=config.constant_slip_ratio,
                                             single_level=config.single_curve_level)
         self.pi = PISlipController(PIGains.slow(c), PIGains.fast(c), dt)
@@ -295,9 +347,17 @@ class SlipController(_Base):
         self.pi.reset()
         self.pd.reset()
         self.reference.reset()
+        self._ceiling[:] = 0.0
 
     def step(self, estimate: Estimate, motor_velocity, motor_torque, notch) -> TorqueCommand:
         omega, ok, t_star, _, faults = self._inputs(motor_velocity, notch)
+        rise = 0.0
+        if self.robust is not None:
+            # the rate-limited ceiling T_c: down with T* at once, up at most T_Mmax / ceiling_rise_time_s
+            previous = self._ceiling[REAR]
+            self._ceiling = np.minimum(t_star, self._ceiling + self._ceiling_rate * self.dt)
+            rise = self._ceiling[REAR] - previous
+            t_star = self._ceiling.copy()
         v = estimate.velocity
         try:
             lam = float(estimate.slip_ratio[REAR])
@@ -312,6 +372,8 @@ class SlipController(_Base):
         mode = MODE_SLIP_CONTROL
         if finite and not bad_status:
             lam_r = self.reference.update(mu, f_n, lam, v)
+            if rise > 0.0 and self.robust.hold_on_ceiling_rise and self.pi.reaction > 0.0:
+                self.pi.shift(rise)   # anti-windup against the notch ceiling: T_22 stays put
             t_react = self.pi.step(lam, lam_r, v, float(t_star[REAR]))
         else:
             faults |= FAULT_INPUT_NAN if not finite else FAULT_ESTIMATE_INVALID
@@ -356,6 +418,19 @@ def controller_config(section: Mapping[str, object], source: str) -> ControllerC
         if key not in names:
             raise ConfigError(f"{source}: controller.{key}: unknown key (expected one of: {', '.join(sorted(names))})")
     values = dict(section)
+    if "robust" in values:
+        robust = values["robust"]
+        fields = {f.name for f in dataclasses.fields(RobustSettings)}
+        if not isinstance(robust, Mapping):
+            raise ConfigError(f"{source}: controller.robust: expected a mapping, got {robust!r}")
+        for key in robust:
+            if key not in fields:
+                raise ConfigError(f"{source}: controller.robust.{key}: unknown key "
+                                  f"(expected one of: {', '.join(sorted(fields))})")
+        try:
+            values["robust"] = RobustSettings(**robust)
+        except ValueError as error:
+            raise ConfigError(f"{source}: controller.{error}") from None
     if "reference_scale" in values:
         scale = {"very_low": 1.0, "low": 1.0, "wet": 1.0, "dry": 1.0}
         scale.update(values["reference_scale"])

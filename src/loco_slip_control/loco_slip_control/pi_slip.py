@@ -93,6 +93,17 @@ class PISlipController:
         self.reaction = t
         return t
 
+    def shift(self, delta: float) -> None:
+        """Move the reaction and the integrator by delta (N m) together: u and T_react jump by delta, e unchanged.
+
+        The robust controller's anti-windup against the notch ceiling: when T* rises by delta
+        while a reaction is acting, shifting the reaction by the same amount keeps the applied
+        torque T = T* - T_react where the slip loop had it; the PI then gives the torque back
+        at its own (fast-set) rate as the slip falls below lambda_R.
+        """
+        self.integrator += delta
+        self.reaction += delta
+
     def hold(self, upper: float) -> float:
         """Fallback when the estimate is unusable: keep the reaction (clipped to the new T*), freeze I."""
         upper = upper if upper > 0.0 else 0.0

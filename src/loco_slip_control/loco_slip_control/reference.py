@@ -175,6 +175,32 @@ def build_reference_tables(params: LocoParameters, *, v_max: float = 40.0, dv: f
                            lambda_peak=lam, mu_peak=mu)
 
 
+_TABLE_CACHE: dict[tuple, ReferenceTables] = {}
+
+
+def table_key(params: LocoParameters, *, v_max: float = 40.0, dv: float = 0.1,
+              load_range: tuple[float, float] = (0.5, 1.5), n_loads: int = 21) -> tuple:
+    """What `build_reference_tables` reads: the frozen parameter groups it uses, and the grid settings.
+
+    Polach constants and levels (the curves), masses, traction (n_axles) and environment (g)
+    for the static wheel load; not the rest (e.g. a scenario's wheel_radius_error), so the
+    cases of a sweep that differ only in those share one build.
+    """
+    return (params.polach, params.adhesion_levels, params.masses, params.traction, params.environment,
+            float(v_max), float(dv), (float(load_range[0]), float(load_range[1])), int(n_loads))
+
+
+def cached_reference_tables(params: LocoParameters, *, v_max: float = 40.0, dv: float = 0.1,
+                            load_range: tuple[float, float] = (0.5, 1.5), n_loads: int = 21) -> ReferenceTables:
+    """`build_reference_tables`, built once per process for each `table_key` (the tables are read-only)."""
+    key = table_key(params, v_max=v_max, dv=dv, load_range=load_range, n_loads=n_loads)
+    tables = _TABLE_CACHE.get(key)
+    if tables is None:
+        tables = build_reference_tables(params, v_max=v_max, dv=dv, load_range=load_range, n_loads=n_loads)
+        _TABLE_CACHE[key] = tables
+    return tables
+
+
 class AdhesionLevelDetector:
     """Algorithm 1 on the rear wheelset's estimates; state: the current level index n."""
 

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 NAME = "compare"
-HELP = "run every controller (none, rule_based, pi_constant, pi_single_curve, seed) on one scenario; table in DIR"
+HELP = "run every controller (none, rule_based, pi_constant, pi_single_curve, seed, robust) on one scenario; table in DIR"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
