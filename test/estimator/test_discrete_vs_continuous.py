@@ -84,7 +84,9 @@ def test_discrete_filter_tracks_kalman_bucy(params, reduced, which):
     Kalman-Bucy filter: the largest |eigenvalue| of A - K_c C that the filter
     placed, i.e. not within 1 % of an open-loop eigenvalue (the torsional and
     suspension modes, which the filter leaves in place, are excluded); ~60 rad/s. Each
-    first-order effect is bounded by one term of the sum.
+    first-order effect is bounded by one term of the sum. The coupler force is corrected
+    through the accelerometer row (4.44), whose innovation is the error of sum F_a - F_C:
+    the mismatch acts on that error, not on F_C's own.
     """
     if which == "simplified":
         model = simplified_model(params, reduced)
@@ -102,10 +104,15 @@ def test_discrete_filter_tracks_kalman_bucy(params, reduced, which):
     assert 20.0 < omega_f < 200.0
     rate = np.abs(np.diff(true, axis=0)) / DT
     skip = 2  # the initial sample: both filters start from the same x0
+    def accelerometer_row_force(x):
+        return x[:, force_index].sum(axis=1, keepdims=True) - x[:, [coupler_index]]
+
     for name, idx in (("velocity", [0]), ("adhesion forces", force_index), ("coupler force", [coupler_index])):
         c = cont[skip:, idx]
         d = disc[skip:, idx]
         kb_error = np.max(np.abs(c - true[skip:, idx]))
+        if name == "coupler force":
+            kb_error = np.max(np.abs(accelerometer_row_force(cont[skip:]) - accelerometer_row_force(true[skip:])))
         bound = DT * (omega_f * kb_error + np.max(rate[:, idx]))
         diff = np.max(np.abs(d - c))
         assert diff <= bound, f"{which} {name}: |discrete - continuous| = {diff:.4g} > {bound:.4g}"

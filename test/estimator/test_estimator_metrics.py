@@ -84,3 +84,31 @@ def test_input_steps_restart_convergence_and_are_reported_apart():
     assert step["peak_adhesion_force_error_N"]["11"] == pytest.approx(2000.0)
     assert m["adhesion_force_max_abs_error_N"]["11"] == pytest.approx(2000.0)
     assert m["outside_transients"]["adhesion_force_max_abs_error_N"]["11"] == pytest.approx(100.0)
+
+
+def test_each_estimate_gets_its_own_window_after_a_step():
+    """After a step at 1 s: an acceleration error of 0.01 for 0.3 s and a mu error of 0.003 for 0.2 s
+    settle at 0.3 s and 0.2 s (the time after which each stays within its figure) and are left out of
+    outside_transients, whose windows after the step are the seed's from the start (0.8 s, 0.5 s), not the
+    adhesion forces' 50 ms re-convergence; a later excursion outside its window still counts."""
+    t = np.arange(2001) * 1e-3
+    truth = {"adhesion_force": np.full((2001, 4), 15e3), "adhesion_coefficient": np.full((2001, 4), 0.06),
+             "slip_ratio": np.full((2001, 4), 0.05), "velocity": np.full(2001, 5.0),
+             "acceleration": np.zeros(2001), "rail_angle": np.full(2001, 0.0175)}
+    est = {k: v.copy() for k, v in truth.items()}
+    est["adhesion_force"][1000:1050] += 2000.0
+    est["acceleration"][1000:1300] += 0.01
+    est["acceleration"][1900] += 0.005
+    est["adhesion_coefficient"][1000:1200, 2] += 0.003
+    m = estimator_metrics(t, truth, est, input_steps_s=(1.0,))
+    (step,) = m["input_steps"]
+    assert step["settling_s"]["acceleration"] == pytest.approx(0.3)
+    assert step["settling_s"]["adhesion_coefficient"] == pytest.approx(0.2)
+    assert step["settling_s"]["slip_ratio"] == 0.0
+    outside = m["outside_transients"]
+    assert outside["acceleration_max_abs_error_mps2"] == pytest.approx(0.005)
+    assert outside["mu_max_abs_error"]["21"] == pytest.approx(0.0)
+    assert m["acceleration_max_abs_error_mps2"] == pytest.approx(0.01)
+    assert m["mu_max_abs_error"]["21"] == pytest.approx(0.003)
+    est["acceleration"][2000:] += 1.0          # still outside the figure at the end: not settled
+    assert estimator_metrics(t, truth, est, input_steps_s=(1.0,))["input_steps"][0]["settling_s"]["acceleration"] is None

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from loco_core.signals import (STATUS_IMU_INVALID, STATUS_MOTOR_INVALID, STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID,
-                               STATUS_RADAR_STALE, Measurements)
+from loco_core.signals import (STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED, STATUS_MOTOR_INVALID,
+                               STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE, Measurements)
 from loco_estimator.core import EstimatorConfig
 from loco_estimator.full import FullEstimator
 from loco_estimator.simplified import SimplifiedEstimator
@@ -100,18 +100,23 @@ def test_invalid_scalar_inputs_are_flagged_and_skipped(estimator, params, field,
     assert est.status == 0
 
 
-@pytest.mark.xfail(strict=True, reason="no plausibility check on the radar: a finite out-of-range reading "
-                   "(loco_sim.faults.OUT_OF_RANGE_SPEED_MPS = 1e6 m/s) enters the filter unflagged and drives the "
-                   "velocity estimate to ~1e5 m/s (sec5_6 cut to 0.3 s, fault at 0.1-0.2 s: 114 779 m/s)")
 def test_out_of_range_radar_is_flagged_and_skipped(estimator, params):
-    """A radar reading no locomotive can have (1e6 m/s against wheels at 5 m/s) must be treated as an
-    invalid one: STATUS_RADAR_INVALID, the radar row skipped, the velocity held by the model."""
+    """A radar reading no locomotive can have (1e6 m/s against wheels at 5 m/s, loco_sim.faults'
+    out-of-range value) fails the innovation gate at once: MEASUREMENT_REJECTED, the radar row skipped,
+    the velocity held by the model; once the rejection has lasted gate_persistence_s the radar is
+    also STATUS_RADAR_INVALID (the controller's fallback). The gate's re-admission (its variance
+    growing by the velocity's process noise per skipped sample) would need ~4e12 samples for it:
+    never. The first good reading after it is used again."""
     estimator.reset()
     _run(estimator, params, 500)
-    for k in range(500, 600):
+    persistence = estimator.gate.persistence
+    for k in range(500, 800):
         est = estimator.step(_sample(params, k, radar_speed=1.0e6))
-        assert est.status & STATUS_RADAR_INVALID
+        assert est.status & STATUS_MEASUREMENT_REJECTED
+        assert bool(est.status & STATUS_RADAR_INVALID) == (k - 500 + 1 >= persistence), k
+        assert _finite(est)
     np.testing.assert_allclose(est.velocity, 5.0, atol=0.01)
+    assert estimator.step(_sample(params, 800)).status == 0
 
 
 def test_stale_radar(estimator, params):

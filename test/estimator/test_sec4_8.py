@@ -1,6 +1,6 @@
 """Scenario sec4_8 (seed Section 4.8): the estimators against the truth, the seed's figures as tolerances.
 
-The seed's statements (4.8.2, 4.8.3), each tested below on the window it names:
+The seed's statements (4.8.2, 4.8.3; loco_estimator.metrics.SEED), each tested below on the window it names:
 
 * adhesion force: converges within 0.18 s, then error below 250 N (1.5 %); the simplified and
   full estimates differ by at most 19 N;
@@ -10,35 +10,40 @@ The seed's statements (4.8.2, 4.8.3), each tested below on the window it names:
 * rail angle: error within 0.002 rad;
 * slip ratio: converges within 0.35 s, then error below 0.026.
 
-Where ours differs (measured on this scenario: noise seed 48, model-error draw seed 48 + 1 000 003):
+The notch step 2 -> 3 at 5 s (+944 N m per motor, +10.5 kN per axle) is an input step the seed's
+"whereafter" does not carve out. Our reading: after it every estimate gets the seed's time to
+converge once more, and must then meet the seed's figure again (metrics: "input_steps" and
+"outside_transients" with the same windows after the step as from the start).
 
-* The notch step 2 -> 3 at 5 s (+944 N m per motor, +10.5 kN per axle) is an input step the
-  seed's "whereafter" does not carve out. Our adhesion force estimates lag it by up to 2.9 kN
-  (28 % of the step) and re-converge into the 1.5 % band within 0.111 s; the tests bound the
-  re-convergence by the seed's own 0.18 s and check the 250 N (and the mu) figure outside
-  [5 s, 5 s + re-convergence of the slowest axle).
-* Acceleration: above 0.007 m/s^2 from 5.000 s to 5.414 s, peak 0.057 at 5.036 s. The
-  estimate is the rigid-locomotive row (4.45), (sum F_a - F_C) / m_L - g sin(beta). Until
-  ~5.1 s the adhesion force estimates lag the torque step (-0.106 m/s^2 at 5.036 s, partly
-  offset by the body itself lagging the wheelsets through the suspension, which (4.45)
-  does not model); from 5.1 s to 5.41 s the coupler force estimate lags (-4.1 kN at 5.08 s,
-  +0.041 m/s^2, decaying to +0.014 m/s^2 at 5.4 s; F_C is seen only through the
-  accelerometer and radar rows). The 0.007 figure is tested outside [5.0, 5.5) s.
-* mu (simplified): 0.00217 on axle 21 between 1.075 s and 1.18 s (the rest below 0.002).
-  It is the simplified normal force (4.54)-(4.58): -6.6 kN (-2.6 %) on axle 21 while the
-  front axles slip (the bogie suspension is not modelled; the seed says so for Fig 4.7).
-  With mu ~ 0.057 that alone is 0.0015. Without the 2 % model errors the maximum is
-  0.0021 (axle 22); over noise seeds 1-7 it is 0.0021-0.0029. A systematic miss: xfail.
-* mu (full): 0.00132 on axle 12 (1.5 s to 7.3 s above 0.001): a steady -2.6 kN (-1.2 %)
-  bias of its normal force estimate. xfail at 0.001.
-* velocity: 0.00807 m/s at one sample (t = 2.942 s; 45 of 10 000 above 0.007). It is
-  the radar noise through the filter (no-noise run: 0.0028); over noise seeds 1-7 the
-  maximum is 0.0058-0.0105. Tested to the precision the seed quotes it (one significant
-  digit: below 0.0085).
+Measured (noise seed 48, model-error draw seed 48 + 1 000 003, both estimators alike unless named):
+
+* from the start: adhesion forces converge in 0.145 s, then within 224 N; mu (simplified) within 0.002
+  after 1.178 s (below); acceleration within 0.007 after 0.266 s (0.656 s with the seed's coupler-force
+  process noise, docs/estimator.md), then 0.0039 m/s^2; slip ratio within 0.026 after 0.099 s, then
+  0.0110; velocity 0.00792 m/s (t = 2.942 s); rail angle 0.00133 rad.
+* after the notch step: adhesion forces lag the step by up to 2.9 kN (28 % of it) and re-converge
+  in 0.111 s; mu (simplified) is back within 0.002 after 0.100 s; acceleration within 0.007 after
+  0.200 s (0.415 s with the seed's coupler noise), peak 0.058 m/s^2 at 5.036 s: the adhesion
+  forces' lag (the seed's random-walk model) partly offset by the body lagging the wheelsets through
+  the suspension, which the rigid-locomotive row (4.45) does not model; the slip ratio never leaves
+  0.026.
+* nothing is rejected by the innovation gate.
+
+Where ours misses a figure:
+
+* mu (simplified): 0.00217 on axle 21 between 1.075 s and 1.18 s (the rest below 0.002). It is the
+  simplified normal force (4.54)-(4.58): -6.6 kN (-2.6 %) on axle 21 while the front axles slip
+  (the bogie suspension is not modelled; the seed says so for Fig 4.7). With mu ~ 0.057 that alone
+  is 0.0015. Without the 2 % model errors the maximum is 0.0021 (axle 22); over noise seeds 1-7 it
+  is 0.0021-0.0029. A systematic miss: xfail.
+* mu (full): 0.00132 on axle 12 (1.5 s to 7.3 s above 0.001): a steady -2.6 kN (-1.2 %) bias of its
+  normal force estimate. xfail at 0.001, from the start and after the step alike (to the seed's
+  precision, 0.0015, it is back 0.107 s after the step).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
@@ -48,26 +53,36 @@ from loco_cli.closed_loop import OfflineLoop
 from loco_core import messages
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import load_scenario
-from loco_estimator.metrics import estimator_metrics
+from loco_core.signals import STATUS_MEASUREMENT_REJECTED
+from loco_estimator.core import EstimatorConfig
+from loco_estimator.factory import estimator_parameters
+from loco_estimator.metrics import SEED, estimator_metrics
+from loco_estimator.simplified import SimplifiedEstimator
 
 SCENARIO = CONFIG_DIR / "scenarios" / "sec4_8.yaml"
 NOTCH_STEP_S = 5.0
-ACCELERATION_WINDOW_S = 0.5
-"""Left out of the acceleration figure after the notch step: the force and coupler-force lag (module docstring)."""
 ESTIMATORS = ("simplified", "full")
+MU_ERROR = {"simplified": SEED.mu_error_simplified, "full": SEED.mu_error_full}
+MU_PRECISION = {"simplified": 0.0025, "full": 0.0015}
+"""The mu figures to the precision the seed quotes them (one significant digit)."""
+
+
+def _arrays(recording, scenario):
+    t = np.arange(scenario.periods) * scenario.dt
+    truth = {name: np.array([getattr(x, name) for x in recording.truths])
+             for name in messages.TRUTH_SCALARS + messages.TRUTH_AXLES}
+    estimates = {kind: {name: np.array([getattr(e, name) for e in values])
+                        for name in messages.ESTIMATE_SCALARS + messages.ESTIMATE_AXLES + ("status",)}
+                 for kind, values in recording.estimates.items()}
+    return t, truth, estimates
 
 
 @pytest.fixture(scope="module")
 def run():
     scenario = load_scenario(SCENARIO)
     recording = OfflineLoop(scenario).run()
-    t = np.arange(scenario.periods) * scenario.dt
-    truth = {name: np.array([getattr(x, name) for x in recording.truths])
-             for name in messages.TRUTH_SCALARS + messages.TRUTH_AXLES}
-    estimates = {kind: {name: np.array([getattr(e, name) for e in values])
-                        for name in messages.ESTIMATE_SCALARS + messages.ESTIMATE_AXLES}
-                 for kind, values in recording.estimates.items()}
-    metrics = {kind: estimator_metrics(t, truth, est, input_steps_s=(NOTCH_STEP_S,))
+    t, truth, estimates = _arrays(recording, scenario)
+    metrics = {kind: estimator_metrics(t, truth, est, input_steps_s=(NOTCH_STEP_S,), mu_accuracy=MU_ERROR[kind])
                for kind, est in estimates.items()}
     return SimpleNamespace(scenario=scenario, params=recording.params, t=t, truth=truth, estimates=estimates,
                            metrics=metrics)
@@ -95,10 +110,10 @@ def test_adhesion_force_converges_within_0_18_s(run, kind):
     """From the start, and (our reading) again after the notch step."""
     m = run.metrics[kind]
     for axle, t_c in m["adhesion_force_convergence_s"].items():
-        assert t_c is not None and t_c <= 0.18, (axle, t_c)
+        assert t_c is not None and t_c <= SEED.adhesion_force_convergence_s, (axle, t_c)
     (step,) = m["input_steps"]
     for axle, t_c in step["reconvergence_s"].items():
-        assert t_c is not None and t_c <= 0.18, (axle, t_c)
+        assert t_c is not None and t_c <= SEED.adhesion_force_convergence_s, (axle, t_c)
 
 
 @pytest.mark.slow
@@ -107,7 +122,34 @@ def test_adhesion_force_error_below_250_N_after_convergence(run, kind):
     """|F_hat - F| <= 250 N from each axle's convergence on, outside the notch step's re-convergence."""
     m = run.metrics[kind]
     for axle, error in m["outside_transients"]["adhesion_force_max_abs_error_N"].items():
-        assert error <= 250.0, (axle, error)
+        assert error <= SEED.adhesion_force_error_N, (axle, error)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ESTIMATORS)
+def test_every_estimate_reconverges_after_the_notch_step_within_the_seeds_initial_time(run, kind):
+    """After the notch step each estimate is back within its figure, for good, in no more time than the seed
+    gives it from the start: mu 0.5 s, acceleration 0.8 s, slip ratio 0.35 s (the adhesion forces' 0.18 s
+    above). The full estimator's mu is held to the seed's precision here; its 0.001 is the xfail below."""
+    (step,) = run.metrics[kind]["input_steps"]
+    settling = step["settling_s"]
+    assert settling["acceleration"] is not None and settling["acceleration"] <= SEED.acceleration_convergence_s
+    assert settling["slip_ratio"] is not None and settling["slip_ratio"] <= SEED.slip_convergence_s
+    t, mu_error = run.t, _error(run, kind, "adhesion_coefficient").max(axis=1)
+    after = t >= NOTCH_STEP_S + SEED.mu_convergence_s
+    assert mu_error[after].max() <= MU_PRECISION[kind]
+    if kind == "simplified":
+        assert settling["adhesion_coefficient"] is not None
+        assert settling["adhesion_coefficient"] <= SEED.mu_convergence_s
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="full mu error 0.00132 > 0.001 on axle 12 (1.5-7.3 s), after the step too: "
+                   "a steady -1.2 % bias of the full estimator's normal force on that axle")
+def test_full_mu_reconverges_into_0_001_after_the_notch_step(run):
+    (step,) = run.metrics["full"]["input_steps"]
+    settling = step["settling_s"]["adhesion_coefficient"]
+    assert settling is not None and settling <= SEED.mu_convergence_s
 
 
 @pytest.mark.slow
@@ -127,9 +169,9 @@ def test_the_notch_step_transient_is_bounded(run):
 @pytest.mark.slow
 def test_simplified_and_full_adhesion_forces_differ_by_at_most_19_N(run):
     """Both use the same wheelset model, so their force estimates agree (seed: max 19 N)."""
-    after = run.t >= 0.18
+    after = run.t >= SEED.adhesion_force_convergence_s
     difference = np.abs(run.estimates["simplified"]["adhesion_force"] - run.estimates["full"]["adhesion_force"])
-    assert difference[after].max() <= 19.0
+    assert difference[after].max() <= SEED.estimator_difference_N
 
 
 def _mu_outside_the_step(run, kind):
@@ -140,48 +182,42 @@ def _mu_outside_the_step(run, kind):
 def test_mu_error_simplified_within_0_002_to_the_seeds_precision(run):
     """Seed: below 0.002 after 0.5 s. Ours 0.00217 (axle 21, 1.075-1.18 s; see the module docstring):
     within the figure as quoted (one significant digit, < 0.0025); the exact figure is the xfail below."""
-    assert _mu_outside_the_step(run, "simplified") < 0.0025
+    assert _mu_outside_the_step(run, "simplified") < MU_PRECISION["simplified"]
 
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="simplified mu error 0.00217 > 0.002 on axle 21 at 1.075-1.18 s: the "
                    "simplified normal force is 2.6 % low there while the front axles slip (no bogie suspension)")
 def test_mu_error_simplified_below_0_002_after_0_5_s(run):
-    assert _mu_outside_the_step(run, "simplified") <= 0.002
+    assert _mu_outside_the_step(run, "simplified") <= SEED.mu_error_simplified
 
 
 @pytest.mark.slow
 def test_mu_error_full_within_0_001_to_the_seeds_precision(run):
     """Seed: below 0.001 (full). Ours 0.00132 (axle 12): < 0.0015; the exact figure is the xfail below."""
-    assert _mu_outside_the_step(run, "full") < 0.0015
+    assert _mu_outside_the_step(run, "full") < MU_PRECISION["full"]
 
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="full mu error 0.00132 > 0.001 on axle 12 (1.5-7.3 s): a steady -1.2 % "
                    "bias of the full estimator's normal force on that axle")
 def test_mu_error_full_below_0_001_after_0_5_s(run):
-    assert _mu_outside_the_step(run, "full") <= 0.001
+    assert _mu_outside_the_step(run, "full") <= SEED.mu_error_full
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ESTIMATORS)
 def test_velocity_error_within_0_008(run, kind):
-    """Seed: within 0.008 m/s, the whole run. Ours 0.00807 at t = 2.942 s, one sample, radar-noise driven;
-    tested to the figure's quoted precision (< 0.0085), and 99.5 % of the samples within 0.008 itself."""
-    error = _error(run, kind, "velocity")
-    assert error.max() < 0.0085
-    assert np.mean(error <= 0.008) >= 0.995
+    """Seed: within 0.008 m/s, the whole run. Ours 0.00792 at t = 2.942 s, the radar noise through the
+    filter (no-noise run: 0.0028)."""
+    assert _error(run, kind, "velocity").max() <= SEED.velocity_error_mps
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ESTIMATORS)
 def test_acceleration_error_within_0_007_after_0_8_s(run, kind):
-    """After 0.8 s, outside [5.0, 5.5) s after the notch step (module docstring); the step's own
-    transient is pinned: peak 0.057 m/s^2 (bound 0.06), back within 0.007 by 5.5 s."""
-    t, error = run.t, _error(run, kind, "acceleration")
-    window = (t >= NOTCH_STEP_S) & (t < NOTCH_STEP_S + ACCELERATION_WINDOW_S)
-    assert error[(t >= 0.8) & ~window].max() <= 0.007
-    assert error[window].max() <= 0.06
+    """After 0.8 s, and after the notch step once its own 0.8 s have passed (metrics' outside_transients)."""
+    assert run.metrics[kind]["outside_transients"]["acceleration_max_abs_error_mps2"] <= SEED.acceleration_error_mps2
 
 
 @pytest.mark.slow
@@ -189,12 +225,38 @@ def test_acceleration_error_within_0_007_after_0_8_s(run, kind):
 def test_rail_angle_error_within_0_002(run, kind):
     """After the rail-angle filter's tau_LPF = 0.8 s (its warm-start average of the first noisy pitch samples
     is outside 0.002 rad for the first 40 ms); measured 0.00133 rad."""
-    assert _error(run, kind, "rail_angle")[run.t >= 0.8].max() <= 0.002
+    assert _error(run, kind, "rail_angle")[run.t >= run.params.controller.tau_LPF].max() <= SEED.rail_angle_error_rad
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ESTIMATORS)
 def test_slip_ratio_error_below_0_026_after_0_35_s(run, kind):
-    """The whole run after 0.35 s, notch step included (measured 0.0119)."""
+    """The whole run after 0.35 s, notch step included (measured 0.0110)."""
     for axle, error in run.metrics[kind]["slip_ratio_max_abs_error"].items():
-        assert error <= 0.026, (axle, error)
+        assert error <= SEED.slip_error, (axle, error)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ESTIMATORS)
+def test_no_measurement_is_rejected(run, kind):
+    """The seed's sensor noise, slip and the notch step: the innovation gate rejects nothing (at p_fa = 1e-6
+    per row sample the expected number of false alarms in the 3-5 noise-dominated rows is 0.03-0.05)."""
+    assert not np.any(run.estimates[kind]["status"].astype(int) & STATUS_MEASUREMENT_REJECTED)
+
+
+@pytest.mark.slow
+def test_the_coupler_noise_of_all_axles_reconverges_faster_than_the_seeds(run):
+    """The seed's coupler-force intensity (that of one adhesion force, (4.50)) follows the coupler's share of
+    the notch step more slowly: the acceleration settles later after the step (0.415 s against our 0.200 s)
+    and from the start (0.656 s against 0.266 s), both still within the seed's 0.8 s."""
+    scenario = run.scenario
+    loop = OfflineLoop(scenario)
+    config = dataclasses.replace(EstimatorConfig(dt=scenario.dt), coupler_noise_all_axles=False)
+    loop.estimators = {"simplified": SimplifiedEstimator(estimator_parameters(scenario, loop.params), scenario.dt,
+                                                         config=config)}
+    t, truth, estimates = _arrays(loop.run(), scenario)
+    seed_q = estimator_metrics(t, truth, estimates["simplified"], input_steps_s=(NOTCH_STEP_S,))
+    ours = run.metrics["simplified"]
+    (seed_step,), (our_step,) = seed_q["input_steps"], ours["input_steps"]
+    assert our_step["settling_s"]["acceleration"] < seed_step["settling_s"]["acceleration"] <= \
+        SEED.acceleration_convergence_s

@@ -57,8 +57,8 @@ def test_documented_constant_values() -> None:
     assert (NotchCommand.NOTCH_MIN, NotchCommand.NOTCH_MAX) == (0, 8)
     assert (AdhesionEstimate.SIMPLIFIED, AdhesionEstimate.FULL) == (0, 1)
     flags = [AdhesionEstimate.RADAR_STALE, AdhesionEstimate.RADAR_INVALID, AdhesionEstimate.IMU_INVALID,
-             AdhesionEstimate.MOTOR_INVALID, AdhesionEstimate.NOT_CONVERGED]
-    assert (AdhesionEstimate.OK, flags) == (0, [1, 2, 4, 8, 16])
+             AdhesionEstimate.MOTOR_INVALID, AdhesionEstimate.NOT_CONVERGED, AdhesionEstimate.MEASUREMENT_REJECTED]
+    assert (AdhesionEstimate.OK, flags) == (0, [1, 2, 4, 8, 16, 32])
     levels = [TorqueCommand.LEVEL_UNKNOWN, TorqueCommand.LEVEL_WET, TorqueCommand.LEVEL_DRY,
               TorqueCommand.LEVEL_LOW, TorqueCommand.LEVEL_VERY_LOW]
     assert levels == [0, 1, 2, 3, 4]

@@ -21,6 +21,13 @@ Validity (Measurements -> rows):
 * pitch (or, for the full estimator, pitch rate) NaN -> STATUS_IMU_INVALID,
   the rail-angle filter (4.20) holds and the pitch rows are skipped.
 * STATUS_NOT_CONVERGED until settle_time_s after initialisation.
+
+Plausibility (loco_estimator.gate), once initialised: a valid row whose innovation the
+sensor noise and the largest physical adhesion change cannot explain (a radar spike, an
+encoder glitch, an accelerometer or IMU angle spike) is skipped like an invalid one and
+sets STATUS_MEASUREMENT_REJECTED; a row rejected for gate_persistence_s without a break
+also sets its sensor's INVALID bit (RADAR_INVALID, MOTOR_INVALID, IMU_INVALID). A
+rejected IMU angle leaves the rail-angle filter (4.20) where it was.
 """
 
 from __future__ import annotations
@@ -32,15 +39,24 @@ import numpy as np
 
 from loco_core.params import LocoParameters
 from loco_core.polach import slip_ratio
-from loco_core.signals import (STATUS_IMU_INVALID, STATUS_MOTOR_INVALID, STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID,
-                               STATUS_RADAR_STALE, Estimate, Measurements)
+from loco_core.scenario import Noise
+from loco_core.signals import (STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED, STATUS_MOTOR_INVALID,
+                               STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE, Estimate, Measurements)
 
+from loco_estimator.gate import (STEP_RESPONSE_HORIZON_S, InnovationGate, chi2_threshold, noise_innovation_variance,
+                                 step_response_peaks)
 from loco_estimator.kalman import DiscreteKalman, LinearModel
+from loco_estimator.metrics import SEED
+from loco_estimator.radius import WheelRadiusEstimator, calibration_adhesion_limit
 from loco_estimator.reduction import ReducedWheelset
 
 N_AXLES = 4
 MIN_NORMAL_FORCE = 1.0
 """N: normal-force floor of the division (4.60) (a lifting wheelset gives mu -> 0, not inf)."""
+
+
+SEED_SENSOR_NOISE = Noise(radar_speed_mps=0.1, acceleration_mps2=0.01, pitch_rad=0.01, pitch_rate_radps=0.01)
+"""The sensors of the seed's Section 4.8.1 (also in its scenarios); the encoders and torques carry none."""
 
 
 @dataclass(frozen=True)
@@ -54,6 +70,36 @@ class EstimatorConfig:
     """Average the pitch over the first tau_LPF seconds instead of starting (4.20) at one noisy sample."""
     wheel_speed_init_tolerance_mps: float = 0.5
     """Initial velocity: the slowest wheel's r omega_M / R if within this of the radar, else the radar."""
+    coupler_noise_all_axles: bool = True
+    """Coupler-force process noise n_axles^2 x the seed's 1e12 (simplified.coupler_noise_intensity); False: the seed's."""
+    innovation_gate: bool = True
+    """Skip and flag implausible measurements (loco_estimator.gate); False: every finite, fresh sample is used."""
+    sensor_noise: Noise = SEED_SENSOR_NOISE
+    """Standard deviations of the sensors' white noise, the gate's s (radar, accelerometer, IMU angle and rate, encoders)."""
+    gate_false_alarm_probability: float = 1e-6
+    """Per row and sample, under the sensor noise alone: 1e-6 is ~0.14 false rejections in the seed's
+    Sections 4.8 and 5.6 runs together (~1.4e5 noise-dominated row samples)."""
+    gate_persistence_s: float = 0.1
+    """A row rejected this long without a break sets its sensor's INVALID bit (as long as radar_timeout_s)."""
+    wheel_radius_factors: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    """r_eff / r per axle [11, 12, 21, 22] the outputs are corrected with (loco_estimator.radius), e.g. a
+    previous calibration's; all 1: the nominal radius."""
+    wheel_radius_estimation: bool = False
+    """Learn wheel_radius_factors from the radar in light-load running (loco_estimator.radius). Off by
+    default: the seed's wheels have the nominal radius, and its scenarios never run light enough to calibrate."""
+    radius_time_constant_s: float = 10.0
+    """Averaging time of the radius factors, in qualifying running (the velocity error is correlated over ~1 s)."""
+    radius_min_speed_mps: float = 5.0 / 3.6
+    """No calibration below 5 km/h, the seed's starting-strategy range (Section 2.5.1)."""
+    radius_max_creep: float = 1e-3
+    """Largest creep a calibration sample may have on any rail: sets the adhesion-coefficient limit (radius.py)."""
+
+    def __post_init__(self) -> None:
+        chi2_threshold(self.gate_false_alarm_probability)          # raises on a probability outside (0, 1)
+        if not self.gate_persistence_s > 0.0:
+            raise ValueError(f"gate_persistence_s must be > 0, got {self.gate_persistence_s!r}")
+        if not 0.0 < self.radius_max_creep < 1.0:
+            raise ValueError(f"radius_max_creep must be in (0, 1), got {self.radius_max_creep!r}")
 
 
 class SteadyStateEstimator:
@@ -69,7 +115,8 @@ class SteadyStateEstimator:
     MOTOR_ROWS: tuple[int, ...] = ()
 
     def __init__(self, params: LocoParameters, model: LinearModel, reduced: ReducedWheelset, H: np.ndarray,
-                 gain_subsets: list[np.ndarray], config: EstimatorConfig):
+                 gain_subsets: list[np.ndarray], config: EstimatorConfig, *, max_force_step: float,
+                 max_body_pitch: float, static_normal_forces: np.ndarray):
         self.params = params
         self.model = model
         self.reduced = reduced
@@ -97,6 +144,16 @@ class SteadyStateEstimator:
         self._lpf_alpha = 1.0 - math.exp(-config.dt / tau)   # (4.20) discretised exactly (ZOH)
         self._warm_samples = int(math.ceil(tau / config.dt)) if config.rail_angle_warm_start else 1
         self._r_over_R = params.geometry.r / params.traction.R
+        self._CD = np.ascontiguousarray(np.hstack([model.C, model.D]))
+        self._beta_row = p                   # the gate's index of the rail-angle filter's input, after the p rows
+        self._sensor_bit = self._row_status_bits()
+        self.gate = self._build_gate(max_force_step, max_body_pitch) if config.innovation_gate else None
+        self._gate_base = None if self.gate is None else self.gate.base[:p]
+        self.radius = WheelRadiusEstimator(
+            config.wheel_radius_factors, config.dt, config.radius_time_constant_s, config.radius_min_speed_mps,
+            calibration_adhesion_limit(params, static_normal_forces, config.radius_max_creep))
+        self._learn_radius = config.wheel_radius_estimation
+        self._correct_radius = config.wheel_radius_estimation or any(f != 1.0 for f in config.wheel_radius_factors)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -108,6 +165,15 @@ class SteadyStateEstimator:
         self._beta_samples = 0
         self._t_init_ns = 0
         self._torque_held[:] = 0.0
+        if self.gate is not None:
+            self.gate.reset()
+        self._gate_idle = True
+        self.radius.reset()
+
+    @property
+    def wheel_radius_factors(self) -> np.ndarray:
+        """r_eff / r per axle the outputs use (loco_estimator.radius)."""
+        return self.radius.factors.copy()
 
     @property
     def initialised(self) -> bool:
@@ -123,6 +189,51 @@ class SteadyStateEstimator:
     def _pitch_measurements(self, meas: Measurements) -> tuple[float, ...]:
         return ()
 
+    # ------------------------------------------------------------------- gate
+    def _row_status_bits(self) -> list[int]:
+        """The sensor's INVALID bit of each Kalman row, then of the rail-angle input."""
+        bits = [STATUS_MOTOR_INVALID] * self.p
+        bits[self.ROW_ACCEL] = STATUS_IMU_INVALID
+        bits[self.ROW_RADAR] = STATUS_RADAR_INVALID
+        for row in self.PITCH_ROWS:
+            bits[row] = STATUS_IMU_INVALID
+        return bits + [STATUS_IMU_INVALID]
+
+    def _row_noise(self) -> np.ndarray:
+        """sigma of each Kalman row's sensor (config.sensor_noise), then of the IMU angle."""
+        noise = self.config.sensor_noise
+        sigma = np.full(self.p, noise.motor_velocity_radps)
+        sigma[self.ROW_ACCEL] = noise.acceleration_mps2
+        sigma[self.ROW_RADAR] = noise.radar_speed_mps
+        for row, value in zip(self.PITCH_ROWS, (noise.pitch_rad, noise.pitch_rate_radps)):
+            sigma[row] = value
+        return np.append(sigma, noise.pitch_rad)
+
+    def _row_accuracy(self) -> np.ndarray:
+        """The estimator's own accuracy in each row's output where the seed states it (Section 4.8.3)."""
+        accuracy = np.zeros(self.p + 1)
+        accuracy[self.ROW_ACCEL] = SEED.acceleration_error_mps2
+        accuracy[self.ROW_RADAR] = SEED.velocity_error_mps
+        if self.PITCH_ROWS:
+            accuracy[self.PITCH_ROWS[0]] = SEED.rail_angle_error_rad      # theta_V = beta_IMU - beta_hat (4.19)
+        accuracy[self._beta_row] = SEED.rail_angle_error_rad
+        return accuracy
+
+    def _build_gate(self, max_force_step: float, max_body_pitch: float) -> InnovationGate:
+        """The gate's allowance d, noise variance s^2 and re-admission rate g per row (loco_estimator.gate)."""
+        kf = self.kalman
+        C = self.model.C
+        sigma = self._row_noise()
+        s2 = np.append(noise_innovation_variance(kf.Phi, kf.K, C, np.square(sigma[:self.p])), sigma[-1] ** 2)
+        forces = range(*self.FORCE_SLICE.indices(self.n))
+        samples = int(math.ceil(STEP_RESPONSE_HORIZON_S / self.dt))
+        peaks = step_response_peaks(kf.Phi, kf.K, C, forces, samples)
+        allowance = np.append(max_force_step * peaks, max_body_pitch) + self._row_accuracy()
+        inflation = np.append(np.diag(C @ kf.Qd @ C.T), 0.0)
+        persistence = int(math.ceil(self.config.gate_persistence_s / self.dt - 1e-9))
+        return InnovationGate(allowance, s2, inflation, chi2_threshold(self.config.gate_false_alarm_probability),
+                              persistence)
+
     # ------------------------------------------------------------------- step
     def step(self, meas: Measurements) -> Estimate:
         """Advance one PCC period with sample `meas`; never returns NaN."""
@@ -131,12 +242,24 @@ class SteadyStateEstimator:
         t = meas.stamp_ns
         pitch = meas.pitch
         imu_ok = math.isfinite(pitch) and (not self.PITCH_ROWS or math.isfinite(meas.pitch_rate))
-        if imu_ok:
-            self._update_rail_angle(pitch)
-        else:
+        gate = self.gate if self._initialised else None
+        beta_before = (self._beta, self._beta_samples)
+        if not imu_ok:
             status |= STATUS_IMU_INVALID
             for row in self.PITCH_ROWS:
                 mask &= ~(1 << row)
+            if gate is not None:
+                gate.screen(self._beta_row, False, 0.0)
+        else:
+            use = True
+            if gate is not None:
+                use, persisted = gate.screen(self._beta_row, True, pitch - self._beta)
+                if not use:
+                    status |= STATUS_MEASUREMENT_REJECTED | (STATUS_IMU_INVALID if persisted else 0)
+                    if self.PITCH_ROWS:
+                        mask &= ~(1 << self.PITCH_ROWS[0])     # the same angle: theta_V = beta_IMU - beta_hat
+            if use:
+                self._update_rail_angle(pitch)
         accel = meas.acceleration
         if not math.isfinite(accel):
             status |= STATUS_IMU_INVALID
@@ -179,6 +302,9 @@ class SteadyStateEstimator:
             pitch_rows = self._pitch_measurements(meas) if imu_ok else (0.0,) * len(self.PITCH_ROWS)
             for row, value in zip(self.PITCH_ROWS, pitch_rows):
                 y[row] = value
+        if gate is not None:
+            mask, status = self._screen(gate, mask, status, beta_before)
+            beta = self._beta
         out = self._M[mask] @ self._z
         n = self.n
         self._x_prior[:] = out[n:2 * n]
@@ -194,15 +320,46 @@ class SteadyStateEstimator:
         v_wheel = out[d + 1:d + 5]
         normal = out[d + 5:d + 9]
         force = out[self.FORCE_SLICE]
+        coupler = float(out[self.COUPLER_INDEX])
+        if self._correct_radius:
+            # radius.py: surface velocity eta v_dL, F_a / eta, and (4.18) kept with the corrected forces
+            eta = self.radius.factors
+            nominal_wheel = v_wheel
+            v_wheel = eta * nominal_wheel
+            corrected = force / eta
+            coupler -= float(np.sum(force - corrected))
+            force = corrected
         # (4.59) with loco_core.polach's standstill regularisation of the denominator
         slip = slip_ratio(v_wheel - v, v)
         mu = force / np.maximum(normal, MIN_NORMAL_FORCE)                      # (4.60)
+        if self._learn_radius:
+            self.radius.update(float(v), nominal_wheel, mu, status)
         return Estimate(stamp_ns=t, velocity=float(v), acceleration=float(out[d]), rail_angle=beta,
-                        coupler_force=float(out[self.COUPLER_INDEX]), adhesion_force=force, normal_force=normal,
+                        coupler_force=coupler, adhesion_force=force, normal_force=normal,
                         adhesion_coefficient=mu, slip_ratio=slip, wheel_surface_velocity=v_wheel, status=status)
 
     FORCE_SLICE = slice(1, 5)
     COUPLER_INDEX = 5
+
+    def _screen(self, gate: InnovationGate, mask: int, status: int, beta_before: tuple[float, int]) -> tuple[int, int]:
+        """Gate the valid rows on their innovations y - C x_k|k-1 - D u_k; returns the new (mask, status)."""
+        n, m = self.n, self.m
+        nu = self._y - self._CD @ self._z[:n + m]
+        if mask == self._full_mask and self._gate_idle and np.all(np.abs(nu) <= self._gate_base):
+            return mask, status            # the usual sample: every row valid, inside the normal gate
+        for row in range(self.p):
+            valid = bool((mask >> row) & 1)
+            use, persisted = gate.screen(row, valid, float(nu[row]))
+            if valid and not use:
+                mask &= ~(1 << row)
+                status |= STATUS_MEASUREMENT_REJECTED | (self._sensor_bit[row] if persisted else 0)
+        if self.PITCH_ROWS and not (mask >> self.PITCH_ROWS[0]) & 1 and (self._beta, self._beta_samples) != beta_before:
+            # theta_V rejected: its angle must not enter the rail-angle filter either
+            self._beta, self._beta_samples = beta_before
+            self._u[0] = math.sin(self._beta)
+            self._u[1] = math.cos(self._beta)
+        self._gate_idle = not any(gate.unused[:self.p])
+        return mask, status
 
     def _update_rail_angle(self, pitch: float) -> None:
         """(4.20) discretised exactly: beta <- beta + alpha (beta_IMU - beta), alpha = 1 - exp(-dt / tau)."""
@@ -219,7 +376,7 @@ class SteadyStateEstimator:
         if any(not (mask >> row) & 1 for row in self.MOTOR_ROWS):
             return False
         omega = np.asarray(meas.motor_velocity, dtype=float)
-        wheel_speed = float(np.min(omega)) * self._r_over_R
+        wheel_speed = float(np.min(self.radius.factors * omega)) * self._r_over_R
         radar_ok = (mask >> self.ROW_RADAR) & 1
         if radar_ok and abs(radar - wheel_speed) > self.config.wheel_speed_init_tolerance_mps:
             velocity = radar

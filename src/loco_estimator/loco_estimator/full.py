@@ -6,7 +6,8 @@ State (4.35), 38:
 Input u = [sin(beta_hat), cos(beta_hat), T_M11..T_M22]; (4.37) f_Full = G u.
 Outputs (4.40) with p = [theta_V, dtheta_V]:
     [dv_V/dt, v_V, theta_V, dtheta_V, omega_M11..omega_M22].
-Q (4.41) = diag[10 x7, 1e12 x5, 10 x6, 1 x20]; R (4.42) = diag[5, 10, 20, 20, 1 x4].
+Q (4.41) = diag[10 x7, 1e12 x5, 10 x6, 1 x20]; R (4.42) = diag[5, 10, 20, 20, 1 x4]; by default the
+coupler force's entry is simplified.coupler_noise_intensity (n_axles^2 x 1e12, docs/estimator.md).
 
 Vertical rows (4.4.1): (3.13) with the suspension forces (3.14), (3.15) from
 loco_core.suspension, the coupler's vertical component dropped. Pitch rows
@@ -41,9 +42,11 @@ from loco_core.suspension import VERTICAL_PITCH, assemble, deflection_rows, prim
     suspension_elements
 
 from loco_estimator.core import EstimatorConfig, SteadyStateEstimator, detectable_subsets
+from loco_estimator.gate import max_adhesion_force
 from loco_estimator.kalman import LinearModel
 from loco_estimator.reduction import ReducedWheelset, reduce_wheelset
-from loco_estimator.simplified import INPUT_NAMES, N_RED, derived_output_rows
+from loco_estimator.simplified import (INPUT_NAMES, N_RED, Q_FORCE, coupler_noise_intensity, derived_output_rows,
+                                      static_normal_forces)
 
 N_VP = 6
 """Vertical/pitch displacements [z_V, z_B1, z_B2, theta_V, theta_B1, theta_B2] (3.16)."""
@@ -60,6 +63,29 @@ def static_body_pitch(vp) -> float:
     u0 = np.zeros(G_u.shape[1])
     u0[1] = 1.0                       # cos(beta) = 1, sin(beta) = 0, no torque
     return float(np.linalg.solve(K, G_u @ u0)[3])
+
+
+def max_body_pitch(params: LocoParameters, force: float) -> float:
+    """Largest |theta_V| relative to rest on level track that traction can hold the body at, rad (statics of (4.34)).
+
+    Every axle carrying the adhesion force +-force with the motor torques that balance it
+    (T_M = F_a r / R), the coupler force 0 or n_axles times the force: K q = G_F F + G_u u.
+    This is how far the IMU angle (4.19) can lie from the rail angle, noise aside.
+    """
+    _, K, _, G_F, G_u = vertical_pitch_matrices(params)
+    r_over_R = params.geometry.r / params.traction.R
+    n = params.traction.n_axles
+    rest = np.zeros(G_u.shape[1])
+    rest[1] = 1.0
+    theta_rest = np.linalg.solve(K, G_u @ rest)[3]
+    largest = 0.0
+    for sign in (1.0, -1.0):
+        for coupler in (0.0, n * force):
+            F = np.concatenate([np.full(4, sign * force), [sign * coupler]])
+            u = rest.copy()
+            u[2:] = sign * force * r_over_R
+            largest = max(largest, abs(float(np.linalg.solve(K, G_F @ F + G_u @ u)[3]) - theta_rest))
+    return largest
 
 
 def vertical_pitch_matrices(params: LocoParameters):
@@ -101,8 +127,11 @@ def vertical_pitch_matrices(params: LocoParameters):
     return M, K, C, G_F, G_u
 
 
-def full_model(params: LocoParameters, reduced: ReducedWheelset) -> LinearModel:
-    """(A_Full, B_Full, C_Full, D_Full, Q_Full, R_Full) of (4.35)-(4.46) with u = [sin, cos, T_M (4)]."""
+def full_model(params: LocoParameters, reduced: ReducedWheelset, *, coupler_noise_all_axles: bool = True) -> LinearModel:
+    """(A_Full, B_Full, C_Full, D_Full, Q_Full, R_Full) of (4.35)-(4.46) with u = [sin, cos, T_M (4)].
+
+    coupler_noise_all_axles: the coupler force's process noise as coupler_noise_intensity (else the seed's).
+    """
     m_L = params.masses.locomotive
     g = params.environment.g
     n = 1 + 2 * N_VP + 5 + 4 * N_RED
@@ -131,7 +160,8 @@ def full_model(params: LocoParameters, reduced: ReducedWheelset) -> LinearModel:
     Cm[3, 15] = 1.0                                                    # dtheta_V
     for a in range(4):
         Cm[4 + a, WHEELSET_OFFSET + N_RED * a:WHEELSET_OFFSET + N_RED * (a + 1)] = reduced.C_red[0]
-    Q = np.diag([10.0] * 7 + [1e12] * 5 + [10.0] * 6 + [1.0] * 20)    # (4.41)
+    Q = np.diag([10.0] * 7 + [Q_FORCE] * 4 + [coupler_noise_intensity(params, coupler_noise_all_axles)]
+                + [10.0] * 6 + [1.0] * 20)                              # (4.41)
     R = np.diag([5.0, 10.0, 20.0, 20.0] + [1.0] * 4)                   # (4.42)
     states = ("v_V",) + VERTICAL_PITCH + tuple(f"F_a{a}" for a in AXLES) + ("F_C",) + tuple(
         f"d{name}" for name in VERTICAL_PITCH) + tuple(f"x_red{a}_{k}" for a in AXLES for k in range(N_RED))
@@ -168,7 +198,7 @@ class FullEstimator(SteadyStateEstimator):
                  reduced: ReducedWheelset | None = None):
         config = EstimatorConfig(dt=dt) if config is None else config
         reduced = reduce_wheelset(params) if reduced is None else reduced
-        model = full_model(params, reduced)
+        model = full_model(params, reduced, coupler_noise_all_axles=config.coupler_noise_all_axles)
         H = np.vstack([derived_output_rows(params, model, reduced, WHEELSET_OFFSET),
                        full_normal_force_rows(params, model.n_states)])
         # the suspension modes are stable, so dropping the accelerometer and/or the IMU pitch rows keeps
@@ -176,7 +206,10 @@ class FullEstimator(SteadyStateEstimator):
         subsets = detectable_subsets(8, ((self.ROW_ACCEL,), self.PITCH_ROWS))
         self._vp = vertical_pitch_matrices(params)
         self.level_body_pitch = static_body_pitch(self._vp)
-        super().__init__(params, model, reduced, H, subsets, config)
+        static = static_normal_forces(params)
+        force = max_adhesion_force(params, static)
+        super().__init__(params, model, reduced, H, subsets, config, max_force_step=force,
+                         max_body_pitch=max_body_pitch(params, force), static_normal_forces=static)
 
     def _pitch_measurements(self, meas) -> tuple[float, float]:
         """p = [theta_V, dtheta_V]: IMU angle minus the rail-angle estimate (4.19), and the pitch rate.

@@ -6,7 +6,8 @@ vector (4.49) is f = [-F_gL sin(beta), T_M11..T_M22] = G u (the cos column is
 unused here and kept so both estimators share one input layout).
 Outputs (4.48): [dv_V/dt, v_V, omega_M11..omega_M22]; the acceleration row is
 (4.44)-(4.46): A[1,:] x + f[1] / m_L.
-Q (4.50) = diag[10, 1e12 x5, 1 x20]; R (4.51) = diag[5, 10, 1 x4].
+Q (4.50) = diag[10, 1e12 x5, 1 x20]; R (4.51) = diag[5, 10, 1 x4]; by default the coupler
+force's entry is n_axles^2 x 1e12 instead (coupler_noise_intensity, docs/estimator.md).
 
 Normal forces (4.54)-(4.58): pitch-plane statics of the body and of each
 bogie with its two wheelsets (m_BWi = m_Bi + 2 m_W, F_gWi = m_BWi g: the
@@ -22,15 +23,34 @@ from loco_core import AXLES
 from loco_core.params import LocoParameters
 
 from loco_estimator.core import EstimatorConfig, SteadyStateEstimator, detectable_subsets
+from loco_estimator.gate import max_adhesion_force
 from loco_estimator.kalman import LinearModel
 from loco_estimator.reduction import ReducedWheelset, reduce_wheelset
 
 INPUT_NAMES = ("sin_beta", "cos_beta") + tuple(f"T_M{a}" for a in AXLES)
 N_RED = 5
+Q_FORCE = 1e12
+"""N^2/s: the seed's process-noise intensity of each adhesion force (and of F_C) random walk, (4.41), (4.50)."""
 
 
-def simplified_model(params: LocoParameters, reduced: ReducedWheelset) -> LinearModel:
-    """(A, B, C, D, Q, R) of (4.47)-(4.51) with u = [sin beta, cos beta, T_M (4)]."""
+def coupler_noise_intensity(params: LocoParameters, all_axles: bool = True) -> float:
+    """Process-noise intensity of the coupler-force random walk, N^2/s.
+
+    The seed gives F_C the intensity of one adhesion force (4.50). A train much heavier than the
+    locomotive takes the whole change of the locomotive's adhesion force through the coupler
+    (F_C = m_T / (m_L + m_T) sum F_a + train resistance, rigid train), and the axles' forces change
+    together under a notch step or a change of rail condition: the intensity of sum F_a is then
+    n_axles^2 Q_FORCE, the bound used with `all_axles` (docs/estimator.md).
+    """
+    return Q_FORCE * (params.traction.n_axles ** 2 if all_axles else 1)
+
+
+def simplified_model(params: LocoParameters, reduced: ReducedWheelset, *,
+                     coupler_noise_all_axles: bool = True) -> LinearModel:
+    """(A, B, C, D, Q, R) of (4.47)-(4.51) with u = [sin beta, cos beta, T_M (4)].
+
+    coupler_noise_all_axles: the coupler force's process noise as coupler_noise_intensity (else the seed's).
+    """
     m_L = params.masses.locomotive
     g = params.environment.g
     n = 6 + 4 * N_RED
@@ -51,7 +71,8 @@ def simplified_model(params: LocoParameters, reduced: ReducedWheelset) -> Linear
     C[1, 0] = 1.0
     for a in range(4):
         C[2 + a, 6 + N_RED * a:6 + N_RED * (a + 1)] = reduced.C_red[0]
-    Q = np.diag([10.0] + [1e12] * 5 + [1.0] * 20)          # (4.50)
+    Q = np.diag([10.0] + [Q_FORCE] * 4 + [coupler_noise_intensity(params, coupler_noise_all_axles)]
+                + [1.0] * 20)                              # (4.50)
     R = np.diag([5.0, 10.0] + [1.0] * 4)                   # (4.51)
     states = ("v_V",) + tuple(f"F_a{a}" for a in AXLES) + ("F_C",) + tuple(
         f"x_red{a}_{k}" for a in AXLES for k in range(N_RED))
@@ -84,6 +105,11 @@ def simplified_normal_forces(params: LocoParameters, a_V, F_a, F_C, sin_beta, co
         out.append((L2 * common - moment) / (L1 + L2))                                       # (4.58a)
         out.append((L1 * common + moment) / (L1 + L2))                                       # (4.58b)
     return np.stack(np.broadcast_arrays(*out), axis=-1)
+
+
+def static_normal_forces(params: LocoParameters) -> np.ndarray:
+    """F_N11..F_N22 at rest on level track (4.55)-(4.58): the axle loads without traction."""
+    return simplified_normal_forces(params, 0.0, np.zeros(4), 0.0, 0.0, 1.0)
 
 
 def _normal_force_rows(params: LocoParameters, model: LinearModel) -> np.ndarray:
@@ -133,12 +159,16 @@ class SimplifiedEstimator(SteadyStateEstimator):
                  reduced: ReducedWheelset | None = None):
         config = EstimatorConfig(dt=dt) if config is None else config
         reduced = reduce_wheelset(params) if reduced is None else reduced
-        model = simplified_model(params, reduced)
+        model = simplified_model(params, reduced, coupler_noise_all_axles=config.coupler_noise_all_axles)
         H = np.vstack([derived_output_rows(params, model, reduced, self.WHEELSET_OFFSET),
                        _normal_force_rows(params, model)])
         # detectable without the accelerometer; radar or an encoder lost -> zeroed columns (see kalman)
         subsets = detectable_subsets(6, ((self.ROW_ACCEL,),))
-        super().__init__(params, model, reduced, H, subsets, config)
+        from loco_estimator.full import max_body_pitch      # full imports this module
+        static = static_normal_forces(params)
+        force = max_adhesion_force(params, static)
+        super().__init__(params, model, reduced, H, subsets, config, max_force_step=force,
+                         max_body_pitch=max_body_pitch(params, force), static_normal_forces=static)
 
     def _initial_state(self, velocity: float, omega: np.ndarray, torque: np.ndarray, accel: float) -> np.ndarray:
         force, x_red = self._wheelset_initial_states(omega, torque)

@@ -13,6 +13,10 @@ uint16 RADAR_INVALID=2
 uint16 IMU_INVALID=4
 uint16 MOTOR_INVALID=8
 uint16 NOT_CONVERGED=16
+# A measurement (radar, accelerometer, IMU angle or rate, an encoder) failed the estimator's innovation
+# gate and was skipped this sample; rejected without a break for the estimator's persistence time
+# (loco_estimator EstimatorConfig.gate_persistence_s), it also sets its sensor's INVALID bit.
+uint16 MEASUREMENT_REJECTED=32
 
 # Stamp: time of the motor-feedback sample the estimate was computed from. frame_id: base_link.
 std_msgs/Header header
