@@ -9,7 +9,8 @@ from loco_core.topics import TOPIC_TYPES
 from loco_ros.bag import read_bag
 from loco_cli.closed_loop import OfflineLoop
 from loco_core import messages as m
-from loco_core.signals import FAULT_INPUT_NAN, STATUS_IMU_INVALID, STATUS_MOTOR_INVALID, TIMING_CODES
+from loco_core.signals import (FAULT_INPUT_NAN, STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED, STATUS_MOTOR_INVALID,
+                               TIMING_CODES)
 from loco_sim.faults import OUT_OF_RANGE_SPEED_MPS
 from loco_core.scenario import load_scenario
 
@@ -120,3 +121,8 @@ def test_bad_sensor_values_never_reach_a_torque_command(tmp_path, fault):
         in_window = (stamps >= 0.1 - 1e-9) & (stamps < 0.2 - 1e-9)
         assert in_window.any() and np.all(radar[in_window] == OUT_OF_RANGE_SPEED_MPS)
         assert np.all(radar[~in_window] < 10.0)                         # the train runs at 1.39 m/s
+        assert np.all(flags[window] & STATUS_MEASUREMENT_REJECTED)      # the innovation gate keeps it out
+        assert not np.any(flags[:100] & STATUS_MEASUREMENT_REJECTED)
+        v_hat = np.array([e.velocity for e in bag.topic("estimate")])
+        v = np.array([t.velocity for t in bag.topic("sim/ground_truth")])
+        assert np.max(np.abs(v_hat - v)) < 0.05                         # radar noise 0.1 m/s, filtered
