@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from loco_core.signals import (STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED, STATUS_MOTOR_INVALID,
+from loco_core.signals import (STATUS_OK, STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED, STATUS_MOTOR_INVALID,
                                STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE, Measurements)
 from loco_estimator.core import EstimatorConfig
 from loco_estimator.full import FullEstimator
@@ -48,7 +48,7 @@ def test_steady_running_estimates(estimator, params):
     """Constant speed and torque: F_a -> T_M R / r (4.61), slip -> 0, mu = F_a / F_N, flags clear."""
     estimator.reset()
     est = _run(estimator, params, 1500)
-    assert est.status == 0
+    assert est.status == STATUS_OK
     np.testing.assert_allclose(est.adhesion_force, 2000.0 * params.traction.R / params.geometry.r, rtol=1e-3)
     np.testing.assert_allclose(est.velocity, 5.0, atol=1e-3)
     assert np.all(np.abs(est.slip_ratio) < 1e-3)
@@ -97,7 +97,7 @@ def test_invalid_scalar_inputs_are_flagged_and_skipped(estimator, params, field,
         assert estimator.rail_angle == beta_before          # the rail-angle filter holds
     np.testing.assert_allclose(est.velocity, 5.0, atol=0.01)
     est = estimator.step(_sample(params, 700))
-    assert est.status == 0
+    assert est.status == STATUS_OK
 
 
 def test_out_of_range_radar_is_flagged_and_skipped(estimator, params):
@@ -116,7 +116,7 @@ def test_out_of_range_radar_is_flagged_and_skipped(estimator, params):
         assert bool(est.status & STATUS_RADAR_INVALID) == (k - 500 + 1 >= persistence), k
         assert _finite(est)
     np.testing.assert_allclose(est.velocity, 5.0, atol=0.01)
-    assert estimator.step(_sample(params, 800)).status == 0
+    assert estimator.step(_sample(params, 800)).status == STATUS_OK
 
 
 def test_stale_radar(estimator, params):

@@ -8,7 +8,7 @@ import yaml
 
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import scenario_from_mapping
-from loco_core.signals import (MODE_FALLBACK, MODE_SLIP_CONTROL, STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED,
+from loco_core.signals import (STATUS_OK, MODE_FALLBACK, MODE_SLIP_CONTROL, STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED,
                                STATUS_MOTOR_INVALID, STATUS_RADAR_INVALID, Measurements)
 from loco_estimator.core import EstimatorConfig
 from loco_estimator.full import FullEstimator
@@ -80,8 +80,8 @@ def test_a_spike_is_rejected_flagged_and_leaves_the_estimates_alone(params, redu
     clean = _run_with_spike(_build(kind, params, reduced), params, field, 0.0)
     admitted = _run_with_spike(_build(kind, params, reduced, innovation_gate=False), params, field, value)
     assert gated[0].status == STATUS_MEASUREMENT_REJECTED
-    assert all(e.status == 0 for e in gated[1:])
-    assert all(e.status == 0 for e in clean)
+    assert all(e.status == STATUS_OK for e in gated[1:])
+    assert all(e.status == STATUS_OK for e in clean)
     for name in ("velocity", "acceleration", "rail_angle", "adhesion_force", "slip_ratio", "coupler_force"):
         g = np.array([getattr(e, name) for e in gated])
         c = np.array([getattr(e, name) for e in clean])
@@ -110,7 +110,7 @@ def test_an_angle_the_theta_row_rejects_stays_out_of_the_rail_angle(params, redu
 def test_a_pitch_rate_spike_is_rejected_by_the_full_estimator(params, reduced):
     est = _build("full", params, reduced)
     out = _run_with_spike(est, params, "pitch_rate", 0.5)
-    assert out[0].status == STATUS_MEASUREMENT_REJECTED and out[1].status == 0
+    assert out[0].status == STATUS_MEASUREMENT_REJECTED and out[1].status == STATUS_OK
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -275,4 +275,4 @@ def test_the_gate_can_be_switched_off(params, reduced):
     est = _build("simplified", params, reduced, innovation_gate=False)
     assert est.gate is None
     out = _run_with_spike(est, params, "radar_speed", 2.0, after=0)
-    assert out[0].status == 0
+    assert out[0].status == STATUS_OK
