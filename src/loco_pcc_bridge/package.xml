@@ -9,6 +9,15 @@
 
   <exec_depend>loco_core</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <!-- the bridge node (loco_pcc_bridge.node); the codec and link need none of these -->
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>loco_msgs</exec_depend>
+  <exec_depend>loco_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,4 +1,12 @@
-"""One analysis path for every run: a bag (offline, graph or replay) -> arrays -> metrics.json and plots."""
+"""One analysis path for every run: a bag (offline, graph, replay or HIL) -> arrays -> metrics.json and plots.
+
+Runs are aligned on the ground-truth samples, one per PCC period. The truth is in the bag
+(offline, sim node) or, for a run through the PCC emulator, in the emulator's own bag
+beside it (DIR/truth next to DIR/bag), merged by sample stamp: a period whose sensor frame
+the graph never saw has no estimate or command there (NaN, not scored). Against a real PCC
+there is no truth: the samples are aligned on `motor_feedback`, the metrics that need the
+truth are skipped and listed under "skipped", and "measured" (what needs no truth) remains.
+"""
 
 from __future__ import annotations
 
@@ -15,9 +23,16 @@ from loco_core import AXLES
 from loco_core import messages as m
 from loco_core.params import LocoParameters
 from loco_core.scenario import Scenario, scenario_from_text
+from loco_core.signals import MODE_FALLBACK, MODE_SLIP_CONTROL, MODE_TRACTIVE_EFFORT
 
 COMMAND_FIELDS = ("torque_setpoint", "reaction_torque", "slip_ratio_reference", "detected_adhesion_level", "mode",
                   "fault_flags")
+TRUTH_BAG = "truth"
+"""The PCC emulator's ground-truth bag, beside the run's bag (loco_sim.pcc_emulator writes DIR/truth)."""
+EMULATOR_SUMMARY = "pcc_emulator.json"
+NEEDS_TRUTH = {"sim": "the simulated train's state", "estimator": "estimates scored against the truth",
+               "control": "slip and adhesion scored against the truth"}
+"""Metric sections that need the ground truth: skipped (and listed) without it."""
 
 
 def per_axle(values) -> dict[str, Any]:
@@ -42,6 +57,12 @@ class RunData:
     truth: dict[str, np.ndarray]
     estimates: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     command: dict[str, np.ndarray] = field(default_factory=dict)
+    truth_source: str | None = None
+    """Where the truth came from: "bag", the emulator's truth bag, or None (a real PCC: stamps of motor_feedback)."""
+    feedback: dict[str, np.ndarray] = field(default_factory=dict)
+    diagnostics: list[Any] = field(default_factory=list)
+    pcc: dict[str, Any] | None = None
+    """The PCC emulator's summary (deadline misses, fallback, latency) when it ran."""
 
     @property
     def time_s(self) -> np.ndarray:
@@ -64,14 +85,33 @@ def _aligned(stamps: np.ndarray, msgs: list[Any], names: tuple[str, ...], where:
     return out
 
 
-def load_run(bag_path: Path | str) -> RunData:
+def load_run(bag_path: Path | str, truth_path: Path | str | None = None) -> RunData:
+    """The run of a bag; the ground truth from the bag, else from `truth_path` (default: DIR/truth beside it)."""
+    bag_path = Path(bag_path)
     contents: BagContents = read_bag(bag_path)
     scenario = scenario_from_text(contents.scenario_text, f"{bag_path} (scenario)")
     params = scenario.parameters()
-    truth_msgs = contents.topic("sim/ground_truth")
-    stamps = _times(truth_msgs)
-    truth = _stack(truth_msgs, m.TRUTH_SCALARS + m.TRUTH_AXLES + ("adhesion_level",))
-    run = RunData(scenario=scenario, params=params, stamps_ns=stamps, truth=truth)
+    truth_msgs = contents.topic("sim/ground_truth", required=False)
+    source: str | None = "bag"
+    if not truth_msgs:
+        truth_path = Path(truth_path) if truth_path is not None else bag_path.parent / TRUTH_BAG
+        source = None
+        if truth_path.is_dir():
+            truth_msgs = read_bag(truth_path, ("sim/ground_truth",)).topic("sim/ground_truth")
+            source = str(truth_path)
+    feedback_msgs = contents.topic("motor_feedback", required=not truth_msgs)
+    if truth_msgs:
+        stamps = _times(truth_msgs)
+        truth = _stack(truth_msgs, m.TRUTH_SCALARS + m.TRUTH_AXLES + ("adhesion_level",))
+    else:
+        stamps, truth = _times(feedback_msgs), {}
+    run = RunData(scenario=scenario, params=params, stamps_ns=stamps, truth=truth, truth_source=source,
+                  diagnostics=contents.topic("/diagnostics", required=False) or diagnostics_messages(bag_path))
+    if feedback_msgs:
+        run.feedback = _aligned(stamps, feedback_msgs, ("velocity", "effort"), "motor_feedback")
+    summary = bag_path.parent / EMULATOR_SUMMARY
+    if source not in (None, "bag") and summary.is_file():
+        run.pcc = json.loads(summary.read_text())
     for topic, name in (("estimate", None), ("estimate/full", "full")):
         msgs = contents.topic(topic, required=False)
         if msgs:
@@ -81,6 +121,24 @@ def load_run(bag_path: Path | str) -> RunData:
     if commands:
         run.command = _aligned(stamps, commands, COMMAND_FIELDS, "torque_command")
     return run
+
+
+def diagnostics_messages(bag_path: Path) -> list[Any]:
+    """The bag's `/diagnostics` (the bridge's link health), read by their absolute name.
+
+    loco_core.topics.relative_name maps a bag's `/diagnostics` to `diagnostics`, which is not a
+    table name, so read_bag leaves them out; until it keeps absolute table names as they are,
+    they are read here.
+    """
+    from rosbags.rosbag2 import Reader
+
+    from loco_ros.typestore import shared_typestore
+
+    store = shared_typestore()
+    with Reader(bag_path) as reader:
+        connections = [c for c in reader.connections if c.topic.endswith("/diagnostics")]
+        return [store.deserialize_cdr(raw, "diagnostic_msgs/msg/DiagnosticArray")
+                for _, _, raw in reader.messages(connections=connections)] if connections else []
 
 
 def sim_metrics(run: RunData) -> dict[str, Any]:
@@ -96,11 +154,19 @@ def sim_metrics(run: RunData) -> dict[str, Any]:
 
 
 def estimator_section(run: RunData) -> dict[str, Any]:
+    """Per estimator, scored on the periods that have an estimate (a period without one is a timing
+    matter, counted in estimate_coverage, not an estimation error)."""
     from loco_estimator.metrics import estimator_metrics
 
     steps = input_steps(run.scenario)
-    return {name: estimator_metrics(run.time_s, run.truth, est, input_steps_s=steps)
-            for name, est in run.estimates.items()}
+    section = {}
+    for name, est in run.estimates.items():
+        rows = est["present"]
+        section[name] = {**estimator_metrics(run.time_s[rows], {k: v[rows] for k, v in run.truth.items()},
+                                             {k: v[rows] for k, v in est.items() if k != "present"},
+                                             input_steps_s=steps),
+                         "estimate_coverage": float(np.mean(rows))}
+    return section
 
 
 def input_steps(scenario: Scenario) -> tuple[float, ...]:
@@ -136,6 +202,42 @@ def adhesion_drops(scenario: Scenario) -> list[float]:
     return drops
 
 
+def measured_section(run: RunData) -> dict[str, Any]:
+    """What a run shows without the truth: how many periods had a sample, an estimate, a command."""
+    def coverage(data: dict[str, np.ndarray]) -> float | None:
+        return float(np.mean(data["present"])) if data else None
+
+    out: dict[str, Any] = {"sample_coverage": coverage(run.feedback),
+                           "estimate_coverage": {name: coverage(e) for name, e in run.estimates.items()},
+                           "command_coverage": coverage(run.command)}
+    if run.command:
+        present = run.command["present"]
+        modes = run.command["mode"][present].astype(int)
+        out["command_modes"] = {name: int(np.sum(modes == code)) for name, code in
+                                (("tractive_effort", MODE_TRACTIVE_EFFORT), ("slip_control", MODE_SLIP_CONTROL),
+                                 ("fallback", MODE_FALLBACK))}
+        out["commands_with_fault_flags"] = int(np.sum(run.command["fault_flags"][present] != 0))
+        out["max_torque_setpoint_Nm"] = per_axle(np.nanmax(run.command["torque_setpoint"], axis=0)) \
+            if present.any() else None
+    if run.estimates:
+        first = next(iter(run.estimates.values()))
+        rows = first["present"]
+        out["estimate_flagged_share"] = float(np.mean(first["status"][rows] != 0)) if rows.any() else None
+        out["final_estimated_velocity_mps"] = float(first["velocity"][rows][-1]) if rows.any() else None
+    if run.diagnostics:
+        from loco_pcc_bridge.link import LINK_STATES
+        from loco_ros.cdr import wire_types
+
+        status_type = wire_types("diagnostic_msgs/msg/DiagnosticStatus")
+        names = {getattr(status_type, name): name for name in LINK_STATES}
+        levels = [int(d.status[0].level) for d in run.diagnostics if d.status]
+        out["link"] = {"diagnostics": len(run.diagnostics),
+                       "states": {names.get(lv, str(lv)): levels.count(lv) for lv in sorted(set(levels))},
+                       "last": {kv.key: kv.value for kv in run.diagnostics[-1].status[0].values}
+                       if run.diagnostics[-1].status else {}}
+    return out
+
+
 def compute_metrics(run: RunData) -> dict[str, Any]:
     scenario = run.scenario
     metrics: dict[str, Any] = {
@@ -144,12 +246,21 @@ def compute_metrics(run: RunData) -> dict[str, Any]:
         "pcc_rate_hz": scenario.pcc_rate_hz,
         "periods": int(run.stamps_ns.size),
         "controller": scenario.controller["kind"],
-        "sim": sim_metrics(run),
+        "truth": run.truth_source,
     }
-    if run.estimates:
-        metrics["estimator"] = estimator_section(run)
-    if scenario.controller["kind"] != "none" and run.command:
-        metrics["control"] = control_section(run)
+    if run.truth:
+        metrics["sim"] = sim_metrics(run)
+        if run.estimates:
+            metrics["estimator"] = estimator_section(run)
+        if scenario.controller["kind"] != "none" and run.command:
+            metrics["control"] = control_section(run)
+    else:
+        metrics["skipped"] = {name: f"no ground truth ({what})" for name, what in NEEDS_TRUTH.items()}
+    metrics["measured"] = measured_section(run)
+    if run.pcc is not None:
+        metrics["pcc"] = {key: run.pcc.get(key) for key in (
+            "periods", "deadline_misses", "invalid_commands", "stale_commands", "fallback_periods",
+            "fallback_entries", "latency_s", "tick_overruns", "skipped_ticks", "mismatched_commands")}
     return metrics
 
 

@@ -13,10 +13,18 @@ With `compose`, the sim, estimator and controller run as components of one proce
 the recorder apart: a sample then crosses no process boundary on its way round the loop
 (docs/interfaces.md, "Process layouts"; figures in docs/benchmarks.md).
 
-Stopping: when the sim reports it has finished (a JSON line on its stdout), the recorder
-gets SIGINT first (it drains and closes the bag while the publishers are still alive), then
-the nodes; each is sent SIGINT, then SIGTERM, then SIGKILL after timeouts. Logs go to
-DIR/logs/<node>.{out,err}.
+With `pcc` (HIL, docs/pcc-link.md) the PCC bridge node (loco_pcc_bridge) takes the sim's
+place, facing either the PCC emulator (`emulator`: `python -m loco_sim.pcc_emulator`, a
+process without ROS, started once the bridge reports the graph connected, writing
+DIR/truth and DIR/pcc_emulator.json) or a real PCC (`udp://HOST:PORT`: no emulator, no
+ground truth; the run lasts the scenario's duration from the connection). Always real time,
+estimator `sync: latest`, every node on the system clock (`use_sim_time: false`, no
+/clock). Ports on 127.0.0.1 for the emulator are picked free for each run.
+
+Stopping: when the sim reports it has finished (a JSON line on its stdout), or the emulator
+has exited, the recorder gets SIGINT first (it drains and closes the bag while the
+publishers are still alive), then the nodes; each is sent SIGINT, then SIGTERM, then
+SIGKILL after timeouts. Logs go to DIR/logs/<node>.{out,err}.
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -38,12 +47,20 @@ ROOT = Path(__file__).resolve().parents[3]
 CONFIG_DIR = ROOT / "config"
 GRAPH_LINE_PREFIX = "loco-graph: "
 CONTAINER = "loco_container"
+PCC_SIDE = "pcc side"
+"""The node that stands in for the PCC in a composition: loco_sim (SIL) or loco_pcc_bridge (HIL)."""
 COMPOSITIONS = {
     "none": (),                                             # one process per node
     "control": ("loco_slip_control", "loco_estimator"),     # the control computer apart from the PCC/sim
-    "all": ("loco_slip_control", "loco_estimator", "loco_sim"),
+    "all": ("loco_slip_control", "loco_estimator", PCC_SIDE),
 }
-STOP_ORDER = ("loco_recorder", "loco_slip_control", "loco_estimator", CONTAINER, "loco_sim")
+BRIDGE = "loco_pcc_bridge"
+EMULATOR = "loco_pcc_emulator"
+EMULATOR_SUMMARY = "pcc_emulator.json"
+STOP_ORDER = ("loco_recorder", "loco_slip_control", "loco_estimator", CONTAINER, "loco_sim", BRIDGE, EMULATOR)
+EMULATOR_OPTIONS = {"fallback_periods": "--fallback-periods", "fallback_ramp_s": "--fallback-ramp-s",
+                    "fault": "--fault", "fault_start_s": "--fault-start-s", "fault_end_s": "--fault-end-s"}
+"""sim_params the emulator takes too (as its command-line options): the PCC policy and the fault switch."""
 SIGINT_TIMEOUT_S = 10.0
 SIGTERM_TIMEOUT_S = 5.0
 MODES = ("lockstep", "realtime")
@@ -130,6 +147,38 @@ class GraphConfig:
     record: bool = True
     compose: str = "none"
     """Which nodes share one process (loco_ros.container), COMPOSITIONS; the recorder always runs apart."""
+    pcc: str = "none"
+    """What stands in for the PCC: none (the sim node), emulator, or udp://HOST:PORT (a real PCC)."""
+    bridge_params: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def hil(self) -> bool:
+        return self.pcc != "none"
+
+
+def pcc_endpoint(pcc: str) -> tuple[str, int]:
+    """(host, port) of `--pcc udp://HOST:PORT`; GraphError naming what is wrong."""
+    from loco_pcc_bridge.link import Endpoint, LinkError
+
+    if not pcc.startswith("udp://"):
+        raise GraphError(f"--pcc {pcc}: expected none, emulator or udp://HOST:PORT")
+    try:
+        endpoint = Endpoint.parse(pcc, "--pcc")
+    except LinkError as error:
+        raise GraphError(str(error)) from None
+    return endpoint.host, endpoint.port
+
+
+def free_udp_ports(count: int, host: str = "127.0.0.1") -> list[int]:
+    """`count` different UDP ports nobody has bound on `host` right now (the kernel's picks, all bound at once)."""
+    probes = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(count)]
+    try:
+        for probe in probes:
+            probe.bind((host, 0))
+        return [probe.getsockname()[1] for probe in probes]
+    finally:
+        for probe in probes:
+            probe.close()
 
 
 def _param_args(params: dict[str, Any]) -> list[str]:
@@ -157,27 +206,33 @@ class Graph:
         c = self.config
         py = sys.executable
         common = ["-p", f"executor:={c.executor}"]
-        sync = "stamp" if c.mode == "lockstep" else "latest"
-        sim = {"timing_mode": c.mode, "wait_for_subscribers": 3 if c.record else 2, **c.sim_params}
-        if c.replay is not None:
-            sim["replay_bag"] = str(c.replay.resolve())
-        elif c.scenario is not None:
-            sim["scenario"] = str(c.scenario.resolve())
-        est = {"sync": sync, "wait_for_subscribers": 2 if c.record else 1, **c.estimator_params}
-        ctl = {"wait_for_subscribers": 2 if c.record else 1, **c.controller_params}
+        sync = "stamp" if c.mode == "lockstep" and not c.hil else "latest"
+        sim_time = {"use_sim_time": False} if c.hil else {}       # against a PCC there is no /clock
+        est = {"sync": sync, "wait_for_subscribers": 2 if c.record else 1, **sim_time, **c.estimator_params}
+        ctl = {"wait_for_subscribers": 2 if c.record else 1, **sim_time, **c.controller_params}
         nodes = {
             "loco_slip_control": ("loco_slip_control.node", "ControllerNode", ["--params-file",
                                   str(CONFIG_DIR / "loco_slip_control.yaml"), *common, *_param_args(ctl)]),
             "loco_estimator": ("loco_estimator.node", "EstimatorNode", ["--params-file",
                                str(CONFIG_DIR / "loco_estimator.yaml"), *common, *_param_args(est)]),
-            "loco_sim": ("loco_sim.node", "SimNode", ["--params-file", str(CONFIG_DIR / "loco_sim.yaml"),
-                         *common, *_param_args(sim)]),
         }
+        if c.hil:
+            nodes[BRIDGE] = ("loco_pcc_bridge.node", "BridgeNode", ["--params-file",
+                             str(CONFIG_DIR / "loco_pcc_bridge.yaml"), *common, *_param_args(self._bridge_params())])
+        else:
+            sim = {"timing_mode": c.mode, "wait_for_subscribers": 3 if c.record else 2, **c.sim_params}
+            if c.replay is not None:
+                sim["replay_bag"] = str(c.replay.resolve())
+            elif c.scenario is not None:
+                sim["scenario"] = str(c.scenario.resolve())
+            nodes["loco_sim"] = ("loco_sim.node", "SimNode", ["--params-file", str(CONFIG_DIR / "loco_sim.yaml"),
+                                 *common, *_param_args(sim)])
         argv: dict[str, list[str]] = {}
         if c.record:
             argv["loco_recorder"] = [py, "-m", "loco_ros.recorder", "--out", str(self.bag), "--ros-args",
-                                     "-p", "use_sim_time:=true", *common]
-        composed = COMPOSITIONS[c.compose]
+                                     "-p", f"use_sim_time:={'false' if c.hil else 'true'}", *common]
+        pcc_side = BRIDGE if c.hil else "loco_sim"
+        composed = [pcc_side if name == PCC_SIDE else name for name in COMPOSITIONS[c.compose]]
         if composed:
             container = [py, "-m", "loco_ros.container"]
             for name in composed:
@@ -189,9 +244,42 @@ class Graph:
                 argv[name] = [py, "-m", module, "--ros-args", *ros_args]
         return argv
 
+    def _bridge_params(self) -> dict[str, Any]:
+        c = self.config
+        params: dict[str, Any] = {"autostart": True, "wait_for_subscribers": 3 if c.record else 2,
+                                  "scenario_file": str(c.scenario.resolve())}
+        if c.pcc == "emulator":
+            self.bridge_port, self.emulator_port = free_udp_ports(2)
+            params.update(local_address="127.0.0.1", local_port=self.bridge_port, pcc_address="127.0.0.1",
+                          pcc_port=self.emulator_port)
+        else:
+            params["pcc_address"], params["pcc_port"] = pcc_endpoint(c.pcc)
+        return {**params, **c.bridge_params}
+
+    def _emulator_options(self) -> list[str]:
+        options = []
+        for key, value in self.config.sim_params.items():
+            if key not in EMULATOR_OPTIONS:
+                raise GraphError(f"sim parameter {key}: the PCC emulator takes only {', '.join(EMULATOR_OPTIONS)}")
+            options += [EMULATOR_OPTIONS[key], str(value)]
+        return options
+
+    def _emulator_argv(self) -> list[str]:
+        c = self.config
+        return [sys.executable, "-m", "loco_sim.pcc_emulator", str(c.scenario.resolve()),
+                "--bridge", f"127.0.0.1:{self.bridge_port}", "--listen", f"127.0.0.1:{self.emulator_port}",
+                "--out", str(c.out), *self._emulator_options()]
+
     def __enter__(self) -> "Graph":
         from domain_coordinator import domain_id
 
+        c = self.config
+        if c.hil and (c.scenario is None or c.replay is not None):
+            raise GraphError("--pcc needs a SCENARIO file (the train/run configuration) and no --replay")
+        if c.pcc == "emulator":
+            self._emulator_options()               # bad options fail before any process starts
+        elif c.hil:
+            pcc_endpoint(c.pcc)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.domain_id = self._stack.enter_context(domain_id(selector=_PidSelector()))
         env = dict(os.environ)
@@ -199,6 +287,7 @@ class Graph:
                    RMW_IMPLEMENTATION=env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
                    PYTHONUNBUFFERED="1")
         env.pop("ROS_LOCALHOST_ONLY", None)
+        self.env = env
         self._stack.callback(self.stop)
         for name, argv in self._argv().items():
             node = NodeProcess(name, argv, self.log_dir)
@@ -206,10 +295,49 @@ class Graph:
             self.nodes[name] = node
         return self
 
+    def start_emulator(self) -> NodeProcess:
+        """Start the PCC emulator (once the bridge is connected: its period 0 then reaches every node)."""
+        node = NodeProcess(EMULATOR, self._emulator_argv(), self.log_dir)
+        node.start(self.env)
+        self.nodes[EMULATOR] = node
+        return node
+
     def __exit__(self, *exc) -> None:
         self._stack.close()
 
     # ------------------------------------------------------------ running
+    def bridge_connected(self) -> dict[str, Any] | None:
+        for line in self.summaries().get(BRIDGE, []):
+            if line.get("event") == "connected":
+                return line
+        return None
+
+    def wait_connected(self, timeout_s: float) -> dict[str, Any]:
+        """HIL: wait until the bridge reports the graph connected; GraphError if a node dies first or on timeout."""
+        return self._wait(self.bridge_connected, timeout_s, "the graph did not connect", ())
+
+    def _wait(self, done, timeout_s: float, what: str, ignore: tuple[str, ...]) -> Any:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            result = done()
+            if result is not None:
+                return result
+            dead = self.failed(ignore=ignore)
+            if dead:
+                raise GraphError(self.describe_failure(dead[0]))
+            if time.monotonic() > deadline:
+                raise GraphError(f"{what} within {timeout_s:.0f} s (logs: {self.log_dir})")
+            time.sleep(0.05)
+
+    def emulator_finished(self) -> dict[str, Any] | None:
+        """The emulator's summary once it has exited (0); a GraphError if it failed."""
+        node = self.nodes.get(EMULATOR)
+        if node is None or node.poll() is None:
+            return None
+        if node.returncode != 0:
+            raise GraphError(self.describe_failure(node))
+        return json.loads((self.config.out / EMULATOR_SUMMARY).read_text())
+
     def sim_finished(self) -> dict[str, Any] | None:
         for line in self.summaries().get("loco_sim", []):
             if line.get("event") == "finished":
@@ -221,18 +349,26 @@ class Graph:
                 if n.name not in ignore and n.poll() is not None and not n.stopped_by_us]
 
     def wait_finished(self, timeout_s: float, *, ignore: tuple[str, ...] = ()) -> dict[str, Any]:
-        """Wait until the sim reports the end of the run; GraphError if a node dies first or on timeout."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            done = self.sim_finished()
-            if done is not None:
-                return done
-            dead = self.failed(ignore=ignore)
-            if dead:
-                raise GraphError(self.describe_failure(dead[0]))
-            if time.monotonic() > deadline:
-                raise GraphError(f"the run did not finish within {timeout_s:.0f} s (logs: {self.log_dir})")
-            time.sleep(0.05)
+        """Wait until the sim reports the end of the run (HIL: the emulator has exited, or the scenario's
+        duration has passed against a real PCC); GraphError if a node dies first or on timeout."""
+        c = self.config
+        if not c.hil:
+            return self._wait(self.sim_finished, timeout_s, "the run did not finish", ignore)
+        self.wait_connected(timeout_s)
+        if c.pcc == "emulator":
+            if EMULATOR not in self.nodes:
+                self.start_emulator()
+            return self._wait(self.emulator_finished, timeout_s, "the run did not finish", ignore + (EMULATOR,))
+        from loco_core.scenario import load_scenario
+
+        duration = load_scenario(c.scenario).duration_s
+        start = time.monotonic()
+        try:
+            self._wait(lambda: True if time.monotonic() >= start + duration else None, duration + 1.0,
+                       "the run did not end", ignore)
+        except KeyboardInterrupt:               # Ctrl-C ends a run against a real PCC early; the bag is kept
+            duration = time.monotonic() - start
+        return {"pcc": c.pcc, "duration_s": duration}
 
     def describe_failure(self, node: NodeProcess) -> str:
         code = node.poll()
@@ -284,8 +420,8 @@ def run_graph(config: GraphConfig, *, timeout_s: float | None = None) -> dict[st
         bad = [n for n in graph.nodes.values() if codes.get(n.name) not in (0,)]
         if bad:
             raise GraphError(graph.describe_failure(bad[0]))
-    return {"domain_id": graph.domain_id, "compose": config.compose, "wall_s": time.perf_counter() - started,
-            "sim": finished, "nodes": summaries, "exit_codes": codes}
+    return {"domain_id": graph.domain_id, "compose": config.compose, "pcc": config.pcc,
+            "wall_s": time.perf_counter() - started, "sim": finished, "nodes": summaries, "exit_codes": codes}
 
 
 def _default_timeout(config: GraphConfig) -> float:
@@ -294,4 +430,4 @@ def _default_timeout(config: GraphConfig) -> float:
         from loco_core.scenario import load_scenario
 
         periods = load_scenario(config.scenario).periods
-    return 60.0 + periods / 100.0      # start-up (core builds) + at least 100 periods/s
+    return 60.0 + periods / 100.0      # start-up (core builds) + at least 100 periods/s (HIL: real time)

@@ -8,6 +8,7 @@ TARGETS = {
     "estimator": "loco_cli.benchmarks.estimator",
     "control": "loco_cli.benchmarks.control",
     "graph": "loco_cli.benchmarks.graph",
+    "hil": "loco_cli.benchmarks.hil",
     "period": "loco_cli.benchmarks.period",
     "sweep": "loco_cli.benchmarks.sweep",
 }

@@ -11,6 +11,7 @@ from pathlib import Path
 
 NAME = "bench"
 HELP = ("benchmarks: sim (vs scipy RK45), estimator, control (step cost, closed loop), graph (ROS 2 nodes), "
+        "hil (PCC emulator and bridge vs a UDP floor), "
         "period (the cost model of one PCC period), sweep (Dask local cluster vs a sequential loop)")
 
 

@@ -1,4 +1,4 @@
-"""``loco run SCENARIO --out DIR [--mode lockstep|realtime] [--replay BAG]``: the ROS 2 node graph."""
+"""``loco run SCENARIO --out DIR [--mode lockstep|realtime] [--replay BAG] [--pcc none|emulator|udp://HOST:PORT]``."""
 
 from __future__ import annotations
 
@@ -12,15 +12,21 @@ HELP = "run a scenario through the ROS 2 node graph (sim, estimator, controller,
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", type=Path, nargs="?", help="scenario file (omit with --replay: the bag's own)")
     parser.add_argument("--out", type=Path, required=True, help="output directory (must not hold a bag already)")
-    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
-                        help="lockstep: deterministic, equals `loco offline`; realtime: wall-clock PCC timer")
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
+                        help="lockstep (default): deterministic, equals `loco offline`; realtime: wall-clock PCC "
+                             "timer (always with --pcc)")
     parser.add_argument("--replay", type=Path, metavar="BAG",
                         help="republish the sensor topics of a recorded bag instead of simulating")
     parser.add_argument("--executor", choices=("events", "single_threaded"), default="events",
                         help="rclpy executor of every node (default: events)")
-    parser.add_argument("--compose", choices=("none", "control", "all"), default="none",
+    parser.add_argument("--compose", choices=("none", "control", "all"), default=None,
                         help="nodes sharing one process (loco_ros.container; same nodes and topics, intra-process "
-                             "delivery): none (default), control (estimator + controller), all (with the sim)")
+                             "delivery): none (default), control (estimator + controller), all (with the sim, or "
+                             "with the bridge: the default with --pcc)")
+    parser.add_argument("--pcc", default="none", metavar="none|emulator|udp://HOST:PORT",
+                        help="what stands in for the PCC: none (default: the sim node), emulator (the PCC "
+                             "emulator behind the TRDP-format link and the bridge node), or udp://HOST:PORT (a "
+                             "real PCC: the bridge sends its commands there; no ground truth)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
 
 
@@ -32,24 +38,46 @@ def run(args: argparse.Namespace) -> int:
 
     if args.replay is None and args.scenario is None:
         raise CliError("a SCENARIO file is needed (or --replay BAG)")
+    hil = args.pcc != "none"
+    if hil:
+        from loco_cli.graph import pcc_endpoint
+
+        if args.pcc != "emulator":
+            pcc_endpoint(args.pcc)                  # GraphError (one line) for a bad address
+        if args.replay is not None:
+            raise CliError("--pcc and --replay exclude each other (a replay needs the sim node: --pcc none)")
+        if args.mode == "lockstep":
+            raise CliError("--pcc runs in real time (the PCC keeps its own clock): drop --mode lockstep")
+    mode = args.mode or ("realtime" if hil else "lockstep")
+    compose = args.compose or ("all" if hil else "none")
     if args.replay is not None and not args.replay.is_dir():
         raise CliError(f"--replay {args.replay}: no such bag directory")
     if args.scenario is not None:
         from loco_core.scenario import load_scenario
 
         load_scenario(args.scenario)             # one-line error before any process starts
+    if args.pcc == "emulator" and (args.out / "truth").exists():
+        raise CliError(f"{args.out / 'truth'}: already exists (choose a new --out directory)")
     bag = prepare_out_dir(args.out)
-    result = run_graph(GraphConfig(scenario=args.scenario, out=args.out, mode=args.mode, replay=args.replay,
-                                   executor=args.executor, compose=args.compose))
+    result = run_graph(GraphConfig(scenario=args.scenario, out=args.out, mode=mode, replay=args.replay,
+                                   executor=args.executor, compose=compose, pcc=args.pcc))
     metrics = report_run(bag, args.out, plots=not args.no_plots)
     sim = result["sim"]
+    source = f"replay of {args.replay}" if args.replay is not None else mode
+    if hil:
+        source += f", PCC: {args.pcc}"
+    if compose != "none":
+        source += f", composed: {compose}"
+    if args.pcc not in ("none", "emulator"):
+        print(f"{metrics['scenario']} ({source}): {metrics['periods']} samples recorded over "
+              f"{sim['duration_s']:g} s, graph on ROS domain {result['domain_id']}; skipped without ground "
+              f"truth: {', '.join(metrics.get('skipped', {})) or 'nothing'}")
+        print(f"wrote {bag}, {args.out / 'metrics.json'}; logs in {args.out / 'logs'}")
+        return 0
     latency = sim["latency_s"]
-    source = f"replay of {args.replay}" if args.replay is not None else args.mode
-    if args.compose != "none":
-        source += f", composed: {args.compose}"
     line = (f"{metrics['scenario']} ({source}): {sim['periods']} periods in {sim['wall_s']:.1f} s "
             f"({sim['periods_per_s']:.0f} periods/s), graph on ROS domain {result['domain_id']}")
-    if args.mode == "realtime":
+    if mode == "realtime":
         line += (f"; deadline misses {sim['deadline_misses']}, fallback periods {sim['fallback_periods']}, "
                  f"latency p50/p99 {1e3 * (latency['p50'] or 0):.2f}/{1e3 * (latency['p99'] or 0):.2f} ms")
     print(line)

@@ -1,0 +1,19 @@
+# loco_pcc_bridge node parameters (python -m loco_pcc_bridge.node --ros-args --params-file config/loco_pcc_bridge.yaml).
+# The link is described in docs/pcc-link.md; every parameter's description is in the node.
+loco_pcc_bridge:
+  ros__parameters:
+    use_sim_time: false          # no /clock: every message carries the PCC's sample time
+    scenario_file: ""            # train/run configuration (required): published latched on `scenario`
+    pcc_address: 127.0.0.1       # the PCC's IPv4 address: torque commands go there
+    pcc_port: 17224              # the PCC's command subscriber (TRDP's PD port)
+    local_address: 0.0.0.0       # the bridge binds this address for the sensor frames (0.0.0.0: all interfaces)
+    local_port: 17224            # and this port (0: any free port)
+    timeout_s: 0.1               # no fresh frame for 0.1 s: STALE (TRDP's default PD timeout)
+    receive_mode: thread         # thread (blocks on the socket, publishes) | handoff (... the executor publishes) | timer (polls)
+    poll_period_s: 0.0002        # receive_mode timer only
+    diagnostics_period_s: 1.0    # /diagnostics at 1 Hz
+    zero_torque_s: 0.01          # deactivate/shutdown/error: answer with zero torque for 10 ms, then stop
+    autostart: false             # true: configure + activate at start-up (no lifecycle manager here)
+    wait_for_subscribers: 0      # motor_feedback subscribers before "graph connected" is reported
+    start_timeout_s: 60.0
+    executor: events             # events | single_threaded

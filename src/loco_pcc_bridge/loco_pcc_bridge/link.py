@@ -1,0 +1,526 @@
+"""The bridge's side of the PCC link, ROS-free: socket, receive rules, commands, link state.
+
+One `PccLink` per bridge: a UDP socket bound to the bridge's address (sensor frames in,
+torque commands out, as TRDP's PD port 17224 does both), the codec's TelegramReceiver and
+TelegramSender, and the rules the bridge node applies before it publishes anything
+(docs/pcc-link.md, "Bridge node and emulator"):
+
+- **Published samples.** A sensor frame becomes a `Sample` only if the receiver accepts it
+  (header, FCS, comId, length, sequence) and it is fresh: its sample time is later than the
+  last published one, and its transit delay exceeds the smallest recent delay by no more
+  than the timeout (`SampleFreshness`). Nothing else is ever published: no held value for a
+  lost telegram, nothing while the link is timed out. When several frames are waiting
+  (the bridge fell behind), only the newest is published, the older ones are counted as
+  `superseded` (as the nodes' depth-1 inputs do).
+- **Commands.** A torque command is sent only if it answers the newest published sample
+  and that sample has no answer yet; anything else is counted as a stale command and not
+  sent (the PCC would reject it).
+- **Stopping.** `stop()` answers the PCC's frames with zero-torque commands (mode fallback)
+  for `zero_torque_ns`, then stops.
+- **Link state** (`status()`, about the time since the previous call): OK, WARN, ERROR or
+  STALE, the names of diagnostic_msgs/DiagnosticStatus levels; the rules are in
+  `LinkStatus`'s docstring.
+
+Threads: `receive()` runs in one thread (the node's receive thread or its poll timer),
+`send_command()` and `status()` in the executor's; a lock guards the shared state.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+import socket
+import threading
+import time
+from array import array
+from dataclasses import asdict, dataclass, field, replace
+from typing import Callable, Sequence
+
+import numpy as np
+
+from loco_core.errors import LocoError
+from loco_core.signals import MODE_FALLBACK, Measurements
+from loco_pcc_bridge.codec import (
+    DEFAULT_TIMEOUT_NS, PCC_COMMAND_MISSED, PCC_FALLBACK_ACTIVE, PD_UDP_PORT, SENSOR_FRAME_COM_ID,
+    TORQUE_COMMAND_COM_ID, ReceiverCounters, SensorFrame, TelegramReceiver, TelegramSender, TorqueCommandFrame,
+    encode_torque_command, measurements_from_sensor_frame)
+
+LINK_STATES = ("OK", "WARN", "ERROR", "STALE")
+"""Link states, by the names of diagnostic_msgs/DiagnosticStatus's levels (the node maps them)."""
+MAX_DATAGRAM = 2048
+"""Receive buffer per datagram: more than the largest PD datagram (1472 bytes), so an oversized
+datagram arrives whole and is rejected by its length instead of silently truncated."""
+
+
+class LinkError(LocoError):
+    """A bad address or a socket that cannot be opened: one line naming what is wrong."""
+
+
+# ------------------------------------------------------------------ addresses
+@dataclass(frozen=True)
+class Endpoint:
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.host}:{self.port}"
+
+    @property
+    def url(self) -> str:
+        return f"udp://{self}"
+
+    @classmethod
+    def make(cls, host: str, port: int, what: str, *, any_port: bool = False) -> "Endpoint":
+        """An IPv4 endpoint; LinkError naming `what` if the address or port is not one."""
+        try:
+            address = ipaddress.IPv4Address(host)
+        except ValueError:
+            raise LinkError(f"{what}: {host!r} is not an IPv4 address (e.g. 127.0.0.1)") from None
+        low = 0 if any_port else 1
+        if not isinstance(port, int) or isinstance(port, bool) or not low <= port <= 65535:
+            raise LinkError(f"{what}: port {port!r} is not in {low}..65535")
+        return cls(str(address), port)
+
+    @classmethod
+    def parse(cls, text: str, what: str) -> "Endpoint":
+        """`udp://HOST:PORT` or `HOST:PORT` (port defaults to TRDP's PD port 17224 when left out)."""
+        rest = text[len("udp://"):] if text.startswith("udp://") else text
+        if "://" in rest or not rest:
+            raise LinkError(f"{what}: {text!r} is not udp://HOST:PORT")
+        host, _, port = rest.partition(":")
+        if not port:
+            return cls.make(host, PD_UDP_PORT, what)
+        if not port.isdigit():
+            raise LinkError(f"{what}: {text!r}: port {port!r} is not a number")
+        return cls.make(host, int(port), what)
+
+
+def open_udp(local: Endpoint, what: str) -> socket.socket:
+    """A UDP socket bound to `local` (port 0: any free port); LinkError naming `what` on failure."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((local.host, local.port))
+    except OSError as error:
+        sock.close()
+        raise LinkError(f"{what}: cannot bind udp://{local}: {error.strerror or error}") from None
+    return sock
+
+
+# ------------------------------------------------------------------ samples
+@dataclass(frozen=True)
+class Sample:
+    """One sensor frame, as the bridge publishes it (Measurements: NaN where a validity bit is clear)."""
+
+    measurements: Measurements
+    sample_index: int
+    notch: int | None          # the frame's notch when VALID_NOTCH is set
+    notch_changed: bool        # a valid notch different from the last published one
+    radar_new: bool            # the frame carries a radar sample not published before
+    pcc_flags: int
+    received_ns: int           # local clock (perf_counter_ns) when the datagram was read
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.measurements.stamp_ns
+
+    def superseding(self, older: "Sample") -> "Sample":
+        """This sample published in place of `older`, which never was: it carries older's notch change
+        and new radar sample along (it repeats that radar sample, or has a newer one)."""
+        return replace(self, radar_new=self.radar_new or older.radar_new,
+                       notch_changed=self.notch is not None and (self.notch_changed or older.notch_changed))
+
+
+class SampleFreshness:
+    """Is a sensor frame fresh enough to publish? Sample times in the PCC's clock, receive times in ours.
+
+    The two clocks are not synchronised, so a sample's age cannot be read off its stamp.
+    What can be measured is its transit delay in excess of the smallest delay seen recently:
+    offset = received - sample_time is constant for a punctual PCC (whatever the clocks'
+    offset), grows by the delay of a late telegram, and drifts slowly with the clocks'
+    rates. A frame is fresh when its sample time is after the last published one and its
+    excess delay is at most `timeout_ns`. The reference is the smallest offset of the
+    current and the previous bucket, each one timeout long, so it follows a drift of the
+    offset (a PCC clock slower than ours, or an emulator whose simulation time lags after
+    skipped ticks) of up to half the rate of time itself, while a late telegram or the
+    backlog after a stall of the bridge is measured against the offset from before it:
+    buckets roll over only when frames arrive, so after an outage the reference is still
+    the one from before it.
+
+    A publisher restart (sequence counter 0, `restart()`) starts afresh. So does a stream
+    that keeps arriving in sequence but has been judged stale for longer than the timeout
+    (a PCC that restarted with a new clock from a non-zero counter): as the receiver's
+    resync after a timeout, one timeout later.
+    """
+
+    def __init__(self, timeout_ns: int):
+        self.timeout_ns = timeout_ns
+        self.restart()
+
+    def restart(self) -> None:
+        self.last_stamp: int | None = None
+        self._buckets: list[int] = []            # [previous min, current min] offsets
+        self._bucket_start: int | None = None
+        self._stale_since: int | None = None
+
+    def excess_delay_ns(self, stamp_ns: int, received_ns: int) -> int:
+        offset = received_ns - stamp_ns
+        return offset - min(self._buckets) if self._buckets else 0
+
+    def check(self, stamp_ns: int, received_ns: int) -> bool:
+        """True (and remembered as published) if the frame is fresh; False if stale."""
+        offset = received_ns - stamp_ns
+        fresh = ((self.last_stamp is None or stamp_ns > self.last_stamp)
+                 and self.excess_delay_ns(stamp_ns, received_ns) <= self.timeout_ns)
+        if not fresh:
+            if self._stale_since is None:
+                self._stale_since = received_ns
+            if received_ns - self._stale_since <= self.timeout_ns:
+                return False
+            self.restart()                        # stale for longer than the timeout: start afresh
+        self._stale_since = None
+        self.last_stamp = stamp_ns
+        if self._bucket_start is None or received_ns - self._bucket_start >= self.timeout_ns:
+            self._buckets = (self._buckets[-1:] + [offset])
+            self._bucket_start = received_ns
+        else:
+            self._buckets[-1] = min(self._buckets[-1], offset)
+        return True
+
+
+# ------------------------------------------------------------------ latency
+class Latencies:
+    """Sample received -> its command sent (local clock): per status window and in total."""
+
+    def __init__(self) -> None:
+        self.window: list[int] = []
+        self.total = array("q")
+
+    def add(self, ns: int) -> None:
+        self.window.append(ns)
+        self.total.append(ns)
+
+    @staticmethod
+    def percentiles(values: Sequence[int]) -> dict[str, float | None]:
+        if not len(values):
+            return {"p50": None, "p99": None, "max": None, "count": 0}
+        lat = np.asarray(values, dtype=float) * 1e-9
+        return {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                "max": float(lat.max()), "count": int(lat.size)}
+
+    def take_window(self) -> dict[str, float | None]:
+        window, self.window = self.window, []
+        return self.percentiles(window)
+
+
+# ------------------------------------------------------------------ the link
+@dataclass(frozen=True)
+class LinkConfig:
+    local: Endpoint                  # where the bridge receives sensor frames (and sends from)
+    pcc: Endpoint                    # where the PCC receives torque commands
+    period_ns: int                   # the PCC period (latency above it: WARN)
+    timeout_ns: int = DEFAULT_TIMEOUT_NS
+    zero_torque_ns: int = 10_000_000
+
+    def __post_init__(self) -> None:
+        if self.period_ns <= 0:
+            raise LinkError(f"PCC period: must be positive, got {self.period_ns} ns")
+        if self.timeout_ns <= 0:
+            raise LinkError(f"timeout: must be positive, got {self.timeout_ns} ns")
+        if self.zero_torque_ns < 0:
+            raise LinkError(f"zero-torque time: must be >= 0, got {self.zero_torque_ns} ns")
+
+
+@dataclass
+class LinkCounters:
+    """The bridge's own counts (the receiver's are in ReceiverCounters)."""
+
+    published: int = 0               # samples the graph got
+    stale_samples: int = 0           # accepted frames not published: not after the last one, or too late
+    superseded: int = 0              # fresh frames not published because a newer one was waiting
+    restarts: int = 0                # publisher restarts seen (sequence counter back to 0)
+    pcc_command_missed: int = 0      # frames whose PCC_COMMAND_MISSED flag was set
+    pcc_fallback: int = 0            # frames whose PCC_FALLBACK_ACTIVE flag was set
+    commands_sent: int = 0
+    stale_commands: int = 0          # commands not sent: not for the newest sample, or already answered
+    zero_commands: int = 0           # zero-torque commands sent while stopping
+    send_errors: int = 0
+
+
+@dataclass(frozen=True)
+class LinkStatus:
+    """The link over one status window (since the previous `status()`).
+
+    Rules, in this order:
+    - ERROR: telegrams arrived but no sample could be published for the timeout (every one
+      rejected or stale: e.g. a PCC sending another comId or layout); a send error; or the
+      PCC reported its fallback torque (its command watchdog tripped) in a frame.
+    - STALE: no sample published within the timeout (none arrives: PCC down, cable, address).
+    - WARN: any lost, duplicated, reordered or rejected telegram, stale or superseded
+      sample, stale command or PCC-reported missed command in the window; or the p99 of
+      sample received -> command sent above the PCC period.
+    - OK otherwise.
+    """
+
+    state: str
+    message: str
+    values: dict[str, str] = field(default_factory=dict)
+    pcc_time_ns: int = 0             # the PCC's clock now, estimated from the newest sample (0 before one)
+
+
+class PccLink:
+    def __init__(self, config: LinkConfig, *, clock: Callable[[], int] = time.perf_counter_ns):
+        self.config = config
+        self.clock = clock
+        self.receiver: TelegramReceiver[SensorFrame] = TelegramReceiver(SENSOR_FRAME_COM_ID,
+                                                                         timeout_ns=config.timeout_ns)
+        self.sender = TelegramSender(TORQUE_COMMAND_COM_ID)
+        self.freshness = SampleFreshness(config.timeout_ns)
+        self.counters = LinkCounters()
+        self.latency = Latencies()
+        self.sock: socket.socket | None = None
+        self._lock = threading.Lock()
+        self._newest: Sample | None = None       # the newest published sample
+        self._answered = False                   # a command for it has been sent
+        self._last_notch: int | None = None
+        self._last_radar_ns: int | None = None
+        self._window_start = (ReceiverCounters(), LinkCounters())
+        self._last_published_at: int | None = None
+        self._first_received_at: int | None = None
+        self.last_send_error: str | None = None
+
+    # ------------------------------------------------------------ socket
+    def open(self) -> None:
+        if self.sock is None:
+            self.sock = open_udp(self.config.local, "bridge address")
+
+    @property
+    def bound(self) -> Endpoint:
+        host, port = self.sock.getsockname()
+        return Endpoint(host, port)
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+
+    def restart_exchange(self) -> None:
+        """Forget the sequence and sample state (on activation): the next frame counts as a first one."""
+        with self._lock:
+            self.receiver.reset()
+            self.freshness.restart()
+            self._newest, self._answered = None, False
+            self._last_notch = self._last_radar_ns = None
+            self._last_published_at = self._first_received_at = None
+        self._drain_socket()
+
+    def _drain_socket(self) -> None:
+        """Discard what queued while the exchange was stopped."""
+        sock = self.sock
+        if sock is None:
+            return
+        sock.setblocking(False)
+        try:
+            while True:
+                sock.recv(MAX_DATAGRAM)
+        except (BlockingIOError, OSError):
+            pass
+
+    # ------------------------------------------------------------ receiving
+    def _read(self, block_s: float | None) -> list[tuple[bytes, int]]:
+        """Every datagram waiting (waiting up to `block_s` for the first one; None or 0: do not wait)."""
+        sock = self.sock
+        datagrams: list[tuple[bytes, int]] = []
+        if sock is None:
+            return datagrams
+        try:
+            if block_s:
+                sock.settimeout(block_s)
+                datagrams.append((sock.recv(MAX_DATAGRAM), self.clock()))
+            sock.setblocking(False)
+            while True:
+                datagrams.append((sock.recv(MAX_DATAGRAM), self.clock()))
+        except (BlockingIOError, TimeoutError):
+            pass
+        except ConnectionRefusedError:           # ICMP port unreachable after an earlier send: not ours to stop on
+            pass
+        return datagrams
+
+    def receive(self, block_s: float | None) -> Sample | None:
+        """Read what has arrived (waiting up to `block_s` for the first datagram) and `accept` it."""
+        return self.accept(self._read(block_s))
+
+    def accept(self, datagrams: Sequence[tuple[bytes, int]]) -> Sample | None:
+        """(datagram, receive time) in arrival order through the receiver and the freshness rules.
+
+        Every datagram is counted; the newest fresh sample among them is returned (to be
+        published), the older fresh ones count as superseded.
+        """
+        newest = None
+        superseded = 0
+        for data, received in datagrams:
+            sample = self.handle(data, received)
+            if sample is not None:
+                superseded += newest is not None
+                newest = sample
+        if newest is not None:
+            with self._lock:
+                self.counters.superseded += superseded
+                self.counters.published += 1
+                self._newest, self._answered = newest, False
+                self._last_published_at = newest.received_ns
+                if newest.radar_new:
+                    self._last_radar_ns = newest.measurements.radar_stamp_ns
+                if newest.notch_changed:
+                    self._last_notch = newest.notch
+        return newest
+
+    def count_superseded(self) -> None:
+        """A published sample replaced by a newer one before it reached the graph (the node's handoff)."""
+        with self._lock:
+            self.counters.superseded += 1
+            self.counters.published -= 1
+
+    def handle(self, datagram: bytes, received_ns: int) -> Sample | None:
+        """One datagram through the receiver and the freshness rules: a Sample to publish, or None."""
+        with self._lock:
+            if self._first_received_at is None:
+                self._first_received_at = received_ns
+            restarts_before = self.receiver.counters.resyncs
+            frame = self.receiver.receive(datagram, received_ns)
+            if frame is None:
+                return None
+            header = self.receiver.last_header
+            if self.receiver.counters.resyncs != restarts_before and header.sequence_counter == 0:
+                self.counters.restarts += 1
+                self.freshness.restart()
+                self._last_notch = self._last_radar_ns = None
+            if frame.pcc_flags & PCC_COMMAND_MISSED:
+                self.counters.pcc_command_missed += 1
+            if frame.pcc_flags & PCC_FALLBACK_ACTIVE:
+                self.counters.pcc_fallback += 1
+            if not self.freshness.check(frame.sample_time_ns, received_ns):
+                self.counters.stale_samples += 1
+                return None
+            measurements, notch = measurements_from_sensor_frame(frame)
+            radar_new = self._last_radar_ns is None or frame.radar_time_ns > self._last_radar_ns
+            return Sample(measurements=measurements, sample_index=frame.sample_index, notch=notch,
+                          notch_changed=notch is not None and notch != self._last_notch, radar_new=radar_new,
+                          pcc_flags=frame.pcc_flags, received_ns=received_ns)
+
+    # ------------------------------------------------------------ commands
+    def send_command(self, stamp_ns: int, torque: Sequence[float], mode: int, fault_flags: int) -> bool:
+        """Send the command if it answers the newest published sample (first answer only); else count it stale."""
+        with self._lock:
+            newest = self._newest
+            if newest is None or stamp_ns != newest.stamp_ns or self._answered:
+                self.counters.stale_commands += 1
+                return False
+            self._answered = True
+        frame = TorqueCommandFrame(sample_time_ns=stamp_ns, sample_index=newest.sample_index,
+                                   torque_setpoint=tuple(torque), mode=int(mode), fault_flags=int(fault_flags))
+        if not self._send(frame):
+            return False
+        with self._lock:
+            self.latency.add(self.clock() - newest.received_ns)
+            self.counters.commands_sent += 1
+        return True
+
+    def _send(self, frame: TorqueCommandFrame) -> bool:
+        sock = self.sock
+        if sock is None:
+            return False
+        try:
+            telegram = self.sender.encode(encode_torque_command(frame))
+            sock.sendto(telegram, (self.config.pcc.host, self.config.pcc.port))
+            return True
+        except OSError as error:
+            with self._lock:
+                self.counters.send_errors += 1
+            self.last_send_error = f"send to {self.config.pcc.url}: {error.strerror or error}"
+            return False
+
+    def _send_zero(self, sample: Sample) -> None:
+        frame = TorqueCommandFrame(sample_time_ns=sample.stamp_ns, sample_index=sample.sample_index,
+                                   torque_setpoint=(0.0, 0.0, 0.0, 0.0), mode=MODE_FALLBACK)
+        if self._send(frame):
+            with self._lock:
+                self.counters.zero_commands += 1
+
+    def stop(self) -> None:
+        """Answer the newest sample and the frames of the next zero_torque_ns with zero torque, then stop.
+
+        No sample is published meanwhile. Afterwards the PCC holds the zero torque and, once
+        its watchdog trips, ramps from zero to zero.
+        """
+        with self._lock:
+            newest, answered = self._newest, self._answered
+            self._answered = True
+        if newest is not None and not answered:
+            self._send_zero(newest)
+        end = self.clock() + self.config.zero_torque_ns
+        while self.sock is not None and (remaining := end - self.clock()) > 0:
+            for data, received in self._read(remaining * 1e-9):
+                sample = self.handle(data, received)        # counted, never published
+                if sample is not None:
+                    self._send_zero(sample)
+
+    # ------------------------------------------------------------ state
+    def status(self, now_ns: int | None = None) -> LinkStatus:
+        """The link state over the window since the previous call (see LinkStatus)."""
+        now = self.clock() if now_ns is None else now_ns
+        with self._lock:
+            rx, own = self.receiver.counters, replace(self.counters)
+            rx0, own0 = self._window_start
+            self._window_start = (rx, own)
+            newest, published_at, first_at = self._newest, self._last_published_at, self._first_received_at
+            last_error = self.receiver.last_error
+            latency = self.latency.take_window()
+        rx_now, own_now = asdict(rx), asdict(own)
+        d = {name: value - getattr(rx0, name) for name, value in rx_now.items()}
+        o = {name: value - getattr(own0, name) for name, value in own_now.items()}
+        timeout = self.config.timeout_ns
+        fresh = published_at is not None and now - published_at <= timeout
+        waited = first_at is not None and now - first_at > timeout
+        rejected = d["bad_fcs"] + d["format_errors"] + d["wrong_com_id"]
+        if d["received"] and not o["published"] and not fresh and waited:
+            state = "ERROR"
+            message = (f"{d['received']} telegrams, none usable for {timeout * 1e-9:g} s"
+                       + (f": {last_error}" if last_error and rejected else ": samples stale"))
+        elif o["send_errors"]:
+            state, message = "ERROR", self.last_send_error or "command send failed"
+        elif o["pcc_fallback"]:
+            state, message = "ERROR", f"PCC on its fallback torque in {o['pcc_fallback']} frames (watchdog tripped)"
+        elif not fresh:
+            state = "STALE"
+            message = ("no sensor telegram yet" if published_at is None
+                       else f"no sensor telegram for {(now - published_at) * 1e-9:.3f} s")
+        else:
+            problems = [f"{n} {label}" for n, label in (
+                (d["lost"], "lost"), (d["duplicates"], "duplicated"), (d["out_of_order"], "reordered"),
+                (d["bad_fcs"], "FCS errors"), (d["format_errors"], "format errors"),
+                (d["wrong_com_id"], "wrong comId"), (o["stale_samples"], "stale samples"),
+                (o["superseded"], "superseded samples"), (o["stale_commands"], "stale commands"),
+                (o["pcc_command_missed"], "periods the PCC missed a command")) if n]
+            p99 = latency["p99"]
+            if p99 is not None and p99 * 1e9 > self.config.period_ns:
+                problems.append(f"latency p99 {p99 * 1e3:.2f} ms above the PCC period")
+            state = "WARN" if problems else "OK"
+            message = ", ".join(problems) if problems else f"{o['published']} samples, {o['commands_sent']} commands"
+        values = {"pcc": self.config.pcc.url, "bridge": (self.bound if self.sock else self.config.local).url,
+                  "state": state}
+        values.update({name: str(value) for name, value in (rx_now | own_now).items()})
+        values.update({"latency_p50_s": _fmt(latency["p50"]), "latency_p99_s": _fmt(latency["p99"]),
+                       "latency_count": str(latency["count"]),
+                       "sample_age_s": _fmt(None if published_at is None else (now - published_at) * 1e-9),
+                       "last_error": last_error or ""})
+        pcc_time = 0 if newest is None else newest.stamp_ns + (now - newest.received_ns)
+        return LinkStatus(state=state, message=message, values=values, pcc_time_ns=pcc_time)
+
+    def summary(self) -> dict:
+        with self._lock:
+            return {"receiver": asdict(self.receiver.counters), **asdict(self.counters),
+                    "latency_s": Latencies.percentiles(self.latency.total)}
+
+
+def _fmt(value: float | None) -> str:
+    return "" if value is None or not math.isfinite(value) else f"{value:.6g}"

@@ -1,0 +1,324 @@
+"""The bridge's side of the PCC link over loopback (127.0.0.1): what is published, sent, counted; no ROS."""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from link_helpers import (PERIOD_NS, RADAR_EVERY, FakeClock, FakePcc, corrupt_fcs, measurements, telegram,
+                          with_com_id)
+from loco_core.signals import MODE_FALLBACK, MODE_SLIP_CONTROL
+from loco_pcc_bridge import codec as c
+from loco_pcc_bridge.link import (Endpoint, LinkConfig, LinkError, PccLink, SampleFreshness, open_udp)
+
+TIMEOUT_NS = 100_000_000
+
+
+@pytest.fixture
+def pcc():
+    fake = FakePcc()
+    yield fake
+    fake.close()
+
+
+@pytest.fixture
+def clock():
+    return FakeClock()
+
+
+@pytest.fixture
+def link(pcc, clock):
+    link = PccLink(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", pcc.port),
+                              period_ns=PERIOD_NS, timeout_ns=TIMEOUT_NS, zero_torque_ns=0), clock=clock)
+    link.open()
+    yield link
+    link.close()
+
+
+def deliver(link, pcc, clock, datagrams, *, step_ns=PERIOD_NS):
+    """Send each datagram and receive it at once, the clock moving one period each: the published samples."""
+    out = []
+    for data in datagrams:
+        clock.advance(step_ns)
+        pcc.send(data, link.bound.port)
+        sample = link.receive(1.0)
+        if sample is not None:
+            out.append(sample)
+    return out
+
+
+def same(a, b) -> bool:
+    a, b = np.atleast_1d(np.asarray(a, dtype=float)), np.atleast_1d(np.asarray(b, dtype=float))
+    return a.shape == b.shape and bool(np.all((a == b) | (np.isnan(a) & np.isnan(b))))
+
+
+# ------------------------------------------------------------------ published samples
+def test_in_order_frames_are_published_once_each_with_their_values(link, pcc, clock):
+    samples = deliver(link, pcc, clock, [telegram(k) for k in range(25)])
+    assert [s.sample_index for s in samples] == list(range(25))
+    for k, s in enumerate(samples):
+        expected = measurements(k)
+        assert s.stamp_ns == expected.stamp_ns
+        for name in ("motor_velocity", "motor_torque", "radar_speed", "acceleration", "pitch", "pitch_rate"):
+            assert same(getattr(s.measurements, name), getattr(expected, name)), name
+        assert s.radar_new == (k % RADAR_EVERY == 0)       # a radar sample is published once, on its first frame
+    assert [s.notch_changed for s in samples] == [True] + [False] * 24
+    assert link.counters.published == 25 and link.status().state == "OK"
+
+
+def test_invalid_fields_are_nan_and_a_missing_notch_is_not_published(link, pcc, clock):
+    frame = c.sensor_frame_from_measurements(measurements(0), sample_index=0, notch=None)
+    frame = c.SensorFrame(**{**{f: getattr(frame, f) for f in frame.__dataclass_fields__},
+                             "validity": frame.validity & ~(c.VALID_MOTOR_VELOCITY[1] | c.VALID_RADAR | c.VALID_PITCH)})
+    (sample,) = deliver(link, pcc, clock, [c.encode_telegram(c.encode_sensor_frame(frame), sequence_counter=0,
+                                                             com_id=c.SENSOR_FRAME_COM_ID)])
+    assert math.isnan(sample.measurements.motor_velocity[1]) and math.isnan(sample.measurements.radar_speed)
+    assert math.isnan(sample.measurements.pitch) and sample.measurements.motor_velocity[0] == 100.0
+    assert sample.notch is None and not sample.notch_changed
+
+
+def test_notch_change_is_flagged_once(link, pcc, clock):
+    notches = [8, 8, 5, 5, 5, 8]
+    samples = deliver(link, pcc, clock, [telegram(k, notch=n) for k, n in enumerate(notches)])
+    assert [s.notch_changed for s in samples] == [True, False, True, False, False, True]
+
+
+def test_dropped_telegrams_are_counted_lost_and_never_filled_in(link, pcc, clock):
+    sent = [k for k in range(12) if k not in (3, 4, 9)]
+    samples = deliver(link, pcc, clock, [telegram(k) for k in sent])
+    assert [s.sample_index for s in samples] == sent           # nothing published for 3, 4, 9
+    assert link.receiver.counters.lost == 3
+    status = link.status()
+    assert status.state == "WARN" and "3 lost" in status.message and status.values["lost"] == "3"
+
+
+def test_duplicated_telegrams_are_published_once(link, pcc, clock):
+    samples = deliver(link, pcc, clock, [telegram(0), telegram(1), telegram(1), telegram(2), telegram(2), telegram(3)])
+    assert [s.sample_index for s in samples] == [0, 1, 2, 3]
+    assert link.receiver.counters.duplicates == 2
+    assert "2 duplicated" in link.status().message
+
+
+def test_reordered_telegrams_late_one_is_dropped(link, pcc, clock):
+    samples = deliver(link, pcc, clock, [telegram(k) for k in (0, 1, 3, 2, 4)])
+    assert [s.sample_index for s in samples] == [0, 1, 3, 4]
+    counters = link.receiver.counters
+    assert counters.out_of_order == 1 and counters.lost == 1
+    assert "1 reordered" in link.status().message
+
+
+@pytest.mark.parametrize(("corrupt", "counter", "words"), [
+    (corrupt_fcs, "bad_fcs", "FCS errors"),
+    (lambda d: with_com_id(d, c.TORQUE_COMMAND_COM_ID), "wrong_com_id", "wrong comId"),
+    (lambda d: d[:-4], "format_errors", "format errors"),                # too short for its datasetLength
+    (lambda d: d + bytes(4), "format_errors", "format errors"),          # trailing bytes
+    (lambda d: d[:30], "format_errors", "format errors"),                # shorter than the header
+    (lambda d: d + bytes(1900), "format_errors", "format errors"),       # larger than any PD datagram
+])
+def test_rejected_telegrams_are_counted_not_published(link, pcc, clock, corrupt, counter, words):
+    datagrams = [telegram(0), telegram(1), corrupt(telegram(2)), telegram(3)]
+    samples = deliver(link, pcc, clock, datagrams)
+    assert [s.sample_index for s in samples] == [0, 1, 3]
+    assert getattr(link.receiver.counters, counter) == 1
+    assert link.receiver.counters.received == 4
+    status = link.status()
+    assert status.state == "WARN" and words in status.message
+
+
+def test_a_pcc_sending_only_unusable_telegrams_is_an_error(link, pcc, clock):
+    deliver(link, pcc, clock, [with_com_id(telegram(k), 0x4C4F0002) for k in range(150)])
+    status = link.status()
+    assert link.counters.published == 0
+    assert status.state == "ERROR" and "none usable" in status.message and "comId 0x4c4f0002" in status.message
+
+
+def test_no_telegram_is_stale(link, clock):
+    assert link.status().state == "STALE"
+    assert "no sensor telegram yet" in link.status().message
+
+
+def test_timeout_goes_stale_and_publishes_nothing_meanwhile(link, pcc, clock):
+    deliver(link, pcc, clock, [telegram(k) for k in range(5)])
+    assert link.status().state == "OK"
+    clock.advance(TIMEOUT_NS + 1)
+    assert link.receive(0.01) is None
+    status = link.status()
+    assert status.state == "STALE" and "no sensor telegram for 0.10" in status.message
+
+
+def test_delayed_old_telegram_after_a_timeout_is_not_published(link, pcc, clock):
+    deliver(link, pcc, clock, [telegram(k) for k in range(10)])
+    clock.advance(2 * TIMEOUT_NS)
+    # an old telegram (sample 4, sequence counter 4) turns up after the timeout: the receiver
+    # resyncs on it, but its sample time is older than the last published one
+    assert deliver(link, pcc, clock, [telegram(4)]) == []
+    assert link.receiver.counters.resyncs == 1 and link.counters.stale_samples == 1
+
+
+def test_sample_delayed_by_more_than_the_timeout_is_not_published(link, pcc, clock):
+    deliver(link, pcc, clock, [telegram(k) for k in range(10)])
+    # sample 10 arrives 150 ms after its time (every earlier one arrived a period after it)
+    assert deliver(link, pcc, clock, [telegram(10)], step_ns=150_000_000) == []
+    assert link.counters.stale_samples == 1
+    # the next one, on time again (sent a period after its sample time), is published
+    assert [s.sample_index for s in deliver(link, pcc, clock, [telegram(11, stamp_ns=160 * PERIOD_NS)])] == [11]
+
+
+def test_publisher_restart_from_zero_is_published_at_once(link, pcc, clock):
+    deliver(link, pcc, clock, [telegram(k) for k in range(30)])
+    restarted = deliver(link, pcc, clock, [telegram(k) for k in range(3)])   # counter and stamps from 0 again
+    assert [s.sample_index for s in restarted] == [0, 1, 2]
+    assert link.counters.restarts == 1 and restarted[0].notch_changed and restarted[0].radar_new
+
+
+def test_backlog_publishes_the_newest_and_counts_the_rest_superseded(link, pcc, clock):
+    for k in range(5):
+        pcc.send(telegram(k), link.bound.port)
+    clock.advance(PERIOD_NS)
+    time.sleep(0.05)                          # all five are waiting in the socket buffer (loopback)
+    sample = link.receive(1.0)
+    assert sample.sample_index == 4 and link.counters.superseded == 4 and link.counters.published == 1
+    assert sample.radar_new and sample.notch_changed         # relative to what was published before: nothing
+
+
+# ------------------------------------------------------------------ commands
+def test_command_for_the_newest_sample_is_sent_once_echoing_its_index(link, pcc, clock):
+    deliver(link, pcc, clock, [telegram(k) for k in range(7)])
+    stamp = measurements(6).stamp_ns
+    assert link.send_command(stamp, [1.0, 2.0, 3.0, 4.0], MODE_SLIP_CONTROL, 0)
+    assert not link.send_command(stamp, [9.0, 9.0, 9.0, 9.0], MODE_SLIP_CONTROL, 0)   # one answer per sample
+    (command,) = pcc.commands()
+    assert (command.sample_time_ns, command.sample_index) == (stamp, 6)
+    assert command.torque_setpoint == (1.0, 2.0, 3.0, 4.0) and command.mode == MODE_SLIP_CONTROL
+    assert link.counters.commands_sent == 1 and link.counters.stale_commands == 1
+
+
+def test_stale_command_is_not_sent(link, pcc, clock):
+    assert not link.send_command(0, [1.0] * 4, 0, 0)             # nothing published yet
+    deliver(link, pcc, clock, [telegram(k) for k in range(3)])
+    assert not link.send_command(measurements(1).stamp_ns, [1.0] * 4, 0, 0)   # answers an older sample
+    assert not link.send_command(12345, [1.0] * 4, 0, 0)                      # answers no sample
+    assert pcc.commands() == []
+    status = link.status()
+    assert link.counters.stale_commands == 3 and status.state == "WARN" and "3 stale commands" in status.message
+
+
+def test_latency_is_receive_to_send_and_warns_above_the_period(link, pcc, clock):
+    deliver(link, pcc, clock, [telegram(0)])
+    clock.advance(300_000)
+    link.send_command(0, [1.0] * 4, 0, 0)
+    status = link.status()
+    assert status.values["latency_p50_s"] == "0.0003" and status.state == "OK"
+    deliver(link, pcc, clock, [telegram(1)])
+    clock.advance(2 * PERIOD_NS)
+    link.send_command(PERIOD_NS, [1.0] * 4, 0, 0)
+    status = link.status()
+    assert status.state == "WARN" and "latency p99 2.00 ms above the PCC period" in status.message
+
+
+def test_pcc_flags_missed_warns_and_fallback_is_an_error(link, pcc, clock):
+    deliver(link, pcc, clock, [telegram(0), telegram(1, flags=c.PCC_COMMAND_MISSED)])
+    status = link.status()
+    assert status.state == "WARN" and "1 periods the PCC missed a command" in status.message
+    deliver(link, pcc, clock, [telegram(2, flags=c.PCC_COMMAND_MISSED | c.PCC_FALLBACK_ACTIVE)])
+    status = link.status()
+    assert status.state == "ERROR" and "fallback" in status.message and status.values["pcc_fallback"] == "1"
+
+
+def test_stop_answers_with_zero_torque_and_publishes_nothing(pcc, clock):
+    link = PccLink(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", pcc.port),
+                              period_ns=PERIOD_NS, zero_torque_ns=300_000_000))   # real clock: stop() waits
+    link.open()
+    try:
+        pcc.send(telegram(0), link.bound.port)
+        assert link.receive(1.0).sample_index == 0
+        for k in (1, 2):
+            pcc.send(telegram(k), link.bound.port)            # arrive while stopping
+        link.stop()
+        commands = pcc.commands()
+        assert [cmd.sample_index for cmd in commands] == [0, 1, 2]
+        assert all(cmd.torque_setpoint == (0.0,) * 4 and cmd.mode == MODE_FALLBACK for cmd in commands)
+        assert link.counters.published == 1 and link.counters.zero_commands == 3
+    finally:
+        link.close()
+
+
+def test_summary_counts_everything(link, pcc, clock):
+    deliver(link, pcc, clock, [telegram(0), telegram(0), corrupt_fcs(telegram(1)), telegram(2)])
+    link.send_command(measurements(2).stamp_ns, [1.0] * 4, 0, 0)
+    summary = link.summary()
+    assert summary["receiver"]["received"] == 4 and summary["receiver"]["duplicates"] == 1
+    assert summary["published"] == 2 and summary["commands_sent"] == 1 and summary["latency_s"]["count"] == 1
+
+
+# ------------------------------------------------------------------ freshness
+def test_freshness_follows_a_slow_pcc_clock():
+    fresh = SampleFreshness(TIMEOUT_NS)
+    # the PCC's clock runs 20 % slow: after 10 s its samples look 2 s late against the first one
+    assert all(fresh.check(k * PERIOD_NS, int(k * PERIOD_NS * 1.25)) for k in range(10_000))
+
+
+def test_freshness_measures_against_the_offset_before_a_stall():
+    fresh = SampleFreshness(TIMEOUT_NS)
+    for k in range(1000):
+        assert fresh.check(k * PERIOD_NS, k * PERIOD_NS + 40_000)
+    # the bridge stalls 300 ms: the backlog arrives at once
+    now = 1300 * PERIOD_NS
+    verdicts = [fresh.check(k * PERIOD_NS, now) for k in range(1000, 1300)]
+    assert not any(verdicts[:200]) and all(verdicts[200:])     # 200: delayed 100 ms - 40 µs
+
+
+def test_freshness_restarts_after_a_stale_stream_outlasts_the_timeout():
+    fresh = SampleFreshness(TIMEOUT_NS)
+    for k in range(100):
+        fresh.check(10_000 * PERIOD_NS + k * PERIOD_NS, k * PERIOD_NS)
+    # a PCC restarted with a new clock (stamps from 0) from a non-zero counter
+    base = 100 * PERIOD_NS
+    verdicts = [fresh.check(k * PERIOD_NS, base + k * PERIOD_NS) for k in range(300)]
+    first = verdicts.index(True)
+    assert not any(verdicts[:first]) and all(verdicts[first:]) and 100 <= first <= 102
+
+
+# ------------------------------------------------------------------ addresses
+@pytest.mark.parametrize(("text", "words"), [
+    ("udp://localhost:17224", "'localhost' is not an IPv4 address"),
+    ("udp://10.0.0.1:99999", "port 99999 is not in 1..65535"),
+    ("udp://10.0.0.1:ab", "port 'ab' is not a number"),
+    ("tcp://10.0.0.1:1", "is not udp://HOST:PORT"),
+    ("", "is not udp://HOST:PORT"),
+])
+def test_bad_endpoint_is_one_line(text, words):
+    with pytest.raises(LinkError, match=words) as error:
+        Endpoint.parse(text, "--pcc")
+    assert str(error.value).startswith("--pcc: ") and "\n" not in str(error.value)
+
+
+def test_endpoint_defaults_to_the_pd_port():
+    assert Endpoint.parse("udp://192.168.1.10", "x") == Endpoint("192.168.1.10", c.PD_UDP_PORT)
+    assert Endpoint.parse("127.0.0.1:4000", "x").url == "udp://127.0.0.1:4000"
+
+
+def test_port_in_use_is_one_line():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        with pytest.raises(LinkError, match=f"bridge address: cannot bind udp://127.0.0.1:{port}: "):
+            open_udp(Endpoint("127.0.0.1", port), "bridge address")
+
+
+def test_bad_link_config_is_refused():
+    with pytest.raises(LinkError, match="timeout"):
+        LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", 1), period_ns=PERIOD_NS, timeout_ns=0)
+
+
+def test_a_sample_superseding_another_carries_its_notch_change_and_radar_sample(link, pcc, clock):
+    first, second = deliver(link, pcc, clock, [telegram(0, notch=5), telegram(1, notch=5)])
+    assert first.notch_changed and first.radar_new and not second.notch_changed and not second.radar_new
+    merged = second.superseding(first)              # `first` was never published (the node's handoff)
+    assert merged.notch_changed and merged.radar_new and merged.sample_index == 1
+    no_notch = deliver(link, pcc, clock, [telegram(2, notch=None)])[0]
+    assert not no_notch.superseding(first).notch_changed          # no valid notch to publish
