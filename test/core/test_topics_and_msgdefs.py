@@ -45,7 +45,7 @@ def test_the_topic_table():
 @pytest.mark.parametrize(("bag_name", "table_name"), [
     ("/torque_command", "torque_command"), ("torque_command", "torque_command"),
     ("/loco1/estimate/full", "estimate/full"), ("/loco1/sim/ground_truth", "sim/ground_truth"),
-    ("/other", "other"),
+    ("/other", "other"), ("/diagnostics", "/diagnostics"),
 ])
 def test_bag_names_map_to_table_names(bag_name, table_name):
     assert topics.relative_name(bag_name) == table_name

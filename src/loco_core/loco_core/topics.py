@@ -73,6 +73,8 @@ def relative_name(name: str) -> str:
     in a namespace); older bags of this project have relative names. A namespace prefix is
     dropped when the rest is a known topic.
     """
+    if name in TOPIC_TYPES:                  # an absolute table name (/diagnostics)
+        return name
     bare = name.lstrip("/")
     if bare in TOPIC_TYPES:
         return bare

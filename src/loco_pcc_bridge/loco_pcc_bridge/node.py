@@ -248,7 +248,7 @@ class BridgeNode(LifecycleNode):
         """Process shutdown (SIGINT/SIGTERM): zero torque and stop, then the summary line."""
         self._stop_exchange()
         self._close()
-        rc.report_line({"node": NODE_NAME, "event": "stopped", "published": dict(self.counter.counts),
+        rc.report_line({"node": NODE_NAME, "event": "stopped", "published_by_topic": dict(self.counter.counts),
                         **(self.link.summary() if self.link is not None else {})})
 
 
