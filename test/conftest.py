@@ -60,7 +60,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.ros)
 
 
-# Discovery stays on this machine whatever the caller's shell says; ROS_LOCALHOST_ONLY is
+# Discovery stays on localhost whatever the caller's shell says; ROS_LOCALHOST_ONLY is
 # deprecated in Jazzy and would override the range. rmw reads both at rclpy.init().
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.pop("ROS_LOCALHOST_ONLY", None)

@@ -1,6 +1,6 @@
 """HIL runs over loopback: PCC emulator -> TRDP-format link -> bridge -> estimator -> controller, and back.
 
-The runs use sec5_6 at a PCC rate of 250 Hz: at 1 kHz a busy 2-core machine misses deadlines
+The runs use sec5_6 at a PCC rate of 250 Hz: at 1 kHz a busy small machine misses deadlines
 whatever the link does (docs/benchmarks.md), and these tests are about the link, not the speed.
 
 Tolerance of "the same control outcome" (emulator + bridge against the sim node in lock-step,

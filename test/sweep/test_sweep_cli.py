@@ -259,7 +259,7 @@ def test_a_bad_spec_is_one_line_on_the_command_line(tmp_path):
 
 @pytest.mark.slow
 def test_a_running_cluster_given_by_scheduler_address(tmp_path):
-    """`dask scheduler` and `dask worker` started by hand (on this machine), `--scheduler` points at them."""
+    """`dask scheduler` and `dask worker` started by hand (on localhost), `--scheduler` points at them."""
     dask = Path(sys.executable).with_name("dask")
     scheduler_file = tmp_path / "scheduler.json"
     started = []
