@@ -343,6 +343,10 @@ class PccLink:
             pass
         except ConnectionRefusedError:           # ICMP port unreachable after an earlier send: not ours to stop on
             pass
+        except OSError:
+            if sock.fileno() != -1:
+                raise
+            # closed under us (deactivate or shutdown while a poll or the receive thread was in here)
         return datagrams
 
     def receive(self, block_s: float | None) -> Sample | None:
