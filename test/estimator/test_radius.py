@@ -14,7 +14,7 @@ from loco_estimator.core import EstimatorConfig
 from loco_estimator.factory import estimator_parameters
 from loco_estimator.metrics import SEED
 from loco_estimator.radius import WheelRadiusEstimator, calibration_adhesion_limit
-from loco_estimator.radius_study import run_case
+from loco_cli.radius_study import run_case
 from loco_estimator.simplified import SimplifiedEstimator, static_normal_forces
 
 DT = 1e-3

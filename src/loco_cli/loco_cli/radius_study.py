@@ -1,6 +1,6 @@
 """The estimators' errors on sec4_8 with worn wheels (ROS-free): the table in docs/estimator.md.
 
-    python -m loco_estimator.radius_study            # ~1 min: five wear patterns, both estimators
+    python -m loco_cli.radius_study            # ~1 min: five wear patterns, both estimators
 
 Each case runs the seed's Section 4.8 scenario with per-axle rolling-radius errors (the simulator's
 `wheel_radius_error`); the estimators keep the nominal radius unless `--factors` gives them the true
