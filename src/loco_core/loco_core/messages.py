@@ -181,6 +181,22 @@ def measurements_from_msgs(joint_state: Any, radar: Any | None, imu: Any | None,
     return m
 
 
+def sensor_msgs(types: TypeResolver, meas: Measurements, g: float, noise: Any, radar_new: bool,
+                last: dict[str, Any]) -> list[tuple[str, Any]]:
+    """One PCC sample's sensor messages in publish order: the radar (when its sample is new), imu,
+    motor_feedback (the tick the estimator and controller fire on). `noise` (loco_core.scenario.Noise)
+    gives the covariances; the messages of `last` are updated in place and `last` is updated."""
+    out: list[tuple[str, Any]] = []
+    if radar_new:
+        out.append(("radar/ground_speed", radar_msg(types, meas.radar_speed, meas.radar_stamp_ns,
+                                                    noise.radar_speed_mps ** 2, reuse=last.get("radar/ground_speed"))))
+    out.append(("imu", imu_msg(types, meas, g, noise.pitch_rad ** 2, noise.pitch_rate_radps ** 2,
+                               noise.acceleration_mps2 ** 2, reuse=last.get("imu"))))
+    out.append(("motor_feedback", motor_feedback_msg(types, meas, reuse=last.get("motor_feedback"))))
+    last.update(out)
+    return out
+
+
 def notch_msg(types: TypeResolver, stamp_ns: int, notch: int):
     return types("loco_msgs/msg/NotchCommand")(header=header(types, stamp_ns), notch=int(notch))
 

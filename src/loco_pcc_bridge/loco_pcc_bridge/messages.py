@@ -23,10 +23,8 @@ class SampleMessages:
     """Builds one sample's messages, reusing the previous ones (as the sim node does)."""
 
     def __init__(self, scenario: Scenario):
-        noise = scenario.noise
+        self.noise = scenario.noise
         self.g = scenario.parameters().environment.g
-        self.radar_variance = noise.radar_speed_mps ** 2
-        self.imu_variances = (noise.pitch_rad ** 2, noise.pitch_rate_radps ** 2, noise.acceleration_mps2 ** 2)
         self._last: dict[str, Any] = {}
 
     def warm_up(self) -> None:
@@ -40,16 +38,11 @@ class SampleMessages:
 
     def build(self, sample: Sample) -> list[tuple[str, bytes]]:
         """(topic, CDR bytes) in publish order."""
-        t, last, meas = wire_types, self._last, sample.measurements
+        meas = sample.measurements
         out: list[tuple[str, Any]] = []
         if sample.notch_changed:
-            out.append(("notch", m.notch_msg(t, meas.stamp_ns, sample.notch)))
-        if sample.radar_new:
-            out.append(("radar/ground_speed", m.radar_msg(t, meas.radar_speed, meas.radar_stamp_ns,
-                                                          self.radar_variance, reuse=last.get("radar/ground_speed"))))
-        out.append(("imu", m.imu_msg(t, meas, self.g, *self.imu_variances, reuse=last.get("imu"))))
-        out.append(("motor_feedback", m.motor_feedback_msg(t, meas, reuse=last.get("motor_feedback"))))
-        last.update(out)
+            out.append(("notch", m.notch_msg(wire_types, meas.stamp_ns, sample.notch)))
+        out += m.sensor_msgs(wire_types, meas, self.g, self.noise, sample.radar_new, self._last)
         return [(topic, to_cdr(msg)) for topic, msg in out]
 
 

@@ -38,9 +38,6 @@ class SimSource:
         self.faults = FaultInjector(fault) if fault.kind != "none" else None
         self._last_notch: int | None = None
         self._last_msgs: dict[str, Any] = {}
-        noise = scenario.noise
-        self._variances = (noise.radar_speed_mps ** 2, noise.pitch_rad ** 2, noise.pitch_rate_radps ** 2,
-                           noise.acceleration_mps2 ** 2)
 
     @property
     def periods(self) -> int:
@@ -56,15 +53,9 @@ class SimSource:
         if self.faults is not None:
             meas = self.faults.apply(meas, sim.time_s)
         stamp = meas.stamp_ns
-        radar_var, pitch_var, rate_var, accel_var = self._variances
-        out: list[tuple[str, Any]] = []
-        if meas.radar_stamp_ns == stamp:
-            out.append(("radar/ground_speed", m.radar_msg(t, meas.radar_speed, stamp, radar_var,
-                                                          reuse=last.get("radar/ground_speed"))))
-        out.append(("imu", m.imu_msg(t, meas, self.g, pitch_var, rate_var, accel_var, reuse=last.get("imu"))))
-        out.append(("motor_feedback", m.motor_feedback_msg(t, meas, reuse=last.get("motor_feedback"))))
+        out = m.sensor_msgs(t, meas, self.g, self.scenario.noise, meas.radar_stamp_ns == stamp, last)
         out.append(("sim/ground_truth", m.ground_truth_msg(t, truth, reuse=last.get("sim/ground_truth"))))
-        last.update(out)
+        last["sim/ground_truth"] = out[-1][1]
         notch, change = sim.notch(), None
         if notch != self._last_notch:
             self._last_notch = notch
