@@ -169,7 +169,9 @@ def test_a_worker_killed_mid_case_loses_nothing(tmp_path):
 
 @pytest.mark.slow
 def test_ctrl_c_then_resume_runs_every_case_once(tmp_path):
-    spec = _spec_file(tmp_path, "interrupt", 2.0, ["none", "rule_based"], 4)
+    # 16 cases: enough that the sweep cannot finish between its first result and the Ctrl-C even
+    # when a loaded driver writes several finished cases in one burst.
+    spec = _spec_file(tmp_path, "interrupt", 3.0, ["none", "rule_based"], 8)
     out = tmp_path / "out"
     results = out / "results.jsonl"
     proc = subprocess.Popen(LOCO + ["sweep", str(spec), "--out", str(out)], stdout=subprocess.PIPE,
