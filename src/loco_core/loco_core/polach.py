@@ -5,7 +5,8 @@
     mu_act  = 2 mu / pi (k_A eps / (1 + (k_A eps)^2) + arctan(k_S eps))      (2.14)
 
 with Q the wheel load (N), v_s the slip velocity (m/s) and lambda = v_s / v the
-slip ratio. All functions take numpy arrays (or scalars) and broadcast.
+slip ratio. The formulas are written once, as compiled scalar kernels (loco_core.jit); PolachCurve's
+array methods take numpy arrays (or scalars) and broadcast.
 
 Standstill regularisation: lambda = v_s / v is singular at v = 0 (2.6), (3.46b).
 `slip_ratio()` divides by v_ref = sqrt(v^2 + V_REGULARISATION^2), which equals v
@@ -17,8 +18,10 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
+from loco_core.jit import kernel
 from loco_core.params import AdhesionLevel, PolachConstants
 
 V_REGULARISATION = 0.05
@@ -33,8 +36,84 @@ def slip_ratio(slip_velocity, velocity):
     return slip_velocity / np.sqrt(np.square(velocity) + V_REGULARISATION**2)
 
 
+# Layout of PolachCurve.constants, the array the compiled kernels take.
+MU_0, RATIO, B_DECAY, K_A, K_S, CONTACT = range(6)
+
+
+@kernel
+def _load(wheel_load):
+    """Q floored at MIN_WHEEL_LOAD (a NaN stays NaN)."""
+    return MIN_WHEEL_LOAD if wheel_load < MIN_WHEEL_LOAD else wheel_load
+
+
+@kernel
+def _friction(mu_0, ratio, b, slip_velocity):
+    return mu_0 * ((1.0 - ratio) * math.exp(-b * abs(slip_velocity)) + ratio)              # (2.11)
+
+
+@kernel
+def _coefficient(mu_0, ratio, b, k_a, k_s, contact, wheel_load, slip_ratio_, slip_velocity):
+    mu = _friction(mu_0, ratio, b, slip_velocity)
+    eps = contact * slip_ratio_ / (_load(wheel_load) * mu)                                 # (2.13)
+    ka_eps = k_a * eps
+    return (2.0 / math.pi) * mu * (ka_eps / (1.0 + ka_eps * ka_eps) + math.atan(k_s * eps))  # (2.14)
+
+
+@kernel
+def friction_kernel(c, slip_velocity):
+    """mu of (2.11) for the constants c (PolachCurve.constants)."""
+    return _friction(c[MU_0], c[RATIO], c[B_DECAY], slip_velocity)
+
+
+@kernel
+def coefficient_kernel(c, wheel_load, slip_ratio_, slip_velocity):
+    """mu_actual of (2.14) at wheel load Q (N), slip ratio and slip velocity (m/s)."""
+    return _coefficient(c[MU_0], c[RATIO], c[B_DECAY], c[K_A], c[K_S], c[CONTACT], wheel_load, slip_ratio_,
+                        slip_velocity)
+
+
+@kernel
+def coefficient_and_slope_kernel(c, wheel_load, slip_velocity, velocity_ref):
+    """(mu_actual, d mu_actual / d v_s, d mu_actual / d velocity_ref), lambda = v_s / velocity_ref."""
+    decay = math.exp(-c[B_DECAY] * abs(slip_velocity))
+    mu = c[MU_0] * (1.0 - c[RATIO]) * decay + c[MU_0] * c[RATIO]          # (2.11)
+    sign = 1.0 if slip_velocity > 0.0 else (-1.0 if slip_velocity < 0.0 else 0.0)
+    # (d mu / d v_s) / mu = -mu_0 (1 - A) B sign(v_s) exp(-B |v_s|) / mu
+    dmu_over_mu = -c[MU_0] * (1.0 - c[RATIO]) * c[B_DECAY] * decay * sign / mu
+    gain = c[CONTACT] / (velocity_ref * _load(wheel_load) * mu)
+    eps = gain * slip_velocity                                              # (2.13)
+    ka_eps = c[K_A] * eps
+    ks_eps = c[K_S] * eps
+    inv_a = 1.0 / (1.0 + ka_eps * ka_eps)
+    inv_s = 1.0 / (1.0 + ks_eps * ks_eps)
+    two_mu_pi = (2.0 / math.pi) * mu
+    coefficient = two_mu_pi * (ka_eps * inv_a + math.atan(ks_eps))          # (2.14)
+    # d shape / d eps = k_A (1 - (k_A eps)^2) / (1 + (k_A eps)^2)^2 + k_S / (1 + (k_S eps)^2)
+    dcoef_deps = two_mu_pi * (c[K_A] * (2.0 * inv_a - 1.0) * inv_a + c[K_S] * inv_s)
+    slope = coefficient * dmu_over_mu + dcoef_deps * (gain - eps * dmu_over_mu)
+    return coefficient, slope, -dcoef_deps * eps / velocity_ref
+
+
+_F8 = "float64"
+_coefficient_ufunc = numba.vectorize([f"{_F8}({', '.join([_F8] * 9)})"], cache=True)(_coefficient.py_func)
+_friction_ufunc = numba.vectorize([f"{_F8}({', '.join([_F8] * 4)})"], cache=True)(_friction.py_func)
+
+
+@kernel
+def _coefficient_and_slope_arrays(c, wheel_load, slip_velocity, velocity_ref):
+    n = slip_velocity.size
+    mu, slope, slope_ref = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        mu[i], slope[i], slope_ref[i] = coefficient_and_slope_kernel(c, wheel_load[i], slip_velocity[i], velocity_ref[i])
+    return mu, slope, slope_ref
+
+
 class PolachCurve:
-    """The adhesion characteristic of one adhesion level, with precomputed constants."""
+    """The adhesion characteristic of one adhesion level; its formulas are the kernels above.
+
+    The array methods broadcast like numpy (they are numba ufuncs over the same kernels);
+    compiled code takes `constants` and calls the kernels directly.
+    """
 
     def __init__(self, constants: PolachConstants, level: AdhesionLevel):
         self.level = level
@@ -44,53 +123,32 @@ class PolachCurve:
         self.k_A = level.k_A
         self.k_S = level.k_S
         self.contact = constants.G * math.pi * constants.a * constants.b * constants.C1 / 4.0
-        self._minus_B = -self.B
-        self._falling = self.mu_0 * (1.0 - self.ratio)
-        self._floor = self.mu_0 * self.ratio
-        self._dmu = -self.mu_0 * (1.0 - self.ratio) * self.B
-        self._two_over_pi = 2.0 / math.pi
+        self.constants = np.array([self.mu_0, self.ratio, self.B, self.k_A, self.k_S, self.contact])
+        self.constants.flags.writeable = False
+        self._args = tuple(float(v) for v in self.constants)
 
     def friction(self, slip_velocity):
         """mu of (2.11): the friction coefficient at slip velocity v_s."""
-        return self.mu_0 * ((1.0 - self.ratio) * np.exp(-self.B * np.abs(slip_velocity)) + self.ratio)
+        return _friction_ufunc(*self._args[:3], slip_velocity)
 
     def adhesion_coefficient(self, wheel_load, slip_ratio_, slip_velocity):
         """mu_actual of (2.14) for wheel load Q (N), slip ratio and slip velocity (m/s)."""
-        mu = self.friction(slip_velocity)
-        q = np.maximum(wheel_load, MIN_WHEEL_LOAD)
-        eps = self.contact * slip_ratio_ / (q * mu)
-        ka_eps = self.k_A * eps
-        return (2.0 / math.pi) * mu * (ka_eps / (1.0 + ka_eps**2) + np.arctan(self.k_S * eps))
+        return _coefficient_ufunc(*self._args, wheel_load, slip_ratio_, slip_velocity)
 
     def adhesion_coefficient_at(self, wheel_load, slip_ratio_, velocity):
         """(3.45): mu_actual = f_Polach(level, Q, lambda, v), with v_s = lambda v."""
-        return self.adhesion_coefficient(wheel_load, slip_ratio_, slip_ratio_ * velocity)
+        return self.adhesion_coefficient(wheel_load, slip_ratio_, np.multiply(slip_ratio_, velocity))
 
     def coefficient_and_slope(self, wheel_load, slip_velocity, velocity_ref):
         """mu_actual with its derivatives with respect to v_s and to velocity_ref (lambda = v_s / velocity_ref).
 
-        Returns (mu_actual, d mu_actual / d v_s, d mu_actual / d velocity_ref): the
-        contact's slip stiffness per unit load, which the simulator's implicit
-        integrator puts in its Jacobian. Written for few array operations (it runs
-        once per integration step on nine contacts).
+        Returns (mu_actual, d mu_actual / d v_s, d mu_actual / d velocity_ref) for 1-D arrays of
+        one length: the contact's slip stiffness per unit load, which the simulator's implicit
+        integrator puts in its Jacobian.
         """
-        decay = np.exp(self._minus_B * np.abs(slip_velocity))
-        mu = self._falling * decay + self._floor                       # (2.11)
-        # (d mu / d v_s) / mu = -mu_0 (1 - A) B sign(v_s) exp(-B |v_s|) / mu
-        dmu_over_mu = self._dmu * decay * np.sign(slip_velocity) / mu
-        gain = self.contact / (velocity_ref * np.maximum(wheel_load, MIN_WHEEL_LOAD) * mu)
-        eps = gain * slip_velocity                                     # (2.13)
-        ka_eps = self.k_A * eps
-        ks_eps = self.k_S * eps
-        inv_a = 1.0 / (1.0 + ka_eps * ka_eps)
-        inv_s = 1.0 / (1.0 + ks_eps * ks_eps)
-        two_mu_pi = self._two_over_pi * mu
-        coefficient = two_mu_pi * (ka_eps * inv_a + np.arctan(ks_eps))  # (2.14)
-        # d shape / d eps = k_A (1 - (k_A eps)^2) / (1 + (k_A eps)^2)^2 + k_S / (1 + (k_S eps)^2)
-        dcoef_deps = two_mu_pi * (self.k_A * (2.0 * inv_a - 1.0) * inv_a + self.k_S * inv_s)
-        slope = coefficient * dmu_over_mu + dcoef_deps * (gain - eps * dmu_over_mu)
-        slope_ref = -dcoef_deps * eps / velocity_ref
-        return coefficient, slope, slope_ref
+        arrays = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float))
+                                       for a in (wheel_load, slip_velocity, velocity_ref)))
+        return _coefficient_and_slope_arrays(self.constants, *(np.ascontiguousarray(a.ravel()) for a in arrays))
 
     def peak(self, wheel_load: float, velocity: float, max_slip_ratio: float = 1.0, samples: int = 2001):
         """(lambda_peak, mu_peak): the pseudo-static maximum of (2.14) over 0 < lambda <= max_slip_ratio.
