@@ -36,7 +36,7 @@ def test_controller_killed_in_realtime_sim_falls_back(tmp_path):
     assert codes["loco_recorder"] == 0 and codes["loco_sim"] == 0
     assert finished["fallback_entries"] >= 1
     bag = read_bag(tmp_path / "run" / "bag")               # still readable
-    truth = bag.topic("sim/ground_truth")
+    truth = read_bag(tmp_path / "run" / "truth").topic("sim/ground_truth")   # written when the sim stops
     commands = bag.topic("torque_command")
     stamps = [t.header.stamp.sec * 10**9 + t.header.stamp.nanosec for t in truth]
     last_command = max(c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in commands)

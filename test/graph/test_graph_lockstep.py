@@ -45,8 +45,12 @@ def test_lockstep_equals_offline_closed_loop(lockstep_run):
     assert len(bag.topic("motor_feedback")) == load_scenario(scenario_path).periods
     _compare_estimates(bag.topic("estimate"), recording.estimates["simplified"])
     _compare_commands(bag.topic("torque_command"), recording.commands)
-    truth = bag.topic("sim/ground_truth")
-    np.testing.assert_array_equal([t.velocity for t in truth], [t.velocity for t in recording.truths])
+    truth = read_bag(out / "truth").topic("sim/ground_truth")       # the sim's truth bag (loco_sim.truth_log)
+    assert "sim/ground_truth" not in bag.messages                   # kept off the DDS path
+    assert [m.stamp_of(t) for t in truth] == [t.stamp_ns for t in recording.truths]
+    for name in m.TRUTH_SCALARS + m.TRUTH_AXLES:
+        np.testing.assert_array_equal([getattr(t, name) for t in truth], [getattr(t, name) for t in recording.truths],
+                                      err_msg=f"truth.{name}")
 
 
 def test_lockstep_nothing_lost(lockstep_run):
@@ -75,8 +79,10 @@ def test_replay_runs_estimator_and_controller_on_a_recorded_bag(lockstep_run, tm
                         timeout_s=120)
     assert summary["sim"]["replay"] is True
     replayed = read_bag(tmp_path / "replay" / "bag")
-    for topic in ("motor_feedback", "imu", "radar/ground_speed", "sim/ground_truth"):
+    for topic in ("motor_feedback", "imu", "radar/ground_speed"):
         assert len(replayed.topic(topic)) == len(original.topic(topic)), topic
+    recorded_truth = read_bag(out / "truth").topic("sim/ground_truth")      # republished from the truth bag
+    assert [m.stamp_of(t) for t in replayed.topic("sim/ground_truth")] == [m.stamp_of(t) for t in recorded_truth]
     ref_estimates = [m.estimate_from_msg(x) for x in original.topic("estimate")]
     ref_commands = [m.torque_command_from_msg(x) for x in original.topic("torque_command")]
     _compare_estimates(replayed.topic("estimate"), ref_estimates)
@@ -124,5 +130,5 @@ def test_bad_sensor_values_never_reach_a_torque_command(tmp_path, fault):
         assert np.all(flags[window] & STATUS_MEASUREMENT_REJECTED)      # the innovation gate keeps it out
         assert not np.any(flags[:100] & STATUS_MEASUREMENT_REJECTED)
         v_hat = np.array([e.velocity for e in bag.topic("estimate")])
-        v = np.array([t.velocity for t in bag.topic("sim/ground_truth")])
+        v = np.array([t.velocity for t in read_bag(tmp_path / "run" / "truth").topic("sim/ground_truth")])
         assert np.max(np.abs(v_hat - v)) < 0.05                         # radar noise 0.1 m/s, filtered

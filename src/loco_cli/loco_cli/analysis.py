@@ -24,11 +24,10 @@ from loco_core import messages as m
 from loco_core.params import LocoParameters
 from loco_core.scenario import Scenario, scenario_from_text
 from loco_core.signals import MODE_FALLBACK, MODE_SLIP_CONTROL, MODE_TRACTIVE_EFFORT
+from loco_sim.truth_log import TRUTH_BAG
 
 COMMAND_FIELDS = ("torque_setpoint", "reaction_torque", "slip_ratio_reference", "detected_adhesion_level", "mode",
                   "fault_flags")
-TRUTH_BAG = "truth"
-"""The PCC emulator's ground-truth bag, beside the run's bag (loco_sim.pcc_emulator writes DIR/truth)."""
 EMULATOR_SUMMARY = "pcc_emulator.json"
 NEEDS_TRUTH = {"sim": "the simulated train's state", "estimator": "estimates scored against the truth",
                "control": "slip and adhesion scored against the truth"}
@@ -86,7 +85,8 @@ def _aligned(stamps: np.ndarray, msgs: list[Any], names: tuple[str, ...], where:
 
 
 def load_run(bag_path: Path | str, truth_path: Path | str | None = None) -> RunData:
-    """The run of a bag; the ground truth from the bag, else from `truth_path` (default: DIR/truth beside it)."""
+    """The run of a bag; the ground truth from the bag, else from `truth_path` (default: DIR/truth beside it,
+    which the sim node with `truth_bag` and the PCC emulator write, loco_sim.truth_log)."""
     bag_path = Path(bag_path)
     contents: BagContents = read_bag(bag_path)
     scenario = scenario_from_text(contents.scenario_text, f"{bag_path} (scenario)")

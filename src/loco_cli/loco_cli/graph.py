@@ -8,6 +8,10 @@ matched their subscribers before it subscribes to its inputs, and the sim waits 
 motor_feedback subscribers of all three before it publishes period 0 — so in lock-step
 no message can be published before its readers exist.
 
+The sim writes the ground truth to DIR/truth at the end of the run (its `truth_bag`
+parameter, loco_sim.truth_log) rather than publishing it at the PCC rate; `loco report` reads
+it beside the bag, as it does the PCC emulator's.
+
 With `compose`, the sim, estimator and controller run as components of one process
 (loco_ros.container: the same nodes, topics and parameters, intra-process delivery) and
 the recorder apart: a sample then crosses no process boundary on its way round the loop
@@ -42,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from loco_core.errors import LocoError
+from loco_sim.truth_log import TRUTH_BAG
 
 ROOT = Path(__file__).resolve().parents[3]
 CONFIG_DIR = ROOT / "config"
@@ -220,11 +225,13 @@ class Graph:
             nodes[BRIDGE] = ("loco_pcc_bridge.node", "BridgeNode", ["--params-file",
                              str(CONFIG_DIR / "loco_pcc_bridge.yaml"), *common, *_param_args(self._bridge_params())])
         else:
-            sim = {"timing_mode": c.mode, "wait_for_subscribers": 3 if c.record else 2, **c.sim_params}
+            sim = {"timing_mode": c.mode, "wait_for_subscribers": 3 if c.record else 2}
             if c.replay is not None:
                 sim["replay_bag"] = str(c.replay.resolve())
             elif c.scenario is not None:
                 sim["scenario"] = str(c.scenario.resolve())
+                sim["truth_bag"] = str((c.out / TRUTH_BAG).resolve())     # off the DDS path (loco_sim.truth_log)
+            sim.update(c.sim_params)
             nodes["loco_sim"] = ("loco_sim.node", "SimNode", ["--params-file", str(CONFIG_DIR / "loco_sim.yaml"),
                                  *common, *_param_args(sim)])
         argv: dict[str, list[str]] = {}

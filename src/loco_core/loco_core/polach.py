@@ -36,6 +36,12 @@ def slip_ratio(slip_velocity, velocity):
     return slip_velocity / np.sqrt(np.square(velocity) + V_REGULARISATION**2)
 
 
+@kernel
+def reference_velocity_kernel(velocity):
+    """The slip ratio's denominator v_ref = sqrt(v^2 + V_REGULARISATION^2) (see module docstring)."""
+    return math.sqrt(velocity * velocity + V_REGULARISATION**2)
+
+
 # Layout of PolachCurve.constants, the array the compiled kernels take.
 MU_0, RATIO, B_DECAY, K_A, K_S, CONTACT = range(6)
 
@@ -123,9 +129,10 @@ class PolachCurve:
         self.k_A = level.k_A
         self.k_S = level.k_S
         self.contact = constants.G * math.pi * constants.a * constants.b * constants.C1 / 4.0
-        self.constants = np.array([self.mu_0, self.ratio, self.B, self.k_A, self.k_S, self.contact])
+        self._args = (self.mu_0, self.ratio, self.B, self.k_A, self.k_S, self.contact)
+        # (6,) for one level; (6, n) for a level of stacked arrays (the array methods broadcast)
+        self.constants = np.array(np.broadcast_arrays(*self._args), dtype=float)
         self.constants.flags.writeable = False
-        self._args = tuple(float(v) for v in self.constants)
 
     def friction(self, slip_velocity):
         """mu of (2.11): the friction coefficient at slip velocity v_s."""

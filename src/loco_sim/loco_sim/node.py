@@ -5,6 +5,8 @@
 Publishes per period, in this order: `notch` (latched) when it changes, radar/ground_speed
 (when the radar sampled), imu, motor_feedback (the PCC tick), sim/ground_truth, /clock at
 `clock_rate_hz`, sim/status every `status_every` periods; `scenario` (latched) once.
+With `truth_bag` set, the ground truth is written to that rosbag2 when the run ends (or the
+node stops) instead of being published (loco_sim.truth_log): off the PCC-rate DDS path.
 Subscribes torque_command; the PCC supervisor (loco_sim.pcc) decides what is applied.
 Timing modes: docs/interfaces.md. Frames: loco_sim.sources.
 """
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from loco_core import messages as m
@@ -26,6 +29,7 @@ from loco_sim.faults import FAULT_KINDS, SensorFault
 from loco_sim.pacing import TickSchedule
 from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, PccConfig, PccSupervisor
 from loco_sim.sources import ReplaySource, SimSource
+from loco_sim.truth_log import TruthLog
 
 NODE_NAME = "loco_sim"
 TIMING_MODES = ("lockstep", "realtime")
@@ -63,16 +67,25 @@ class SimNode(rc.Node):
                               "loco_sim.faults)", choices=FAULT_KINDS),
                             d(self, "fault_start_s", 0.0, "fault window start, s (simulation time)", minimum=0.0),
                             d(self, "fault_end_s", 0.0, "fault window end, s (simulation time)", minimum=0.0))
+        truth_bag = d(self, "truth_bag", "", "rosbag2 directory (new) to write the ground truth into at the end "
+                      "of the run instead of publishing sim/ground_truth (empty: publish)")
         d(self, "executor", DEFAULT_EXECUTOR, "rclpy executor of this process", choices=EXECUTORS)
         if self.get_parameter("use_sim_time").value:
             raise rc.NodeError("parameter use_sim_time: must be false on loco_sim (it is the /clock source)")
 
+        self.truth_bag = self.truth_log = None
         if replay:
+            if truth_bag:
+                raise rc.NodeError("parameter truth_bag: a replay republishes the recorded truth; leave it empty")
             self.source: Any = ReplaySource(replay)
             self.timing_code = TIMING_CODES["replay"]
         else:
             path = rc.existing_file(scenario_path, "scenario")
-            self.source = SimSource(load_scenario(path), path.read_text(), fault)
+            scenario = load_scenario(path)
+            if truth_bag:
+                self.truth_bag = _new_bag_path(truth_bag)
+                self.truth_log = TruthLog(scenario.periods)
+            self.source = SimSource(scenario, path.read_text(), fault, self.truth_log)
             self.timing_code = TIMING_CODES[self.mode]
         scenario = self.source.scenario
         self.pcc = PccSupervisor(PccConfig.for_train(scenario.parameters(), scenario.pcc_rate_hz,
@@ -193,7 +206,15 @@ class SimNode(rc.Node):
         if hasattr(self, "timer"):
             self.timer.cancel()
         self.get_logger().info(f"finished {self.k} periods in {self.summary()['wall_s']:.2f} s")
+        self._write_truth()
         rc.report_line({"node": NODE_NAME, "event": "finished", **self.summary()})
+
+    def _write_truth(self) -> None:
+        """The truth bag, once (at the end of the run, or when the node is stopped before it)."""
+        if self.truth_log is None or self.truth_bag.exists():
+            return
+        count = self.truth_log.write(self.truth_bag, self.source.text)
+        self.get_logger().info(f"ground truth: {count} periods written to {self.truth_bag}")
 
     def summary(self) -> dict[str, Any]:
         end = self.wall_finished_ns or time.perf_counter_ns()
@@ -205,8 +226,18 @@ class SimNode(rc.Node):
                 "published": dict(self.counter.counts)}
 
     def finish(self) -> None:
+        self._write_truth()
         extra = self.summary() if not self.done else {"published": dict(self.counter.counts)}
         rc.report_line({"node": NODE_NAME, "event": "stopped", **extra})
+
+
+def _new_bag_path(value: str) -> Path:
+    path = Path(value).expanduser().resolve()
+    if path.exists():
+        raise rc.NodeError(f"parameter truth_bag: {path}: already exists (choose a new directory)")
+    if not path.parent.is_dir():
+        raise rc.NodeError(f"parameter truth_bag: {path.parent}: no such directory")
+    return path
 
 
 def main() -> int:

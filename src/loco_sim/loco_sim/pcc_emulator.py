@@ -12,8 +12,9 @@ bridge on tick k, stamped with the simulation time and with the PCC flags of per
 Commands are checked by the codec's receiver (header, sequence) and must echo a sent
 sample's sample_time and sample_index.
 
-Writes DIR/truth (rosbag2 with `sim/ground_truth`, one per period, and the `scenario`),
-which `loco report` merges with the graph's bag by sample stamp, and DIR/pcc_emulator.json
+Writes DIR/truth (rosbag2 with `sim/ground_truth`, one per period, and the `scenario`; kept in
+memory during the run and written at its end, loco_sim.truth_log), which `loco report` merges
+with the graph's bag by sample stamp, and DIR/pcc_emulator.json
 (the supervisor's counters, latency feedback sent -> command received, ticks, fallback
 events). A lost tick (the process was late by more than a period) is skipped and counted,
 as the sim node does: simulation time then lags the wall clock. Exits 0 at the end of the
@@ -36,7 +37,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from loco_core import messages as m
 from loco_core.errors import LocoError
 from loco_core.scenario import Scenario, load_scenario
 from loco_core.signals import FAULT_NONE, MODE_FALLBACK
@@ -44,17 +44,16 @@ from loco_pcc_bridge.codec import (
     PCC_COMMAND_MISSED, PCC_FALLBACK_ACTIVE, PD_UDP_PORT, SENSOR_FRAME_COM_ID, TORQUE_COMMAND_COM_ID,
     TelegramReceiver, TelegramSender, TorqueCommandFrame, encode_sensor_frame, sensor_frame_from_measurements)
 from loco_pcc_bridge.link import MAX_DATAGRAM, Endpoint, open_udp
-from loco_ros.bag import BagWriter
 from loco_sim.faults import FAULT_KINDS, FaultInjector, SensorFault
 from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, PccConfig, PccSupervisor
 from loco_sim.simulator import Simulator
+from loco_sim.truth_log import TRUTH_BAG, TruthLog
 
 NAME = "loco_pcc_emulator"
 SPIN_NS = 200_000
 """Sleep in select() until this long before a tick, then spin: a sleeping thread's wake-up is late
 by a machine-dependent amount (docs/benchmarks.md); the emulator owns its process, so it may spin."""
 SUMMARY_FILE = "pcc_emulator.json"
-TRUTH_DIR = "truth"
 MAX_EVENTS = 100
 """Fallback events kept in the summary (the counters count them all)."""
 
@@ -129,31 +128,26 @@ class PccEmulator:
         self._previous: int | None = None      # stamp of the sample out, whose period is open
         self._prepared: tuple[int, bytes, Any] | None = None   # the next sample: stamp, telegram, truth
         self._ended = False
-        self._k, self._flags, self._last_valid, self._last_truth = 0, 0, None, None
+        self._k, self._flags, self._last_valid = 0, 0, None
+        self._truth = TruthLog(self.scenario.periods)
         try:
-            with BagWriter(out_dir / TRUTH_DIR) as self._bag:
-                self._bag.write("scenario", 0, self._bag.types("std_msgs/msg/String")(data=self.text))
-                self._warm_up()
-                self._next_tick = self.clock()
-                while not self.stop_requested and not self._ended:
-                    self._catch_up()
-                    if self._prepared is None:
-                        self._take_commands()
-                        if not self._close_and_prepare():
-                            break
-                    self._send_prepared()
-                    self._next_tick += self.pcc.config.period_ns
-                    self._wait_for_tick()
+            self._next_tick = self.clock()
+            while not self.stop_requested and not self._ended:
+                self._catch_up()
+                if self._prepared is None:
+                    self._take_commands()
+                    if not self._close_and_prepare():
+                        break
+                self._send_prepared()
+                self._next_tick += self.pcc.config.period_ns
+                self._wait_for_tick()
         finally:
             self.wall_s = (self.clock() - started) * 1e-9
             self.sock.close()
+            self._truth.write(out_dir / TRUTH_BAG, self.text)
         summary = self.summary()
         (out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
         return summary
-
-    def _warm_up(self) -> None:
-        """rosbags generates a type's serialiser on its first use (tens of ms): not on tick 0."""
-        self._bag.store.serialize_cdr(m.ground_truth_msg(self._bag.types, self.sim.truth()), "loco_msgs/msg/SimGroundTruth")
 
     def _catch_up(self) -> None:
         """A tick late by more than a period: the lost ticks are skipped (counted), not run in a burst."""
@@ -199,8 +193,7 @@ class PccEmulator:
             self.sock.sendto(telegram, (self.config.bridge.host, self.config.bridge.port))
         except OSError:
             self.counters.send_errors += 1
-        self._last_truth = m.ground_truth_msg(self._bag.types, truth, reuse=self._last_truth)
-        self._bag.write("sim/ground_truth", stamp, self._last_truth)
+        self._truth.append(truth)
         self._previous, self._prepared, self._k = stamp, None, self._k + 1
 
     def _wait_for_tick(self) -> None:
@@ -287,7 +280,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--bridge", required=True, help="HOST:PORT of the bridge (sensor frames go there)")
     parser.add_argument("--listen", default=f"0.0.0.0:{PD_UDP_PORT}",
                         help=f"HOST:PORT to receive the torque commands on (default 0.0.0.0:{PD_UDP_PORT})")
-    parser.add_argument("--out", type=Path, required=True, help=f"run directory: {TRUTH_DIR}/ and {SUMMARY_FILE}")
+    parser.add_argument("--out", type=Path, required=True, help=f"run directory: {TRUTH_BAG}/ and {SUMMARY_FILE}")
     parser.add_argument("--fallback-periods", type=int, default=DEFAULT_WATCHDOG_PERIODS,
                         help=f"periods without a valid command before the fallback (default {DEFAULT_WATCHDOG_PERIODS})")
     parser.add_argument("--fallback-ramp-s", type=float, default=DEFAULT_FALLBACK_RAMP_S,
@@ -304,8 +297,8 @@ def build(args: argparse.Namespace) -> PccEmulator:
     scenario = load_scenario(args.scenario)
     if args.spin_us < 0:
         raise LocoError(f"--spin-us: must be >= 0, got {args.spin_us:g}")
-    if (Path(args.out) / TRUTH_DIR).exists():
-        raise LocoError(f"{Path(args.out) / TRUTH_DIR}: already exists (choose a new --out directory)")
+    if (Path(args.out) / TRUTH_BAG).exists():
+        raise LocoError(f"{Path(args.out) / TRUTH_BAG}: already exists (choose a new --out directory)")
     config = EmulatorConfig(bridge=Endpoint.parse(args.bridge, "--bridge"),
                             listen=Endpoint.parse(args.listen, "--listen"),
                             watchdog_periods=args.fallback_periods, fallback_ramp_s=args.fallback_ramp_s,

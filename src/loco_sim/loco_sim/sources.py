@@ -7,6 +7,7 @@ it changes. `advance(torque, fallback)` holds the PCC's applied torque over the 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,6 +19,7 @@ from loco_ros.cdr import from_cdr, rclpy_types, to_cdr, wire_types
 from loco_ros.node_helpers import NodeError
 from loco_sim.faults import FaultInjector, SensorFault
 from loco_sim.simulator import Simulator
+from loco_sim.truth_log import TRUTH_BAG, TruthLog
 
 
 @dataclass
@@ -28,10 +30,14 @@ class Frame:
 
 
 class SimSource:
-    """Frames from the Simulator, with the scenario's sensor noise variances and a fault switch."""
+    """Frames from the Simulator, with the scenario's sensor noise variances and a fault switch.
 
-    def __init__(self, scenario: Scenario, text: str, fault: SensorFault):
+    With a `truth_log` the ground truth goes there (loco_sim.truth_log) instead of into the frames.
+    """
+
+    def __init__(self, scenario: Scenario, text: str, fault: SensorFault, truth_log: TruthLog | None = None):
         self.scenario, self.text = scenario, text
+        self.truth_log = truth_log
         self.sim = Simulator(scenario)
         self.params = self.sim.params
         self.g = self.params.environment.g
@@ -54,8 +60,11 @@ class SimSource:
             meas = self.faults.apply(meas, sim.time_s)
         stamp = meas.stamp_ns
         out = m.sensor_msgs(t, meas, self.g, self.scenario.noise, meas.radar_stamp_ns == stamp, last)
-        out.append(("sim/ground_truth", m.ground_truth_msg(t, truth, reuse=last.get("sim/ground_truth"))))
-        last["sim/ground_truth"] = out[-1][1]
+        if self.truth_log is not None:
+            self.truth_log.append(truth)
+        else:
+            out.append(("sim/ground_truth", m.ground_truth_msg(t, truth, reuse=last.get("sim/ground_truth"))))
+            last["sim/ground_truth"] = out[-1][1]
         notch, change = sim.notch(), None
         if notch != self._last_notch:
             self._last_notch = notch
@@ -67,7 +76,11 @@ class SimSource:
 
 
 class ReplaySource:
-    """Frames from a recorded bag (raw CDR), grouped by header stamp = log time (loco_ros.recorder)."""
+    """Frames from a recorded bag (raw CDR), grouped by header stamp = log time (loco_ros.recorder).
+
+    The ground truth comes from the bag or, when the run kept it apart (loco_sim.truth_log), from
+    the truth bag beside it (DIR/truth next to DIR/bag), and is republished on sim/ground_truth.
+    """
 
     TOPICS = ("radar/ground_speed", "imu", "motor_feedback", "sim/ground_truth")
 
@@ -75,6 +88,7 @@ class ReplaySource:
         by_stamp: dict[int, dict[str, bytes]] = {}
         notches: list[tuple[int, bytes]] = []
         self.text = ""
+        truth_bag = Path(bag_path).parent / TRUTH_BAG
         try:
             for topic, log_ns, raw in read_raw(bag_path, self.TOPICS + ("notch", "scenario")):
                 if topic == "scenario":
@@ -83,6 +97,10 @@ class ReplaySource:
                     notches.append((log_ns, raw))
                 else:
                     by_stamp.setdefault(log_ns, {})[topic] = raw
+            if truth_bag.is_dir() and not any("sim/ground_truth" in topics for topics in by_stamp.values()):
+                for _, log_ns, raw in read_raw(truth_bag, ("sim/ground_truth",)):
+                    if log_ns in by_stamp:
+                        by_stamp[log_ns]["sim/ground_truth"] = raw
         except BagError as error:
             raise NodeError(f"parameter replay_bag: {error}") from None
         if not self.text:
