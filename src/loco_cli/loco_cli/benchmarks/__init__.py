@@ -11,4 +11,5 @@ TARGETS = {
     "hil": "loco_cli.benchmarks.hil",
     "period": "loco_cli.benchmarks.period",
     "sweep": "loco_cli.benchmarks.sweep",
+    "realtime": "loco_cli.benchmarks.realtime",
 }

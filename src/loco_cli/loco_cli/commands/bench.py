@@ -12,7 +12,8 @@ from pathlib import Path
 NAME = "bench"
 HELP = ("benchmarks: sim (vs scipy RK45), estimator, control (step cost, closed loop), graph (ROS 2 nodes), "
         "hil (PCC emulator and bridge vs a UDP floor), "
-        "period (the cost model of one PCC period), sweep (Dask local cluster vs a sequential loop)")
+        "period (the cost model of one PCC period), sweep (Dask local cluster vs a sequential loop), "
+        "realtime (issue 12's targets: real time in both deployments, lock-step, offline, controller step)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

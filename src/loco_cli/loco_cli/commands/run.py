@@ -6,6 +6,10 @@ import argparse
 from pathlib import Path
 
 NAME = "run"
+REALTIME_COMPOSE = "all"
+"""The layout of `--mode realtime` without --compose: sim (or bridge), estimator and controller in one
+process. A sample then crosses no process boundary on its way round the loop, which is what holds
+the 1 kHz deadlines (figures: docs/benchmarks.md, `loco bench realtime`)."""
 HELP = "run a scenario through the ROS 2 node graph (sim, estimator, controller, recorder); write DIR/bag, metrics"
 
 
@@ -21,8 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="rclpy executor of every node (default: events)")
     parser.add_argument("--compose", choices=("none", "control", "all"), default=None,
                         help="nodes sharing one process (loco_ros.container; same nodes and topics, intra-process "
-                             "delivery): none (default), control (estimator + controller), all (with the sim, or "
-                             "with the bridge: the default with --pcc)")
+                             "delivery): none (the default in lock-step), control (estimator + controller), all "
+                             "(with the sim, or with the bridge: the default in real time and with --pcc)")
     parser.add_argument("--pcc", default="none", metavar="none|emulator|udp://HOST:PORT",
                         help="what stands in for the PCC: none (default: the sim node), emulator (the PCC "
                              "emulator behind the TRDP-format link and the bridge node), or udp://HOST:PORT (a "
@@ -35,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from loco_cli.main import CliError
     from loco_cli.report import report_run
     from loco_cli.runs import prepare_out_dir
+    from loco_sim.truth_log import TRUTH_BAG
 
     if args.replay is None and args.scenario is None:
         raise CliError("a SCENARIO file is needed (or --replay BAG)")
@@ -49,15 +54,15 @@ def run(args: argparse.Namespace) -> int:
         if args.mode == "lockstep":
             raise CliError("--pcc runs in real time (the PCC keeps its own clock): drop --mode lockstep")
     mode = args.mode or ("realtime" if hil else "lockstep")
-    compose = args.compose or ("all" if hil else "none")
+    compose = args.compose or (REALTIME_COMPOSE if mode == "realtime" else "none")
     if args.replay is not None and not args.replay.is_dir():
         raise CliError(f"--replay {args.replay}: no such bag directory")
     if args.scenario is not None:
         from loco_core.scenario import load_scenario
 
         load_scenario(args.scenario)             # one-line error before any process starts
-    if args.pcc == "emulator" and (args.out / "truth").exists():
-        raise CliError(f"{args.out / 'truth'}: already exists (choose a new --out directory)")
+    if args.replay is None and args.pcc in ("none", "emulator") and (args.out / TRUTH_BAG).exists():
+        raise CliError(f"{args.out / TRUTH_BAG}: already exists (choose a new --out directory)")
     bag = prepare_out_dir(args.out)
     result = run_graph(GraphConfig(scenario=args.scenario, out=args.out, mode=mode, replay=args.replay,
                                    executor=args.executor, compose=compose, pcc=args.pcc))

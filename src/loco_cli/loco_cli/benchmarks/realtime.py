@@ -1,0 +1,129 @@
+"""`loco bench realtime`: every real-time target of the PCC loop in one run, each repeated.
+
+Each figure is measured `REPEATS` times and reported as min / median / max beside its target:
+- real time at the scenario's PCC rate (sec5_6 stretched to 60 s at 1 kHz) in both
+  deployments: SIL (the sim node's graph, in the layout `loco run --mode realtime` uses and the
+  other one) and HIL (`loco run --pcc emulator`: emulator, bridge + estimator + controller):
+  deadline-miss rate, fallback periods, sensor-to-command latency p99;
+- lock-step throughput over sec5_6 (20 s), composed and one process per node, periods/s;
+- the offline closed loop (sim + sensors + truth + estimator + seed controller + PCC check)
+  over sec5_6, in multiples of real time;
+- the seed controller's step, median µs (loco_slip_control.bench on synthetic estimates).
+The sim step against scipy RK45 at matched accuracy is `loco bench sim` (one RK45 run costs
+about as much as everything here).
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from loco_cli.benchmarks.graph import _scenario, graph_run
+from loco_cli.benchmarks.hil import hil_run
+
+REPEATS = 3
+REALTIME_S = 60.0
+LOCKSTEP_S = 20.0
+TARGETS = {
+    "realtime_deadline_miss_rate": ("<=", 0.001),
+    "realtime_fallback_periods": ("<=", 0),
+    "realtime_latency_p99_s": ("<=", 0.001),
+    "lockstep_composed_periods_per_s": (">=", 3000.0),
+    "lockstep_process_per_node_periods_per_s": (">=", 1500.0),
+    "offline_realtime_factor": (">=", 20.0),
+    "seed_controller_step_median_us": ("<=", 10.0),
+}
+
+
+def spread(values: list[float]) -> dict[str, float]:
+    return {"min": min(values), "median": statistics.median(values), "max": max(values), "runs": values}
+
+
+def _meets(target: str, value: float) -> bool:
+    op, bound = TARGETS[target]
+    return value <= bound if op == "<=" else value >= bound
+
+
+def _judge(name: str, target: str, values: list[float]) -> dict[str, Any]:
+    """Spread of one figure and whether its worst run meets the target."""
+    worst = max(values) if TARGETS[target][0] == "<=" else min(values)
+    return {"what": name, **spread(values), "target": f"{TARGETS[target][0]} {TARGETS[target][1]}",
+            "met_by_every_run": _meets(target, worst)}
+
+
+def realtime_runs(label: str, run: Callable[[Path], dict[str, Any]], tmp: Path, repeats: int) -> dict[str, Any]:
+    runs = [run(tmp / f"{label}_{i}") for i in range(repeats)]
+    latency = [r["latency"]["p99_s"] if "latency" in r else r["latency_s"]["p99"] for r in runs]
+    return {"runs": runs,
+            "deadline_miss_rate": _judge(label, "realtime_deadline_miss_rate", [r["deadline_miss_rate"] for r in runs]),
+            "fallback_periods": _judge(label, "realtime_fallback_periods", [r["fallback_periods"] for r in runs]),
+            "latency_p99_s": _judge(label, "realtime_latency_p99_s", latency)}
+
+
+def offline_factor(scenario_path: Path) -> float:
+    from loco_cli.closed_loop import OfflineLoop
+    from loco_core.scenario import load_scenario
+
+    scenario = load_scenario(scenario_path)
+    loop = OfflineLoop(scenario)
+    started = time.perf_counter()
+    loop.run()
+    return scenario.duration_s / (time.perf_counter() - started)
+
+
+def controller_step_us(steps: int) -> float:
+    from loco_core.scenario import load_scenario
+    from loco_slip_control.bench import bench_controller
+
+    params = load_scenario(_scenario_path()).parameters()
+    return bench_controller(params, steps, kinds=("seed",))["seed"]["step_median_us"]
+
+
+def _scenario_path() -> Path:
+    from loco_cli.benchmarks.graph import SEC5_6
+
+    return SEC5_6
+
+
+def run(args) -> dict[str, Any]:
+    from loco_cli.commands.run import REALTIME_COMPOSE
+
+    quick = bool(getattr(args, "quick", False))
+    repeats = 1 if quick else REPEATS
+    realtime_s = 3.0 if quick else (getattr(args, "duration", None) or REALTIME_S)
+    lockstep_s = 2.0 if quick else LOCKSTEP_S
+    other = "none" if REALTIME_COMPOSE != "none" else "all"
+    results: dict[str, Any] = {"repeats": repeats, "realtime_duration_s": realtime_s, "pcc_rate_hz": 1000.0,
+                               "lockstep_duration_s": lockstep_s, "realtime_default_compose": REALTIME_COMPOSE}
+    with tempfile.TemporaryDirectory(prefix="loco-bench-realtime-") as tmp:
+        tmp_path = Path(tmp)
+        lock_scenario = _scenario(tmp_path / "lockstep", lockstep_s)
+        offline_scenario = _scenario(tmp_path / "offline", lockstep_s)
+        results["offline_realtime_factor"] = _judge("offline closed loop", "offline_realtime_factor",
+                                                    [offline_factor(offline_scenario) for _ in range(repeats)])
+        results["seed_controller_step_median_us"] = _judge(
+            "seed controller step", "seed_controller_step_median_us",
+            [controller_step_us(2000 if quick else 20000) for _ in range(repeats)])
+        for label, compose, target in (("composed", "all", "lockstep_composed_periods_per_s"),
+                                       ("process_per_node", "none", "lockstep_process_per_node_periods_per_s")):
+            rates = [graph_run(lock_scenario, tmp_path / f"lockstep_{label}_{i}", "lockstep", "events", compose)
+                     ["periods_per_s"] for i in range(repeats)]
+            results[f"lockstep_{label}_periods_per_s"] = _judge(f"lock-step {label}", target, rates)
+        rt_scenario = _scenario(tmp_path / "realtime", realtime_s)
+        results["realtime"] = {
+            f"sil/{REALTIME_COMPOSE} (default)": realtime_runs(
+                f"sil_{REALTIME_COMPOSE}", lambda out: graph_run(rt_scenario, out, "realtime", "events",
+                                                                 REALTIME_COMPOSE), tmp_path, repeats),
+            f"sil/{other}": realtime_runs(
+                f"sil_{other}", lambda out: graph_run(rt_scenario, out, "realtime", "events", other), tmp_path,
+                repeats),
+            "hil/emulator": realtime_runs("hil", lambda out: hil_run(rt_scenario, out, "thread"), tmp_path, repeats),
+        }
+    results["notes"] = ("real time: 1 kHz PCC, deadline misses and fallback periods as the PCC side counts them, "
+                        "latency = sample sent -> its command received; lock-step and real-time runs include the "
+                        "recorder (own process); compose all = sim (or bridge), estimator, controller in one "
+                        "loco_ros.container")
+    return results
