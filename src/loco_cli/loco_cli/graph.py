@@ -54,10 +54,12 @@ GRAPH_LINE_PREFIX = "loco-graph: "
 CONTAINER = "loco_container"
 PCC_SIDE = "pcc side"
 """The node that stands in for the PCC in a composition: loco_sim (SIL) or loco_pcc_bridge (HIL)."""
+RECORDER = "loco_recorder"
 COMPOSITIONS = {
     "none": (),                                             # one process per node
     "control": ("loco_slip_control", "loco_estimator"),     # the control computer apart from the PCC/sim
     "all": ("loco_slip_control", "loco_estimator", PCC_SIDE),
+    "all+recorder": (RECORDER, "loco_slip_control", "loco_estimator", PCC_SIDE),   # one process for the graph
 }
 BRIDGE = "loco_pcc_bridge"
 EMULATOR = "loco_pcc_emulator"
@@ -151,7 +153,7 @@ class GraphConfig:
     controller_params: dict[str, Any] = field(default_factory=dict)
     record: bool = True
     compose: str = "none"
-    """Which nodes share one process (loco_ros.container), COMPOSITIONS; the recorder always runs apart."""
+    """Which nodes share one process (loco_ros.container), COMPOSITIONS."""
     pcc: str = "none"
     """What stands in for the PCC: none (the sim node), emulator, or udp://HOST:PORT (a real PCC)."""
     bridge_params: dict[str, Any] = field(default_factory=dict)
@@ -235,11 +237,12 @@ class Graph:
             nodes["loco_sim"] = ("loco_sim.node", "SimNode", ["--params-file", str(CONFIG_DIR / "loco_sim.yaml"),
                                  *common, *_param_args(sim)])
         argv: dict[str, list[str]] = {}
+        recorder_args = ["-p", f"use_sim_time:={'false' if c.hil else 'true'}", *common]
         if c.record:
-            argv["loco_recorder"] = [py, "-m", "loco_ros.recorder", "--out", str(self.bag), "--ros-args",
-                                     "-p", f"use_sim_time:={'false' if c.hil else 'true'}", *common]
+            nodes[RECORDER] = ("loco_ros.recorder", "RecorderNode", ["-p", f"out:={self.bag}", *recorder_args])
         pcc_side = BRIDGE if c.hil else "loco_sim"
-        composed = [pcc_side if name == PCC_SIDE else name for name in COMPOSITIONS[c.compose]]
+        composed = [pcc_side if name == PCC_SIDE else name for name in COMPOSITIONS[c.compose]
+                    if name in nodes or name == PCC_SIDE]
         if composed:
             container = [py, "-m", "loco_ros.container"]
             for name in composed:
@@ -247,7 +250,9 @@ class Graph:
                 container += [f"{module}:{cls}", "--ros-args", *ros_args, "--"]
             argv[CONTAINER] = container
         for name, (module, _, ros_args) in nodes.items():
-            if name not in composed:
+            if name == RECORDER and name not in composed:
+                argv = {RECORDER: [py, "-m", module, "--out", str(self.bag), "--ros-args", *recorder_args], **argv}
+            elif name not in composed:
                 argv[name] = [py, "-m", module, "--ros-args", *ros_args]
         return argv
 

@@ -27,6 +27,10 @@ import sys
 import time
 from pathlib import Path
 
+from loco_core.topics import HEADERLESS, TOPIC_TYPES
+from loco_ros import node_helpers as rc
+from loco_ros.bag import BagWriter
+
 DRAIN_QUIET_S = 0.5
 DRAIN_MAX_S = 10.0
 NODE_NAME = "loco_recorder"
@@ -59,16 +63,55 @@ def offered_qos(node, topic_name: str) -> list:
     return profiles
 
 
+class RecorderNode(rc.Node):
+    """The recorder as a node: subscribes every recorded topic raw and writes the bag at `out`.
+
+    Standalone (`main`, its own process: drains on SIGINT/SIGTERM) or as a component of
+    loco_ros.container (`loco_ros.recorder:RecorderNode --ros-args -p out:=BAGDIR --`): in the
+    container every sample reaches it by intra-process delivery, so no publisher pays for a
+    hand-over to another process; `finish()` closes the bag when the container stops.
+    """
+
+    def __init__(self, **node_options) -> None:
+        super().__init__(NODE_NAME, **node_options)
+        out = rc.declare(self, "out", "", "bag directory to create (rosbag2, MCAP)")
+        if not out:
+            raise rc.NodeError("parameter out: the bag directory to create is required")
+        self.bag: BagWriter | None = BagWriter(Path(out)).__enter__()
+        self.counts = {topic: 0 for topic in TOPIC_TYPES}
+        self.last_message = time.monotonic()
+        self._recorded = {topic: rc.subscription(self, type_name, topic, self._writer(topic), raw=True)
+                               for topic, type_name in TOPIC_TYPES.items()}
+
+    def _writer(self, topic: str):
+        headerless = topic in HEADERLESS
+
+        def on_message(data: bytes) -> None:
+            if self.counts[topic] == 0:        # the first sample: its publishers are matched now
+                name = self._recorded[topic].topic_name
+                self.bag.add_topic(topic, bag_name=name, offered_qos=offered_qos(self, name) or None)
+            self.bag.write_raw(topic, 0 if headerless else header_stamp_ns(data), data)
+            self.counts[topic] += 1
+            self.last_message = time.monotonic()
+
+        return on_message
+
+    def finish(self) -> None:
+        """Close the bag (MCAP summary, metadata.yaml) and report the counts; once."""
+        if self.bag is not None:
+            self.bag.__exit__(None, None, None)
+            self.bag = None
+            rc.report_line({"node": NODE_NAME, "event": "stopped", "recorded": self.counts})
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv if argv is None else argv)
     import rclpy
+    from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
 
     from loco_core.errors import LocoError
-    from loco_core.topics import HEADERLESS, TOPIC_TYPES
-    from loco_ros import node_helpers as rc
-    from loco_ros.bag import BagWriter
     from loco_ros.process import rcl_message, check_params_files, executor_kind_from_args, make_executor
 
     parser = argparse.ArgumentParser(prog="python -m loco_ros.recorder", description=__doc__.splitlines()[0])
@@ -95,42 +138,22 @@ def main(argv: list[str] | None = None) -> int:
     node = None
     code = 0
     try:
-        with BagWriter(args.out) as bag:
-            node = rclpy.create_node(NODE_NAME)
-            counts = {topic: 0 for topic in TOPIC_TYPES}
-            last = {"t": time.monotonic()}
-            subscriptions = {}
-
-            def writer(topic: str):
-                headerless = topic in HEADERLESS
-
-                def on_message(data: bytes) -> None:
-                    if counts[topic] == 0:        # the first sample: its publishers are matched now
-                        name = subscriptions[topic].topic_name
-                        bag.add_topic(topic, bag_name=name, offered_qos=offered_qos(node, name) or None)
-                    bag.write_raw(topic, 0 if headerless else header_stamp_ns(data), data)
-                    counts[topic] += 1
-                    last["t"] = time.monotonic()
-
-                return on_message
-
-            for topic, type_name in TOPIC_TYPES.items():
-                subscriptions[topic] = rc.subscription(node, type_name, topic, writer(topic), raw=True)
-            executor = make_executor(executor_kind_from_args(argv))
-            executor.add_node(node)
-            print(f"{NODE_NAME}: recording {len(TOPIC_TYPES)} topics to {args.out}", flush=True)
-            while not stop["requested"]:
-                executor.spin_once(timeout_sec=0.05)
-            drain_until = time.monotonic() + DRAIN_MAX_S
-            while time.monotonic() - last["t"] < DRAIN_QUIET_S and time.monotonic() < drain_until:
-                executor.spin_once(timeout_sec=0.02)
-            executor.shutdown()
-        rc.report_line({"node": NODE_NAME, "event": "stopped", "recorded": counts})
+        node = RecorderNode(parameter_overrides=[Parameter("out", value=str(args.out))])
+        executor = make_executor(executor_kind_from_args(argv))
+        executor.add_node(node)
+        print(f"{NODE_NAME}: recording {len(node.counts)} topics to {args.out}", flush=True)
+        while not stop["requested"]:
+            executor.spin_once(timeout_sec=0.05)
+        drain_until = time.monotonic() + DRAIN_MAX_S
+        while time.monotonic() - node.last_message < DRAIN_QUIET_S and time.monotonic() < drain_until:
+            executor.spin_once(timeout_sec=0.02)
+        executor.shutdown()
     except LocoError as error:
         rc.fatal(NODE_NAME, str(error))
         code = rc.EXIT_FATAL
     finally:
         if node is not None:
+            node.finish()
             node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -5,11 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from loco_cli.graph import COMPOSITIONS
+
 NAME = "run"
-REALTIME_COMPOSE = "all"
-"""The layout of `--mode realtime` without --compose: sim (or bridge), estimator and controller in one
-process. A sample then crosses no process boundary on its way round the loop, which is what holds
-the 1 kHz deadlines (figures: docs/benchmarks.md, `loco bench realtime`)."""
+REALTIME_COMPOSE = "all+recorder"
+"""The layout of `--mode realtime` without --compose: sim (or bridge), estimator, controller and the
+recorder in one process. No sample then crosses a process boundary, neither on its way round the
+loop nor to the recorder, which is what holds the 1 kHz deadlines (docs/benchmarks.md, `loco bench
+realtime`)."""
 HELP = "run a scenario through the ROS 2 node graph (sim, estimator, controller, recorder); write DIR/bag, metrics"
 
 
@@ -23,10 +26,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="republish the sensor topics of a recorded bag instead of simulating")
     parser.add_argument("--executor", choices=("events", "single_threaded"), default="events",
                         help="rclpy executor of every node (default: events)")
-    parser.add_argument("--compose", choices=("none", "control", "all"), default=None,
+    parser.add_argument("--compose", choices=tuple(COMPOSITIONS), default=None,
                         help="nodes sharing one process (loco_ros.container; same nodes and topics, intra-process "
                              "delivery): none (the default in lock-step), control (estimator + controller), all "
-                             "(with the sim, or with the bridge: the default in real time and with --pcc)")
+                             "(with the sim, or with the bridge), all+recorder (the whole graph: the default in real "
+                             "time and with --pcc)")
     parser.add_argument("--pcc", default="none", metavar="none|emulator|udp://HOST:PORT",
                         help="what stands in for the PCC: none (default: the sim node), emulator (the PCC "
                              "emulator behind the TRDP-format link and the bridge node), or udp://HOST:PORT (a "
