@@ -3,14 +3,14 @@
 - floor: this process sends a sensor-frame-sized datagram (168 bytes) to a child process on
   127.0.0.1 once per PCC period, and the child answers with a command-sized one (92 bytes):
   round trip p50/p99/max, the least any telegram exchange between two processes costs here;
-- HIL: `loco run SCENARIO --pcc emulator` as run by the command (emulator, bridge + estimator
-  + controller composed, recorder) over sec5_6 stretched to 60 s at 1 kHz, once per bridge
+- HIL: `loco run SCENARIO --pcc emulator` as run by the command (emulator; bridge, estimator,
+  controller and recorder in the command's real-time layout) over sec5_6 stretched to 60 s at 1 kHz, once per bridge
   receive mode (thread, handoff, timer): deadline misses, fallback periods and the latency the
   emulator measures (sensor frame sent -> command telegram received: p50/p99/max), the
   bridge's own share (frame received -> command sent) and what it skipped;
 - the same at 500 Hz with the default receive mode: where the loop has twice the time;
-- beside them, the sim node's composed real-time graph at 1 kHz over the same scenario (as
-  `loco bench graph` runs it): the same estimator, controller and recorder without the link.
+- beside them, the sim node's real-time graph at 1 kHz over the same scenario, in the same
+  layout: the same estimator, controller and recorder without the link.
 
 Run the pong side alone: python -m loco_cli.benchmarks.hil pong PORT
 """
@@ -90,12 +90,14 @@ def _percentiles(ns) -> dict[str, float]:
     return {"p50_s": float(np.percentile(lat, 50)), "p99_s": float(np.percentile(lat, 99)), "max_s": float(lat.max())}
 
 
-def hil_run(scenario: Path, out: Path, receive_mode: str) -> dict[str, Any]:
-    """One `loco run --pcc emulator` in real time: the emulator's and the bridge's figures."""
+def hil_run(scenario: Path, out: Path, receive_mode: str, compose: str | None = None) -> dict[str, Any]:
+    """One `loco run --pcc emulator` in real time (default layout: the command's): the emulator's and the
+    bridge's figures."""
+    from loco_cli.commands.run import REALTIME_COMPOSE
     from loco_cli.graph import BRIDGE, GraphConfig, run_graph
 
-    result = run_graph(GraphConfig(scenario=scenario, out=out, mode="realtime", compose="all", pcc="emulator",
-                                   bridge_params={"receive_mode": receive_mode}))
+    result = run_graph(GraphConfig(scenario=scenario, out=out, mode="realtime", compose=compose or REALTIME_COMPOSE,
+                                   pcc="emulator", bridge_params={"receive_mode": receive_mode}))
     emulator = result["sim"]
     (bridge,) = [line for line in result["nodes"][BRIDGE] if line.get("event") == "stopped"]
     periods = max(1, emulator["periods"])
@@ -129,7 +131,9 @@ def run(args) -> dict[str, Any]:
             results["hil"][mode] = hil_run(scenario, Path(tmp) / f"run_{mode}", mode)
         half_rate = _scenario(Path(tmp) / "500hz", duration, pcc_rate_hz=500.0)
         results["hil_500hz"] = {RECEIVE_MODES[0]: hil_run(half_rate, Path(tmp) / "run_500hz", RECEIVE_MODES[0])}
-        sil = graph_run(scenario, Path(tmp) / "sil_realtime", "realtime", "events", "all")
+        from loco_cli.commands.run import REALTIME_COMPOSE
+
+        sil = graph_run(scenario, Path(tmp) / "sil_realtime", "realtime", "events", REALTIME_COMPOSE)
         results["sil_realtime_composed"] = {**sil, "deadline_miss_rate": sil["deadline_misses"] / max(1, sil["periods"])}
     floor = results["udp_floor"]
     results["ratio_to_floor"] = {mode: {"latency_p50": r["latency"]["p50_s"] / floor["p50_s"],

@@ -2,8 +2,9 @@
 
 Each figure is measured `REPEATS` times and reported as min / median / max beside its target:
 - real time at the scenario's PCC rate (sec5_6 stretched to 60 s at 1 kHz) in both
-  deployments: SIL (the sim node's graph, in the layout `loco run --mode realtime` uses and the
-  other one) and HIL (`loco run --pcc emulator`: emulator, bridge + estimator + controller):
+  deployments, in the layout `loco run --mode realtime` uses: SIL (the sim node's graph) and
+  HIL (`loco run --pcc emulator`: the emulator, the bridge with the estimator, controller and
+  recorder); and SIL in the other layouts (recorder apart; one process per node):
   deadline-miss rate, fallback periods, sensor-to-command latency p99;
 - lock-step throughput over sec5_6 (20 s), composed and one process per node, periods/s;
 - the offline closed loop (sim + sensors + truth + estimator + seed controller + PCC check)
@@ -95,7 +96,7 @@ def run(args) -> dict[str, Any]:
     repeats = 1 if quick else REPEATS
     realtime_s = 3.0 if quick else (getattr(args, "duration", None) or REALTIME_S)
     lockstep_s = 2.0 if quick else LOCKSTEP_S
-    other = "none" if REALTIME_COMPOSE != "none" else "all"
+    others = [layout for layout in ("all", "none") if layout != REALTIME_COMPOSE]
     results: dict[str, Any] = {"repeats": repeats, "realtime_duration_s": realtime_s, "pcc_rate_hz": 1000.0,
                                "lockstep_duration_s": lockstep_s, "realtime_default_compose": REALTIME_COMPOSE}
     with tempfile.TemporaryDirectory(prefix="loco-bench-realtime-") as tmp:
@@ -107,23 +108,25 @@ def run(args) -> dict[str, Any]:
         results["seed_controller_step_median_us"] = _judge(
             "seed controller step", "seed_controller_step_median_us",
             [controller_step_us(2000 if quick else 20000) for _ in range(repeats)])
-        for label, compose, target in (("composed", "all", "lockstep_composed_periods_per_s"),
-                                       ("process_per_node", "none", "lockstep_process_per_node_periods_per_s")):
-            rates = [graph_run(lock_scenario, tmp_path / f"lockstep_{label}_{i}", "lockstep", "events", compose)
+        results["lockstep_periods_per_s"] = {}
+        for compose, target in (("all+recorder", "lockstep_composed_periods_per_s"),
+                                ("all", "lockstep_composed_periods_per_s"),
+                                ("none", "lockstep_process_per_node_periods_per_s")):
+            rates = [graph_run(lock_scenario, tmp_path / f"lockstep_{compose}_{i}", "lockstep", "events", compose)
                      ["periods_per_s"] for i in range(repeats)]
-            results[f"lockstep_{label}_periods_per_s"] = _judge(f"lock-step {label}", target, rates)
+            results["lockstep_periods_per_s"][compose] = _judge(f"lock-step, compose {compose}", target, rates)
         rt_scenario = _scenario(tmp_path / "realtime", realtime_s)
+        def sil(layout: str):
+            return lambda out: graph_run(rt_scenario, out, "realtime", "events", layout)
+
         results["realtime"] = {
-            f"sil/{REALTIME_COMPOSE} (default)": realtime_runs(
-                f"sil_{REALTIME_COMPOSE}", lambda out: graph_run(rt_scenario, out, "realtime", "events",
-                                                                 REALTIME_COMPOSE), tmp_path, repeats),
-            f"sil/{other}": realtime_runs(
-                f"sil_{other}", lambda out: graph_run(rt_scenario, out, "realtime", "events", other), tmp_path,
-                repeats),
-            "hil/emulator": realtime_runs("hil", lambda out: hil_run(rt_scenario, out, "thread"), tmp_path, repeats),
+            f"sil/{REALTIME_COMPOSE} (default)": realtime_runs("sil_default", sil(REALTIME_COMPOSE), tmp_path, repeats),
+            f"hil/emulator/{REALTIME_COMPOSE} (default)": realtime_runs(
+                "hil", lambda out: hil_run(rt_scenario, out, "thread"), tmp_path, repeats),
+            **{f"sil/{layout}": realtime_runs(f"sil_{layout}", sil(layout), tmp_path, repeats) for layout in others},
         }
     results["notes"] = ("real time: 1 kHz PCC, deadline misses and fallback periods as the PCC side counts them, "
-                        "latency = sample sent -> its command received; lock-step and real-time runs include the "
-                        "recorder (own process); compose all = sim (or bridge), estimator, controller in one "
-                        "loco_ros.container")
+                        "latency = sample sent -> its command received; every run records a bag; compose all = sim "
+                        "(or bridge), estimator, controller in one loco_ros.container, all+recorder = with the "
+                        "recorder, none = one process per node")
     return results
