@@ -1,4 +1,9 @@
-"""Operator tractive effort command (2.1)-(2.3) and the per-motor torque setpoint (3.38)."""
+"""Operator tractive effort command (2.1)-(2.3) and the per-motor torque setpoint (3.38).
+
+The formulas are written once, as compiled scalar kernels (loco_core.jit); the public functions
+take numpy arrays (or scalars) and run the same kernels, and the controller's compiled step
+calls `setpoint_kernel` with `traction_constants(...)`.
+"""
 
 from __future__ import annotations
 
@@ -6,19 +11,75 @@ import math
 
 import numpy as np
 
+from loco_core.jit import kernel
 from loco_core.params import Geometry, Traction
 from loco_core.signals import NOTCH_MAX
+
+# Layout of traction_constants(...), the array setpoint_kernel takes.
+F_MAX, K_F, P_MAX, WHEEL_PER_MOTOR, TORQUE_PER_EFFORT = range(5)
+
+
+def traction_constants(traction: Traction, geometry: Geometry) -> np.ndarray:
+    """[F_max, k_f, P_max, r / R, r / (n_axles R)]: what setpoint_kernel reads."""
+    return np.array([traction.F_max, traction.k_f, traction.P_max, geometry.r / traction.R,
+                     geometry.r / (traction.n_axles * traction.R)])
+
+
+@kernel
+def _crossover(share, f_max, k_f, p_max):
+    if share <= 0.0:
+        return 0.0
+    if k_f == 0.0:
+        return share * p_max / f_max
+    root = math.sqrt(f_max**2 - 4.0 * k_f * p_max)
+    return share * (f_max - root) / (2.0 * k_f)
+
+
+@kernel
+def _effort(notch, wheel_velocity, f_max, k_f, p_max):
+    """F_t of (2.1) at one wheel velocity; a NaN velocity gives NaN (unless the notch is 0)."""
+    share = notch / NOTCH_MAX
+    if share <= 0.0:
+        return 0.0
+    v = 0.0 if wheel_velocity < 0.0 else wheel_velocity
+    if v < _crossover(share, f_max, k_f, p_max):
+        effort = share * f_max - k_f * v                      # current limited
+    else:
+        effort = share**2 * p_max / (1e-9 if v < 1e-9 else v)  # power limited
+    cap = share * f_max
+    return 0.0 if effort < 0.0 else (cap if effort > cap else effort)
+
+
+@kernel
+def _effort_array(wheel_velocity, out, notch, f_max, k_f, p_max):
+    for i in range(wheel_velocity.size):
+        out[i] = _effort(notch, wheel_velocity[i], f_max, k_f, p_max)
+
+
+@kernel
+def setpoint_kernel(notch, motor_velocity, c):
+    """T* of (2.3), N m, for one motor at angular velocity motor_velocity (rad/s); c = traction_constants(...)."""
+    wheel_velocity = c[WHEEL_PER_MOTOR] * motor_velocity
+    return c[TORQUE_PER_EFFORT] * _effort(notch, wheel_velocity, c[F_MAX], c[K_F], c[P_MAX])
+
+
+@kernel
+def _setpoint_array(motor_velocity, out, notch, c):
+    for i in range(motor_velocity.size):
+        out[i] = setpoint_kernel(notch, motor_velocity[i], c)
 
 
 def crossover_velocity(notch: float, traction: Traction) -> float:
     """v_cross of (2.2), m/s: above it the effort is power limited."""
-    share = notch / NOTCH_MAX
-    if share <= 0.0:
-        return 0.0
-    if traction.k_f == 0.0:
-        return share * traction.P_max / traction.F_max
-    root = math.sqrt(traction.F_max**2 - 4.0 * traction.k_f * traction.P_max)
-    return share * (traction.F_max - root) / (2.0 * traction.k_f)
+    return _crossover(notch / NOTCH_MAX, traction.F_max, traction.k_f, traction.P_max)
+
+
+def _map(function, values, *args):
+    """function(values, out, *args) over the flattened values: an array of their shape (a 0-d input, a scalar)."""
+    values = np.asarray(values, dtype=float)
+    out = np.empty(values.shape)
+    function(values.reshape(-1), out.reshape(-1), *args)
+    return out if out.ndim else out[()]
 
 
 def tractive_effort(notch: float, wheel_velocity, traction: Traction):
@@ -27,20 +88,12 @@ def tractive_effort(notch: float, wheel_velocity, traction: Traction):
     Traction only: the result lies in [0, (N/8) F_max] (a negative v_d, rolling
     back, gets the standstill effort).
     """
-    share = notch / NOTCH_MAX
-    v = np.maximum(np.asarray(wheel_velocity, dtype=float), 0.0)
-    if share <= 0.0:
-        return np.zeros_like(v)
-    v_cross = crossover_velocity(notch, traction)
-    current_limited = share * traction.F_max - traction.k_f * v
-    power_limited = share**2 * traction.P_max / np.maximum(v, 1e-9)
-    return np.clip(np.where(v < v_cross, current_limited, power_limited), 0.0, share * traction.F_max)
+    return _map(_effort_array, wheel_velocity, float(notch), traction.F_max, traction.k_f, traction.P_max)
 
 
 def torque_setpoint(notch: float, motor_velocity, traction: Traction, geometry: Geometry):
     """T* of (2.3), N m per motor, from each motor's own angular velocity (3.38)."""
-    wheel_velocity = geometry.r / traction.R * np.asarray(motor_velocity, dtype=float)
-    return geometry.r / (traction.n_axles * traction.R) * tractive_effort(notch, wheel_velocity, traction)
+    return _map(_setpoint_array, motor_velocity, float(notch), traction_constants(traction, geometry))
 
 
 def max_motor_torque(traction: Traction, geometry: Geometry) -> float:

@@ -8,12 +8,12 @@ import numpy as np
 
 from loco_core.params import LocoParameters
 from loco_core.signals import Estimate
-from loco_slip_control.controller import ControllerConfig, make_controller
+from loco_slip_control.controller import KINDS, ControllerConfig, make_controller
 from loco_slip_control.reference import ReferenceTables, build_reference_tables, static_wheel_load
 
 
 def bench_controller(params: LocoParameters, n_steps: int = 20000, *, dt: float = 1e-3,
-                     kinds: tuple[str, ...] = ("seed", "none", "rule_based", "pi_constant", "pi_single_curve"),
+                     kinds: tuple[str, ...] = KINDS,
                      seed: int = 0, tables: ReferenceTables | None = None) -> dict:
     """Median and p99 of one step (microseconds) per controller kind, notch 8, 10 m/s.
 

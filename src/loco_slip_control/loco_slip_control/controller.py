@@ -5,6 +5,11 @@
 
 Per axle order [11, 12, 21, 22]; wheelset 22 (index 3) is the reference wheelset.
 
+Each kind's period is one compiled kernel (loco_core.jit: _slip_step, _rule_based_step, or
+_condition for 'none') over small state arrays updated in place; _slip_step calls the kernels
+that the reference's, the PI's and the PD's own methods wrap. A controller runs one step in its
+constructor (and restores its state), so compilation or the cache load precedes the PCC loop.
+
 'seed' / 'pi_constant' / 'pi_single_curve' / 'robust' (class SlipController), per period:
  1. T*_ij from the notch and each motor's own speed, (2.1)-(2.3), (3.38).
  2. lambda_R from the rear wheelset's estimates: Algorithm 1 + pseudo-static table
@@ -58,13 +63,17 @@ from loco_core.signals import (FAULT_ESTIMATE_INVALID, FAULT_ESTIMATE_STALE, FAU
                                MODE_FALLBACK, MODE_SLIP_CONTROL, MODE_TRACTIVE_EFFORT, STATUS_IMU_INVALID,
                                STATUS_MOTOR_INVALID, STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE,
                                Estimate, TorqueCommand)
-from loco_core.traction import NOTCH_MAX, max_motor_torque, torque_setpoint
-from loco_slip_control.pi_slip import PIGains, PISlipController
-from loco_slip_control.reference import ReferenceTables, SlipRatioReference, cached_reference_tables
-from loco_slip_control.speed_differential import SpeedDifferentialPD
+from loco_core.jit import kernel
+from loco_core.traction import NOTCH_MAX, max_motor_torque, setpoint_kernel, traction_constants
+from loco_slip_control.pi_slip import REACTION as PI_REACTION
+from loco_slip_control.pi_slip import PIGains, PISlipController, pi_hold, pi_shift, pi_step
+from loco_slip_control.reference import LEVEL as REF_LEVEL
+from loco_slip_control.reference import REFERENCE as REF_REFERENCE
+from loco_slip_control.reference import ReferenceTables, SlipRatioReference, cached_reference_tables, reference_update
+from loco_slip_control.speed_differential import SpeedDifferentialPD, pd_axle, pd_reset
 
 REAR = 3
-FRONT = slice(0, 3)
+LEVEL_UNKNOWN = LEVEL_CODES["unknown"]
 ControllerKind = Literal["seed", "none", "rule_based", "pi_constant", "pi_single_curve", "robust"]
 KINDS = ("seed", "none", "rule_based", "pi_constant", "pi_single_curve", "robust")
 SLIP_KINDS = ("seed", "pi_constant", "pi_single_curve", "robust")
@@ -172,54 +181,182 @@ class ControllerConfig:
             raise ValueError(f"feedforward: expected 'command' or 'measured', got {self.feedforward!r}")
 
 
+# --- compiled per-period kernels (loco_core.jit) ----------------------------------------------
+
+HELD_NOTCH = 4  # _Base._held: the last finite motor speeds [0:4] and the last valid notch [4]
+
+
+@kernel
+def _condition(held, traction, omega, notch, t_star):
+    """T* per axle into t_star from NaN-safe motor speeds and notch (module docstring); returns the fault bits."""
+    faults = FAULT_NONE
+    for j in range(4):
+        if math.isfinite(omega[j]):
+            held[j] = omega[j]
+        else:
+            faults |= FAULT_INPUT_NAN
+    if math.isfinite(notch):
+        held[HELD_NOTCH] = min(max(notch, 0.0), float(NOTCH_MAX))
+    else:
+        faults |= FAULT_INPUT_NAN
+    for j in range(4):
+        t_star[j] = setpoint_kernel(held[HELD_NOTCH], held[j], traction)
+    return faults
+
+
+@kernel
+def _finish(torque, upper, faults):
+    """Every axle into [0, upper], a non-finite torque to 0 (FAULT_INPUT_NAN); returns the fault bits."""
+    for j in range(torque.size):
+        t = torque[j]
+        if not math.isfinite(t):
+            faults |= FAULT_INPUT_NAN
+            t = 0.0
+        torque[j] = 0.0 if t < 0.0 else (upper[j] if t > upper[j] else t)
+    return faults
+
+
+@kernel
+def _finite_or_zero(x):
+    return x if math.isfinite(x) else 0.0
+
+
+# Layout of RuleBasedController.state (rows, one column per axle) and .settings.
+FRACTION, ACCEL, PREV_SURFACE, SINCE_SLIP, SINCE_STEP, SLIPPING = range(6)
+(R_OVER_R, DT, ALPHA, SLIP_VELOCITY, ACCELERATION, CUT_FRACTION, CUT_RATE, MIN_FRACTION, HOLD, STEP_FRACTION,
+ STEP_PERIOD) = range(11)
+
+
+@kernel
+def _rule_based_step(state, settings, held, traction, omega, notch, v_ref, a_ref, usable, out):
+    """RuleBasedController.step into out; returns (faults, mode, reaction)."""
+    faults = _condition(held, traction, omega, notch, out)     # out: T* until the end
+    dt = settings[DT]
+    for j in range(4):
+        surface = settings[R_OVER_R] * held[j]
+        previous = surface if math.isnan(state[PREV_SURFACE, j]) else state[PREV_SURFACE, j]  # NaN: no sample yet
+        raw = (surface - previous) / dt if math.isfinite(omega[j]) else 0.0
+        state[ACCEL, j] += settings[ALPHA] * (raw - state[ACCEL, j])
+        state[PREV_SURFACE, j] = surface
+    mode = MODE_SLIP_CONTROL
+    if not usable:  # the slowest wheel's surface speed and acceleration as the reference
+        faults |= FAULT_ESTIMATE_INVALID
+        mode = MODE_FALLBACK
+        slowest = 0
+        for j in range(1, 4):
+            if state[PREV_SURFACE, j] < state[PREV_SURFACE, slowest]:
+                slowest = j
+        v_ref, a_ref = state[PREV_SURFACE, slowest], state[ACCEL, slowest]
+    for j in range(4):
+        detected = math.isfinite(omega[j]) and (state[PREV_SURFACE, j] - v_ref > settings[SLIP_VELOCITY]
+                                                or state[ACCEL, j] - a_ref > settings[ACCELERATION])
+        onset = detected and state[SLIPPING, j] == 0.0
+        f = state[FRACTION, j]
+        if onset:
+            f = min(f, 1.0 - settings[CUT_FRACTION])
+        elif detected:
+            f = f - settings[CUT_RATE] * dt
+        state[SINCE_SLIP, j] = 0.0 if detected else state[SINCE_SLIP, j] + dt
+        recovering = not detected and state[SINCE_SLIP, j] >= settings[HOLD] and f < 1.0
+        state[SINCE_STEP, j] = state[SINCE_STEP, j] + dt if recovering else 0.0
+        if recovering and state[SINCE_STEP, j] >= settings[STEP_PERIOD]:
+            f = f + settings[STEP_FRACTION]
+            state[SINCE_STEP, j] = 0.0
+        state[FRACTION, j] = min(max(f, settings[MIN_FRACTION]), 1.0)
+        state[SLIPPING, j] = 1.0 if detected else 0.0
+    reaction = out[REAR] * (1.0 - state[FRACTION, REAR])
+    for j in range(4):
+        out[j] = state[FRACTION, j] * out[j]   # T_ij = f_ij T*_ij: within [0, T*], nothing to clip
+    return faults, mode, reaction
+
+
+@kernel
+def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status, measured_torque, out,
+               held, traction, ceiling, ceiling_step, hold_on_rise, invalid_mask,
+               reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid,
+               pi, pi_gains, dt, pd, pd_gains):
+    """Steps 1-4 of SlipController (module docstring) into out; returns (faults, mode, level, T_react, lambda_R).
+
+    The period's inputs come first (measured_torque: the rear drive's applied torque for
+    feedforward="measured", else NaN), then SlipController._fixed: the state arrays, updated in
+    place, and the settings. ceiling: T_c, rising at most ceiling_step a period (inf: T_c = T*).
+    """
+    previous = ceiling[REAR]
+    faults = _condition(held, traction, omega, notch, out)     # out: T* until step 3
+    for j in range(4):
+        raised = ceiling[j] + ceiling_step
+        ceiling[j] = out[j] if out[j] < raised else raised
+    rise = ceiling[REAR] - previous
+    finite = (math.isfinite(velocity) and math.isfinite(slip_ratio) and math.isfinite(mu_hat)
+              and math.isfinite(normal_force))
+    if status & STATUS_RADAR_STALE:
+        faults |= FAULT_ESTIMATE_STALE
+    mode = MODE_SLIP_CONTROL
+    if finite and not status & invalid_mask:
+        lam_r = reference_update(reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid,
+                                 mu_hat, normal_force, slip_ratio, velocity)
+        if rise > 0.0 and hold_on_rise and pi[PI_REACTION] > 0.0:
+            pi_shift(pi, rise)   # anti-windup against the notch ceiling: T_22 stays put
+        t_react = pi_step(pi, pi_gains, dt, slip_ratio, lam_r, velocity, ceiling[REAR])
+    else:
+        faults |= FAULT_INPUT_NAN if not finite else FAULT_ESTIMATE_INVALID
+        mode = MODE_FALLBACK
+        lam_r = reference[REF_REFERENCE]
+        t_react = pi_hold(pi, ceiling[REAR])
+    out[REAR] = ceiling[REAR] - t_react  # Fig 2.6: T = T* - T_react
+    feedforward = measured_torque if math.isfinite(measured_torque) else out[REAR]
+    feedforward_only = 0.0 if feedforward < 0.0 else feedforward
+    rear_ok = math.isfinite(omega[REAR])
+    for j in range(3):
+        pd_ok = rear_ok and math.isfinite(omega[j])
+        if not pd_ok:
+            pd_reset(pd, j)
+        if rear_ok:   # an axle without a speed still steps on its held speed (restarting its derivative)
+            out[j] = pd_axle(pd_gains, pd, j, held[REAR], held[j], feedforward, ceiling[j])
+        if not pd_ok:
+            out[j] = feedforward_only if feedforward_only < ceiling[j] else ceiling[j]
+    faults = _finish(out, ceiling, faults)
+    return faults, mode, int(reference[REF_LEVEL]), _finite_or_zero(t_react), _finite_or_zero(lam_r)
+
+
+# --- the controllers ---------------------------------------------------------------------------
+
 class _Base:
-    """Shared input conditioning: T* per axle with NaN-safe motor speeds and notch."""
+    """Shared input conditioning: T* per axle with NaN-safe motor speeds and notch (kernel _condition)."""
 
     def __init__(self, params: LocoParameters, dt: float):
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
         self.params = params
         self.dt = float(dt)
-        self._traction = params.traction
-        self._geometry = params.geometry
-        self._last_speed = np.zeros(4)
-        self._last_notch = 0.0
+        self._traction = traction_constants(params.traction, params.geometry)
+        self._held = np.zeros(5)
         self.r_over_R = params.geometry.r / params.traction.R
 
-    def _inputs(self, motor_velocity, notch) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, int]:
-        """(omega, finite mask, T*, notch, faults)."""
-        faults = FAULT_NONE
-        omega = np.asarray(motor_velocity, dtype=float)
-        if omega.shape != (4,):
-            raise ValueError(f"motor_velocity: expected 4 values (axles 11, 12, 21, 22), got shape {omega.shape}")
-        ok = np.isfinite(omega)
-        if not ok.all():
-            faults |= FAULT_INPUT_NAN
-            omega = np.where(ok, omega, self._last_speed)
-        self._last_speed = omega
-        try:
-            n = float(notch)
-        except (TypeError, ValueError):
-            n = math.nan
-        if not math.isfinite(n):
-            faults |= FAULT_INPUT_NAN
-            n = self._last_notch
-        n = min(max(n, 0.0), float(NOTCH_MAX))
-        self._last_notch = n
-        t_star = torque_setpoint(n, omega, self._traction, self._geometry)
-        return omega, ok, t_star, n, faults
+    def _states(self) -> tuple[np.ndarray, ...]:
+        """Every array a step updates."""
+        return (self._held,)
+
+    def _warm_up(self) -> None:
+        """Compile (or load) the step's kernels before the PCC loop: one step, then the state as it was."""
+        saved = [a.copy() for a in self._states()]
+        self.step(Estimate(stamp_ns=0), np.zeros(4), np.zeros(4), 0.0)
+        for state, value in zip(self._states(), saved):
+            state[...] = value
 
     @staticmethod
-    def _finish(stamp_ns: int, torque: np.ndarray, t_star: np.ndarray, reaction: float, reference: float,
-                level: int, mode: int, faults: int) -> TorqueCommand:
-        if not np.isfinite(torque).all():
-            faults |= FAULT_INPUT_NAN
-            torque = np.nan_to_num(torque, nan=0.0, posinf=0.0, neginf=0.0)
-        torque = np.minimum(np.maximum(torque, 0.0), t_star)
-        return TorqueCommand(stamp_ns=int(stamp_ns), torque_setpoint=torque,
-                             reaction_torque=float(reaction) if math.isfinite(reaction) else 0.0,
-                             slip_ratio_reference=float(reference) if math.isfinite(reference) else 0.0,
-                             detected_level=int(level), mode=int(mode), fault_flags=int(faults))
+    def _motor_velocity(motor_velocity) -> np.ndarray:
+        omega = np.ascontiguousarray(motor_velocity, dtype=float)
+        if omega.shape != (4,):
+            raise ValueError(f"motor_velocity: expected 4 values (axles 11, 12, 21, 22), got shape {omega.shape}")
+        return omega
+
+    @staticmethod
+    def _notch(notch) -> float:
+        try:
+            return float(notch)
+        except (TypeError, ValueError):
+            return math.nan
 
 
 class TractiveEffortController(_Base):
@@ -229,15 +366,17 @@ class TractiveEffortController(_Base):
 
     def __init__(self, params: LocoParameters, dt: float, config: ControllerConfig | None = None):
         super().__init__(params, dt)
+        self._warm_up()
 
     def reset(self) -> None:
-        self._last_speed[:] = 0.0
-        self._last_notch = 0.0
+        self._held[:] = 0.0
 
     def step(self, estimate: Estimate, motor_velocity, motor_torque, notch) -> TorqueCommand:
-        _, _, t_star, _, faults = self._inputs(motor_velocity, notch)
-        return self._finish(estimate.stamp_ns, t_star.copy(), t_star, 0.0, 0.0, LEVEL_CODES["unknown"],
-                            MODE_TRACTIVE_EFFORT, faults)
+        t_star = np.empty(4)  # finite and within [0, T*]: nothing to clip
+        faults = _condition(self._held, self._traction, self._motor_velocity(motor_velocity), self._notch(notch),
+                            t_star)
+        return TorqueCommand(stamp_ns=int(estimate.stamp_ns), torque_setpoint=t_star, detected_level=LEVEL_UNKNOWN,
+                             mode=MODE_TRACTIVE_EFFORT, fault_flags=faults)
 
 
 class RuleBasedController(_Base):
@@ -258,58 +397,43 @@ class RuleBasedController(_Base):
 
     def __init__(self, params: LocoParameters, dt: float, config: ControllerConfig | None = None):
         super().__init__(params, dt)
-        self.th = (config or ControllerConfig(kind="rule_based")).rule_based
+        self.th = th = (config or ControllerConfig(kind="rule_based")).rule_based
         self.invalid_mask = (config or ControllerConfig()).invalid_status_mask
-        self.alpha = dt / (self.th.accel_filter_s + dt)
+        self.alpha = dt / (th.accel_filter_s + dt)
+        self.settings = np.array([self.r_over_R, self.dt, self.alpha, th.slip_velocity_mps, th.acceleration_mps2,
+                                  th.cut_fraction, th.cut_rate_per_s, th.min_fraction, th.hold_s, th.step_fraction,
+                                  th.step_period_s])
+        self.state = np.empty((6, 4))
         self.reset()
+        self._warm_up()
+
+    def _states(self) -> tuple[np.ndarray, ...]:
+        return self._held, self.state
 
     def reset(self) -> None:
-        self._last_speed[:] = 0.0
-        self._last_notch = 0.0
-        self.fraction = np.ones(4)
-        self._accel = np.zeros(4)
-        self._prev_surface = None
-        self._since_slip = np.full(4, np.inf)
-        self._since_step = np.zeros(4)
-        self._slipping = np.zeros(4, dtype=bool)
+        self._held[:] = 0.0
+        self.state[:] = 0.0
+        self.state[FRACTION] = 1.0
+        self.state[PREV_SURFACE] = math.nan
+        self.state[SINCE_SLIP] = math.inf
 
     def step(self, estimate: Estimate, motor_velocity, motor_torque, notch) -> TorqueCommand:
-        omega, ok, t_star, _, faults = self._inputs(motor_velocity, notch)
-        th, dt = self.th, self.dt
-        surface = self.r_over_R * omega
-        if self._prev_surface is None:
-            self._prev_surface = surface.copy()
-        raw = (surface - self._prev_surface) / dt
-        self._accel += self.alpha * (np.where(ok, raw, 0.0) - self._accel)
-        self._prev_surface = surface
-        v_ref, a_ref = estimate.velocity, estimate.acceleration
+        v_ref, a_ref = float(estimate.velocity), float(estimate.acceleration)
         usable = math.isfinite(v_ref) and math.isfinite(a_ref) and not (estimate.status & self.invalid_mask)
-        mode = MODE_SLIP_CONTROL
-        if not usable:
-            faults |= FAULT_ESTIMATE_INVALID
-            mode = MODE_FALLBACK
-            slowest = int(np.argmin(surface))
-            v_ref, a_ref = float(surface[slowest]), float(self._accel[slowest])
-        detected = ok & ((surface - v_ref > th.slip_velocity_mps) | (self._accel - a_ref > th.acceleration_mps2))
-        onset = detected & ~self._slipping
-        f = self.fraction
-        f = np.where(onset, np.minimum(f, 1.0 - th.cut_fraction), f)
-        f = np.where(detected & ~onset, f - th.cut_rate_per_s * dt, f)
-        self._since_slip = np.where(detected, 0.0, self._since_slip + dt)
-        recovering = ~detected & (self._since_slip >= th.hold_s) & (f < 1.0)
-        self._since_step = np.where(recovering, self._since_step + dt, 0.0)
-        stepped = recovering & (self._since_step >= th.step_period_s)
-        f = np.where(stepped, f + th.step_fraction, f)
-        self._since_step = np.where(stepped, 0.0, self._since_step)
-        self.fraction = np.clip(f, th.min_fraction, 1.0)
-        self._slipping = detected
-        reaction = float(t_star[REAR] * (1.0 - self.fraction[REAR]))
-        return self._finish(estimate.stamp_ns, self.fraction * t_star, t_star, reaction, 0.0,
-                            LEVEL_CODES["unknown"], mode, faults)
+        torque = np.empty(4)
+        faults, mode, reaction = _rule_based_step(self.state, self.settings, self._held, self._traction,
+                                                  self._motor_velocity(motor_velocity), self._notch(notch),
+                                                  v_ref, a_ref, usable, torque)
+        return TorqueCommand(stamp_ns=int(estimate.stamp_ns), torque_setpoint=torque, reaction_torque=reaction,
+                             detected_level=LEVEL_UNKNOWN, mode=mode, fault_flags=faults)
 
 
 class SlipController(_Base):
-    """'seed', 'pi_constant', 'pi_single_curve', 'robust': PI on wheelset 22 + speed-differential PD on the others."""
+    """'seed', 'pi_constant', 'pi_single_curve', 'robust': PI on wheelset 22 + speed-differential PD on the others.
+
+    One compiled kernel (_slip_step) runs the period over the state arrays of the reference, the PI
+    and the PD, through the same kernels their own `update` / `step` methods call.
+    """
 
     def __init__(self, params: LocoParameters, dt: float, config: ControllerConfig | None = None,
                  tables: ReferenceTables | None = None):
@@ -330,74 +454,48 @@ class SlipController(_Base):
             scale = {name: robust.reference_margin * scale.get(name, 1.0) for name in self.tables.level_names}
         self.robust = robust
         t_max = max_motor_torque(params.traction, params.geometry)
-        self._ceiling_rate = (t_max / robust.ceiling_rise_time_s
-                              if robust is not None and robust.ceiling_rise_time_s is not None else math.inf)
-        self._ceiling = np.zeros(4)
+        ceiling_rate = (t_max / robust.ceiling_rise_time_s
+                        if robust is not None and robust.ceiling_rise_time_s is not None else math.inf)
+        self._ceiling = np.zeros(4)   # T_c; with an infinite rate, T*
         self.reference = SlipRatioReference(params, self.tables, mode=mode, scale=scale,
                                             constant=config.constant_slip_ratio,
                                             single_level=config.single_curve_level)
+        self._level_codes = [LEVEL_CODES[name] for name in self.tables.level_names]
         self.pi = PISlipController(PIGains.slow(c), PIGains.fast(c), dt)
         self.pd = SpeedDifferentialPD(c.K_P, c.K_D, c.tau_D, dt, n_axles=3)
-        self._level_codes = [LEVEL_CODES[name] for name in self.tables.level_names]
-        self._torque = np.zeros(4)
+        self._measured_feedforward = config.feedforward == "measured"
+        # _slip_step's arguments after the period's inputs (the arrays are only ever updated in place)
+        self._fixed = (self._held, self._traction, self._ceiling, ceiling_rate * self.dt,
+                       robust is not None and robust.hold_on_ceiling_rise, config.invalid_status_mask,
+                       self.reference.state, *self.reference.kernel_args(), self.pi.state, self.pi.gains, self.pi.dt,
+                       self.pd.state, self.pd.gains)
+        self._warm_up()
+
+    def _states(self) -> tuple[np.ndarray, ...]:
+        return self._held, self._ceiling, self.reference.state, self.pi.state, self.pd.state
 
     def reset(self) -> None:
-        self._last_speed[:] = 0.0
-        self._last_notch = 0.0
+        self._held[:] = 0.0
         self.pi.reset()
         self.pd.reset()
         self.reference.reset()
         self._ceiling[:] = 0.0
 
     def step(self, estimate: Estimate, motor_velocity, motor_torque, notch) -> TorqueCommand:
-        omega, ok, t_star, _, faults = self._inputs(motor_velocity, notch)
-        rise = 0.0
-        if self.robust is not None:
-            # the rate-limited ceiling T_c: down with T* at once, up at most T_Mmax / ceiling_rise_time_s
-            previous = self._ceiling[REAR]
-            self._ceiling = np.minimum(t_star, self._ceiling + self._ceiling_rate * self.dt)
-            rise = self._ceiling[REAR] - previous
-            t_star = self._ceiling.copy()
-        v = estimate.velocity
         try:
             lam = float(estimate.slip_ratio[REAR])
             mu = float(estimate.adhesion_coefficient[REAR])
             f_n = float(estimate.normal_force[REAR])
         except (IndexError, TypeError, ValueError):
             lam = mu = f_n = math.nan
-        finite = math.isfinite(v) and math.isfinite(lam) and math.isfinite(mu) and math.isfinite(f_n)
-        bad_status = estimate.status & self.config.invalid_status_mask
-        if estimate.status & STATUS_RADAR_STALE:
-            faults |= FAULT_ESTIMATE_STALE
-        mode = MODE_SLIP_CONTROL
-        if finite and not bad_status:
-            lam_r = self.reference.update(mu, f_n, lam, v)
-            if rise > 0.0 and self.robust.hold_on_ceiling_rise and self.pi.reaction > 0.0:
-                self.pi.shift(rise)   # anti-windup against the notch ceiling: T_22 stays put
-            t_react = self.pi.step(lam, lam_r, v, float(t_star[REAR]))
-        else:
-            faults |= FAULT_INPUT_NAN if not finite else FAULT_ESTIMATE_INVALID
-            mode = MODE_FALLBACK
-            lam_r = self.reference.reference
-            t_react = self.pi.hold(float(t_star[REAR]))
-        torque = self._torque
-        torque[REAR] = t_star[REAR] - t_react  # Fig 2.6: T = T* - T_react
-        feedforward = torque[REAR]
-        if self.config.feedforward == "measured":
-            measured = float(np.asarray(motor_torque, dtype=float)[REAR])
-            if math.isfinite(measured):
-                feedforward = measured
-        if ok[REAR]:
-            for j in range(3):
-                if not ok[j]:
-                    self.pd.reset(j)
-            front = self.pd.step(float(omega[REAR]), omega[FRONT], feedforward, t_star[FRONT])
-            torque[FRONT] = np.where(ok[FRONT], front, np.minimum(max(feedforward, 0.0), t_star[FRONT]))
-        else:
-            self.pd.reset()
-            torque[FRONT] = np.minimum(max(feedforward, 0.0), t_star[FRONT])
-        level = self._level_codes[self.reference.level] if self.reference.detector else LEVEL_CODES["unknown"]
-        return self._finish(estimate.stamp_ns, torque.copy(), t_star, t_react, lam_r, level, mode, faults)
+        measured = float(np.asarray(motor_torque, dtype=float)[REAR]) if self._measured_feedforward else math.nan
+        torque = np.empty(4)
+        faults, mode, level, reaction, reference = _slip_step(
+            self._motor_velocity(motor_velocity), self._notch(notch), float(estimate.velocity), lam, mu, f_n,
+            estimate.status, measured, torque, *self._fixed)
+        level = self._level_codes[level] if self.reference.mode == "adaptive" else LEVEL_UNKNOWN
+        return TorqueCommand(stamp_ns=int(estimate.stamp_ns), torque_setpoint=torque, reaction_torque=reaction,
+                             slip_ratio_reference=reference, detected_level=level, mode=mode, fault_flags=faults)
 
 
 def make_controller(params: LocoParameters, dt: float, config: ControllerConfig | None = None,

@@ -44,7 +44,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
+from loco_core.jit import kernel
 from loco_core.params import ControllerGains
+
+# Layout of PISlipController.state and .gains, the arrays the kernels take.
+INTEGRATOR, REACTION, FAST_ACTIVE = range(3)
+K_P, K_I, K_A, K_PFAST, K_IFAST, K_AFAST = range(6)
 
 
 @dataclass(frozen=True)
@@ -62,8 +69,41 @@ class PIGains:
         return cls(gains.K_pfast, gains.K_ifast, gains.K_afast)
 
 
+@kernel
+def pi_step(state, gains, dt, slip_ratio, reference, velocity, upper):
+    """One period of Fig 5.3: T_react in [0, upper]; updates state in place (inputs finite)."""
+    e = velocity * (slip_ratio - reference)  # (5.15): slip-velocity error, m/s
+    fast = e < 0.0  # fast set while lambda_hat < lambda_R
+    g = K_PFAST - K_P if fast else 0  # offset of the gain set in `gains`
+    k_p, k_i, k_a = gains[g + K_P], gains[g + K_I], gains[g + K_A]
+    u = k_p * e + state[INTEGRATOR]
+    upper = upper if upper > 0.0 else 0.0
+    t = u if u < upper else upper
+    t = t if t > 0.0 else 0.0
+    state[INTEGRATOR] += dt * k_i * (e + k_a * (t - u))
+    state[REACTION] = t
+    state[FAST_ACTIVE] = 1.0 if fast else 0.0
+    return t
+
+
+@kernel
+def pi_shift(state, delta):
+    state[INTEGRATOR] += delta
+    state[REACTION] += delta
+
+
+@kernel
+def pi_hold(state, upper):
+    upper = upper if upper > 0.0 else 0.0
+    t = state[REACTION] if state[REACTION] < upper else upper
+    state[REACTION] = t
+    if state[INTEGRATOR] > t:
+        state[INTEGRATOR] = t
+    return t
+
+
 class PISlipController:
-    """Fig 5.3 in discrete time; one `step` per PCC period."""
+    """Fig 5.3 in discrete time; one `step` per PCC period (the kernels above on `state`)."""
 
     def __init__(self, slow: PIGains, fast: PIGains, dt: float):
         if not dt > 0.0:
@@ -71,27 +111,43 @@ class PISlipController:
         self.slow = slow
         self.fast = fast
         self.dt = float(dt)
-        self.integrator = 0.0  # I, N m
-        self.reaction = 0.0  # T_react of the last step, N m
-        self.fast_active = True
+        self.gains = np.array([slow.K_p, slow.K_i, slow.K_a, fast.K_p, fast.K_i, fast.K_a])
+        self.state = np.zeros(3)
+        self.reset()
+        pi_hold(self.state.copy(), 0.0)  # compile (or load) the kernels before the loop starts
+        pi_shift(self.state.copy(), 0.0)
+        pi_step(self.state.copy(), self.gains, self.dt, 0.0, 0.0, 0.0, 0.0)
 
     def reset(self) -> None:
-        self.integrator = 0.0
-        self.reaction = 0.0
-        self.fast_active = True
+        self.state[:] = (0.0, 0.0, 1.0)
+
+    @property
+    def integrator(self) -> float:
+        """I, N m."""
+        return float(self.state[INTEGRATOR])
+
+    @integrator.setter
+    def integrator(self, value: float) -> None:
+        self.state[INTEGRATOR] = value
+
+    @property
+    def reaction(self) -> float:
+        """T_react of the last step, N m."""
+        return float(self.state[REACTION])
+
+    @reaction.setter
+    def reaction(self, value: float) -> None:
+        self.state[REACTION] = value
+
+    @property
+    def fast_active(self) -> bool:
+        """Whether the last step used the fast gain set."""
+        return bool(self.state[FAST_ACTIVE])
 
     def step(self, slip_ratio: float, reference: float, velocity: float, upper: float) -> float:
         """T_react (N m) in [0, upper] for estimated slip ratio, reference, velocity (m/s); inputs finite."""
-        e = velocity * (slip_ratio - reference)  # (5.15): slip-velocity error, m/s
-        gains = self.fast if e < 0.0 else self.slow  # fast set while lambda_hat < lambda_R
-        self.fast_active = e < 0.0
-        u = gains.K_p * e + self.integrator
-        upper = upper if upper > 0.0 else 0.0
-        t = u if u < upper else upper
-        t = t if t > 0.0 else 0.0
-        self.integrator += self.dt * gains.K_i * (e + gains.K_a * (t - u))
-        self.reaction = t
-        return t
+        return pi_step(self.state, self.gains, self.dt, float(slip_ratio), float(reference), float(velocity),
+                       float(upper))
 
     def shift(self, delta: float) -> None:
         """Move the reaction and the integrator by delta (N m) together: u and T_react jump by delta, e unchanged.
@@ -101,14 +157,8 @@ class PISlipController:
         torque T = T* - T_react where the slip loop had it; the PI then gives the torque back
         at its own (fast-set) rate as the slip falls below lambda_R.
         """
-        self.integrator += delta
-        self.reaction += delta
+        pi_shift(self.state, float(delta))
 
     def hold(self, upper: float) -> float:
         """Fallback when the estimate is unusable: keep the reaction (clipped to the new T*), freeze I."""
-        upper = upper if upper > 0.0 else 0.0
-        t = self.reaction if self.reaction < upper else upper
-        self.reaction = t
-        if self.integrator > t:
-            self.integrator = t
-        return t
+        return pi_hold(self.state, float(upper))

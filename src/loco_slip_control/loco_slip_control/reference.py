@@ -32,6 +32,11 @@ Levels are ordered by adhesion as in the parameters: very_low(0) < low < wet < d
 
 The reference is lambda_R = scale[level] * lambda_peak(level, Q, v_hat); the
 per-level scale defaults to 1.0 (the seed's Section 5.6 uses 1.15 for very low).
+
+The per-period work (Algorithm 1, the table lookup, lambda_R) is compiled kernels (loco_core.jit)
+on plain arrays: SlipRatioReference.state, level_constants(...) (every level's Polach constants)
+and ReferenceTables.grid. The controller's compiled step calls them; the classes' methods
+(ReferenceTables.peak, AdhesionLevelDetector.update, SlipRatioReference.update, ...) wrap them.
 """
 
 from __future__ import annotations
@@ -39,15 +44,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Literal, Mapping
 
 import numpy as np
 
+from loco_core.jit import kernel
 from loco_core.params import LocoParameters
-from loco_core.polach import PolachCurve, curves
+from loco_core.polach import PolachCurve, coefficient_kernel, curves
 
 INVPHI = (math.sqrt(5.0) - 1.0) / 2.0
+
+# Layout of ReferenceTables.grid, which table_lookup takes with one of the tables.
+V0, DV, NV, Q0, DQ, NQ = range(6)
 
 
 def static_wheel_load(params: LocoParameters) -> float:
@@ -94,15 +102,12 @@ class ReferenceTables:
         self.wheel_load.setflags(write=False)
         self.lambda_peak.setflags(write=False)
         self.mu_peak.setflags(write=False)
-        object.__setattr__(self, "_v0", float(self.velocity[0]))
-        object.__setattr__(self, "_dv", float(self.velocity[1] - self.velocity[0]))
-        object.__setattr__(self, "_nv", int(self.velocity.size))
-        object.__setattr__(self, "_q0", float(self.wheel_load[0]))
         dq = float(self.wheel_load[1] - self.wheel_load[0]) if self.wheel_load.size > 1 else 1.0
-        object.__setattr__(self, "_dq", dq)
-        object.__setattr__(self, "_nq", int(self.wheel_load.size))
-        object.__setattr__(self, "_lam", self.lambda_peak.tolist())
-        object.__setattr__(self, "_mu", self.mu_peak.tolist())
+        grid = np.array([self.velocity[0], self.velocity[1] - self.velocity[0], self.velocity.size,
+                         self.wheel_load[0], dq, self.wheel_load.size], dtype=float)
+        grid.setflags(write=False)
+        object.__setattr__(self, "grid", grid)
+        table_lookup(self.lambda_peak, grid, 0, 0.0, 0.0)  # compile (or load) the kernel
 
     def level_index(self, name: str) -> int:
         try:
@@ -110,50 +115,52 @@ class ReferenceTables:
         except ValueError:
             raise KeyError(f"unknown adhesion level {name!r}; known: {', '.join(self.level_names)}") from None
 
-    def _cell(self, wheel_load: float, velocity: float):
-        x = (velocity - self._v0) / self._dv
-        x = 0.0 if x < 0.0 else (self._nv - 1.0 if x > self._nv - 1.0 else x)
-        j = min(int(x), self._nv - 2)
-        fx = x - j
-        if self._nq == 1:
-            return 0, 0, 0.0, j, fx
-        y = (wheel_load - self._q0) / self._dq
-        y = 0.0 if y < 0.0 else (self._nq - 1.0 if y > self._nq - 1.0 else y)
-        i = min(int(y), self._nq - 2)
-        return i, i + 1, y - i, j, fx
-
     def peak(self, level: int, wheel_load: float, velocity: float) -> tuple[float, float]:
-        """(lambda_peak, mu_peak) at one point, bilinear, scalar fast path (no numpy)."""
-        i0, i1, fy, j, fx = self._cell(wheel_load, velocity)
-        out = []
-        for table in (self._lam[level], self._mu[level]):
-            r0, r1 = table[i0], table[i1]
-            a = r0[j] + fx * (r0[j + 1] - r0[j])
-            b = r1[j] + fx * (r1[j + 1] - r1[j])
-            out.append(a + fy * (b - a))
-        return out[0], out[1]
+        """(lambda_peak, mu_peak) at one point, bilinear, clamped at the grid edges."""
+        level, wheel_load, velocity = int(level), float(wheel_load), float(velocity)
+        return (table_lookup(self.lambda_peak, self.grid, level, wheel_load, velocity),
+                table_lookup(self.mu_peak, self.grid, level, wheel_load, velocity))
 
     def peak_arrays(self, level: np.ndarray, wheel_load: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Vectorised `peak` for arrays of level index, wheel load and velocity (broadcast)."""
-        level, wheel_load, velocity = np.broadcast_arrays(np.asarray(level, dtype=int),
+        level, wheel_load, velocity = np.broadcast_arrays(np.asarray(level, dtype=np.int64),
                                                           np.asarray(wheel_load, float), np.asarray(velocity, float))
-        x = np.clip((velocity - self._v0) / self._dv, 0.0, self._nv - 1.0)
-        j = np.minimum(x.astype(int), self._nv - 2)
-        fx = x - j
-        if self._nq == 1:
-            i0 = i1 = np.zeros_like(j)
-            fy = np.zeros_like(fx)
-        else:
-            y = np.clip((wheel_load - self._q0) / self._dq, 0.0, self._nq - 1.0)
-            i0 = np.minimum(y.astype(int), self._nq - 2)
-            i1 = i0 + 1
-            fy = y - i0
+        flat = [np.ascontiguousarray(a).reshape(-1) for a in (level, wheel_load, velocity)]
         out = []
         for table in (self.lambda_peak, self.mu_peak):
-            a = table[level, i0, j] + fx * (table[level, i0, j + 1] - table[level, i0, j])
-            b = table[level, i1, j] + fx * (table[level, i1, j + 1] - table[level, i1, j])
-            out.append(a + fy * (b - a))
+            values = np.empty(flat[0].size)
+            _lookup_array(table, self.grid, *flat, values)
+            out.append(values.reshape(level.shape)[()])
         return out[0], out[1]
+
+
+@kernel
+def table_lookup(table, grid, level, wheel_load, velocity):
+    """table[level] (one of ReferenceTables' arrays) at (Q, v): bilinear, clamped at the edges; NaN in, NaN out."""
+    if math.isnan(wheel_load) or math.isnan(velocity):
+        return math.nan
+    nv, nq = int(grid[NV]), int(grid[NQ])
+    x = (velocity - grid[V0]) / grid[DV]
+    x = 0.0 if x < 0.0 else (nv - 1.0 if x > nv - 1.0 else x)
+    j = min(int(x), nv - 2)
+    fx = x - j
+    i0, i1, fy = 0, 0, 0.0
+    if nq > 1:
+        y = (wheel_load - grid[Q0]) / grid[DQ]
+        y = 0.0 if y < 0.0 else (nq - 1.0 if y > nq - 1.0 else y)
+        i0 = min(int(y), nq - 2)
+        i1 = i0 + 1
+        fy = y - i0
+    r0, r1 = table[level, i0], table[level, i1]
+    a = r0[j] + fx * (r0[j + 1] - r0[j])
+    b = r1[j] + fx * (r1[j + 1] - r1[j])
+    return a + fy * (b - a)
+
+
+@kernel
+def _lookup_array(table, grid, level, wheel_load, velocity, out):
+    for k in range(out.size):
+        out[k] = table_lookup(table, grid, level[k], wheel_load[k], velocity[k])
 
 
 def build_reference_tables(params: LocoParameters, *, v_max: float = 40.0, dv: float = 0.1,
@@ -201,81 +208,135 @@ def cached_reference_tables(params: LocoParameters, *, v_max: float = 40.0, dv: 
     return tables
 
 
+def level_constants(params: LocoParameters) -> np.ndarray:
+    """PolachCurve.constants of every adhesion level, one row per level in level order: (n_levels, 6)."""
+    by_level = curves(params)
+    return np.stack([by_level[name].constants for name in params.level_names])
+
+
+@kernel
+def _expected(curves, n, normal_force, slip_ratio, velocity):
+    """(mu_actual)_n of (5.21) for level n (row n of level_constants), Q = F_N / 2."""
+    return coefficient_kernel(curves[n], 0.5 * normal_force, slip_ratio, slip_ratio * velocity)
+
+
+@kernel
+def _expected_all(curves, normal_force, slip_ratio, velocity, out):
+    for n in range(out.size):
+        out[n] = _expected(curves, n, normal_force, slip_ratio, velocity)
+
+
+@kernel
+def detect_level(curves, level, mu_hat, normal_force, slip_ratio, velocity):
+    """One period of Algorithm 1 from level index `level` (inputs finite); returns the new level index."""
+    top = curves.shape[0] - 1
+    n = level
+    for _ in range(top + 1):
+        mu_n = _expected(curves, n, normal_force, slip_ratio, velocity)
+        if n < top and mu_hat > 0.5 * (_expected(curves, n + 1, normal_force, slip_ratio, velocity) + mu_n):
+            n += 1  # steps 3-5
+        elif n > 0 and mu_hat < 0.5 * (mu_n + _expected(curves, n - 1, normal_force, slip_ratio, velocity)):
+            n -= 1  # steps 3, 6-7
+        else:
+            break
+    return n
+
+
 class AdhesionLevelDetector:
     """Algorithm 1 on the rear wheelset's estimates; state: the current level index n."""
 
     def __init__(self, params: LocoParameters):
-        levels = params.adhesion_levels
-        stacked = SimpleNamespace(
-            name="all",
-            k_A=np.array([lv.k_A for lv in levels]),
-            k_S=np.array([lv.k_S for lv in levels]),
-            mu_0=np.array([lv.mu_0 for lv in levels]),
-            B=np.array([lv.B for lv in levels]),
-        )
-        self._all = PolachCurve(params.polach, stacked)  # (5.21) for every level in one call
-        self.N = len(levels) - 1
+        self.curves = level_constants(params)
+        self.N = len(params.adhesion_levels) - 1
         self.level = self.N
+        detect_level(self.curves, self.N, 0.0, 1.0, 0.0, 0.0)  # compile (or load) the kernel
 
     def reset(self) -> None:
         self.level = self.N
 
     def expected(self, normal_force: float, slip_ratio: float, velocity: float) -> np.ndarray:
         """(mu_actual)_n of (5.21) for all levels n, Q = F_N / 2."""
-        return self._all.adhesion_coefficient_at(0.5 * normal_force, slip_ratio, velocity)
+        out = np.empty(self.N + 1)
+        _expected_all(self.curves, float(normal_force), float(slip_ratio), float(velocity), out)
+        return out
 
     def update(self, mu_hat: float, normal_force: float, slip_ratio: float, velocity: float) -> int:
         """One period of Algorithm 1 (inputs finite); returns the level index."""
-        mu = self.expected(normal_force, slip_ratio, velocity).tolist()
-        n = self.level
-        for _ in range(self.N + 1):
-            if n < self.N and mu_hat > 0.5 * (mu[n + 1] + mu[n]):  # steps 3-5
-                n += 1
-            elif n > 0 and mu_hat < 0.5 * (mu[n] + mu[n - 1]):  # steps 3, 6-7
-                n -= 1
-            else:
-                break
-        self.level = n
-        return n
+        self.level = detect_level(self.curves, self.level, float(mu_hat), float(normal_force), float(slip_ratio),
+                                  float(velocity))
+        return self.level
 
 
 ReferenceMode = Literal["adaptive", "single_curve", "constant"]
+MODES = ("adaptive", "single_curve", "constant")
+ADAPTIVE, SINGLE_CURVE, CONSTANT = range(3)  # codes of MODES, as reference_update takes them
+LEVEL, REFERENCE, PEAK = range(3)  # layout of SlipRatioReference.state
+
+
+@kernel
+def reference_update(state, mode, constant, scale, curves, table, grid, mu_hat, normal_force, slip_ratio, velocity):
+    """New lambda_R from the rear wheelset's estimates (inputs finite); updates state in place."""
+    if mode == CONSTANT:
+        state[REFERENCE] = constant
+        return constant
+    level = int(state[LEVEL])
+    if mode == ADAPTIVE:
+        level = detect_level(curves, level, mu_hat, normal_force, slip_ratio, velocity)
+        state[LEVEL] = level
+    peak = table_lookup(table, grid, level, 0.5 * normal_force, velocity)
+    state[PEAK] = peak
+    state[REFERENCE] = scale[level] * peak
+    return state[REFERENCE]
 
 
 class SlipRatioReference:
-    """lambda_R for the PI: adaptive (seed), one pseudo-static curve, or a constant."""
+    """lambda_R for the PI: adaptive (seed), one pseudo-static curve, or a constant (reference_update on `state`)."""
 
     def __init__(self, params: LocoParameters, tables: ReferenceTables, *, mode: ReferenceMode = "adaptive",
                  scale: Mapping[str, float] | None = None, constant: float = 0.02, single_level: str = "low"):
         self.tables = tables
         self.mode = mode
-        self.detector = AdhesionLevelDetector(params) if mode == "adaptive" else None
+        self.mode_code = MODES.index(mode)
+        self.curves = level_constants(params)  # Algorithm 1 ('adaptive')
+        self.N = len(params.adhesion_levels) - 1
         scale = dict(scale or {})
         unknown = set(scale) - set(tables.level_names)
         if unknown:
             raise KeyError(f"reference_scale: unknown level {sorted(unknown)[0]!r}")
-        self.scale = [float(scale.get(name, 1.0)) for name in tables.level_names]
+        self.scale = np.array([float(scale.get(name, 1.0)) for name in tables.level_names])
         self.constant = float(constant)
         self.single_index = tables.level_index(single_level)
-        self.level = self.detector.level if self.detector else self.single_index
-        self.reference = constant if mode == "constant" else 0.0
-        self.peak = 0.0
+        self.state = np.array([self.N if mode == "adaptive" else self.single_index,
+                               constant if mode == "constant" else 0.0, 0.0], dtype=float)
+        reference_update(self.state.copy(), *self.kernel_args(), 0.0, 1.0, 0.0, 0.0)  # compile (or load) the kernel
+
+    @property
+    def level(self) -> int:
+        """Index of the level the reference is read for."""
+        return int(self.state[LEVEL])
+
+    @property
+    def reference(self) -> float:
+        """lambda_R of the last update."""
+        return float(self.state[REFERENCE])
+
+    @property
+    def peak(self) -> float:
+        """lambda_peak of the last update."""
+        return float(self.state[PEAK])
 
     def reset(self) -> None:
-        if self.detector:
-            self.detector.reset()
-            self.level = self.detector.level
+        if self.mode == "adaptive":
+            self.state[LEVEL] = self.N
+
+    def kernel_args(self) -> tuple:
+        """reference_update's arguments after `state`: the settings and tables it reads."""
+        return self.mode_code, self.constant, self.scale, self.curves, self.tables.lambda_peak, self.tables.grid
 
     def update(self, mu_hat: float, normal_force: float, slip_ratio: float, velocity: float) -> float:
         """New lambda_R from the rear wheelset's estimates (inputs finite)."""
-        if self.mode == "constant":
-            self.reference = self.constant
-            return self.reference
-        if self.detector is not None:
-            self.level = self.detector.update(mu_hat, normal_force, slip_ratio, velocity)
-        self.peak, _ = self.tables.peak(self.level, 0.5 * normal_force, velocity)
-        self.reference = self.scale[self.level] * self.peak
-        return self.reference
+        return reference_update(self.state, *self.kernel_args(), float(mu_hat), float(normal_force), float(slip_ratio),
+                                float(velocity))
 
 
 def plot_reference_curves(tables: ReferenceTables, path: str | Path, *, wheel_load: float | None = None,

@@ -42,14 +42,44 @@ y_{k-1} = y_k (no derivative kick).
 
 from __future__ import annotations
 
-
 import numpy as np
 
+from loco_core.jit import kernel
 from loco_slip_control.plant import frequency_response
+
+# Layout of SpeedDifferentialPD.gains and the rows of its .state, the arrays the kernels take.
+GAIN_P, GAIN_D, FILTER_A, FILTER_B = range(4)
+Y_PREV, DERIVATIVE, STARTED = range(3)
+
+
+@kernel
+def pd_axle(gains, state, j, omega_ref, omega, feedforward, upper):
+    """Torque command (N m) of front axle j within [0, upper]; omega (rad/s) finite; updates state[:, j]."""
+    if state[STARTED, j] == 0.0:  # first sample after reset: no derivative kick
+        state[Y_PREV, j] = omega
+        state[STARTED, j] = 1.0
+    # Tustin of s/(tau_D s + 1)
+    d = gains[FILTER_A] * state[DERIVATIVE, j] + gains[FILTER_B] * (omega - state[Y_PREV, j])
+    state[DERIVATIVE, j] = d
+    state[Y_PREV, j] = omega
+    torque = feedforward + gains[GAIN_P] * (omega_ref - omega) - gains[GAIN_D] * d
+    return 0.0 if torque < 0.0 else (upper if torque > upper else torque)
+
+
+@kernel
+def pd_reset(state, j):
+    state[STARTED, j] = 0.0
+    state[DERIVATIVE, j] = 0.0
+
+
+@kernel
+def _pd_step(gains, state, omega_ref, omega, feedforward, upper, out):
+    for j in range(out.size):
+        out[j] = pd_axle(gains, state, j, omega_ref, omega[j], feedforward, upper[j])
 
 
 class SpeedDifferentialPD:
-    """Discrete PD of Fig 5.1 for n_axles front wheelsets (vectorised)."""
+    """Discrete PD of Fig 5.1 for n_axles front wheelsets (the kernels above on `state`)."""
 
     def __init__(self, K_P: float, K_D: float, tau_D: float, dt: float, n_axles: int = 3):
         if not dt > 0.0 or not tau_D > 0.0:
@@ -57,37 +87,30 @@ class SpeedDifferentialPD:
         self.K_P = float(K_P)
         self.K_D = float(K_D)
         self.dt = float(dt)
-        self.a = (2.0 * tau_D - dt) / (2.0 * tau_D + dt)
-        self.b = 2.0 / (2.0 * tau_D + dt)
-        self._y_prev = np.zeros(n_axles)
-        self._d = np.zeros(n_axles)
-        self._initialised = np.zeros(n_axles, dtype=bool)
+        self.a, self.b = discrete_derivative_coefficients(tau_D, dt)
+        self.gains = np.array([self.K_P, self.K_D, self.a, self.b])
+        self.state = np.zeros((3, n_axles))  # rows Y_PREV, DERIVATIVE, STARTED (0 or 1) per axle
+        self.reset()
+        zeros = np.zeros(n_axles)
+        _pd_step(self.gains, self.state.copy(), 0.0, zeros, 0.0, zeros, zeros.copy())  # compile (or load) the kernels
 
     def reset(self, axle: int | None = None) -> None:
         """Forget the derivative state (all axles, or one after a sensor dropout)."""
-        if axle is None:
-            self._initialised[:] = False
-            self._d[:] = 0.0
-        else:
-            self._initialised[axle] = False
-            self._d[axle] = 0.0
+        for j in range(self.state.shape[1]) if axle is None else (axle,):
+            pd_reset(self.state, j)
 
     def step(self, omega_ref: float, omega: np.ndarray, feedforward: float, upper: np.ndarray) -> np.ndarray:
         """Torque command (N m) per front axle, within [0, upper]; omega (rad/s) must be finite."""
-        fresh = ~self._initialised
-        if fresh.any():
-            self._y_prev[fresh] = omega[fresh]
-            self._initialised[fresh] = True
-        d = self.a * self._d + self.b * (omega - self._y_prev)  # Tustin of s/(tau_D s + 1)
-        self._d = d
-        self._y_prev = omega.copy()
-        torque = feedforward + self.K_P * (omega_ref - omega) - self.K_D * d
-        return np.minimum(np.maximum(torque, 0.0), upper)
+        out = np.empty(self.state.shape[1])
+        upper = np.broadcast_to(np.asarray(upper, dtype=float), out.shape)
+        _pd_step(self.gains, self.state, float(omega_ref), np.asarray(omega, dtype=float), float(feedforward), upper,
+                 out)
+        return out
 
     @property
     def derivative(self) -> np.ndarray:
         """Filtered motor acceleration estimate D(s) omega, rad/s^2."""
-        return self._d.copy()
+        return self.state[DERIVATIVE].copy()
 
 
 # --- frequency-domain analysis of Fig 5.2 ------------------------------------------------------
