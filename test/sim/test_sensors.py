@@ -87,7 +87,40 @@ def test_truth_adhesion_force_is_both_wheels_contact_forces(scenario_factory):
     for k, (_, truth) in enumerate(_drive(sim, 600)):
         if k % 50:
             continue
-        forces, _ = model.contact_forces(model.observe @ sim.state, sim.environment(), with_slope=False)
+        # model.observe @ state as the integrator computes it (numpy's product rounds differently, and at
+        # zero slip a force of 1e-11 N is not within rtol of 0)
+        observed = sim.integrator.evaluate(sim.state, sim.environment()).observed
+        forces, _ = model.contact_forces(observed, sim.environment(), with_slope=False)
         np.testing.assert_allclose(truth.adhesion_force, forces[0:8:2] + forces[1:8:2], rtol=1e-12)
         differs = max(differs, float(np.max(np.abs(forces[0:8:2] - forces[1:8:2]))))
     assert differs > 1.0          # N: the check saw unequal left and right forces
+
+
+def test_each_noise_sample_is_the_next_draw_of_the_seeded_stream(scenario_factory):
+    """Period by period, one standard normal per noise sample from default_rng(seed), in the order radar
+    (its periods only), motor velocities, motor torques, accelerometer, pitch, pitch rate."""
+    noise = {**SEC4_8_NOISE, "motor_velocity_radps": 0.5, "motor_torque_Nm": 20.0}
+    sim = Simulator(scenario_factory(noise=noise, radar_rate_hz=250.0))
+    rng = np.random.default_rng(sim.scenario.seed)
+    n = sim.scenario.noise
+    for k, (m, truth) in enumerate(_drive(sim, 12)):
+        if k % 4 == 0:
+            assert m.radar_speed == truth.velocity + n.radar_speed_mps * rng.standard_normal()
+            assert m.radar_stamp_ns == truth.stamp_ns
+        velocity_noise, torque_noise = rng.standard_normal(4), rng.standard_normal(4)
+        np.testing.assert_array_equal(m.motor_velocity, truth.motor_velocity + n.motor_velocity_radps * velocity_noise)
+        np.testing.assert_array_equal(m.motor_torque, truth.motor_torque + n.motor_torque_Nm * torque_noise)
+        assert m.acceleration == truth.acceleration + n.acceleration_mps2 * rng.standard_normal()
+        pitch = sim.scenario.rail_angle_rad + truth.body_pitch - sim.level_body_pitch
+        assert m.pitch == pitch + n.pitch_rad * rng.standard_normal()
+        assert m.pitch_rate == sim.state[v_index("theta_V")] + n.pitch_rate_radps * rng.standard_normal()
+
+
+@pytest.mark.parametrize("command", [[math.nan, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+def test_a_bad_torque_command_is_refused_and_changes_nothing(scenario_factory, command):
+    sim = Simulator(scenario_factory())
+    x = sim.state.copy()
+    with pytest.raises(ValueError, match="torque command"):
+        sim.step(command)
+    assert sim.period == 0
+    np.testing.assert_array_equal(sim.state, x)

@@ -24,28 +24,36 @@ any mechanical mode) and takes the contact forces linearly implicitly, like
 backward Euler, which is L-stable for the contact stiffness however large.
 Each contact force depends on the state only through its slip velocity
 s = S x and reference velocity v = V x (wheel loads and the rest vary slowly
-and are taken explicitly), so G has rank 18 and the implicit equation is
-solved with the Woodbury identity: with w = x_{n+1} - x_n,
+and are taken explicitly), so G = B_F J with J = D_s S + D_v V, D_s = diag(dF/ds),
+D_v = diag(dF/dv), has rank 9 and the implicit equation is solved with the
+Woodbury identity: with w = x_{n+1} - x_n and u = J w (the linearised change
+of the nine contact forces over the step),
 
-    w = r + P D c,   (I - S0 D) c = [S; V] r,
-    r = (Phi - I) x_n + Psi g_n,  P = Psi [B_F B_F],  S0 = [S; V] P,
+    w = r + P u,   (I - D_s X_s - D_v X_v) u = D_s S r + D_v V r,
+    r = (Phi - I) x_n + Psi g_n,  P = Psi B_F,  X_s = S P,  X_v = V P,
 
-one 18x18 LU per step and a few matrix-vector products, after one
+one 9x9 solve per step and a few matrix-vector products, after one
 right-hand-side evaluation. The method is first order in the variation of
 the contact forces over a step and exact in everything linear; against Radau
 (rtol 1e-8) on a slipping start it stays within 3e-4 m/s at h = 1 ms
 (test/sim/test_integrator.py).
+
+The evaluation and the step are compiled kernels (loco_core.jit) over matrices
+prepared here, the 9x9 system solved by Gaussian elimination with partial
+pivoting; `advance` runs all its steps and evaluations in one kernel call.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-from scipy.linalg import lapack
 
-from loco_sim.model import N_CONTACTS, Environment, TrainModel
+from loco_core.jit import kernel
+from loco_sim.model import (COUPLER, N_CONTACTS, REFERENCE, SLIP, Environment, TrainModel, contacts_kernel,
+                            nonlinear_kernel)
 
 
 @dataclass(slots=True)
@@ -64,6 +72,120 @@ class Evaluation:
     derivative: np.ndarray
 
 
+@kernel
+def _matvec_add(matrix_t, x, out):
+    """out += M @ x, given matrix_t = M.T (C-contiguous).
+
+    Column by column: the inner loop has no reduction, so it vectorises without reassociating
+    sums; zero entries of x (most of the nonlinear part) are skipped.
+    """
+    m = out.size
+    for j in range(x.size):
+        xj = x[j]
+        if xj != 0.0:
+            for i in range(m):
+                out[i] += matrix_t[j, i] * xj
+
+
+@kernel
+def _solve(a, b):
+    """b = a^-1 b in place by Gaussian elimination with partial pivoting (a is overwritten); False if singular."""
+    n = b.size
+    for k in range(n):
+        pivot, largest = k, abs(a[k, k])
+        for i in range(k + 1, n):
+            if abs(a[i, k]) > largest:
+                pivot, largest = i, abs(a[i, k])
+        if a[pivot, k] == 0.0:
+            return False
+        if pivot != k:
+            for j in range(k, n):
+                a[k, j], a[pivot, j] = a[pivot, j], a[k, j]
+            b[k], b[pivot] = b[pivot], b[k]
+        inverse = 1.0 / a[k, k]
+        for i in range(k + 1, n):
+            factor = a[i, k] * inverse
+            if factor != 0.0:
+                for j in range(k + 1, n):
+                    a[i, j] -= factor * a[k, j]
+                b[i] -= factor * b[k]
+    for k in range(n - 1, -1, -1):
+        total = b[k]
+        for j in range(k + 1, n):
+            total -= a[k, j] * b[j]
+        b[k] = total / a[k, k]
+    return True
+
+
+# ExponentialIntegrator._operators stacks, as row blocks, the transposed matrices that map into the state
+# space (see _matvec_add), so that a kernel takes them as one argument.
+@kernel
+def _blocks(operators, n, m):
+    """The row blocks of `operators`: [Phi - I, Psi]^T (2n rows), A^T (n), P^T = (Psi B_F)^T (m), B_F^T (m), B_u^T."""
+    return (operators[:2 * n], operators[2 * n:3 * n], operators[3 * n:3 * n + m],
+            operators[3 * n + m:3 * n + 2 * m], operators[3 * n + 2 * m:])
+
+
+@kernel
+def _evaluate(x, operators, observe_t, gravity, cos_b, wagon_load, constants, rows, curve,
+              linear, observed, forces, slope, f):
+    """linear = A x, observed, the contact forces and slopes, f = dx/dt without B_u T*."""
+    _, a_t, _, b_f_t, _ = _blocks(operators, x.size, forces.size)
+    linear[:] = 0.0
+    _matvec_add(a_t, x, linear)
+    observed[:] = 0.0
+    _matvec_add(observe_t, x, observed)
+    contacts_kernel(observed, cos_b, wagon_load, constants, curve, forces, slope)
+    np.add(linear, gravity, f)
+    _matvec_add(b_f_t, forces, f)
+    nonlinear_kernel(f, x, observed[COUPLER], constants, rows)
+
+
+@kernel
+def _step(x, derivative, linear, slope, torque, operators, observe_t, x_sv, x_next):
+    """x_next = x + r + P u with (I - D_s X_s - D_v X_v) u = D_s S r + D_v V r (module docstring); False if singular."""
+    n, m = x.size, x_sv.shape[1]
+    propagate_t, _, p_t, _, b_u_t = _blocks(operators, n, m)
+    xg = np.empty(2 * n)                          # [x_n; g_n]
+    xg[:n] = x
+    np.subtract(derivative, linear, xg[n:])       # g_n without the command
+    _matvec_add(b_u_t, torque, xg[n:])
+    r = x_next                                    # r is built in place of the result
+    r[:] = 0.0
+    _matvec_add(propagate_t, xg, r)
+    observed_r = np.zeros(observe_t.shape[1])     # starts with S r, V r
+    _matvec_add(observe_t, r, observed_r)
+    u = np.empty(m)
+    system = np.empty((m, m))
+    for i in range(m):
+        d_s, d_v = slope[i], slope[m + i]
+        u[i] = d_s * observed_r[SLIP + i] + d_v * observed_r[REFERENCE + i]
+        for j in range(m):
+            system[i, j] = (1.0 if i == j else 0.0) - d_s * x_sv[i, j] - d_v * x_sv[m + i, j]
+    if not _solve(system, u):
+        return False
+    _matvec_add(p_t, u, r)
+    x_next += x
+    return True
+
+
+@kernel
+def _advance(steps, x, derivative, linear, slope, torque, operators, observe_t, x_sv, gravity, cos_b, wagon_load,
+             constants, rows, curve, x_end, linear_end, observed_end, forces_end, slope_end, f_end):
+    """`steps` (>= 1) steps from the evaluation at x; the evaluation at the end state into the *_end arrays."""
+    for k in range(steps):
+        if k > 0:
+            x, derivative, linear, slope = x_end.copy(), f_end.copy(), linear_end.copy(), slope_end.copy()
+        if not _step(x, derivative, linear, slope, torque, operators, observe_t, x_sv, x_end):
+            return False
+        _evaluate(x_end, operators, observe_t, gravity, cos_b, wagon_load, constants, rows, curve,
+                  linear_end, observed_end, forces_end, slope_end, f_end)
+    return True
+
+
+_SINGULAR = "integrator step: singular contact Jacobian update"
+
+
 class ExponentialIntegrator:
     """Advances the train model by fixed steps h with the command and environment held (zero-order hold)."""
 
@@ -79,56 +201,57 @@ class ExponentialIntegrator:
         augmented[:n, n:] = np.eye(n) * h
         E = scipy.linalg.expm(augmented)
         phi, psi = E[:n, :n], E[:n, n:]
-        self._propagate = np.hstack([phi - np.eye(n), psi])        # [Phi - I, Psi] @ [x; g]
-        self._linear_and_observed = np.vstack([model.A, model.observe])
-        self._sv = np.vstack([model.S, model.V])                   # 18 x n: slip and reference velocities
-        P = psi @ model.B_F
-        self._P = np.hstack([P, P])                                # n x 18: one column per slope
-        self._S0 = self._sv @ self._P                              # 18 x 18
-        self._identity = np.eye(2 * N_CONTACTS)
-        self._xg = np.zeros(2 * n)
-        self._gravity_key: float | None = None
-        self._gravity = np.zeros(n)
+        P = psi @ model.B_F                                          # n x 9
+        self._x_sv = np.vstack([model.S, model.V]) @ P               # [X_s; X_v], 18 x 9
+        self._operators = np.ascontiguousarray(np.vstack([(phi - np.eye(n)).T, psi.T, model.A.T, P.T, model.B_F.T,
+                                                          model.B_u.T]))   # the blocks of _blocks
+        self._observe_t = np.ascontiguousarray(model.observe.T)
+        self._env: Environment | None = None
+        self._env_args: tuple = ()
 
-    def _set_gravity(self, rail_angle: float) -> None:
-        if rail_angle != self._gravity_key:
-            self._gravity_key = rail_angle
-            self._gravity = self.model.gravity_vector(rail_angle)
+    def _context(self, env: Environment) -> tuple:
+        """The kernels' arguments that depend on env or the model: b(beta), cos(beta), Q_W (3.48a), the model's
+        constants and nonlinear rows, the level's PolachCurve.constants; rebuilt when env changes."""
+        if env is not self._env and env != self._env:
+            model, beta = self.model, env.rail_angle
+            self._env = env
+            self._env_args = (model.gravity_vector(beta), math.cos(beta), model.wagon_wheel_load(beta), model.constants,
+                              model.nonlinear_rows, model.curves[env.level].constants)
+        return self._env_args
+
+    def _new_evaluation(self, x: np.ndarray) -> Evaluation:
+        n = self._n
+        return Evaluation(x, np.empty(self._observe_t.shape[1]), np.empty(N_CONTACTS), np.empty(2 * N_CONTACTS),
+                          np.empty(n), np.empty(n))
 
     def evaluate(self, x: np.ndarray, env: Environment) -> Evaluation:
         """dx/dt at x without B_u T*, with the contact forces and their slopes."""
-        self._set_gravity(env.rail_angle)
-        model = self.model
-        y = self._linear_and_observed @ x
-        linear = y[:self._n]
-        observed = y[self._n:]
-        forces, slope = model.contact_forces(observed, env, with_slope=True)
-        f = linear + self._gravity
-        f += model.B_F @ forces
-        model.add_nonlinear_terms(f, x, observed[22])
-        return Evaluation(x, observed, forces, slope, linear, f)
+        e = self._new_evaluation(np.ascontiguousarray(x, dtype=float))
+        _evaluate(e.x, self._operators, self._observe_t, *self._context(env), e.linear, e.observed, e.forces,
+                  e.slope, e.derivative)
+        return e
 
     def step(self, evaluation: Evaluation, torque_command: np.ndarray) -> np.ndarray:
         """One step of length h from evaluation.x; returns the new state."""
-        n, x = self._n, evaluation.x
-        xg = self._xg
-        xg[:n] = x
-        np.subtract(evaluation.derivative, evaluation.linear, out=xg[n:])    # g_n without the command
-        xg[n:] += self.model.B_u @ torque_command
-        r = self._propagate @ xg
-        slope = evaluation.slope
-        lu, pivots, info = lapack.dgetrf(self._identity - self._S0 * slope)
-        if info != 0:
-            raise FloatingPointError("integrator step: singular contact Jacobian update")
-        c, _ = lapack.dgetrs(lu, pivots, self._sv @ r)
-        r += self._P @ (slope * c)
-        return x + r
+        e, x_next = evaluation, np.empty(self._n)
+        if not _step(e.x, e.derivative, e.linear, e.slope, np.asarray(torque_command, dtype=float), self._operators,
+                     self._observe_t, self._x_sv, x_next):
+            raise FloatingPointError(_SINGULAR)
+        return x_next
 
     def advance(self, x: np.ndarray, torque_command: np.ndarray, env: Environment, steps: int,
                 evaluation: Evaluation | None = None) -> Evaluation:
-        """`steps` steps with the command and environment held; returns the evaluation at the end state."""
+        """`steps` steps with the command and environment held; returns the evaluation at the end state.
+
+        The same as `steps` times evaluate(step(...)), in one kernel call.
+        """
         if evaluation is None or evaluation.x is not x:
             evaluation = self.evaluate(x, env)
-        for _ in range(steps):
-            evaluation = self.evaluate(self.step(evaluation, torque_command), env)
-        return evaluation
+        if steps < 1:
+            return evaluation
+        e, end = evaluation, self._new_evaluation(np.empty(self._n))
+        if not _advance(steps, e.x, e.derivative, e.linear, e.slope, np.asarray(torque_command, dtype=float),
+                        self._operators, self._observe_t, self._x_sv, *self._context(env), end.x, end.linear,
+                        end.observed, end.forces, end.slope, end.derivative):
+            raise FloatingPointError(_SINGULAR)
+        return end

@@ -30,6 +30,9 @@ torque -r_j F on theta_L is -r F on phi_L) and the slip velocity is r phi_L' - v
 r_j theta_L' - v). So S, the truth's wheel surface speed r phi' and every sensor keep
 their form, the motor encoder reads the true theta_M', and the gear mesh sees R / (1 + e_j).
 A zero error leaves every matrix as it was.
+
+The contact forces and n(x) are compiled kernels (loco_core.jit); the integrator calls
+them on its per-period path and TrainModel's methods are thin wrappers around them.
 """
 
 from __future__ import annotations
@@ -40,8 +43,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from loco_core import AXLES
+from loco_core.jit import kernel
 from loco_core.params import LocoParameters
-from loco_core.polach import V_REGULARISATION, PolachCurve, curves
+from loco_core.polach import PolachCurve, coefficient_and_slope_kernel, curves, reference_velocity_kernel
 from loco_core.suspension import COORDINATES, INDEX, VERTICAL_PITCH, locomotive_matrices, primary_vertical_elements
 
 N_Q = len(COORDINATES)            # 29
@@ -52,6 +56,67 @@ N_CONTACTS = 9                    # L11, R11, L12, R12, L21, R21, L22, R22, wago
 
 DAVIS_V_SIGN = 0.01
 """m/s: the Davis resistance opposes motion through tanh(v / DAVIS_V_SIGN), so a train at rest feels none."""
+
+# Layout of TrainModel.observe @ x: slip velocities, reference velocities, F_N rows of (3.44), coupler force.
+SLIP, REFERENCE, NORMAL, COUPLER = 0, N_CONTACTS, 2 * N_CONTACTS, 2 * N_CONTACTS + 4
+# Layout of TrainModel.constants, the scalars the kernels below take.
+UNSPRUNG_WEIGHT, WAGON_WHEELS, INV_M_V, INV_I_V, INV_M_WAG, H_C, L_C, M_WAG, WAGON_AXLES, K_A, K_AD = range(11)
+# Layout of TrainModel.nonlinear_rows. State indices reach the kernels as arguments, not globals: numba
+# freezes globals into the cached machine code, which would miss a change of loco_core.suspension's order.
+ROW_THETA_V, ROW_VX_V, ROW_VZ_V, ROW_VTHETA_V, ROW_V_WAG = range(5)
+
+
+@kernel
+def davis_kernel(v_wagons, constants):
+    """F_r of (3.50), N (see TrainModel.davis_resistance)."""
+    m_w, n_axles = constants[M_WAG], constants[WAGON_AXLES]
+    m_a = m_w / n_axles
+    v_kmh = 3.6 * v_wagons
+    per_tonne = 2.943 + 89000.0 / m_a + 0.0305 * abs(v_kmh) + 1718.0 * constants[K_AD] * v_kmh**2 / (m_a * n_axles)
+    return m_w / 1000.0 * constants[K_A] * per_tonne * math.tanh(v_wagons / DAVIS_V_SIGN)
+
+
+@kernel
+def normal_force_kernel(observed, axle, cos_b, constants):
+    """F_N of wheelset `axle` (3.44), N, from observed = TrainModel.observe @ x."""
+    return observed[NORMAL + axle] + constants[UNSPRUNG_WEIGHT] * cos_b
+
+
+@kernel
+def contacts_kernel(observed, cos_b, wagon_load, constants, curve, forces, slope):
+    """The nine contact forces (N) into `forces`, their slopes d F / d s, d F / d v (N s/m) into `slope` (18).
+
+    observed = TrainModel.observe @ x; wagon_load is Q_W (3.48a); curve the level's PolachCurve.constants.
+    """
+    for k in range(N_CONTACTS):
+        if k < N_CONTACTS - 1:
+            load = 0.5 * normal_force_kernel(observed, k // 2, cos_b, constants)   # (3.46a) Q = F_N / 2 per wheel
+            scale = load                                             # (3.47) F = mu Q per wheel
+        else:
+            load = wagon_load
+            scale = load * constants[WAGON_WHEELS]                   # (3.49) F_aW = n_W Q_W mu_W
+        if scale < 0.0:
+            scale = 0.0                                              # a lifted wheel carries no force
+        v = observed[REFERENCE + k]
+        v_ref = reference_velocity_kernel(v)
+        mu, d_slip, d_ref = coefficient_and_slope_kernel(curve, load, observed[SLIP + k], v_ref)
+        forces[k] = mu * scale
+        slope[k] = d_slip * scale
+        slope[N_CONTACTS + k] = d_ref * (v / v_ref) * scale          # through v_ref = sqrt(v^2 + V_REG^2)
+
+
+@kernel
+def nonlinear_kernel(f, x, coupler_force, constants, rows):
+    """f += n(x): the coupler's cos/sin(theta_V) remainders and the Davis resistance, as accelerations."""
+    theta = x[rows[ROW_THETA_V]]
+    cos_m1 = math.cos(theta) - 1.0
+    sin_t = math.sin(theta)
+    f[rows[ROW_VX_V]] -= coupler_force * cos_m1 * constants[INV_M_V]                                   # (3.6a)
+    f[rows[ROW_VZ_V]] -= coupler_force * sin_t * constants[INV_M_V]                                    # (3.13a)
+    pitch_arm = constants[H_C] * cos_m1 + constants[L_C] * sin_t
+    f[rows[ROW_VTHETA_V]] -= pitch_arm * coupler_force * constants[INV_I_V]                           # (3.19a)
+    v_wag = rows[ROW_V_WAG]
+    f[v_wag] -= davis_kernel(x[v_wag], constants) * constants[INV_M_WAG]                              # (3.31a)
 
 
 def q_index(name: str) -> int:
@@ -79,13 +144,11 @@ class TrainModel:
         self.curves: dict[str, PolachCurve] = curves(params)
         self._build_linear()
         self._build_contacts()
-        self._theta_V = q_index("theta_V")
-        self._vx_V, self._vz_V, self._vtheta_V = v_index("x_V"), v_index("z_V"), v_index("theta_V")
-        self._inv_m_V = 1.0 / params.masses.m_V
-        self._inv_I_V = 1.0 / params.inertias.I_V
-        self._inv_m_wag = 1.0 / params.wagons.m_W
-        self._H_C, self._L_C = params.geometry.H_C, params.geometry.L_C
-        self._cos_cache: tuple[float, float] = (0.0, 1.0)
+        w, rr = params.wagons, params.rolling_resistance
+        self.constants = np.array([self.unsprung_weight, w.n_wheels, 1.0 / params.masses.m_V, 1.0 / params.inertias.I_V,
+                                   1.0 / w.m_W, params.geometry.H_C, params.geometry.L_C, w.m_W, w.n_axles, rr.K_a,
+                                   rr.k_ad])
+        self.nonlinear_rows = np.array([q_index("theta_V"), v_index("x_V"), v_index("z_V"), v_index("theta_V"), V_WAG])
 
     # ----------------------------------------------------------------- linear part
     def _build_linear(self) -> None:
@@ -183,8 +246,6 @@ class TrainModel:
                 N[a, v_index(name)] += e.c * coefficient
             N[a, TORQUE.start + a] = p.housing_reaction_factor / lever      # k T_M / (L_MP + L_MW), k of (3.40)
         self.normal_rows = N
-        self._load_to_force = np.ones(N_CONTACTS)
-        self._load_to_force[8] = p.wagons.n_wheels
         self.unsprung_weight = (p.geometry.L_MP / lever * p.masses.m_MH + p.masses.m_WW) * p.environment.g
         # One stacked matrix gives every linear quantity the forces need in one product.
         self.observe = np.vstack([S, V, N, self.coupler_row[None, :]])
@@ -201,11 +262,7 @@ class TrainModel:
     def davis_resistance(self, v_wagons: float) -> float:
         """F_r of (3.50), N. The formula's coefficients are those of the SI form of the Modified
         Davis equation, whose speed unit is km/h (0.0305 = 0.01 lb/ton/mph in N/t per km/h)."""
-        w, rr = self.params.wagons, self.params.rolling_resistance
-        m_a = w.m_W / w.n_axles
-        v_kmh = 3.6 * v_wagons
-        per_tonne = 2.943 + 89000.0 / m_a + 0.0305 * abs(v_kmh) + 1718.0 * rr.k_ad * v_kmh**2 / (m_a * w.n_axles)
-        return w.m_W / 1000.0 * rr.K_a * per_tonne * math.tanh(v_wagons / DAVIS_V_SIGN)
+        return float(davis_kernel(float(v_wagons), self.constants))
 
     # -------------------------------------------------------------- static state
     def initial_state(self, velocity: float, env: Environment) -> np.ndarray:
@@ -241,35 +298,16 @@ class TrainModel:
         The slopes (18) are d F / d s (N s/m) and d F / d v (N s/m): with s = S x and
         v = V x, the forces' Jacobian is B_F [diag(first 9) S + diag(last 9) V].
         """
-        s = observed[0:9]
-        v = observed[9:18]
-        if self._cos_cache[0] != env.rail_angle:
-            self._cos_cache = (env.rail_angle, math.cos(env.rail_angle))
-        cos_b = self._cos_cache[1]
-        load = np.empty(N_CONTACTS)
-        half_normal = 0.5 * (observed[18:22] + self.unsprung_weight * cos_b)
-        load[0:8:2] = half_normal       # (3.46a) Q = F_N / 2 per wheel
-        load[1:8:2] = half_normal
-        load[8] = self.wagon_wheel_load(env.rail_angle)
-        v_ref = np.sqrt(v * v + V_REGULARISATION**2)
-        scale = load * self._load_to_force    # (3.47) F = mu Q per wheel; (3.49) F_aW = n_W Q_W mu_W
-        np.maximum(scale, 0.0, out=scale)     # a lifted wheel carries no force
-        curve = self.curves[env.level]
-        if with_slope:
-            mu, slope, slope_ref = curve.coefficient_and_slope(load, s, v_ref)
-            # d F / d x = slope S + slope_ref (v / v_ref) V: both rows enter the integrator's Jacobian
-            return mu * scale, np.concatenate([slope * scale, slope_ref * (v / v_ref) * scale])
-        return curve.adhesion_coefficient(load, s / v_ref, s) * scale, None
+        forces, slope = np.empty(N_CONTACTS), np.empty(2 * N_CONTACTS)
+        contacts_kernel(np.ascontiguousarray(observed, dtype=float), math.cos(env.rail_angle),
+                        self.wagon_wheel_load(env.rail_angle), self.constants, self.curves[env.level].constants,
+                        forces, slope)
+        return forces, (slope if with_slope else None)
 
     def add_nonlinear_terms(self, f: np.ndarray, x: np.ndarray, coupler_force: float) -> None:
         """f += n(x): the coupler's cos/sin(theta_V) remainders and the Davis resistance, as accelerations."""
-        theta = x[self._theta_V]
-        cos_m1 = math.cos(theta) - 1.0
-        sin_t = math.sin(theta)
-        f[self._vx_V] -= coupler_force * cos_m1 * self._inv_m_V                                   # (3.6a)
-        f[self._vz_V] -= coupler_force * sin_t * self._inv_m_V                                    # (3.13a)
-        f[self._vtheta_V] -= (self._H_C * cos_m1 + self._L_C * sin_t) * coupler_force * self._inv_I_V  # (3.19a)
-        f[V_WAG] -= self.davis_resistance(x[V_WAG]) * self._inv_m_wag                              # (3.31a)
+        nonlinear_kernel(f, np.ascontiguousarray(x, dtype=float), float(coupler_force), self.constants,
+                         self.nonlinear_rows)
 
     def derivative(self, x: np.ndarray, torque_command: np.ndarray, env: Environment,
                    gravity: np.ndarray | None = None) -> np.ndarray:
@@ -279,5 +317,5 @@ class TrainModel:
         observed = self.observe @ x
         forces, _ = self.contact_forces(observed, env, with_slope=False)
         f = self.A @ x + self.B_u @ torque_command + gravity + self.B_F @ forces
-        self.add_nonlinear_terms(f, x, observed[22])
+        self.add_nonlinear_terms(f, x, observed[COUPLER])
         return f

@@ -25,16 +25,18 @@ RK45_RTOL = 1e-6
 RK45_ATOL = 1e-8
 
 
+_VELOCITY_ROWS = np.array([v_index("x_V")] + [v_index(f"{w}{a}") for a in AXLES for w in ("theta_L", "theta_R")])
+
+
 def _velocities(model: TrainModel, x: np.ndarray) -> np.ndarray:
-    rows = [v_index("x_V")] + [v_index(f"{w}{a}") for a in AXLES for w in ("theta_L", "theta_R")]
-    v = x[rows].copy()
+    v = x[_VELOCITY_ROWS]
     v[1:] *= model.params.geometry.r
     return v
 
 
 def _run(scenario, model, periods, advance):
     p = model.params
-    motors = [v_index(f"theta_M{a}") for a in AXLES]
+    motors = np.array([v_index(f"theta_M{a}") for a in AXLES])
     x = model.initial_state(scenario.initial_velocity_mps, Environment(scenario.rail_angle_rad, scenario.level_at(0)))
     out = np.empty((periods, 9))
     started = time.perf_counter()
@@ -54,6 +56,11 @@ def run(args) -> dict:
     model = TrainModel(scenario.parameters())
     substeps = args.substeps
     integrator = ExponentialIntegrator(model, scenario.dt / substeps)
+    # Both runs' compiled kernels are compiled (or loaded from numba's cache) before the clocks start.
+    env = Environment(scenario.rail_angle_rad, scenario.level_at(0))
+    x0 = model.initial_state(scenario.initial_velocity_mps, env)
+    integrator.advance(x0, np.zeros(4), env, substeps)
+    model.derivative(x0, np.zeros(4), env)
     ours, ours_wall = _run(scenario, model, periods, lambda x, c, env: integrator.advance(x, c, env, substeps).x)
     evaluations = 0
 
