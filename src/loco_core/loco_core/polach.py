@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
 from loco_core.jit import kernel
@@ -100,9 +99,24 @@ def coefficient_and_slope_kernel(c, wheel_load, slip_velocity, velocity_ref):
     return coefficient, slope, -dcoef_deps * eps / velocity_ref
 
 
-_F8 = "float64"
-_coefficient_ufunc = numba.vectorize([f"{_F8}({', '.join([_F8] * 9)})"], cache=True)(_coefficient.py_func)
-_friction_ufunc = numba.vectorize([f"{_F8}({', '.join([_F8] * 4)})"], cache=True)(_friction.py_func)
+@kernel
+def _coefficient_loop(c, wheel_load, slip_ratio_, slip_velocity, out):
+    for i in range(out.size):
+        out[i] = coefficient_kernel(c, wheel_load[i], slip_ratio_[i], slip_velocity[i])
+
+
+@kernel
+def _friction_loop(c, slip_velocity, out):
+    for i in range(out.size):
+        out[i] = friction_kernel(c, slip_velocity[i])
+
+
+def _broadcast(loop, c, *arrays):
+    """loop(c, *flat arrays, out) over the broadcast of `arrays`, shaped like it (a float for scalars)."""
+    arrays = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in arrays))
+    out = np.empty(arrays[0].shape)
+    loop(c, *(np.ascontiguousarray(a).ravel() for a in arrays), out.reshape(-1))
+    return out if out.ndim else float(out)
 
 
 @kernel
@@ -117,8 +131,8 @@ def _coefficient_and_slope_arrays(c, wheel_load, slip_velocity, velocity_ref):
 class PolachCurve:
     """The adhesion characteristic of one adhesion level; its formulas are the kernels above.
 
-    The array methods broadcast like numpy (they are numba ufuncs over the same kernels);
-    compiled code takes `constants` and calls the kernels directly.
+    The array methods broadcast like numpy (loops over the same kernels); compiled code takes
+    `constants` and calls the kernels directly.
     """
 
     def __init__(self, constants: PolachConstants, level: AdhesionLevel):
@@ -129,18 +143,16 @@ class PolachCurve:
         self.k_A = level.k_A
         self.k_S = level.k_S
         self.contact = constants.G * math.pi * constants.a * constants.b * constants.C1 / 4.0
-        self._args = (self.mu_0, self.ratio, self.B, self.k_A, self.k_S, self.contact)
-        # (6,) for one level; (6, n) for a level of stacked arrays (the array methods broadcast)
-        self.constants = np.array(np.broadcast_arrays(*self._args), dtype=float)
+        self.constants = np.array([self.mu_0, self.ratio, self.B, self.k_A, self.k_S, self.contact], dtype=float)
         self.constants.flags.writeable = False
 
     def friction(self, slip_velocity):
         """mu of (2.11): the friction coefficient at slip velocity v_s."""
-        return _friction_ufunc(*self._args[:3], slip_velocity)
+        return _broadcast(_friction_loop, self.constants, slip_velocity)
 
     def adhesion_coefficient(self, wheel_load, slip_ratio_, slip_velocity):
         """mu_actual of (2.14) for wheel load Q (N), slip ratio and slip velocity (m/s)."""
-        return _coefficient_ufunc(*self._args, wheel_load, slip_ratio_, slip_velocity)
+        return _broadcast(_coefficient_loop, self.constants, wheel_load, slip_ratio_, slip_velocity)
 
     def adhesion_coefficient_at(self, wheel_load, slip_ratio_, velocity):
         """(3.45): mu_actual = f_Polach(level, Q, lambda, v), with v_s = lambda v."""
