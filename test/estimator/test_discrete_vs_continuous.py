@@ -118,3 +118,14 @@ def test_discrete_filter_tracks_kalman_bucy(params, reduced, which):
         assert diff <= bound, f"{which} {name}: |discrete - continuous| = {diff:.4g} > {bound:.4g}"
         # and the discrete filter is a useful estimator in its own right
         assert np.max(np.abs(d[-200:] - true[-200:, idx])) <= np.max(np.abs(c[-200:] - true[-200:, idx])) + bound
+
+
+def test_step_product_is_the_matrix_vector_product():
+    from loco_estimator.kalman import step_product
+
+    rng = np.random.default_rng(3)
+    M = rng.standard_normal((41, 38))
+    z = rng.standard_normal(38)
+    out = np.empty(41)
+    step_product(np.ascontiguousarray(M.T), z, out)
+    np.testing.assert_allclose(out, M @ z, rtol=1e-12, atol=1e-12)

@@ -195,3 +195,28 @@ def test_radar_timeout_is_configurable(params, reduced):
     m = _sample(params, 20)
     m.radar_stamp_ns = 0
     assert est.step(m).status & STATUS_RADAR_STALE
+
+
+def test_the_kernels_are_compiled_before_the_first_step(estimator, params):
+    """Construction runs every step kernel (compiled, or loaded from numba's cache): the PCC loop compiles nothing."""
+    from loco_estimator import core
+
+    kernels = (core._read_sample, core._update, core._step_kernel)       # the ones Python calls
+    before = [len(k.signatures) for k in kernels]
+    assert all(before)
+    estimator.reset()
+    _run(estimator, params, 20)
+    estimator.step(_sample(params, 20, radar_speed=np.nan, pitch=np.nan))
+    assert [len(k.signatures) for k in kernels] == before
+
+
+def test_each_estimate_owns_its_arrays(estimator, params):
+    """An Estimate kept across periods is not overwritten by the next step."""
+    estimator.reset()
+    first = _run(estimator, params, 5)
+    kept = [a.copy() for a in (first.adhesion_force, first.normal_force, first.adhesion_coefficient,
+                               first.slip_ratio, first.wheel_surface_velocity)]
+    _run(estimator, params, 5, start=5, torque=3000.0)
+    for a, b in zip(kept, (first.adhesion_force, first.normal_force, first.adhesion_coefficient,
+                           first.slip_ratio, first.wheel_surface_velocity)):
+        np.testing.assert_array_equal(a, b)

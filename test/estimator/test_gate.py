@@ -276,3 +276,23 @@ def test_the_gate_can_be_switched_off(params, reduced):
     assert est.gate is None
     out = _run_with_spike(est, params, "radar_speed", 2.0, after=0)
     assert out[0].status == STATUS_OK
+
+
+def test_innovation_gate_screen_rejects_persists_and_readmits():
+    """InnovationGate.screen (the kernel the step uses) on one row: d = 1, s^2 = 1, g = 1, k = 2, persistence 3."""
+    from loco_estimator.gate import InnovationGate
+
+    gate = InnovationGate(np.array([1.0]), np.array([1.0]), np.array([1.0]), 4.0, 3)
+    assert gate.threshold(0) == 3.0                                    # d + k s
+    assert gate.screen(0, True, 2.9) == (True, False)
+    assert gate.screen(0, True, -3.1) == (False, False)               # rejected; c = 1 widens the gate
+    assert gate.threshold(0) == pytest.approx(1.0 + 2.0 * math.sqrt(2.0))
+    assert gate.screen(0, True, 3.5) == (True, False)                 # admitted by the widened gate, c kept
+    assert gate.unused[0] == 1
+    assert gate.screen(0, True, 2.0) == (True, False)                 # back inside the normal gate: c = 0
+    assert gate.unused[0] == 0
+    assert [gate.screen(0, True, 100.0) for _ in range(3)] == [(False, False), (False, False), (False, True)]
+    assert gate.screen(0, False, 0.0) == (False, False)               # invalid: counts unused, ends the rejection
+    assert (gate.unused[0], gate.rejected[0]) == (4, 0)
+    gate.reset()
+    assert (gate.unused[0], gate.rejected[0]) == (0, 0)

@@ -6,10 +6,13 @@ velocities (4.17), normal forces (4.52)-(4.58)) that are linear in the
 filtered state and the input u = [sin(beta), cos(beta), T_M11..T_M22]. For
 every subset of valid measurement rows one matrix
 
-    [x_k|k ; x_k+1|k ; H [x_k|k; u_k]] = M_ext[mask] [x_k|k-1 ; u_k ; y_k]
+    [x_k|k (reported rows) ; x_k+1|k ; H [x_k|k; u_k]] = M_ext[mask] [x_k|k-1 ; u_k ; y_k]
 
-is precomputed, so a step is: read and validate the sample, one
-matrix-vector product, slip ratios (4.59) and adhesion coefficients (4.60).
+is precomputed (the reported rows of x_k|k: v_V, F_a11..F_a22, F_C), so a
+step is: read and validate the sample, one matrix-vector product, slip ratios
+(4.59) and adhesion coefficients (4.60). These are compiled kernels
+(loco_core.jit) on the estimator's arrays; Python initialises the filter and
+packs the Estimate.
 
 Validity (Measurements -> rows):
 
@@ -37,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from loco_core.jit import kernel
 from loco_core.params import LocoParameters
 from loco_core.polach import slip_ratio
 from loco_core.scenario import Noise
@@ -44,8 +48,8 @@ from loco_core.signals import (STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED, 
                                STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE, Estimate, Measurements)
 
 from loco_estimator.gate import (STEP_RESPONSE_HORIZON_S, InnovationGate, chi2_threshold, noise_innovation_variance,
-                                 step_response_peaks)
-from loco_estimator.kalman import DiscreteKalman, LinearModel
+                                 screen_kernel, step_response_peaks)
+from loco_estimator.kalman import DiscreteKalman, LinearModel, step_product
 from loco_estimator.metrics import SEED
 from loco_estimator.radius import WheelRadiusEstimator, calibration_adhesion_limit
 from loco_estimator.reduction import ReducedWheelset
@@ -53,6 +57,176 @@ from loco_estimator.reduction import ReducedWheelset
 N_AXLES = 4
 MIN_NORMAL_FORCE = 1.0
 """N: normal-force floor of the division (4.60) (a lifting wheelset gives mu -> 0, not inf)."""
+
+
+# The step's integer constants (SteadyStateEstimator._spec): sizes, row layout (-1: no such row), options.
+(S_N, S_M, S_ACCEL, S_RADAR, S_THETA, S_RATE, S_MOTOR, S_RADAR_TIMEOUT_NS, S_WARM_SAMPLES, S_GATED, S_PERSISTENCE,
+ S_CORRECT_RADIUS, S_WORK, S_SENSOR_BIT) = (0, 1, 2, 3, 4, 5, 6, 10, 11, 12, 13, 14, 15, 20)
+"""S_MOTOR: the four motor rows from here; S_WORK: where the workspace's parts after the first start (5 entries,
+SteadyStateEstimator._workspace); S_SENSOR_BIT: each Kalman row's sensor INVALID bit from here."""
+# Its float constants (SteadyStateEstimator._settings).
+F_LPF_ALPHA, F_LEVEL_BODY_PITCH, F_GATE_K = range(3)
+# The step's product [v_V, F_a11..F_a22, F_C of x_k|k; x_k+1|k; dv_V/dt, v_dL (4), F_N (4)]: offsets.
+P_VELOCITY, P_FORCE, P_COUPLER, P_PRIOR = 0, 1, 5, 6
+
+_slip_ratio = kernel(slip_ratio)
+"""loco_core.polach's (4.59) with its standstill regularisation, compiled for the step's scalars."""
+
+
+@kernel
+def _update_rail_angle(rail, pitch, alpha, warm_samples):
+    """(4.20) discretised exactly: beta <- beta + alpha (beta_IMU - beta), alpha = 1 - exp(-dt / tau).
+
+    rail = [beta, samples taken]; over the first warm_samples the plain average (warm start).
+    """
+    samples = rail[1] + 1.0
+    rail[1] = samples
+    if samples == 1.0:
+        rail[0] = pitch
+        return
+    gain = max(alpha, 1.0 / samples) if samples <= warm_samples else alpha
+    rail[0] += gain * (pitch - rail[0])
+
+
+@kernel
+def _read_sample(spec, settings, z, rail, table, counts, gated, omega, torque, radar, radar_age_ns,
+                 accel, pitch, pitch_rate):
+    """Validate one sample (module docstring) into u and y of z = [x_k|k-1; u; y], with the rail-angle filter.
+
+    The held torques are u's torque entries. Returns (mask of usable rows, status, the rail state before).
+    """
+    n, m = spec[S_N], spec[S_M]
+    u, y = z[n:n + m], z[n + m:]
+    p = y.size
+    accel_row, radar_row, theta_row, rate_row = spec[S_ACCEL], spec[S_RADAR], spec[S_THETA], spec[S_RATE]
+    k, persistence = settings[F_GATE_K], spec[S_PERSISTENCE]
+    status = 0
+    mask = (1 << p) - 1
+    beta_before, samples_before = rail[0], rail[1]
+    imu_ok = math.isfinite(pitch) and (rate_row < 0 or math.isfinite(pitch_rate))
+    if not imu_ok:
+        status |= STATUS_IMU_INVALID
+        if theta_row >= 0:
+            mask &= ~((1 << theta_row) | (1 << rate_row))
+        if gated:
+            screen_kernel(table, k, persistence, counts, p, False, 0.0)
+    else:
+        use = True
+        if gated:                               # row p of the gate: the rail-angle filter's input
+            use, persisted = screen_kernel(table, k, persistence, counts, p, True, pitch - rail[0])
+            if not use:
+                status |= STATUS_MEASUREMENT_REJECTED | (STATUS_IMU_INVALID if persisted else 0)
+                if theta_row >= 0:
+                    mask &= ~(1 << theta_row)   # the same angle: theta_V = beta_IMU - beta_hat
+        if use:
+            _update_rail_angle(rail, pitch, settings[F_LPF_ALPHA], spec[S_WARM_SAMPLES])
+    if not math.isfinite(accel):
+        status |= STATUS_IMU_INVALID
+        mask &= ~(1 << accel_row)
+        accel = 0.0
+    if not math.isfinite(radar):
+        status |= STATUS_RADAR_INVALID
+        mask &= ~(1 << radar_row)
+        radar = 0.0
+    elif radar_age_ns > spec[S_RADAR_TIMEOUT_NS]:
+        status |= STATUS_RADAR_STALE
+        mask &= ~(1 << radar_row)
+    for a in range(N_AXLES):
+        row = spec[S_MOTOR + a]
+        if math.isfinite(torque[a]):
+            u[2 + a] = torque[a]
+        if math.isfinite(omega[a]) and math.isfinite(torque[a]):
+            y[row] = omega[a]
+        else:
+            status |= STATUS_MOTOR_INVALID
+            mask &= ~(1 << row)
+            y[row] = 0.0
+    beta = rail[0]
+    u[0] = math.sin(beta)
+    u[1] = math.cos(beta)
+    y[accel_row] = accel
+    y[radar_row] = radar
+    if theta_row >= 0:
+        y[theta_row] = pitch - beta + settings[F_LEVEL_BODY_PITCH] if imu_ok else 0.0   # (4.19)
+        y[rate_row] = pitch_rate if imu_ok else 0.0
+    return mask, status, beta_before, samples_before
+
+
+@kernel
+def _screen(spec, settings, CD_T, z, rail, table, counts, mask, status, beta_before, samples_before):
+    """Gate the valid rows on their innovations y - C x_k|k-1 - D u_k; returns the new (mask, status)."""
+    n, m = spec[S_N], spec[S_M]
+    y = z[n + m:]
+    k, persistence = settings[F_GATE_K], spec[S_PERSISTENCE]
+    predicted = np.empty(y.size)
+    step_product(CD_T, z[:n + m], predicted)
+    for row in range(y.size):
+        valid = (mask >> row) & 1 == 1
+        use, persisted = screen_kernel(table, k, persistence, counts, row, valid, y[row] - predicted[row])
+        if valid and not use:
+            mask &= ~(1 << row)
+            status |= STATUS_MEASUREMENT_REJECTED | (spec[S_SENSOR_BIT + row] if persisted else 0)
+    theta_row = spec[S_THETA]
+    if theta_row >= 0 and not (mask >> theta_row) & 1 and rail[1] != samples_before:
+        # theta_V rejected: its angle must not enter the rail-angle filter either
+        rail[0], rail[1] = beta_before, samples_before
+        z[n] = math.sin(beta_before)
+        z[n + 1] = math.cos(beta_before)
+    return mask, status
+
+
+@kernel
+def _update(spec, M, z, product, eta, out, mask):
+    """The filter step with mask's matrix, then the outputs (4.59), (4.60) into out's rows
+    [F_a, F_N, mu, lambda, v_dL]; returns (v, dv/dt, F_C)."""
+    n = spec[S_N]
+    step_product(M[mask], z, product)
+    z[:n] = product[P_PRIOR:P_PRIOR + n]
+    d = P_PRIOR + n
+    v = product[P_VELOCITY]
+    coupler = product[P_COUPLER]
+    correct = spec[S_CORRECT_RADIUS] == 1
+    correction = 0.0
+    for a in range(N_AXLES):
+        force = product[P_FORCE + a]
+        wheel = product[d + 1 + a]
+        normal = product[d + 5 + a]
+        if correct:
+            # radius.py: surface velocity eta v_dL, F_a / eta, and (4.18) kept with the corrected forces
+            wheel = eta[a] * wheel
+            corrected = force / eta[a]
+            correction += force - corrected
+            force = corrected
+        out[0, a] = force
+        out[1, a] = normal
+        out[2, a] = force / (MIN_NORMAL_FORCE if normal < MIN_NORMAL_FORCE else normal)    # (4.60)
+        out[3, a] = _slip_ratio(wheel - v, v)                                               # (4.59)
+        out[4, a] = wheel
+    return v, product[d], coupler - correction
+
+
+@kernel
+def _workspace_parts(spec, work):
+    """(settings, gate table, [C D]^T, z, rail, product): views of the workspace (SteadyStateEstimator._workspace)."""
+    n, m = spec[S_N], spec[S_M]
+    table, CD_T, z, rail, product = spec[S_WORK:S_WORK + 5]
+    p = rail - z - n - m
+    return (work[:table], work[table:CD_T].reshape((4, p + 1)), work[CD_T:z].reshape((n + m, p)), work[z:rail],
+            work[rail:product], work[product:])
+
+
+@kernel
+def _step_kernel(spec, work, M, counts, eta, out, omega, torque, radar, radar_age_ns, accel, pitch, pitch_rate):
+    """One period of an initialised estimator: read, gate, update. Returns (status, v, dv/dt, F_C, beta)."""
+    settings, table, CD_T, z, rail, product = _workspace_parts(spec, work)
+    gated = spec[S_GATED] == 1
+    mask, status, beta_before, samples_before = _read_sample(
+        spec, settings, z, rail, table, counts, gated, omega, torque, radar, radar_age_ns, accel, pitch, pitch_rate)
+    if gated:
+        mask, status = _screen(spec, settings, CD_T, z, rail, table, counts, mask, status, beta_before,
+                               samples_before)
+    v, a, coupler = _update(spec, M, z, product, eta, out, mask)
+    return status, v, a, coupler, rail[0]
 
 
 SEED_SENSOR_NOISE = Noise(radar_speed_mps=0.1, acceleration_mps2=0.01, pitch_rad=0.01, pitch_rate_radps=0.01)
@@ -113,6 +287,8 @@ class SteadyStateEstimator:
     ROW_RADAR = 1
     PITCH_ROWS: tuple[int, ...] = ()
     MOTOR_ROWS: tuple[int, ...] = ()
+    level_body_pitch = 0.0
+    """theta_V at rest on level track, where the IMU reads zero (the full estimator's pitch row, (4.19))."""
 
     def __init__(self, params: LocoParameters, model: LinearModel, reduced: ReducedWheelset, H: np.ndarray,
                  gain_subsets: list[np.ndarray], config: EstimatorConfig, *, max_force_step: float,
@@ -126,48 +302,73 @@ class SteadyStateEstimator:
         n, m, p = self.kalman.n, self.kalman.m, self.kalman.p
         self.n, self.m, self.p = n, m, p
         self.H = H
-        Hx, Hu = H[:, :n], H[:, n:]
-        self._M = []
-        for M in self.kalman.step_matrices:
-            derived = Hx @ M[:n]
-            derived[:, n:n + m] += Hu
-            self._M.append(np.ascontiguousarray(np.vstack([M, derived])))
-        self._z = np.zeros(n + m + p)
-        self._x_prior = self._z[:n]          # view: the prior lives in the input vector
-        self._u = self._z[n:n + m]
-        self._y = self._z[n + m:]
-        self._torque_held = np.zeros(N_AXLES)
-        self._full_mask = 2 ** p - 1
-        self._radar_timeout_ns = int(round(config.radar_timeout_s * 1e9))
+        self._M = self._step_matrices(H)
         self._settle_ns = int(round(config.settle_time_s * 1e9))
-        tau = params.controller.tau_LPF
-        self._lpf_alpha = 1.0 - math.exp(-config.dt / tau)   # (4.20) discretised exactly (ZOH)
-        self._warm_samples = int(math.ceil(tau / config.dt)) if config.rail_angle_warm_start else 1
         self._r_over_R = params.geometry.r / params.traction.R
-        self._CD = np.ascontiguousarray(np.hstack([model.C, model.D]))
-        self._beta_row = p                   # the gate's index of the rail-angle filter's input, after the p rows
-        self._sensor_bit = self._row_status_bits()
         self.gate = self._build_gate(max_force_step, max_body_pitch) if config.innovation_gate else None
-        self._gate_base = None if self.gate is None else self.gate.base[:p]
         self.radius = WheelRadiusEstimator(
             config.wheel_radius_factors, config.dt, config.radius_time_constant_s, config.radius_min_speed_mps,
             calibration_adhesion_limit(params, static_normal_forces, config.radius_max_creep))
         self._learn_radius = config.wheel_radius_estimation
-        self._correct_radius = config.wheel_radius_estimation or any(f != 1.0 for f in config.wheel_radius_factors)
+        gate = self.gate if self.gate is not None else _unused_gate(p + 1)
+        self._build_workspace(gate)
+        self._spec = self._kernel_constants(gate)
+        self._gate_counts = gate.counts
+        self._kernel_arrays = (self._spec, self._work, self._M, gate.counts, self.radius.factors)  # updated in place
+        self._compile()
+
+    def _build_workspace(self, gate: InnovationGate) -> None:
+        """The step kernel's float arrays as one (_workspace): constants, then z, the rail state, the product."""
+        n, m, p = self.n, self.m, self.p
+        settings = np.array([1.0 - math.exp(-self.dt / self.params.controller.tau_LPF),   # (4.20) exactly (ZOH)
+                             self.level_body_pitch, gate.k])
+        C_D = np.hstack([self.model.C, self.model.D])
+        self._work, parts, self._work_starts = _workspace(settings, gate.table, C_D.T, np.zeros(n + m + p),
+                                                          np.zeros(2), np.zeros(self._M.shape[2]))
+        self._settings, self._gate_table, _, self._z, self._rail, self._product = parts
+        self._x_prior = self._z[:n]          # view: the prior lives in the input vector
+
+    def _step_matrices(self, H: np.ndarray) -> np.ndarray:
+        """M_ext per row mask (module docstring), transposed for step_product; rows as P_VELOCITY..."""
+        n, m = self.n, self.m
+        Hx, Hu = H[:, :n], H[:, n:]
+        reported = [0, *range(self.FORCE_SLICE.start, self.FORCE_SLICE.stop), self.COUPLER_INDEX]
+        matrices = []
+        for M in self.kalman.step_matrices:
+            derived = Hx @ M[:n]
+            derived[:, n:n + m] += Hu
+            matrices.append(np.vstack([M[reported], M[n:], derived]).T)
+        return np.ascontiguousarray(np.stack(matrices))
+
+    def _kernel_constants(self, gate: InnovationGate) -> np.ndarray:
+        """spec: the step kernels' integer constants (S_* above)."""
+        config, p = self.config, self.p
+        tau = self.params.controller.tau_LPF
+        pitch_rows = tuple(self.PITCH_ROWS) + (-1,) * (2 - len(self.PITCH_ROWS))
+        warm_samples = int(math.ceil(tau / config.dt)) if config.rail_angle_warm_start else 1
+        correct_radius = config.wheel_radius_estimation or any(f != 1.0 for f in config.wheel_radius_factors)
+        spec = np.array([self.n, self.m, self.ROW_ACCEL, self.ROW_RADAR, *pitch_rows, *self.MOTOR_ROWS,
+                         int(round(config.radar_timeout_s * 1e9)), warm_samples, self.gate is not None,
+                         gate.persistence, correct_radius, *self._work_starts, *self._row_status_bits()[:p]],
+                        dtype=np.int64)
+        return spec
+
+    def _compile(self) -> None:
+        """Run the step's kernels once (compiled, or loaded from numba's cache) before the PCC loop starts."""
+        self.reset()
+        self.step(Measurements(stamp_ns=0))  # initialising: _read_sample, _update
+        self.step(Measurements(stamp_ns=0))  # initialised: _step_kernel
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Forget the state: the next valid sample initialises the filter again."""
         self._initialised = False
-        self._x_prior[:] = 0.0
-        self._beta = 0.0
-        self._beta_samples = 0
+        self._z[:] = 0.0                     # the prior and the held torques (u's torque entries)
+        self._rail[:] = 0.0
         self._t_init_ns = 0
-        self._torque_held[:] = 0.0
         if self.gate is not None:
             self.gate.reset()
-        self._gate_idle = True
         self.radius.reset()
 
     @property
@@ -181,13 +382,10 @@ class SteadyStateEstimator:
 
     @property
     def rail_angle(self) -> float:
-        return self._beta
+        return float(self._rail[0])
 
     def _initial_state(self, velocity: float, omega: np.ndarray, torque: np.ndarray, accel: float) -> np.ndarray:
         raise NotImplementedError
-
-    def _pitch_measurements(self, meas: Measurements) -> tuple[float, ...]:
-        return ()
 
     # ------------------------------------------------------------------- gate
     def _row_status_bits(self) -> list[int]:
@@ -216,7 +414,7 @@ class SteadyStateEstimator:
         accuracy[self.ROW_RADAR] = SEED.velocity_error_mps
         if self.PITCH_ROWS:
             accuracy[self.PITCH_ROWS[0]] = SEED.rail_angle_error_rad      # theta_V = beta_IMU - beta_hat (4.19)
-        accuracy[self._beta_row] = SEED.rail_angle_error_rad
+        accuracy[self.p] = SEED.rail_angle_error_rad   # the rail-angle filter's input
         return accuracy
 
     def _build_gate(self, max_force_step: float, max_body_pitch: float) -> InnovationGate:
@@ -237,153 +435,48 @@ class SteadyStateEstimator:
     # ------------------------------------------------------------------- step
     def step(self, meas: Measurements) -> Estimate:
         """Advance one PCC period with sample `meas`; never returns NaN."""
-        status = 0
-        mask = self._full_mask
         t = meas.stamp_ns
-        pitch = meas.pitch
-        imu_ok = math.isfinite(pitch) and (not self.PITCH_ROWS or math.isfinite(meas.pitch_rate))
-        gate = self.gate if self._initialised else None
-        beta_before = (self._beta, self._beta_samples)
-        if not imu_ok:
-            status |= STATUS_IMU_INVALID
-            for row in self.PITCH_ROWS:
-                mask &= ~(1 << row)
-            if gate is not None:
-                gate.screen(self._beta_row, False, 0.0)
+        out = np.empty((5, N_AXLES))         # the Estimate's arrays: fresh each period
+        sample = (meas.motor_velocity, meas.motor_torque, meas.radar_speed, t - meas.radar_stamp_ns,
+                  meas.acceleration, meas.pitch, meas.pitch_rate)
+        if self._initialised:
+            status, velocity, accel, coupler, beta = _step_kernel(*self._kernel_arrays, out, *sample)
         else:
-            use = True
-            if gate is not None:
-                use, persisted = gate.screen(self._beta_row, True, pitch - self._beta)
-                if not use:
-                    status |= STATUS_MEASUREMENT_REJECTED | (STATUS_IMU_INVALID if persisted else 0)
-                    if self.PITCH_ROWS:
-                        mask &= ~(1 << self.PITCH_ROWS[0])     # the same angle: theta_V = beta_IMU - beta_hat
-            if use:
-                self._update_rail_angle(pitch)
-        accel = meas.acceleration
-        if not math.isfinite(accel):
-            status |= STATUS_IMU_INVALID
-            mask &= ~(1 << self.ROW_ACCEL)
-            accel = 0.0
-        radar = meas.radar_speed
-        if not math.isfinite(radar):
-            status |= STATUS_RADAR_INVALID
-            mask &= ~(1 << self.ROW_RADAR)
-            radar = 0.0
-        elif t - meas.radar_stamp_ns > self._radar_timeout_ns:
-            status |= STATUS_RADAR_STALE
-            mask &= ~(1 << self.ROW_RADAR)
-        omega = meas.motor_velocity
-        torque = meas.motor_torque
-        y = self._y
-        u = self._u
-        held = self._torque_held
-        for a in range(N_AXLES):
-            w = float(omega[a])
-            tq = float(torque[a])
-            if math.isfinite(tq):
-                held[a] = tq
-            if math.isfinite(w) and math.isfinite(tq):
-                y[self.MOTOR_ROWS[a]] = w
-            else:
-                status |= STATUS_MOTOR_INVALID
-                mask &= ~(1 << self.MOTOR_ROWS[a])
-                y[self.MOTOR_ROWS[a]] = 0.0
-        if not self._initialised:
-            if not self._try_initialise(meas, mask, status, radar, accel):
-                return Estimate(stamp_ns=t, rail_angle=self._beta, status=status | STATUS_NOT_CONVERGED)
-        beta = self._beta
-        u[0] = math.sin(beta)
-        u[1] = math.cos(beta)
-        u[2:] = held
-        y[self.ROW_ACCEL] = accel
-        y[self.ROW_RADAR] = radar
-        if self.PITCH_ROWS:
-            pitch_rows = self._pitch_measurements(meas) if imu_ok else (0.0,) * len(self.PITCH_ROWS)
-            for row, value in zip(self.PITCH_ROWS, pitch_rows):
-                y[row] = value
-        if gate is not None:
-            mask, status = self._screen(gate, mask, status, beta_before)
-            beta = self._beta
-        out = self._M[mask] @ self._z
-        n = self.n
-        self._x_prior[:] = out[n:2 * n]
+            mask, status, _, _ = _read_sample(self._spec, self._settings, self._z, self._rail, self._gate_table,
+                                              self._gate_counts, False, *sample)
+            if not self._try_initialise(meas, mask):
+                return Estimate(stamp_ns=t, rail_angle=self.rail_angle, status=status | STATUS_NOT_CONVERGED)
+            velocity, accel, coupler = _update(self._spec, self._M, self._z, self._product, self.radius.factors, out,
+                                               mask)
+            beta = self.rail_angle
         if t - self._t_init_ns < self._settle_ns:
             status |= STATUS_NOT_CONVERGED
-        return self._estimate(t, out, beta, status)
-
-    def _estimate(self, t: int, out: np.ndarray, beta: float, status: int) -> Estimate:
-        """Pack the filtered state and derived rows into an Estimate (views into `out`)."""
-        n = self.n
-        d = 2 * n
-        v = out[0]
-        v_wheel = out[d + 1:d + 5]
-        normal = out[d + 5:d + 9]
-        force = out[self.FORCE_SLICE]
-        coupler = float(out[self.COUPLER_INDEX])
-        if self._correct_radius:
-            # radius.py: surface velocity eta v_dL, F_a / eta, and (4.18) kept with the corrected forces
-            eta = self.radius.factors
-            nominal_wheel = v_wheel
-            v_wheel = eta * nominal_wheel
-            corrected = force / eta
-            coupler -= float(np.sum(force - corrected))
-            force = corrected
-        # (4.59) with loco_core.polach's standstill regularisation of the denominator
-        slip = slip_ratio(v_wheel - v, v)
-        mu = force / np.maximum(normal, MIN_NORMAL_FORCE)                      # (4.60)
         if self._learn_radius:
-            self.radius.update(float(v), nominal_wheel, mu, status)
-        return Estimate(stamp_ns=t, velocity=float(v), acceleration=float(out[d]), rail_angle=beta,
-                        coupler_force=coupler, adhesion_force=force, normal_force=normal,
-                        adhesion_coefficient=mu, slip_ratio=slip, wheel_surface_velocity=v_wheel, status=status)
+            derived = P_PRIOR + self.n           # the product's [dv_V/dt, v_dL (4), F_N (4)]: nominal-radius v_dL
+            self.radius.update(velocity, self._product[derived + 1:derived + 5], out[2], status)
+        return Estimate(stamp_ns=t, velocity=velocity, acceleration=accel, rail_angle=beta, coupler_force=coupler,
+                        adhesion_force=out[0], normal_force=out[1], adhesion_coefficient=out[2], slip_ratio=out[3],
+                        wheel_surface_velocity=out[4], status=status)
 
     FORCE_SLICE = slice(1, 5)
     COUPLER_INDEX = 5
 
-    def _screen(self, gate: InnovationGate, mask: int, status: int, beta_before: tuple[float, int]) -> tuple[int, int]:
-        """Gate the valid rows on their innovations y - C x_k|k-1 - D u_k; returns the new (mask, status)."""
-        n, m = self.n, self.m
-        nu = self._y - self._CD @ self._z[:n + m]
-        if mask == self._full_mask and self._gate_idle and np.all(np.abs(nu) <= self._gate_base):
-            return mask, status            # the usual sample: every row valid, inside the normal gate
-        for row in range(self.p):
-            valid = bool((mask >> row) & 1)
-            use, persisted = gate.screen(row, valid, float(nu[row]))
-            if valid and not use:
-                mask &= ~(1 << row)
-                status |= STATUS_MEASUREMENT_REJECTED | (self._sensor_bit[row] if persisted else 0)
-        if self.PITCH_ROWS and not (mask >> self.PITCH_ROWS[0]) & 1 and (self._beta, self._beta_samples) != beta_before:
-            # theta_V rejected: its angle must not enter the rail-angle filter either
-            self._beta, self._beta_samples = beta_before
-            self._u[0] = math.sin(self._beta)
-            self._u[1] = math.cos(self._beta)
-        self._gate_idle = not any(gate.unused[:self.p])
-        return mask, status
-
-    def _update_rail_angle(self, pitch: float) -> None:
-        """(4.20) discretised exactly: beta <- beta + alpha (beta_IMU - beta), alpha = 1 - exp(-dt / tau)."""
-        self._beta_samples += 1
-        if self._beta_samples == 1:
-            self._beta = pitch
-            return
-        alpha = max(self._lpf_alpha, 1.0 / self._beta_samples) if self._beta_samples <= self._warm_samples \
-            else self._lpf_alpha
-        self._beta += alpha * (pitch - self._beta)
-
-    def _try_initialise(self, meas: Measurements, mask: int, status: int, radar: float, accel: float) -> bool:
+    def _try_initialise(self, meas: Measurements, mask: int) -> bool:
         """Initialise on the first sample with all motor rows valid and a velocity source."""
         if any(not (mask >> row) & 1 for row in self.MOTOR_ROWS):
             return False
+        n, m = self.n, self.m
+        y = self._z[n + m:]                  # as read: a row that is not valid reads 0 or is unused
         omega = np.asarray(meas.motor_velocity, dtype=float)
         wheel_speed = float(np.min(self.radius.factors * omega)) * self._r_over_R
-        radar_ok = (mask >> self.ROW_RADAR) & 1
-        if radar_ok and abs(radar - wheel_speed) > self.config.wheel_speed_init_tolerance_mps:
+        radar = float(y[self.ROW_RADAR])
+        if (mask >> self.ROW_RADAR) & 1 and abs(radar - wheel_speed) > self.config.wheel_speed_init_tolerance_mps:
             velocity = radar
         else:
             velocity = wheel_speed
-        accel_value = accel if (mask >> self.ROW_ACCEL) & 1 else 0.0
-        self._x_prior[:] = self._initial_state(velocity, omega, self._torque_held.copy(), accel_value)
+        accel = float(y[self.ROW_ACCEL]) if (mask >> self.ROW_ACCEL) & 1 else 0.0
+        torque = self._z[n + 2:n + m].copy()  # the held torques
+        self._x_prior[:] = self._initial_state(velocity, omega, torque, accel)
         self._t_init_ns = meas.stamp_ns
         self._initialised = True
         return True
@@ -406,6 +499,23 @@ class SteadyStateEstimator:
             x_red[a, :k] = x_s
             x_red[a, k] = c
         return force, x_red
+
+
+def _workspace(*parts: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], list[int]]:
+    """One float array holding copies of `parts`, its views of them, and where the parts after the first start.
+
+    Fewer kernel arguments: each costs a call ~0.1-0.3 us. _workspace_parts takes the array apart again.
+    """
+    ends = np.cumsum([part.size for part in parts])
+    work = np.concatenate([part.ravel() for part in parts])
+    views = [work[end - part.size:end].reshape(part.shape) for part, end in zip(parts, ends)]
+    return work, views, [int(end) for end in ends[:-1]]
+
+
+def _unused_gate(rows: int) -> InnovationGate:
+    """The kernels' gate arguments of an estimator without the gate (never screened)."""
+    zeros = np.zeros(rows)
+    return InnovationGate(zeros, zeros, zeros, 1.0, 1)
 
 
 def wheelset_blocks(reduced: ReducedWheelset) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -205,19 +205,13 @@ class FullEstimator(SteadyStateEstimator):
         # the pair detectable; radar or an encoder lost -> zeroed gain columns (see kalman.DiscreteKalman)
         subsets = detectable_subsets(8, ((self.ROW_ACCEL,), self.PITCH_ROWS))
         self._vp = vertical_pitch_matrices(params)
+        # the IMU is aligned at installation to read zero at rest on level track (the body's static pitch
+        # then is level_body_pitch); the model's theta_V is absolute: p = [beta_IMU - beta_hat + this, dtheta_V]
         self.level_body_pitch = static_body_pitch(self._vp)
         static = static_normal_forces(params)
         force = max_adhesion_force(params, static)
         super().__init__(params, model, reduced, H, subsets, config, max_force_step=force,
                          max_body_pitch=max_body_pitch(params, force), static_normal_forces=static)
-
-    def _pitch_measurements(self, meas) -> tuple[float, float]:
-        """p = [theta_V, dtheta_V]: IMU angle minus the rail-angle estimate (4.19), and the pitch rate.
-
-        The IMU is aligned at installation to read zero at rest on level track (the
-        body's static pitch then is level_body_pitch); the model's theta_V is absolute.
-        """
-        return meas.pitch - self._beta + self.level_body_pitch, meas.pitch_rate
 
     def _initial_state(self, velocity: float, omega: np.ndarray, torque: np.ndarray, accel: float) -> np.ndarray:
         force, x_red = self._wheelset_initial_states(omega, torque)

@@ -46,6 +46,8 @@ import numpy as np
 import scipy.linalg as sl
 from scipy.stats import chi2
 
+from loco_core.jit import kernel
+
 STEP_RESPONSE_HORIZON_S = 2.0
 """s: horizon of the innovation step responses: the filter's slowest placed mode (F_C, ~0.1 s) has long decayed."""
 
@@ -91,8 +93,43 @@ def step_response_peaks(Phi: np.ndarray, K: np.ndarray, C: np.ndarray, columns, 
     return peak
 
 
+# Rows of InnovationGate.table, the constants the compiled screen takes, and of InnovationGate.counts.
+ALLOWANCE, BASE, VARIANCE, INFLATION = range(4)
+UNUSED, REJECTED = range(2)
+
+
+@kernel
+def threshold_kernel(table, k, counts, row):
+    """|nu| above this is rejected now: d + k sqrt(s^2 + c g)."""
+    c = counts[UNUSED, row]
+    if c == 0 or table[INFLATION, row] == 0.0:
+        return table[BASE, row]
+    return table[ALLOWANCE, row] + k * math.sqrt(table[VARIANCE, row] + c * table[INFLATION, row])
+
+
+@kernel
+def screen_kernel(table, k, persistence, counts, row, valid, innovation):
+    """(use the row, its rejection has persisted) for one sample of one row; updates the counts."""
+    if not valid:
+        counts[UNUSED, row] += 1
+        counts[REJECTED, row] = 0
+        return False, False
+    size = abs(innovation)
+    if size > threshold_kernel(table, k, counts, row):
+        counts[UNUSED, row] += 1
+        counts[REJECTED, row] += 1
+        return False, counts[REJECTED, row] >= persistence
+    if size <= table[BASE, row]:
+        counts[UNUSED, row] = 0            # back inside the normal gate
+    counts[REJECTED, row] = 0
+    return True, False
+
+
 class InnovationGate:
-    """Per-row state of the gate: consecutive unused and rejected counts; `screen` decides one sample."""
+    """Per-row state of the gate: consecutive unused and rejected counts; `screen` decides one sample.
+
+    The estimator's compiled step calls screen_kernel on `table` and `counts` directly.
+    """
 
     def __init__(self, allowance: np.ndarray, noise_variance: np.ndarray, inflation: np.ndarray, k2: float,
                  persistence: int):
@@ -104,36 +141,20 @@ class InnovationGate:
         self.rows = self.allowance.size
         self.base = self.allowance + self.k * np.sqrt(self.noise_variance)
         """|nu| thresholds with no skipped samples (c = 0)."""
-        self._base = [float(b) for b in self.base]
-        self._allowance = [float(d) for d in self.allowance]
-        self._variance = [float(s) for s in self.noise_variance]
-        self._inflation = [float(g) for g in self.inflation]
-        self.unused = [0] * self.rows
-        self.rejected = [0] * self.rows
+        self.table = np.ascontiguousarray(np.vstack([self.allowance, self.base, self.noise_variance, self.inflation]))
+        self.counts = np.zeros((2, self.rows), dtype=np.int64)
+        self.unused, self.rejected = self.counts[UNUSED], self.counts[REJECTED]     # views
+        self.screen(0, True, 0.0)          # compile (or load) the kernels now, not in the first PCC period
+        self.threshold(0)
+        self.reset()
 
     def reset(self) -> None:
-        self.unused = [0] * self.rows
-        self.rejected = [0] * self.rows
+        self.counts[:] = 0
 
     def threshold(self, row: int) -> float:
         """|nu| above this is rejected now: d + k sqrt(s^2 + c g)."""
-        c = self.unused[row]
-        if c == 0 or self._inflation[row] == 0.0:
-            return self._base[row]
-        return self._allowance[row] + self.k * math.sqrt(self._variance[row] + c * self._inflation[row])
+        return threshold_kernel(self.table, self.k, self.counts, row)
 
     def screen(self, row: int, valid: bool, innovation: float) -> tuple[bool, bool]:
         """(use the row, its rejection has persisted) for one sample of one row."""
-        if not valid:
-            self.unused[row] += 1
-            self.rejected[row] = 0
-            return False, False
-        size = abs(innovation)
-        if size > self.threshold(row):
-            self.unused[row] += 1
-            self.rejected[row] += 1
-            return False, self.rejected[row] >= self.persistence
-        if size <= self._base[row]:
-            self.unused[row] = 0           # back inside the normal gate
-        self.rejected[row] = 0
-        return True, False
+        return screen_kernel(self.table, self.k, self.persistence, self.counts, row, valid, float(innovation))

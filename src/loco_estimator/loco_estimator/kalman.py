@@ -23,7 +23,8 @@ Per sample the filter is one matrix-vector product,
     [x_k|k ; x_k+1|k] = M [x_k|k-1 ; u_k ; y_k],
     M = [[I - K C, -K D, K], [Phi (I - K C), Gamma - Phi K D, Phi K]],
 
-with M precomputed for every subset of valid measurement rows.
+with M precomputed for every subset of valid measurement rows; step_product is
+that product, compiled (loco_core.jit).
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sl
+
+from loco_core.jit import kernel
 
 
 @dataclass(frozen=True)
@@ -128,6 +131,20 @@ def kalman_bucy_matrix(model: LinearModel, K: np.ndarray) -> tuple[np.ndarray, n
     A_f = model.A - K @ model.C
     B_f = np.hstack([model.B - K @ model.D, K])
     return A_f, B_f
+
+
+@kernel
+def step_product(M_T, z, out):
+    """out = M z for M given as its transpose M_T (contiguous): the sample's one matrix-vector product.
+
+    Column by column, so that the inner loop runs over independent rows (vectorised without
+    reassociating a sum); each row's sum keeps the order of z.
+    """
+    out[:] = 0.0
+    for j in range(z.size):
+        zj = z[j]
+        for i in range(out.size):
+            out[i] += M_T[j, i] * zj
 
 
 class DiscreteKalman:
