@@ -10,6 +10,7 @@ import functools
 import importlib
 from typing import Any
 
+from loco_ros.cdr_codegen import codec
 from loco_ros.typestore import shared_typestore
 
 
@@ -25,15 +26,33 @@ def wire_types(name: str) -> Any:
     return shared_typestore().types[name]
 
 
+@functools.cache
+def _codec(type_name: str):
+    """The generated (encode, decode) of a type (loco_ros.cdr_codegen), or None: rosbags then."""
+    return codec(shared_typestore(), type_name)
+
+
 def to_cdr(msg: Any) -> bytes:
     """A message built with wire_types as the CDR bytes rclpy publishes as is (publish of serialized data).
 
-    Serialising with rosbags and publishing the bytes costs less than rclpy's conversion of
-    the nested Python message to C and its serialisation; subscribers see the same CDR.
+    Serialising here and publishing the bytes costs less than rclpy's conversion of the nested
+    Python message to C and its serialisation; subscribers see the same CDR. The encoder is
+    generated from the type's definition (loco_ros.cdr_codegen), byte for byte what rosbags
+    writes; a type it does not handle goes through rosbags.
     """
+    generated = _codec(msg.__msgtype__)
+    if generated is not None:
+        return generated[0](msg)
     return bytes(shared_typestore().serialize_cdr(msg, msg.__msgtype__))
 
 
 def from_cdr(data: bytes, type_name: str) -> Any:
-    """The wire_types message decoded from CDR bytes (rosbags; raises on a malformed payload)."""
+    """The wire_types message decoded from CDR bytes (raises on a malformed payload).
+
+    Little-endian CDR of a type the generator handles is decoded by its generated decoder;
+    anything else (big-endian CDR, other types) by rosbags.
+    """
+    generated = _codec(type_name)
+    if generated is not None and data[1:2] == b"\x01" and data[:1] == b"\x00":
+        return generated[1](data)
     return shared_typestore().deserialize_cdr(data, type_name)

@@ -10,6 +10,8 @@ Each figure is measured `REPEATS` times and reported as min / median / max besid
 - the offline closed loop (sim + sensors + truth + estimator + seed controller + PCC check)
   over sec5_6, in multiples of real time;
 - the seed controller's step, median µs (loco_slip_control.bench on synthetic estimates).
+- the machine's own floor: a bare spin loop reading the clock for 20 s, counting the gaps
+  longer than 0.5 ms and 1 ms (the process was descheduled): what any 1 kHz loop here loses.
 The sim step against scipy RK45 at matched accuracy is `loco bench sim` (one RK45 run costs
 about as much as everything here).
 """
@@ -64,6 +66,20 @@ def realtime_runs(label: str, run: Callable[[Path], dict[str, Any]], tmp: Path, 
             "latency_p99_s": _judge(label, "realtime_latency_p99_s", latency)}
 
 
+def scheduling_gaps(duration_s: float) -> dict[str, Any]:
+    """Gaps in a bare clock-reading spin loop: how often and how long this process lost its core."""
+    gaps = []
+    now = last = time.perf_counter_ns()
+    end = now + int(duration_s * 1e9)
+    while now < end:
+        now = time.perf_counter_ns()
+        if now - last > 500_000:
+            gaps.append(now - last)
+        last = now
+    return {"duration_s": duration_s, "gaps_over_0.5ms": len(gaps),
+            "gaps_over_1ms": sum(g > 1_000_000 for g in gaps), "max_gap_s": max(gaps, default=0) * 1e-9}
+
+
 def offline_factor(scenario_path: Path) -> float:
     from loco_cli.closed_loop import OfflineLoop
     from loco_core.scenario import load_scenario
@@ -99,6 +115,7 @@ def run(args) -> dict[str, Any]:
     others = [layout for layout in ("all", "none") if layout != REALTIME_COMPOSE]
     results: dict[str, Any] = {"repeats": repeats, "realtime_duration_s": realtime_s, "pcc_rate_hz": 1000.0,
                                "lockstep_duration_s": lockstep_s, "realtime_default_compose": REALTIME_COMPOSE}
+    results["machine_floor"] = scheduling_gaps(2.0 if quick else 20.0)
     with tempfile.TemporaryDirectory(prefix="loco-bench-realtime-") as tmp:
         tmp_path = Path(tmp)
         lock_scenario = _scenario(tmp_path / "lockstep", lockstep_s)
