@@ -8,11 +8,11 @@ from pathlib import Path
 from loco_cli.graph import COMPOSITIONS
 
 NAME = "run"
-REALTIME_COMPOSE = "all+recorder"
-"""The layout of `--mode realtime` without --compose: sim (or bridge), estimator, controller and the
-recorder in one process. No sample then crosses a process boundary, neither on its way round the
-loop nor to the recorder, which is what holds the 1 kHz deadlines (docs/benchmarks.md, `loco bench
-realtime`)."""
+REALTIME_COMPOSE = "all"
+"""The layout of `--mode realtime` without --compose: sim (or bridge), estimator and controller in one
+process, the recorder in its own. A sample then crosses no process boundary on its way round the
+loop, and the recorder's work runs on the other core: of the layouts, the one with the fewest
+missed deadlines (docs/benchmarks.md, `loco bench realtime`)."""
 HELP = "run a scenario through the ROS 2 node graph (sim, estimator, controller, recorder); write DIR/bag, metrics"
 
 
@@ -29,8 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--compose", choices=tuple(COMPOSITIONS), default=None,
                         help="nodes sharing one process (loco_ros.container; same nodes and topics, intra-process "
                              "delivery): none (the default in lock-step), control (estimator + controller), all "
-                             "(with the sim, or with the bridge), all+recorder (the whole graph: the default in real "
-                             "time and with --pcc)")
+                             "(with the sim, or with the bridge: the default in real time and with --pcc), "
+                             "all+recorder (the whole graph)")
     parser.add_argument("--pcc", default="none", metavar="none|emulator|udp://HOST:PORT",
                         help="what stands in for the PCC: none (default: the sim node), emulator (the PCC "
                              "emulator behind the TRDP-format link and the bridge node), or udp://HOST:PORT (a "
