@@ -68,12 +68,13 @@ class OfflineLoop:
             recording.measurements.append(measurement)
             measurement = m.as_received(measurement, g)
             recording.truths.append(sim.truth())
-            estimate = Estimate(stamp_ns=measurement.stamp_ns)
-            for i, (name, estimator) in enumerate(self.estimators.items()):
+            estimate = None
+            for name, estimator in self.estimators.items():
                 e = estimator.step(measurement)
                 recording.estimates[name].append(e)
-                if i == 0:
-                    estimate = e
+                estimate = estimate or e                        # the first estimator feeds the controller
+            if estimate is None:
+                estimate = Estimate(stamp_ns=measurement.stamp_ns)
             command = self.controller.step(estimate, measurement.motor_velocity, measurement.motor_torque, notch)
             recording.commands.append(command)
             self.pcc.receive(command.stamp_ns, command.torque_setpoint, measurement.stamp_ns)

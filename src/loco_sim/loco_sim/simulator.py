@@ -114,6 +114,7 @@ class Simulator:
         self.rng = np.random.default_rng(scenario.seed)
         self.period = 0
         self._environment = Environment(rail_angle=scenario.rail_angle_rad, level=scenario.level_at(0.0))
+        self._environment_period = 0
         initial = self.model.initial_state(scenario.initial_velocity_mps, self.environment())
         self._evaluation = self.integrator.evaluate(initial, self.environment())
         self.last_command = np.zeros(4)
@@ -154,9 +155,11 @@ class Simulator:
         return self.period >= self.scenario.periods
 
     def environment(self) -> Environment:
-        level = self.scenario.level_at(self.time_s)
-        if level != self._environment.level:
-            self._environment = Environment(rail_angle=self.scenario.rail_angle_rad, level=level)
+        if self._environment_period != self.period:       # the schedule is looked up once a period
+            self._environment_period = self.period
+            level = self.scenario.level_at(self.time_s)
+            if level != self._environment.level:
+                self._environment = Environment(rail_angle=self.scenario.rail_angle_rad, level=level)
         return self._environment
 
     def notch(self) -> int:
