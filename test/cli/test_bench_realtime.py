@@ -1,0 +1,28 @@
+"""`loco bench realtime` reports each target as min / median / max and judges it by its worst run."""
+
+from __future__ import annotations
+
+from loco_cli.benchmarks.realtime import TARGETS, _judge, scheduling_gaps
+
+
+def test_a_target_is_met_only_when_every_run_meets_it():
+    upper = _judge("misses", "realtime_deadline_miss_rate", [0.0005, 0.0002, 0.002])
+    assert (upper["min"], upper["median"], upper["max"]) == (0.0002, 0.0005, 0.002)
+    assert upper["met_by_every_run"] is False                      # the worst run (0.2 %) misses 0.1 %
+    assert _judge("misses", "realtime_deadline_miss_rate", [0.0005, 0.001])["met_by_every_run"] is True
+    lower = _judge("rate", "lockstep_composed_periods_per_s", [3100.0, 2900.0, 3500.0])
+    assert lower["met_by_every_run"] is False                      # a lower bound: the slowest run counts
+    assert lower["target"] == ">= 3000.0"
+
+
+def test_every_target_of_the_issue_has_a_bound():
+    assert set(TARGETS) == {"realtime_deadline_miss_rate", "realtime_fallback_periods", "realtime_latency_p99_s",
+                            "lockstep_composed_periods_per_s", "lockstep_process_per_node_periods_per_s",
+                            "offline_realtime_factor", "seed_controller_step_median_us"}
+
+
+def test_scheduling_gaps_counts_only_long_gaps():
+    gaps = scheduling_gaps(0.05)
+    assert gaps["duration_s"] == 0.05
+    assert 0 <= gaps["gaps_over_1ms"] <= gaps["gaps_over_0.5ms"]
+    assert gaps["max_gap_s"] == 0.0 or gaps["max_gap_s"] > 0.0005
