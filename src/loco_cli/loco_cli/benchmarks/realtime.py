@@ -3,8 +3,8 @@
 Each figure is measured `REPEATS` times and reported as min / median / max beside its target:
 - real time at the scenario's PCC rate (sec5_6 stretched to 60 s at 1 kHz) in both
   deployments, in the layout `loco run --mode realtime` uses: SIL (the sim node's graph) and
-  HIL (`loco run --pcc emulator`: the emulator, the bridge with the estimator, controller and
-  recorder); and SIL in the other layouts (recorder apart; one process per node):
+  HIL (`loco run --pcc emulator`: the emulator; the bridge, estimator and controller composed;
+  the recorder); and SIL in the other layouts (the recorder composed too; one process per node):
   deadline-miss rate, fallback periods, sensor-to-command latency p99;
 - lock-step throughput over sec5_6 (20 s), composed and one process per node, periods/s;
 - the offline closed loop (sim + sensors + truth + estimator + seed controller + PCC check)
@@ -112,7 +112,7 @@ def run(args) -> dict[str, Any]:
     repeats = 1 if quick else REPEATS
     realtime_s = 3.0 if quick else (getattr(args, "duration", None) or REALTIME_S)
     lockstep_s = 2.0 if quick else LOCKSTEP_S
-    others = [layout for layout in ("all", "none") if layout != REALTIME_COMPOSE]
+    others = [layout for layout in ("all", "all+recorder", "none") if layout != REALTIME_COMPOSE]
     results: dict[str, Any] = {"repeats": repeats, "realtime_duration_s": realtime_s, "pcc_rate_hz": 1000.0,
                                "lockstep_duration_s": lockstep_s, "realtime_default_compose": REALTIME_COMPOSE}
     results["machine_floor"] = scheduling_gaps(2.0 if quick else 20.0)
