@@ -11,8 +11,8 @@ NAME = "run"
 REALTIME_COMPOSE = "all"
 """The layout of `--mode realtime` without --compose: sim (or bridge), estimator and controller in one
 process, the recorder in its own. A sample then crosses no process boundary on its way round the
-loop, and the recorder's work runs on the other core: of the layouts, the one with the fewest
-missed deadlines (docs/benchmarks.md, `loco bench realtime`)."""
+loop; the recorder's work runs on the other core, and its bag survives the loop's process. Of the
+layouts, it and all+recorder miss the fewest deadlines (docs/benchmarks.md, `loco bench realtime`)."""
 HELP = "run a scenario through the ROS 2 node graph (sim, estimator, controller, recorder); write DIR/bag, metrics"
 
 
