@@ -169,12 +169,12 @@ def test_a_worker_killed_mid_case_loses_nothing(tmp_path):
 
 @pytest.mark.slow
 def test_ctrl_c_then_resume_runs_every_case_once(tmp_path):
-    # 16 cases: enough that the sweep cannot finish between its first result and the Ctrl-C even
-    # when a loaded driver writes several finished cases in one burst.
+    # 16 cases on one worker: the other core stays with the driver, which then writes each case
+    # as it finishes (with a worker per core a starved driver can take in every result at the end).
     spec = _spec_file(tmp_path, "interrupt", 3.0, ["none", "rule_based"], 8)
     out = tmp_path / "out"
     results = out / "results.jsonl"
-    proc = subprocess.Popen(LOCO + ["sweep", str(spec), "--out", str(out)], stdout=subprocess.PIPE,
+    proc = subprocess.Popen(LOCO + ["sweep", str(spec), "--out", str(out), "--workers", "1"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         _wait(lambda: results.exists() and results.stat().st_size > 0, 240, "the first result", proc)

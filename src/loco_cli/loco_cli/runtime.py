@@ -34,13 +34,18 @@ def _entries(venv: Path) -> tuple[list[tuple[str, str]], dict[str, str]]:
     ]
     # Discovery stays on localhost; ROS_LOCALHOST_ONLY is deprecated and would override the range.
     # Fast DDS defaults that ROS QoS cannot set (config/fastdds.xml: the reliable writers' heartbeat).
+    # One BLAS thread: the cores are single-threaded by design, and a multi-threaded BLAS splits
+    # the integrator's start-up products (expm) by thread count, which moves results in the last
+    # bits: a sweep's Dask workers (one thread each) would then not reproduce `loco offline`.
     values = {"VIRTUAL_ENV": str(venv), "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
               "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-              "FASTRTPS_DEFAULT_PROFILES_FILE": str(ROOT / "config" / "fastdds.xml")}
+              "FASTRTPS_DEFAULT_PROFILES_FILE": str(ROOT / "config" / "fastdds.xml"),
+              **{name: "1" for name in BLAS_THREAD_VARIABLES}}
     return prepend, values
 
 
 UNSET = ("ROS_LOCALHOST_ONLY",)
+BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def runtime_environment(base: Mapping[str, str], venv: Path | None = None) -> dict[str, str]:
