@@ -174,8 +174,11 @@ def test_ctrl_c_then_resume_runs_every_case_once(tmp_path):
     spec = _spec_file(tmp_path, "interrupt", 3.0, ["none", "rule_based"], 8)
     out = tmp_path / "out"
     results = out / "results.jsonl"
+    # SIGINT as a terminal's foreground job has it: a test run started in the background by a
+    # non-interactive shell inherits SIGINT ignored, which the sweep would inherit too.
     proc = subprocess.Popen(LOCO + ["sweep", str(spec), "--out", str(out), "--workers", "1"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         _wait(lambda: results.exists() and results.stat().st_size > 0, 240, "the first result", proc)
         children = psutil.Process(proc.pid).children(recursive=True)
