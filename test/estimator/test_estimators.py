@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from loco_core.signals import (STATUS_OK, STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED, STATUS_MOTOR_INVALID,
-                               STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE, Measurements)
+                               STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE)
 from loco_estimator.core import EstimatorConfig
 from loco_estimator.full import FullEstimator
 from loco_estimator.simplified import SimplifiedEstimator
+from estimator_samples import steady_sample
 
 DT = 1e-3
 
@@ -18,16 +19,6 @@ DT = 1e-3
 def estimator(request, params, reduced):
     cls = SimplifiedEstimator if request.param == "simplified" else FullEstimator
     return cls(params, DT, reduced=reduced)
-
-
-def _sample(params, k, v=5.0, torque=2000.0, **overrides):
-    omega = v * params.traction.R / params.geometry.r
-    stamp = k * 1_000_000
-    m = Measurements(stamp_ns=stamp, motor_velocity=np.full(4, omega), motor_torque=np.full(4, torque),
-                     radar_speed=v, radar_stamp_ns=stamp, acceleration=0.0, pitch=0.0175, pitch_rate=0.0)
-    for key, value in overrides.items():
-        setattr(m, key, value)
-    return m
 
 
 def _finite(est):
@@ -40,7 +31,7 @@ def _finite(est):
 def _run(estimator, params, n, start=0, **overrides):
     est = None
     for k in range(start, start + n):
-        est = estimator.step(_sample(params, k, **overrides))
+        est = estimator.step(steady_sample(params, k, **overrides))
     return est
 
 
@@ -74,7 +65,7 @@ def test_radar_anchors_the_velocity_against_an_accelerometer_bias(estimator, par
 
 def test_not_converged_flag_until_settle_time(estimator, params):
     estimator.reset()
-    first = estimator.step(_sample(params, 0))
+    first = estimator.step(steady_sample(params, 0))
     assert first.status & STATUS_NOT_CONVERGED
     est = _run(estimator, params, 250, start=1)
     assert not est.status & STATUS_NOT_CONVERGED
@@ -90,13 +81,13 @@ def test_invalid_scalar_inputs_are_flagged_and_skipped(estimator, params, field,
     _run(estimator, params, 500)
     beta_before = estimator.rail_angle
     for k in range(500, 700):
-        est = estimator.step(_sample(params, k, **{field: value}))
+        est = estimator.step(steady_sample(params, k, **{field: value}))
         assert est.status & flag
         assert _finite(est)
     if field == "pitch":
         assert estimator.rail_angle == beta_before          # the rail-angle filter holds
     np.testing.assert_allclose(est.velocity, 5.0, atol=0.01)
-    est = estimator.step(_sample(params, 700))
+    est = estimator.step(steady_sample(params, 700))
     assert est.status == STATUS_OK
 
 
@@ -111,19 +102,19 @@ def test_out_of_range_radar_is_flagged_and_skipped(estimator, params):
     _run(estimator, params, 500)
     persistence = estimator.gate.persistence
     for k in range(500, 800):
-        est = estimator.step(_sample(params, k, radar_speed=1.0e6))
+        est = estimator.step(steady_sample(params, k, radar_speed=1.0e6))
         assert est.status & STATUS_MEASUREMENT_REJECTED
         assert bool(est.status & STATUS_RADAR_INVALID) == (k - 500 + 1 >= persistence), k
         assert _finite(est)
     np.testing.assert_allclose(est.velocity, 5.0, atol=0.01)
-    assert estimator.step(_sample(params, 800)).status == STATUS_OK
+    assert estimator.step(steady_sample(params, 800)).status == STATUS_OK
 
 
 def test_stale_radar(estimator, params):
     estimator.reset()
     _run(estimator, params, 300)
     for k in range(300, 600):
-        m = _sample(params, k)
+        m = steady_sample(params, k)
         m.radar_stamp_ns = 300 * 1_000_000 - 1              # last radar sample frozen
         est = estimator.step(m)
         late = (m.stamp_ns - m.radar_stamp_ns) > 0.1e9
@@ -135,7 +126,7 @@ def test_nan_motor_signals(estimator, params):
     estimator.reset()
     _run(estimator, params, 500)
     for k in range(500, 600):
-        m = _sample(params, k)
+        m = steady_sample(params, k)
         m.motor_velocity = m.motor_velocity.copy()
         m.motor_torque = m.motor_torque.copy()
         m.motor_velocity[0] = np.nan
@@ -149,7 +140,7 @@ def test_nan_motor_signals(estimator, params):
 
 def test_no_estimate_before_a_valid_sample(estimator, params):
     estimator.reset()
-    m = _sample(params, 0)
+    m = steady_sample(params, 0)
     m.motor_velocity = np.full(4, np.nan)
     est = estimator.step(m)
     assert est.status & STATUS_NOT_CONVERGED and est.status & STATUS_MOTOR_INVALID
@@ -162,7 +153,7 @@ def test_step_equals_filter_matrix_product(estimator, params):
     _run(estimator, params, 10)
     kf = estimator.kalman
     x_prior = estimator._x_prior.copy()
-    m = _sample(params, 10, acceleration=0.02, radar_speed=5.03)
+    m = steady_sample(params, 10, acceleration=0.02, radar_speed=5.03)
     est = estimator.step(m)
     beta = estimator.rail_angle
     u = np.concatenate([[np.sin(beta), np.cos(beta)], m.motor_torque])
@@ -190,9 +181,9 @@ def test_precomputed_masks_are_not_unstable(estimator):
 
 def test_radar_timeout_is_configurable(params, reduced):
     est = SimplifiedEstimator(params, config=EstimatorConfig(dt=DT, radar_timeout_s=0.01), reduced=reduced)
-    m = _sample(params, 0)
+    m = steady_sample(params, 0)
     est.step(m)
-    m = _sample(params, 20)
+    m = steady_sample(params, 20)
     m.radar_stamp_ns = 0
     assert est.step(m).status & STATUS_RADAR_STALE
 
@@ -206,7 +197,7 @@ def test_the_kernels_are_compiled_before_the_first_step(estimator, params):
     assert all(before)
     estimator.reset()
     _run(estimator, params, 20)
-    estimator.step(_sample(params, 20, radar_speed=np.nan, pitch=np.nan))
+    estimator.step(steady_sample(params, 20, radar_speed=np.nan, pitch=np.nan))
     assert [len(k.signatures) for k in kernels] == before
 
 

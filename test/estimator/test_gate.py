@@ -14,6 +14,7 @@ from loco_estimator.core import EstimatorConfig
 from loco_estimator.full import FullEstimator
 from loco_estimator.gate import chi2_threshold, max_adhesion_force
 from loco_estimator.simplified import SimplifiedEstimator, static_normal_forces
+from estimator_samples import steady_sample
 
 DT = 1e-3
 KINDS = ("simplified", "full")
@@ -35,18 +36,8 @@ def _build(kind, params, reduced, **config):
     return estimator
 
 
-def _sample(params, k, v=5.0, torque=2000.0, **overrides):
-    omega = v * params.traction.R / params.geometry.r
-    stamp = k * 1_000_000
-    m = Measurements(stamp_ns=stamp, motor_velocity=np.full(4, omega), motor_torque=np.full(4, torque),
-                     radar_speed=v, radar_stamp_ns=stamp, acceleration=0.0, pitch=0.0175, pitch_rate=0.0)
-    for key, value in overrides.items():
-        setattr(m, key, value)
-    return m
-
-
 def _spiked(params, k, field, value):
-    m = _sample(params, k)
+    m = steady_sample(params, k)
     if field == "motor_velocity":
         m.motor_velocity = m.motor_velocity.copy()
         m.motor_velocity[0] += value
@@ -59,9 +50,9 @@ def _run_with_spike(estimator, params, field, value, after=50):
     """Steady running, one spiked sample at SETTLE, `after` clean samples; the estimates from the spike on."""
     estimator.reset()
     for k in range(SETTLE):
-        estimator.step(_sample(params, k))
+        estimator.step(steady_sample(params, k))
     out = [estimator.step(_spiked(params, SETTLE, field, value))]
-    out += [estimator.step(_sample(params, k)) for k in range(SETTLE + 1, SETTLE + 1 + after)]
+    out += [estimator.step(steady_sample(params, k)) for k in range(SETTLE + 1, SETTLE + 1 + after)]
     return out
 
 
@@ -120,8 +111,8 @@ def test_a_persistent_encoder_glitch_makes_the_motor_invalid(params, reduced, ki
     rejection has lasted gate_persistence_s; the adhesion force estimates stay within the seed's 250 N."""
     est = _build(kind, params, reduced)
     for k in range(SETTLE):
-        est.step(_sample(params, k))
-    steady = est.step(_sample(params, SETTLE)).adhesion_force.copy()
+        est.step(steady_sample(params, k))
+    steady = est.step(steady_sample(params, SETTLE)).adhesion_force.copy()
     n = est.gate.persistence
     for j in range(300):
         e = est.step(_spiked(params, SETTLE + 1 + j, "motor_velocity", 30.0))
@@ -138,13 +129,13 @@ def test_a_radar_offset_is_readmitted_as_the_gate_widens(params, reduced, kind):
     radar is then used again; a real discrepancy is never locked out."""
     est = _build(kind, params, reduced)
     for k in range(SETTLE):
-        est.step(_sample(params, k))
+        est.step(steady_sample(params, k))
     gate, row = est.gate, est.ROW_RADAR
     offset = 1.0
     c_star = math.ceil((((offset - gate.allowance[row]) / gate.k) ** 2 - gate.noise_variance[row])
                        / gate.inflation[row])
     assert 0 < c_star < gate.persistence
-    statuses = [est.step(_sample(params, SETTLE + j, radar_speed=5.0 + offset)).status for j in range(200)]
+    statuses = [est.step(steady_sample(params, SETTLE + j, radar_speed=5.0 + offset)).status for j in range(200)]
     rejected = [bool(s & STATUS_MEASUREMENT_REJECTED) for s in statuses]
     assert rejected == [True] * c_star + [False] * (200 - c_star)
     assert not any(s & STATUS_RADAR_INVALID for s in statuses)
@@ -156,12 +147,12 @@ def test_the_radar_after_an_outage_is_used_at_once(params, reduced, kind):
     the estimate is within the widened gate at once."""
     est = _build(kind, params, reduced)
     for k in range(SETTLE):
-        est.step(_sample(params, k))
+        est.step(steady_sample(params, k))
     for j in range(2000):
-        m = _sample(params, SETTLE + j)
+        m = steady_sample(params, SETTLE + j)
         m.radar_stamp_ns = (SETTLE - 1) * 1_000_000
         est.step(m)
-    e = est.step(_sample(params, SETTLE + 2000, radar_speed=6.0))
+    e = est.step(steady_sample(params, SETTLE + 2000, radar_speed=6.0))
     assert not e.status & STATUS_MEASUREMENT_REJECTED
 
 
@@ -171,7 +162,7 @@ def test_a_stuck_imu_angle_holds_the_rail_angle_and_turns_invalid(params, reduce
     gate_persistence_s, and the rail angle holds as for a NaN pitch."""
     est = _build("simplified", params, reduced)
     for k in range(SETTLE):
-        est.step(_sample(params, k))
+        est.step(steady_sample(params, k))
     beta = est.rail_angle
     for j in range(500):
         e = est.step(_spiked(params, SETTLE + j, "pitch", 0.5))
@@ -184,7 +175,7 @@ def _model_truth_run(est, params, force_step, samples=2000):
     """Noise-free measurements of the estimator's own discrete model from its converged prior, with a step
     of `force_step` in axle 11's adhesion force: the innovations are the gate's step response itself."""
     for k in range(SETTLE):
-        est.step(_sample(params, k))
+        est.step(steady_sample(params, k))
     kf, n = est.kalman, est.n
     x = est._x_prior.copy()
     x[est.FORCE_SLICE.start] += force_step

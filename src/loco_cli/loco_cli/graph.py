@@ -243,6 +243,8 @@ class Graph:
         pcc_side = BRIDGE if c.hil else "loco_sim"
         composed = [pcc_side if name == PCC_SIDE else name for name in COMPOSITIONS[c.compose]
                     if name in nodes or name == PCC_SIDE]
+        if c.record and RECORDER not in composed:        # first: it subscribes before anything is published
+            argv[RECORDER] = [py, "-m", "loco_ros.recorder", "--out", str(self.bag), "--ros-args", *recorder_args]
         if composed:
             container = [py, "-m", "loco_ros.container"]
             for name in composed:
@@ -250,9 +252,7 @@ class Graph:
                 container += [f"{module}:{cls}", "--ros-args", *ros_args, "--"]
             argv[CONTAINER] = container
         for name, (module, _, ros_args) in nodes.items():
-            if name == RECORDER and name not in composed:
-                argv = {RECORDER: [py, "-m", module, "--out", str(self.bag), "--ros-args", *recorder_args], **argv}
-            elif name not in composed:
+            if name not in composed and name not in argv:
                 argv[name] = [py, "-m", module, "--ros-args", *ros_args]
         return argv
 

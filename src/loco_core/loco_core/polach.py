@@ -52,29 +52,18 @@ def _load(wheel_load):
 
 
 @kernel
-def _friction(mu_0, ratio, b, slip_velocity):
-    return mu_0 * ((1.0 - ratio) * math.exp(-b * abs(slip_velocity)) + ratio)              # (2.11)
-
-
-@kernel
-def _coefficient(mu_0, ratio, b, k_a, k_s, contact, wheel_load, slip_ratio_, slip_velocity):
-    mu = _friction(mu_0, ratio, b, slip_velocity)
-    eps = contact * slip_ratio_ / (_load(wheel_load) * mu)                                 # (2.13)
-    ka_eps = k_a * eps
-    return (2.0 / math.pi) * mu * (ka_eps / (1.0 + ka_eps * ka_eps) + math.atan(k_s * eps))  # (2.14)
-
-
-@kernel
 def friction_kernel(c, slip_velocity):
     """mu of (2.11) for the constants c (PolachCurve.constants)."""
-    return _friction(c[MU_0], c[RATIO], c[B_DECAY], slip_velocity)
+    return c[MU_0] * ((1.0 - c[RATIO]) * math.exp(-c[B_DECAY] * abs(slip_velocity)) + c[RATIO])
 
 
 @kernel
 def coefficient_kernel(c, wheel_load, slip_ratio_, slip_velocity):
     """mu_actual of (2.14) at wheel load Q (N), slip ratio and slip velocity (m/s)."""
-    return _coefficient(c[MU_0], c[RATIO], c[B_DECAY], c[K_A], c[K_S], c[CONTACT], wheel_load, slip_ratio_,
-                        slip_velocity)
+    mu = friction_kernel(c, slip_velocity)
+    eps = c[CONTACT] * slip_ratio_ / (_load(wheel_load) * mu)                       # (2.13)
+    ka_eps = c[K_A] * eps
+    return (2.0 / math.pi) * mu * (ka_eps / (1.0 + ka_eps * ka_eps) + math.atan(c[K_S] * eps))  # (2.14)
 
 
 @kernel

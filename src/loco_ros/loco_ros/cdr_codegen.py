@@ -20,6 +20,7 @@ uses rosbags for it.
 
 from __future__ import annotations
 
+import struct
 from typing import Any, Callable
 
 import numpy as np
@@ -94,9 +95,9 @@ def _runs(leaves: list[tuple]):
         yield ("run", run)
 
 
-def _run_format(run: list[tuple], known: int) -> tuple[str, int, int]:
-    """(struct format with pad bytes, first element's alignment, known alignment after) of a run
-    that starts aligned to its first element; the caller aligns pos there first."""
+def _run_format(run: list[tuple], known: int) -> tuple[str, int]:
+    """(struct format with pad bytes, known alignment after) of a run that starts aligned to its
+    first element; the caller aligns pos there first."""
     first = PRIMITIVES[run[0][2]][1]
     offset, fmt = 0, "<"
     align = max(known, first)
@@ -111,7 +112,7 @@ def _run_format(run: list[tuple], known: int) -> tuple[str, int, int]:
     after = align
     while after > 1 and offset % after:
         after //= 2
-    return fmt, first, after
+    return fmt, after
 
 
 def _split_runs(run: list[tuple], known: int):
@@ -145,8 +146,8 @@ def _encoder(store, type_name: str) -> Callable[[Any], bytes]:
                 if first > known:
                     _pad_code(src, first)
                     known = first
-                fmt, _, after = _run_format(piece, known)
-                size = _fmt_size(fmt)
+                fmt, after = _run_format(piece, known)
+                size = struct.calcsize(fmt)
                 values = ", ".join(path for _, path, _ in piece)
                 src.add(f"out.append(pack({fmt!r}, {values}))")
                 src.add(f"pos += {size}")
@@ -154,9 +155,8 @@ def _encoder(store, type_name: str) -> Callable[[Any], bytes]:
         elif kind == "string":
             if known < 4:
                 _pad_code(src, 4)
-            src.add(f"s = {item[1]}.encode()")
-            src.add("out.append(pack('<I', len(s) + 1)); out.append(s); out.append(b'\\x00')")
-            src.add("pos += 5 + len(s)")
+            src.add(f"s = string_bytes({item[1]})")
+            src.add("out.append(s); pos += len(s)")
             known = 1
         elif kind in ("array", "sequence"):
             base, length = item[2]
@@ -185,14 +185,12 @@ def _encoder(store, type_name: str) -> Callable[[Any], bytes]:
                 src.add(f"strings = {item[1]}")
                 src.add(f"if len(strings) != {length}: raise ValueError('{item[1][2:]}: expected {length} strings')")
             src.add("for t in strings:")
-            src.add("    pad = (-pos) % 4; s = t.encode()")
-            src.add("    out.append(bytes(pad)); out.append(pack('<I', len(s) + 1)); out.append(s); "
-                    "out.append(b'\\x00')")
-            src.add("    pos += pad + 5 + len(s)")
+            src.add("    pad = (-pos) % 4; s = string_bytes(t)")
+            src.add("    out.append(bytes(pad)); out.append(s); pos += pad + len(s)")
             known = 1
     src.add("return b''.join(out)")
     code = "def encode(m):\n" + "\n".join(src.lines) + "\n"
-    namespace: dict[str, Any] = {"pack": __import__("struct").pack, "asarray": np.asarray}
+    namespace: dict[str, Any] = {"pack": struct.pack, "asarray": np.asarray, "string_bytes": _string_bytes}
     exec(compile(code, f"<cdr encode {type_name}>", "exec"), namespace)
     return namespace["encode"]
 
@@ -210,10 +208,18 @@ def _pad_code(src: _Source, size: int) -> None:
     src.add("if pad: out.append(bytes(pad)); pos += pad")
 
 
-def _fmt_size(fmt: str) -> int:
-    import struct
+def _string_bytes(text: str) -> bytes:
+    """A CDR string: uint32 length with the NUL, the UTF-8 bytes, the NUL (aligned by the caller)."""
+    data = text.encode()
+    return struct.pack("<I", len(data) + 1) + data + b"\x00"
 
-    return struct.calcsize(fmt)
+
+def _read_string(buf, pos: int) -> tuple[str, int]:
+    """The CDR string at pos (aligned by the caller) and the position after it."""
+    length, = struct.unpack_from("<I", buf, pos)
+    if length < 1 or buf[pos + 3 + length] != 0:
+        raise ValueError("bad CDR string")
+    return bytes(buf[pos + 4:pos + 3 + length]).decode(), pos + 4 + length
 
 
 def _decoder(store, type_name: str) -> Callable[[bytes], Any]:
@@ -251,10 +257,10 @@ def _decoder(store, type_name: str) -> Callable[[bytes], Any]:
                 if first > known:
                     src.add(f"pos = (pos + {first - 1}) & {~(first - 1)}")
                     known = first
-                fmt, _, after = _run_format(piece, known)
+                fmt, after = _run_format(piece, known)
                 names = [var() for _ in piece]
                 src.add(f"{', '.join(names)}, = unpack_from({fmt!r}, buf, pos)")
-                src.add(f"pos += {_fmt_size(fmt)}")
+                src.add(f"pos += {struct.calcsize(fmt)}")
                 for (_, path, _), n in zip(piece, names):
                     stack[-1].append((path.rsplit(".", 1)[1], n))
                 known = after
@@ -262,10 +268,7 @@ def _decoder(store, type_name: str) -> Callable[[bytes], Any]:
             if known < 4:
                 src.add("pos = (pos + 3) & ~3")
             n = var()
-            src.add("length, = unpack_from('<I', buf, pos)")
-            src.add("if length < 1 or buf[pos + 3 + length] != 0: raise ValueError('bad string')")
-            src.add(f"{n} = bytes(buf[pos + 4:pos + 3 + length]).decode()")
-            src.add("pos += 4 + length")
+            src.add(f"{n}, pos = read_string(buf, pos)")
             stack[-1].append((item[1].rsplit(".", 1)[1], n))
             known = 1
         elif kind in ("array", "sequence"):
@@ -304,21 +307,16 @@ def _decoder(store, type_name: str) -> Callable[[bytes], Any]:
                 count = str(length)
             src.add(f"{n} = []")
             src.add(f"for _ in range({count}):")
-            src.add("    pos = (pos + 3) & ~3")
-            src.add("    length, = unpack_from('<I', buf, pos)")
-            src.add("    if length < 1 or buf[pos + 3 + length] != 0: raise ValueError('bad string')")
-            src.add(f"    {n}.append(bytes(buf[pos + 4:pos + 3 + length]).decode())")
-            src.add("    pos += 4 + length")
+            src.add("    text, pos = read_string(buf, (pos + 3) & ~3)")
+            src.add(f"    {n}.append(text)")
             stack[-1].append((item[1].rsplit(".", 1)[1], n))
             known = 1
     src.add("if pos > len(buf): raise ValueError('truncated CDR message')")   # an array slice past the end
     args = ", ".join(f"{f}={e}" for f, e in stack[0])
     src.add(f"return T_root({args})")
     code = "def decode(data):\n" + "\n".join(src.lines) + "\n"
-    import struct
-
     namespace: dict[str, Any] = {"unpack_from": struct.unpack_from, "frombuffer": np.frombuffer,
-                                 "T_root": store.types[type_name]}
+                                 "read_string": _read_string, "T_root": store.types[type_name]}
     for kind, _, desc in leaves:
         if kind == "begin":
             namespace[f"T_{desc.replace('/', '_')}"] = store.types[desc]

@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from loco_cli.benchmarks.graph import _scenario, graph_run
+from loco_cli.benchmarks.graph import SEC5_6, _scenario, graph_run
 from loco_cli.benchmarks.hil import hil_run
 
 REPEATS = 3
@@ -95,14 +95,8 @@ def controller_step_us(steps: int) -> float:
     from loco_core.scenario import load_scenario
     from loco_slip_control.bench import bench_controller
 
-    params = load_scenario(_scenario_path()).parameters()
+    params = load_scenario(SEC5_6).parameters()
     return bench_controller(params, steps, kinds=("seed",))["seed"]["step_median_us"]
-
-
-def _scenario_path() -> Path:
-    from loco_cli.benchmarks.graph import SEC5_6
-
-    return SEC5_6
 
 
 def run(args) -> dict[str, Any]:
