@@ -30,7 +30,7 @@ from loco_core.topics import BY_NAME
 from loco_pcc_bridge.codec import DEFAULT_TIMEOUT_NS, PD_UDP_PORT
 from loco_pcc_bridge.link import Endpoint, LinkConfig, PccLink
 from loco_pcc_bridge.messages import SampleMessages, diagnostics_cdr
-from loco_ros import node_helpers as rc
+from loco_ros import intra, node_helpers as rc
 from loco_ros.cdr import rclpy_types
 from loco_ros.process import DEFAULT_EXECUTOR, EXECUTORS, main as process_main
 from loco_ros.qos import topic_qos
@@ -112,8 +112,8 @@ class BridgeNode(LifecycleNode):
         self.builder = SampleMessages(scenario)
         self.builder.warm_up()
         callbacks = PublisherEventCallbacks(use_default_callbacks=False)
-        self.raw_pub = {topic: self.create_lifecycle_publisher(rclpy_types(BY_NAME[topic].type), topic,
-                                                               topic_qos(topic), event_callbacks=callbacks)
+        self.raw_pub = {topic: rc.local_publisher(self, self.create_lifecycle_publisher(
+                            rclpy_types(BY_NAME[topic].type), topic, topic_qos(topic), event_callbacks=callbacks))
                         for topic in OUTPUTS}
         self.pub = {topic: self.counter.wrap(pub, topic) for topic, pub in self.raw_pub.items()}
         self.command_sub = rc.stream_subscription(self, "loco_msgs/msg/TorqueCommand", "torque_command",
@@ -163,8 +163,8 @@ class BridgeNode(LifecycleNode):
     def on_cleanup(self, state) -> TransitionCallbackReturn:
         self._close()
         for pub in self.raw_pub.values():
-            self.destroy_lifecycle_publisher(pub)
-        self.destroy_subscription(self.command_sub)
+            self.destroy_lifecycle_publisher(intra.release(pub))
+        intra.destroy_subscription(self, self.command_sub)
         self.link = None
         return SUCCESS
 

@@ -53,8 +53,15 @@ class BagWriter:
     node's resolved name) or `namespace` + name, with `offered_qos` or the table role's profile.
     """
 
-    def __init__(self, path: Path | str, *, namespace: str = "/"):
+    def __init__(self, path: Path | str, *, namespace: str = "/", chunk_bytes: int | None = None):
+        """`chunk_bytes`: close each MCAP chunk once it holds this much (default: rosbags' 1 MiB).
+
+        Closing a chunk writes its message index in Python, about 5 µs a message: 5 ms for a
+        1 MiB chunk, a stall of five PCC periods for a recorder in the PCC loop's process;
+        16 KiB chunks cost about 0.1 ms each (docs/benchmarks.md).
+        """
         self.path = Path(path)
+        self.chunk_bytes = chunk_bytes
         if self.path.exists():
             raise BagError(f"{self.path}: already exists (choose a new --out directory)")
         self.namespace = namespace
@@ -95,6 +102,10 @@ class BagWriter:
         connection = self._connections.get(topic) or self.add_topic(topic)
         self._writer.write(connection, int(stamp_ns), data)
         self.count += 1
+        if self.chunk_bytes is not None:
+            storage = self._writer.storage        # rosbags 0.11's MCAP writer (requirements.lock pins it)
+            if storage.chunk.bio.tell() >= self.chunk_bytes:
+                storage.close_chunk()
 
 
 def _set_ros_distro(metadata: Path) -> None:

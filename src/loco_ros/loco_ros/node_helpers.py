@@ -16,10 +16,12 @@ from typing import Any, Callable, Sequence
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from rclpy.serialization import deserialize_message
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from loco_core.errors import LocoError
+from loco_ros import intra
 from loco_ros.cdr import from_cdr, rclpy_types
 from loco_ros.qos import LATEST, topic_qos
 
@@ -35,14 +37,25 @@ class NodeError(LocoError):
 
 
 def publisher(node: Node, type_name: str, topic: str):
-    """A publisher with the topic's profile and no default QoS-event callbacks.
+    """A publisher with the topic's profile and no default QoS-event callbacks (through the process's bus).
 
     Every endpoint of a topic uses the same profile, so an incompatible-QoS event cannot
     happen; leaving the event handlers out also avoids the EventsExecutor/QoS-event lock
     ordering issue of rmw_fastrtps (ros2/rmw_fastrtps#890).
     """
-    return node.create_publisher(rclpy_types(type_name), topic, topic_qos(topic),
-                                 event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+    return local_publisher(node, node.create_publisher(
+        rclpy_types(type_name), topic, topic_qos(topic),
+        event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)))
+
+
+def local_publisher(node: Node, dds_publisher):
+    """`dds_publisher` behind the process's bus (loco_ros.intra), or as it is when the process has none."""
+    bus = intra.bus_of(node)
+    if bus is None:
+        return dds_publisher
+    qos = dds_publisher.qos_profile
+    latched = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    return intra.LocalPublisher(bus, dds_publisher, qos.depth if latched else None)
 
 
 def fail(node: Node, message: str) -> None:
@@ -68,10 +81,37 @@ def guarded(node: Node, callback: Callable[..., None]) -> Callable[..., None]:
 
 
 def subscription(node: Node, type_name: str, topic: str, callback: Callable[[Any], None], *, raw: bool = False,
-                 qos: QoSProfile | None = None):
-    """A subscription with the topic's profile (or `qos`) and no default QoS-event callbacks."""
-    return node.create_subscription(rclpy_types(type_name), topic, guarded(node, callback), qos or topic_qos(topic),
-                                    raw=raw, event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+                 qos: QoSProfile | None = None, background: bool = False):
+    """A subscription with the topic's profile (or `qos`) and no default QoS-event callbacks (through the bus).
+
+    `background`: with the process's bus (loco_ros.intra), its samples wait until the
+    sensor-to-command path has none queued (the recorder's subscriptions).
+    """
+    msg_type, qos, on_message = rclpy_types(type_name), qos or topic_qos(topic), guarded(node, callback)
+
+    def reader():
+        return node.create_subscription(msg_type, topic, on_message, qos, raw=raw,
+                                        event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+
+    bus = intra.bus_of(node)
+    if bus is None:
+        return reader()
+    deliver = on_message if raw else (lambda data: on_message(deserialize_message(data, msg_type)))
+    return intra.LocalSubscription(bus, node, node.resolve_topic_name(topic), deliver, qos.depth, background, reader)
+
+
+def has_bus(node: Node) -> bool:
+    """Whether the node's process has a bus (loco_ros.intra): in-process delivery and call_at."""
+    return intra.bus_of(node) is not None
+
+
+def call_at(node: Node, due_ns: int, fn: Callable[[], None]) -> None:
+    """fn() at perf_counter_ns() == due_ns on the process's spinning thread, spin-waiting the last stretch.
+
+    The process's bus (loco_ros.intra) does it: its DDS writes and recording go first, in the
+    wait. Needs the bus (has_bus).
+    """
+    intra.bus_of(node).call_at(due_ns, fn)
 
 
 def stream_subscription(node: Node, type_name: str, topic: str, callback: Callable[[Any], None]):
@@ -139,15 +179,23 @@ def existing_file(value: str, parameter: str) -> Path:
 
 
 def freeze_startup_heap() -> None:
-    """gc.freeze() once a node is built, before its loop starts.
+    """gc.freeze() once a node is built, before its loop starts; then only young objects are collected.
 
     Moves what start-up allocated (imports, cores, reference tables) out of the cyclic
-    collector's reach, so the full collections that the loop's allocations trigger scan only
-    the loop's own objects: fewer long pauses in the real-time loop (docs/benchmarks.md).
+    collector's reach. The loop itself makes no reference cycles (its objects are freed by
+    reference counting), yet the collector's older generations scan everything that lives a
+    while (samples waiting for their frame): 1 to 40 ms pauses, each a lost 1 kHz period
+    (docs/benchmarks.md). So only the youngest generation is collected, after YOUNG_GC_OBJECTS
+    net allocations, which a cycle-free loop does not reach.
     """
     import gc
 
     gc.freeze()
+    gc.set_threshold(YOUNG_GC_OBJECTS, OLD_GC_NEVER, OLD_GC_NEVER)
+
+
+YOUNG_GC_OBJECTS = 100_000
+OLD_GC_NEVER = 1_000_000_000
 
 
 # ------------------------------------------------------------------- main

@@ -16,6 +16,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from loco_core.errors import LocoError
+from loco_ros import intra
 from loco_ros.node_helpers import EXIT_FATAL, NodeError, fatal
 
 
@@ -28,18 +29,45 @@ DEFAULT_EXECUTOR = "events"
 SPIN_BATCH = 50
 
 
-def spin(executor, context) -> None:
-    """Spin until the context shuts down (a signal or rclpy.shutdown).
+def spin(executor, context, bus: intra.Bus | None = None) -> None:
+    """Spin until the context shuts down (a signal or rclpy.shutdown); with `bus`, its in-process work first.
 
     A spin_once loop, not executor.spin(): rclpy 7.1.6's EventsExecutor.spin() never
     dispatches for these nodes (timers and subscriptions stay silent, a core busy), whereas its
     spin_once() does; the loop costs the same for the SingleThreadedExecutor. The context is
     checked every SPIN_BATCH events (spin_once itself raises ExternalShutdownException once it
-    is shut down; a check per event is a measurable share of the 1 kHz loop).
+    is shut down; a check per event is a measurable share of the 1 kHz loop). The bus
+    (loco_ros.intra) says how long spin_once may block: 0 while it has work (a poll), until its
+    next timed call, or IDLE_TIMEOUT_S.
     """
+    if bus is None:
+        while context.ok():
+            for _ in range(SPIN_BATCH):
+                executor.spin_once(timeout_sec=0.1)
+        return
+    bus.bind(executor)
     while context.ok():
         for _ in range(SPIN_BATCH):
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=bus.run())
+
+
+def precise_timeouts() -> None:
+    """Timer slack 1 ns for this thread and the threads it starts (Linux prctl PR_SET_TIMERSLACK).
+
+    The default 50 µs slack is added to every timed wait: rclpy's spin_once(timeout_sec=0)
+    then costs about 65 µs instead of 12 µs, and a 1 ms timer wakes up to 50 µs late
+    (docs/benchmarks.md). Called before rclpy.init, so the DDS threads inherit it. Elsewhere
+    than Linux it does nothing.
+    """
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+PR_SET_TIMERSLACK = 29
 
 
 def make_executor(kind: str, context=None):
@@ -94,7 +122,9 @@ def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str]
     try:
         kind = executor_kind_from_args(argv)
         check_params_files(argv)
+        precise_timeouts()
         rclpy.init(args=argv if own_args else argv[:1])
+        bus = intra.install(rclpy.get_default_context())
     except NodeError as error:
         fatal(current, str(error))
         return EXIT_FATAL
@@ -118,7 +148,7 @@ def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str]
             start = getattr(node, "start", None)
             if start is not None:
                 start()
-        _spin_profiled(executor, nodes[0].context, components)
+        _spin_profiled(executor, nodes[0].context, bus, components)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except LocoError as error:
@@ -129,6 +159,7 @@ def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str]
             if getattr(node, "fatal_error", None):
                 fatal(node.get_name(), node.fatal_error)
                 code = EXIT_FATAL
+        bus.drain_background()
         for node in nodes:
             finish = getattr(node, "finish", None)
             if finish is not None:
@@ -144,17 +175,17 @@ def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str]
     return code
 
 
-def _spin_profiled(executor, context, components) -> None:
+def _spin_profiled(executor, context, bus, components) -> None:
     """spin(); with LOCO_PROFILE_DIR set (developer aid), under cProfile, one file per process."""
     profile_dir = os.environ.get("LOCO_PROFILE_DIR")
     if not profile_dir:
-        spin(executor, context)
+        spin(executor, context, bus)
         return
     import cProfile
 
     profiler = cProfile.Profile()
     try:
-        profiler.runcall(spin, executor, context)
+        profiler.runcall(spin, executor, context, bus)
     finally:
         profiler.dump_stats(os.path.join(profile_dir, "+".join(c[0] for c in components) + ".prof"))
 

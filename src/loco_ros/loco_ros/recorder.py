@@ -34,6 +34,8 @@ from loco_ros.bag import BagWriter
 DRAIN_QUIET_S = 0.5
 DRAIN_MAX_S = 10.0
 NODE_NAME = "loco_recorder"
+CHUNK_BYTES = 16 * 1024
+"""MCAP chunk size: small, so that a chunk's close fits in a PCC period's slack (loco_ros.bag.BagWriter)."""
 
 
 def header_stamp_ns(data: bytes) -> int:
@@ -77,10 +79,11 @@ class RecorderNode(rc.Node):
         out = rc.declare(self, "out", "", "bag directory to create (rosbag2, MCAP)")
         if not out:
             raise rc.NodeError("parameter out: the bag directory to create is required")
-        self.bag: BagWriter | None = BagWriter(Path(out)).__enter__()
+        self.bag: BagWriter | None = BagWriter(Path(out), chunk_bytes=CHUNK_BYTES).__enter__()
         self.counts = {topic: 0 for topic in TOPIC_TYPES}
         self.last_message = time.monotonic()
-        self._recorded = {topic: rc.subscription(self, type_name, topic, self._writer(topic), raw=True)
+        self._recorded = {topic: rc.subscription(self, type_name, topic, self._writer(topic), raw=True,
+                                                  background=True)
                                for topic, type_name in TOPIC_TYPES.items()}
 
     def _writer(self, topic: str):

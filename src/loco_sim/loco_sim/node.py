@@ -33,8 +33,6 @@ from loco_sim.truth_log import TruthLog
 
 NODE_NAME = "loco_sim"
 TIMING_MODES = ("lockstep", "realtime")
-TIMER_EARLY_NS = 20_000
-"""A backstop timer event this close before the deadline is taken as the deadline's (timer granularity)."""
 OUTPUTS = ("scenario", "notch", "/clock", "radar/ground_speed", "imu", "motor_feedback", "sim/ground_truth",
            "sim/status")
 
@@ -59,8 +57,8 @@ class SimNode(rc.Node):
                  "last applied value to zero, s", minimum=0.0, maximum=60.0)
         clock_rate_hz = d(self, "clock_rate_hz", 100.0, "/clock publish rate, Hz (at most the PCC rate; every "
                           "node stamps from its inputs, so /clock only drives node time)", minimum=0.1, maximum=1.0e6)
-        self.spin_wait = d(self, "spin_wait", True, "realtime: once a period's command is in, spin-wait for the "
-                           "next tick instead of sleeping until the timer (no wake-up latency; costs a core)")
+        self.spin_wait = d(self, "spin_wait", True, "realtime: spin-wait for each tick in the process's loop "
+                           "(loco_ros.intra) instead of sleeping until a timer (no wake-up latency; costs a core)")
         self.status_every = d(self, "status_every", 10, "publish sim/status every this many periods, periods",
                               minimum=1, maximum=1000000)
         fault = SensorFault(d(self, "fault", "none", "sensor fault switch for tests (mock hardware, "
@@ -122,11 +120,13 @@ class SimNode(rc.Node):
         if self.mode == "lockstep":
             self._publish_period()
             return
-        from rclpy.clock import Clock, ClockType
-
-        self.timer = self.create_timer(self.period_ns * 1e-9, self._on_timer,
-                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.schedule = TickSchedule(self.period_ns, time.perf_counter_ns())
+        self.precise_ticks = self.spin_wait and rc.has_bus(self)
+        if not self.precise_ticks:
+            from rclpy.clock import Clock, ClockType
+
+            self.timer = self.create_timer(self.period_ns * 1e-9, self._tick,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._tick()
 
     # ------------------------------------------------------------ publishing
@@ -165,10 +165,6 @@ class SimNode(rc.Node):
         if self.mode == "lockstep":
             self._apply(self.pcc.close_period(stamp))
             self._publish_period()
-        elif self.spin_wait and time.perf_counter_ns() <= self.schedule.next_ns:
-            while time.perf_counter_ns() < self.schedule.next_ns:     # spin to the tick: no wake-up to wait for
-                pass
-            self._tick()
 
     def _apply(self, outcome) -> None:
         if outcome.entered_fallback:
@@ -179,24 +175,21 @@ class SimNode(rc.Node):
         self.source.advance(outcome.torque, outcome.fallback)
         self.k += 1
 
-    def _on_timer(self) -> None:
-        """Realtime backstop: the tick when the period's command has not come by its deadline.
-
-        The timer restarts at every tick, so it fires one period after the last one; an event
-        queued behind a tick already made from the command callback is ignored.
-        """
-        if time.perf_counter_ns() >= self.schedule.next_ns - TIMER_EARLY_NS:
-            self._tick()
-
     def _tick(self) -> None:
-        """Realtime: close period k-1 at its deadline (loco_sim.pacing), publish period k."""
+        """Realtime: close period k-1 at its deadline (loco_sim.pacing), publish period k.
+
+        The PCC's clock: the tick comes at its time whether or not the command did. With
+        spin_wait, from the process's bus spin-waiting for it (rc.call_at, its DDS writes and
+        recording done in the wait); else from a steady 1-period timer (woken by the OS).
+        """
         deadline = self.schedule.tick(time.perf_counter_ns())
-        self.timer.reset()
         if self.done:
             return
         if self.current_stamp is not None:
             self._apply(self.pcc.close_period(self.current_stamp, deadline))
         self._publish_period()
+        if self.precise_ticks and not self.done:
+            rc.call_at(self, self.schedule.next_ns, self._tick)
 
     # ------------------------------------------------------------ the end
     def _finish_run(self) -> None:
