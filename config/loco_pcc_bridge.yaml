@@ -9,7 +9,7 @@ loco_pcc_bridge:
     local_address: 0.0.0.0       # the bridge binds this address for the sensor frames (0.0.0.0: all interfaces)
     local_port: 17224            # and this port (0: any free port)
     timeout_s: 0.1               # no fresh frame for 0.1 s: STALE (TRDP's default PD timeout)
-    receive_mode: thread         # thread (blocks on the socket, publishes) | handoff (... the executor publishes) | timer (polls)
+    receive_mode: spin           # spin (the executor thread polls; costs a core) | thread (blocks on the socket, publishes) | handoff (... the executor publishes) | timer (polls)
     poll_period_s: 0.0002        # receive_mode timer only
     diagnostics_period_s: 1.0    # /diagnostics at 1 Hz
     zero_torque_s: 0.01          # deactivate/shutdown/error: answer with zero torque for 10 ms, then stop

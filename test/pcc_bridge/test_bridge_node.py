@@ -27,15 +27,17 @@ PARAMS = ROOT / "config" / "loco_pcc_bridge.yaml"
 
 
 class Harness:
-    """A BridgeNode and a probe node in one executor spun in a thread, and a fake PCC."""
+    """A BridgeNode and a probe node in one executor spun in a thread (with the process loop's bus), and a fake PCC."""
 
     def __init__(self, context, **params):
         from loco_pcc_bridge.node import BridgeNode
+        from loco_ros import intra
         from loco_ros.process import make_executor
 
         import rclpy
 
         self.context, self.pcc = context, FakePcc()
+        self.bus = intra.install(context)
         params = {"scenario_file": str(SEC5_6), "local_address": "127.0.0.1", "local_port": 0,
                   "pcc_port": self.pcc.port, "diagnostics_period_s": 0.2, **params}
         args = ["--ros-args", "--params-file", str(PARAMS)]
@@ -55,8 +57,10 @@ class Harness:
         self._thread.start()
 
     def _spin(self) -> None:
+        """loco_ros.process.spin's loop, stopping when the test is done."""
+        self.bus.bind(self.executor)
         while not self._stop and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.01)
+            self.executor.spin_once(timeout_sec=min(self.bus.run(), 0.01))
 
     def listen(self, topic: str, raw: bool = False) -> None:
         from loco_ros import node_helpers as rc
@@ -165,7 +169,7 @@ def _bridge_process(*args: str) -> subprocess.CompletedProcess:
     (["-p", "autostart:=true"], "loco_pcc_bridge: error: parameter scenario_file: not set"),
     (["-p", "autostart:=true", "-p", f"scenario_file:={SEC5_6}", "-p", "pcc_address:=10.0.0"], "not an IPv4 address"),
     (["-p", "pcc_port:=0"], "parameter pcc_port"),
-    (["-p", "receive_mode:=fast"], "parameter receive_mode: 'fast' is not one of thread, handoff, timer"),
+    (["-p", "receive_mode:=fast"], "parameter receive_mode: 'fast' is not one of spin, thread, handoff, timer"),
     (["-p", "use_sim_time:=true"], "use_sim_time: must be false"),
 ])
 def test_bad_parameter_process_is_one_line_and_nonzero(args, words):
@@ -197,7 +201,7 @@ def test_same_topics_types_and_qos_as_the_sim_node(harness_factory):
 
 
 # ------------------------------------------------------------------ the exchange
-@pytest.mark.parametrize("mode", ["thread", "handoff", "timer"])
+@pytest.mark.parametrize("mode", ["spin", "thread", "handoff", "timer"])
 def test_frames_become_the_sim_nodes_messages_and_commands_become_telegrams(harness_factory, mode):
     harness = harness_factory(receive_mode=mode)
     for topic in ("motor_feedback", "imu", "radar/ground_speed", "notch"):

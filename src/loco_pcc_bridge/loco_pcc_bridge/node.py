@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from typing import Any
 
 from rclpy.clock import Clock, ClockType
@@ -36,7 +37,9 @@ from loco_ros.process import DEFAULT_EXECUTOR, EXECUTORS, main as process_main
 from loco_ros.qos import topic_qos
 
 NODE_NAME = "loco_pcc_bridge"
-RECEIVE_MODES = ("thread", "handoff", "timer")
+RECEIVE_MODES = ("spin", "thread", "handoff", "timer")
+SPIN_POLL_NS = 20_000
+"""receive_mode spin: the socket is polled this often between the executor thread's other work."""
 OUTPUTS = ("scenario", "notch", "radar/ground_speed", "imu", "motor_feedback", "/diagnostics")
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
@@ -57,10 +60,11 @@ class BridgeNode(LifecycleNode):
                             minimum=0, maximum=65535),
             "timeout_s": d(self, "timeout_s", DEFAULT_TIMEOUT_NS * 1e-9, "no fresh sensor frame for this long: "
                            "link STALE; a frame delayed by more is not published, s", minimum=0.001, maximum=10.0),
-            "receive_mode": d(self, "receive_mode", "thread", "thread: a thread blocks on the socket and "
-                              "publishes; handoff: that thread hands each sample to the executor, which publishes; "
-                              "timer: a steady timer polls the socket (lowest latency: thread, docs/benchmarks.md)",
-                              choices=RECEIVE_MODES),
+            "receive_mode": d(self, "receive_mode", "spin", "spin: the executor's thread polls the socket between "
+                              "its other work, spin-waiting (no wake-up; costs a core; lowest latency, "
+                              "docs/benchmarks.md); thread: a thread blocks on the socket and publishes; handoff: "
+                              "that thread hands each sample to the executor, which publishes; timer: a steady "
+                              "timer polls the socket", choices=RECEIVE_MODES),
             "poll_period_s": d(self, "poll_period_s", 0.0002, "receive_mode timer: poll period, s",
                                minimum=1e-5, maximum=0.1),
             "diagnostics_period_s": d(self, "diagnostics_period_s", 1.0, "/diagnostics period, s",
@@ -95,6 +99,9 @@ class BridgeNode(LifecycleNode):
 
     def on_configure(self, state) -> TransitionCallbackReturn:
         p = self.params
+        if p["receive_mode"] == "spin" and not rc.has_bus(self):
+            return self._refuse("parameter receive_mode: spin needs the loop of loco_ros.process (its bus: "
+                                "loco_ros.intra); with another executor use thread, handoff or timer")
         try:
             path = rc.existing_file(p["scenario_file"], "scenario_file")
             self.scenario_text = path.read_text()
@@ -137,7 +144,9 @@ class BridgeNode(LifecycleNode):
         self.link.restart_exchange()
         self._running.set()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        if self.params["receive_mode"] != "timer":
+        if self.params["receive_mode"] == "spin":
+            self._spin_poll()
+        elif self.params["receive_mode"] != "timer":
             self._thread = threading.Thread(target=self._receive_loop, name="pcc-link-receive", daemon=True)
             self._thread.start()
         else:
@@ -230,6 +239,11 @@ class BridgeNode(LifecycleNode):
         sample = self.link.receive(None)
         if sample is not None:
             self._publish(sample)
+
+    def _spin_poll(self) -> None:
+        if self._running.is_set():
+            self._poll()
+            rc.call_at(self, time.perf_counter_ns() + SPIN_POLL_NS, self._spin_poll)
 
     def _publish(self, sample) -> None:
         if not self._running.is_set():

@@ -97,6 +97,9 @@ class LocalPublisher:
     def publish(self, msg: Any) -> None:
         self.bus.publish(self, msg)
 
+    def __getattr__(self, name: str) -> Any:     # qos_profile, handle, ...: the DDS publisher's
+        return getattr(self.dds, name)
+
     def get_subscription_count(self) -> int:
         return self.dds.get_subscription_count() + len(self.bus.subscriptions.get(self.topic_name, ()))
 
@@ -146,6 +149,7 @@ class Bus:
         self._order = itertools.count()
         self.thread = threading.get_ident()
         self.executor = None
+        self.stop_requested = False      # set by a signal (loco_ros.process): the loop ends after this callback
 
     # ------------------------------------------------------------ endpoints
     def _add_publisher(self, pub: LocalPublisher, latched_depth: int | None) -> None:
@@ -215,13 +219,15 @@ class Bus:
                 if wait > SPIN_AHEAD_NS:
                     return (wait - SPIN_AHEAD_NS) * 1e-9
                 due = self.timed[0][0]
-                while clock() < due and not fg:      # fg: a sample from another thread
+                while clock() < due and not fg and not self.stop_requested:   # fg: from another thread
                     pass
+                if self.stop_requested:
+                    return 0.0
                 if not fg:
                     heapq.heappop(self.timed)[2]()
             else:
                 return IDLE_TIMEOUT_S
-            if clock() >= poll_at:
+            if clock() >= poll_at or self.stop_requested:
                 return 0.0
 
     def _low_priority(self) -> None:
@@ -231,16 +237,20 @@ class Bus:
         if self.background:
             _dispatch(self.background.popleft())
 
-    def drain_background(self) -> None:
-        """At shutdown: the samples still queued for background subscriptions (the composed recorder's last).
-
-        Foreground work is not run any more (in lock-step it would go on period after period),
-        and the context is down: no DDS writes either.
+    def finish_queued(self) -> None:
+        """When the loop has stopped: the samples queued for background subscriptions (the composed
+        recorder's last ones) and the DDS writes still waiting; foreground work is dropped (in
+        lock-step it would go on period after period). DDS writes fail quietly once the context is down.
         """
         while self.background:
             _dispatch(self.background.popleft())
         self.foreground.clear()
-        self.outbound.clear()
+        while self.outbound:
+            dds, msg = self.outbound.popleft()
+            try:
+                dds.publish(msg)
+            except Exception:            # the context is already shut down (a node's fatal error)
+                self.outbound.clear()
 
 
 def _dispatch(sub: LocalSubscription) -> None:

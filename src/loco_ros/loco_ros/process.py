@@ -14,6 +14,7 @@ from typing import Callable, Sequence
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from loco_core.errors import LocoError
 from loco_ros import intra
@@ -46,9 +47,27 @@ def spin(executor, context, bus: intra.Bus | None = None) -> None:
                 executor.spin_once(timeout_sec=0.1)
         return
     bus.bind(executor)
-    while context.ok():
+    while context.ok() and not bus.stop_requested:
         for _ in range(SPIN_BATCH):
             executor.spin_once(timeout_sec=bus.run())
+            if bus.stop_requested:
+                break
+
+
+def stop_between_callbacks(bus: intra.Bus) -> None:
+    """SIGINT and SIGTERM stop the loop between two pieces of work (instead of rclpy's handlers).
+
+    rclpy's own handler raises KeyboardInterrupt wherever the main thread is: a sample taken off
+    a local queue and not yet written by the composed recorder would be lost. Here the signal
+    only asks the loop (loco_ros.process.spin) to stop; the nodes then finish as after any stop.
+    """
+    import signal
+
+    def request_stop(signum, frame) -> None:
+        bus.stop_requested = True
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
 
 
 def precise_timeouts() -> None:
@@ -109,9 +128,8 @@ def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str]
     of several nodes, loco_ros.container), parsed for that node alone.
 
     The Jazzy pattern: init; spin; KeyboardInterrupt/ExternalShutdownException; destroy;
-    try_shutdown. rclpy.init installs its SIGINT and SIGTERM handlers: either signal shuts
-    the context down, spin raises ExternalShutdownException and the nodes are destroyed
-    cleanly (exit 0). A NodeError/LocoError (bad parameter, missing file) or an rcl error
+    try_shutdown. SIGINT and SIGTERM stop the spin loop between two callbacks
+    (stop_between_callbacks); the nodes then finish and are destroyed cleanly (exit 0). A NodeError/LocoError (bad parameter, missing file) or an rcl error
     while parsing --ros-args prints one line `<node>: error: <reason>` and exits 1. A node
     may define `start()` (called once the executor has it) and `finish()` (called before
     destruction, to print its summary).
@@ -123,8 +141,9 @@ def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str]
         kind = executor_kind_from_args(argv)
         check_params_files(argv)
         precise_timeouts()
-        rclpy.init(args=argv if own_args else argv[:1])
+        rclpy.init(args=argv if own_args else argv[:1], signal_handler_options=SignalHandlerOptions.NO)
         bus = intra.install(rclpy.get_default_context())
+        stop_between_callbacks(bus)
     except NodeError as error:
         fatal(current, str(error))
         return EXIT_FATAL
@@ -159,7 +178,7 @@ def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str]
             if getattr(node, "fatal_error", None):
                 fatal(node.get_name(), node.fatal_error)
                 code = EXIT_FATAL
-        bus.drain_background()
+        bus.finish_queued()
         for node in nodes:
             finish = getattr(node, "finish", None)
             if finish is not None:

@@ -8,11 +8,14 @@ from pathlib import Path
 from loco_cli.graph import COMPOSITIONS
 
 NAME = "run"
-REALTIME_COMPOSE = "all"
-"""The layout of `--mode realtime` without --compose: sim (or bridge), estimator and controller in one
-process, the recorder in its own. A sample then crosses no process boundary on its way round the
-loop; the recorder's work runs on the other core, and its bag survives the loop's process. Of the
-layouts, it and all+recorder miss the fewest deadlines (docs/benchmarks.md, `loco bench realtime`)."""
+REALTIME_COMPOSE = "all+recorder"
+"""The layout of `--mode realtime` without --compose: the whole graph in one process (sim or bridge,
+estimator, controller, recorder). Each sample goes round the loop by in-process delivery
+(loco_ros.intra): no DDS write, no process wake-up; the recording is done in the loop's slack.
+With the recorder in a process of its own (`all`), every sample is also a DDS write to it from the
+loop's thread, and on a 2-core machine the second busy process steals the loop's core; `all`
+measured 6-11 % deadline misses where all+recorder measured 1-2 % (docs/benchmarks.md,
+`loco bench realtime`)."""
 HELP = "run a scenario through the ROS 2 node graph (sim, estimator, controller, recorder); write DIR/bag, metrics"
 
 
