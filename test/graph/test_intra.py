@@ -1,0 +1,143 @@
+"""loco_ros.intra: in-process delivery between the nodes of one process, with the topics' QoS."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from loco_core import messages as m
+from loco_core.signals import Measurements
+from loco_ros import intra, node_helpers as rc
+from loco_ros.cdr import to_cdr, wire_types
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+
+
+def _frame(k: int) -> bytes:
+    sample = Measurements(stamp_ns=1_000_000 * k, motor_velocity=np.full(4, float(k)), motor_torque=np.zeros(4))
+    return to_cdr(m.motor_feedback_msg(wire_types, sample))
+
+
+@pytest.fixture
+def bus_nodes(rclpy_context):
+    """A bus on the context and two nodes on it (a publisher's and a subscriber's)."""
+    import rclpy
+
+    bus = intra.install(rclpy_context)
+    nodes = [rclpy.create_node(name, context=rclpy_context) for name in ("intra_pub", "intra_sub")]
+    yield bus, nodes
+    for node in nodes:
+        node.destroy_node()
+
+
+def _stamps(received) -> list[int]:
+    return [m.stamp_of(msg) for msg in received]
+
+
+def test_a_local_sample_reaches_the_subscriber_with_its_qos_depth(bus_nodes):
+    bus, (pub_node, sub_node) = bus_nodes
+    pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
+    latest, stream = [], []
+    rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", latest.append)          # keep last 1
+    rc.subscription(sub_node, JOINT_STATE, "motor_feedback", stream.append)                 # stream: 1000
+    for k in range(3):
+        pub.publish(_frame(k))
+    assert latest == [] and stream == []                       # delivered by the loop, not inside publish
+    bus.run()
+    assert _stamps(latest) == [2_000_000]                      # the newest only, as a LATEST reader takes it
+    assert _stamps(stream) == [0, 1_000_000, 2_000_000]        # all of them, in order
+
+
+def test_no_dds_reader_for_a_topic_published_in_the_process(bus_nodes):
+    bus, (pub_node, sub_node) = bus_nodes
+    early = rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", lambda msg: None)
+    assert early.dds is not None                               # nothing local yet: outside publishers are heard
+    pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
+    late = rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", lambda msg: None)
+    assert early.dds is None and late.dds is None              # no DDS copy of the local samples
+    assert pub.get_subscription_count() == 2 and late.get_publisher_count() == 1
+    pub.publish(_frame(0))
+    assert not bus.outbound                                    # no outside subscriber: no DDS write
+
+
+def test_an_outside_subscriber_gets_the_sample_over_dds(bus_nodes, ros_domain_id):
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.experimental import EventsExecutor
+
+    bus, (pub_node, _) = bus_nodes
+    pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
+    outside = Context()
+    rclpy.init(context=outside, domain_id=ros_domain_id)
+    try:
+        node = rclpy.create_node("outside", context=outside)
+        received = []
+        rc.subscription(node, JOINT_STATE, "motor_feedback", received.append, raw=True)
+        executor = EventsExecutor(context=outside)
+        executor.add_node(node)
+        deadline = time.monotonic() + 10.0
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        pub._counted_at = -intra.SUBSCRIBER_COUNT_TTL_NS          # recount now, not after the TTL
+        pub.publish(_frame(7))
+        assert len(bus.outbound) == 1                          # the DDS write waits for the local work
+        bus.run()
+        while not received and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert received == [_frame(7)]
+        executor.shutdown()
+        node.destroy_node()
+    finally:
+        outside.try_shutdown()
+
+
+def test_a_latched_sample_reaches_a_later_local_subscription(bus_nodes):
+    bus, (pub_node, sub_node) = bus_nodes
+    pub = rc.publisher(pub_node, "std_msgs/msg/String", "scenario")
+    from std_msgs.msg import String
+
+    pub.publish(String(data="first"))
+    pub.publish(String(data="current"))
+    assert len(bus.outbound) == 2                              # latched: on DDS too, for later outside readers
+    received = []
+    rc.subscription(sub_node, "std_msgs/msg/String", "scenario", received.append)
+    bus.run()
+    assert [msg.data for msg in received] == ["current"]       # transient local, keep last 1
+
+
+def test_background_subscriptions_wait_for_the_foreground(bus_nodes):
+    bus, (pub_node, sub_node) = bus_nodes
+    pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
+    order = []
+    rc.subscription(sub_node, JOINT_STATE, "motor_feedback", lambda data: order.append("recorder"), raw=True,
+                    background=True)
+    rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", lambda msg: order.append("estimator"))
+    pub.publish(_frame(0))
+    pub.publish(_frame(1))
+    bus.run()
+    assert order == ["estimator", "recorder", "recorder"]
+
+
+def test_call_at_runs_at_its_time_on_the_loop(bus_nodes):
+    bus, (node, _) = bus_nodes
+    called = []
+    due = time.perf_counter_ns() + 300_000
+    rc.call_at(node, due, lambda: called.append(time.perf_counter_ns()))
+    assert called == []
+    while not called:
+        bus.run()
+    assert called[0] >= due
+
+
+def test_finish_queued_writes_the_background_samples_and_drops_the_foreground(bus_nodes):
+    bus, (pub_node, sub_node) = bus_nodes
+    pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
+    recorded, estimated = [], []
+    rc.subscription(sub_node, JOINT_STATE, "motor_feedback", recorded.append, raw=True, background=True)
+    rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", estimated.append)
+    for k in range(3):
+        pub.publish(_frame(k))
+    bus.finish_queued()
+    assert recorded == [_frame(k) for k in range(3)] and estimated == []
