@@ -101,6 +101,7 @@ def controller_step_us(steps: int) -> float:
 
 def run(args) -> dict[str, Any]:
     from loco_cli.commands.run import REALTIME_COMPOSE
+    from loco_pcc_bridge.node import RECEIVE_MODES         # the first is the bridge's default
 
     quick = bool(getattr(args, "quick", False))
     repeats = 1 if quick else REPEATS
@@ -133,7 +134,7 @@ def run(args) -> dict[str, Any]:
         results["realtime"] = {
             f"sil/{REALTIME_COMPOSE} (default)": realtime_runs("sil_default", sil(REALTIME_COMPOSE), tmp_path, repeats),
             f"hil/emulator/{REALTIME_COMPOSE} (default)": realtime_runs(
-                "hil", lambda out: hil_run(rt_scenario, out, "thread"), tmp_path, repeats),
+                "hil", lambda out: hil_run(rt_scenario, out, RECEIVE_MODES[0]), tmp_path, repeats),
             **{f"sil/{layout}": realtime_runs(f"sil_{layout}", sil(layout), tmp_path, repeats) for layout in others},
         }
     results["notes"] = ("real time: 1 kHz PCC, deadline misses and fallback periods as the PCC side counts them, "
