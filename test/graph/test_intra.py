@@ -81,9 +81,12 @@ def test_an_outside_subscriber_gets_the_sample_over_dds(bus_nodes, ros_domain_id
         while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
             time.sleep(0.01)
         pub._counted_at = -intra.SUBSCRIBER_COUNT_TTL_NS          # recount now, not after the TTL
+        local = []
+        rc.stream_subscription(bus_nodes[1][1], JOINT_STATE, "motor_feedback", local.append)
         pub.publish(_frame(7))
-        assert len(bus.outbound) == 1                          # the DDS write waits for the local work
+        assert len(bus.outbound) == 1 and not received          # the DDS write waits for the local work
         bus.run()
+        assert _stamps(local) == [7_000_000] and not bus.outbound
         while not received and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
         assert received == [_frame(7)]
@@ -100,7 +103,6 @@ def test_a_latched_sample_reaches_a_later_local_subscription(bus_nodes):
 
     pub.publish(String(data="first"))
     pub.publish(String(data="current"))
-    assert len(bus.outbound) == 2                              # latched: on DDS too, for later outside readers
     received = []
     rc.subscription(sub_node, "std_msgs/msg/String", "scenario", received.append)
     bus.run()

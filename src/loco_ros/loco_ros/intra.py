@@ -8,9 +8,9 @@ a subscription of the same topic in one process meet in the process's `Bus`:
   keep last `depth`; transient local keeps the last samples for subscriptions made later;
 - the process's spin loop (loco_ros.process.spin) calls their callbacks in publish order,
   ahead of anything else;
-- the DDS write still happens, after the local deliveries, when a subscriber outside the
-  process is matched (a recorder in its own process, `ros2 topic echo`) or the topic is
-  latched; a stream with no outside subscriber costs no DDS write.
+- the DDS write still happens when a subscriber outside the process is matched (a recorder
+  in its own process, `ros2 topic echo`) or the topic is latched, after the local work that
+  is queued (at once when none is); a stream with no outside subscriber costs no DDS write.
 The nodes do not change: they make their endpoints through loco_ros.node_helpers, which use
 the bus when the process has one (loco_ros.process installs it; a node spun by some other
 executor gets plain DDS endpoints).
@@ -187,7 +187,10 @@ class Bus:
             for sub in subs or ():
                 self._queue(sub, data)
         if pub.latched or pub.outside_subscribers():
-            self.outbound.append((pub.dds, msg))
+            if self.foreground or self.outbound:     # after the local work (and in order with earlier writes)
+                self.outbound.append((pub.dds, msg))
+            else:
+                pub.dds.publish(msg)
         if threading.get_ident() != self.thread and self.executor is not None:
             self.executor.create_task(_noop)        # wake the spinning thread
 
