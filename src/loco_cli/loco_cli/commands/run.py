@@ -13,9 +13,9 @@ REALTIME_COMPOSE = "all+recorder"
 estimator, controller, recorder). Each sample goes round the loop by in-process delivery
 (loco_ros.intra): no DDS write, no process wake-up; the recording is done in the loop's slack.
 With the recorder in a process of its own (`all`), every sample is also a DDS write to it from the
-loop's thread, and on a 2-core machine the second busy process steals the loop's core; `all`
-measured 6-11 % deadline misses where all+recorder measured 1-2 % (docs/benchmarks.md,
-`loco bench realtime`)."""
+loop's thread, and on a 2-core machine the second busy process competes with the loop: `all`
+missed more deadlines than all+recorder, by far more when the machine was busy
+(docs/benchmarks.md, `loco bench realtime`)."""
 HELP = "run a scenario through the ROS 2 node graph (sim, estimator, controller, recorder); write DIR/bag, metrics"
 
 
