@@ -293,16 +293,17 @@ def test_diagnostics_go_stale_when_the_pcc_stops_and_nothing_is_published(harnes
         harness.send(harness.frame()[0])
         time.sleep(0.002)
     assert any(d.status[0].level in (DiagnosticStatus.OK, DiagnosticStatus.WARN) for d in harness.received["/diagnostics"])
+    counters = harness.node.link.counters
+    # every frame published, or skipped behind a newer one, or (after a stall of this process) too late
+    assert harness.wait(lambda: counters.published + counters.superseded + counters.stale_samples == 200)
+    assert harness.wait(lambda: len(harness.received["motor_feedback"]) == counters.published)
     published = len(harness.received["motor_feedback"])
     harness.received["/diagnostics"].clear()
     assert harness.wait(lambda: any(d.status[0].level == DiagnosticStatus.STALE
                                     for d in harness.received["/diagnostics"]), 3.0)
     stale = [d for d in harness.received["/diagnostics"] if d.status[0].level == DiagnosticStatus.STALE][0]
     assert "no sensor telegram for" in stale.status[0].message
-    counters = harness.node.link.counters
-    assert len(harness.received["motor_feedback"]) == published == counters.published
-    # every frame published, or skipped behind a newer one, or (after a stall of this process) too late
-    assert counters.published + counters.superseded + counters.stale_samples == 200
+    assert len(harness.received["motor_feedback"]) == published == counters.published     # nothing after the stop
 
 
 def test_deactivate_answers_with_zero_torque_and_stops_publishing(harness_factory):

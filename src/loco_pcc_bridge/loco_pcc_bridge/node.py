@@ -88,6 +88,7 @@ class BridgeNode(LifecycleNode):
         self._running = threading.Event()
         self._thread: threading.Thread | None = None
         self._pending, self._pending_lock = None, threading.Lock()    # receive_mode handoff
+        self._polling = threading.Lock()                                # receive_mode spin
         self._timers: list[Any] = []
 
     # ------------------------------------------------------------ lifecycle
@@ -198,6 +199,8 @@ class BridgeNode(LifecycleNode):
         if self._thread is not None:
             self._thread.join()
             self._thread = None
+        with self._polling:                    # receive_mode spin: no poll is under way past here
+            pass
         self.link.stop()
 
     def _close(self) -> None:
@@ -241,9 +244,11 @@ class BridgeNode(LifecycleNode):
             self._publish(sample)
 
     def _spin_poll(self) -> None:
-        if self._running.is_set():
+        with self._polling:                    # a stop from another thread waits for a poll under way
+            if not self._running.is_set():
+                return
             self._poll()
-            rc.call_at(self, time.perf_counter_ns() + SPIN_POLL_NS, self._spin_poll)
+        rc.call_at(self, time.perf_counter_ns() + SPIN_POLL_NS, self._spin_poll)
 
     def _publish(self, sample) -> None:
         if not self._running.is_set():
