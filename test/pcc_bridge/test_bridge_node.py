@@ -38,8 +38,10 @@ class Harness:
 
         self.context, self.pcc = context, FakePcc()
         self.bus = intra.install(context)
+        # receive_mode thread unless a test asks: in spin mode the harness's loop spins in this
+        # process and holds the GIL, so the test's own sends would bunch up (switch interval)
         params = {"scenario_file": str(SEC5_6), "local_address": "127.0.0.1", "local_port": 0,
-                  "pcc_port": self.pcc.port, "diagnostics_period_s": 0.2, **params}
+                  "pcc_port": self.pcc.port, "diagnostics_period_s": 0.2, "receive_mode": "thread", **params}
         args = ["--ros-args", "--params-file", str(PARAMS)]
         for key, value in params.items():
             text = str(value).lower() if isinstance(value, bool) else (value if value != "" else "''")
