@@ -110,7 +110,6 @@ class LocalPublisher:
         return self._count > 0
 
 
-
 class LocalSubscription:
     """A subscription fed by the bus (and by DDS while its topic has no publisher in this process)."""
 
@@ -218,10 +217,9 @@ class Bus:
             elif out or bg:
                 self._low_priority()
             elif self.timed:
-                wait = self.timed[0][0] - clock()
-                if wait > SPIN_AHEAD_NS:
-                    return (wait - SPIN_AHEAD_NS) * 1e-9
                 due = self.timed[0][0]
+                if due - clock() > SPIN_AHEAD_NS:
+                    return (due - clock() - SPIN_AHEAD_NS) * 1e-9
                 while clock() < due and not fg and not self.stop_requested:   # fg: from another thread
                     pass
                 if self.stop_requested:

@@ -70,6 +70,9 @@ def stop_between_callbacks(bus: intra.Bus) -> None:
     signal.signal(signal.SIGTERM, request_stop)
 
 
+PR_SET_TIMERSLACK = 29
+
+
 def precise_timeouts() -> None:
     """Timer slack 1 ns for this thread and the threads it starts (Linux prctl PR_SET_TIMERSLACK).
 
@@ -84,9 +87,6 @@ def precise_timeouts() -> None:
         ctypes.CDLL(None).prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0)
     except (OSError, AttributeError):
         pass
-
-
-PR_SET_TIMERSLACK = 29
 
 
 def make_executor(kind: str, context=None):
@@ -129,10 +129,10 @@ def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str]
 
     The Jazzy pattern: init; spin; KeyboardInterrupt/ExternalShutdownException; destroy;
     try_shutdown. SIGINT and SIGTERM stop the spin loop between two callbacks
-    (stop_between_callbacks); the nodes then finish and are destroyed cleanly (exit 0). A NodeError/LocoError (bad parameter, missing file) or an rcl error
-    while parsing --ros-args prints one line `<node>: error: <reason>` and exits 1. A node
-    may define `start()` (called once the executor has it) and `finish()` (called before
-    destruction, to print its summary).
+    (stop_between_callbacks); the nodes then finish and are destroyed cleanly (exit 0). A
+    NodeError/LocoError (bad parameter, missing file) or an rcl error while parsing --ros-args
+    prints one line `<node>: error: <reason>` and exits 1. A node may define `start()` (called
+    once the executor has it) and `finish()` (called before destruction, to print its summary).
     """
     argv = list(sys.argv if argv is None else argv)
     own_args = len(components) == 1 and components[0][2] is None
