@@ -12,6 +12,7 @@ from loco_ros.container import parse_components
 from loco_ros.node_helpers import NodeError
 from loco_estimator.node import EstimatorNode
 from loco_sim.node import SimNode
+from loco_sim.pcc import LINK_UP_PERIODS
 
 
 def test_each_component_gets_only_its_own_ros_args():
@@ -60,3 +61,11 @@ def test_composed_realtime_run_records_every_period(tmp_path):
     assert all(int(c.header.stamp.sec) * 10**9 + int(c.header.stamp.nanosec) in frames for c in commands)
     assert all(s.timing_mode == TIMING_CODES["realtime"] for s in status)
     assert sim["invalid_commands"] == 0                            # every command that came was fit to apply
+    # lock-step until the link is up: period 0's command is applied over period 0, never missed
+    assert sim["link_start"]["link_up"] and sim["link_start"]["lockstep_samples"] >= LINK_UP_PERIODS
+    first = commands[0]
+    assert int(first.header.stamp.sec) * 10**9 + int(first.header.stamp.nanosec) == min(frames)
+    truth = read_bag(tmp_path / "run" / "truth").topic("sim/ground_truth")
+    assert list(truth[1].torque_command) == list(first.torque_setpoint)
+    # the lock-step periods have no deadline, and no latency in the real-time figures
+    assert sim["latency_s"]["count"] <= 500 - sim["link_start"]["lockstep_samples"]

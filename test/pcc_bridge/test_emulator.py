@@ -23,6 +23,7 @@ from loco_pcc_bridge import codec as c
 from loco_pcc_bridge.link import Endpoint
 from loco_ros.bag import read_bag
 from loco_core.scenario import load_scenario
+from loco_sim.pcc import LINK_UP_PERIODS
 from loco_sim.pcc_emulator import SUMMARY_FILE, EmulatorConfig, PccEmulator
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -107,16 +108,45 @@ def test_applies_valid_commands_and_writes_truth_and_summary(tmp_path):
     assert len(truth) == periods and len(bridge.frames) == periods
     assert [f.sample_index for f in bridge.frames] == list(range(periods))
     assert [t.header.stamp.nanosec for t in truth] == [f.sample_time_ns for f in bridge.frames]
-    torque = applied(truth)
-    # from the first command on time on, the command is applied (or held, when one was late)
-    first = int(np.argmax(np.all(torque == TORQUE, axis=1)))
-    assert np.all(torque[:first] == 0.0) and np.all(torque[first:] == TORQUE)
-    assert first <= summary["deadline_misses"] < periods
-    assert summary["receiver"]["accepted"] >= periods - 1 and summary["mismatched_commands"] == 0
-    assert summary["latency_s"]["count"] >= periods - 1
+    # lock-step until the link is up, so period 0 has its command; a late one later is held
+    assert np.all(applied(truth) == TORQUE)
+    link = summary["link_start"]
+    assert link["link_up"] and LINK_UP_PERIODS <= link["lockstep_samples"] < periods
+    assert summary["deadline_misses"] < periods - link["lockstep_samples"]
+    assert summary["receiver"]["accepted"] == periods and summary["mismatched_commands"] == 0
+    # the lock-step samples have no deadline, and no latency in the real-time figures
+    assert summary["latency_s"]["count"] == periods - link["lockstep_samples"]
     on_disk = json.loads((tmp_path / "run" / SUMMARY_FILE).read_text())
     assert on_disk["periods"] == periods and on_disk["node"] == "loco_pcc_emulator"
     assert bridge.frames[0].validity == c.VALID_ALL and bridge.frames[0].notch == 8
+
+
+def test_the_clock_starts_once_the_link_answers_in_time(tmp_path):
+    answer_delay_s = 0.05                  # a graph's first sample is slow (every code path runs once)
+
+    def answer(b, f):
+        if f.sample_index == 0:
+            threading.Event().wait(answer_delay_s)
+        return [b.command(f)]
+
+    summary, truth, bridge = run_emulator(tmp_path, answer, watchdog_periods=1000)
+    link = summary["link_start"]
+    assert link["link_up"] and link["duration_s"] >= answer_delay_s
+    assert link["lockstep_samples"] >= 1 + LINK_UP_PERIODS        # the slow answer did not count
+    assert applied(truth)[0].tolist() == [TORQUE] * 4            # period 0 was not missed
+    assert summary["fallback_entries"] == 0
+    assert len(bridge.frames) == int(DURATION_S * RATE_HZ)
+
+
+def test_an_unanswered_first_frame_starts_the_clock_after_the_timeout(tmp_path):
+    summary, truth, bridge = run_emulator(tmp_path, lambda b, f: [] if f.sample_index == 0 else [b.command(f)],
+                                          watchdog_periods=1000, start_timeout_s=0.1)
+    periods = int(DURATION_S * RATE_HZ)
+    assert summary["link_start"] == {"lockstep_samples": 1, "link_up": False, "duration_s": None}
+    assert summary["periods"] == periods
+    assert summary["deadline_misses"] >= 1 and bridge.frames[1].pcc_flags & c.PCC_COMMAND_MISSED
+    torque = applied(truth)
+    assert torque[0].tolist() == [0.0] * 4 and np.all(torque[-10:] == TORQUE)
 
 
 def test_frames_report_a_missed_period_in_their_flags(tmp_path):
@@ -179,6 +209,7 @@ def _emulator(*args: str) -> subprocess.CompletedProcess:
     (["--bridge", "127.0.0.1:1", "--listen", "127.0.0.1:70000", "--out", "X"], "--listen: port 70000"),
     (["--bridge", "127.0.0.1:1", "--out", "X", "--fallback-periods", "0"], "watchdog_periods must be at least 1"),
     (["--bridge", "127.0.0.1:1", "--out", "X", "--fault", "smoke"], "invalid choice: 'smoke'"),
+    (["--bridge", "127.0.0.1:1", "--out", "X", "--start-timeout-s", "0"], "--start-timeout-s: must be > 0"),
 ])
 def test_bad_arguments_are_one_line(tmp_path, args, words):
     args = [a.replace("X", str(tmp_path / "out")) for a in args]

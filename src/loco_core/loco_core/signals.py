@@ -8,7 +8,7 @@ Angles follow the seed: pitch positive nose-up, rail angle positive uphill.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -108,3 +108,21 @@ class TorqueCommand:
     detected_level: int = 0
     mode: int = MODE_TRACTIVE_EFFORT
     fault_flags: int = FAULT_NONE
+
+
+def read_only_arrays(sample):
+    """A copy of a Measurements or Estimate whose arrays are read-only, as a node's are.
+
+    A node's arrays are views of the received message's buffer (loco_core.messages), which
+    numpy marks read-only, and numba compiles a kernel once per such variant of its argument
+    types. A core's warm-up steps with both variants, so that neither is loaded from numba's
+    cache in the first periods of the loop (10-20 ms each, measured in the PCC loop).
+    """
+    arrays = {}
+    for f in fields(sample):
+        value = getattr(sample, f.name)
+        if isinstance(value, np.ndarray):
+            value = value.copy()
+            value.flags.writeable = False
+            arrays[f.name] = value
+    return replace(sample, **arrays)

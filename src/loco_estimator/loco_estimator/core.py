@@ -45,7 +45,8 @@ from loco_core.params import LocoParameters
 from loco_core.polach import slip_ratio
 from loco_core.scenario import Noise
 from loco_core.signals import (STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED, STATUS_MOTOR_INVALID,
-                               STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE, Estimate, Measurements)
+                               STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE, Estimate, Measurements,
+                               read_only_arrays)
 
 from loco_estimator.gate import (STEP_RESPONSE_HORIZON_S, InnovationGate, chi2_threshold, noise_innovation_variance,
                                  screen_kernel, step_response_peaks)
@@ -354,10 +355,12 @@ class SteadyStateEstimator:
         return spec
 
     def _compile(self) -> None:
-        """Run the step's kernels once (compiled, or loaded from numba's cache) before the PCC loop starts."""
-        self.reset()
-        self.step(Measurements(stamp_ns=0))  # initialising: _read_sample, _update
-        self.step(Measurements(stamp_ns=0))  # initialised: _step_kernel
+        """Run the step's kernels once (compiled, or loaded from numba's cache) before the PCC loop starts,
+        for writable (offline) and read-only (a node's) input arrays."""
+        for sample in (Measurements(stamp_ns=0), read_only_arrays(Measurements(stamp_ns=0))):
+            self.reset()
+            self.step(sample)                # initialising: _read_sample, _update
+            self.step(sample)                # initialised: _step_kernel
         self.reset()
 
     # ------------------------------------------------------------------ state

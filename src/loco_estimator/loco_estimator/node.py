@@ -15,6 +15,7 @@ import sys
 from typing import Any
 
 from loco_core import messages as m
+from loco_core.realtime import freeze_startup_heap
 from loco_estimator.factory import build_estimators
 from loco_estimator.sync import SYNC_MODES, InputSync
 from loco_ros import node_helpers as rc
@@ -65,7 +66,7 @@ class EstimatorNode(rc.Node):
                            "`estimate`")
 
     def _subscribe(self) -> None:
-        rc.freeze_startup_heap()
+        freeze_startup_heap()
         sync = self.sync
         rc.stream_subscription(self, "geometry_msgs/msg/TwistWithCovarianceStamped", "radar/ground_speed",
                                lambda msg: self._estimate(sync.add_radar(m.stamp_of(msg), msg)))

@@ -26,6 +26,7 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 from loco_core import messages as m
 from loco_core.errors import LocoError
+from loco_core.realtime import freeze_startup_heap
 from loco_core.scenario import scenario_from_text
 from loco_core.topics import BY_NAME
 from loco_pcc_bridge.codec import DEFAULT_TIMEOUT_NS, PD_UDP_PORT
@@ -162,7 +163,7 @@ class BridgeNode(LifecycleNode):
         return SUCCESS
 
     def _connected(self) -> None:
-        rc.freeze_startup_heap()
+        freeze_startup_heap()
         self.get_logger().info("graph connected; exchanging telegrams")
         rc.report_line({"node": NODE_NAME, "event": "connected", "bridge": f"udp://{self.link.bound}"})
 

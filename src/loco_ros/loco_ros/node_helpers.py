@@ -178,26 +178,6 @@ def existing_file(value: str, parameter: str) -> Path:
     return path
 
 
-def freeze_startup_heap() -> None:
-    """gc.freeze() once a node is built, before its loop starts; then only young objects are collected.
-
-    Moves what start-up allocated (imports, cores, reference tables) out of the cyclic
-    collector's reach. The loop itself makes no reference cycles (its objects are freed by
-    reference counting), yet the collector's older generations scan everything that lives a
-    while (samples waiting for their frame): 1 to 40 ms pauses, each a lost 1 kHz period
-    (docs/benchmarks.md). So only the youngest generation is collected, after YOUNG_GC_OBJECTS
-    net allocations, which a cycle-free loop does not reach.
-    """
-    import gc
-
-    gc.freeze()
-    gc.set_threshold(YOUNG_GC_OBJECTS, OLD_GC_NEVER, OLD_GC_NEVER)
-
-
-YOUNG_GC_OBJECTS = 100_000
-OLD_GC_NEVER = 1_000_000_000
-
-
 # ------------------------------------------------------------------- main
 def report_line(payload: dict[str, Any]) -> None:
     """The node's summary for the orchestrator: one JSON line on stdout."""

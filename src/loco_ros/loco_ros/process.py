@@ -17,6 +17,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from loco_core.errors import LocoError
+from loco_core.realtime import precise_timeouts
 from loco_ros import intra
 from loco_ros.node_helpers import EXIT_FATAL, NodeError, fatal
 
@@ -68,25 +69,6 @@ def stop_between_callbacks(bus: intra.Bus) -> None:
 
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
-
-
-PR_SET_TIMERSLACK = 29
-
-
-def precise_timeouts() -> None:
-    """Timer slack 1 ns for this thread and the threads it starts (Linux prctl PR_SET_TIMERSLACK).
-
-    The default 50 µs slack is added to every timed wait: rclpy's spin_once(timeout_sec=0)
-    then costs about 65 µs instead of 12 µs, and a 1 ms timer wakes up to 50 µs late
-    (docs/benchmarks.md). Called before rclpy.init, so the DDS threads inherit it. Elsewhere
-    than Linux it does nothing.
-    """
-    try:
-        import ctypes
-
-        ctypes.CDLL(None).prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0)
-    except (OSError, AttributeError):
-        pass
 
 
 def make_executor(kind: str, context=None):

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from loco_core import messages as m
+from loco_core.realtime import freeze_startup_heap
 from loco_core.scenario import load_scenario
 from loco_core.signals import TIMING_CODES
 from loco_core.topics import BY_NAME
@@ -27,7 +28,7 @@ from loco_ros.cdr import rclpy_types
 from loco_ros.process import DEFAULT_EXECUTOR, EXECUTORS, main as process_main
 from loco_sim.faults import FAULT_KINDS, SensorFault
 from loco_sim.pacing import TickSchedule
-from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, PccConfig, PccSupervisor
+from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, LINK_START_TIMEOUT_S, LinkStart, PccConfig, PccSupervisor
 from loco_sim.sources import ReplaySource, SimSource
 from loco_sim.truth_log import TruthLog
 
@@ -98,6 +99,7 @@ class SimNode(rc.Node):
         self.current_stamp: int | None = None
         self.started = self.done = False
         self.schedule: TickSchedule | None = None       # realtime only
+        self.link = LinkStart(self.period_ns, int(LINK_START_TIMEOUT_S * 1e9))
         self.wall_started_ns = self.wall_finished_ns = 0
 
     # ------------------------------------------------------------ start-up
@@ -112,7 +114,7 @@ class SimNode(rc.Node):
                      f"{self.wait_for} motor_feedback subscribers and a torque_command publisher")
 
     def _begin(self) -> None:
-        rc.freeze_startup_heap()
+        freeze_startup_heap()
         self.started = True
         self.wall_started_ns = time.perf_counter_ns()
         self.get_logger().info(f"graph connected; {self.mode} run of {self.source.scenario.name}, "
@@ -120,17 +122,30 @@ class SimNode(rc.Node):
         if self.mode == "lockstep":
             self._publish_period()
             return
+        # Real time: lock-step until the link is up (loco_sim.pcc.LinkStart), then the clock
+        # starts; LINK_START_TIMEOUT_S after the first sample it starts regardless.
+        self._publish_link_period()
+        self.link_timer = self.create_timer(LINK_START_TIMEOUT_S, self._start_clock, clock=_steady())
+
+    def _publish_link_period(self) -> None:
+        self.link_sent_ns = time.perf_counter_ns()
+        self.link.sent(self.link_sent_ns)
+        self._publish_period(timed=False)
+
+    def _start_clock(self) -> None:
+        """Realtime: the first tick now, then one every period."""
+        if self.schedule is not None:
+            return
+        self.link_timer.cancel()
         self.schedule = TickSchedule(self.period_ns, time.perf_counter_ns())
         self.precise_ticks = self.spin_wait and rc.has_bus(self)
         if not self.precise_ticks:
-            from rclpy.clock import Clock, ClockType
-
-            self.timer = self.create_timer(self.period_ns * 1e-9, self._tick,
-                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.timer = self.create_timer(self.period_ns * 1e-9, self._tick, clock=_steady())
         self._tick()
 
     # ------------------------------------------------------------ publishing
-    def _publish_period(self) -> None:
+    def _publish_period(self, timed: bool = True) -> None:
+        """Period k's samples; `timed`: its latency counts (not before the realtime clock starts: no deadline)."""
         if self.source.finished:
             self._finish_run()
             return
@@ -138,7 +153,7 @@ class SimNode(rc.Node):
         if frame.notch is not None:
             self.pub["notch"](frame.notch)
         for topic, data in frame.messages:      # the estimator's inputs first, ground truth last
-            if topic == "motor_feedback":
+            if topic == "motor_feedback" and timed:
                 self.pcc.sample_sent(frame.stamp_ns, time.perf_counter_ns())
             self.pub[topic](data)
         if self.k % self.clock_every == 0:
@@ -165,6 +180,14 @@ class SimNode(rc.Node):
         if self.mode == "lockstep":
             self._apply(self.pcc.close_period(stamp))
             self._publish_period()
+        elif self.schedule is None:               # realtime, before the clock starts: lock-step
+            now = time.perf_counter_ns()
+            self._apply(self.pcc.close_period(stamp))
+            if self.link.answered(now - self.link_sent_ns, now):
+                self.current_stamp = None         # no period open until tick 1 publishes one
+                self._start_clock()
+            else:
+                self._publish_link_period()
 
     def _apply(self, outcome) -> None:
         if outcome.entered_fallback:
@@ -196,8 +219,9 @@ class SimNode(rc.Node):
         self.done = True
         self.wall_finished_ns = time.perf_counter_ns()
         self._publish_status(self.current_stamp or 0)
-        if hasattr(self, "timer"):
-            self.timer.cancel()
+        for timer in ("timer", "link_timer"):
+            if hasattr(self, timer):
+                getattr(self, timer).cancel()
         self.get_logger().info(f"finished {self.k} periods in {self.summary()['wall_s']:.2f} s")
         self._write_truth()
         rc.report_line({"node": NODE_NAME, "event": "finished", **self.summary()})
@@ -216,12 +240,19 @@ class SimNode(rc.Node):
                 "replay": self.timing_code == TIMING_CODES["replay"], "wall_s": wall,
                 "periods_per_s": self.k / wall if wall > 0 else None,
                 "tick_overruns": self.schedule.overruns if self.schedule else 0,
+                **({"link_start": self.link.summary()} if self.mode == "realtime" else {}),
                 "published": dict(self.counter.counts)}
 
     def finish(self) -> None:
         self._write_truth()
         extra = self.summary() if not self.done else {"published": dict(self.counter.counts)}
         rc.report_line({"node": NODE_NAME, "event": "stopped", **extra})
+
+
+def _steady():
+    from rclpy.clock import Clock, ClockType
+
+    return Clock(clock_type=ClockType.STEADY_TIME)
 
 
 def _new_bag_path(value: str) -> Path:

@@ -3,7 +3,10 @@
     python -m loco_sim.pcc_emulator SCENARIO --bridge HOST:PORT [--listen HOST:PORT] --out DIR
 
 A plain process on its own clock at the scenario's PCC rate (perf_counter_ns, a fixed tick
-schedule; it sleeps in select() until SPIN_NS before a tick and spin-polls from there). Period
+schedule; it sleeps in select() until SPIN_NS before a tick and spin-polls from there). The
+clock starts once the link is up (loco_sim.pcc.LinkStart): until then each frame goes out
+when the previous one's command is in, with no deadline, and the first tick comes once ten
+in a row were answered within a period (or `--start-timeout-s` after the first frame). Period
 k-1 is closed with the commands that arrived by tick k (loco_sim.pcc: the newest valid,
 on-time command applies; held torque, then the fallback ramp to zero after
 `--fallback-periods` without one) — as soon as its command is in, else at the tick — the
@@ -38,6 +41,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from loco_core.errors import LocoError
+from loco_core.realtime import freeze_startup_heap, precise_timeouts
 from loco_core.scenario import Scenario, load_scenario
 from loco_core.signals import FAULT_NONE, MODE_FALLBACK
 from loco_pcc_bridge.codec import (
@@ -45,7 +49,7 @@ from loco_pcc_bridge.codec import (
     TelegramReceiver, TelegramSender, TorqueCommandFrame, encode_sensor_frame, sensor_frame_from_measurements)
 from loco_pcc_bridge.link import MAX_DATAGRAM, Endpoint, open_udp
 from loco_sim.faults import FAULT_KINDS, FaultInjector, SensorFault
-from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, PccConfig, PccSupervisor
+from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, LINK_START_TIMEOUT_S, LinkStart, PccConfig, PccSupervisor
 from loco_sim.simulator import Simulator
 from loco_sim.truth_log import TRUTH_BAG, TruthLog
 
@@ -84,6 +88,7 @@ class EmulatorConfig:
     fallback_ramp_s: float = DEFAULT_FALLBACK_RAMP_S
     fault: SensorFault = SensorFault()
     spin_ns: int = SPIN_NS
+    start_timeout_s: float = LINK_START_TIMEOUT_S
 
 
 @dataclass
@@ -117,6 +122,7 @@ class PccEmulator:
         self._sent: OrderedDict[int, int] = OrderedDict()     # stamp -> sample index of recent samples
         self.stop_requested = False
         self.wall_s = 0.0
+        self.link = LinkStart(self.pcc.config.period_ns, int(config.start_timeout_s * 1e9))
         self._ended = False
 
     # ------------------------------------------------------------ the loop
@@ -131,6 +137,8 @@ class PccEmulator:
         self._k, self._flags, self._last_valid = 0, 0, None
         self._truth = TruthLog(self.scenario.periods)
         try:
+            freeze_startup_heap()
+            self._start_link()
             self._next_tick = self.clock()
             while not self.stop_requested and not self._ended:
                 self._catch_up()
@@ -148,6 +156,31 @@ class PccEmulator:
         summary = self.summary()
         (out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
         return summary
+
+    def _start_link(self) -> None:
+        """Lock-step (no deadlines) until the link is up; then the open period closes and the next
+        frame is ready for tick 1. On a timeout the open period is left to close at tick 1."""
+        self._next_tick = None                          # close_period without a deadline
+        link = self.link
+        while not self.stop_requested and self._close_and_prepare():
+            self._send_prepared(timed=False)
+            sent = self.clock()
+            link.sent(sent)
+            if not self._await_command(link.give_up_ns()):
+                return
+            now = self.clock()
+            if link.answered(now - sent, now):
+                self._close_and_prepare()
+                return
+
+    def _await_command(self, give_up_ns: int) -> bool:
+        """Take commands until the open period's is in (True) or give_up_ns (False)."""
+        while not self.stop_requested and (remaining := give_up_ns - self.clock()) > 0:
+            select.select([self.sock], [], [], min(remaining * 1e-9, 0.05))
+            self._take_commands()
+            if self.pcc.has_command_for(self._previous):
+                return True
+        return False
 
     def _catch_up(self) -> None:
         """A tick late by more than a period: the lost ticks are skipped (counted), not run in a burst."""
@@ -169,7 +202,7 @@ class PccEmulator:
         """
         sim, k = self.sim, self._k
         if self._previous is not None:
-            outcome = self.pcc.close_period(self._previous, self._next_tick)
+            outcome = self.pcc.close_period(self._previous, self._next_tick)   # None: before the clock starts
             sim.step(outcome.torque, fallback=outcome.fallback)
             self._last_valid = k - 1 if outcome.valid_command else self._last_valid
             self._note_fallback(outcome, k - 1, self._last_valid)
@@ -186,9 +219,11 @@ class PccEmulator:
         self._remember(meas.stamp_ns, k)
         return True
 
-    def _send_prepared(self) -> None:
+    def _send_prepared(self, timed: bool = True) -> None:
+        """Send the prepared frame; `timed`: its latency counts (not before the clock starts: no deadline)."""
         stamp, telegram, truth = self._prepared
-        self.pcc.sample_sent(stamp, self.clock())       # before the send: the answer may come before it returns
+        if timed:
+            self.pcc.sample_sent(stamp, self.clock())   # before the send: the answer may come before it returns
         try:
             self.sock.sendto(telegram, (self.config.bridge.host, self.config.bridge.port))
         except OSError:
@@ -260,6 +295,7 @@ class PccEmulator:
                 "bridge": self.config.bridge.url, "listen": self.config.listen.url,
                 "finished": self.sim.finished, **self.pcc.summary(), "wall_s": self.wall_s,
                 "periods_per_s": periods / self.wall_s if self.wall_s > 0 else None,
+                "link_start": self.link.summary(), "start_timeout_s": self.config.start_timeout_s,
                 "watchdog_periods": self.config.watchdog_periods, "fallback_ramp_s": self.config.fallback_ramp_s,
                 "ticks": c.ticks, "tick_overruns": c.tick_overruns, "skipped_ticks": c.skipped_ticks,
                 "mismatched_commands": c.mismatched_commands, "degraded_commands": c.degraded_commands,
@@ -288,6 +324,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--fault", choices=FAULT_KINDS, default="none", help="sensor fault switch (loco_sim.faults)")
     parser.add_argument("--fault-start-s", type=float, default=0.0, help="fault window start, s (simulation time)")
     parser.add_argument("--fault-end-s", type=float, default=0.0, help="fault window end, s (simulation time)")
+    parser.add_argument("--start-timeout-s", type=float, default=LINK_START_TIMEOUT_S,
+                        help="start the clock this long after the first frame even if the link is not up, s "
+                             f"(default {LINK_START_TIMEOUT_S:g})")
     parser.add_argument("--spin-us", type=float, default=SPIN_NS / 1000,
                         help=f"spin this long before each tick instead of sleeping, µs (default {SPIN_NS // 1000})")
     return parser.parse_args(argv)
@@ -297,13 +336,15 @@ def build(args: argparse.Namespace) -> PccEmulator:
     scenario = load_scenario(args.scenario)
     if args.spin_us < 0:
         raise LocoError(f"--spin-us: must be >= 0, got {args.spin_us:g}")
+    if not args.start_timeout_s > 0:
+        raise LocoError(f"--start-timeout-s: must be > 0, got {args.start_timeout_s:g}")
     if (Path(args.out) / TRUTH_BAG).exists():
         raise LocoError(f"{Path(args.out) / TRUTH_BAG}: already exists (choose a new --out directory)")
     config = EmulatorConfig(bridge=Endpoint.parse(args.bridge, "--bridge"),
                             listen=Endpoint.parse(args.listen, "--listen"),
                             watchdog_periods=args.fallback_periods, fallback_ramp_s=args.fallback_ramp_s,
                             fault=SensorFault(args.fault, args.fault_start_s, args.fault_end_s),
-                            spin_ns=int(args.spin_us * 1000))
+                            spin_ns=int(args.spin_us * 1000), start_timeout_s=args.start_timeout_s)
     try:
         return PccEmulator(scenario, Path(args.scenario).read_text(), config)
     except ValueError as error:             # the supervisor's policy checks (PccConfig)
@@ -311,6 +352,7 @@ def build(args: argparse.Namespace) -> PccEmulator:
 
 
 def main(argv: list[str] | None = None) -> int:
+    precise_timeouts()
     args = parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
         emulator = build(args)

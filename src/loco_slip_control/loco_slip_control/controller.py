@@ -62,7 +62,7 @@ from loco_core.scenario import Scenario
 from loco_core.signals import (FAULT_ESTIMATE_INVALID, FAULT_ESTIMATE_STALE, FAULT_INPUT_NAN, FAULT_NONE, LEVEL_CODES,
                                MODE_FALLBACK, MODE_SLIP_CONTROL, MODE_TRACTIVE_EFFORT, STATUS_IMU_INVALID,
                                STATUS_MOTOR_INVALID, STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE,
-                               Estimate, TorqueCommand)
+                               Estimate, TorqueCommand, read_only_arrays)
 from loco_core.jit import kernel
 from loco_core.traction import NOTCH_MAX, max_motor_torque, setpoint_kernel, traction_constants
 from loco_slip_control.pi_slip import REACTION as PI_REACTION
@@ -338,9 +338,12 @@ class _Base:
         return (self._held,)
 
     def _warm_up(self) -> None:
-        """Compile (or load) the step's kernels before the PCC loop: one step, then the state as it was."""
+        """Compile (or load) the step's kernels before the PCC loop, for writable (offline) and read-only
+        (a node's) input arrays: a step with each, then the state as it was."""
         saved = [a.copy() for a in self._states()]
-        self.step(Estimate(stamp_ns=0), np.zeros(4), np.zeros(4), 0.0)
+        for estimate in (Estimate(stamp_ns=0), read_only_arrays(Estimate(stamp_ns=0))):
+            motor = estimate.wheel_surface_velocity          # zeros, writable or read-only as the estimate's
+            self.step(estimate, motor, motor, 0.0)
         for state, value in zip(self._states(), saved):
             state[...] = value
 

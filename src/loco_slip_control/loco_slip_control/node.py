@@ -17,6 +17,7 @@ import sys
 from typing import Any
 
 from loco_core import messages as m
+from loco_core.realtime import freeze_startup_heap
 from loco_ros import node_helpers as rc
 from loco_ros.cdr import to_cdr, wire_types
 from loco_ros.process import main as process_main
@@ -49,7 +50,7 @@ class ControllerNode(rc.Node):
         rc.when_subscribed(self, [raw], self.wait_for, self._subscribe, self.start_timeout, "`torque_command`")
 
     def _subscribe(self) -> None:
-        rc.freeze_startup_heap()
+        freeze_startup_heap()
         pairing = self.pairing
         rc.subscription(self, "loco_msgs/msg/NotchCommand", "notch", self._on_notch)
         rc.stream_subscription(self, "sensor_msgs/msg/JointState", "motor_feedback",
