@@ -98,7 +98,10 @@ def command_problem(torque, ceiling_Nm: float) -> str | None:
     Plain float comparisons rather than numpy reductions: this runs twice per PCC period.
     """
     try:
-        values = [float(v) for v in torque]
+        if isinstance(torque, np.ndarray) and torque.ndim == 1 and torque.dtype == np.float64:
+            values = torque.tolist()        # floats at once, rather than one numpy scalar at a time
+        else:
+            values = [float(v) for v in torque]
     except (TypeError, ValueError):
         return f"expected 4 setpoints, got {torque!r}"
     if len(values) != 4:

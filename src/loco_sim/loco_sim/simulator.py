@@ -173,8 +173,7 @@ class Simulator:
         as the PCC's fallback torque in the next truth sample (SIM_FALLBACK_TORQUE).
         """
         command = np.asarray(torque_command, dtype=float)
-        # command_problem converts element by element: a list of floats is faster to convert than numpy scalars
-        problem = command_problem(command.tolist() if command.ndim == 1 else command, math.inf)
+        problem = command_problem(command, math.inf)
         if problem is not None:
             raise ValueError(f"torque command: {problem}: {torque_command!r}")
         self.last_command = command.copy()
