@@ -143,3 +143,17 @@ def test_finish_queued_writes_the_background_samples_and_drops_the_foreground(bu
         pub.publish(_frame(k))
     bus.finish_queued()
     assert recorded == [_frame(k) for k in range(3)] and estimated == []
+
+
+def test_local_subscriptions_of_a_sample_share_one_decoded_message(bus_nodes):
+    bus, (pub_node, sub_node) = bus_nodes
+    pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
+    first, second = [], []
+    rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", first.append)
+    rc.stream_subscription(pub_node, JOINT_STATE, "motor_feedback", second.append)
+    for k in range(2):
+        pub.publish(_frame(k))
+        bus.run()
+    assert [a is b for a, b in zip(first, second)] == [True, True]     # decoded once per sample
+    assert _stamps(first) == _stamps(second) == [0, 1_000_000]
+    assert not first[1].velocity.flags.writeable                       # nobody can change it under the other

@@ -127,7 +127,7 @@ def stream_subscription(node: Node, type_name: str, topic: str, callback: Callab
         if data is None:                # a sample replaced by a newer one before it was taken (LATEST)
             return
         try:
-            msg = from_cdr(data, type_name)
+            msg = _decoded(data, type_name)
         except Exception as error:     # a foreign publisher's malformed CDR: not ours to crash on
             count = getattr(node, "undecodable", 0) + 1
             node.undecodable = count
@@ -137,6 +137,26 @@ def stream_subscription(node: Node, type_name: str, topic: str, callback: Callab
         callback(msg)
 
     return subscription(node, type_name, topic, on_raw, raw=True, qos=LATEST)
+
+
+_last_decoded: dict[str, tuple[bytes, Any]] = {}
+
+
+def _decoded(data: bytes, type_name: str) -> Any:
+    """from_cdr, once per in-process sample: the subscriptions of a sample's type share its message.
+
+    In-process delivery (loco_ros.intra) hands every local subscription the same bytes object,
+    so the second one (motor_feedback: the estimator and the controller) reuses the first's
+    message, as rclcpp's intra-process delivery shares one const message between its
+    subscriptions: a callback must not modify the message it is given (none here does; its
+    arrays are read-only views of the payload anyway).
+    """
+    last = _last_decoded.get(type_name)
+    if last is not None and last[0] is data:
+        return last[1]
+    msg = from_cdr(data, type_name)
+    _last_decoded[type_name] = (data, msg)
+    return msg
 
 
 # -------------------------------------------------------------- parameters
