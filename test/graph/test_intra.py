@@ -157,3 +157,16 @@ def test_local_subscriptions_of_a_sample_share_one_decoded_message(bus_nodes):
     assert [a is b for a, b in zip(first, second)] == [True, True]     # decoded once per sample
     assert _stamps(first) == _stamps(second) == [0, 1_000_000]
     assert not first[1].velocity.flags.writeable                       # nobody can change it under the other
+
+
+def test_a_due_call_at_goes_before_the_background_samples(bus_nodes):
+    bus, (pub_node, sub_node) = bus_nodes
+    pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
+    order = []
+    rc.subscription(sub_node, JOINT_STATE, "motor_feedback", lambda data: order.append("recorded"), raw=True,
+                    background=True)                                 # as the composed recorder's
+    for k in range(3):
+        pub.publish(_frame(k))
+    bus.call_at(time.perf_counter_ns(), lambda: order.append("tick"))   # due now: the PCC tick
+    bus.run()
+    assert order == ["tick", "recorded", "recorded", "recorded"]

@@ -21,9 +21,10 @@ Rules:
   appears), as rclcpp's ignore_local_publications does for the DDS copy; a second publisher
   of that topic in another process is then not heard. Every topic of this graph has one
   publisher.
-- Priority: foreground samples first (the sensor-to-command path); DDS writes and
-  `background` subscriptions (the composed recorder) when no foreground sample waits, or
-  once LOW_PRIORITY_BACKLOG of them wait (lock-step, where the foreground never empties).
+- Priority: foreground samples first (the sensor-to-command path), then a `call_at` that is
+  due (the PCC tick); DDS writes and `background` subscriptions (the composed recorder) when
+  neither waits, or once LOW_PRIORITY_BACKLOG of them wait (lock-step, where the foreground
+  never empties).
 - One thread: callbacks run on the spinning thread. A publish from another thread (the PCC
   bridge's receive thread) queues and wakes the executor.
 - `call_at(due_ns, fn)`: fn on the spinning thread at due_ns, spin-waiting the last stretch
@@ -214,6 +215,8 @@ class Bus:
                 self._low_priority()
             if fg:
                 _dispatch(fg.popleft())
+            elif self.timed and self.timed[0][0] <= clock():    # a due tick goes before the background
+                heapq.heappop(self.timed)[2]()
             elif out or bg:
                 self._low_priority()
             elif self.timed:
