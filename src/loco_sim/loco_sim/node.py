@@ -28,7 +28,8 @@ from loco_ros.cdr import rclpy_types
 from loco_ros.process import DEFAULT_EXECUTOR, EXECUTORS, main as process_main
 from loco_sim.faults import FAULT_KINDS, SensorFault
 from loco_sim.pacing import TickSchedule
-from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, LINK_START_TIMEOUT_S, LinkStart, PccConfig, PccSupervisor
+from loco_sim.pcc import (DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, LINK_START_TIMEOUT_S, LinkStart,
+                          PccConfig, PccSupervisor)
 from loco_sim.sources import ReplaySource, SimSource
 from loco_sim.truth_log import TruthLog
 

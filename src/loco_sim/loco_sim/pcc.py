@@ -217,9 +217,9 @@ class LinkStart:
     in, with no deadline. The clock starts once LINK_UP_PERIODS samples in a row were each
     answered within a PCC period, as a PCC enables traction once its controller answers in
     time; or, answered or not, `timeout_ns` after the first sample (a graph too slow for the
-    rate, a controller that died in the meantime: the watchdog then does its work). The graph's start-up
-    costs (every code path's first run, the recorder's first sample of each topic) then
-    fall before the clock, not on its deadlines.
+    rate, a controller that died in the meantime: the watchdog then does its work). The
+    graph's start-up costs (every code path's first run, the recorder's first sample of each
+    topic) then fall before the clock, not on its deadlines.
     """
 
     def __init__(self, period_ns: int, timeout_ns: int, periods: int = LINK_UP_PERIODS):

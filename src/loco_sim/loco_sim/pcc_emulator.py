@@ -49,7 +49,8 @@ from loco_pcc_bridge.codec import (
     TelegramReceiver, TelegramSender, TorqueCommandFrame, encode_sensor_frame, sensor_frame_from_measurements)
 from loco_pcc_bridge.link import MAX_DATAGRAM, Endpoint, open_udp
 from loco_sim.faults import FAULT_KINDS, FaultInjector, SensorFault
-from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, LINK_START_TIMEOUT_S, LinkStart, PccConfig, PccSupervisor
+from loco_sim.pcc import (DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, LINK_START_TIMEOUT_S, LinkStart,
+                          PccConfig, PccSupervisor)
 from loco_sim.simulator import Simulator
 from loco_sim.truth_log import TRUTH_BAG, TruthLog
 
