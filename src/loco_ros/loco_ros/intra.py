@@ -221,8 +221,9 @@ class Bus:
                 self._low_priority()
             elif self.timed:
                 due = self.timed[0][0]
-                if due - clock() > SPIN_AHEAD_NS:
-                    return (due - clock() - SPIN_AHEAD_NS) * 1e-9
+                wait = due - clock()
+                if wait > SPIN_AHEAD_NS:
+                    return (wait - SPIN_AHEAD_NS) * 1e-9
                 while clock() < due and not fg and not self.stop_requested:   # fg: from another thread
                     pass
                 if self.stop_requested:

@@ -138,7 +138,6 @@ class PccEmulator:
         self._k, self._flags, self._last_valid = 0, 0, None
         self._truth = TruthLog(self.scenario.periods)
         try:
-            freeze_startup_heap()
             self._start_link()
             self._next_tick = self.clock()
             while not self.stop_requested and not self._ended:
@@ -360,6 +359,7 @@ def main(argv: list[str] | None = None) -> int:
     except LocoError as error:
         print(f"{NAME}: error: {' '.join(str(error).split())}", file=sys.stderr)
         return 1
+    freeze_startup_heap()               # a process setting, so here and not in run(), which tests call in-process
 
     def on_signal(signum, frame) -> None:
         emulator.stop_requested = True
