@@ -15,6 +15,7 @@ from typing import Any, Callable
 
 from loco_core import messages as m
 from loco_core.params import LocoParameters
+from loco_core.realtime import collector_paused
 from loco_core.scenario import Scenario
 from loco_core.signals import Estimate, Measurements, TorqueCommand
 from loco_estimator.factory import build_estimators
@@ -52,6 +53,10 @@ class OfflineLoop:
         self.faults = FaultInjector(fault) if fault.kind != "none" else None
 
     def run(self, progress: Callable[[int, int], None] | None = None) -> Recording:
+        with collector_paused():           # the loop makes no reference cycles (test_closed_loop)
+            return self._run(progress)
+
+    def _run(self, progress: Callable[[int, int], None] | None) -> Recording:
         sim, recording = self.sim, Recording(self.scenario, self.params)
         recording.estimates = {name: [] for name in self.estimators}
         total = self.scenario.periods

@@ -2,13 +2,16 @@
 
 - `precise_timeouts()`: timer slack 1 ns, so timed waits wake when asked;
 - `freeze_startup_heap()`: once start-up is done, the cyclic garbage collector leaves what
-  start-up made alone and collects only young objects.
-Both measured in docs/benchmarks.md ("What in-process delivery and the loop changes gained").
+  start-up made alone and collects only young objects;
+- `collector_paused()`: no cyclic collection at all while an in-process loop runs (the offline run).
+All measured in docs/benchmarks.md ("What in-process delivery and the loop changes gained").
 """
 
 from __future__ import annotations
 
 import gc
+from contextlib import contextmanager
+from typing import Iterator
 
 PR_SET_TIMERSLACK = 29
 YOUNG_GC_OBJECTS = 100_000
@@ -43,3 +46,21 @@ def freeze_startup_heap() -> None:
     """
     gc.freeze()
     gc.set_threshold(YOUNG_GC_OBJECTS, OLD_GC_NEVER, OLD_GC_NEVER)
+
+
+@contextmanager
+def collector_paused() -> Iterator[None]:
+    """The cyclic garbage collector off inside the block, as it was after it.
+
+    For a loop that keeps what it makes (the offline run's Recording, five objects a period)
+    and makes no reference cycles, so reference counting frees all its garbage: the collector
+    would only scan the growing recording and start-up's heap again and again, 4 to 140 ms a
+    pass, about a fifth of a sec5_6 run. test_closed_loop checks that the run leaves no cycles.
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()

@@ -240,16 +240,21 @@ class ExponentialIntegrator:
         return x_next
 
     def advance(self, x: np.ndarray, torque_command: np.ndarray, env: Environment, steps: int,
-                evaluation: Evaluation | None = None) -> Evaluation:
+                evaluation: Evaluation | None = None, into: Evaluation | None = None) -> Evaluation:
         """`steps` steps with the command and environment held; returns the evaluation at the end state.
 
-        The same as `steps` times evaluate(step(...)), in one kernel call.
+        The same as `steps` times evaluate(step(...)), in one kernel call. The end is written
+        into `into` when given (its arrays are overwritten; it must not be `evaluation`), else
+        into new arrays.
         """
         if evaluation is None or evaluation.x is not x:
             evaluation = self.evaluate(x, env)
         if steps < 1:
             return evaluation
-        e, end = evaluation, self._new_evaluation(np.empty(self._n))
+        e = evaluation
+        end = into if into is not None else self._new_evaluation(np.empty(self._n))
+        if end is e or end.x is e.x:
+            raise ValueError("advance: `into` must not be the evaluation it starts from")
         if not _advance(steps, e.x, e.derivative, e.linear, e.slope, np.asarray(torque_command, dtype=float),
                         self._operators, self._observe_t, self._x_sv, *self._context(env), end.x, end.linear,
                         end.observed, end.forces, end.slope, end.derivative):

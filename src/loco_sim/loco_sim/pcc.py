@@ -70,7 +70,7 @@ class PccConfig:
                    torque_ceiling_Nm=max_motor_torque(params.traction, params.geometry), **policy)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class PeriodOutcome:
     """What the PCC applies over one period, and why."""
 

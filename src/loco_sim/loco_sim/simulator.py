@@ -117,6 +117,7 @@ class Simulator:
         self._environment_period = 0
         initial = self.model.initial_state(scenario.initial_velocity_mps, self.environment())
         self._evaluation = self.integrator.evaluate(initial, self.environment())
+        self._spare = self.integrator.evaluate(initial.copy(), self.environment())   # step() writes the next one here
         self.last_command = np.zeros(4)
         self.fallback = False
         self._radar_every = max(1, int(round(scenario.pcc_rate_hz / scenario.radar_rate_hz)))
@@ -179,15 +180,17 @@ class Simulator:
         self.last_command = command.copy()
         self.fallback = fallback
         env = self.environment()
-        end = self.integrator.advance(self.state, command, env, self.scenario.substeps, self._evaluation)
+        end = self.integrator.advance(self.state, command, env, self.scenario.substeps, self._evaluation,
+                                      into=self._spare)
         self.period += 1
         if self.environment() is not env:   # the adhesion level changes at this period boundary
             end = self.integrator.evaluate(end.x, self.environment())
-        self._evaluation = end
+        self._evaluation, self._spare = end, self._evaluation
 
     @property
     def state(self) -> np.ndarray:
-        """The 65-state vector at t_k (see loco_sim.model)."""
+        """The 65-state vector at t_k (see loco_sim.model); the simulator reuses the array two steps
+        later, so copy it to keep it."""
         return self._evaluation.x
 
     # ---------------------------------------------------------------- sampling
