@@ -11,23 +11,33 @@ Each figure is measured `REPEATS` times and reported as min / median / max besid
   over sec5_6, in multiples of real time;
 - the seed controller's step, median µs (loco_slip_control.bench on synthetic estimates).
 - the machine's own floor: a bare spin loop reading the clock for 20 s, counting the gaps
-  longer than 0.5 ms and 1 ms (the process was descheduled): what any 1 kHz loop here loses.
+  longer than 0.5 ms and 1 ms (the process was descheduled): what any 1 kHz loop here loses;
+- the machine's speed: a fixed reference workload (small numpy arrays, slotted records,
+  Python calls: the kind of work a period does) timed at the start, beside each offline run
+  and at the end. A VM's speed can change by a factor of two within the hour without any gap
+  in the floor; a figure is comparable with another run's only at a similar reference time.
 The sim step against scipy RK45 at matched accuracy is `loco bench sim` (one RK45 run costs
 about as much as everything here).
 """
 
 from __future__ import annotations
 
+import math
 import statistics
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
+
+import numpy as np
 
 from loco_cli.benchmarks.graph import SEC5_6, _scenario, graph_run
 from loco_cli.benchmarks.hil import hil_run
 
 REPEATS = 3
+REFERENCE_ITERATIONS = 20_000
+REFERENCE_CHUNKS = 5
 REALTIME_S = 60.0
 LOCKSTEP_S = 20.0
 TARGETS = {
@@ -80,6 +90,34 @@ def scheduling_gaps(duration_s: float) -> dict[str, Any]:
             "gaps_over_1ms": sum(g > 1_000_000 for g in gaps), "max_gap_s": max(gaps, default=0) * 1e-9}
 
 
+@dataclass(slots=True)
+class _Record:
+    stamp_ns: int
+    values: np.ndarray
+    scale: float
+
+
+def _reference_work(n: int) -> float:
+    total = 0.0
+    for i in range(n):
+        values = np.empty(4)
+        values[:] = i
+        record = _Record(i, values[1:], math.sqrt(i))
+        total += float(record.values[0]) * record.scale
+    return total
+
+
+def reference_workload_us(iterations: int = REFERENCE_ITERATIONS, chunks: int = REFERENCE_CHUNKS) -> float:
+    """The median cost of one iteration of the reference workload over `chunks` chunks, µs (the machine's speed)."""
+    _reference_work(1000)
+    costs = []
+    for _ in range(chunks):
+        started = time.perf_counter_ns()
+        _reference_work(iterations)
+        costs.append((time.perf_counter_ns() - started) / iterations * 1e-3)
+    return statistics.median(costs)
+
+
 def offline_factor(scenario_path: Path) -> float:
     from loco_cli.closed_loop import OfflineLoop
     from loco_core.scenario import load_scenario
@@ -111,12 +149,17 @@ def run(args) -> dict[str, Any]:
     results: dict[str, Any] = {"repeats": repeats, "realtime_duration_s": realtime_s, "pcc_rate_hz": 1000.0,
                                "lockstep_duration_s": lockstep_s, "realtime_default_compose": REALTIME_COMPOSE}
     results["machine_floor"] = scheduling_gaps(2.0 if quick else 20.0)
+    speed = results["machine_speed"] = {"reference_workload_us": {"start": reference_workload_us()}}
     with tempfile.TemporaryDirectory(prefix="loco-bench-realtime-") as tmp:
         tmp_path = Path(tmp)
         lock_scenario = _scenario(tmp_path / "lockstep", lockstep_s)
         offline_scenario = _scenario(tmp_path / "offline", lockstep_s)
-        results["offline_realtime_factor"] = _judge("offline closed loop", "offline_realtime_factor",
-                                                    [offline_factor(offline_scenario) for _ in range(repeats)])
+        factors, references = [], []
+        for _ in range(repeats):
+            references.append(reference_workload_us())
+            factors.append(offline_factor(offline_scenario))
+        results["offline_realtime_factor"] = _judge("offline closed loop", "offline_realtime_factor", factors)
+        speed["reference_workload_us"]["beside_offline_runs"] = references
         results["seed_controller_step_median_us"] = _judge(
             "seed controller step", "seed_controller_step_median_us",
             [controller_step_us(2000 if quick else 20000) for _ in range(repeats)])
@@ -137,6 +180,7 @@ def run(args) -> dict[str, Any]:
                 "hil", lambda out: hil_run(rt_scenario, out, RECEIVE_MODES[0]), tmp_path, repeats),
             **{f"sil/{layout}": realtime_runs(f"sil_{layout}", sil(layout), tmp_path, repeats) for layout in others},
         }
+    speed["reference_workload_us"]["end"] = reference_workload_us()
     results["notes"] = ("real time: 1 kHz PCC, deadline misses and fallback periods as the PCC side counts them, "
                         "latency = sample sent -> its command received; every run records a bag; compose all = sim "
                         "(or bridge), estimator, controller in one loco_ros.container, all+recorder = with the "
