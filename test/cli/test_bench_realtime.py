@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from loco_cli.benchmarks.realtime import TARGETS, _judge, _reference_work, reference_workload_us, scheduling_gaps
+from loco_cli.benchmarks.realtime import (TARGETS, _judge, _reference_work, reference_workload_us, scheduling_gaps,
+                                           scheduling_gaps_in_pairs)
 
 
 def test_a_target_is_met_only_when_every_run_meets_it():
@@ -32,3 +33,11 @@ def test_the_reference_workload_is_fixed_work_timed():
     assert _reference_work(4) == 0.0 + 1.0 * 1.0 + 2.0 * 2.0 ** 0.5 + 3.0 * 3.0 ** 0.5  # the same work every time
     cost = reference_workload_us(iterations=200, chunks=3)
     assert 0.0 < cost < 1000.0                    # µs per iteration: a handful of small operations
+
+
+def test_the_two_process_floor_reports_both_processes():
+    pair = scheduling_gaps_in_pairs(0.05)
+    assert len(pair) == 2
+    for gaps in pair:
+        assert gaps["duration_s"] == 0.05
+        assert 0 <= gaps["gaps_over_1ms"] <= gaps["gaps_over_0.5ms"]

@@ -12,6 +12,8 @@ Each figure is measured `REPEATS` times and reported as min / median / max besid
 - the seed controller's step, median µs (loco_slip_control.bench on synthetic estimates).
 - the machine's own floor: a bare spin loop reading the clock for 20 s, counting the gaps
   longer than 0.5 ms and 1 ms (the process was descheduled): what any 1 kHz loop here loses;
+  and the same loop in two processes at once, as HIL runs two busy processes (the emulator and
+  the graph): what each of them loses;
 - the machine's speed: a fixed reference workload (small numpy arrays, slotted records,
   Python calls: the kind of work a period does) timed at the start, beside each offline run
   and at the end. A VM's speed can change by a factor of two within the hour without any gap
@@ -118,6 +120,18 @@ def reference_workload_us(iterations: int = REFERENCE_ITERATIONS, chunks: int = 
     return statistics.median(costs)
 
 
+def scheduling_gaps_in_pairs(duration_s: float) -> list[dict[str, Any]]:
+    """scheduling_gaps in this process and in a second one at the same time (two busy processes)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        pool.submit(time.sleep, 0).result()               # the second process is up before the clock starts
+        other = pool.submit(scheduling_gaps, duration_s)
+        here = scheduling_gaps(duration_s)
+        return [here, other.result()]
+
+
 def offline_factor(scenario_path: Path) -> float:
     from loco_cli.closed_loop import OfflineLoop
     from loco_core.scenario import load_scenario
@@ -149,6 +163,7 @@ def run(args) -> dict[str, Any]:
     results: dict[str, Any] = {"repeats": repeats, "realtime_duration_s": realtime_s, "pcc_rate_hz": 1000.0,
                                "lockstep_duration_s": lockstep_s, "realtime_default_compose": REALTIME_COMPOSE}
     results["machine_floor"] = scheduling_gaps(2.0 if quick else 20.0)
+    results["machine_floor_two_processes"] = scheduling_gaps_in_pairs(2.0 if quick else 20.0)
     speed = results["machine_speed"] = {"reference_workload_us": {"start": reference_workload_us()}}
     with tempfile.TemporaryDirectory(prefix="loco-bench-realtime-") as tmp:
         tmp_path = Path(tmp)
