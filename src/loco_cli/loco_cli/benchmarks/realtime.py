@@ -24,8 +24,11 @@ about as much as everything here).
 
 from __future__ import annotations
 
+import json
 import math
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -122,14 +125,15 @@ def reference_workload_us(iterations: int = REFERENCE_ITERATIONS, chunks: int = 
 
 def scheduling_gaps_in_pairs(duration_s: float) -> list[dict[str, Any]]:
     """scheduling_gaps in this process and in a second one at the same time (two busy processes)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        pool.submit(time.sleep, 0).result()               # the second process is up before the clock starts
-        other = pool.submit(scheduling_gaps, duration_s)
+    code = ("import json, sys; from loco_cli.benchmarks.realtime import scheduling_gaps; print(flush=True); "
+            "print(json.dumps(scheduling_gaps(float(sys.argv[1]))))")
+    with subprocess.Popen([sys.executable, "-c", code, repr(duration_s)], stdout=subprocess.PIPE, text=True) as other:
+        other.stdout.readline()                  # the second process is up: both loops start now
         here = scheduling_gaps(duration_s)
-        return [here, other.result()]
+        out, _ = other.communicate()
+    if other.returncode != 0:
+        raise RuntimeError(f"the second process of the two-process floor exited with {other.returncode}")
+    return [here, json.loads(out)]
 
 
 def offline_factor(scenario_path: Path) -> float:
