@@ -54,8 +54,9 @@ def collector_paused() -> Iterator[None]:
 
     For a loop that keeps what it makes (the offline run's Recording, five objects a period)
     and makes no reference cycles, so reference counting frees all its garbage: the collector
-    would only scan the growing recording and start-up's heap again and again, 4 to 140 ms a
-    pass, about a fifth of a sec5_6 run. test_closed_loop checks that the run leaves no cycles.
+    would only scan the growing recording and start-up's heap again and again (what that cost:
+    docs/benchmarks.md, "With the collector paused offline"). test_closed_loop checks that the
+    run leaves no cycles.
     """
     enabled = gc.isenabled()
     gc.disable()

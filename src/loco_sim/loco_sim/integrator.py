@@ -253,7 +253,7 @@ class ExponentialIntegrator:
             return evaluation
         e = evaluation
         end = into if into is not None else self._new_evaluation(np.empty(self._n))
-        if end is e or end.x is e.x:
+        if end.x is e.x:
             raise ValueError("advance: `into` must not be the evaluation it starts from")
         if not _advance(steps, e.x, e.derivative, e.linear, e.slope, np.asarray(torque_command, dtype=float),
                         self._operators, self._observe_t, self._x_sv, *self._context(env), end.x, end.linear,

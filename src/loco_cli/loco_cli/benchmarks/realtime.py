@@ -16,8 +16,9 @@ Each figure is measured `REPEATS` times and reported as min / median / max besid
   the graph): what each of them loses;
 - the machine's speed: a fixed reference workload (small numpy arrays, slotted records,
   Python calls: the kind of work a period does) timed at the start, beside each offline run
-  and at the end. A VM's speed can change by a factor of two within the hour without any gap
-  in the floor; a figure is comparable with another run's only at a similar reference time.
+  and at the end. A VM's speed can change within the hour without any gap in the floor
+  (docs/benchmarks.md); a figure is comparable with another run's only at a similar
+  reference time.
 The sim step against scipy RK45 at matched accuracy is `loco bench sim` (one RK45 run costs
 about as much as everything here).
 """
