@@ -6,13 +6,15 @@ import argparse
 import time
 from pathlib import Path
 
+from loco_cli.commands.paths import output_directory
+
 NAME = "offline"
 HELP = "run a scenario in one process (sim + estimator + controller) and write DIR/bag, metrics.json, plots"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", type=Path, help="scenario file, e.g. config/scenarios/sec3_8.yaml")
-    parser.add_argument("--out", type=Path, required=True, help="output directory (must not hold a bag already)")
+    parser.add_argument("--out", type=output_directory, required=True, help="output directory (must not hold a bag already)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
 
 

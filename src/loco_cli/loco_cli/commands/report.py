@@ -5,13 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from loco_cli.commands.paths import output_directory
+
 NAME = "report"
 HELP = "compute metrics.json and the plots from a recorded bag"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", type=Path, help="bag directory (e.g. out/sec5_6/bag)")
-    parser.add_argument("--out", type=Path, required=True, help="directory for metrics.json and the PNG plots")
+    parser.add_argument("--out", type=output_directory, required=True, help="directory for metrics.json and the PNG plots")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
 
 

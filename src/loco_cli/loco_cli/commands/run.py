@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from loco_cli.commands.paths import output_directory
 from loco_cli.graph import COMPOSITIONS
 
 NAME = "run"
@@ -21,7 +22,7 @@ HELP = "run a scenario through the ROS 2 node graph (sim, estimator, controller,
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", type=Path, nargs="?", help="scenario file (omit with --replay: the bag's own)")
-    parser.add_argument("--out", type=Path, required=True, help="output directory (must not hold a bag already)")
+    parser.add_argument("--out", type=output_directory, required=True, help="output directory (must not hold a bag already)")
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
                         help="lockstep (default): deterministic, equals `loco offline`; realtime: wall-clock PCC "
                              "timer (always with --pcc)")

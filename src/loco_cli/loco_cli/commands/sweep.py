@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from loco_cli.commands.paths import output_directory
+
 NAME = "sweep"
 HELP = "robustness sweep: many offline closed loops on Dask (local cluster or --scheduler); DIR/results.jsonl, report.md"
 
@@ -21,7 +23,7 @@ def _positive(text: str) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("spec", type=Path, help="sweep file, e.g. config/sweeps/robustness.yaml")
-    parser.add_argument("--out", type=Path, required=True, help="output directory (results.jsonl, report.md, plots/)")
+    parser.add_argument("--out", type=output_directory, required=True, help="output directory (results.jsonl, report.md, plots/)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="a running Dask scheduler, e.g. tcp://HOST:8786 (default: a local cluster)")
     parser.add_argument("--workers", type=_positive, metavar="N",
