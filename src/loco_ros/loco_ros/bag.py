@@ -6,20 +6,31 @@ analysis path (`loco report`) serves both. Topics are recorded with absolute nam
 latched), and `ros_distro: jazzy`, as `ros2 bag record` does. Reading accepts absolute and
 relative names (older bags). The scenario that produced a run travels in the bag itself, as
 its YAML text on the latched `scenario` topic.
+
+A writer that dies (kill -9, a crash) leaves an MCAP without its summary and footer and no
+metadata.yaml; rosbags refuses such a bag. With `flush_interval_s` the writer closes the open
+chunk and hands the file to the operating system at least that often, so the file on disk
+then lacks at most the last interval's messages; `reindex` rebuilds a complete bag from it
+(what `ros2 bag reindex` does for rosbag2), reading the MCAP records in file order and keeping
+every complete chunk (`loco bag reindex`, and `loco report` on its own).
 """
 
 from __future__ import annotations
 
+import shutil
+import struct
+import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, BinaryIO, Iterator, Sequence
 
 import yaml
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.errors import ReaderError
+from rosbags.rosbag2.metadata import parse_qos
 
 from loco_core.errors import LocoError
 from loco_core.topics import BY_NAME, QOS_ROLES, TOPIC_TYPES, QosSpec, relative_name
@@ -53,15 +64,23 @@ class BagWriter:
     node's resolved name) or `namespace` + name, with `offered_qos` or the table role's profile.
     """
 
-    def __init__(self, path: Path | str, *, namespace: str = "/", chunk_bytes: int | None = None):
+    def __init__(self, path: Path | str, *, namespace: str = "/", chunk_bytes: int | None = None,
+                 flush_interval_s: float | None = None):
         """`chunk_bytes`: close each MCAP chunk once it holds this much (default: rosbags' 1 MiB).
 
         Closing a chunk writes its message index in Python, about 5 µs a message: 5 ms for a
         1 MiB chunk, a stall of five PCC periods for a recorder in the PCC loop's process;
         16 KiB chunks cost about 0.1 ms each (docs/benchmarks.md).
+
+        `flush_interval_s`: also flush() at the first write at least this long after the last
+        flush, so a writer killed mid-run leaves at most that much of a steady stream unwritten
+        (`reindex` recovers the rest; a caller whose messages may pause calls flush() on a
+        timer, as loco_ros.recorder does). Default: flush only when a chunk fills.
         """
         self.path = Path(path)
         self.chunk_bytes = chunk_bytes
+        self.flush_interval_ns = None if flush_interval_s is None else int(flush_interval_s * 1e9)
+        self._flush_due_ns = 0
         if self.path.exists():
             raise BagError(f"{self.path}: already exists (choose a new --out directory)")
         self.namespace = namespace
@@ -76,6 +95,7 @@ class BagWriter:
 
     def __enter__(self) -> "BagWriter":
         self._writer.open()
+        self._schedule_flush()
         return self
 
     def __exit__(self, *exc) -> None:
@@ -102,10 +122,26 @@ class BagWriter:
         connection = self._connections.get(topic) or self.add_topic(topic)
         self._writer.write(connection, int(stamp_ns), data)
         self.count += 1
-        if self.chunk_bytes is not None:
-            storage = self._writer.storage        # rosbags 0.11's MCAP writer (requirements.lock pins it)
-            if storage.chunk.bio.tell() >= self.chunk_bytes:
-                storage.close_chunk()
+        if self.chunk_bytes is not None and self._writer.storage.chunk.bio.tell() >= self.chunk_bytes:
+            self.flush()
+        elif self.flush_interval_ns is not None and time.monotonic_ns() >= self._flush_due_ns:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the open chunk (if it holds a message) and hand the file to the OS (no fsync).
+
+        After it, a killed process loses none of the messages written so far (an OS crash may).
+        It costs the chunk close and one write(2) of the chunk's message index (a few µs).
+        """
+        storage = self._writer.storage            # rosbags 0.11's MCAP writer (requirements.lock pins it)
+        if storage.chunk.msgs:
+            storage.close_chunk()
+        storage.bio.flush()
+        self._schedule_flush()
+
+    def _schedule_flush(self) -> None:
+        if self.flush_interval_ns is not None:
+            self._flush_due_ns = time.monotonic_ns() + self.flush_interval_ns
 
 
 def _set_ros_distro(metadata: Path) -> None:
@@ -161,3 +197,286 @@ def read_bag(path: Path | str, topics: tuple[str, ...] | None = None) -> BagCont
     for topic, _, raw in read_raw(path, topics):
         messages[topic].append(store.deserialize_cdr(raw, TOPIC_TYPES[topic]))
     return BagContents(path=Path(path), messages=dict(messages))
+
+
+# ---------------------------------------------------------------- a bag whose writer died
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _DATA_END = 0x02, 0x03, 0x04, 0x05, 0x06, 0x0F
+_RECORD_HEAD = struct.Struct("<BQ")      # MCAP record: opcode, content length, then the content
+ORIGINAL_SUFFIX = ".orig"
+REINDEX_WORK = ".reindex"
+
+
+class _Torn(Exception):
+    """A record that runs past the end of what holds it, or whose fields do not parse."""
+
+
+class _Fields:
+    """The little-endian fields of one MCAP record's content, read in order."""
+
+    def __init__(self, data: bytes):
+        self.data, self.at = data, 0
+
+    def take(self, n: int) -> bytes:
+        if n < 0 or self.at + n > len(self.data):
+            raise _Torn
+        self.at += n
+        return self.data[self.at - n:self.at]
+
+    def uint(self, fmt: str) -> int:
+        return struct.unpack(fmt, self.take(struct.calcsize(fmt)))[0]
+
+    def string(self) -> str:
+        try:
+            return self.take(self.uint("<I")).decode()
+        except UnicodeDecodeError:
+            raise _Torn from None
+
+    def string_map(self) -> dict[str, str]:
+        inner = _Fields(self.take(self.uint("<I")))
+        pairs = {}
+        while inner.at < len(inner.data):
+            key = inner.string()
+            pairs[key] = inner.string()
+        return pairs
+
+    def rest(self) -> bytes:
+        return self.take(len(self.data) - self.at)
+
+
+def _records(data: bytes) -> Iterator[tuple[int, bytes]]:
+    """(opcode, content) of the records that fill `data` (a chunk's records); _Torn if one is cut."""
+    at = 0
+    while at < len(data):
+        if at + _RECORD_HEAD.size > len(data):
+            raise _Torn
+        op, length = _RECORD_HEAD.unpack_from(data, at)
+        at += _RECORD_HEAD.size
+        if at + length > len(data):
+            raise _Torn
+        yield op, data[at:at + length]
+        at += length
+
+
+@dataclass(frozen=True)
+class RecoveredTopic:
+    """One MCAP channel as rosbag2 writes it: topic, type, serialisation and offered QoS."""
+
+    channel_id: int
+    topic: str
+    msgtype: str
+    serialization_format: str
+    offered_qos: tuple[Qos, ...]
+
+
+@dataclass
+class McapScan:
+    """What a sequential read of an MCAP found: the file's readable part and its contents."""
+
+    path: Path
+    size: int
+    readable_bytes: int = 0
+    """Where the last whole record ends; the rest of the file is a torn tail."""
+    chunks: int = 0
+    messages: int = 0
+    complete: bool = False
+    """The data section ended as written (DataEnd or Footer record): the writer closed the file."""
+
+    @property
+    def torn_bytes(self) -> int:
+        return self.size - self.readable_bytes
+
+
+class _Scanner:
+    """Reads MCAP records in file order, passing on every topic and message of each whole record."""
+
+    def __init__(self, scan: McapScan, on_topic, on_message):
+        self.scan, self.on_topic, self.on_message = scan, on_topic, on_message
+        self.schemas: dict[int, str] = {}
+        self.channels: set[int] = set()
+
+    def run(self, f: BinaryIO) -> None:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise BagError(f"{self.scan.path}: not an MCAP file (no magic at its start)")
+        self.scan.readable_bytes = len(MCAP_MAGIC)
+        while not self.scan.complete:
+            head = f.read(_RECORD_HEAD.size)
+            if len(head) < _RECORD_HEAD.size:
+                return
+            op, length = _RECORD_HEAD.unpack(head)
+            if length > self.scan.size - f.tell():
+                return
+            try:
+                self.record(op, f.read(length))
+            except _Torn:
+                return
+            self.scan.readable_bytes = f.tell()
+
+    def record(self, op: int, content: bytes) -> None:
+        if op == _CHUNK:
+            self.chunk(content)
+        elif op in (_DATA_END, _FOOTER):
+            self.scan.complete = True
+        else:
+            self.apply([(op, content)])
+
+    def chunk(self, content: bytes) -> None:
+        from rosbags.rosbag2.storage_mcap import decompress
+
+        fields = _Fields(content)
+        fields.take(16)                                  # message start and end time
+        size, crc = fields.uint("<Q"), fields.uint("<I")
+        compression = fields.string()
+        records = fields.take(fields.uint("<Q"))
+        try:
+            records = decompress(records, compression, size, crc)
+        except ReaderError:
+            raise _Torn from None
+        self.apply(list(_records(records)))              # a chunk counts whole or not at all
+        self.scan.chunks += 1
+
+    def apply(self, records: list[tuple[int, bytes]]) -> None:
+        parsed = [self.parse(op, content) for op, content in records]
+        for item in parsed:
+            if isinstance(item, RecoveredTopic):
+                self.channels.add(item.channel_id)
+                self.on_topic(item)
+            elif item is not None and item[0] in self.channels:
+                self.scan.messages += 1
+                self.on_message(*item)
+
+    def parse(self, op: int, content: bytes):
+        fields = _Fields(content)
+        if op == _SCHEMA:
+            schema_id, name = fields.uint("<H"), fields.string()
+            self.schemas[schema_id] = name
+            return None
+        if op == _CHANNEL:
+            channel_id, schema_id = fields.uint("<H"), fields.uint("<H")
+            topic, encoding, metadata = fields.string(), fields.string(), fields.string_map()
+            if schema_id not in self.schemas:
+                raise _Torn
+            return RecoveredTopic(channel_id, topic, self.schemas[schema_id], encoding,
+                                  tuple(parse_qos(metadata.get("offered_qos_profiles", ""))))
+        if op == _MESSAGE:
+            channel_id = fields.uint("<H")
+            fields.take(4)                                # sequence
+            log_time = fields.uint("<Q")
+            fields.take(8)                                # publish time
+            return channel_id, log_time, fields.rest()
+        return None                                       # indexes, statistics, attachments: rebuilt or not needed
+
+
+def scan_mcap(path: Path | str, on_topic=lambda topic: None, on_message=lambda channel, log_ns, data: None) -> McapScan:
+    """Read an MCAP file record by record up to its end or its first torn record.
+
+    Calls `on_topic(RecoveredTopic)` for each channel and `on_message(channel id, log time ns,
+    CDR bytes)` for each message, in file order, of every whole record (a chunk only if all of
+    it is there). Needs no summary, index or footer: a writer killed mid-run leaves none.
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            scan = McapScan(path=path, size=path.stat().st_size)
+            _Scanner(scan, on_topic, on_message).run(f)
+    except OSError as error:
+        raise BagError(f"{path}: cannot read: {error.strerror}") from None
+    return scan
+
+
+@dataclass(frozen=True)
+class Reindexed:
+    """A bag rebuilt by `reindex`: its new MCAP and metadata.yaml, and the original kept beside them."""
+
+    bag: Path
+    original: Path
+    scan: McapScan
+    topics: dict[str, int]
+    """Messages per (bag) topic name, channels without messages included."""
+
+    def line(self) -> str:
+        torn = f", {self.scan.torn_bytes} bytes of a torn tail dropped" if self.scan.torn_bytes else ""
+        return (f"{self.bag}: reindexed: {self.scan.messages} messages on {len(self.topics)} topics from "
+                f"{self.scan.chunks} chunks{torn}; the original is {self.original.name}")
+
+
+def mcap_file(path: Path) -> Path:
+    """The one MCAP file of a bag directory."""
+    found = sorted(path.glob("*.mcap"))
+    if len(found) != 1:
+        raise BagError(f"{path}: expected one .mcap file in the bag directory, found {len(found)}")
+    return found[0]
+
+
+def needs_reindex(path: Path | str) -> bool:
+    """A bag directory with an MCAP file that rosbags cannot open (no metadata.yaml, no footer)."""
+    path = Path(path)
+    if not path.is_dir() or not any(path.glob("*.mcap")):
+        return False
+    try:
+        with Reader(path):
+            return False
+    except (ReaderError, OSError, KeyError, ValueError):
+        return True
+
+
+def reindex(path: Path | str) -> Reindexed:
+    """Rebuild a bag whose writer died: a complete MCAP and metadata.yaml, as rosbags writes them.
+
+    The messages of every whole record of the old MCAP (scan_mcap) go, in file order, into a new
+    bag with the same topic names, types, serialisation and offered QoS; the old file is kept as
+    `<name>.mcap.orig` (an old metadata.yaml as `metadata.yaml.orig`).
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise BagError(f"{path}: no such bag directory")
+    source = mcap_file(path)
+    original = source.with_name(source.name + ORIGINAL_SUFFIX)
+    if original.exists():
+        raise BagError(f"{original}: already exists (the original of an earlier reindex); move it away first")
+    work = path / REINDEX_WORK
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir()
+    try:
+        scan, topics = _rewrite(source, work / path.name)
+        metadata = path / "metadata.yaml"
+        if metadata.exists():
+            metadata.rename(metadata.with_name(metadata.name + ORIGINAL_SUFFIX))
+        source.rename(original)
+        (work / path.name / f"{path.name}.mcap").rename(path / f"{path.name}.mcap")
+        (work / path.name / "metadata.yaml").rename(metadata)
+    except OSError as error:
+        raise BagError(f"{path}: cannot rebuild: {error}") from None
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return Reindexed(bag=path, original=original, scan=scan, topics=topics)
+
+
+def _rewrite(source: Path, target: Path) -> tuple[McapScan, dict[str, int]]:
+    """Copy the recoverable messages of `source` into a new bag directory `target`."""
+    store = typestore()
+    connections: dict[int, Any] = {}
+    topics: dict[str, int] = {}
+
+    def on_topic(topic: RecoveredTopic) -> None:
+        if topic.msgtype not in store.types:
+            raise BagError(f"{source}: topic {topic.topic} has type {topic.msgtype}, which this project does not know")
+        connections[topic.channel_id] = writer.add_connection(
+            topic.topic, topic.msgtype, typestore=store, serialization_format=topic.serialization_format,
+            offered_qos_profiles=list(topic.offered_qos))
+        topics.setdefault(topic.topic, 0)
+
+    def on_message(channel_id: int, log_ns: int, data: bytes) -> None:
+        connection = connections[channel_id]
+        writer.write(connection, log_ns, data)
+        topics[connection.topic] += 1
+
+    with Writer(target, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        scan = scan_mcap(source, on_topic, on_message)
+    _set_ros_distro(target / "metadata.yaml")
+    return scan, topics
+
+
+def ensure_readable(path: Path | str) -> Reindexed | None:
+    """reindex() a bag that needs it (needs_reindex); None for a bag rosbags reads as it is."""
+    return reindex(path) if needs_reindex(path) else None

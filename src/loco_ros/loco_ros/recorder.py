@@ -16,6 +16,13 @@ SIGINT/SIGTERM: stop accepting new work, keep draining until no message has arri
 DRAIN_QUIET_S (the publishers are still alive, so reliable samples still in flight arrive;
 one the recorder missed while descheduled is resent after the writer's next heartbeat, 50 ms
 with config/fastdds.xml), then close the bag (MCAP summary, metadata.yaml) and exit 0.
+
+Crashes: the open MCAP chunk is closed and the file flushed to the OS whenever a chunk fills
+(CHUNK_BYTES) and on a steady-clock timer every FLUSH_INTERVAL_S, so a recorder killed mid-run
+(kill -9, or a crash of its process: the whole graph in the real-time layout) leaves a file
+that lacks at most the samples of the last FLUSH_INTERVAL_S (and no metadata.yaml);
+`loco bag reindex BAG` (or `loco report BAG`) rebuilds the bag from it. A flush costs no more
+than the chunk close it makes (one more write(2) of the chunk's message index, a few µs).
 """
 
 from __future__ import annotations
@@ -27,6 +34,8 @@ import sys
 import time
 from pathlib import Path
 
+from rclpy.clock import Clock, ClockType
+
 from loco_core.topics import HEADERLESS, TOPIC_TYPES
 from loco_ros import node_helpers as rc
 from loco_ros.bag import BagWriter
@@ -36,6 +45,8 @@ DRAIN_MAX_S = 10.0
 NODE_NAME = "loco_recorder"
 CHUNK_BYTES = 16 * 1024
 """MCAP chunk size: small, so that a chunk's close fits in a PCC period's slack (loco_ros.bag.BagWriter)."""
+FLUSH_INTERVAL_S = 1.0
+"""At most this long between two flushes of the bag file (what a crash can lose; loco_ros.bag.BagWriter)."""
 
 
 def header_stamp_ns(data: bytes) -> int:
@@ -79,12 +90,20 @@ class RecorderNode(rc.Node):
         out = rc.declare(self, "out", "", "bag directory to create (rosbag2, MCAP)")
         if not out:
             raise rc.NodeError("parameter out: the bag directory to create is required")
-        self.bag: BagWriter | None = BagWriter(Path(out), chunk_bytes=CHUNK_BYTES).__enter__()
+        self.bag: BagWriter | None = BagWriter(Path(out), chunk_bytes=CHUNK_BYTES,
+                                               flush_interval_s=FLUSH_INTERVAL_S).__enter__()
         self.counts = {topic: 0 for topic in TOPIC_TYPES}
         self.last_message = time.monotonic()
         self._recorded = {topic: rc.subscription(self, type_name, topic, self._writer(topic), raw=True,
                                                   background=True)
                                for topic, type_name in TOPIC_TYPES.items()}
+        self._flush_timer = self.create_timer(FLUSH_INTERVAL_S, self._flush,
+                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _flush(self) -> None:
+        """Every FLUSH_INTERVAL_S: what arrived since the last flush goes to the file, however few samples come."""
+        if self.bag is not None:
+            self.bag.flush()
 
     def _writer(self, topic: str):
         headerless = topic in HEADERLESS

@@ -16,6 +16,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "loco_cli.commands.offline",
     "loco_cli.commands.run",
     "loco_cli.commands.report",
+    "loco_cli.commands.bag",
     "loco_cli.commands.compare",
     "loco_cli.commands.sweep",
     "loco_cli.commands.bench",

@@ -1,4 +1,8 @@
-"""``loco report BAG --out DIR``: metrics.json and plots from any run's bag (offline, graph or replay)."""
+"""``loco report BAG --out DIR``: metrics.json and plots from any run's bag (offline, graph or replay).
+
+A bag whose recorder died (no metadata.yaml, an MCAP without its footer) is first rebuilt as
+`loco bag reindex` does, with one line saying so.
+"""
 
 from __future__ import annotations
 
@@ -19,7 +23,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from loco_cli.report import report_run
+    from loco_ros.bag import ensure_readable
 
+    reindexed = ensure_readable(args.bag)
+    if reindexed is not None:
+        print(f"{reindexed.line()} (its writer died before closing it)")
     metrics = report_run(args.bag, args.out, plots=not args.no_plots)
     print(f"{metrics['scenario']}: {metrics['periods']} periods; wrote {args.out / 'metrics.json'}")
     return 0
