@@ -227,7 +227,8 @@ def test_frames_become_the_sim_nodes_messages_and_commands_become_telegrams(harn
     for k, meas in enumerate(link_samples):
         frame = c.sensor_frame_from_measurements(meas, sample_index=k, notch=8)
         replay.clock.now = meas.stamp_ns
-        for topic, data in builder.build(replay.accept([(sender.encode(c.encode_sensor_frame(frame)), meas.stamp_ns)])):
+        for topic, data in builder.build(replay.accept([(sender.encode(c.encode_sensor_frame(frame)), ("127.0.0.1", 9),
+                                                               meas.stamp_ns)])):
             expected.setdefault(topic, []).append(data)
     for topic, datas in expected.items():
         assert [bytes(d) for d in harness.received[topic]] == datas, topic
@@ -308,9 +309,10 @@ def test_diagnostics_go_stale_when_the_pcc_stops_and_nothing_is_published(harnes
     assert len(harness.received["motor_feedback"]) == published == counters.published     # nothing after the stop
 
 
-def test_deactivate_answers_with_zero_torque_and_stops_publishing(harness_factory):
+def test_deactivate_answers_with_zero_torque_at_once_and_stops_taking_frames(harness_factory):
     harness = harness_factory(zero_torque_s=0.2)
     harness.listen("motor_feedback")
+    harness.listen("/diagnostics")
     start(harness)
     data, meas = harness.frame()
     harness.send(data)
@@ -326,10 +328,15 @@ def test_deactivate_answers_with_zero_torque_and_stops_publishing(harness_factor
     harness.node.trigger_deactivate()
     sender.join()
     commands = harness.pcc.commands(0.3)
+    # one zero-torque command, for the newest frame at the stop (sample 0, or one waiting then, which is
+    # published first), and none for the frames after it
     published = harness.node.link.counters.published
-    # zero torque for the newest published sample, then for each frame that came while stopping
-    assert [f.sample_index for f in commands] == list(range(published - 1, 6))
-    assert all(f.torque_setpoint == (0.0,) * 4 and f.mode == MODE_FALLBACK for f in commands)
+    assert [(f.sample_index, f.torque_setpoint, f.mode) for f in commands] == [
+        (published - 1, (0.0,) * 4, MODE_FALLBACK)]
+    assert harness.wait(lambda: any(d.status[0].values and "zero_commands" in {kv.key for kv in d.status[0].values}
+                                    for d in harness.received["/diagnostics"]))
+    final = {kv.key: kv.value for kv in harness.received["/diagnostics"][-1].status[0].values}
+    assert final["zero_commands"] == "1" and final["published"] == str(published)   # the final one, at the stop
     harness.send(harness.frame()[0])
     time.sleep(0.2)
     assert len(harness.received["motor_feedback"]) == 1     # inactive: nothing published

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import socket
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,7 +14,8 @@ from link_helpers import (PERIOD_NS, RADAR_EVERY, FakeClock, FakePcc, corrupt_fc
                           with_com_id)
 from loco_core.signals import MODE_FALLBACK, MODE_SLIP_CONTROL
 from loco_pcc_bridge import codec as c
-from loco_pcc_bridge.link import (Endpoint, LinkConfig, LinkError, PccLink, SampleFreshness, open_udp)
+from loco_pcc_bridge.link import (Endpoint, LinkConfig, LinkError, PccLink, SampleFreshness, open_udp,
+                                  route_address)
 
 TIMEOUT_NS = 100_000_000
 
@@ -39,8 +41,9 @@ def link(pcc, clock):
     link.close()
 
 
-def deliver(link, pcc, clock, datagrams, *, step_ns=PERIOD_NS):
-    """Send each datagram and receive it at once, the clock moving one period each: the published samples."""
+def deliver(link, pcc, clock, datagrams, *, step_ns=PERIOD_NS, answer=False):
+    """Send each datagram and receive it at once, the clock moving one period each: the published samples
+    (with `answer`, each answered by a command)."""
     out = []
     for data in datagrams:
         clock.advance(step_ns)
@@ -48,6 +51,8 @@ def deliver(link, pcc, clock, datagrams, *, step_ns=PERIOD_NS):
         sample = link.receive(1.0)
         if sample is not None:
             out.append(sample)
+            if answer:
+                assert link.send_command(sample.stamp_ns, [1.0] * 4, MODE_SLIP_CONTROL, 0)
     return out
 
 
@@ -58,7 +63,7 @@ def same(a, b) -> bool:
 
 # ------------------------------------------------------------------ published samples
 def test_in_order_frames_are_published_once_each_with_their_values(link, pcc, clock):
-    samples = deliver(link, pcc, clock, [telegram(k) for k in range(25)])
+    samples = deliver(link, pcc, clock, [telegram(k) for k in range(25)], answer=True)
     assert [s.sample_index for s in samples] == list(range(25))
     for k, s in enumerate(samples):
         expected = measurements(k)
@@ -142,7 +147,7 @@ def test_no_telegram_is_stale(link, clock):
 
 
 def test_timeout_goes_stale_and_publishes_nothing_meanwhile(link, pcc, clock):
-    deliver(link, pcc, clock, [telegram(k) for k in range(5)])
+    deliver(link, pcc, clock, [telegram(k) for k in range(5)], answer=True)
     assert link.status().state == "OK"
     clock.advance(TIMEOUT_NS + 1)
     assert link.receive(0.01) is None
@@ -156,7 +161,7 @@ def test_delayed_old_telegram_after_a_timeout_is_not_published(link, pcc, clock)
     # an old telegram (sample 4, sequence counter 4) turns up after the timeout: the receiver
     # resyncs on it, but its sample time is older than the last published one
     assert deliver(link, pcc, clock, [telegram(4)]) == []
-    assert link.receiver.counters.resyncs == 1 and link.counters.stale_samples == 1
+    assert link.receiver.counters.resyncs == 1 and link.counters.backwards_sample_index == 1
 
 
 def test_sample_delayed_by_more_than_the_timeout_is_not_published(link, pcc, clock):
@@ -229,22 +234,169 @@ def test_pcc_flags_missed_warns_and_fallback_is_an_error(link, pcc, clock):
     assert status.state == "ERROR" and "fallback" in status.message and status.values["pcc_fallback"] == "1"
 
 
-def test_stop_answers_with_zero_torque_and_publishes_nothing(pcc, clock):
+@pytest.fixture
+def stopping_link(pcc):
+    """A link on the real clock (stop() waits up to zero_torque_ns for a frame)."""
     link = PccLink(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", pcc.port),
-                              period_ns=PERIOD_NS, zero_torque_ns=300_000_000))   # real clock: stop() waits
+                              period_ns=PERIOD_NS, zero_torque_ns=200_000_000))
+    link.open()
+    yield link
+    link.close()
+
+
+def receive_all(link, count):
+    samples = []
+    while len(samples) < count:
+        sample = link.receive(1.0)
+        samples += [sample] if sample is not None else []
+    return samples
+
+
+def test_stop_answers_the_unanswered_newest_sample_at_once(stopping_link, pcc):
+    link, published = stopping_link, []
+    pcc.send(telegram(0), link.bound.port)
+    receive_all(link, 1)
+    started = time.perf_counter()
+    assert link.stop(published.append).sample_index == 0
+    assert time.perf_counter() - started < 0.05              # no wait for another frame
+    (command,) = pcc.commands()
+    assert command.sample_index == 0 and command.torque_setpoint == (0.0,) * 4 and command.mode == MODE_FALLBACK
+    assert published == [] and link.counters.zero_commands == 1 and link.counters.published == 1
+
+
+def test_stop_answers_the_newest_waiting_frame_once_publishing_it_first(stopping_link, pcc):
+    link, published = stopping_link, []
+    pcc.send(telegram(0), link.bound.port)
+    (first,) = receive_all(link, 1)
+    assert link.send_command(first.stamp_ns, [5.0] * 4, MODE_SLIP_CONTROL, 0)
+    for k in (1, 2, 3):
+        pcc.send(telegram(k), link.bound.port)               # waiting when the stop comes
+    time.sleep(0.05)
+    final = link.stop(published.append)
+    assert [s.sample_index for s in published] == [3] and final is published[0]
+    commands = pcc.commands()
+    assert [(cmd.sample_index, cmd.torque_setpoint[0], cmd.mode) for cmd in commands] == [
+        (0, 5.0, MODE_SLIP_CONTROL), (3, 0.0, MODE_FALLBACK)]               # no burst of answers to 1 and 2
+    counters = link.counters
+    assert counters.dropped_at_stop == 2 and counters.published == 2 and counters.zero_commands == 1
+    assert not link.send_command(final.stamp_ns, [5.0] * 4, MODE_SLIP_CONTROL, 0)   # the graph's answer: too late
+
+
+def test_stop_after_an_answered_sample_waits_for_the_next_frame(stopping_link, pcc):
+    import threading
+
+    link, published = stopping_link, []
+    pcc.send(telegram(0), link.bound.port)
+    (first,) = receive_all(link, 1)
+    link.send_command(first.stamp_ns, [5.0] * 4, MODE_SLIP_CONTROL, 0)
+    threading.Timer(0.02, lambda: pcc.send(telegram(1), link.bound.port)).start()   # the PCC's next tick
+    assert link.stop(published.append).sample_index == 1
+    assert [cmd.sample_index for cmd in pcc.commands()] == [0, 1] and len(published) == 1
+
+
+def test_stop_without_any_frame_sends_nothing(pcc):
+    link = PccLink(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", pcc.port),
+                              period_ns=PERIOD_NS, zero_torque_ns=20_000_000))
     link.open()
     try:
-        pcc.send(telegram(0), link.bound.port)
-        assert link.receive(1.0).sample_index == 0
-        for k in (1, 2):
-            pcc.send(telegram(k), link.bound.port)            # arrive while stopping
-        link.stop()
-        commands = pcc.commands()
-        assert [cmd.sample_index for cmd in commands] == [0, 1, 2]
-        assert all(cmd.torque_setpoint == (0.0,) * 4 and cmd.mode == MODE_FALLBACK for cmd in commands)
-        assert link.counters.published == 1 and link.counters.zero_commands == 3
+        assert link.stop(lambda sample: None) is None
+        assert pcc.commands() == [] and link.counters.zero_commands == 0
     finally:
         link.close()
+
+
+# ------------------------------------------------------------------ only the PCC is heard
+def other_sender(host: str = "127.0.0.1") -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind((host, 0))
+    return sock
+
+
+def test_frames_from_another_port_are_dropped_when_the_source_port_is_set(pcc, clock):
+    link = PccLink(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", 9), period_ns=PERIOD_NS,
+                              pcc_source_port=pcc.port), clock=clock)
+    link.open()
+    intruder = other_sender()
+    try:
+        assert deliver(link, pcc, clock, [telegram(0)])[0].sample_index == 0
+        intruder.sendto(telegram(1), ("127.0.0.1", link.bound.port))
+        clock.advance(PERIOD_NS)
+        assert link.receive(1.0) is None
+        assert not link.send_command(measurements(1).stamp_ns, [1.0] * 4, 0, 0)   # nothing to answer
+        assert link.counters.foreign_port == 1 and link.receiver.counters.received == 1
+        assert "1 datagrams from another port" in link.status().message
+    finally:
+        intruder.close()
+        link.close()
+
+
+def test_frames_from_another_address_are_dropped(link, pcc, clock):
+    intruder = other_sender("127.0.0.2")         # loopback answers the whole 127/8
+    try:
+        intruder.sendto(telegram(0), ("127.0.0.1", link.bound.port))
+        assert link.receive(1.0) is None and link.counters.foreign_address == 1
+        assert link.counters.published == 0 and link.receiver.counters.received == 0
+    finally:
+        intruder.close()
+
+
+def test_the_bridge_binds_the_address_that_routes_to_the_pcc():
+    assert route_address(Endpoint("127.0.0.1", 9)) == "127.0.0.1"
+    assert route_address(Endpoint("127.0.0.2", 9)).startswith("127.")
+
+
+# ------------------------------------------------------------------ frame contents
+def frame_telegram(k: int, **fields) -> bytes:
+    """Sample k's telegram with some fields replaced, their validity bits left set."""
+    frame = c.sensor_frame_from_measurements(measurements(k), sample_index=k, notch=8)
+    frame = replace(frame, **fields)
+    return c.encode_telegram(c.encode_sensor_frame(frame), sequence_counter=k, com_id=c.SENSOR_FRAME_COM_ID)
+
+
+def test_non_finite_values_sent_as_valid_are_published_as_nan_and_counted(link, pcc, clock):
+    (sample,) = deliver(link, pcc, clock, [frame_telegram(0, motor_velocity=(math.inf, 1.0, 2.0, 3.0),
+                                                          acceleration=-math.inf, pitch=math.nan)])
+    m = sample.measurements
+    assert math.isnan(m.motor_velocity[0]) and math.isnan(m.acceleration) and math.isnan(m.pitch)
+    assert m.motor_velocity[1] == 1.0 and m.radar_speed == measurements(0).radar_speed
+    assert link.counters.non_finite_values == 3
+    assert "3 non-finite values cleared" in link.status().message
+
+
+@pytest.mark.parametrize("notch", [9, 255])
+def test_an_out_of_range_notch_is_not_published(link, pcc, clock, notch):
+    samples = deliver(link, pcc, clock, [telegram(0, notch=5), frame_telegram(1, notch=notch), telegram(2, notch=5)])
+    assert [(s.notch, s.notch_changed) for s in samples] == [(5, True), (None, False), (5, False)]
+    assert link.counters.out_of_range_notch == 1
+    assert "1 out-of-range notches cleared" in link.status().message
+
+
+def test_a_repeated_or_older_sample_index_is_dropped_and_counted(link, pcc, clock):
+    later = 10 * PERIOD_NS                       # newer sample times throughout: only the index is wrong
+    datagrams = [frame_telegram(0), frame_telegram(1, sample_time_ns=later + 1),
+                 frame_telegram(2, sample_index=1, sample_time_ns=later + 2),
+                 frame_telegram(3, sample_index=0, sample_time_ns=later + 3), frame_telegram(4, sample_time_ns=later + 4)]
+    assert [s.sample_index for s in deliver(link, pcc, clock, datagrams)] == [0, 1, 4]
+    assert link.counters.repeated_sample_index == 1 and link.counters.backwards_sample_index == 1
+    message = link.status().message
+    assert "1 repeated sample indices" in message and "1 backwards sample indices" in message
+
+
+# ------------------------------------------------------------------ status words
+def test_last_error_is_reported_only_in_the_window_of_the_error(link, pcc, clock):
+    deliver(link, pcc, clock, [telegram(0), corrupt_fcs(telegram(1)), telegram(2)], answer=True)
+    assert link.status().values["last_error"] != ""
+    deliver(link, pcc, clock, [telegram(3)], answer=True)
+    status = link.status()
+    assert status.state == "OK" and status.values["last_error"] == ""
+    assert status.message == "1 samples, none unanswered"
+
+
+def test_a_sample_replaced_before_its_command_is_unanswered(link, pcc, clock):
+    deliver(link, pcc, clock, [telegram(0), telegram(1)])
+    status = link.status()
+    assert link.counters.unanswered_samples == 1
+    assert status.state == "WARN" and "1 unanswered samples" in status.message
 
 
 def test_summary_counts_everything(link, pcc, clock):

@@ -36,10 +36,13 @@ def through_the_link(scenario, periods: int, fault: SensorFault = SensorFault())
             meas = faults.apply(meas, sim.time_s)
         frame = c.sensor_frame_from_measurements(meas, sample_index=k, notch=sim.notch())
         clock.advance(scenario_period(scenario))
-        sample = link.accept([(sender.encode(c.encode_sensor_frame(frame)), clock())])
+        sample = link.accept([(sender.encode(c.encode_sensor_frame(frame)), PCC_SOURCE, clock())])
         out.append((meas.stamp_ns, builder.build(sample)))
         sim.step(np.full(4, 1500.0))
     return out
+
+
+PCC_SOURCE = ("127.0.0.1", 9)
 
 
 def scenario_period(scenario) -> int:

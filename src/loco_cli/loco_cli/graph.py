@@ -25,10 +25,12 @@ ground truth; the run lasts the scenario's duration from the connection). Always
 estimator `sync: latest`, every node on the system clock (`use_sim_time: false`, no
 /clock). Ports on 127.0.0.1 for the emulator are picked free for each run.
 
-Stopping: when the sim reports it has finished (a JSON line on its stdout), or the emulator
-has exited, the recorder gets SIGINT first (it drains and closes the bag while the
-publishers are still alive), then the nodes; each is sent SIGINT, then SIGTERM, then
-SIGKILL after timeouts. Logs go to DIR/logs/<node>.{out,err}.
+Stopping: when the sim reports it has finished (a JSON line on its stdout), the recorder
+gets SIGINT first (it drains and closes the bag while the publishers are still alive), then
+the nodes. In HIL (the emulator has exited, the run's time is up, or Ctrl-C) the bridge goes
+first instead: it answers the PCC's newest frame with zero torque at once and publishes its
+last frame and /diagnostics, which the recorder, stopped next, still records. Each process is
+sent SIGINT, then SIGTERM, then SIGKILL after timeouts. Logs go to DIR/logs/<node>.{out,err}.
 """
 
 from __future__ import annotations
@@ -65,6 +67,9 @@ BRIDGE = "loco_pcc_bridge"
 EMULATOR = "loco_pcc_emulator"
 EMULATOR_SUMMARY = "pcc_emulator.json"
 STOP_ORDER = ("loco_recorder", "loco_slip_control", "loco_estimator", CONTAINER, "loco_sim", BRIDGE, EMULATOR)
+HIL_STOP_ORDER = (BRIDGE, CONTAINER, "loco_recorder", "loco_slip_control", "loco_estimator", EMULATOR)
+"""HIL: the bridge (or the container that holds it) first, so it answers the PCC at once, and the recorder
+after it, so the bag holds the bridge's last frames, commands and /diagnostics."""
 EMULATOR_OPTIONS = {"fallback_periods": "--fallback-periods", "fallback_ramp_s": "--fallback-ramp-s",
                     "fault": "--fault", "fault_start_s": "--fault-start-s", "fault_end_s": "--fault-end-s"}
 """sim_params the emulator takes too (as its command-line options): the PCC policy and the fault switch."""
@@ -263,7 +268,7 @@ class Graph:
         if c.pcc == "emulator":
             self.bridge_port, self.emulator_port = free_udp_ports(2)
             params.update(local_address="127.0.0.1", local_port=self.bridge_port, pcc_address="127.0.0.1",
-                          pcc_port=self.emulator_port)
+                          pcc_port=self.emulator_port, pcc_source_port=self.emulator_port)
         else:
             params["pcc_address"], params["pcc_port"] = pcc_endpoint(c.pcc)
         return {**params, **c.bridge_params}
@@ -388,9 +393,10 @@ class Graph:
         return f"{node.name} exited with code {code}: {line}"
 
     def stop(self) -> dict[str, int | None]:
-        """Recorder first (it drains while the publishers live), then the nodes, sim last."""
+        """SIL: recorder first (it drains while the publishers live), then the nodes, sim last.
+        HIL: the bridge first, then the recorder, then the rest (HIL_STOP_ORDER)."""
         codes = {}
-        for name in STOP_ORDER:
+        for name in HIL_STOP_ORDER if self.config.hil else STOP_ORDER:
             if name in self.nodes:
                 codes[name] = self.nodes[name].stop()
         return codes

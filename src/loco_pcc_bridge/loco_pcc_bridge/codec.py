@@ -14,12 +14,12 @@ from __future__ import annotations
 import math
 import struct
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Generic, Iterable, TypeVar
 
 import numpy as np
 
-from loco_core.signals import Measurements, TorqueCommand
+from loco_core.signals import NOTCH_MAX, NOTCH_MIN, Measurements, TorqueCommand
 
 # ------------------------------------------------------------------ header
 PD_UDP_PORT = 17224
@@ -265,12 +265,50 @@ def sensor_frame_from_measurements(m: Measurements, *, sample_index: int, notch:
                        validity=validity, pcc_flags=pcc_flags, notch=0 if notch is None else notch)
 
 
+@dataclass(frozen=True, slots=True)
+class ContentCheck:
+    """What checking a frame's contents against the contract cleared (docs/pcc-link.md)."""
+
+    non_finite_values: int = 0        # values sent as valid that were NaN or +-inf
+    notch_out_of_range: bool = False  # a notch outside NOTCH_MIN..NOTCH_MAX sent as valid
+
+    def __bool__(self) -> bool:
+        return bool(self.non_finite_values or self.notch_out_of_range)
+
+
+def _valued_bits(frame: SensorFrame) -> list[tuple[float, int]]:
+    """(value, validity bit) of every float field."""
+    return [*zip(frame.motor_velocity, VALID_MOTOR_VELOCITY), *zip(frame.motor_torque, VALID_MOTOR_TORQUE),
+            (frame.radar_speed, VALID_RADAR), (frame.acceleration, VALID_ACCELERATION), (frame.pitch, VALID_PITCH),
+            (frame.pitch_rate, VALID_PITCH_RATE)]
+
+
+def checked_sensor_frame(frame: SensorFrame) -> tuple[SensorFrame, ContentCheck]:
+    """The frame with the validity bit of every field that breaks the contract cleared, and what was cleared.
+
+    A value sent as valid must be finite, and a valid notch within NOTCH_MIN..NOTCH_MAX;
+    otherwise its bit is cleared, so that the field reaches the graph as the contract's
+    invalid marker (NaN; no notch) instead of as a reading.
+    """
+    cleared = sum(bit for value, bit in _valued_bits(frame) if frame.validity & bit and not math.isfinite(value))
+    notch_bad = bool(frame.validity & VALID_NOTCH) and not NOTCH_MIN <= frame.notch <= NOTCH_MAX
+    if notch_bad:
+        cleared |= VALID_NOTCH
+    if not cleared:
+        return frame, ContentCheck()
+    return (replace(frame, validity=frame.validity & ~cleared),
+            ContentCheck(non_finite_values=(cleared & ~VALID_NOTCH).bit_count(), notch_out_of_range=notch_bad))
+
+
 def measurements_from_sensor_frame(frame: SensorFrame) -> tuple[Measurements, int | None]:
     """(Measurements, notch or None): a field whose validity bit is clear becomes NaN.
 
-    Lossless for Measurements made by sensor_frame_from_measurements, except that an
-    infinite value (invalid, bit cleared) comes back as NaN.
+    The frame's contents are checked first (checked_sensor_frame): a non-finite value or an
+    out-of-range notch is invalid whatever its bit says. Lossless for Measurements made by
+    sensor_frame_from_measurements, except that an infinite value (invalid) comes back as NaN.
     """
+    frame = checked_sensor_frame(frame)[0]
+
     def value(x: float, bit: int) -> float:
         return x if frame.validity & bit else math.nan
 

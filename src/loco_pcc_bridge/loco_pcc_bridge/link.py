@@ -5,18 +5,23 @@ torque commands out, as TRDP's PD port 17224 does both), the codec's TelegramRec
 TelegramSender, and the rules the bridge node applies before it publishes anything
 (docs/pcc-link.md, "Bridge node and emulator"):
 
+- **Only the PCC is heard.** A datagram from another source address than the PCC's (or
+  another port, when `pcc_source_port` is set) is dropped before the receiver and counted.
 - **Published samples.** A sensor frame becomes a `Sample` only if the receiver accepts it
-  (header, FCS, comId, length, sequence) and it is fresh: its sample time is later than the
-  last published one, and its transit delay exceeds the smallest recent delay by no more
-  than the timeout (`SampleFreshness`). Nothing else is ever published: no held value for a
-  lost telegram, nothing while the link is timed out. When several frames are waiting
-  (the bridge fell behind), only the newest is published, the older ones are counted as
-  `superseded` (as the nodes' depth-1 inputs do).
+  (header, FCS, comId, length, sequence) and it is fresh: its sample index and sample time
+  are later than the last published ones, and its transit delay exceeds the smallest recent
+  delay by no more than the timeout (`SampleFreshness`). Its contents are checked against
+  the contract (`codec.checked_sensor_frame`): a non-finite value or an out-of-range notch
+  sent as valid is published as invalid (NaN; no notch) and counted. Nothing else is ever
+  published: no held value for a lost telegram, nothing while the link is timed out. When
+  several frames are waiting (the bridge fell behind), only the newest is published, the
+  older ones are counted as `superseded` (as the nodes' depth-1 inputs do).
 - **Commands.** A torque command is sent only if it answers the newest published sample
   and that sample has no answer yet; anything else is counted as a stale command and not
-  sent (the PCC would reject it).
-- **Stopping.** `stop()` answers the PCC's frames with zero-torque commands (mode fallback)
-  for `zero_torque_ns`, then stops.
+  sent (the PCC would reject it). A published sample replaced by the next one before its
+  command came is counted `unanswered_samples`.
+- **Stopping.** `stop()` answers the newest frame with one zero-torque command (mode
+  fallback) at once and takes no more frames (its docstring has the rule).
 - **Link state** (`status()`, about the time since the previous call): OK, WARN, ERROR or
   STALE, the names of diagnostic_msgs/DiagnosticStatus levels; the rules are in
   `LinkStatus`'s docstring.
@@ -43,7 +48,7 @@ from loco_core.signals import MODE_FALLBACK, Measurements
 from loco_pcc_bridge.codec import (
     DEFAULT_TIMEOUT_NS, PCC_COMMAND_MISSED, PCC_FALLBACK_ACTIVE, PD_UDP_PORT, SENSOR_FRAME_COM_ID,
     TORQUE_COMMAND_COM_ID, ReceiverCounters, SensorFrame, TelegramReceiver, TelegramSender, TorqueCommandFrame,
-    encode_torque_command, measurements_from_sensor_frame)
+    checked_sensor_frame, encode_torque_command, measurements_from_sensor_frame)
 
 LINK_STATES = ("OK", "WARN", "ERROR", "STALE")
 """Link states, by the names of diagnostic_msgs/DiagnosticStatus's levels (the node maps them)."""
@@ -95,6 +100,18 @@ class Endpoint:
         return cls.make(host, int(port), what)
 
 
+def route_address(remote: Endpoint) -> str:
+    """The local IPv4 address the kernel routes to `remote` from (no datagram is sent)."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.connect((remote.host, remote.port))
+        return probe.getsockname()[0]
+    except OSError as error:
+        raise LinkError(f"no route to the PCC udp://{remote}: {error.strerror or error}") from None
+    finally:
+        probe.close()
+
+
 def open_udp(local: Endpoint, what: str) -> socket.socket:
     """A UDP socket bound to `local` (port 0: any free port); LinkError naming `what` on failure."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -107,6 +124,9 @@ def open_udp(local: Endpoint, what: str) -> socket.socket:
 
 
 # ------------------------------------------------------------------ samples
+FRESH, STALE, REPEATED_INDEX, BACKWARDS_INDEX = "fresh", "stale", "repeated sample_index", "backwards sample_index"
+"""SampleFreshness's verdicts."""
+
 @dataclass(frozen=True)
 class Sample:
     """One sensor frame, as the bridge publishes it (Measurements: NaN where a validity bit is clear)."""
@@ -146,10 +166,13 @@ class SampleFreshness:
     buckets roll over only when frames arrive, so after an outage the reference is still
     the one from before it.
 
+    The sample index must grow too: a repeated or older one is not fresh whatever its stamp
+    (REPEATED_INDEX, BACKWARDS_INDEX).
+
     A publisher restart (sequence counter 0, `restart()`) starts afresh. So does a stream
-    that keeps arriving in sequence but has been judged stale for longer than the timeout
-    (a PCC that restarted with a new clock from a non-zero counter): as the receiver's
-    resync after a timeout, one timeout later.
+    that keeps arriving in sequence but has been judged not fresh for longer than the
+    timeout (a PCC that restarted with a new clock or index from a non-zero counter): as the
+    receiver's resync after a timeout, one timeout later.
     """
 
     def __init__(self, timeout_ns: int):
@@ -158,6 +181,7 @@ class SampleFreshness:
 
     def restart(self) -> None:
         self.last_stamp: int | None = None
+        self.last_index: int | None = None
         self._buckets: list[int] = []            # [previous min, current min] offsets
         self._bucket_start: int | None = None
         self._stale_since: int | None = None
@@ -166,25 +190,36 @@ class SampleFreshness:
         offset = received_ns - stamp_ns
         return offset - min(self._buckets) if self._buckets else 0
 
-    def check(self, stamp_ns: int, received_ns: int) -> bool:
-        """True (and remembered as published) if the frame is fresh; False if stale."""
+    def check(self, stamp_ns: int, received_ns: int, sample_index: int | None = None) -> bool:
+        """True (and remembered as published) if the frame is fresh; False otherwise."""
+        return self.verdict(stamp_ns, received_ns, sample_index) == FRESH
+
+    def verdict(self, stamp_ns: int, received_ns: int, sample_index: int | None = None) -> str:
+        """FRESH (and remembered as published), REPEATED_INDEX, BACKWARDS_INDEX or STALE."""
         offset = received_ns - stamp_ns
-        fresh = ((self.last_stamp is None or stamp_ns > self.last_stamp)
-                 and self.excess_delay_ns(stamp_ns, received_ns) <= self.timeout_ns)
-        if not fresh:
+        verdict = self._judge(stamp_ns, received_ns, sample_index)
+        if verdict != FRESH:
             if self._stale_since is None:
                 self._stale_since = received_ns
             if received_ns - self._stale_since <= self.timeout_ns:
-                return False
-            self.restart()                        # stale for longer than the timeout: start afresh
+                return verdict
+            self.restart()                        # not fresh for longer than the timeout: start afresh
         self._stale_since = None
         self.last_stamp = stamp_ns
+        self.last_index = sample_index
         if self._bucket_start is None or received_ns - self._bucket_start >= self.timeout_ns:
             self._buckets = (self._buckets[-1:] + [offset])
             self._bucket_start = received_ns
         else:
             self._buckets[-1] = min(self._buckets[-1], offset)
-        return True
+        return FRESH
+
+    def _judge(self, stamp_ns: int, received_ns: int, sample_index: int | None) -> str:
+        if sample_index is not None and self.last_index is not None and sample_index <= self.last_index:
+            return REPEATED_INDEX if sample_index == self.last_index else BACKWARDS_INDEX
+        if self.last_stamp is not None and stamp_ns <= self.last_stamp:
+            return STALE
+        return FRESH if self.excess_delay_ns(stamp_ns, received_ns) <= self.timeout_ns else STALE
 
 
 # ------------------------------------------------------------------ latency
@@ -219,7 +254,8 @@ class LinkConfig:
     pcc: Endpoint                    # where the PCC receives torque commands
     period_ns: int                   # the PCC period (latency above it: WARN)
     timeout_ns: int = DEFAULT_TIMEOUT_NS
-    zero_torque_ns: int = 10_000_000
+    zero_torque_ns: int = 10_000_000  # stop(): longest wait for a frame to answer with zero torque
+    pcc_source_port: int = 0         # sensor frames only from this port of the PCC's address (0: any port)
 
     def __post_init__(self) -> None:
         if self.period_ns <= 0:
@@ -228,21 +264,39 @@ class LinkConfig:
             raise LinkError(f"timeout: must be positive, got {self.timeout_ns} ns")
         if self.zero_torque_ns < 0:
             raise LinkError(f"zero-torque time: must be >= 0, got {self.zero_torque_ns} ns")
+        if not 0 <= self.pcc_source_port <= 65535:
+            raise LinkError(f"PCC source port: {self.pcc_source_port} is not in 0..65535")
+
+    def hears(self, source: tuple[str, int]) -> str | None:
+        """None if a datagram from `source` is the PCC's; else the counter of the cause."""
+        if source[0] != self.pcc.host:
+            return "foreign_address"
+        if self.pcc_source_port and source[1] != self.pcc_source_port:
+            return "foreign_port"
+        return None
 
 
 @dataclass
 class LinkCounters:
     """The bridge's own counts (the receiver's are in ReceiverCounters)."""
 
+    foreign_address: int = 0         # datagrams from another address than the PCC's: dropped unread
+    foreign_port: int = 0            # datagrams from the PCC's address but not its pcc_source_port: dropped
     published: int = 0               # samples the graph got
-    stale_samples: int = 0           # accepted frames not published: not after the last one, or too late
+    stale_samples: int = 0           # accepted frames not published: sample time not after the last one, or too late
+    repeated_sample_index: int = 0   # accepted frames not published: the last published sample_index again
+    backwards_sample_index: int = 0  # accepted frames not published: a sample_index before the last published one
+    non_finite_values: int = 0       # values sent as valid that were NaN or +-inf: published as NaN
+    out_of_range_notch: int = 0      # frames with a valid notch outside 0..8: published without a notch
     superseded: int = 0              # fresh frames not published because a newer one was waiting
+    unanswered_samples: int = 0      # published samples replaced by the next before their command came
     restarts: int = 0                # publisher restarts seen (sequence counter back to 0)
     pcc_command_missed: int = 0      # frames whose PCC_COMMAND_MISSED flag was set
     pcc_fallback: int = 0            # frames whose PCC_FALLBACK_ACTIVE flag was set
     commands_sent: int = 0
     stale_commands: int = 0          # commands not sent: not for the newest sample, or already answered
     zero_commands: int = 0           # zero-torque commands sent while stopping
+    dropped_at_stop: int = 0         # frames read while stopping and not answered (an older one than the newest)
     send_errors: int = 0
 
 
@@ -255,9 +309,11 @@ class LinkStatus:
       rejected or stale: e.g. a PCC sending another comId or layout); a send error; or the
       PCC reported its fallback torque (its command watchdog tripped) in a frame.
     - STALE: no sample published within the timeout (none arrives: PCC down, cable, address).
-    - WARN: any lost, duplicated, reordered or rejected telegram, stale or superseded
-      sample, stale command or PCC-reported missed command in the window; or the p99 of
-      sample received -> command sent above the PCC period.
+    - WARN: any lost, duplicated, reordered or rejected telegram, datagram from another
+      source, stale, superseded or unanswered sample, repeated or backwards sample index,
+      frame content cleared (non-finite value, out-of-range notch), stale command or
+      PCC-reported missed command in the window; or the p99 of sample received -> command
+      sent above the PCC period.
     - OK otherwise.
     """
 
@@ -326,19 +382,19 @@ class PccLink:
             pass
 
     # ------------------------------------------------------------ receiving
-    def _read(self, block_s: float | None) -> list[tuple[bytes, int]]:
-        """Every datagram waiting (waiting up to `block_s` for the first one; None or 0: do not wait)."""
+    def _read(self, block_s: float | None, *, limit: int | None = None) -> list[Datagram]:
+        """Every datagram waiting, up to `limit` (waiting up to `block_s` for the first one; None or 0: do not wait)."""
         sock = self.sock
-        datagrams: list[tuple[bytes, int]] = []
+        datagrams: list[Datagram] = []
         if sock is None:
             return datagrams
         try:
             if block_s:
                 sock.settimeout(block_s)
-                datagrams.append((sock.recv(MAX_DATAGRAM), self.clock()))
+                datagrams.append((*sock.recvfrom(MAX_DATAGRAM), self.clock()))
             sock.setblocking(False)
-            while True:
-                datagrams.append((sock.recv(MAX_DATAGRAM), self.clock()))
+            while limit is None or len(datagrams) < limit:
+                datagrams.append((*sock.recvfrom(MAX_DATAGRAM), self.clock()))
         except (BlockingIOError, TimeoutError):
             pass
         except ConnectionRefusedError:           # ICMP port unreachable after an earlier send: not ours to stop on
@@ -353,30 +409,41 @@ class PccLink:
         """Read what has arrived (waiting up to `block_s` for the first datagram) and `accept` it."""
         return self.accept(self._read(block_s))
 
-    def accept(self, datagrams: Sequence[tuple[bytes, int]]) -> Sample | None:
-        """(datagram, receive time) in arrival order through the receiver and the freshness rules.
+    def accept(self, datagrams: Sequence[Datagram]) -> Sample | None:
+        """(datagram, source address, receive time) in arrival order through the source filter, the
+        receiver and the freshness rules.
 
         Every datagram is counted; the newest fresh sample among them is returned (to be
         published), the older fresh ones count as superseded.
         """
-        newest = None
-        superseded = 0
-        for data, received in datagrams:
-            sample = self.handle(data, received)
-            if sample is not None:
-                superseded += newest is not None
-                newest = sample
+        newest, superseded = self._newest_of(datagrams)
         if newest is not None:
             with self._lock:
                 self.counters.superseded += superseded
-                self.counters.published += 1
-                self._newest, self._answered = newest, False
-                self._last_published_at = newest.received_ns
-                if newest.radar_new:
-                    self._last_radar_ns = newest.measurements.radar_stamp_ns
-                if newest.notch_changed:
-                    self._last_notch = newest.notch
+                self._published(newest)
         return newest
+
+    def _newest_of(self, datagrams: Sequence[Datagram]) -> tuple[Sample | None, int]:
+        """The newest fresh sample among the datagrams, and how many older fresh ones it replaces."""
+        newest, older = None, 0
+        for data, source, received in datagrams:
+            sample = self.handle(data, received, source)
+            if sample is not None:
+                older += newest is not None
+                newest = sample
+        return newest, older
+
+    def _published(self, sample: Sample, *, answered: bool = False) -> None:
+        """`sample` is the newest published one now (under the lock)."""
+        self.counters.published += 1
+        if self._newest is not None and not self._answered:
+            self.counters.unanswered_samples += 1
+        self._newest, self._answered = sample, answered
+        self._last_published_at = sample.received_ns
+        if sample.radar_new:
+            self._last_radar_ns = sample.measurements.radar_stamp_ns
+        if sample.notch_changed:
+            self._last_notch = sample.notch
 
     def count_superseded(self) -> None:
         """A published sample replaced by a newer one before it reached the graph (the node's handoff)."""
@@ -384,9 +451,14 @@ class PccLink:
             self.counters.superseded += 1
             self.counters.published -= 1
 
-    def handle(self, datagram: bytes, received_ns: int) -> Sample | None:
-        """One datagram through the receiver and the freshness rules: a Sample to publish, or None."""
+    def handle(self, datagram: bytes, received_ns: int, source: tuple[str, int]) -> Sample | None:
+        """One datagram from `source` through the source filter, the receiver, the freshness rules and
+        the content check: a Sample to publish, or None."""
         with self._lock:
+            foreign = self.config.hears(source)
+            if foreign is not None:
+                setattr(self.counters, foreign, getattr(self.counters, foreign) + 1)
+                return None
             if self._first_received_at is None:
                 self._first_received_at = received_ns
             restarts_before = self.receiver.counters.resyncs
@@ -402,9 +474,15 @@ class PccLink:
                 self.counters.pcc_command_missed += 1
             if frame.pcc_flags & PCC_FALLBACK_ACTIVE:
                 self.counters.pcc_fallback += 1
-            if not self.freshness.check(frame.sample_time_ns, received_ns):
-                self.counters.stale_samples += 1
+            verdict = self.freshness.verdict(frame.sample_time_ns, received_ns, frame.sample_index)
+            if verdict != FRESH:
+                counter = _NOT_FRESH_COUNTERS[verdict]
+                setattr(self.counters, counter, getattr(self.counters, counter) + 1)
                 return None
+            frame, cleared = checked_sensor_frame(frame)
+            if cleared:
+                self.counters.non_finite_values += cleared.non_finite_values
+                self.counters.out_of_range_notch += cleared.notch_out_of_range
             measurements, notch = measurements_from_sensor_frame(frame)
             radar_new = self._last_radar_ns is None or frame.radar_time_ns > self._last_radar_ns
             return Sample(measurements=measurements, sample_index=frame.sample_index, notch=notch,
@@ -450,23 +528,45 @@ class PccLink:
             with self._lock:
                 self.counters.zero_commands += 1
 
-    def stop(self) -> None:
-        """Answer the newest sample and the frames of the next zero_torque_ns with zero torque, then stop.
+    def stop(self, publish: Callable[[Sample], None]) -> Sample | None:
+        """Answer the newest frame with one zero-torque command (mode fallback) at once; take no more.
 
-        No sample is published meanwhile. Afterwards the PCC holds the zero torque and, once
-        its watchdog trips, ramps from zero to zero.
+        The newest frame is the newest fresh one waiting in the socket; if none waits, the
+        newest published sample when it has no answer yet; else the first fresh frame to
+        arrive within zero_torque_ns (the PCC's next tick). A frame the graph has not seen is
+        first handed to `publish` (counted published), so that a recording holds every frame
+        that was answered; the older fresh frames waiting are counted `dropped_at_stop`, every
+        datagram read is counted as always. From the start of the stop, no command of the graph
+        is sent (stale). Afterwards the PCC holds the zero torque and, once its watchdog trips,
+        ramps from zero to zero. Returns the sample answered (None: nothing to answer).
         """
         with self._lock:
             newest, answered = self._newest, self._answered
             self._answered = True
-        if newest is not None and not answered:
-            self._send_zero(newest)
-        end = self.clock() + self.config.zero_torque_ns
+        final, older = self._newest_of(self._read(None))
+        if final is None and (newest is None or answered):
+            final, older = self._next_fresh(self.config.zero_torque_ns)
+        if final is not None:
+            with self._lock:
+                self._answered = answered       # so that an unanswered `newest` is counted as such
+                self._published(final, answered=True)
+            publish(final)
+        elif newest is not None and not answered:
+            final = newest
+        with self._lock:
+            self.counters.dropped_at_stop += older
+        if final is not None:
+            self._send_zero(final)
+        return final
+
+    def _next_fresh(self, wait_ns: int) -> tuple[Sample | None, int]:
+        """The first fresh sample to arrive within wait_ns (and the fresh ones read with it)."""
+        end = self.clock() + wait_ns
         while self.sock is not None and (remaining := end - self.clock()) > 0:
-            for data, received in self._read(remaining * 1e-9):
-                sample = self.handle(data, received)        # counted, never published
-                if sample is not None:
-                    self._send_zero(sample)
+            found, older = self._newest_of(self._read(remaining * 1e-9))
+            if found is not None:
+                return found, older
+        return None, 0
 
     # ------------------------------------------------------------ state
     def status(self, now_ns: int | None = None) -> LinkStatus:
@@ -486,6 +586,7 @@ class PccLink:
         fresh = published_at is not None and now - published_at <= timeout
         waited = first_at is not None and now - first_at > timeout
         rejected = d["bad_fcs"] + d["format_errors"] + d["wrong_com_id"]
+        window_error = last_error if rejected + d["duplicates"] + d["out_of_order"] else None
         if d["received"] and not o["published"] and not fresh and waited:
             state = "ERROR"
             message = (f"{d['received']} telegrams, none usable for {timeout * 1e-9:g} s"
@@ -502,21 +603,27 @@ class PccLink:
             problems = [f"{n} {label}" for n, label in (
                 (d["lost"], "lost"), (d["duplicates"], "duplicated"), (d["out_of_order"], "reordered"),
                 (d["bad_fcs"], "FCS errors"), (d["format_errors"], "format errors"),
-                (d["wrong_com_id"], "wrong comId"), (o["stale_samples"], "stale samples"),
-                (o["superseded"], "superseded samples"), (o["stale_commands"], "stale commands"),
+                (d["wrong_com_id"], "wrong comId"), (o["foreign_address"], "datagrams from another address"),
+                (o["foreign_port"], "datagrams from another port"), (o["stale_samples"], "stale samples"),
+                (o["repeated_sample_index"], "repeated sample indices"),
+                (o["backwards_sample_index"], "backwards sample indices"),
+                (o["non_finite_values"], "non-finite values cleared"),
+                (o["out_of_range_notch"], "out-of-range notches cleared"),
+                (o["superseded"], "superseded samples"), (o["unanswered_samples"], "unanswered samples"),
+                (o["stale_commands"], "stale commands"),
                 (o["pcc_command_missed"], "periods the PCC missed a command")) if n]
             p99 = latency["p99"]
             if p99 is not None and p99 * 1e9 > self.config.period_ns:
                 problems.append(f"latency p99 {p99 * 1e3:.2f} ms above the PCC period")
             state = "WARN" if problems else "OK"
-            message = ", ".join(problems) if problems else f"{o['published']} samples, {o['commands_sent']} commands"
+            message = ", ".join(problems) if problems else f"{o['published']} samples, none unanswered"
         values = {"pcc": self.config.pcc.url, "bridge": (self.bound if self.sock else self.config.local).url,
                   "state": state}
         values.update({name: str(value) for name, value in (rx_now | own_now).items()})
         values.update({"latency_p50_s": _fmt(latency["p50"]), "latency_p99_s": _fmt(latency["p99"]),
                        "latency_count": str(latency["count"]),
                        "sample_age_s": _fmt(None if published_at is None else (now - published_at) * 1e-9),
-                       "last_error": last_error or ""})
+                       "last_error": window_error or ""})
         pcc_time = 0 if newest is None else newest.stamp_ns + (now - newest.received_ns)
         return LinkStatus(state=state, message=message, values=values, pcc_time_ns=pcc_time)
 
@@ -524,6 +631,12 @@ class PccLink:
         with self._lock:
             return {"receiver": asdict(self.receiver.counters), **asdict(self.counters),
                     "latency_s": Latencies.percentiles(self.latency.total)}
+
+
+_NOT_FRESH_COUNTERS = {STALE: "stale_samples", REPEATED_INDEX: "repeated_sample_index",
+                       BACKWARDS_INDEX: "backwards_sample_index"}
+Datagram = tuple[bytes, tuple[str, int], int]
+"""(datagram, source address, receive time on the link's clock)."""
 
 
 def _fmt(value: float | None) -> str:

@@ -30,7 +30,7 @@ from loco_core.realtime import freeze_startup_heap
 from loco_core.scenario import scenario_from_text
 from loco_core.topics import BY_NAME
 from loco_pcc_bridge.codec import DEFAULT_TIMEOUT_NS, PD_UDP_PORT
-from loco_pcc_bridge.link import Endpoint, LinkConfig, PccLink
+from loco_pcc_bridge.link import Endpoint, LinkConfig, PccLink, route_address
 from loco_pcc_bridge.messages import SampleMessages, diagnostics_cdr
 from loco_ros import intra, node_helpers as rc
 from loco_ros.cdr import rclpy_types
@@ -40,6 +40,8 @@ from loco_ros.qos import topic_qos
 NODE_NAME = "loco_pcc_bridge"
 RECEIVE_MODES = ("spin", "thread", "handoff", "timer")
 SPIN_POLL_NS = 20_000
+RECEIVE_WAIT_S = 0.002
+"""receive_mode thread/handoff: the longest blocking read, so a stop waits no more than this to answer."""
 """receive_mode spin: the socket is polled this often between the executor thread's other work."""
 OUTPUTS = ("scenario", "notch", "radar/ground_speed", "imu", "motor_feedback", "/diagnostics")
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
@@ -55,8 +57,11 @@ class BridgeNode(LifecycleNode):
             "pcc_address": d(self, "pcc_address", "127.0.0.1", "IPv4 address of the PCC (torque commands go there)"),
             "pcc_port": d(self, "pcc_port", PD_UDP_PORT, "UDP port of the PCC's command subscriber",
                           minimum=1, maximum=65535),
-            "local_address": d(self, "local_address", "0.0.0.0", "IPv4 address the bridge binds (sensor frames "
-                               "arrive there; 0.0.0.0: every interface)"),
+            "pcc_source_port": d(self, "pcc_source_port", 0, "UDP port the PCC sends its sensor frames from: "
+                                 "a frame from another port is dropped (0: any port of pcc_address)",
+                                 minimum=0, maximum=65535),
+            "local_address": d(self, "local_address", "", "IPv4 address the bridge binds (sensor frames arrive "
+                               "there; empty: the address that routes to pcc_address; 0.0.0.0: every interface)"),
             "local_port": d(self, "local_port", PD_UDP_PORT, "UDP port the bridge binds (0: any free port)",
                             minimum=0, maximum=65535),
             "timeout_s": d(self, "timeout_s", DEFAULT_TIMEOUT_NS * 1e-9, "no fresh sensor frame for this long: "
@@ -70,8 +75,9 @@ class BridgeNode(LifecycleNode):
                                minimum=1e-5, maximum=0.1),
             "diagnostics_period_s": d(self, "diagnostics_period_s", 1.0, "/diagnostics period, s",
                                       minimum=0.01, maximum=60.0),
-            "zero_torque_s": d(self, "zero_torque_s", 0.01, "on deactivate, shutdown or error: answer the PCC's "
-                               "frames with zero torque for this long before stopping, s", minimum=0.0, maximum=1.0),
+            "zero_torque_s": d(self, "zero_torque_s", 0.01, "on deactivate, shutdown or error: the newest frame "
+                               "gets a zero-torque command; when it has its answer already, wait this long for the "
+                               "next one (at least a PCC period), s", minimum=0.0, maximum=1.0),
             "autostart": d(self, "autostart", False, "configure and activate at start-up (no lifecycle manager)"),
             "wait_for_subscribers": d(self, "wait_for_subscribers", 0, "matched motor_feedback subscribers (and "
                                       ">= 1 torque_command publisher) before the bridge reports the graph "
@@ -108,12 +114,13 @@ class BridgeNode(LifecycleNode):
             path = rc.existing_file(p["scenario_file"], "scenario_file")
             self.scenario_text = path.read_text()
             scenario = scenario_from_text(self.scenario_text, str(path))
-            config = LinkConfig(local=Endpoint.make(p["local_address"], p["local_port"], "parameter local_address/"
-                                                    "local_port", any_port=True),
-                                pcc=Endpoint.make(p["pcc_address"], p["pcc_port"], "parameter pcc_address/pcc_port"),
-                                period_ns=int(round(1e9 / scenario.pcc_rate_hz)),
+            pcc = Endpoint.make(p["pcc_address"], p["pcc_port"], "parameter pcc_address/pcc_port")
+            config = LinkConfig(local=Endpoint.make(p["local_address"] or route_address(pcc), p["local_port"],
+                                                    "parameter local_address/local_port", any_port=True),
+                                pcc=pcc, period_ns=int(round(1e9 / scenario.pcc_rate_hz)),
                                 timeout_ns=int(round(p["timeout_s"] * 1e9)),
-                                zero_torque_ns=int(round(p["zero_torque_s"] * 1e9)))
+                                zero_torque_ns=int(round(p["zero_torque_s"] * 1e9)),
+                                pcc_source_port=p["pcc_source_port"])
             self.link = PccLink(config)
             self.link.open()
         except LocoError as error:
@@ -127,7 +134,8 @@ class BridgeNode(LifecycleNode):
         self.pub = {topic: self.counter.wrap(pub, topic) for topic, pub in self.raw_pub.items()}
         self.command_sub = rc.stream_subscription(self, "loco_msgs/msg/TorqueCommand", "torque_command",
                                                   self._on_command)
-        self.get_logger().info(f"configured: sensor frames on udp://{self.link.bound}, commands to "
+        source = f"{pcc.host}:{p['pcc_source_port'] or '*'}"
+        self.get_logger().info(f"configured: sensor frames on udp://{self.link.bound} from {source}, commands to "
                                f"{config.pcc.url}")
         return SUCCESS
 
@@ -190,7 +198,7 @@ class BridgeNode(LifecycleNode):
         return SUCCESS
 
     def _stop_exchange(self) -> None:
-        """Stop publishing, then answer the PCC with zero torque for zero_torque_s (link.stop)."""
+        """Stop taking frames, answer the newest with zero torque (link.stop), publish the final /diagnostics."""
         if not self._running.is_set():
             return
         self._running.clear()
@@ -202,7 +210,8 @@ class BridgeNode(LifecycleNode):
             self._thread = None
         with self._polling:                    # receive_mode spin: no poll is under way past here
             pass
-        self.link.stop()
+        self.link.stop(self._publish_sample)
+        self._publish_diagnostics()
 
     def _close(self) -> None:
         if self.link is not None:
@@ -214,7 +223,7 @@ class BridgeNode(LifecycleNode):
         publish = self._hand_off if self.params["receive_mode"] == "handoff" else self._publish
         while running.is_set():
             try:
-                sample = link.receive(0.05)            # the timeout only bounds how long a stop waits
+                sample = link.receive(RECEIVE_WAIT_S)
                 if sample is not None and running.is_set():
                     publish(sample)
             except Exception as error:                 # the thread must not die silently...
@@ -252,8 +261,10 @@ class BridgeNode(LifecycleNode):
         rc.call_at(self, time.perf_counter_ns() + SPIN_POLL_NS, self._spin_poll)
 
     def _publish(self, sample) -> None:
-        if not self._running.is_set():
-            return
+        if self._running.is_set():
+            self._publish_sample(sample)
+
+    def _publish_sample(self, sample) -> None:
         for topic, data in self.builder.build(sample):
             self.pub[topic](data)
 

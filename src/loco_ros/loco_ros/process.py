@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -160,20 +161,52 @@ def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str]
             if getattr(node, "fatal_error", None):
                 fatal(node.get_name(), node.fatal_error)
                 code = EXIT_FATAL
-        bus.finish_queued()
-        for node in nodes:
-            finish = getattr(node, "finish", None)
-            if finish is not None:
-                try:
-                    finish()
-                except Exception as error:   # a summary must not hide the exit status
-                    fatal(node.get_name(), f"while finishing: {error}")
+        finish_nodes(nodes, bus)
         if executor is not None:
             executor.shutdown()
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+ACK_WAIT_S = 1.0
+"""At the end, how long the process waits for its reliable writers' last samples to be acknowledged."""
+
+
+def finish_nodes(nodes: Sequence[Node], bus: intra.Bus) -> None:
+    """Each node's `finish()`, the last one first, then what it published is delivered and acknowledged.
+
+    Last first: a container lists the recorder first and the PCC side last (loco_cli.graph), so the
+    PCC side answers the PCC at once and its final samples and /diagnostics still reach the recorder
+    in the process, which closes the bag last. Then every reliable writer's samples are awaited
+    (ACK_WAIT_S at most), so that a recorder in another process has them before this one exits.
+    """
+    bus.finish_queued()
+    for node in reversed(nodes):
+        finish = getattr(node, "finish", None)
+        if finish is not None:
+            try:
+                finish()
+            except Exception as error:   # a summary must not hide the exit status
+                fatal(node.get_name(), f"while finishing: {error}")
+        bus.finish_queued()
+    wait_for_acknowledgements(nodes, ACK_WAIT_S)
+
+
+def wait_for_acknowledgements(nodes: Sequence[Node], timeout_s: float) -> None:
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    for node in nodes:
+        for publisher in node.publishers:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            try:
+                publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9)))
+            except Exception:            # the context is already shut down (a node's fatal error)
+                return
 
 
 def _spin_profiled(executor, context, bus, components) -> None:
