@@ -95,6 +95,7 @@ class BagWriter:
 
     def __enter__(self) -> "BagWriter":
         self._writer.open()
+        self._writer.storage.bio.flush()             # the MCAP header: a bag killed before its first chunk is one
         self._schedule_flush()
         return self
 
@@ -276,7 +277,7 @@ class McapScan:
     path: Path
     size: int
     readable_bytes: int = 0
-    """Where the last whole record ends; the rest of the file is a torn tail."""
+    """Where the last whole record read ends (the data section's end in a finished file)."""
     chunks: int = 0
     messages: int = 0
     complete: bool = False
@@ -284,7 +285,8 @@ class McapScan:
 
     @property
     def torn_bytes(self) -> int:
-        return self.size - self.readable_bytes
+        """The bytes after the last whole record of an unfinished file (a finished one's summary is not torn)."""
+        return 0 if self.complete else self.size - self.readable_bytes
 
 
 class _Scanner:
@@ -296,8 +298,11 @@ class _Scanner:
         self.channels: set[int] = set()
 
     def run(self, f: BinaryIO) -> None:
-        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-            raise BagError(f"{self.scan.path}: not an MCAP file (no magic at its start)")
+        magic = f.read(len(MCAP_MAGIC))
+        if magic != MCAP_MAGIC:
+            if MCAP_MAGIC.startswith(magic):             # empty or cut short: the writer died at once
+                return
+            raise BagError(f"{self.scan.path}: not an MCAP file (no MCAP magic at its start)")
         self.scan.readable_bytes = len(MCAP_MAGIC)
         while not self.scan.complete:
             head = f.read(_RECORD_HEAD.size)
