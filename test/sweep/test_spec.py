@@ -117,17 +117,21 @@ def test_the_shipped_sweeps_expand():
 
 
 @pytest.mark.parametrize("change, key", [
-    ({"factor": {}}, "t.yaml.factor: unknown key"),
-    ({"factors": None}, "t.yaml.factors: missing key"),
+    ({"factor": {}}, "t.yaml: unknown key 'factor' (expected one of: base, description"),
+    ({"factors": None}, "t.yaml: missing key 'factors' (required: base, factors, name)"),
+    ({"base": None}, "t.yaml: missing key 'base'"),
+    ({"name": None}, "t.yaml: missing key 'name'"),
+    ({"base": 3}, "t.yaml: base: expected a scenario file name"),
     ({"name": "a b"}, "name: expected letters"),
     ({"base": "../scenarios/nope.yaml"}, "base: scenario file not found"),
     ({"set": {"duration_s": -1}}, "duration_s: must be > 0"),
-    ({"set": {"colour": 1}}, "colour: unknown key"),
+    ({"set": {"colour": 1}}, "t.yaml: set: unknown scenario key 'colour' (expected one of: adhesion,"),
     ({"draws": 0}, "draws: must be >= 1"),
     ({"keep_bags": "yes"}, "keep_bags: expected true or false"),
     ({"factors": {"controller": ["seed"]}}, "draws: 3 draws but no random factor"),
     ({"factors": {"noise": [1.0]}}, "factors.noise: unknown factor"),
     ({"factors": {"controller": ["seed", "pid"]}}, "factors.controller[1]: expected a controller kind"),
+    ({"factors": {"controller": ["pid"]}}, "or a controller mapping with one, got 'pid'"),
     ({"factors": {"controller": []}}, "factors.controller: expected a non-empty list"),
     ({"factors": {"controller": "seed"}}, "factors.controller: expected a list (grid) or a one-key mapping"),
     ({"factors": {"controller": {"uniform": [0, 1]}}}, "factors.controller.uniform: not a distribution for controller"),
@@ -146,7 +150,13 @@ def test_the_shipped_sweeps_expand():
     ({"factors": {"adhesion": {"random_sequence": {"values": ["dry"], "switches": [1, 1], "min_dwell_s": 1.0}}}},
      "factors.adhesion.random_sequence.values: expected at least two different values"),
     ({"factors": {"adhesion": {"random_sequence": {"values": ["dry", "low"], "min_dwell_s": 1.0}}}},
-     "factors.adhesion.random_sequence.switches: missing key"),
+     "t.yaml: factors.adhesion.random_sequence: missing key 'switches' (required: min_dwell_s, switches, values)"),
+    ({"factors": {"adhesion": {"random_sequence": {"values": ["dry", "low"], "switches": [1, 1], "min_dwell_s": 1.0,
+                                                   "last": ["dry"]}}}},
+     "t.yaml: factors.adhesion.random_sequence: unknown key 'last' (expected one of: first, min_dwell_s,"),
+    ({"factors": {"adhesion": [[{"t": 0}]]}}, "t.yaml: factors.adhesion[0][0]: missing key 'level' (required: level, t)"),
+    ({"factors": {"notch": {"choice": [[{"t": 0, "notch": 3, "ramp": 1}]]}}},
+     "t.yaml: factors.notch.choice[0][0]: unknown key 'ramp' (expected one of: notch, t)"),
     ({"draws": 1, "factors": {"controller": ["seed", "seed"]}}, "factors: cases 0 and 1 are the same scenario"),
     ({"draws": 1, "factors": {"adhesion": [[{"t": 1.0, "level": "dry"}]]}}, "case 0 (adhesion=dry@1): adhesion: times must start at 0"),
 ])
@@ -156,6 +166,28 @@ def test_bad_specs_are_one_line_errors_naming_the_key(change, key):
     message = str(error.value)
     assert key in message, message
     assert "\n" not in message
+
+
+def test_a_base_without_a_scenario_key_names_the_key_and_the_base(tmp_path):
+    base = yaml.safe_load((CONFIG_DIR / "scenarios" / "sec5_6.yaml").read_text())
+    del base["pcc_rate_hz"]
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump(base))
+    data = {**copy.deepcopy(BASE), "base": "base.yaml"}
+    with pytest.raises(ConfigError) as error:
+        spec_from_mapping(data, "t.yaml", tmp_path)
+    assert str(error.value).startswith("t.yaml: base base.yaml: missing scenario key 'pcc_rate_hz' (required: ")
+    data["set"] = {"pcc_rate_hz": 1000.0, "duration_s": 1.0}             # `set` may supply it
+    assert len(spec_from_mapping(data, "t.yaml", tmp_path).cases) == 6
+
+
+def test_no_message_names_a_missing_key_as_if_it_were_there():
+    """`x.yaml.base: missing key` reads as if base existed: every missing or unknown key is named after the
+    mapping it is missing from (or not expected in)."""
+    for change in ({"base": None}, {"factors": None}, {"bogus": 1}, {"set": {"bogus": 1}}):
+        with pytest.raises(ConfigError) as error:
+            spec(**change)
+        assert ".base:" not in str(error.value) and ".factors:" not in str(error.value)
+        assert ".bogus:" not in str(error.value) and "'" in str(error.value)
 
 
 def test_a_spec_that_is_not_yaml(tmp_path):

@@ -35,12 +35,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from loco_cli.progress import ProgressBar
-    from loco_cli.sweep.engine import SweepError, run_sweep
+    from loco_cli.sweep.engine import SweepError, run_sweep, scheduler_address
     from loco_cli.sweep.report import write_report
     from loco_cli.sweep.spec import load_spec
 
-    if args.scheduler and args.workers:
+    if args.scheduler is not None and args.workers:
         raise SweepError("--workers sizes the local cluster; a --scheduler's cluster has its own workers")
+    if args.scheduler is not None:
+        scheduler_address(args.scheduler)          # a malformed address: one line, before anything is written
     spec = load_spec(args.spec)
     bar = ProgressBar(f"sweep {spec.name}")
     try:

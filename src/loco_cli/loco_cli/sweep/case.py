@@ -18,6 +18,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from loco_cli import robustness
+from loco_cli.sweep.numerics import numeric_environment
 from loco_core import messages as m
 from loco_core.params import LocoParameters
 from loco_core.scenario import Scenario, scenario_from_text
@@ -114,6 +115,7 @@ def run_case(payload: Mapping[str, Any]) -> dict[str, Any]:
     """Run one case; returns its record (status ok or failed). Never raises for the case's own errors.
 
     payload: id, scenario_text (YAML), out (DIR or None: where markers and bags go), keep_bag.
+    The record carries the worker's numeric environment (loco_cli.sweep.numerics).
     """
     from loco_cli.closed_loop import OfflineLoop
 
@@ -145,6 +147,7 @@ def run_case(payload: Mapping[str, Any]) -> dict[str, Any]:
         record["bag"] = _write_bag(recording, payload, record)
     timing["total_s"] = time.perf_counter() - started
     record["timing"] = timing
+    record["numeric_env"] = numeric_environment()     # after the run: with every BLAS library it loaded
     if marker is not None:
         try:
             marker.unlink()

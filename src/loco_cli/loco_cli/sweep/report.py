@@ -20,6 +20,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from loco_cli.sweep import numerics
 from loco_cli.sweep.case import case_dir
 from loco_cli.sweep.spec import label
 from loco_cli.sweep.store import json_safe
@@ -40,6 +41,19 @@ def _est(key: str) -> Callable[[Mapping[str, Any]], float | None]:
     return get
 
 
+def _has_input_steps(metrics: Mapping[str, Any]) -> bool:
+    e = _estimator(metrics)
+    return bool(e and e.get("reconvergence"))
+
+
+def _reconvergence(metrics: Mapping[str, Any]) -> float | None:
+    """The max re-convergence time of a case whose estimator re-converged after every input step (else None)."""
+    e = _estimator(metrics)
+    if not _has_input_steps(metrics) or e.get("unconverged_steps", 0) > 0:
+        return None
+    return e.get("max_reconvergence_s")
+
+
 @dataclass(frozen=True)
 class Metric:
     key: str
@@ -48,6 +62,9 @@ class Metric:
     get: Callable[[Mapping[str, Any]], float | None]
     higher_is_better: bool = False
     scale: float = 1.0
+    covers: str = ""
+    """For a metric only some cases have: what those cases did ("re-converged ..."); `eligible` the others."""
+    eligible: Callable[[Mapping[str, Any]], bool] | None = None
 
 
 METRICS = (
@@ -65,8 +82,9 @@ METRICS = (
     Metric("estimator_slip_ratio_error", "estimator slip-ratio error, max (after 0.35 s)", "-",
            _est("slip_ratio_max_abs_error")),
     Metric("estimator_slip_ratio_rms_error", "estimator slip-ratio error, RMS", "-", _est("slip_ratio_rms_error")),
-    Metric("estimator_reconvergence_s", "estimator re-convergence after an input step, max", "s",
-           _est("max_reconvergence_s")),
+    Metric("estimator_reconvergence_s", "estimator re-convergence after an input step, max (cases that "
+           "re-converged after every step)", "s", _reconvergence, covers="re-converged after every input step",
+           eligible=_has_input_steps),
 )
 
 
@@ -78,6 +96,19 @@ def _values(records: Sequence[Mapping[str, Any]], metric: Metric) -> np.ndarray:
             if v is not None and math.isfinite(v):
                 out.append(v * metric.scale)
     return np.array(out, dtype=float)
+
+
+def _coverage(records: Sequence[Mapping[str, Any]], metric: Metric) -> tuple[int, int]:
+    """(cases with the metric, cases that could have it) among the ok records: e.g. how many of the cases
+    with an input step re-converged after every one."""
+    ok = [r["metrics"] for r in records if r["status"] == "ok"]
+    possible = [m for m in ok if metric.eligible is None or metric.eligible(m)]
+    return int(_values(records, metric).size), len(possible)
+
+
+def coverage_title(metric: Metric, covered: int, possible: int) -> str:
+    """The plot title of a metric only some cases have: "N of M cases re-converged ..."."""
+    return f"{covered} of {possible} cases {metric.covers}"
 
 
 def _controllers(records: Sequence[Mapping[str, Any]]) -> list[str]:
@@ -169,7 +200,10 @@ def _spearman(x: np.ndarray, y: np.ndarray) -> float | None:
     return float(rho) if math.isfinite(rho) else None
 
 
-def _ecdf_plot(path: Path, metric: Metric, groups: Mapping[str, np.ndarray]) -> bool:
+def _ecdf_plot(path: Path, metric: Metric, groups: Mapping[str, np.ndarray],
+               possible: Mapping[str, int] | None = None) -> bool:
+    """The ECDF of each group; with `possible` (cases per group that could have the metric), each curve is a
+    share of those, so it tops out at the share that has it, and the title says "N of M cases ..."."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -181,13 +215,20 @@ def _ecdf_plot(path: Path, metric: Metric, groups: Mapping[str, np.ndarray]) -> 
         if values.size == 0:
             continue
         v = np.sort(values)
-        ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=f"{kind} (n={v.size})")
+        if possible is None:
+            ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=f"{kind} (n={v.size})")
+        else:
+            ax.step(v, np.arange(1, v.size + 1) / possible[kind], where="post",
+                    label=f"{kind} ({v.size} of {possible[kind]} cases)")
         drawn = True
     if not drawn:
         plt.close(fig)
         return False
+    if possible is not None:
+        covered = sum(int(v.size) for v in groups.values())
+        ax.set_title(coverage_title(metric, covered, sum(possible.values())), fontsize=10)
     ax.set_xlabel(f"{metric.title} ({metric.unit})" if metric.unit != "-" else metric.title)
-    ax.set_ylabel("share of cases <= x")
+    ax.set_ylabel("share of cases <= x" if possible is None else "share of all the kind's cases <= x")
     ax.set_ylim(0.0, 1.02)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
@@ -195,6 +236,53 @@ def _ecdf_plot(path: Path, metric: Metric, groups: Mapping[str, np.ndarray]) -> 
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return True
+
+
+def _environments(records: Sequence[Mapping[str, Any]]) -> dict[str, tuple[dict, list[str]]]:
+    """The numeric environments the records ran in: {fingerprint: (environment, [case ids])}, most cases first."""
+    found: dict[str, tuple[dict, list[str]]] = {}
+    for r in records:
+        env = r.get("numeric_env")
+        if env:
+            found.setdefault(numerics.fingerprint(env), (env, []))[1].append(r["id"])
+    return dict(sorted(found.items(), key=lambda item: -len(item[1][1])))
+
+
+def _environment_lines(environments: Mapping[str, tuple[dict, list[str]]],
+                       records: Sequence[Mapping[str, Any]]) -> list[str]:
+    unrecorded = sum(not r.get("numeric_env") for r in records)
+    tail = f" ({unrecorded} case(s) ran before environments were recorded.)" if unrecorded else ""
+    if not environments:
+        return [f"Numeric environment: not recorded.{tail}"] if records else []
+    if len(environments) == 1:
+        (env, _), = environments.values()
+        return [f"Numeric environment of every case: {numerics.describe(env)}.{tail}"]
+    (first, _), *others = environments.values()
+    lines = [f"**Mixed numeric environments**: the cases ran in {len(environments)} numeric environments; BLAS "
+             "threads, BLAS library and CPU kernel move a case's metrics in the last bits, so equal cases on "
+             f"different workers need not give equal metrics (start every worker from `. .venv/bin/activate-loco`).{tail}"]
+    lines += [f"- {len(ids)} case(s): {numerics.describe(env)}" for env, ids in environments.values()]
+    lines += [f"- differences from the first: {numerics.difference(first, env)}" for env, _ in others]
+    return lines
+
+
+def rerun_verdict(rerun: Mapping[str, Any], mixed: bool) -> str:
+    """How a worst case's bag rerun compared with its record (" (rerun: ...)"), and why it may differ."""
+    if not rerun:
+        return ""
+    reproduced = rerun.get("reproduced")
+    if reproduced is None:
+        return f" (rerun failed: {rerun.get('error') or rerun.get('status')})"
+    differ = rerun.get("environments_differ")
+    other = numerics.difference(rerun.get("recorded_numeric_env"), rerun.get("numeric_env")) if differ else ""
+    if reproduced:
+        return " (rerun: metrics reproduced exactly" + (f", in another numeric environment: {other})" if other else ")")
+    if other:
+        return (f" (rerun: metrics DIFFER; the rerun ran in another numeric environment than the recorded case "
+                f"({other}), which moves results in the last bits)")
+    if differ is None and mixed:
+        return " (rerun: metrics DIFFER; the sweep mixed numeric environments, which moves results in the last bits)"
+    return " (rerun: metrics DIFFER, in the same numeric environment)" if differ is False else " (rerun: metrics DIFFER)"
 
 
 def _manifest_wall(out: Path) -> tuple[float | None, int]:
@@ -208,7 +296,7 @@ def _manifest_wall(out: Path) -> tuple[float | None, int]:
 
 def write_report(outcome, *, plots: bool = True) -> Path:
     """Write report.md, summary.json and the plots for an engine.SweepOutcome; returns report.md's path."""
-    from loco_cli.sweep.engine import rerun_check, worst_cases
+    from loco_cli.sweep.engine import rerun_details, worst_cases
 
     spec, out = outcome.spec, outcome.out
     records = [outcome.records[c.id] for c in spec.cases if c.id in outcome.records]
@@ -233,6 +321,10 @@ def write_report(outcome, *, plots: bool = True) -> Path:
     if total_wall is not None and n_runs > 1:
         engine_line += f"; {n_runs} runs of this sweep in DIR, {total_wall:.0f} s wall in all"
     lines += [engine_line + "."]
+    environments = _environments(records)
+    lines += _environment_lines(environments, records)
+    summary["numeric_environments"] = [{"cases": len(ids), "env": env} for env, ids in environments.values()]
+    summary["mixed_numeric_environments"] = len(environments) > 1
     if outcome.rerun_after_lost_worker:
         lines += [f"{len(outcome.rerun_after_lost_worker)} case(s) lost with a dead worker and run again: "
                   + ", ".join(f"`{c}`" for c in outcome.rerun_after_lost_worker) + "."]
@@ -289,8 +381,14 @@ def write_report(outcome, *, plots: bool = True) -> Path:
                   "smaller value for more cases):", ""]
         for metric in METRICS:
             groups = {k: _values(by_kind[k], metric) for k in kinds}
-            if _ecdf_plot(plot_dir / f"{metric.key}.png", metric, groups):
+            possible = {k: _coverage(by_kind[k], metric)[1] for k in kinds} if metric.covers else None
+            if _ecdf_plot(plot_dir / f"{metric.key}.png", metric, groups, possible):
                 lines.append(f"![{metric.title}](plots/{metric.key}.png)")
+                if possible is not None:
+                    covered, total = _coverage(records, metric)
+                    lines += ["", f"{coverage_title(metric, covered, total)}: the plot covers those (each curve a "
+                              "share of all its kind's cases, so it tops out at the share that re-converged).", ""]
+                    summary.setdefault("coverage", {})[metric.key] = {"cases": covered, "of": total}
         lines.append("")
 
     # ---- sensitivity
@@ -336,14 +434,14 @@ def write_report(outcome, *, plots: bool = True) -> Path:
             m = r["metrics"]
             scenario_file = case_dir(out, cid) / "scenario.yaml"
             bag = case_dir(out, cid) / "bag"
-            reproduced = rerun_check(out, cid)
+            rerun = rerun_details(out, cid)
+            reproduced = rerun.get("reproduced")
             factors = "; ".join(f"{k} = {label(v)}" for k, v in case.factors.items())
             lines += [f"- `{cid}` (case {case.index}): excursion {_fmt(m['max_excursion_time_s'])} s, "
                       f"max slip velocity {_fmt(m['max_slip_velocity_all_mps'])} m/s, utilisation "
                       f"{_fmt(m['adhesion_utilisation'])}; {factors}",
                       f"  - bag: `{bag}`" + ("" if bag.exists() else " (not written)")
-                      + ("" if reproduced is None else
-                         (" (rerun: metrics reproduced exactly)" if reproduced else " (rerun: metrics DIFFER)")),
+                      + rerun_verdict(rerun, mixed=len(environments) > 1),
                       f"  - rerun: `loco offline {scenario_file} --out {case_dir(out, cid) / 'offline'}`"]
             summary["worst"][kind].append({"id": cid, "max_excursion_time_s": m["max_excursion_time_s"],
                                            "max_slip_velocity_mps": m["max_slip_velocity_all_mps"],

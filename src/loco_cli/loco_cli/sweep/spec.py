@@ -47,8 +47,9 @@ import numpy as np
 import yaml
 
 from loco_core.errors import ConfigError
-from loco_core.params import ADHESION_LEVEL_NAMES, check_keys, number, read_yaml
+from loco_core.params import ADHESION_LEVEL_NAMES, number, read_yaml
 from loco_core.scenario import CONTROLLER_KINDS, ESTIMATOR_KINDS, MAX_WHEEL_RADIUS_ERROR, scenario_from_mapping
+from loco_core.scenario import _OPTIONAL_KEYS as _SCENARIO_OPTIONAL, _TOP_KEYS as _SCENARIO_REQUIRED
 from loco_core.traction import NOTCH_MAX
 
 _TOP_REQUIRED = {"name", "base", "factors"}
@@ -103,6 +104,19 @@ def _kind(section: Any) -> str:
     return section if isinstance(section, str) else str(section.get("kind", "none"))
 
 
+def check_keys(data: Mapping[str, Any], required: set[str], where: str, *, optional: set[str] = frozenset(),
+               what: str = "key") -> None:
+    """Reject the first unknown and the first missing key, naming it after `where` (the mapping it is
+    missing from): `x.yaml: missing key 'base'`, never `x.yaml.base: ...` as if it were there."""
+    unknown = sorted(map(str, set(data) - required - optional))
+    if unknown:
+        raise ConfigError(f"{where}: unknown {what} {unknown[0]!r} (expected one of: "
+                          f"{', '.join(sorted(required | optional))})")
+    missing = sorted(required - set(data))
+    if missing:
+        raise ConfigError(f"{where}: missing {what} {missing[0]!r} (required: {', '.join(sorted(required))})")
+
+
 # --------------------------------------------------------------------- factor values
 def _float(minimum=None, maximum=None, strict=False, unit=""):
     def check(value, where):
@@ -117,12 +131,11 @@ def _int(minimum=None, maximum=None):
 
 
 def _controller(value, where):
-    if isinstance(value, str):
-        value = {"kind": value}
-    if not isinstance(value, Mapping) or value.get("kind") not in CONTROLLER_KINDS:
+    section = {"kind": value} if isinstance(value, str) else value
+    if not isinstance(section, Mapping) or section.get("kind") not in CONTROLLER_KINDS:
         raise ConfigError(f"{where}: expected a controller kind ({', '.join(CONTROLLER_KINDS)}) "
                           f"or a controller mapping with one, got {value!r}")
-    return dict(value)
+    return dict(section)
 
 
 def _estimator(value, where):
@@ -344,6 +357,8 @@ _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 
 def spec_from_mapping(data: Mapping[str, Any], source: str, base_dir: Path) -> SweepSpec:
     """Validate a spec mapping and expand its cases (base paths relative to base_dir)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{source}: expected a mapping at the top level")
     check_keys(data, _TOP_REQUIRED, source, optional=_TOP_OPTIONAL)
     where = f"{source}:"
     name = data["name"]
@@ -359,6 +374,10 @@ def spec_from_mapping(data: Mapping[str, Any], source: str, base_dir: Path) -> S
     overrides = data.get("set", {}) or {}
     if not isinstance(overrides, Mapping):
         raise ConfigError(f"{where} set: expected a mapping of scenario keys")
+    check_keys(overrides, set(), f"{where} set", optional=_SCENARIO_REQUIRED | _SCENARIO_OPTIONAL,
+               what="scenario key")
+    check_keys(base, _SCENARIO_REQUIRED - set(overrides), f"{where} base {base_ref}",
+               optional=_SCENARIO_OPTIONAL | set(overrides), what="scenario key")
     base.update(copy.deepcopy(dict(overrides)))
     checked = scenario_from_mapping(base, f"{source}: base {base_ref} with set")
     duration = checked.duration_s
