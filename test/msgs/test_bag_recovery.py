@@ -89,6 +89,26 @@ def _streamed(path: Path) -> list[tuple[str, int, bytes]]:
     return found
 
 
+def _channels(path: Path) -> dict[str, tuple]:
+    """Each channel of a (torn) file as the `mcap` package reads it: (type, encoding, offered QoS)."""
+    from mcap.records import Channel, Schema
+    from mcap.stream_reader import StreamReader
+    from rosbags.rosbag2.metadata import parse_qos
+
+    schemas, found = {}, {}
+    with path.open("rb") as f:
+        try:
+            for record in StreamReader(f).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record.name
+                elif isinstance(record, Channel):
+                    found[record.topic] = (schemas[record.schema_id], record.message_encoding,
+                                           tuple(parse_qos(record.metadata["offered_qos_profiles"])))
+        except Exception:
+            pass
+    return found
+
+
 def _cut_copy(source: Path, target: Path, size: int) -> Path:
     target.mkdir(parents=True)
     (target / "bag.mcap").write_bytes((source / "bag.mcap").read_bytes()[:size])
@@ -274,5 +294,6 @@ def test_recorder_killed_mid_run_is_reindexed_by_loco_report(tmp_path, capsys, c
     connections = _connections(out / "bag")
     for topic in ("/scenario", "/notch", "/motor_feedback", "/imu", "/estimate", "/torque_command"):
         assert topic in connections, topic
+    assert connections == _channels(out / "bag" / "bag.mcap.orig")     # type, format, offered QoS as recorded
     assert connections["/scenario"][2][0].durability == QosDurability.TRANSIENT_LOCAL
-    assert connections["/motor_feedback"][2][0].depth == 1000
+    assert connections["/motor_feedback"][2][0].reliability == QosReliability.RELIABLE
