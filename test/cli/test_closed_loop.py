@@ -52,3 +52,20 @@ def test_the_collector_comes_back_after_an_error(scenario):
     with pytest.raises(RuntimeError, match="stop"):
         OfflineLoop(scenario).run(progress=fail)
     assert gc.isenabled()
+
+
+@pytest.mark.parametrize("bad_notch", [9, 255])
+def test_an_out_of_range_notch_from_the_pcc_side_never_raises_the_torque(scenario, bad_notch):
+    """The offline loop hands the PCC side's notch to the controller as it is: one outside 0..8 holds
+    the last valid notch (8 here), so the commands are those of the clean run, flagged."""
+    from loco_core.signals import FAULT_INPUT_OUT_OF_RANGE
+
+    clean = OfflineLoop(scenario).run()
+    loop = OfflineLoop(scenario)
+    valid_notch, window = loop.sim.notch, (0.1, 0.2)
+    loop.sim.notch = lambda: bad_notch if window[0] <= loop.sim.time_s < window[1] else valid_notch()
+    bad = loop.run()
+    assert [n for _, n in bad.notches] == [8, bad_notch, 8]
+    for got, ref, truth in zip(bad.commands, clean.commands, bad.truths):
+        assert (got.torque_setpoint == ref.torque_setpoint).all()
+        assert bool(got.fault_flags & FAULT_INPUT_OUT_OF_RANGE) == (window[0] <= truth.stamp_ns * 1e-9 < window[1])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from loco_core.polach import curves
-from loco_core.signals import (FAULT_ESTIMATE_INVALID, FAULT_INPUT_NAN, LEVEL_CODES, MODE_FALLBACK,
+from loco_core.signals import (FAULT_ESTIMATE_INVALID, FAULT_INPUT_NAN, FAULT_INPUT_OUT_OF_RANGE, LEVEL_CODES, MODE_FALLBACK,
                                STATUS_NOT_CONVERGED, STATUS_RADAR_STALE, FAULT_ESTIMATE_STALE, Estimate)
 from loco_core.traction import torque_setpoint
 from loco_slip_control.controller import KINDS, ControllerConfig, SlipController, make_controller
@@ -87,6 +87,30 @@ def test_non_finite_inputs_give_a_finite_command_within_limits(params, controlle
     w = omega.copy()
     w[0] = bad
     assert ctrl.step(_estimate(params), w, np.zeros(4), 8).fault_flags & FAULT_INPUT_NAN
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("bad_notch", [9, 255, -1, 4.5, float("nan"), float("inf")])
+def test_an_invalid_notch_holds_the_last_valid_one_never_a_higher(params, controllers, kind, bad_notch):
+    ctrl, twin = controllers[kind](), controllers[kind]()        # twin: the notch stays at 5
+    omega = _omega(params, 10.0, [0.01, 0.01, 0.01, 0.01])
+    for _ in range(50):
+        ctrl.step(_estimate(params, lam22=0.01), omega, np.zeros(4), 5)
+        twin.step(_estimate(params, lam22=0.01), omega, np.zeros(4), 5)
+    limit = torque_setpoint(5, omega, params.traction, params.geometry)      # the last valid notch's T*
+    for _ in range(50):
+        cmd = ctrl.step(_estimate(params, lam22=0.01), omega, np.zeros(4), bad_notch)
+        held = twin.step(_estimate(params, lam22=0.01), omega, np.zeros(4), 5)
+        assert (cmd.torque_setpoint <= limit + 1e-9).all()
+        np.testing.assert_array_equal(cmd.torque_setpoint, held.torque_setpoint)
+        assert cmd.fault_flags & (FAULT_INPUT_OUT_OF_RANGE if math.isfinite(bad_notch) else FAULT_INPUT_NAN)
+    assert not ctrl.step(_estimate(params, lam22=0.01), omega, np.zeros(4), 6).fault_flags & FAULT_INPUT_OUT_OF_RANGE
+
+
+def test_an_invalid_notch_first_holds_idle(params, tables):
+    ctrl = SlipController(params, DT, ControllerConfig(kind="seed"), tables=tables)
+    cmd = ctrl.step(_estimate(params), _omega(params, 10.0, [0.01] * 4), np.zeros(4), 255)
+    assert (cmd.torque_setpoint == 0.0).all() and cmd.fault_flags & FAULT_INPUT_OUT_OF_RANGE
 
 
 def test_invalid_estimate_holds_the_reaction_and_flags(params, tables):

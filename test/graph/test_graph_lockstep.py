@@ -132,3 +132,33 @@ def test_bad_sensor_values_never_reach_a_torque_command(tmp_path, fault):
         v_hat = np.array([e.velocity for e in bag.topic("estimate")])
         v = np.array([t.velocity for t in read_bag(tmp_path / "run" / "truth").topic("sim/ground_truth")])
         assert np.max(np.abs(v_hat - v)) < 0.05                         # radar noise 0.1 m/s, filtered
+
+
+@pytest.mark.parametrize("lockstep_run", ["all"], indirect=True, ids=["composed"])
+def test_an_out_of_range_notch_through_the_sim_node_never_raises_the_torque(lockstep_run, tmp_path):
+    """A notch of 255 (say, from a cab or PCC bridge that does not check it) reaches the controller through
+    the sim node's replay: the last valid notch holds, so every command is the original one, flagged."""
+    import shutil
+
+    from loco_cli.graph import GraphConfig, run_graph
+    from loco_core.signals import FAULT_INPUT_OUT_OF_RANGE
+    from loco_ros.bag import BagWriter, read_raw
+
+    _, out, _ = lockstep_run
+    run = tmp_path / "bad_notch"
+    run.mkdir()
+    shutil.copytree(out / "truth", run / "truth")
+    stamps = [log_ns for _, log_ns, _ in read_raw(out / "bag", ("motor_feedback",))]
+    bad_at = stamps[len(stamps) // 2]
+    with BagWriter(run / "bag") as bag:
+        for topic, log_ns, raw in read_raw(out / "bag"):
+            if topic == "motor_feedback" and log_ns == bad_at:
+                bag.write("notch", bad_at, m.notch_msg(bag.types, bad_at, 255))
+            bag.write_raw(topic, log_ns, raw)
+    run_graph(GraphConfig(scenario=None, out=tmp_path / "replay", replay=run / "bag", compose="all"), timeout_s=120)
+    original = [m.torque_command_from_msg(x) for x in read_bag(out / "bag").topic("torque_command")]
+    replayed = [m.torque_command_from_msg(x) for x in read_bag(tmp_path / "replay" / "bag").topic("torque_command")]
+    assert [c.stamp_ns for c in replayed] == [c.stamp_ns for c in original]
+    for got, ref in zip(replayed, original):
+        np.testing.assert_array_equal(got.torque_setpoint, ref.torque_setpoint)
+        assert bool(got.fault_flags & FAULT_INPUT_OUT_OF_RANGE) == (got.stamp_ns >= bad_at)

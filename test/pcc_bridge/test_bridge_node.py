@@ -29,14 +29,14 @@ PARAMS = ROOT / "config" / "loco_pcc_bridge.yaml"
 class Harness:
     """A BridgeNode and a probe node in one executor spun in a thread (with the process loop's bus), and a fake PCC."""
 
-    def __init__(self, context, **params):
+    def __init__(self, context, pcc: FakePcc | None = None, **params):
         from loco_pcc_bridge.node import BridgeNode
         from loco_ros import intra
         from loco_ros.process import make_executor
 
         import rclpy
 
-        self.context, self.pcc = context, FakePcc()
+        self.context, self.pcc = context, pcc or FakePcc()
         self.bus = intra.install(context)
         # receive_mode thread unless a test asks: in spin mode the harness's loop spins in this
         # process and holds the GIL, so the test's own sends would bunch up (switch interval)
@@ -281,6 +281,45 @@ def _values(array) -> dict[str, str]:
 
 def _values_of(status) -> dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
+
+
+def test_an_out_of_range_notch_is_never_published_and_is_counted(harness_factory):
+    harness = harness_factory()
+    harness.listen("notch")
+    harness.listen("motor_feedback")
+    harness.listen("/diagnostics")
+    start(harness)
+    for notch in (5, 9, 255, 5, 6):
+        harness.send(harness.frame(notch=notch)[0])
+        time.sleep(0.002)
+    assert harness.wait(lambda: len(harness.received["motor_feedback"]) == 5)
+    assert harness.wait(lambda: len(harness.received["notch"]) == 2)
+    time.sleep(0.05)
+    assert [msg.notch for msg in harness.received["notch"]] == [5, 6]      # 9 and 255: no notch at all
+    assert harness.wait(lambda: any(_values(d).get("out_of_range_notch") == "2"
+                                    for d in harness.received["/diagnostics"] if d.status[0].values))
+
+
+def test_by_default_the_bridge_binds_the_address_towards_the_pcc_and_hears_only_its_port(harness_factory):
+    import socket
+
+    harness = harness_factory(local_address="")
+    start(harness)
+    assert harness.node.link.bound.host == "127.0.0.1"                  # the PCC is at 127.0.0.1
+    pcc = FakePcc()
+    strict = harness_factory(pcc=pcc, pcc_source_port=pcc.port)
+    strict.listen("motor_feedback")
+    start(strict)
+    intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    intruder.bind(("127.0.0.1", 0))
+    try:
+        intruder.sendto(strict.frame()[0], ("127.0.0.1", strict.port))
+        strict.send(strict.frame()[0])                                       # from the PCC's port
+        assert strict.wait(lambda: len(strict.received["motor_feedback"]) == 1)
+        time.sleep(0.05)
+        assert len(strict.received["motor_feedback"]) == 1 and strict.node.link.counters.foreign_port == 1
+    finally:
+        intruder.close()
 
 
 def test_diagnostics_go_stale_when_the_pcc_stops_and_nothing_is_published(harness_factory):

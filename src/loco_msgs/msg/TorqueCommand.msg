@@ -19,6 +19,7 @@ uint16 FAULT_NONE=0
 uint16 FAULT_ESTIMATE_INVALID=1
 uint16 FAULT_ESTIMATE_STALE=2
 uint16 FAULT_INPUT_NAN=4
+uint16 FAULT_INPUT_OUT_OF_RANGE=8
 
 # Stamp: echoes the stamp of the motor-feedback sample this command was computed from,
 # so the receiver can match it and reject stale commands. frame_id: base_link.

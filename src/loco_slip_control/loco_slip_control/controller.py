@@ -43,7 +43,9 @@ Safe fallback (all kinds). The command is always finite and within [0, T*_ij]:
  * non-finite motor speed of an axle: its T* uses the last finite speed (0 at
    first), the PD of that axle resets and commands the feed-forward only; a
    non-finite rear speed makes all front axles feed-forward only. FAULT_INPUT_NAN.
- * notch non-finite: the last valid notch (0 at first); clipped to 0..8.
+ * notch not finite (FAULT_INPUT_NAN), or outside 0..8 or not a whole number
+   (FAULT_INPUT_OUT_OF_RANGE): the last valid notch holds (0 at first). Never clamped: a
+   notch of 9 or 255 must not give full traction.
 Finally every axle is clipped to [0, T*] and any residual NaN replaced by 0.
 """
 
@@ -59,8 +61,8 @@ import numpy as np
 from loco_core.errors import ConfigError
 from loco_core.params import LocoParameters
 from loco_core.scenario import Scenario
-from loco_core.signals import (FAULT_ESTIMATE_INVALID, FAULT_ESTIMATE_STALE, FAULT_INPUT_NAN, FAULT_NONE, LEVEL_CODES,
-                               MODE_FALLBACK, MODE_SLIP_CONTROL, MODE_TRACTIVE_EFFORT, STATUS_IMU_INVALID,
+from loco_core.signals import (FAULT_ESTIMATE_INVALID, FAULT_ESTIMATE_STALE, FAULT_INPUT_NAN, FAULT_INPUT_OUT_OF_RANGE,
+                               FAULT_NONE, LEVEL_CODES, NOTCH_MIN, MODE_FALLBACK, MODE_SLIP_CONTROL, MODE_TRACTIVE_EFFORT, STATUS_IMU_INVALID,
                                STATUS_MOTOR_INVALID, STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE,
                                Estimate, TorqueCommand, read_only_arrays)
 from loco_core.jit import kernel
@@ -195,10 +197,12 @@ def _condition(held, traction, omega, notch, t_star):
             held[j] = omega[j]
         else:
             faults |= FAULT_INPUT_NAN
-    if math.isfinite(notch):
-        held[HELD_NOTCH] = min(max(notch, 0.0), float(NOTCH_MAX))
-    else:
+    if not math.isfinite(notch):
         faults |= FAULT_INPUT_NAN
+    elif NOTCH_MIN <= notch <= NOTCH_MAX and notch == math.floor(notch):
+        held[HELD_NOTCH] = notch
+    else:
+        faults |= FAULT_INPUT_OUT_OF_RANGE
     for j in range(4):
         t_star[j] = setpoint_kernel(held[HELD_NOTCH], held[j], traction)
     return faults

@@ -60,7 +60,7 @@ class ControllerNode(rc.Node):
         self.get_logger().info("running the slip controller")
 
     def _on_notch(self, msg: Any) -> None:
-        self.notch = int(msg.notch)        # out-of-range values are clamped by the core
+        self.notch = int(msg.notch)        # an out-of-range one is refused by the core (the last valid holds)
 
     def _command(self, pair: tuple[Any, Any] | None) -> None:
         if pair is None:
