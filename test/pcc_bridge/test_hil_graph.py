@@ -223,3 +223,114 @@ def test_bad_pcc_options_are_one_line(tmp_path, args, words):
                              str(tmp_path / "o"), *args], capture_output=True, text=True, timeout=60, cwd=ROOT)
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1 and words in lines[0], result.stderr
+
+
+class WirePcc:
+    """A PCC on loopback for a stop test: sends a sensor frame every PCC period from its own port and keeps
+    every torque command telegram that comes back (what went over the wire)."""
+
+    def __init__(self):
+        import threading
+
+        from link_helpers import FakePcc
+
+        self.fake = FakePcc()
+        self.sent: list[int] = []                     # sample times of the frames sent
+        self.commands: list = []
+        self.bridge_port = 0
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._send, daemon=True),
+                         threading.Thread(target=self._receive, daemon=True)]
+
+    @property
+    def port(self) -> int:
+        return self.fake.port
+
+    def start(self, bridge_port: int) -> None:
+        self.bridge_port = bridge_port
+        for thread in self._threads:
+            thread.start()
+
+    @staticmethod
+    def telegram(k: int, stamp_ns: int) -> bytes:
+        """Sample k: a train running steadily (sample 0 of link_helpers' stream, stamped anew)."""
+        from dataclasses import replace
+
+        from link_helpers import measurements
+        from loco_pcc_bridge import codec as c
+
+        meas = replace(measurements(0), stamp_ns=stamp_ns, radar_stamp_ns=stamp_ns)
+        dataset = c.encode_sensor_frame(c.sensor_frame_from_measurements(meas, sample_index=k, notch=8))
+        return c.encode_telegram(dataset, sequence_counter=k, com_id=c.SENSOR_FRAME_COM_ID)
+
+    def _send(self) -> None:
+
+        period = int(1e9 / RATE_HZ)
+        start = time.perf_counter_ns()
+        k = 0
+        while not self._stop.is_set():
+            due = start + k * period
+            while time.perf_counter_ns() < due:
+                time.sleep(0.0002)
+            stamp = due - start + period
+            self.fake.send(self.telegram(k, stamp), self.bridge_port)
+            self.sent.append(stamp)
+            k += 1
+
+    def _receive(self) -> None:
+        self.fake.sock.settimeout(0.05)
+        while not self._stop.is_set():
+            try:
+                frame = self.fake.receiver.receive(self.fake.sock.recv(4096))
+            except (socket.timeout, OSError):
+                continue
+            if frame is not None:
+                self.commands.append(frame)
+
+    def stop(self) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            thread.join()
+        self.fake.close()
+
+
+@pytest.mark.parametrize("compose", ["all+recorder", "all"])
+def test_a_stop_mid_run_leaves_in_the_bag_everything_that_went_over_the_wire(tmp_path, compose):
+    """SIGINT to the graph while the PCC keeps sending: one zero-torque command at once for the newest frame,
+    none after; every frame answered, every command sent and the final /diagnostics are in the bag."""
+    from loco_cli.analysis import diagnostics_messages
+    from loco_cli.graph import Graph, GraphConfig, free_udp_ports
+    from loco_core.signals import MODE_FALLBACK
+    from loco_ros.bag import read_bag
+
+    pcc = WirePcc()
+    (bridge_port,) = free_udp_ports(1)
+    config = GraphConfig(scenario=scenario(tmp_path, 30.0), out=tmp_path / "run", mode="realtime", compose=compose,
+                         pcc=f"udp://127.0.0.1:{pcc.port}",
+                         bridge_params={"local_port": bridge_port, "pcc_source_port": pcc.port})
+    try:
+        with Graph(config) as graph:
+            graph.wait_connected(60)
+            pcc.start(bridge_port)
+            time.sleep(1.5)
+            codes = graph.stop()                          # as Ctrl-C: the bridge first, the recorder after it
+            time.sleep(0.2)                               # the PCC goes on sending: nothing answers now
+    finally:
+        pcc.stop()
+    assert set(codes.values()) == {0}
+    bag = read_bag(tmp_path / "run" / "bag")
+    feedback = stamps(bag.topic("motor_feedback"))
+    recorded = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: tuple(m.torque_setpoint)
+                for m in bag.topic("torque_command")}
+    wire = pcc.commands
+    *answers, zero = wire
+    assert zero.mode == MODE_FALLBACK and zero.torque_setpoint == (0.0,) * 4       # the last one, and only one
+    assert not any(cmd.torque_setpoint == zero.torque_setpoint for cmd in answers) and len(answers) > 100
+    assert zero.sample_time_ns == feedback.max()                  # the newest frame, published before its answer
+    assert np.all(np.isin([cmd.sample_time_ns for cmd in wire], feedback))   # every frame answered is in the bag
+    for cmd in answers:                                          # every command sent is in the bag, as sent
+        assert recorded[cmd.sample_time_ns] == cmd.torque_setpoint
+    final = {kv.key: kv.value for kv in diagnostics_messages(tmp_path / "run" / "bag")[-1].status[0].values}
+    assert int(final["commands_sent"]) == len(answers) and int(final["zero_commands"]) == 1
+    assert int(final["published"]) == feedback.size
+    assert len(pcc.sent) > len(wire)                              # frames after the stop got no answer
