@@ -244,6 +244,52 @@ def test_without_the_interval_a_sigkilled_writer_leaves_nothing(tmp_path):
 
 
 # ---------------------------------------------------------------- the recorder, killed in both layouts
+RECORDER_ARGV = {
+    "own_process": lambda bag: ["-m", "loco_ros.recorder", "--out", str(bag)],
+    "container": lambda bag: ["-m", "loco_ros.container", "loco_ros.recorder:RecorderNode", "--ros-args",
+                              "-p", f"out:={bag}", "--"],
+}
+
+
+@pytest.mark.parametrize("layout", RECORDER_ARGV)
+def test_recorder_flushes_a_slow_stream_on_its_timer(tmp_path, rclpy_context, layout):
+    """15 samples at 5 Hz fill no chunk; after the last, only the timer can flush them before the kill."""
+    import rclpy
+    from loco_msgs.msg import TorqueCommand
+
+    from loco_ros.qos import STREAM
+    from loco_ros.recorder import FLUSH_INTERVAL_S
+
+    bag = tmp_path / "bag"
+    recorder = subprocess.Popen([sys.executable, *RECORDER_ARGV[layout](bag)], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, start_new_session=True)
+    node = rclpy.create_node("slow_publisher", context=rclpy_context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    try:
+        publisher = node.create_publisher(TorqueCommand, "torque_command", STREAM)
+        deadline = time.monotonic() + 60
+        while publisher.get_subscription_count() < 1:
+            assert time.monotonic() < deadline and recorder.poll() is None, recorder.stderr.read()
+            executor.spin_once(timeout_sec=0.05)
+        for i in range(15):
+            msg = TorqueCommand()
+            msg.header.stamp.sec = i + 1
+            publisher.publish(msg)
+            executor.spin_once(timeout_sec=0.2)
+        time.sleep(FLUSH_INTERVAL_S + 0.7)
+        recorder.send_signal(signal.SIGKILL)
+        assert recorder.wait(10) == -signal.SIGKILL
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+        executor.shutdown()
+        node.destroy_node()
+    assert not (bag / "metadata.yaml").exists()
+    reindex(bag)
+    assert [t for topic, t, _ in _messages(bag) if topic == "/torque_command"] == [(i + 1) * 10**9 for i in range(15)]
+
+
 def _graph_scenario(directory: Path) -> Path:
     import yaml
 

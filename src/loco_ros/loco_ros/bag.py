@@ -439,10 +439,10 @@ def reindex(path: Path | str) -> Reindexed:
     original = source.with_name(source.name + ORIGINAL_SUFFIX)
     if original.exists():
         raise BagError(f"{original}: already exists (the original of an earlier reindex); move it away first")
-    work = path / REINDEX_WORK
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir()
+    work = path / REINDEX_WORK                            # a leftover of an interrupted reindex goes
     try:
+        shutil.rmtree(work, ignore_errors=True)
+        work.mkdir()
         scan, topics = _rewrite(source, work / path.name)
         metadata = path / "metadata.yaml"
         if metadata.exists():
