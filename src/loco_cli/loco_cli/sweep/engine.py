@@ -93,15 +93,29 @@ def scheduler_address(text: str) -> str:
     return f"{scheme}://{match['host']}:{int(port)}"
 
 
+_LOGGERS = ("distributed", "dask", "tornado")
+
+
+def _engine_loggers() -> list[logging.Logger]:
+    """The loggers of distributed, dask and tornado, with those dask's logging config gave handlers of their own
+    (distributed.client, say, which does not propagate)."""
+    names = set(_LOGGERS) | {n for n in logging.root.manager.loggerDict if n.startswith(tuple(f"{p}." for p in _LOGGERS))}
+    return [logging.getLogger(n) for n in sorted(names)]
+
+
 def _quiet_dask_logs(log_path: Path) -> logging.Handler:
-    """The driver's distributed logs (worker restarts, lost workers) go to DIR/engine.log, not the terminal."""
+    """The driver's distributed logs (worker restarts, lost workers, a lost scheduler's reconnect attempts) go
+    to DIR/engine.log, never the terminal: the terminal handlers dask's config set up are taken off for good."""
     handler = logging.FileHandler(log_path)
     handler.setLevel(logging.INFO)
     handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
-    for name in ("distributed", "dask"):
-        logger = logging.getLogger(name)
-        logger.addHandler(handler)
-        logger.propagate = False
+    for logger in _engine_loggers():
+        terminal = [h for h in logger.handlers if type(h) is logging.StreamHandler]
+        for h in terminal:
+            logger.removeHandler(h)
+        if logger.name in _LOGGERS or terminal or not logger.propagate:
+            logger.addHandler(handler)
+            logger.propagate = False
     return handler
 
 
@@ -261,11 +275,11 @@ class Engine:
 
     def _close_log(self) -> None:
         if self._log is not None:
-            for name in ("distributed", "dask"):
-                logger = logging.getLogger(name)
-                logger.removeHandler(self._log)
-                if not logger.handlers:     # late messages of a closing client: not the terminal's (lastResort)
-                    logger.addHandler(logging.NullHandler())
+            for logger in _engine_loggers():
+                if self._log in logger.handlers:
+                    logger.removeHandler(self._log)
+                    if not logger.handlers:   # late messages of a closing client: not the terminal's (lastResort)
+                        logger.addHandler(logging.NullHandler())
             self._log.close()
             self._log = None
 
