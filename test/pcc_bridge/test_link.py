@@ -474,3 +474,23 @@ def test_a_sample_superseding_another_carries_its_notch_change_and_radar_sample(
     assert merged.notch_changed and merged.radar_new and merged.sample_index == 1
     no_notch = deliver(link, pcc, clock, [telegram(2, notch=None)])[0]
     assert not no_notch.superseding(first).notch_changed          # no valid notch to publish
+
+
+# ------------------------------------------------------------------ loop stalls
+def test_an_absence_from_the_socket_longer_than_a_period_is_a_stall_and_its_kind_is_told(link, pcc, clock):
+    deliver(link, pcc, clock, [telegram(0)])
+    clock.advance(PERIOD_NS // 2)                      # short: not a stall
+    link.receive(None)
+    clock.advance(30 * PERIOD_NS)                      # 30 ms away, and this thread hardly ran: descheduled
+    link.receive(None)
+    busy_until = time.thread_time_ns() + 3 * PERIOD_NS
+    while time.thread_time_ns() < busy_until:          # 3 ms of this thread's own work, in 2 ms of the clock
+        pass
+    clock.advance(2 * PERIOD_NS)
+    link.receive(None)
+    summary = link.summary()
+    assert summary["loop_stalls"] == 2 and summary["loop_stalls_descheduled"] == 1
+    assert summary["loop_stall_max_s"] == pytest.approx(0.030) and summary["loop_stall_max_cpu_s"] < 0.015
+    assert link.status().values["loop_stalls"] == "2"
+    link.stop(lambda sample: None)                     # a stop (and what it waits) is no stall
+    assert link.summary()["loop_stalls"] == 2

@@ -247,6 +247,41 @@ class Latencies:
         return self.percentiles(window)
 
 
+# ------------------------------------------------------------------ loop stalls
+class LoopGaps:
+    """How long the reading loop stayed away from the socket between two reads, and why.
+
+    A stall is an absence longer than the PCC period: the frames that arrived meanwhile can
+    only be superseded (one command per frame the graph sees, none late). The reading thread's
+    CPU time over the stall tells its kind: a thread that had the CPU for less than half of it
+    was descheduled (the OS gave the core to another process), otherwise it was busy in this
+    process (a long callback, the collector, a chunk of the composed recorder).
+    """
+
+    def __init__(self, period_ns: int, clock: Callable[[], int]):
+        self.period_ns, self.clock = period_ns, clock
+        self.stalls = self.descheduled = 0
+        self.max_ns = self.max_cpu_ns = 0
+        self._left: tuple[int, int] | None = None
+
+    def enter(self) -> None:
+        if self._left is None:
+            return
+        away, cpu = self.clock() - self._left[0], time.thread_time_ns() - self._left[1]
+        if away > self.period_ns:
+            self.stalls += 1
+            self.descheduled += 2 * cpu < away
+            if away > self.max_ns:
+                self.max_ns, self.max_cpu_ns = away, cpu
+
+    def leave(self) -> None:
+        self._left = (self.clock(), time.thread_time_ns())
+
+    def forget(self) -> None:
+        """The loop stops (or starts) on purpose: the next absence is not a stall."""
+        self._left = None
+
+
 # ------------------------------------------------------------------ the link
 @dataclass(frozen=True)
 class LinkConfig:
@@ -333,6 +368,7 @@ class PccLink:
         self.freshness = SampleFreshness(config.timeout_ns)
         self.counters = LinkCounters()
         self.latency = Latencies()
+        self.gaps = LoopGaps(config.period_ns, clock)
         self.sock: socket.socket | None = None
         self._lock = threading.Lock()
         self._newest: Sample | None = None       # the newest published sample
@@ -367,6 +403,7 @@ class PccLink:
             self._newest, self._answered = None, False
             self._last_notch = self._last_radar_ns = None
             self._last_published_at = self._first_received_at = None
+        self.gaps.forget()
         self._drain_socket()
 
     def _drain_socket(self) -> None:
@@ -388,6 +425,7 @@ class PccLink:
         datagrams: list[Datagram] = []
         if sock is None:
             return datagrams
+        self.gaps.enter()
         try:
             if block_s:
                 sock.settimeout(block_s)
@@ -403,6 +441,7 @@ class PccLink:
             if sock.fileno() != -1:
                 raise
             # closed under us (deactivate or shutdown while a poll or the receive thread was in here)
+        self.gaps.leave()
         return datagrams
 
     def receive(self, block_s: float | None) -> Sample | None:
@@ -543,6 +582,7 @@ class PccLink:
         with self._lock:
             newest, answered = self._newest, self._answered
             self._answered = True
+        self.gaps.forget()                      # the stop itself is no stall
         final, older = self._newest_of(self._read(None))
         if final is None and (newest is None or answered):
             final, older = self._next_fresh(self.config.zero_torque_ns)
@@ -624,13 +664,20 @@ class PccLink:
                        "latency_count": str(latency["count"]),
                        "sample_age_s": _fmt(None if published_at is None else (now - published_at) * 1e-9),
                        "last_error": window_error or ""})
+        values.update({name: str(value) for name, value in self.gaps_summary().items()})
         pcc_time = 0 if newest is None else newest.stamp_ns + (now - newest.received_ns)
         return LinkStatus(state=state, message=message, values=values, pcc_time_ns=pcc_time)
 
     def summary(self) -> dict:
         with self._lock:
             return {"receiver": asdict(self.receiver.counters), **asdict(self.counters),
-                    "latency_s": Latencies.percentiles(self.latency.total)}
+                    "latency_s": Latencies.percentiles(self.latency.total), **self.gaps_summary()}
+
+    def gaps_summary(self) -> dict[str, int | float]:
+        """The reading loop's stalls since start (LoopGaps)."""
+        gaps = self.gaps
+        return {"loop_stalls": gaps.stalls, "loop_stalls_descheduled": gaps.descheduled,
+                "loop_stall_max_s": gaps.max_ns * 1e-9, "loop_stall_max_cpu_s": gaps.max_cpu_ns * 1e-9}
 
 
 _NOT_FRESH_COUNTERS = {STALE: "stale_samples", REPEATED_INDEX: "repeated_sample_index",
