@@ -491,6 +491,7 @@ def test_an_absence_from_the_socket_longer_than_a_period_is_a_stall_and_its_kind
     summary = link.summary()
     assert summary["loop_stalls"] == 2 and summary["loop_stalls_descheduled"] == 1
     assert summary["loop_stall_max_s"] == pytest.approx(0.030) and summary["loop_stall_max_cpu_s"] < 0.015
-    assert link.status().values["loop_stalls"] == "2"
+    status = link.status()
+    assert status.values["loop_stalls"] == "2" and "2 loop stalls (1 descheduled by the OS)" in status.message
     link.stop(lambda sample: None)                     # a stop (and what it waits) is no stall
     assert link.summary()["loop_stalls"] == 2

@@ -274,8 +274,9 @@ class LoopGaps:
             if away > self.max_ns:
                 self.max_ns, self.max_cpu_ns = away, cpu
 
-    def leave(self) -> None:
-        self._left = (self.clock(), time.thread_time_ns())
+    def leave(self, exchanging: bool) -> None:
+        """Back from a read; `exchanging`: frames have come (before the first, an absence is start-up)."""
+        self._left = (self.clock(), time.thread_time_ns()) if exchanging else None
 
     def forget(self) -> None:
         """The loop stops (or starts) on purpose: the next absence is not a stall."""
@@ -376,6 +377,7 @@ class PccLink:
         self._last_notch: int | None = None
         self._last_radar_ns: int | None = None
         self._window_start = (ReceiverCounters(), LinkCounters())
+        self._stalls_window_start = (0, 0)
         self._last_published_at: int | None = None
         self._first_received_at: int | None = None
         self.last_send_error: str | None = None
@@ -441,7 +443,7 @@ class PccLink:
             if sock.fileno() != -1:
                 raise
             # closed under us (deactivate or shutdown while a poll or the receive thread was in here)
-        self.gaps.leave()
+        self.gaps.leave(self._first_received_at is not None or bool(datagrams))
         return datagrams
 
     def receive(self, block_s: float | None) -> Sample | None:
@@ -619,6 +621,9 @@ class PccLink:
             newest, published_at, first_at = self._newest, self._last_published_at, self._first_received_at
             last_error = self.receiver.last_error
             latency = self.latency.take_window()
+            stalls = (self.gaps.stalls, self.gaps.descheduled)
+            stalled, descheduled = (now_ - start for now_, start in zip(stalls, self._stalls_window_start))
+            self._stalls_window_start = stalls
         rx_now, own_now = asdict(rx), asdict(own)
         d = {name: value - getattr(rx0, name) for name, value in rx_now.items()}
         o = {name: value - getattr(own0, name) for name, value in own_now.items()}
@@ -655,6 +660,8 @@ class PccLink:
             p99 = latency["p99"]
             if p99 is not None and p99 * 1e9 > self.config.period_ns:
                 problems.append(f"latency p99 {p99 * 1e3:.2f} ms above the PCC period")
+            if stalled:
+                problems.append(f"{stalled} loop stalls ({descheduled} descheduled by the OS)")
             state = "WARN" if problems else "OK"
             message = ", ".join(problems) if problems else f"{o['published']} samples, none unanswered"
         values = {"pcc": self.config.pcc.url, "bridge": (self.bound if self.sock else self.config.local).url,
