@@ -73,6 +73,7 @@ class ScriptedBridge(threading.Thread):
                     return
                 continue
             frame = self.receiver.receive(data)
+            self.emulator = source
             if frame is not None:
                 self.frames.append(frame)
                 for datagram in self.answer(self, frame):
@@ -226,3 +227,23 @@ def test_missing_scenario_and_existing_truth_are_one_line(tmp_path):
     (tmp_path / "truth").mkdir()
     result = _emulator(str(scenario_file(tmp_path)), "--bridge", "127.0.0.1:1", "--out", str(tmp_path))
     assert result.returncode == 1 and "truth: already exists" in result.stderr
+
+
+def test_commands_from_another_source_than_the_bridge_are_dropped(tmp_path):
+    """A valid-looking command for the right sample, sent from another port, is never applied."""
+    intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    intruder.bind(("127.0.0.1", 0))
+    forged = c.TelegramSender(c.TORQUE_COMMAND_COM_ID)
+
+    def answer(b, f):          # the intruder answers first, with more torque; the bridge answers too
+        intruder.sendto(forged.encode(c.encode_torque_command(c.TorqueCommandFrame(
+            f.sample_time_ns, f.sample_index, (2 * TORQUE,) * 4))), b.emulator)
+        return [b.command(f)]
+
+    try:
+        summary, truth, _ = run_emulator(tmp_path, answer)
+    finally:
+        intruder.close()
+    accepted = summary["receiver"]["accepted"]          # the intruder's telegram of a sample comes just before
+    assert accepted > 0 and summary["foreign_commands"] in (accepted, accepted + 1)   # the bridge's (or alone, last)
+    assert np.all(applied(truth) <= TORQUE)

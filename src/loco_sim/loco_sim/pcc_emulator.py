@@ -98,6 +98,7 @@ class EmulatorCounters:
     tick_overruns: int = 0                    # ticks late by more than a period (the lost ones skipped)
     skipped_ticks: int = 0
     mismatched_commands: int = 0              # accepted telegrams echoing no sent (sample_time, sample_index)
+    foreign_commands: int = 0                 # datagrams from another address or port than the bridge's: dropped
     degraded_commands: int = 0                # mode fallback or a fault flag: the controller says it is degraded
     send_errors: int = 0
     fallback_events: list[dict[str, Any]] = field(default_factory=list)
@@ -252,9 +253,12 @@ class PccEmulator:
         clock_offset = time.time_ns() - self.clock() if self._kernel_stamps else 0
         while True:
             try:
-                data, ancillary, _, _ = sock.recvmsg(MAX_DATAGRAM, _ANCILLARY_SPACE)
+                data, ancillary, _, source = sock.recvmsg(MAX_DATAGRAM, _ANCILLARY_SPACE)
             except (BlockingIOError, ConnectionRefusedError):
                 return
+            if source != (self.config.bridge.host, self.config.bridge.port):   # a PCC hears its controller only
+                self.counters.foreign_commands += 1
+                continue
             now = self.clock()
             arrival = now
             for level, kind, payload in ancillary:
@@ -298,7 +302,7 @@ class PccEmulator:
                 "link_start": self.link.summary(), "start_timeout_s": self.config.start_timeout_s,
                 "watchdog_periods": self.config.watchdog_periods, "fallback_ramp_s": self.config.fallback_ramp_s,
                 "ticks": c.ticks, "tick_overruns": c.tick_overruns, "skipped_ticks": c.skipped_ticks,
-                "mismatched_commands": c.mismatched_commands, "degraded_commands": c.degraded_commands,
+                "mismatched_commands": c.mismatched_commands, "foreign_commands": c.foreign_commands, "degraded_commands": c.degraded_commands,
                 "send_errors": c.send_errors, "receiver": asdict(self.receiver.counters),
                 "fallback_events": c.fallback_events}
 
