@@ -139,3 +139,16 @@ def test_loco_run_with_a_bad_scenario_is_one_line(tmp_path):
                             capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert result.returncode == 2
     assert len(result.stderr.strip().splitlines()) == 1 and "loco: error:" in result.stderr
+
+
+def test_a_dead_recorder_is_reported_with_how_to_recover_its_bag(tmp_path):
+    from loco_cli.graph import RECORDER, Graph, GraphConfig, NodeProcess
+
+    graph = Graph(GraphConfig(scenario=None, out=tmp_path))
+    (tmp_path / "bag").mkdir()
+    node = NodeProcess(RECORDER, ["python", "-m", "loco_ros.recorder"], tmp_path, returncode=-9)
+    assert graph.describe_failure(node) == (f"loco_recorder exited with code -9: (no stderr); the bag up to the "
+                                            f"recorder's last flush: `loco bag reindex {tmp_path / 'bag'}` "
+                                            f"(or `loco report`)")
+    other = NodeProcess("loco_estimator", ["python", "-m", "loco_estimator.node"], tmp_path, returncode=1)
+    assert graph.describe_failure(other) == "loco_estimator exited with code 1: (no stderr)"

@@ -390,7 +390,10 @@ class Graph:
     def describe_failure(self, node: NodeProcess) -> str:
         code = node.poll()
         line = node.last_stderr_line() or "(no stderr)"
-        return f"{node.name} exited with code {code}: {line}"
+        records = node.name == RECORDER or any(arg.startswith("loco_ros.recorder:") for arg in node.argv)
+        hint = (f"; the bag up to the recorder's last flush: `loco bag reindex {self.bag}` (or `loco report`)"
+                if records and self.bag.exists() else "")
+        return f"{node.name} exited with code {code}: {line}{hint}"
 
     def stop(self) -> dict[str, int | None]:
         """SIL: recorder first (it drains while the publishers live), then the nodes, sim last.
