@@ -423,7 +423,7 @@ def run_sweep(spec: SweepSpec, out: Path, *, scheduler: str | None = None, worke
 
 def _lost_scheduler_message(lost: SchedulerLost, spec: SweepSpec, out: Path) -> str:
     ids = {c.id for c in spec.cases}
-    done = sum(cid in ids for cid in ResultsStore(out / RESULTS).load())
+    done = sum(cid in ids and not _never_ran(r) for cid, r in ResultsStore(out / RESULTS).load().items())
     return (f"lost the Dask scheduler {lost.scheduler} mid-sweep: {done} of {len(spec.cases)} cases on disk, "
             f"the other {len(spec.cases) - done} not run (none failed by it): restart the cluster and go on with "
             f"--resume")

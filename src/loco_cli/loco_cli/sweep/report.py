@@ -82,9 +82,8 @@ METRICS = (
     Metric("estimator_slip_ratio_error", "estimator slip-ratio error, max (after 0.35 s)", "-",
            _est("slip_ratio_max_abs_error")),
     Metric("estimator_slip_ratio_rms_error", "estimator slip-ratio error, RMS", "-", _est("slip_ratio_rms_error")),
-    Metric("estimator_reconvergence_s", "estimator re-convergence after an input step, max (cases that "
-           "re-converged after every step)", "s", _reconvergence, covers="re-converged after every input step",
-           eligible=_has_input_steps),
+    Metric("estimator_reconvergence_s", "estimator re-convergence after an input step, max", "s", _reconvergence,
+           covers="re-converged after every input step", eligible=_has_input_steps),
 )
 
 
@@ -213,13 +212,14 @@ def _ecdf_plot(path: Path, metric: Metric, groups: Mapping[str, np.ndarray],
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for kind, values in groups.items():
         if values.size == 0:
+            if possible is not None and possible[kind]:        # in the legend: none of its cases has the metric
+                ax.plot([], [], label=f"{kind} (0 of {possible[kind]} cases)")
             continue
         v = np.sort(values)
-        if possible is None:
-            ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=f"{kind} (n={v.size})")
-        else:
-            ax.step(v, np.arange(1, v.size + 1) / possible[kind], where="post",
-                    label=f"{kind} ({v.size} of {possible[kind]} cases)")
+        total = v.size if possible is None else possible[kind]
+        # from 0 at the smallest value, so that a single case is a visible step
+        ax.step(np.concatenate([v[:1], v]), np.arange(0, v.size + 1) / total, where="post",
+                label=f"{kind} (n={v.size})" if possible is None else f"{kind} ({v.size} of {total} cases)")
         drawn = True
     if not drawn:
         plt.close(fig)
@@ -343,7 +343,8 @@ def write_report(outcome, *, plots: bool = True) -> Path:
               "controller, against the truth.", ""]
 
     # ---- summary table
-    head = ["controller", "cases", "failed"] + [f"{m.title} [{m.unit}]: median / {'p10 / min' if m.higher_is_better else 'p90 / max'}"
+    head = ["controller", "cases", "failed"] + [f"{m.title}{f' (cases that {m.covers})' if m.covers else ''} [{m.unit}]: "
+                                                f"median / {'p10 / min' if m.higher_is_better else 'p90 / max'}"
                                                 for m in METRICS]
     lines += ["## Distributions per controller kind", "",
               "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
