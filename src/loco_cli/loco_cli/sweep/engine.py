@@ -125,7 +125,7 @@ def worker_check(lock_path: str | None = None, token: str | None = None) -> dict
     import loco_cli.sweep.case as case
 
     sees = False
-    if lock_path is not None:
+    if lock_path is not None and token:
         try:
             sees = Path(lock_path).read_text().strip() == token
         except OSError:
@@ -195,9 +195,10 @@ class Engine:
         except TimeoutError:
             raise SweepError(f"--scheduler {scheduler}: no worker joined within {WORKER_WAIT_S:g} s "
                              f"(start some: dask worker {scheduler})") from None
-        lock = self.out / ".lock"
+        lock = self.out / ".lock"          # the driver's (run_sweep): its text is the token a worker that sees DIR reads
+        token = lock.read_text().strip() if lock.is_file() else None
         try:
-            checks = self.client.run(worker_check, str(lock.resolve()), lock.read_text().strip())
+            checks = self.client.run(worker_check, str(lock.resolve()), token)
         except Exception as error:
             if self.client.status != "running":
                 raise SchedulerLost(scheduler) from None
