@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -267,31 +268,62 @@ ADHESION_LEVEL_NAMES = ("very_low", "low", "wet", "dry")
 HOUSING_REACTIONS = ("seed", "geared")
 
 
-def read_yaml(path: Path | str) -> Mapping[str, Any]:
-    """Read a YAML mapping; any failure becomes a one-line ConfigError naming the file."""
+MAX_FILE_BYTES = 1 << 20
+"""A parameter, scenario or sweep file is a few kB of text (locomotive.yaml: ~6 kB); 1 MiB is none of them."""
+
+
+def read_text_file(path: Path | str) -> str:
+    """The UTF-8 text of a small user file; any failure (missing, unreadable, too large, binary) is a one-line
+    ConfigError naming the file."""
     path = Path(path)
     try:
-        text = path.read_text()
+        with path.open("rb") as handle:
+            data = handle.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a file") from None
     except OSError as error:
-        raise ConfigError(f"{path}: cannot read: {error.strerror}") from None
+        raise ConfigError(f"{path}: cannot read: {error.strerror or error}") from None
+    except ValueError:                                  # e.g. a NUL byte in the path
+        raise ConfigError(f"{_shown(str(path))}: not a usable file name") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ConfigError(f"{path}: larger than {MAX_FILE_BYTES >> 20} MiB, not a YAML file of this project")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as error:
+        raise ConfigError(f"{path}: not a UTF-8 text file (byte 0x{data[error.start]:02x} at offset {error.start}); "
+                          f"a binary file?") from None
+
+
+def parse_yaml(text: str, source: str) -> Mapping[str, Any]:
+    """A YAML mapping from text; any failure becomes a one-line ConfigError naming `source`."""
     try:
         data = yaml.safe_load(text)
+    except yaml.reader.ReaderError as error:
+        raise ConfigError(f"{source}: not valid YAML: character U+{error.character:04X} at offset {error.position} "
+                          f"is not allowed in YAML text (a binary file?)") from None
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         where = f" (line {mark.line + 1})" if mark is not None else ""
-        raise ConfigError(f"{path}: not valid YAML{where}") from None
+        raise ConfigError(f"{source}: not valid YAML{where}") from None
+    except RecursionError:
+        raise ConfigError(f"{source}: not valid YAML (nested too deeply)") from None
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{path}: expected a mapping at the top level")
+        raise ConfigError(f"{source}: expected a mapping at the top level")
     return data
+
+
+def read_yaml(path: Path | str) -> Mapping[str, Any]:
+    """Read a YAML mapping; any failure becomes a one-line ConfigError naming the file."""
+    return parse_yaml(read_text_file(path), str(path))
 
 
 def check_keys(data: Mapping[str, Any], expected: set[str], where: str, *, optional: set[str] = frozenset()) -> None:
     """Reject unknown and missing keys, naming the first of each."""
-    unknown = sorted(set(data) - expected - optional)
+    unknown = sorted(set(data) - expected - optional, key=str)     # YAML keys need not be strings
     if unknown:
-        raise ConfigError(f"{where}.{unknown[0]}: unknown key (expected one of: {', '.join(sorted(expected | optional))})")
+        raise ConfigError(f"{where}.{_shown(unknown[0], quote=False)}: unknown key (expected one of: {', '.join(sorted(expected | optional))})")
     missing = sorted(expected - set(data))
     if missing:
         raise ConfigError(f"{where}.{missing[0]}: missing key")
@@ -305,13 +337,21 @@ def _yaml11_float(text: str):
     return float(text) if _EXPONENT_FLOAT.match(text.strip()) else text
 
 
+def _shown(value: Any, *, quote: bool = True, limit: int = 40) -> str:
+    """`value` for a one-line message: its repr (or str), cut to `limit` characters."""
+    text = repr(value) if quote else str(value)
+    return text if len(text) <= limit else f"{text[:limit - 3]}..."
+
+
 def number(value: Any, where: str, *, unit: str = "", minimum: float | None = None, strict: bool = False,
            integer: bool = False, maximum: float | None = None) -> float | int:
     """Validate one scalar: type, finiteness and range."""
     if isinstance(value, str):
         value = _yaml11_float(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where}: expected a number, got {value!r}")
+        raise ConfigError(f"{where}: expected a number, got {_shown(value)}")
+    if isinstance(value, int) and not -_LARGEST_INT <= value <= _LARGEST_INT:
+        raise ConfigError(f"{where}: must be finite, got a {len(str(abs(value)))}-digit number")
     if integer and not (isinstance(value, int) or float(value).is_integer()):
         raise ConfigError(f"{where}: expected a whole number, got {value!r}")
     if not math.isfinite(value):
@@ -325,6 +365,25 @@ def number(value: Any, where: str, *, unit: str = "", minimum: float | None = No
     if maximum is not None and value > maximum:
         raise ConfigError(f"{where}: must be <= {maximum:g}{suffix}, got {value!r}")
     return int(value) if integer else float(value)
+
+
+_LARGEST_INT = int(sys.float_info.max)
+"""An integer beyond the largest float is not finite for the checks (math.isfinite overflows on it)."""
+
+
+def within(value: Any, where: str, low: float, high: float, *, unit: str = "", integer: bool = False,
+           why: str = "") -> float | int:
+    """One scalar in the closed range [low, high] (a documented physical or computational bound, `why`).
+
+    Out of range: `<where>: must be within [low, high] <unit> (<why>), got <value>`.
+    """
+    checked = number(value, where, unit=unit, integer=integer)
+    if not low <= checked <= high:
+        suffix = f" {unit}" if unit and unit != "-" else ""
+        reason = f" ({why})" if why else ""
+        shown = (lambda x: str(int(x))) if integer else (lambda x: f"{x:g}")  # noqa: E731
+        raise ConfigError(f"{where}: must be within [{shown(low)}, {shown(high)}]{suffix}{reason}, got {shown(checked)}")
+    return checked
 
 
 def _build(cls: type, data: Any, where: str, **fixed: Any):

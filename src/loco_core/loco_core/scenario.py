@@ -7,11 +7,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
 from loco_core.errors import ConfigError
 from loco_core.params import (ADHESION_LEVEL_NAMES, CONFIG_DIR, LocoParameters, check_keys, load_parameters,
-                              number, read_yaml)
+                              number, parse_yaml, read_yaml, within)
 from loco_core.traction import NOTCH_MAX
 
 CONTROLLER_KINDS = ("none", "seed", "rule_based", "pi_constant", "pi_single_curve", "robust")
@@ -98,6 +96,34 @@ _OPTIONAL_KEYS = {"description", "substeps", "noise", "radar_rate_hz", "controll
 MAX_WHEEL_RADIUS_ERROR = 0.1
 """A rolling radius more than 10 % off geometry.r is a different wheel, not wear."""
 
+# Physical and computational bounds of the scenario keys; the measurements behind them: docs/simulator.md.
+PCC_RATE_RANGE_HZ = (500.0, 10_000.0)
+"""A traction converter's control rate. Below 500 Hz the Tustin derivative filter of the PD (tau_D = 1 ms)
+alternates in sign (dt > 2 tau_D) and the full estimator's discrete Riccati equation has no solution (at
+250 Hz and 100 Hz); 10 kHz is a converter's fastest control interrupt (twice a switching frequency of a few
+kHz), far below where the Kalman discretisation degrades (~5 MHz) and fails (1 GHz)."""
+MAX_SUBSTEPS = 100
+"""Integrator steps per PCC period: h down to 10 us at 1 kHz, the explicit solver's step; the step's error is
+first order in h (3e-4 m/s at 1 ms), so more buys nothing."""
+MAX_PERIODS = 300_000
+"""PCC periods a run may have (300 s at 1 kHz): `loco offline` keeps every period in memory."""
+OFFLINE_BYTES_PER_PERIOD = 11e3
+"""Resident memory `loco offline` needs per PCC period (sec5_6: 11 MB per simulated second at 1 kHz)."""
+BAG_BYTES_PER_PERIOD = 1.85e3
+"""Bag size per PCC period (sec5_6: 1.85 MB per simulated second at 1 kHz)."""
+INITIAL_VELOCITY_RANGE_MPS = (0.0, 40.0)
+"""Up to 144 km/h, above any freight locomotive's service speed (the sweep's initial_velocity_mps factor too)."""
+RADAR_MIN_RATE_HZ = 10.0
+"""A ground-speed radar slower than 10 Hz goes stale between its samples (the estimator's radar_timeout_s 0.1 s)."""
+WAGON_COUNT_RANGE = (1, 400)
+"""Wagons behind the locomotive: the longest trains in regular service run ~340 (Sishen-Saldanha ore: 342)."""
+WAGON_MASS_RANGE_KG = (10e3, 160e3)
+"""Gross mass of one four-axle wagon: from a light empty wagon to 4 x 40 t, the heaviest axle load in service."""
+MAX_TRAILING_MASS_KG = 45e6
+"""All the wagons together: the heaviest trains in regular service (heavy-haul ore) weigh about 41 000 t."""
+SEED_RANGE = (0, 2**32 - 1)
+"""The noise seed (and the sweep's seed factor): a 32-bit unsigned integer."""
+
 
 def _schedule(data: Any, where: str, key: str, check) -> tuple:
     if not isinstance(data, list) or not data:
@@ -143,47 +169,88 @@ def _kind_section(data: Any, where: str, kinds: tuple[str, ...]) -> Mapping[str,
     return dict(data)
 
 
+def _pcc_rate(data: Mapping[str, Any], where: str) -> float:
+    return within(data["pcc_rate_hz"], f"{where} pcc_rate_hz", *PCC_RATE_RANGE_HZ, unit="Hz",
+                  why="a traction converter's control rate, where the discretisation is verified")
+
+
+def _duration(data: Mapping[str, Any], where: str, pcc_rate: float) -> float:
+    """At least one PCC period, at most MAX_PERIODS: the memory `loco offline` needs grows with the periods."""
+    key = f"{where} duration_s"
+    duration = number(data["duration_s"], key, unit="s", minimum=0.0, strict=True)
+    longest = MAX_PERIODS / pcc_rate
+    if duration * pcc_rate > MAX_PERIODS:
+        raise ConfigError(
+            f"{key}: must be within [{1.0 / pcc_rate:g}, {longest:g}] s at pcc_rate_hz {pcc_rate:g} (at most "
+            f"{MAX_PERIODS} PCC periods: `loco offline` keeps every period in memory, "
+            f"{OFFLINE_BYTES_PER_PERIOD * MAX_PERIODS / 1e9:.1f} GB at most), got {duration:g}")
+    if round(duration * pcc_rate) < 1:
+        raise ConfigError(f"{key}: must be within [{1.0 / pcc_rate:g}, {longest:g}] s at pcc_rate_hz {pcc_rate:g} "
+                          f"(at least one PCC period), got {duration:g}")
+    return duration
+
+
+def _radar_rate(data: Mapping[str, Any], where: str, pcc_rate: float) -> float:
+    return within(data.get("radar_rate_hz", pcc_rate), f"{where} radar_rate_hz", RADAR_MIN_RATE_HZ, pcc_rate,
+                  unit="Hz", why="at most the PCC rate; a slower radar goes stale between samples")
+
+
+def _wagons(data: Mapping[str, Any], where: str) -> tuple[int, float]:
+    """(count, mass of each): each within its range, and the trailing mass within a real train's."""
+    wagons = data.get("wagons", {"count": 1, "mass_each_kg": 15000.0})
+    if not isinstance(wagons, Mapping):
+        raise ConfigError(f"{where} wagons: expected a mapping {{count, mass_each_kg}}")
+    check_keys(wagons, {"count", "mass_each_kg"}, f"{where} wagons")
+    count = int(within(wagons["count"], f"{where} wagons.count", *WAGON_COUNT_RANGE, integer=True,
+                       why="the longest trains in regular service run ~340 wagons"))
+    mass = within(wagons["mass_each_kg"], f"{where} wagons.mass_each_kg", *WAGON_MASS_RANGE_KG, unit="kg",
+                  why="a four-axle wagon, empty to 40 t axle loads")
+    if count * mass > MAX_TRAILING_MASS_KG:
+        raise ConfigError(f"{where} wagons: count x mass_each_kg must be within [{WAGON_MASS_RANGE_KG[0]:g}, "
+                          f"{MAX_TRAILING_MASS_KG:g}] kg (the heaviest trains in regular service weigh ~41 000 t), "
+                          f"got {count} x {mass:g} = {count * mass:g} kg")
+    return count, mass
+
+
+def _noise(data: Mapping[str, Any], where: str) -> Noise:
+    noise_data = data.get("noise", {}) or {}
+    if not isinstance(noise_data, Mapping):
+        raise ConfigError(f"{where} noise: expected a mapping")
+    check_keys(noise_data, set(), f"{where} noise", optional={f.name for f in dataclasses.fields(Noise)})
+    return Noise(**{k: number(v, f"{where} noise.{k}", minimum=0.0) for k, v in noise_data.items()})
+
+
 def scenario_from_mapping(data: Mapping[str, Any], source: str) -> Scenario:
     check_keys(data, _TOP_KEYS, source, optional=_OPTIONAL_KEYS)
     where = f"{source}:"
     name = data["name"]
     if not isinstance(name, str) or not name:
         raise ConfigError(f"{where} name: expected a non-empty string")
-    noise_data = data.get("noise", {}) or {}
-    if not isinstance(noise_data, Mapping):
-        raise ConfigError(f"{where} noise: expected a mapping")
-    noise_fields = {f.name for f in dataclasses.fields(Noise)}
-    check_keys(noise_data, set(), f"{where} noise", optional=noise_fields)
-    noise = Noise(**{k: number(v, f"{where} noise.{k}", minimum=0.0) for k, v in noise_data.items()})
-    wagons = data.get("wagons", {"count": 1, "mass_each_kg": 15000.0})
-    if not isinstance(wagons, Mapping):
-        raise ConfigError(f"{where} wagons: expected a mapping {{count, mass_each_kg}}")
-    check_keys(wagons, {"count", "mass_each_kg"}, f"{where} wagons")
-    pcc_rate = number(data["pcc_rate_hz"], f"{where} pcc_rate_hz", unit="Hz", minimum=0.0, strict=True)
+    pcc_rate = _pcc_rate(data, where)
+    wagon_count, wagon_mass = _wagons(data, where)
     parameters = data.get("parameters", "locomotive.yaml")
     if not isinstance(parameters, str):
         raise ConfigError(f"{where} parameters: expected a file name")
     return Scenario(
         name=name,
         description=str(data.get("description", "")),
-        duration_s=number(data["duration_s"], f"{where} duration_s", unit="s", minimum=0.0, strict=True),
+        duration_s=_duration(data, where, pcc_rate),
         pcc_rate_hz=pcc_rate,
-        substeps=int(number(data.get("substeps", 1), f"{where} substeps", minimum=1, integer=True)),
-        initial_velocity_mps=number(data["initial_velocity_mps"], f"{where} initial_velocity_mps", unit="m/s",
-                                    minimum=0.0),
+        substeps=int(within(data.get("substeps", 1), f"{where} substeps", 1, MAX_SUBSTEPS, integer=True,
+                            why="integrator steps per PCC period; the step's error is first order in h")),
+        initial_velocity_mps=within(data["initial_velocity_mps"], f"{where} initial_velocity_mps",
+                                    *INITIAL_VELOCITY_RANGE_MPS, unit="m/s", why="above any freight service speed"),
         rail_angle_rad=number(data["rail_angle_rad"], f"{where} rail_angle_rad", unit="rad", minimum=-0.1,
                               maximum=0.1),
         notch_schedule=_schedule(data["notch"], f"{where} notch", "notch", _notch),
         adhesion_schedule=_schedule(data["adhesion"], f"{where} adhesion", "level", _level),
-        noise=noise,
-        radar_rate_hz=number(data.get("radar_rate_hz", pcc_rate), f"{where} radar_rate_hz", unit="Hz", minimum=0.0,
-                             strict=True, maximum=pcc_rate),
-        seed=int(number(data["seed"], f"{where} seed", minimum=0, integer=True)),
+        noise=_noise(data, where),
+        radar_rate_hz=_radar_rate(data, where, pcc_rate),
+        seed=int(within(data["seed"], f"{where} seed", *SEED_RANGE, integer=True, why="a 32-bit unsigned integer")),
         controller=_kind_section(data.get("controller", "none"), f"{where} controller", CONTROLLER_KINDS),
         estimator=_kind_section(data.get("estimator", "none"), f"{where} estimator", ESTIMATOR_KINDS),
-        wagon_count=int(number(wagons["count"], f"{where} wagons.count", minimum=1, integer=True)),
-        wagon_mass_each_kg=number(wagons["mass_each_kg"], f"{where} wagons.mass_each_kg", unit="kg", minimum=0.0,
-                                  strict=True),
+        wagon_count=wagon_count,
+        wagon_mass_each_kg=wagon_mass,
         parameters_file=parameters,
         source=source,
         wheel_radius_error=_radius_errors(data.get("wheel_radius_error", [0.0] * 4), f"{where} wheel_radius_error"),
@@ -192,13 +259,7 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str) -> Scenario:
 
 def scenario_from_text(text: str, source: str) -> Scenario:
     """A scenario from its YAML text (as carried by a bag's or the graph's `scenario` topic)."""
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError:
-        raise ConfigError(f"{source}: the scenario is not valid YAML") from None
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{source}: the scenario is not a mapping")
-    return scenario_from_mapping(data, source)
+    return scenario_from_mapping(parse_yaml(text, source), source)
 
 
 def load_scenario(path: Path | str) -> Scenario:
