@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from loco_core.errors import ConfigError
-from loco_core.params import DEFAULT_PARAMETERS_FILE, load_parameters
+from loco_core.params import DEFAULT_PARAMETERS_FILE, MAX_FILE_BYTES, load_parameters, parse_yaml, within
 
 
 @pytest.fixture(scope="module")
@@ -104,3 +104,71 @@ def test_parameters_are_immutable(params):
     with pytest.raises(AttributeError):
         params.masses.m_V = 1.0  # type: ignore[misc]
     assert math.isfinite(params.masses.m_V)
+
+
+# ------------------------------------------------------------------ files that are not YAML text (issue 21)
+PNG_HEADER = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR"
+
+
+@pytest.mark.parametrize("content, match", [
+    (PNG_HEADER, r"not a UTF-8 text file \(byte 0x89 at offset 0\); a binary file\?"),
+    (b"masses:\n  m_V: 62120\x00\x01\x02\n", r"not valid YAML: character U\+0000 at offset 20 is not allowed"),
+    (b"[" * 200_000, r"not valid YAML \(nested too deeply\)"),
+    (b"# padding\n" * (MAX_FILE_BYTES // 10 + 1), r"larger than 1 MiB"),
+])
+def test_files_that_are_not_yaml_text_give_one_line_naming_the_file(tmp_path, content, match):
+    path = tmp_path / "odd.yaml"
+    path.write_bytes(content)
+    _one_line_error(path, match)
+
+
+def test_a_directory_is_not_a_file(tmp_path):
+    _one_line_error(tmp_path, "is a directory, not a file")
+
+
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
+    path = tmp_path / "bom.yaml"
+    path.write_bytes(b"\xef\xbb\xbf" + DEFAULT_PARAMETERS_FILE.read_bytes())
+    assert load_parameters(path).masses.m_V == 62120.0
+
+
+def test_parse_yaml_names_the_source():
+    with pytest.raises(ConfigError, match=r"^topic /scenario: expected a mapping at the top level$"):
+        parse_yaml("- 1\n", "topic /scenario")
+    with pytest.raises(ConfigError, match=r"^topic /scenario: not valid YAML: character U\+0007"):
+        parse_yaml("name: \x07\n", "topic /scenario")
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda d: d["masses"].update(m_V=10**400), r"masses\.m_V: must be finite, got a 401-digit number"),
+    (lambda d: d["masses"].update({7: 1.0, "m_Z": 2.0}), r"masses\.7: unknown key"),
+    (lambda d: d["masses"].update(m_V="x" * 10_000), r"masses\.m_V: expected a number, got 'x{36}\.\.\.$"),
+])
+def test_huge_numbers_odd_keys_and_long_values_stay_one_short_line(tmp_path, edit, match):
+    message = _one_line_error(_write_modified(tmp_path, edit), match)
+    assert len(message) < 300 + len(str(tmp_path))
+
+
+@pytest.mark.parametrize("value, kwargs, result", [
+    (500, {}, 500.0), (10_000.0, {}, 10_000.0), ("1e3", {}, 1000.0), (3, {"integer": True}, 3),
+])
+def test_within_accepts_its_closed_range(value, kwargs, result):
+    checked = within(value, "f: k", 500 if not kwargs else 1, 10_000 if not kwargs else 400, **kwargs)
+    assert checked == result and type(checked) is type(result)
+
+
+@pytest.mark.parametrize("value, match", [
+    (499.9, r"^f: k: must be within \[500, 10000\] Hz \(a reason\), got 499\.9$"),
+    (1e9, r"^f: k: must be within \[500, 10000\] Hz \(a reason\), got 1e\+09$"),
+    (float("nan"), r"^f: k: must be finite"),
+    (float("inf"), r"^f: k: must be finite"),
+    ("fast", r"^f: k: expected a number, got 'fast'$"),
+])
+def test_within_names_the_range(value, match):
+    with pytest.raises(ConfigError, match=match):
+        within(value, "f: k", 500.0, 10_000.0, unit="Hz", why="a reason")
+
+
+def test_within_shows_whole_number_ranges_as_integers():
+    with pytest.raises(ConfigError, match=r"^f: seed: must be within \[0, 4294967295\], got -1$"):
+        within(-1, "f: seed", 0, 2**32 - 1, integer=True)

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
 from loco_core.errors import ConfigError
 from loco_core.params import CONFIG_DIR
-from loco_core.scenario import load_scenario
+from loco_core.scenario import MAX_PERIODS, MAX_TRAILING_MASS_KG, PCC_RATE_RANGE_HZ, load_scenario, scenario_from_text
 
 SCENARIOS = sorted((CONFIG_DIR / "scenarios").glob("*.yaml"))
 
@@ -52,7 +53,39 @@ def _bad(tmp_path: Path, edit) -> Path:
     (lambda d: d["noise"].update(radar_speed_mps=-0.1), r"noise\.radar_speed_mps: must be >= 0"),
     (lambda d: d["noise"].update(lidar=0.1), r"noise\.lidar: unknown key"),
     (lambda d: d.update(controller={"kind": "fuzzy"}), r"controller\.kind: unknown kind 'fuzzy'"),
-    (lambda d: d.update(radar_rate_hz=2000.0), r"radar_rate_hz: must be <= 1000"),
+    (lambda d: d.update(radar_rate_hz=2000.0), r"radar_rate_hz: must be within \[10, 1000\] Hz"),
+    # issue 21: values beyond the documented physical and computational bounds (docs/simulator.md)
+    (lambda d: d.update(pcc_rate_hz=1e9), r"pcc_rate_hz: must be within \[500, 10000\] Hz .*, got 1e\+09$"),
+    (lambda d: d.update(pcc_rate_hz="1e9"), r"pcc_rate_hz: must be within \[500, 10000\] Hz"),
+    (lambda d: d.update(pcc_rate_hz=250.0), r"pcc_rate_hz: must be within \[500, 10000\] Hz .*, got 250$"),
+    (lambda d: d.update(pcc_rate_hz=float("nan")), r"pcc_rate_hz: must be finite"),
+    (lambda d: d.update(duration_s=1e9), r"duration_s: must be within \[0\.001, 300\] s at pcc_rate_hz 1000 "
+                                         r"\(at most 300000 PCC periods: .*in memory, 3\.3 GB at most\), got 1e\+09$"),
+    (lambda d: d.update(duration_s=40.0, pcc_rate_hz=10_000.0, radar_rate_hz=100.0),
+     r"duration_s: must be within \[0\.0001, 30\] s at pcc_rate_hz 10000"),
+    (lambda d: d.update(duration_s=1e-5), r"duration_s: must be within \[0\.001, 300\] s .*at least one PCC period"),
+    (lambda d: d.update(duration_s=float("inf")), r"duration_s: must be finite"),
+    (lambda d: d.update(duration_s=10**400), r"duration_s: must be finite, got a 401-digit number"),
+    (lambda d: d.update(wagons={"count": 1000000, "mass_each_kg": 1e9}), r"wagons\.count: must be within \[1, 400\]"),
+    (lambda d: d.update(wagons={"count": 10, "mass_each_kg": 1e9}),
+     r"wagons\.mass_each_kg: must be within \[10000, 160000\] kg"),
+    (lambda d: d.update(wagons={"count": 1, "mass_each_kg": 500.0}), r"wagons\.mass_each_kg: must be within"),
+    (lambda d: d.update(wagons={"count": 0, "mass_each_kg": 15e3}), r"wagons\.count: must be within \[1, 400\]"),
+    (lambda d: d.update(wagons={"count": 2.5, "mass_each_kg": 15e3}), r"wagons\.count: expected a whole number"),
+    (lambda d: d.update(wagons={"count": 400, "mass_each_kg": 150e3}),
+     r"wagons: count x mass_each_kg must be within \[10000, 4\.5e\+07\] kg .*got 400 x 150000 = 6e\+07 kg"),
+    (lambda d: d.update(substeps=1000), r"substeps: must be within \[1, 100\]"),
+    (lambda d: d.update(substeps=0), r"substeps: must be within \[1, 100\]"),
+    (lambda d: d.update(initial_velocity_mps=1e9), r"initial_velocity_mps: must be within \[0, 40\] m/s"),
+    (lambda d: d.update(initial_velocity_mps=-1.0), r"initial_velocity_mps: must be within \[0, 40\] m/s"),
+    (lambda d: d.update(radar_rate_hz=1e-320), r"radar_rate_hz: must be within \[10, 1000\] Hz"),
+    (lambda d: d.update(seed=-1), r"seed: must be within \[0, 4294967295\]"),
+    (lambda d: d.update(seed=2**64), r"seed: must be within \[0, 4294967295\]"),
+    (lambda d: d["noise"].update(pitch_rad=float("nan")), r"noise\.pitch_rad: must be finite"),
+    (lambda d: d["noise"].update(pitch_rad=float("-inf")), r"noise\.pitch_rad: must be finite"),
+    (lambda d: d.update(rail_angle_rad=float("inf")), r"rail_angle_rad: must be finite"),
+    (lambda d: d["notch"][0].update(t=float("nan")), r"notch\[0\]\.t: must be finite"),
+    (lambda d: d.update({3: "x"}), r"bad\.yaml\.3: unknown key"),
 ])
 def test_bad_scenarios_give_one_line_naming_the_key(tmp_path, edit, match):
     path = _bad(tmp_path, edit)
@@ -61,6 +94,83 @@ def test_bad_scenarios_give_one_line_naming_the_key(tmp_path, edit, match):
     assert "\n" not in str(info.value) and str(path) in str(info.value)
 
 
+@pytest.mark.parametrize("changes", [
+    {"pcc_rate_hz": 500.0, "duration_s": 600.0, "wagons": {"count": 300, "mass_each_kg": 150e3}, "seed": 2**32 - 1},
+    {"pcc_rate_hz": 10_000.0, "duration_s": 30.0, "substeps": 100, "radar_rate_hz": 10.0,
+     "initial_velocity_mps": 40.0, "wagons": {"count": 1, "mass_each_kg": 10e3}, "seed": 0},
+    {"pcc_rate_hz": 1000.0, "duration_s": 0.001, "wagons": {"count": 400, "mass_each_kg": 112.5e3}},
+])
+def test_the_bounds_themselves_are_accepted(tmp_path, changes):
+    scenario = load_scenario(_bad(tmp_path, lambda d: d.update(changes)))
+    assert 1 <= scenario.periods <= MAX_PERIODS
+    assert scenario.wagon_count * scenario.wagon_mass_each_kg <= MAX_TRAILING_MASS_KG
+
+
+@pytest.mark.parametrize("rate", PCC_RATE_RANGE_HZ)
+def test_the_estimators_discretise_at_both_pcc_rate_bounds(rate):
+    """The discrete Kalman gains exist at 500 Hz and 10 kHz (the full estimator's Riccati equation has no
+    solution at 250 Hz) and stay within 10 % of the Kalman-Bucy gain times dt (6.9 % at 500 Hz, 0.4 % at 10 kHz)."""
+    from loco_core.params import load_parameters
+    from loco_estimator.full import FullEstimator
+    from loco_estimator.kalman import continuous_gain
+    from loco_estimator.simplified import SimplifiedEstimator
+
+    params, dt = load_parameters(), 1.0 / rate
+    for kind in (SimplifiedEstimator, FullEstimator):
+        estimator = kind(params, dt)
+        model = estimator.model
+        continuous, _ = continuous_gain(model.A, model.C, model.Q, model.R)
+        K = estimator.kalman.K
+        assert np.isfinite(K).all()
+        assert np.linalg.norm(K / dt - continuous) <= 0.1 * np.linalg.norm(continuous), kind.__name__
+
+
+@pytest.mark.parametrize("changes", [
+    {"pcc_rate_hz": 500.0, "wagon_count": 400, "wagon_mass_each_kg": 112.5e3},      # the heaviest train
+    {"pcc_rate_hz": 10_000.0, "substeps": 100, "wagon_count": 1, "wagon_mass_each_kg": 10e3,
+     "initial_velocity_mps": 40.0, "radar_rate_hz": 10.0},                           # the fastest, lightest
+])
+def test_the_simulator_runs_at_the_corners_of_the_bounds(changes):
+    """Full notch on dry rail for 50 periods: the state stays finite and the speed physical (the heaviest
+    train on the 1 degree grade cannot speed up; the light one at 40 m/s keeps its speed within 1 %)."""
+    import dataclasses
+
+    from loco_sim.simulator import Simulator
+
+    base = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml")
+    scenario = dataclasses.replace(base, duration_s=50 / changes["pcc_rate_hz"], **changes)
+    sim = Simulator(scenario)
+    start = sim.truth().velocity
+    while not sim.finished:
+        sim.measure()
+        sim.step(np.full(4, 1e4))
+    end = sim.truth().velocity
+    assert np.isfinite(sim.state).all()
+    assert end <= start if scenario.wagon_count > 1 else end == pytest.approx(start, rel=0.01)
+
+
 def test_missing_scenario_file(tmp_path):
     with pytest.raises(ConfigError, match="file not found"):
         load_scenario(tmp_path / "nope.yaml")
+
+
+@pytest.mark.parametrize("content, match", [
+    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", r"not a UTF-8 text file \(byte 0x89 at offset 0\)"),
+    (b"\x7fELF\x02\x01\x01\x00", r"not valid YAML: character U\+007F at offset 0"),
+    (bytes(range(256)), r"not a UTF-8 text file \(byte 0x80 at offset 128\)"),
+    (b"", r"expected a mapping at the top level"),
+])
+def test_binary_scenario_files_give_one_line_naming_the_file(tmp_path, content, match):
+    path = tmp_path / "scenario.yaml"
+    path.write_bytes(content)
+    with pytest.raises(ConfigError, match=match) as info:
+        load_scenario(path)
+    assert "\n" not in str(info.value) and str(info.value).startswith(f"{path}: ")
+
+
+def test_scenario_text_from_a_topic_is_checked_as_a_file():
+    with pytest.raises(ConfigError, match=r"^bag x: not valid YAML: character U\+0000"):
+        scenario_from_text("name: \x00", "bag x")
+    text = (CONFIG_DIR / "scenarios" / "sec5_6.yaml").read_text().replace("pcc_rate_hz: 1000.0", "pcc_rate_hz: 1e9")
+    with pytest.raises(ConfigError, match=r"^bag x: pcc_rate_hz: must be within \[500, 10000\] Hz"):
+        scenario_from_text(text, "bag x")
