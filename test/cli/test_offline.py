@@ -194,3 +194,48 @@ def test_user_errors_are_one_line(tmp_path, args, message):
     assert result.returncode == 2
     assert result.stderr.startswith("loco: error:") and message in result.stderr
     assert "Traceback" not in result.stderr
+
+
+# ------------------------------------------------- issue 21: fuzzed scenario and spec files, one line each
+def _sec5_6_with(**changes) -> str:
+    data = yaml.safe_load((CONFIG_DIR / "scenarios" / "sec5_6.yaml").read_text())
+    data.update(changes)
+    return yaml.safe_dump(data)
+
+
+PNG = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00\x01\x00"
+
+
+@pytest.mark.parametrize("command, content, message", [
+    ("offline", _sec5_6_with(pcc_rate_hz=1e9), "pcc_rate_hz: must be within [500, 10000] Hz"),
+    ("offline", _sec5_6_with(duration_s=1e9), "duration_s: must be within [0.001, 300] s at pcc_rate_hz 1000"),
+    ("offline", _sec5_6_with(wagons={"count": 1000000, "mass_each_kg": 1e9}), "wagons.count: must be within [1, 400]"),
+    ("offline", _sec5_6_with(wagons={"count": 400, "mass_each_kg": 150e3}),
+     "wagons: count x mass_each_kg must be within [10000, 4.5e+07] kg"),
+    ("offline", PNG, "not a UTF-8 text file (byte 0x89 at offset 0)"),
+    ("offline", b"name: sec5_6\x00\x00", "not valid YAML: character U+0000"),
+    ("sweep", PNG, "not a UTF-8 text file (byte 0x89 at offset 0)"),
+    ("sweep", b"name: x\nbase: \x00\n", "not valid YAML: character U+0000"),
+], ids=["pcc_rate", "duration", "wagons", "trailing_mass", "binary", "nul", "sweep_binary", "sweep_nul"])
+def test_bad_files_are_one_line_naming_file_and_key(tmp_path, capsys, command, content, message):
+    """In-process through the CLI's main(): exit code 2, one line naming the file, nothing written."""
+    from loco_cli.main import main
+
+    path = tmp_path / "bad.yaml"
+    (path.write_bytes if isinstance(content, bytes) else path.write_text)(content)
+    out = tmp_path / "out"
+    assert main([command, str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"loco: error: {path}: ") and err.count("\n") == 1, err
+    assert message in err and "Traceback" not in err
+    assert not (out / "bag").exists() and not (out / "results.jsonl").exists()
+
+
+def test_a_binary_scenario_is_one_line_from_the_command(tmp_path):
+    """The same through a `loco` process: no UnicodeDecodeError traceback."""
+    path = tmp_path / "scenario.yaml"
+    path.write_bytes(PNG)
+    result = subprocess.run(LOCO + ["offline", str(path), "--out", str(tmp_path / "out")], capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 2
+    assert result.stderr == f"loco: error: {path}: not a UTF-8 text file (byte 0x89 at offset 0); a binary file?\n"
