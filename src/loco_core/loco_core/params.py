@@ -323,7 +323,8 @@ def check_keys(data: Mapping[str, Any], expected: set[str], where: str, *, optio
     """Reject unknown and missing keys, naming the first of each."""
     unknown = sorted(set(data) - expected - optional, key=str)     # YAML keys need not be strings
     if unknown:
-        raise ConfigError(f"{where}.{_shown(unknown[0], quote=False)}: unknown key (expected one of: {', '.join(sorted(expected | optional))})")
+        raise ConfigError(f"{where}.{_shown(unknown[0], quote=False)}: unknown key "
+                          f"(expected one of: {', '.join(sorted(expected | optional))})")
     missing = sorted(expected - set(data))
     if missing:
         raise ConfigError(f"{where}.{missing[0]}: missing key")
@@ -382,7 +383,8 @@ def within(value: Any, where: str, low: float, high: float, *, unit: str = "", i
         suffix = f" {unit}" if unit and unit != "-" else ""
         reason = f" ({why})" if why else ""
         shown = (lambda x: str(int(x))) if integer else (lambda x: f"{x:g}")  # noqa: E731
-        raise ConfigError(f"{where}: must be within [{shown(low)}, {shown(high)}]{suffix}{reason}, got {shown(checked)}")
+        raise ConfigError(f"{where}: must be within [{shown(low)}, {shown(high)}]{suffix}{reason}, "
+                          f"got {shown(checked)}")
     return checked
 
 
