@@ -55,9 +55,9 @@ def _bad(tmp_path: Path, edit) -> Path:
     (lambda d: d.update(controller={"kind": "fuzzy"}), r"controller\.kind: unknown kind 'fuzzy'"),
     (lambda d: d.update(radar_rate_hz=2000.0), r"radar_rate_hz: must be within \[10, 1000\] Hz"),
     # issue 21: values beyond the documented physical and computational bounds (docs/simulator.md)
-    (lambda d: d.update(pcc_rate_hz=1e9), r"pcc_rate_hz: must be within \[500, 10000\] Hz .*, got 1e\+09$"),
-    (lambda d: d.update(pcc_rate_hz="1e9"), r"pcc_rate_hz: must be within \[500, 10000\] Hz"),
-    (lambda d: d.update(pcc_rate_hz=250.0), r"pcc_rate_hz: must be within \[500, 10000\] Hz .*, got 250$"),
+    (lambda d: d.update(pcc_rate_hz=1e9), r"pcc_rate_hz: must be within \[200, 10000\] Hz .*, got 1e\+09$"),
+    (lambda d: d.update(pcc_rate_hz="1e9"), r"pcc_rate_hz: must be within \[200, 10000\] Hz"),
+    (lambda d: d.update(pcc_rate_hz=150.0), r"pcc_rate_hz: must be within \[200, 10000\] Hz .*, got 150$"),
     (lambda d: d.update(pcc_rate_hz=float("nan")), r"pcc_rate_hz: must be finite"),
     (lambda d: d.update(duration_s=1e9), r"duration_s: must be within \[0\.001, 300\] s at pcc_rate_hz 1000 "
                                          r"\(at most 300000 PCC periods: .*in memory, 3\.3 GB at most\), got 1e\+09$"),
@@ -106,10 +106,10 @@ def test_the_bounds_themselves_are_accepted(tmp_path, changes):
     assert scenario.wagon_count * scenario.wagon_mass_each_kg <= MAX_TRAILING_MASS_KG
 
 
-@pytest.mark.parametrize("rate", PCC_RATE_RANGE_HZ)
+@pytest.mark.parametrize("rate", [*PCC_RATE_RANGE_HZ, 500.0, 1000.0])
 def test_the_estimators_discretise_at_both_pcc_rate_bounds(rate):
-    """The discrete Kalman gains exist at 500 Hz and 10 kHz (the full estimator's Riccati equation has no
-    solution at 250 Hz) and stay within 10 % of the Kalman-Bucy gain times dt (6.9 % at 500 Hz, 0.4 % at 10 kHz)."""
+    """The discrete Kalman gains exist at 200 Hz and 10 kHz; from 500 Hz on they stay within 10 % of the
+    Kalman-Bucy gain times dt (6.9 % at 500 Hz, 0.4 % at 10 kHz; 16 % at 200 Hz, where the loop is degraded)."""
     from loco_core.params import load_parameters
     from loco_estimator.full import FullEstimator
     from loco_estimator.kalman import continuous_gain
@@ -122,7 +122,22 @@ def test_the_estimators_discretise_at_both_pcc_rate_bounds(rate):
         continuous, _ = continuous_gain(model.A, model.C, model.Q, model.R)
         K = estimator.kalman.K
         assert np.isfinite(K).all()
-        assert np.linalg.norm(K / dt - continuous) <= 0.1 * np.linalg.norm(continuous), kind.__name__
+        if rate >= 500.0:
+            assert np.linalg.norm(K / dt - continuous) <= 0.1 * np.linalg.norm(continuous), kind.__name__
+
+
+def test_a_rate_where_the_full_estimator_has_no_gain_is_one_line():
+    import dataclasses
+
+    from loco_core.errors import ConfigError
+    from loco_estimator.factory import build_estimators
+
+    scenario = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml")
+    scenario = dataclasses.replace(scenario, pcc_rate_hz=250.0, estimator={**scenario.estimator, "kind": "full"})
+    with pytest.raises(ConfigError, match=r"estimator.kind full: its discrete Kalman gain does not exist at "
+                                          r"pcc_rate_hz 250") as error:
+        build_estimators(scenario, scenario.parameters())
+    assert "\n" not in str(error.value)
 
 
 @pytest.mark.parametrize("changes", [
@@ -172,5 +187,5 @@ def test_scenario_text_from_a_topic_is_checked_as_a_file():
     with pytest.raises(ConfigError, match=r"^bag x: not valid YAML: character U\+0000"):
         scenario_from_text("name: \x00", "bag x")
     text = (CONFIG_DIR / "scenarios" / "sec5_6.yaml").read_text().replace("pcc_rate_hz: 1000.0", "pcc_rate_hz: 1e9")
-    with pytest.raises(ConfigError, match=r"^bag x: pcc_rate_hz: must be within \[500, 10000\] Hz"):
+    with pytest.raises(ConfigError, match=r"^bag x: pcc_rate_hz: must be within \[200, 10000\] Hz"):
         scenario_from_text(text, "bag x")

@@ -97,11 +97,14 @@ MAX_WHEEL_RADIUS_ERROR = 0.1
 """A rolling radius more than 10 % off geometry.r is a different wheel, not wear."""
 
 # Physical and computational bounds of the scenario keys; the measurements behind them: docs/simulator.md.
-PCC_RATE_RANGE_HZ = (500.0, 10_000.0)
-"""A traction converter's control rate. Below 500 Hz the Tustin derivative filter of the PD (tau_D = 1 ms)
-alternates in sign (dt > 2 tau_D) and the full estimator's discrete Riccati equation has no solution (at
-250 Hz and 100 Hz); 10 kHz is a converter's fastest control interrupt (twice a switching frequency of a few
-kHz), far below where the Kalman discretisation degrades (~5 MHz) and fails (1 GHz)."""
+PCC_RATE_RANGE_HZ = (200.0, 10_000.0)
+"""A traction converter's control rate. The PCC must sample the drive's torsional modes (61 and 75 Hz, seed
+Section 5.4) below their Nyquist frequency: 150 Hz at least, 200 Hz with margin (HIL tests run at 250 Hz).
+Between 200 and 500 Hz the loop runs but degraded: the Tustin derivative filter of the PD (tau_D = 1 ms)
+alternates in sign (dt > 2 tau_D), and the full estimator's discrete Riccati equation may have no solution
+(250 Hz: refused in one line by loco_estimator.factory). 10 kHz is a converter's fastest control interrupt
+(twice a switching frequency of a few kHz), far below where the Kalman discretisation degrades (~5 MHz) and
+fails (1 GHz)."""
 MAX_SUBSTEPS = 100
 """Integrator steps per PCC period: h down to 10 us at 1 kHz, the explicit solver's step; the step's error is
 first order in h (3e-4 m/s at 1 ms), so more buys nothing."""

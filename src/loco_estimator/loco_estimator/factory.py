@@ -54,5 +54,10 @@ def build_estimators(scenario: Scenario, params: LocoParameters, *, kind: str | 
     if kind in ("simplified", "both"):
         estimators["simplified"] = SimplifiedEstimator(est_params, scenario.dt, config=config)
     if kind in ("full", "both"):
-        estimators["full"] = FullEstimator(est_params, scenario.dt, config=config)
+        try:
+            estimators["full"] = FullEstimator(est_params, scenario.dt, config=config)
+        except np.linalg.LinAlgError:         # scipy's Riccati solvers raise it when no stabilising solution exists
+            raise ConfigError(f"{scenario.source}: estimator.kind full: its discrete Kalman gain does not exist at "
+                              f"pcc_rate_hz {scenario.pcc_rate_hz:g} (the Riccati equation has no stabilising "
+                              f"solution); use the simplified estimator or another rate (1 kHz: the seed's)") from None
     return estimators
