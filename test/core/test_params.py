@@ -64,7 +64,7 @@ def _one_line_error(path: Path, match: str) -> str:
 @pytest.mark.parametrize(
     "edit, match",
     [
-        (lambda d: d["masses"].pop("m_V"), r"masses\.m_V: missing key"),
+        (lambda d: d["masses"].pop("m_V"), r"masses: missing key 'm_V' \(required: "),
         (lambda d: d["masses"].update(m_X=1.0), r"masses\.m_X: unknown key"),
         (lambda d: d.update(extra_table={}), r"extra_table: unknown key"),
         (lambda d: d["stiffness"].update(k_P="stiff"), r"stiffness\.k_P: expected a number, got 'stiff'"),
@@ -74,7 +74,7 @@ def _one_line_error(path: Path, match: str) -> str:
         (lambda d: d["damping"].update(c_T=-1.0), r"damping\.c_T: must be >= 0 N s/m"),
         (lambda d: d["traction"].update(n_axles=2.5), r"traction\.n_axles: expected a whole number"),
         (lambda d: d["geometry"].update(r=float("nan")), r"geometry\.r: must be finite"),
-        (lambda d: d["adhesion_levels"].pop("wet"), r"adhesion_levels\.wet: missing key"),
+        (lambda d: d["adhesion_levels"].pop("wet"), r"adhesion_levels: missing key 'wet' \(required: "),
         (lambda d: d["adhesion_levels"]["dry"].update(mu_0=-0.1), r"adhesion_levels\.dry\.mu_0: must be > 0"),
         (lambda d: d["masses"].update(m_MH=2000.0), r"masses\.m_MH: m_MH \+ m_WW must equal m_W"),
         (lambda d: d["masses"].update(m_V=True), r"masses\.m_V: expected a number, got True"),

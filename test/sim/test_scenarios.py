@@ -43,7 +43,7 @@ def _bad(tmp_path: Path, edit) -> Path:
 
 
 @pytest.mark.parametrize("edit, match", [
-    (lambda d: d.pop("duration_s"), r"duration_s: missing key"),
+    (lambda d: d.pop("duration_s"), r": missing key 'duration_s' \(required: "),
     (lambda d: d.update(durration_s=1.0), r"durration_s: unknown key"),
     (lambda d: d.update(duration_s=-1.0), r"duration_s: must be > 0 s"),
     (lambda d: d.update(pcc_rate_hz="fast"), r"pcc_rate_hz: expected a number"),

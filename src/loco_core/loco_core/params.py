@@ -327,7 +327,7 @@ def check_keys(data: Mapping[str, Any], expected: set[str], where: str, *, optio
                           f"(expected one of: {', '.join(sorted(expected | optional))})")
     missing = sorted(expected - set(data))
     if missing:
-        raise ConfigError(f"{where}.{missing[0]}: missing key")
+        raise ConfigError(f"{where}: missing key {missing[0]!r} (required: {', '.join(sorted(expected))})")
 
 
 _EXPONENT_FLOAT = re.compile(r"^[-+]?(\d+(\.\d*)?|\.\d+)[eE][-+]?\d+$")

@@ -26,6 +26,7 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 from loco_core import messages as m
 from loco_core.errors import LocoError
+from loco_core.params import read_text_file
 from loco_core.realtime import freeze_startup_heap
 from loco_core.scenario import scenario_from_text
 from loco_core.topics import BY_NAME
@@ -112,7 +113,7 @@ class BridgeNode(LifecycleNode):
                                 "loco_ros.intra); with another executor use thread, handoff or timer")
         try:
             path = rc.existing_file(p["scenario_file"], "scenario_file")
-            self.scenario_text = path.read_text()
+            self.scenario_text = read_text_file(path)
             scenario = scenario_from_text(self.scenario_text, str(path))
             pcc = Endpoint.make(p["pcc_address"], p["pcc_port"], "parameter pcc_address/pcc_port")
             config = LinkConfig(local=Endpoint.make(p["local_address"] or route_address(pcc), p["local_port"],

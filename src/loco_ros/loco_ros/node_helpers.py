@@ -264,11 +264,12 @@ def with_scenario(node: Node, scenario_file: str, timeout_s: float, configure: C
     The estimator and controller build their cores from the scenario exactly as the offline
     loop does; against the sim (or a PCC bridge) the topic carries the scenario file's text.
     """
+    from loco_core.params import read_text_file
     from loco_core.scenario import scenario_from_text
 
     if scenario_file:
         path = existing_file(scenario_file, "scenario_file")
-        configure(scenario_from_text(path.read_text(), str(path)))
+        configure(scenario_from_text(read_text_file(path), str(path)))
         return
     state = {"configured": False}
 
