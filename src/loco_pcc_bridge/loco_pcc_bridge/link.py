@@ -38,7 +38,7 @@ import socket
 import threading
 import time
 from array import array
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Callable, Sequence
 
 import numpy as np
@@ -239,8 +239,8 @@ class Latencies:
         if not len(values):
             return {"p50": None, "p99": None, "max": None, "count": 0}
         lat = np.asarray(values, dtype=float) * 1e-9
-        return {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
-                "max": float(lat.max()), "count": int(lat.size)}
+        p50, p99 = np.percentile(lat, (50, 99))       # one sort for both: status() runs in the PCC loop
+        return {"p50": float(p50), "p99": float(p99), "max": float(lat.max()), "count": int(lat.size)}
 
     def take_window(self) -> dict[str, float | None]:
         window, self.window = self.window, []
@@ -611,6 +611,11 @@ class PccLink:
         return None, 0
 
     # ------------------------------------------------------------ state
+    def exchanging(self) -> bool:
+        """A sample was published within the timeout (its command may follow)."""
+        published_at = self._last_published_at
+        return published_at is not None and self.clock() - published_at <= self.config.timeout_ns
+
     def status(self, now_ns: int | None = None) -> LinkStatus:
         """The link state over the window since the previous call (see LinkStatus)."""
         now = self.clock() if now_ns is None else now_ns
@@ -624,7 +629,7 @@ class PccLink:
             stalls = (self.gaps.stalls, self.gaps.descheduled)
             stalled, descheduled = (now_ - start for now_, start in zip(stalls, self._stalls_window_start))
             self._stalls_window_start = stalls
-        rx_now, own_now = asdict(rx), asdict(own)
+        rx_now, own_now = _counts(rx), _counts(own)
         d = {name: value - getattr(rx0, name) for name, value in rx_now.items()}
         o = {name: value - getattr(own0, name) for name, value in own_now.items()}
         timeout = self.config.timeout_ns
@@ -685,6 +690,11 @@ class PccLink:
         gaps = self.gaps
         return {"loop_stalls": gaps.stalls, "loop_stalls_descheduled": gaps.descheduled,
                 "loop_stall_max_s": gaps.max_ns * 1e-9, "loop_stall_max_cpu_s": gaps.max_cpu_ns * 1e-9}
+
+
+def _counts(counters) -> dict[str, int]:
+    """A counters dataclass as {name: value}: dataclasses.asdict's deep copy costs more than the rest of a status."""
+    return {f.name: getattr(counters, f.name) for f in fields(counters)}
 
 
 _NOT_FRESH_COUNTERS = {STALE: "stale_samples", REPEATED_INDEX: "repeated_sample_index",

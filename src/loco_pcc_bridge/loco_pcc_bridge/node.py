@@ -98,6 +98,8 @@ class BridgeNode(LifecycleNode):
         self._pending, self._pending_lock = None, threading.Lock()    # receive_mode handoff
         self._polling = threading.Lock()                                # receive_mode spin
         self._timers: list[Any] = []
+        self._diagnostics_pending = False
+        self._sent_at_diagnostics = 0
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -162,7 +164,7 @@ class BridgeNode(LifecycleNode):
             self._thread.start()
         else:
             self._timers.append(self.create_timer(self.params["poll_period_s"], self._poll, clock=steady))
-        self._timers.append(self.create_timer(self.params["diagnostics_period_s"], self._publish_diagnostics,
+        self._timers.append(self.create_timer(self.params["diagnostics_period_s"], self._diagnostics_due,
                                               clock=steady))
         wait_for = self.params["wait_for_subscribers"]
         rc.wait_then(self, lambda: (self.raw_pub["motor_feedback"].get_subscription_count() >= wait_for
@@ -271,9 +273,23 @@ class BridgeNode(LifecycleNode):
 
     def _on_command(self, msg: Any) -> None:
         if self._running.is_set():
-            self.link.send_command(m.stamp_of(msg), msg.torque_setpoint, msg.mode, msg.fault_flags)
+            sent = self.link.send_command(m.stamp_of(msg), msg.torque_setpoint, msg.mode, msg.fault_flags)
+            if sent and self._diagnostics_pending:
+                self._publish_diagnostics()
+
+    def _diagnostics_due(self) -> None:
+        """While commands flow, /diagnostics goes out right after the next one is sent, in the loop's slack
+        before the next frame (building and publishing it takes some 0.3-1 ms, most of a 1 kHz period);
+        otherwise at once."""
+        sent = self.link.counters.commands_sent
+        if self.link.exchanging() and sent != self._sent_at_diagnostics and not self._diagnostics_pending:
+            self._diagnostics_pending = True
+        else:                                  # no command since the last one (or none came after the last tick)
+            self._publish_diagnostics()
 
     def _publish_diagnostics(self) -> None:
+        self._diagnostics_pending = False
+        self._sent_at_diagnostics = self.link.counters.commands_sent
         self.pub["/diagnostics"](diagnostics_cdr(self.link.status(), self.link.config.pcc.url))
 
     def finish(self) -> None:
