@@ -126,3 +126,63 @@ def test_reset_restarts_the_ceiling(params, tables):
     again = [ctrl.step(_estimate(params), _omega(params), np.zeros(4), 8).torque_setpoint[3] for _ in range(20)]
     np.testing.assert_array_equal(first, again)
     assert dataclasses.is_dataclass(ctrl.robust)
+
+
+def _front_slipping(params, lam11, lam22=0.005, mu=0.05, v=10.0):
+    """Every motor at the same speed, but axle 11's wheel larger (worn the other way): it runs lam11, the
+    others lam22. The speed-differential PD sees nothing; only axle 11's own slip tells."""
+    est = _estimate(params, v=v, lam22=lam22, mu=mu)
+    est.slip_ratio[:] = (lam11, lam22, lam22, lam22)
+    return est, np.full(4, v * (1.0 + lam22) * params.traction.R / params.geometry.r)
+
+
+def test_axle_guard_holds_a_slipping_front_axle_with_the_rear_pi_on_its_own_slip(params, tables):
+    """A front axle above lambda_R while the rear is fine: without the guard nothing acts on its own slip
+    (the PD only equalises speeds); with it, T_11 <= T_c - T_guard, T_guard the seed's PI on lambda_11."""
+    guarded = SlipController(params, DT, ControllerConfig(kind="robust"), tables=tables)
+    unguarded = SlipController(params, DT, ControllerConfig(kind="robust", robust=RobustSettings(axle_guard=False)),
+                               tables=tables)
+    reference_pi = PISlipController(PIGains.slow(params.controller), PIGains.fast(params.controller), DT)
+    est, omega = _front_slipping(params, lam11=0.08)
+    ceiling = 0.0
+    for _ in range(600):                           # the ceiling reaches T* (0.5 s) and the guard builds up
+        a = guarded.step(est, omega, np.zeros(4), 8)
+        b = unguarded.step(est, omega, np.zeros(4), 8)
+        ceiling, rise = guarded._ceiling[0], guarded._ceiling[0] - ceiling
+        if rise > 0.0 and reference_pi.reaction > 0.0:
+            reference_pi.shift(rise)                   # the anti-windup against the ceiling's rise, as the rear's
+        t_guard = reference_pi.step(0.08, a.slip_ratio_reference, 10.0, ceiling)
+        assert a.torque_setpoint[0] == pytest.approx(min(b.torque_setpoint[0], ceiling - t_guard), rel=1e-9,
+                                                     abs=1e-9)
+    assert t_guard > 0.2 * ceiling and a.torque_setpoint[0] < 0.8 * b.torque_setpoint[0]
+    np.testing.assert_array_equal(a.torque_setpoint[1:], b.torque_setpoint[1:])      # the others untouched
+
+
+def test_axle_guard_gives_the_torque_back_below_the_reference(params, tables):
+    guarded = SlipController(params, DT, ControllerConfig(kind="robust"), tables=tables)
+    unguarded = SlipController(params, DT, ControllerConfig(kind="robust", robust=RobustSettings(axle_guard=False)),
+                               tables=tables)
+    slipping, omega_slip = _front_slipping(params, lam11=0.08)
+    calm, omega = _front_slipping(params, lam11=0.005)
+    for _ in range(600):
+        guarded.step(slipping, omega_slip, np.zeros(4), 8)
+        unguarded.step(slipping, omega_slip, np.zeros(4), 8)
+    for _ in range(2000):                          # the fast set unwinds the guard to zero within ~0.5 s
+        a = guarded.step(calm, omega, np.zeros(4), 8)
+        b = unguarded.step(calm, omega, np.zeros(4), 8)
+    np.testing.assert_array_equal(a.torque_setpoint, b.torque_setpoint)
+
+
+def test_axle_guard_holds_on_an_unusable_estimate(params, tables):
+    from loco_core.signals import STATUS_NOT_CONVERGED
+
+    ctrl = SlipController(params, DT, ControllerConfig(kind="robust"), tables=tables)
+    est, omega = _front_slipping(params, lam11=0.08)
+    for _ in range(600):
+        ctrl.step(est, omega, np.zeros(4), 8)
+    held = ctrl._guard[0, 1]
+    bad = dataclasses.replace(est, status=STATUS_NOT_CONVERGED)
+    bad.slip_ratio[0] = math.nan
+    for _ in range(50):
+        cmd = ctrl.step(bad, omega, np.zeros(4), 8)
+    assert ctrl._guard[0, 1] == pytest.approx(held) and cmd.torque_setpoint[0] <= ctrl._ceiling[0] - held + 1e-9

@@ -67,6 +67,7 @@ from loco_core.signals import (FAULT_ESTIMATE_INVALID, FAULT_ESTIMATE_STALE, FAU
                                Estimate, TorqueCommand, read_only_arrays)
 from loco_core.jit import kernel
 from loco_core.traction import NOTCH_MAX, max_motor_torque, setpoint_kernel, traction_constants
+from loco_slip_control.pi_slip import FAST_ACTIVE as PI_FAST_ACTIVE
 from loco_slip_control.pi_slip import REACTION as PI_REACTION
 from loco_slip_control.pi_slip import PIGains, PISlipController, pi_hold, pi_shift, pi_step
 from loco_slip_control.reference import LEVEL as REF_LEVEL
@@ -124,11 +125,16 @@ class RobustSettings:
     hold_on_ceiling_rise: anti-windup against the notch ceiling: while a reaction acts
         (T_react > 0), a rise of T_c shifts T_react and the PI's integrator by the same amount
         (PISlipController.shift), so the applied torque stays where the slip loop had it.
+    axle_guard: every front axle (11, 12, 21) gets a PI of its own on its own estimated slip
+        against lambda_R, the seed's PI of Fig 5.3 with its gains (the wheelsets are alike, so
+        G_new (5.19) is each one's plant): T_ij = min(PD output, T_c,ij - T_guard,ij). Below the
+        reference the guard's reaction unwinds to 0 and the seed's structure acts alone.
     """
 
     reference_margin: float = 0.7
     ceiling_rise_time_s: float | None = 0.5
     hold_on_ceiling_rise: bool = True
+    axle_guard: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.reference_margin, (int, float)) and math.isfinite(self.reference_margin)
@@ -141,6 +147,8 @@ class RobustSettings:
                              f"got {self.ceiling_rise_time_s!r}")
         if not isinstance(self.hold_on_ceiling_rise, bool):
             raise ValueError(f"robust.hold_on_ceiling_rise: must be true or false, got {self.hold_on_ceiling_rise!r}")
+        if not isinstance(self.axle_guard, bool):
+            raise ValueError(f"robust.axle_guard: must be true or false, got {self.axle_guard!r}")
 
 
 def _default_scale() -> dict[str, float]:
@@ -275,22 +283,25 @@ def _rule_based_step(state, settings, held, traction, omega, notch, v_ref, a_ref
 
 
 @kernel
-def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status, measured_torque, out,
-               held, traction, ceiling, ceiling_step, hold_on_rise, invalid_mask,
+def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status, measured_torque, slip_ratios,
+               out, held, traction, ceiling, ceiling_step, hold_on_rise, invalid_mask,
                reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid,
-               pi, pi_gains, dt, pd, pd_gains):
+               pi, pi_gains, dt, pd, pd_gains, guard_on, guard):
     """Steps 1-4 of SlipController (module docstring) into out; returns (faults, mode, level, T_react, lambda_R).
 
     The period's inputs come first (measured_torque: the rear drive's applied torque for
     feedforward="measured", else NaN), then SlipController._fixed: the state arrays, updated in
     place, and the settings. ceiling: T_c, rising at most ceiling_step a period (inf: T_c = T*).
+    slip_ratios: every axle's estimated slip ratio, for the axle guard (guard_on; guard: its PI states).
     """
-    previous = ceiling[REAR]
+    rises = np.empty(4)
     faults = _condition(held, traction, omega, notch, out)     # out: T* until step 3
     for j in range(4):
         raised = ceiling[j] + ceiling_step
+        previous = ceiling[j]
         ceiling[j] = out[j] if out[j] < raised else raised
-    rise = ceiling[REAR] - previous
+        rises[j] = ceiling[j] - previous
+    rise = rises[REAR]
     finite = (math.isfinite(velocity) and math.isfinite(slip_ratio) and math.isfinite(mu_hat)
               and math.isfinite(normal_force))
     if status & STATUS_RADAR_STALE:
@@ -319,8 +330,31 @@ def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status,
             out[j] = pd_axle(pd_gains, pd, j, held[REAR], held[j], feedforward, ceiling[j])
         if not pd_ok:
             out[j] = feedforward_only if feedforward_only < ceiling[j] else ceiling[j]
+    if guard_on:
+        _guard_front_axles(guard, pi_gains, dt, slip_ratios, lam_r, velocity, ceiling, rises, hold_on_rise,
+                           mode == MODE_SLIP_CONTROL, out)
     faults = _finish(out, ceiling, faults)
     return faults, mode, int(reference[REF_LEVEL]), _finite_or_zero(t_react), _finite_or_zero(lam_r)
+
+
+@kernel
+def _guard_front_axles(guard, pi_gains, dt, slip_ratios, lam_r, velocity, ceiling, rises, hold_on_rise, usable, out):
+    """Kind robust's axle guard (RobustSettings.axle_guard): T_ij <= T_c,ij - T_guard,ij for ij = 11, 12, 21.
+
+    Each guard is the rear's PI (Fig 5.3, its gains) on its own axle's slip; with the estimate
+    unusable, or the axle's slip not finite, it holds its reaction as the rear PI does.
+    """
+    for j in range(3):
+        state = guard[j]
+        if usable and math.isfinite(slip_ratios[j]):
+            if rises[j] > 0.0 and hold_on_rise and state[PI_REACTION] > 0.0:
+                pi_shift(state, rises[j])
+            t_guard = pi_step(state, pi_gains, dt, slip_ratios[j], lam_r, velocity, ceiling[j])
+        else:
+            t_guard = pi_hold(state, ceiling[j])
+        limit = ceiling[j] - t_guard
+        if out[j] > limit:
+            out[j] = limit
 
 
 # --- the controllers ---------------------------------------------------------------------------
@@ -464,6 +498,8 @@ class SlipController(_Base):
         ceiling_rate = (t_max / robust.ceiling_rise_time_s
                         if robust is not None and robust.ceiling_rise_time_s is not None else math.inf)
         self._ceiling = np.zeros(4)   # T_c; with an infinite rate, T*
+        self._guard = np.zeros((3, 3))   # the axle guard's PI states (pi_slip's layout), one row per front axle
+        self._guard[:, PI_FAST_ACTIVE] = 1.0
         self.reference = SlipRatioReference(params, self.tables, mode=mode, scale=scale,
                                             constant=config.constant_slip_ratio,
                                             single_level=config.single_curve_level)
@@ -475,11 +511,11 @@ class SlipController(_Base):
         self._fixed = (self._held, self._traction, self._ceiling, ceiling_rate * self.dt,
                        robust is not None and robust.hold_on_ceiling_rise, config.invalid_status_mask,
                        self.reference.state, *self.reference.kernel_args(), self.pi.state, self.pi.gains, self.pi.dt,
-                       self.pd.state, self.pd.gains)
+                       self.pd.state, self.pd.gains, robust is not None and robust.axle_guard, self._guard)
         self._warm_up()
 
     def _states(self) -> tuple[np.ndarray, ...]:
-        return self._held, self._ceiling, self.reference.state, self.pi.state, self.pd.state
+        return self._held, self._ceiling, self.reference.state, self.pi.state, self.pd.state, self._guard
 
     def reset(self) -> None:
         self._held[:] = 0.0
@@ -487,22 +523,31 @@ class SlipController(_Base):
         self.pd.reset()
         self.reference.reset()
         self._ceiling[:] = 0.0
+        self._guard[:] = 0.0
+        self._guard[:, PI_FAST_ACTIVE] = 1.0
 
     def step(self, estimate: Estimate, motor_velocity, motor_torque, notch) -> TorqueCommand:
         try:
             lam = float(estimate.slip_ratio[REAR])
             mu = float(estimate.adhesion_coefficient[REAR])
             f_n = float(estimate.normal_force[REAR])
+            slip_ratios = np.asarray(estimate.slip_ratio, dtype=float)
+            if slip_ratios.shape != (4,):
+                slip_ratios = _NO_SLIP_RATIOS
         except (IndexError, TypeError, ValueError):
             lam = mu = f_n = math.nan
+            slip_ratios = _NO_SLIP_RATIOS
         measured = float(np.asarray(motor_torque, dtype=float)[REAR]) if self._measured_feedforward else math.nan
         torque = np.empty(4)
         faults, mode, level, reaction, reference = _slip_step(
             self._motor_velocity(motor_velocity), self._notch(notch), float(estimate.velocity), lam, mu, f_n,
-            estimate.status, measured, torque, *self._fixed)
+            estimate.status, measured, slip_ratios, torque, *self._fixed)
         level = self._level_codes[level] if self.reference.mode == "adaptive" else LEVEL_UNKNOWN
         return TorqueCommand(stamp_ns=int(estimate.stamp_ns), torque_setpoint=torque, reaction_torque=reaction,
                              slip_ratio_reference=reference, detected_level=level, mode=mode, fault_flags=faults)
+
+
+_NO_SLIP_RATIOS = np.full(4, math.nan)
 
 
 def make_controller(params: LocoParameters, dt: float, config: ControllerConfig | None = None,
