@@ -10,13 +10,26 @@ to a higher notch. The start counts as a notch increase when the first notch is 
 (the train starts with zero motor torque).
 
 Definitions
- * excursion_time_s: after each adhesion drop or notch increase ("excursion event"), per
-   axle, the time the true slip ratio spends above EXCURSION_FACTOR (1.25) times its true
-   Polach peak lambda_peak(level, Q, v) at the actual wheel load Q = F_N / 2 and speed v,
-   counted until the next excursion event (or the end): sum of the sample periods of the
-   samples above. `recovered` is False when the axle is still above at the window's end.
-   The peak comes from the pseudo-static tables of loco_slip_control.reference (PolachCurve
-   maxima on a (Q, v) grid, bilinear; within 0.03 % of PolachCurve.peak).
+ * suppression_s (issue 22): after each adhesion drop or notch increase ("excursion event"),
+   per axle, the time from the event to the end of the *last* sample whose true slip ratio is
+   above EXCURSION_FACTOR (1.25) times its true Polach peak lambda_peak(level, Q, v) at the
+   actual wheel load Q = F_N / 2 and speed v, within the event's window (until the next
+   excursion event, or the end of the run); 0 if the axle never goes above. This is the seed's
+   suppression time (Section 5.6: after the adhesion drop "the unstable slip is suppressed
+   within 1.4 s. After that, the slip controller effectively prevents unstable slip"; reading
+   notes: "suppressed within 1.4 s of an adhesion drop, and does not recur"): the slip counts
+   as suppressed only once it stays below, so a slip that hovers about the line or crosses it
+   again and again counts until its last crossing, not only its time above. An axle still
+   above at the window's end gets the whole window, and `recovered` False. (The seed measures
+   the rear wheelset against its reference, loco_slip_control.metrics.suppression_times; this
+   is every axle against 1.25 x the true peak.) A sample stands for its sample period, so a
+   single excursion that starts at the event has suppression_s equal to time_above_s.
+ * time_above_s: beside it, per event and axle, the sum of the sample periods of the samples
+   above the same line in the same window (the sweep's excursion time before issue 22). The
+   peak comes from the pseudo-static tables of loco_slip_control.reference (PolachCurve
+   maxima on a (Q, v) grid, bilinear; within 0.03 % of PolachCurve.peak). Per run:
+   max_suppression_s and max_excursion_time_s, the largest over events and axles;
+   unrecovered_excursions, the events with an axle still above at the window's end.
  * max_slip_velocity_mps: per axle, the maximum true slip velocity.
  * adhesion_utilisation: the time average of sum_j F_a,j / sum_j mu_peak,j F_N,j over the
    samples where the notch's demand F_t(notch, v) of (2.1) exceeds that available adhesion
@@ -83,9 +96,19 @@ def sample_periods(time_s: np.ndarray) -> np.ndarray:
     return np.diff(t, append=2.0 * t[-1] - t[-2])
 
 
+def suppression_time(time_s: np.ndarray, periods: np.ndarray, above: np.ndarray, t0: float) -> float:
+    """Seconds from t0 to the end of the last sample above (0.0 if none): one axle's samples of one window."""
+    last = np.flatnonzero(above)
+    if last.size == 0:
+        return 0.0
+    k = int(last[-1])
+    return float(time_s[k] + periods[k] - t0)
+
+
 def excursion_times(time_s: np.ndarray, slip_ratio: np.ndarray, threshold: np.ndarray,
                     starts: Sequence[float]) -> list[dict]:
-    """Per start time: per axle, time above `threshold` until the next start, and whether it ended below.
+    """Per start time, per axle until the next start: suppression_s (to the end of the last sample above
+    `threshold`, the whole window if the last sample is above), time_above_s, and whether it ended below.
 
     slip_ratio, threshold: (n, 4). A NaN threshold never counts as exceeded.
     """
@@ -100,9 +123,11 @@ def excursion_times(time_s: np.ndarray, slip_ratio: np.ndarray, threshold: np.nd
         window = (t >= t0 - 1e-12) & (t < t1 - 1e-12)
         if not window.any():
             continue
-        inside = above[window]
-        time_above = (dt[window, None] * inside).sum(axis=0)
+        inside, t_w, dt_w = above[window], t[window], dt[window]
+        time_above = (dt_w[:, None] * inside).sum(axis=0)
         out.append({"t_s": t0,
+                    "suppression_s": {a: suppression_time(t_w, dt_w, inside[:, j], t0)
+                                      for j, a in enumerate(AXLE_NAMES)},
                     "time_above_s": {a: float(v) for a, v in zip(AXLE_NAMES, time_above)},
                     "recovered": {a: bool(not inside[-1, j]) for j, a in enumerate(AXLE_NAMES)}})
     return out
@@ -199,6 +224,7 @@ def run_metrics(time_s: np.ndarray, truth: Mapping[str, np.ndarray], notch: np.n
     for w in windows:
         w["kind"] = "+".join(sorted(kinds_at[w["t_s"]]))
     per_event_max = [max(w["time_above_s"].values()) for w in windows]
+    per_event_suppression = [max(w["suppression_s"].values()) for w in windows]
 
     available = np.sum(mu_peak * f_n, axis=1)
     delivered = f_a.sum(axis=1)
@@ -210,6 +236,7 @@ def run_metrics(time_s: np.ndarray, truth: Mapping[str, np.ndarray], notch: np.n
 
     result = {
         "excursion_events": windows,
+        "max_suppression_s": max(per_event_suppression) if per_event_suppression else 0.0,
         "max_excursion_time_s": max(per_event_max) if per_event_max else 0.0,
         "total_excursion_time_s": float(sum(per_event_max)),
         "unrecovered_excursions": sum(not all(w["recovered"].values()) for w in windows),
