@@ -14,7 +14,8 @@ import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from types import MappingProxyType
+from typing import Any, Mapping, Sequence
 
 import yaml
 
@@ -49,6 +50,46 @@ class AdhesionLevel:
     k_S: float = _p("-")
     mu_0: float = _p("-")
     B: float = _p("s/m", strict=False)
+
+
+CONDITION_RANGE = (-0.5, 4.0)
+"""The adhesion conditions `interpolated_level` takes. 0, 1, 2, 3 are Table B.2's very_low, low, wet, dry. Below
+0 the very_low-low segment goes on ("leaves": Table B.2's low is twice very_low in every parameter, so -0.5
+halves them, mu_0 = 0.015, and the line reaches zero at -1); above 3 the wet-dry segment ("sand": only mu_0
+differs, 4 gives 0.80, the upper end of clean dry steel on steel)."""
+POLACH_BOUNDS: Mapping[str, tuple[float, float]] = MappingProxyType(
+    {"k_A": (0.01, 1.0), "k_S": (0.01, 1.0), "mu_0": (0.005, 1.0), "B": (0.0, 10.0)})
+"""Physical range of each Polach parameter of an adhesion level: explicit scenario parameters outside are refused,
+extrapolated conditions are clamped into it. k_A, k_S reduce Kalker's creep stiffness (1: no reduction; some
+stiffness is left above 0), mu_0 is a friction coefficient (0.005: a third of the leaves' 0.015; above 1 is no
+wheel-rail contact), B (s/m) is the decay of mu with slip velocity (10 s/m: mu at mu_inf within 0.5 m/s)."""
+
+
+def interpolated_level(levels: Sequence[AdhesionLevel], condition: float) -> AdhesionLevel:
+    """The adhesion level of a continuous `condition` (docs/simulator.md, "Adhesion").
+
+    `levels`: at least two, ordered by adhesion as LocoParameters.adhesion_levels (very_low = 0 ... dry = 3).
+    At an integer condition: that level itself (bit for bit). Between two levels: each Polach parameter
+    (k_A, k_S, mu_0, B) linear in the condition; below the first and above the last: the end segment's line,
+    within CONDITION_RANGE, each parameter clamped into POLACH_BOUNDS. Named `condition <c>`.
+
+    Linear keeps every parameter between its neighbours' values; on Table B.2 the peak mu then rises strictly
+    with the condition over all of CONDITION_RANGE, at every wheel load and speed (test_polach, on a grid).
+    """
+    if len(levels) < 2:
+        raise ValueError(f"interpolated_level needs at least two levels, got {len(levels)}")
+    low, high = CONDITION_RANGE
+    if not (math.isfinite(condition) and low <= condition <= high):
+        raise ValueError(f"adhesion condition must be within [{low:g}, {high:g}], got {condition!r}")
+    top = len(levels) - 1
+    if float(condition).is_integer() and 0 <= condition <= top:
+        return levels[int(condition)]
+    i = min(max(int(math.floor(condition)), 0), top - 1)
+    a, b, f = levels[i], levels[i + 1], condition - i
+    values = {name: getattr(a, name) + f * (getattr(b, name) - getattr(a, name)) for name in POLACH_BOUNDS}
+    if not 0 <= condition <= top:
+        values = {name: min(max(v, POLACH_BOUNDS[name][0]), POLACH_BOUNDS[name][1]) for name, v in values.items()}
+    return AdhesionLevel(name=f"condition {float(condition)!r}", **values)
 
 
 @dataclass(frozen=True)
