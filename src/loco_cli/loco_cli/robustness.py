@@ -4,9 +4,10 @@ ROS-free: plain numpy arrays, n samples (one per PCC period), per-axle columns i
 order [11, 12, 21, 22], SI units. `run_metrics()` gives a case's whole JSON-ready dict;
 the functions it is made of take arrays and are tested on synthetic signals.
 
-Input events. Every change of the notch or of the true adhesion level is an input step;
-an *adhesion drop* is a change to a level with a lower mu_0, a *notch increase* a change
-to a higher notch. The start counts as a notch increase when the first notch is above 0
+Input events. Every change of the notch or of the true adhesion (a named level, a condition
+between them or explicit Polach parameters: loco_core.scenario) is an input step; an *adhesion
+drop* is a change to Polach parameters with a lower mu_0, a *notch increase* a change to a
+higher notch. The start counts as a notch increase when the first notch is above 0
 (the train starts with zero motor torque).
 
 Definitions
@@ -27,7 +28,9 @@ Definitions
  * time_above_s: beside it, per event and axle, the sum of the sample periods of the samples
    above the same line in the same window (the sweep's excursion time before issue 22). The
    peak comes from the pseudo-static tables of loco_slip_control.reference (PolachCurve
-   maxima on a (Q, v) grid, bilinear; within 0.03 % of PolachCurve.peak). Per run:
+   maxima on a (Q, v) grid, bilinear; within 0.03 % of PolachCurve.peak) of the Polach
+   parameters in force (loco_cli.sweep.case: from the scenario's schedule, since the truth's
+   level code names only the nearest of the four levels for a condition). Per run:
    max_suppression_s and max_excursion_time_s, the largest over events and axles;
    unrecovered_excursions, the events with an axle still above at the window's end.
  * max_slip_velocity_mps: per axle, the maximum true slip velocity.
@@ -51,7 +54,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Hashable, Mapping, Sequence
 
 import numpy as np
 
@@ -73,9 +76,10 @@ class InputEvent:
         return self.kind in ("notch_increase", "adhesion_drop")
 
 
-def input_events(notch_schedule: Sequence[tuple[float, int]], adhesion_schedule: Sequence[tuple[float, str]],
-                 level_mu_0: Mapping[str, float]) -> list[InputEvent]:
-    """Every change of the notch or adhesion level, in time order (see module docstring)."""
+def input_events(notch_schedule: Sequence[tuple[float, int]], adhesion_schedule: Sequence[tuple[float, Hashable]],
+                 level_mu_0: Mapping[Hashable, float]) -> list[InputEvent]:
+    """Every change of the notch or adhesion, in time order (see module docstring); `level_mu_0` maps each
+    adhesion schedule value (a level name, a condition, explicit parameters) to its mu_0."""
     events = []
     if notch_schedule and notch_schedule[0][1] > 0:
         events.append(InputEvent(float(notch_schedule[0][0]), "notch_increase"))
@@ -193,25 +197,29 @@ def estimator_errors(time_s: np.ndarray, truth: Mapping[str, np.ndarray], estima
 
 
 PeakFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
-"""(level codes (n,), wheel load Q (n,), velocity (n,)) -> (lambda_peak, mu_peak), NaN for an unknown level."""
+"""(adhesion keys (n,), wheel load Q (n,), velocity (n,)) -> (lambda_peak, mu_peak), NaN for an unknown key; the
+keys are the truth's level codes, or run_metrics' `adhesion_index`."""
 DemandFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(notch (n,), velocity (n,)) -> the locomotive's demanded tractive effort (n,), N."""
 
 
 def run_metrics(time_s: np.ndarray, truth: Mapping[str, np.ndarray], notch: np.ndarray,
                 estimates: Mapping[str, Mapping[str, np.ndarray]], events: Sequence[InputEvent],
-                peaks: PeakFunction, demand: DemandFunction, wheel_radius: float) -> dict:
+                peaks: PeakFunction, demand: DemandFunction, wheel_radius: float, *,
+                adhesion_index: np.ndarray | None = None) -> dict:
     """All the metrics of the module docstring for one run (JSON-ready: floats, None, dicts, lists).
 
     truth: velocity (n,); slip_ratio, slip_velocity, adhesion_force, normal_force,
     wheel_left_velocity, wheel_right_velocity (n, 4); adhesion_level (n,) codes.
+    adhesion_index (n,): the keys `peaks` gets per sample instead of those codes (loco_cli.sweep.case: the
+    index of each period's true Polach parameters).
     """
     t = np.asarray(time_s, dtype=float)
     t = t - t[0]
     v = np.asarray(truth["velocity"], dtype=float)
     f_a = np.asarray(truth["adhesion_force"], dtype=float)
     f_n = np.asarray(truth["normal_force"], dtype=float)
-    codes = np.asarray(truth["adhesion_level"]).astype(int)
+    codes = np.asarray(truth["adhesion_level"] if adhesion_index is None else adhesion_index).astype(int)
     lam_peak, mu_peak = np.empty_like(f_n), np.empty_like(f_n)
     for j in range(4):
         lam_peak[:, j], mu_peak[:, j] = peaks(codes, 0.5 * f_n[:, j], v)
