@@ -51,6 +51,83 @@ def test_excursion_time_counts_the_samples_above_until_the_next_event():
     assert windows[1]["recovered"]["22"] is False
 
 
+# The suppression time (issue 22) on a binary time base: every time and sum below is exact in floating point.
+BIN_DT = 2.0 ** -10
+
+
+def _suppression(above_01: np.ndarray, starts=(1.0,)) -> list[dict]:
+    """Windows of one axle (11) whose samples are above (1) or below (0) a line at 0.5; the others never above."""
+    t = np.arange(above_01.size) * BIN_DT
+    lam = np.zeros((t.size, 4))
+    lam[:, 0] = above_01
+    return rb.excursion_times(t, lam, np.full_like(lam, 0.5), list(starts))
+
+
+def _samples(seconds: float) -> int:
+    return int(seconds / BIN_DT)
+
+
+def test_a_single_excursion_from_the_event_is_suppressed_when_it_ends():
+    above = np.zeros(_samples(3.0))
+    above[_samples(1.0):_samples(1.5)] = 1.0
+    (w,) = _suppression(above)
+    assert w["suppression_s"] == {"11": 0.5, "12": 0.0, "21": 0.0, "22": 0.0}
+    assert w["time_above_s"]["11"] == w["suppression_s"]["11"]
+    assert w["recovered"]["11"] is True
+
+
+def test_an_excursion_that_starts_late_counts_from_the_event():
+    above = np.zeros(_samples(3.0))
+    above[_samples(1.25):_samples(1.5)] = 1.0
+    (w,) = _suppression(above)
+    assert w["suppression_s"]["11"] == 0.5 and w["time_above_s"]["11"] == 0.25
+
+
+def test_a_slip_hovering_about_the_line_counts_until_its_last_sample_above():
+    above = np.zeros(_samples(3.0))
+    start, end = _samples(1.0), _samples(1.75)
+    above[start:end:2] = 1.0                   # every other sample above for 0.75 s: half the time above
+    (w,) = _suppression(above)
+    last = start + (end - start - 1) // 2 * 2   # the last sample above, 0.75 s - 2 samples after the event
+    assert w["suppression_s"]["11"] == (last + 1) * BIN_DT - 1.0 == 0.75 - BIN_DT
+    assert w["time_above_s"]["11"] == 0.375
+    assert w["recovered"]["11"] is True
+
+
+def test_repeated_crossings_count_until_the_last_one():
+    above = np.zeros(_samples(4.0))
+    for a, b in ((1.0, 1.125), (1.5, 1.5625), (2.25, 2.375)):
+        above[_samples(a):_samples(b)] = 1.0
+    (w,) = _suppression(above)
+    assert w["suppression_s"]["11"] == 1.375
+    assert w["time_above_s"]["11"] == 0.3125
+
+
+def test_an_axle_still_above_at_the_windows_end_counts_the_whole_window_unrecovered():
+    above = np.zeros(_samples(4.0))
+    above[_samples(1.5):_samples(2.5)] = 1.0    # above past the next event at 2.0 s, below again at 2.5 s
+    above[_samples(3.75):] = 1.0                 # above at the end of the run
+    first, second, third = _suppression(above, starts=(1.0, 2.0, 3.0))
+    assert first["suppression_s"]["11"] == 1.0 and first["time_above_s"]["11"] == 0.5
+    assert first["recovered"]["11"] is False
+    assert second["suppression_s"]["11"] == 0.5 and second["recovered"]["11"] is True
+    assert third["suppression_s"]["11"] == 1.0 and third["time_above_s"]["11"] == 0.25
+    assert third["recovered"]["11"] is False
+    assert all(w["recovered"][a] for w in (first, second, third) for a in ("12", "21", "22"))
+
+
+def test_slip_before_the_first_event_and_an_unknown_peak_count_nothing():
+    t = np.arange(_samples(2.0)) * BIN_DT
+    lam = np.zeros((t.size, 4))
+    lam[:_samples(0.5), 0] = 1.0                # before the event
+    lam[:, 1] = 1.0                             # above throughout, but its peak is unknown
+    threshold = np.full_like(lam, 0.5)
+    threshold[:, 1] = np.nan
+    (w,) = rb.excursion_times(t, lam, threshold, [1.0])
+    assert w["suppression_s"] == {"11": 0.0, "12": 0.0, "21": 0.0, "22": 0.0}
+    assert all(w["recovered"].values())
+
+
 def test_utilisation_counts_only_where_demand_exceeds_adhesion():
     k, t = _time(2.0)
     available = np.full(k.size, 100e3)
@@ -142,6 +219,8 @@ def test_run_metrics_on_a_synthetic_run():
     (window,) = m["excursion_events"]
     assert window["kind"] == "adhesion_drop+notch_increase" and window["t_s"] == 1.0
     assert m["max_excursion_time_s"] == pytest.approx(0.3, abs=1e-9)
+    assert m["max_suppression_s"] == pytest.approx(0.3, abs=1e-9)
+    assert window["suppression_s"] == pytest.approx({a: 0.3 for a in rb.AXLE_NAMES}, abs=1e-9)
     assert m["unrecovered_excursions"] == 0
     assert m["adhesion_utilisation"] == pytest.approx(0.9, rel=1e-12)
     assert m["demand_exceeds_share"] == pytest.approx(0.5, rel=1e-12)

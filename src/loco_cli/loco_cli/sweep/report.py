@@ -1,13 +1,16 @@
 """DIR/report.md, DIR/summary.json and DIR/plots/*.png of a sweep, per controller kind.
 
 Distributions (ECDF plots, and median / 90th percentile / worst in the table) of the
-robustness metrics (loco_cli.robustness): excursion time, max slip velocity, adhesion
+robustness metrics (loco_cli.robustness): suppression time (issue 22: from an excursion
+event to the last sample above 1.25 x the true peak), max slip velocity, adhesion
 utilisation where the notch demands more than the rail gives, tractive impulse (and its
 share of what was possible), torsional amplitude, and the estimator's slip-ratio error and
-re-convergence time. Then the worst cases per controller kind (longest excursion, then
-highest slip velocity), each with the `loco offline` command that reruns it from its
-scenario file, the failed cases with their errors, and the rank correlation of the
-excursion time with each numeric factor.
+re-convergence time. The suppression time per axle (events, excursions, distribution and
+the shares within 1.0 s and 1.4 s) and the wear effect (suppression against an axle's
+rolling-radius error relative to the reference axle 22, binned at +-0.5 %). Then the worst
+cases per controller kind (longest suppression, then highest slip velocity), each with the
+`loco offline` command that reruns it from its scenario file, the failed cases with their
+errors, and the rank correlation of the suppression time with each numeric factor.
 """
 
 from __future__ import annotations
@@ -26,6 +29,94 @@ from loco_cli.sweep.spec import label
 from loco_cli.sweep.store import json_safe
 
 CONTROLLER_ORDER = ("none", "rule_based", "pi_constant", "pi_single_curve", "seed")
+AXLES = ("11", "12", "21", "22")
+REAR = "22"
+"""The reference axle: the seed's PI acts on it, the speed-differential PD makes the others follow its speed."""
+SUPPRESSION_LIMITS_S = (1.0, 1.4)
+"""The robust controller's suppression targets (docs/controller.md); 1.4 s is the seed's Section 5.6 result."""
+WEAR_BIN = 0.005
+"""Rolling-radius error relative to the reference beyond which a wheel counts as larger or smaller (0.5 %)."""
+WEAR_BINS = ("smaller", "within", "larger")
+
+
+def has_suppression(metrics: Mapping[str, Any]) -> bool:
+    """A record written since issue 22 (suppression_s per event and axle); older ones have time_above_s only."""
+    return "max_suppression_s" in metrics
+
+
+def event_suppressions(metrics: Mapping[str, Any], axle: str | None = None) -> list[float]:
+    """Per excursion event: one axle's suppression_s, or with axle None the worst axle's."""
+    events = metrics["excursion_events"]
+    if axle is None:
+        return [max(e["suppression_s"].values()) for e in events]
+    return [e["suppression_s"][axle] for e in events]
+
+
+def suppression_summary(values: Sequence[float]) -> dict[str, Any]:
+    """n, median, p90, max and the shares within SUPPRESSION_LIMITS_S of some suppression times (None if none)."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return {"n": 0, "median": None, "p90": None, "max": None, **{_share_key(x): None for x in SUPPRESSION_LIMITS_S}}
+    return {"n": int(v.size), "median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "max": float(v.max()),
+            **{_share_key(x): float(np.mean(v <= x)) for x in SUPPRESSION_LIMITS_S}}
+
+
+def _share_key(limit: float) -> str:
+    return f"share_within_{limit:g}_s"
+
+
+def per_axle_breakdown(records: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per axle (and "worst", the worst axle per event) over the ok records' excursion events: the events, the
+    excursions (suppression_s > 0), the unrecovered ones, and suppression_summary of its suppression_s."""
+    metrics = [r["metrics"] for r in records if r["status"] == "ok" and has_suppression(r["metrics"])]
+    out = {}
+    for axle in (*AXLES, None):
+        values = [v for m in metrics for v in event_suppressions(m, axle)]
+        unrecovered = sum((not all(e["recovered"].values())) if axle is None else (not e["recovered"][axle])
+                          for m in metrics for e in m["excursion_events"])
+        out[axle or "worst"] = {"events": len(values), "excursions": sum(v > 0.0 for v in values),
+                                "unrecovered": unrecovered, **suppression_summary(values)}
+    return out
+
+
+def radius_errors(scenario: Mapping[str, Any]) -> list[float]:
+    """A case's wheelset rolling-radius errors [e11, e12, e21, e22] (none: zeros; one number: all four)."""
+    e = scenario.get("wheel_radius_error", 0.0)
+    return [float(e)] * 4 if isinstance(e, (int, float)) else [float(x) for x in e]
+
+
+def relative_wear(e: Sequence[float]) -> dict[str, float]:
+    """Per axle, its radius error relative to the reference: e_j - e_22 for the front axles, and
+    e_22 - mean(e_11, e_12, e_21) for the rear (the front ones follow its speed)."""
+    front = [a for a in AXLES if a != REAR]
+    by_axle = dict(zip(AXLES, e))
+    out = {a: by_axle[a] - by_axle[REAR] for a in front}
+    out[REAR] = by_axle[REAR] - sum(by_axle[a] for a in front) / len(front)
+    return out
+
+
+def wear_bin(relative: float) -> str:
+    """'smaller' below -WEAR_BIN, 'larger' above +WEAR_BIN, else 'within' (the bounds included)."""
+    return "smaller" if relative < -WEAR_BIN else "larger" if relative > WEAR_BIN else "within"
+
+
+def wear_effect(records: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """{"front"|"rear": {bin: suppression_summary + mean}} of every (event, axle) of the ok records, binned by
+    the axle's relative_wear (front: axles 11, 12, 21 pooled)."""
+    values: dict[str, dict[str, list[float]]] = {g: {b: [] for b in WEAR_BINS} for g in ("front", "rear")}
+    for r in records:
+        if r["status"] != "ok" or not has_suppression(r["metrics"]):
+            continue
+        relative = relative_wear(radius_errors(r["scenario"]))
+        for axle in AXLES:
+            group = "rear" if axle == REAR else "front"
+            values[group][wear_bin(relative[axle])] += event_suppressions(r["metrics"], axle)
+    return {g: {b: {**suppression_summary(v), "mean": float(np.mean(v)) if v else None} for b, v in bins.items()}
+            for g, bins in values.items()}
+
+
+def _has_wear(records: Sequence[Mapping[str, Any]]) -> bool:
+    return any(r["status"] == "ok" and any(radius_errors(r["scenario"])) for r in records)
 
 
 def _estimator(metrics: Mapping[str, Any]) -> Mapping[str, Any] | None:
@@ -68,8 +159,8 @@ class Metric:
 
 
 METRICS = (
-    Metric("max_excursion_time_s", "max excursion time (slip ratio > 1.25 x Polach peak)", "s",
-           lambda m: m["max_excursion_time_s"]),
+    Metric("max_suppression_s", "max suppression time (event to the last slip ratio > 1.25 x Polach peak)", "s",
+           lambda m: m.get("max_suppression_s")),
     Metric("max_slip_velocity_mps", "max slip velocity", "m/s", lambda m: m["max_slip_velocity_all_mps"]),
     Metric("adhesion_utilisation", "adhesion utilisation where demand exceeds adhesion", "-",
            lambda m: m["adhesion_utilisation"], higher_is_better=True),
@@ -117,11 +208,12 @@ def _controllers(records: Sequence[Mapping[str, Any]]) -> list[str]:
 
 def _rank_key(record: Mapping[str, Any]) -> tuple[float, float]:
     m = record["metrics"]
-    return (m["max_excursion_time_s"], m["max_slip_velocity_all_mps"])
+    # a record from before issue 22 ranks by its time above, a lower bound of its suppression time
+    return (m.get("max_suppression_s", m["max_excursion_time_s"]), m["max_slip_velocity_all_mps"])
 
 
 def worst_by_controller(spec, records: Mapping[str, Mapping[str, Any]], n: int) -> dict[str, list[str]]:
-    """Per controller kind: the ids of its n ok cases of longest excursion time (then highest slip velocity)."""
+    """Per controller kind: the ids of its n ok cases of longest suppression time (then highest slip velocity)."""
     ids = {c.id for c in spec.cases}
     ok = [r for cid, r in records.items() if cid in ids and r["status"] == "ok"]
     out = {}
@@ -169,23 +261,24 @@ def _time_at_levels(scenario: Mapping[str, Any], levels: Sequence[str]) -> float
     return float(sum(end - e["t"] for e, end in zip(schedule, ends) if e["level"] in levels))
 
 
-def _axle_time_above(record: Mapping[str, Any], axle: str) -> float:
-    return float(sum(w["time_above_s"][axle] for w in record["metrics"]["excursion_events"]))
+def _axle_suppression(record: Mapping[str, Any], axle: str) -> float:
+    return float(sum(event_suppressions(record["metrics"], axle)))
 
 
 def _radius_correlations(records: Sequence[Mapping[str, Any]]) -> dict[str, float | None]:
     """Per-axle: a front axle's radius error relative to the rear's (the speed-differential PD equalises motor
-    speeds, so that difference becomes a slip difference) against its own time above; the rear's own error."""
+    speeds, so that difference becomes a slip difference) against its own suppression time summed over the
+    case's events; the rear's own error."""
     front_x, front_y, rear_x, rear_y = [], [], [], []
     for r in records:
-        if r["status"] != "ok" or "wheel_radius_error" not in r["factors"]:
+        if r["status"] != "ok" or "wheel_radius_error" not in r["factors"] or not has_suppression(r["metrics"]):
             continue
-        e = r["scenario"]["wheel_radius_error"]
-        for j, axle in enumerate(("11", "12", "21")):
+        e = radius_errors(r["scenario"])
+        for j, axle in enumerate(AXLES[:3]):
             front_x.append(e[j] - e[3])
-            front_y.append(_axle_time_above(r, axle))
+            front_y.append(_axle_suppression(r, axle))
         rear_x.append(e[3])
-        rear_y.append(_axle_time_above(r, "22"))
+        rear_y.append(_axle_suppression(r, REAR))
     return {"front": _spearman(np.array(front_x), np.array(front_y)),
             "rear": _spearman(np.array(rear_x), np.array(rear_y))}
 
@@ -200,9 +293,10 @@ def _spearman(x: np.ndarray, y: np.ndarray) -> float | None:
 
 
 def _ecdf_plot(path: Path, metric: Metric, groups: Mapping[str, np.ndarray],
-               possible: Mapping[str, int] | None = None) -> bool:
+               possible: Mapping[str, int] | None = None, *, of: str = "cases", marks: Sequence[float] = ()) -> bool:
     """The ECDF of each group; with `possible` (cases per group that could have the metric), each curve is a
-    share of those, so it tops out at the share that has it, and the title says "N of M cases ..."."""
+    share of those, so it tops out at the share that has it, and the title says "N of M cases ...".
+    `of` names what the values are of (cases, events); `marks` are x values drawn as vertical lines."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -228,7 +322,9 @@ def _ecdf_plot(path: Path, metric: Metric, groups: Mapping[str, np.ndarray],
         covered = sum(int(v.size) for v in groups.values())
         ax.set_title(coverage_title(metric, covered, sum(possible.values())), fontsize=10)
     ax.set_xlabel(f"{metric.title} ({metric.unit})" if metric.unit != "-" else metric.title)
-    ax.set_ylabel("share of cases <= x" if possible is None else "share of all the kind's cases <= x")
+    for x in marks:
+        ax.axvline(x, color="0.4", linestyle=":", linewidth=1.0)
+    ax.set_ylabel(f"share of {of} <= x" if possible is None else "share of all the kind's cases <= x")
     ax.set_ylim(0.0, 1.02)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
@@ -236,6 +332,66 @@ def _ecdf_plot(path: Path, metric: Metric, groups: Mapping[str, np.ndarray],
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return True
+
+
+EVENT_METRIC = Metric("suppression_per_event_s", "suppression time per excursion event, worst axle", "s",
+                      lambda m: None)
+"""The ECDF over events (not cases) that the targets judge; the dotted lines are SUPPRESSION_LIMITS_S."""
+
+
+def _share_cell(value: float | None) -> str:
+    return "-" if value is None else f"{100.0 * value:.1f} %"
+
+
+def _per_axle_section(kinds: Sequence[str], by_kind: Mapping[str, Sequence[Mapping[str, Any]]]
+                      ) -> tuple[list[str], dict[str, Any]]:
+    """The per-axle suppression table (markdown lines) and its numbers by kind and axle."""
+    limits = " | ".join(f"events <= {x:g} s" for x in SUPPRESSION_LIMITS_S)
+    lines = ["", "## Suppression per axle", "",
+             "Per excursion event and axle, the time from the event to the axle's last sample above 1.25 x its "
+             "true peak before the next event (`suppression_s`); *excursions* are the events in which the axle "
+             "went above at all, *unrecovered* those it was still above at the window's end (counted as the whole "
+             "window); *worst* is the worst axle per event, as the targets count it.", "",
+             f"| controller | axle | events | excursions | unrecovered | suppression: median / p90 / max, s | {limits} |",
+             "|" + "---|" * (6 + len(SUPPRESSION_LIMITS_S))]
+    data = {}
+    for kind in kinds:
+        data[kind] = per_axle_breakdown(by_kind[kind])
+        for axle, e in data[kind].items():
+            if not e["events"]:
+                continue
+            shares = " | ".join(_share_cell(e[_share_key(x)]) for x in SUPPRESSION_LIMITS_S)
+            lines.append(f"| {kind} | {axle} | {e['events']} | {e['excursions']} | {e['unrecovered']} | "
+                         f"{e['median']:.2f} / {e['p90']:.2f} / {e['max']:.2f} | {shares} |")
+    return lines, data
+
+
+def _wear_section(kinds: Sequence[str], by_kind: Mapping[str, Sequence[Mapping[str, Any]]]
+                  ) -> tuple[list[str], dict[str, Any]]:
+    """The wear-effect table (markdown lines) and its numbers by kind, group and bin."""
+    pct = f"{100.0 * WEAR_BIN:g} %"
+    heads = {"smaller": f"< -{pct}", "within": f"within +-{pct}", "larger": f"> +{pct}"}
+    columns = [f"front, e_j - e_22 {heads[b]}" for b in WEAR_BINS] + \
+              [f"rear, e_22 - mean(front) {heads[b]}" for b in WEAR_BINS]
+    lines = ["", "## Wear effect", "",
+             "Suppression time per excursion event and axle, binned by the axle's rolling-radius error relative to "
+             "the reference: a front axle's (11, 12, 21 pooled) against the rear's, the rear's against the mean of "
+             "the front ones (the speed-differential PD makes the front axles follow the rear's speed, so a larger "
+             "front wheel runs more slip). Each cell: mean suppression / share of events <= "
+             f"{SUPPRESSION_LIMITS_S[0]:g} s (axle-events).", "",
+             "| controller | " + " | ".join(columns) + " |", "|" + "---|" * (len(columns) + 1)]
+    data = {}
+    for kind in kinds:
+        data[kind] = wear_effect(by_kind[kind])
+        cells = [_wear_cell(data[kind][g][b]) for g in ("front", "rear") for b in WEAR_BINS]
+        lines.append(f"| {kind} | " + " | ".join(cells) + " |")
+    return lines, data
+
+
+def _wear_cell(entry: Mapping[str, Any]) -> str:
+    if not entry["n"]:
+        return "- (0)"
+    return f"{entry['mean']:.2f} s / {_share_cell(entry[_share_key(SUPPRESSION_LIMITS_S[0])])} ({entry['n']})"
 
 
 def _environments(records: Sequence[Mapping[str, Any]]) -> dict[str, tuple[dict, list[str]]]:
@@ -335,9 +491,17 @@ def write_report(outcome, *, plots: bool = True) -> Path:
         lines += ["Per case (median on its worker): " + ", ".join(f"{k[:-2]} {v:.2f} s" for k, v in med.items())
                   + " (setup builds the controller, including its pseudo-static peak tables)."]
         summary["median_case_timing_s"] = med
-    lines += ["", "Metrics are computed from the simulator's ground truth (`loco_cli/robustness.py`): an "
-              "*excursion* is the time an axle's slip ratio spends above 1.25 x its true Polach peak (at the "
-              "actual wheel load and speed) after an adhesion drop or a notch increase (the start counts as one); "
+    stale = sum(r["status"] == "ok" and not has_suppression(r["metrics"]) for r in records)
+    if stale:
+        lines += [f"**{stale} ok case(s) recorded before suppression_s** (issue 22; time above the line only): "
+                  "their suppression figures are missing from this report. Rerun the sweep into a new --out "
+                  "(--resume keeps such lines: a case's id does not change with the code)."]
+    lines += ["", "Metrics are computed from the simulator's ground truth (`loco_cli/robustness.py`): an axle's "
+              "*suppression time* after an adhesion drop or a notch increase (the start counts as one) runs from "
+              "the event to its last sample with the slip ratio above 1.25 x its true Polach peak (at the actual "
+              "wheel load and speed) before the next such event, the whole window if it is still above at the "
+              "window's end (the seed's Section 5.6: slip suppressed, and not recurring); the records keep the "
+              "time above the line beside it (`time_above_s`); "
               "*utilisation* is the delivered over the available adhesion force, averaged only where the notch "
               "demands more than the rail gives; the estimator columns are those of the estimator feeding the "
               "controller, against the truth.", ""]
@@ -374,6 +538,11 @@ def write_report(outcome, *, plots: bool = True) -> Path:
     for kind in kinds:
         e = summary["controllers"][kind]
         lines.append(f"| {kind} | {e['cases_with_unrecovered_excursion']} | {e['cases_with_unconverged_estimator_step']} |")
+    axle_lines, summary["suppression_per_axle"] = _per_axle_section(kinds, by_kind)
+    lines += axle_lines
+    if _has_wear(ok):
+        wear_lines, summary["wear_effect"] = _wear_section(kinds, by_kind)
+        lines += wear_lines
 
     # ---- plots
     if plots and ok:
@@ -390,39 +559,45 @@ def write_report(outcome, *, plots: bool = True) -> Path:
                     lines += ["", f"{coverage_title(metric, covered, total)}: the plot covers those (each curve a "
                               "share of all its kind's cases, so it tops out at the share that re-converged).", ""]
                     summary.setdefault("coverage", {})[metric.key] = {"cases": covered, "of": total}
+        events = {k: np.array([v for r in by_kind[k] if r["status"] == "ok" and has_suppression(r["metrics"])
+                               for v in event_suppressions(r["metrics"])]) for k in kinds}
+        if _ecdf_plot(plot_dir / f"{EVENT_METRIC.key}.png", EVENT_METRIC, events, of="events",
+                      marks=SUPPRESSION_LIMITS_S):
+            lines.append(f"![{EVENT_METRIC.title}](plots/{EVENT_METRIC.key}.png)")
         lines.append("")
 
     # ---- sensitivity
     factor_names = sorted({n for r in ok for n in _numeric_factors(r)})
     if factor_names:
-        lines += ["## What the excursion time depends on", "",
-                  "Spearman rank correlation of each case's max excursion time with each numeric factor, per "
+        lines += ["## What the suppression time depends on", "",
+                  "Spearman rank correlation of each case's max suppression time with each numeric factor, per "
                   "controller kind (|rho| near 1: the factor orders the cases; near 0: no monotonic effect).", "",
                   "| factor | " + " | ".join(kinds) + " |", "|" + "---|" * (len(kinds) + 1)]
-        summary["excursion_rank_correlation"] = {}
+        summary["suppression_rank_correlation"] = {}
         for name in factor_names:
             cells = []
             for kind in kinds:
-                rs = [r for r in by_kind[kind] if r["status"] == "ok" and name in _numeric_factors(r)]
+                rs = [r for r in by_kind[kind] if r["status"] == "ok" and has_suppression(r["metrics"])
+                      and name in _numeric_factors(r)]
                 x = np.array([_numeric_factors(r)[name] for r in rs])
-                y = np.array([r["metrics"]["max_excursion_time_s"] for r in rs])
+                y = np.array([r["metrics"]["max_suppression_s"] for r in rs])
                 rho = _spearman(x, y)
-                summary["excursion_rank_correlation"].setdefault(name, {})[kind] = rho
+                summary["suppression_rank_correlation"].setdefault(name, {})[kind] = rho
                 cells.append(_fmt(rho, 2))
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         radius = {kind: _radius_correlations(by_kind[kind]) for kind in kinds}
         if any(v is not None for r in radius.values() for v in r.values()):
             summary["radius_rank_correlation"] = radius
-            lines += ["| per axle: e_j - e_22 vs axle j's time above (11, 12, 21 pooled) | "
+            lines += ["| per axle: e_j - e_22 vs axle j's suppression time (11, 12, 21 pooled) | "
                       + " | ".join(_fmt(radius[k]["front"], 2) for k in kinds) + " |",
-                      "| per axle: e_22 vs axle 22's time above | "
+                      "| per axle: e_22 vs axle 22's suppression time | "
                       + " | ".join(_fmt(radius[k]["rear"], 2) for k in kinds) + " |"]
         lines.append("")
 
     # ---- worst cases
     worst = worst_cases(spec, outcome.records)
     by_id = {c.id: c for c in spec.cases}
-    lines += ["## Worst cases", "", "Per controller kind, the cases with the longest excursion (then the highest slip "
+    lines += ["## Worst cases", "", "Per controller kind, the cases with the longest suppression (then the highest slip "
               "velocity). Each is written out as a scenario file with its bag; the command reruns it.", ""]
     summary["worst"] = {}
     for kind, ids in worst.items():
@@ -438,13 +613,15 @@ def write_report(outcome, *, plots: bool = True) -> Path:
             rerun = rerun_details(out, cid)
             reproduced = rerun.get("reproduced")
             factors = "; ".join(f"{k} = {label(v)}" for k, v in case.factors.items())
-            lines += [f"- `{cid}` (case {case.index}): excursion {_fmt(m['max_excursion_time_s'])} s, "
+            lines += [f"- `{cid}` (case {case.index}): suppression {_fmt(m.get('max_suppression_s'))} s "
+                      f"(time above {_fmt(m['max_excursion_time_s'])} s), "
                       f"max slip velocity {_fmt(m['max_slip_velocity_all_mps'])} m/s, utilisation "
                       f"{_fmt(m['adhesion_utilisation'])}; {factors}",
                       f"  - bag: `{bag}`" + ("" if bag.exists() else " (not written)")
                       + rerun_verdict(rerun, mixed=len(environments) > 1),
                       f"  - rerun: `loco offline {scenario_file} --out {case_dir(out, cid) / 'offline'}`"]
-            summary["worst"][kind].append({"id": cid, "max_excursion_time_s": m["max_excursion_time_s"],
+            summary["worst"][kind].append({"id": cid, "max_suppression_s": m.get("max_suppression_s"),
+                                           "max_excursion_time_s": m["max_excursion_time_s"],
                                            "max_slip_velocity_mps": m["max_slip_velocity_all_mps"],
                                            "scenario": str(scenario_file), "reproduced": reproduced})
         lines.append("")

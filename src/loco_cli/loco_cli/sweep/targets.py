@@ -1,27 +1,46 @@
 """The robust-controller targets (docs/controller.md) per controller variant, from a sweep's results.jsonl.
 
-    python -m loco_cli.sweep.targets DIR/results.jsonl     # a markdown table on stdout
+    python -m loco_cli.sweep.targets DIR/results.jsonl     # two markdown tables on stdout
 
-Per excursion event the worst axle's time above 1.25 x the true Polach peak; the estimator
-columns count the cases whose errors stay within twice the seed's sec4_8 figures.
+Per excursion event the worst axle's suppression time (`suppression_s`, issue 22: from the event
+to the axle's last sample above 1.25 x the true Polach peak before the next event, the whole
+window if still above at its end): an event is within a limit when every axle is. The first
+table gives the distributions; its estimator columns count the cases whose errors stay within
+twice the seed's sec4_8 figures. The second judges each variant against the targets (TARGETS).
 """
 
 from __future__ import annotations
 
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from loco_cli.sweep.report import event_suppressions, has_suppression
+
 TWICE_SEED = {"slip_ratio_max_abs_error": 2 * 0.026, "velocity_max_abs_error_mps": 2 * 0.008,
               "adhesion_force_max_abs_error_outside_transients_N": 2 * 250.0}
-COLUMNS = ("controller", "cases", "events", "excursion per event: median / p90 / max, s", "events <= 1.0 s",
-           "events <= 1.4 s", "max slip velocity: median / max, m/s", "cases >= 3 m/s",
+COLUMNS = ("controller", "cases", "events", "suppression per event (worst axle): median / p90 / max, s",
+           "events <= 1.0 s", "events <= 1.4 s", "max slip velocity: median / max, m/s", "cases >= 3 m/s",
            "utilisation where demand > adhesion: median / median with low or very low / min",
            "impulse / possible: median", "torsional max: median / max, m/s", "slip-ratio error <= 0.052",
            "velocity error <= 0.016 m/s", "force error outside transients <= 500 N", "failed")
+
+
+class TargetsError(Exception):
+    """results.jsonl cannot be judged (no ok case, or records written before suppression_s)."""
+
+
+@dataclass(frozen=True)
+class Target:
+    name: str
+    value: Callable[[list[dict[str, Any]]], float | None]
+    """The variant's figure, from its ok records' metrics."""
+    met: Callable[[float], bool]
+    text: Callable[[float], str]
 
 
 def variant(record: dict[str, Any]) -> str:
@@ -33,14 +52,71 @@ def variant(record: dict[str, Any]) -> str:
     return controller["kind"] + (" " + json.dumps(rest, separators=(",", ":")) if rest else "")
 
 
+def worst_axle_events(metrics: Sequence[dict[str, Any]]) -> np.ndarray:
+    """Every excursion event's worst-axle suppression_s over the cases."""
+    return np.array([v for m in metrics for v in event_suppressions(m)], dtype=float)
+
+
+def _feeding_estimator(m: dict[str, Any]) -> dict[str, Any] | None:
+    """The errors of the estimator that fed the controller (the first one)."""
+    return next(iter((m.get("estimators") or {}).values()), None)
+
+
+def _share_within(metrics: list[dict[str, Any]], limit: float) -> float | None:
+    events = worst_axle_events(metrics)
+    return float(np.mean(events <= limit)) if events.size else None
+
+
+def _median_utilisation(metrics: list[dict[str, Any]]) -> float | None:
+    used = [m["adhesion_utilisation"] for m in metrics if m["adhesion_utilisation"] is not None]
+    return float(np.median(used)) if used else None
+
+
+def _velocity_share(metrics: list[dict[str, Any]]) -> float | None:
+    errors = [(_feeding_estimator(m) or {}).get("velocity_max_abs_error_mps") for m in metrics]
+    limit = TWICE_SEED["velocity_max_abs_error_mps"]
+    return float(np.mean([e is not None and e <= limit for e in errors])) if errors else None
+
+
+def _levels(record: dict[str, Any]) -> set[str]:
+    """The named adhesion levels of a case's schedule."""
+    schedule = (record.get("scenario") or {}).get("adhesion") or ()
+    return {e["level"] for e in schedule if isinstance(e, dict) and isinstance(e.get("level"), str)}
+
+
+def _percent(x: float) -> str:
+    return f"{100.0 * x:.1f} %"
+
+
+TARGETS = (
+    Target("every axle's suppression <= 1.0 s, share of events (>= 99 %)", lambda ms: _share_within(ms, 1.0),
+           lambda x: x >= 0.99, _percent),
+    Target("every axle's suppression <= 1.4 s, share of events (100 %)", lambda ms: _share_within(ms, 1.4),
+           lambda x: x >= 1.0, _percent),
+    Target("max slip velocity (< 3 m/s in every case)",
+           lambda ms: max(m["max_slip_velocity_all_mps"] for m in ms), lambda x: x < 3.0, lambda x: f"{x:.2f} m/s"),
+    Target("median utilisation where demand > adhesion (>= 0.97)", _median_utilisation, lambda x: x >= 0.97,
+           lambda x: f"{x:.3f}"),
+    Target("velocity error <= 0.016 m/s, share of cases (>= 90 %)", _velocity_share, lambda x: x >= 0.90, _percent),
+)
+
+
+def verdict(target: Target, metrics: list[dict[str, Any]]) -> str:
+    """'value (met)' or 'value (**missed**)'; '-' when the variant has no figure for it."""
+    value = target.value(metrics) if metrics else None
+    if value is None:
+        return "-"
+    return f"{target.text(value)} ({'met' if target.met(value) else '**missed**'})"
+
+
 def row(name: str, records: list[dict[str, Any]]) -> list[str]:
     ok = [r for r in records if r["status"] == "ok"]
     metrics = [r["metrics"] for r in ok]
-    events = np.array([max(e["time_above_s"].values()) for m in metrics for e in m["excursion_events"]])
+    events = worst_axle_events(metrics)
     slip = np.array([m["max_slip_velocity_all_mps"] for m in metrics])
     used = [m["adhesion_utilisation"] for m in metrics if m["adhesion_utilisation"] is not None]
     low = [r["metrics"]["adhesion_utilisation"] for r in ok if r["metrics"]["adhesion_utilisation"] is not None
-           and any(a["level"] in ("low", "very_low") for a in r["factors"]["adhesion"])]
+           and _levels(r) & {"low", "very_low"}]
     impulse = [m["impulse_share_of_possible"] for m in metrics if m["impulse_share_of_possible"] is not None]
     torsion = np.array([max(m["torsional_amplitude_mps"]["max_mps"].values()) for m in metrics])
     estimates = [e for m in metrics for e in m["estimators"].values()]
@@ -48,23 +124,42 @@ def row(name: str, records: list[dict[str, Any]]) -> list[str]:
     def within(key: str) -> str:
         return f"{sum(e[key] is not None and e[key] <= TWICE_SEED[key] for e in estimates)}/{len(estimates)}"
 
+    def q(values, fmt: str, *quantiles: Callable) -> str:
+        return " / ".join(format(f(values), fmt) for f in quantiles) if len(values) else "-"
+
     return [name, str(len(records)), str(events.size),
-            f"{np.median(events):.2f} / {np.percentile(events, 90):.2f} / {events.max():.2f}",
-            f"{np.mean(events <= 1.0) * 100:.1f} %", f"{np.mean(events <= 1.4) * 100:.1f} %",
-            f"{np.median(slip):.2f} / {slip.max():.2f}", str(int((slip >= 3.0).sum())),
-            f"{np.median(used):.3f} / {np.median(low):.3f} / {min(used):.3f}", f"{np.median(impulse):.3f}",
-            f"{np.median(torsion):.2f} / {torsion.max():.2f}", *(within(key) for key in TWICE_SEED),
-            str(len(records) - len(ok))]
+            q(events, ".2f", np.median, lambda v: np.percentile(v, 90), np.max),
+            _percent(np.mean(events <= 1.0)) if events.size else "-",
+            _percent(np.mean(events <= 1.4)) if events.size else "-",
+            q(slip, ".2f", np.median, np.max), str(int((slip >= 3.0).sum())),
+            " / ".join(format(float(np.median(v)), ".3f") if v else "-" for v in (used, low))
+            + (f" / {min(used):.3f}" if used else " / -"),
+            q(impulse, ".3f", np.median), q(torsion, ".2f", np.median, np.max),
+            *(within(key) for key in TWICE_SEED), str(len(records) - len(ok))]
 
 
-def table(results: Path) -> str:
+def load_groups(results: Path) -> dict[str, list[dict[str, Any]]]:
+    """The records per variant, in the order they first appear; TargetsError for records without suppression_s."""
     groups: dict[str, list[dict[str, Any]]] = {}
     for line in results.read_text().splitlines():
         if line.strip():
             record = json.loads(line)
             groups.setdefault(variant(record), []).append(record)
+    stale = sum(r["status"] == "ok" and not has_suppression(r["metrics"]) for rs in groups.values() for r in rs)
+    if stale:
+        raise TargetsError(f"{results}: {stale} ok case(s) have no suppression_s (recorded before issue 22): "
+                           "rerun the sweep into a new --out")
+    return groups
+
+
+def table(results: Path) -> str:
+    groups = load_groups(results)
     lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(row(name, records)) + " |" for name, records in groups.items()]
+    lines += ["", "| controller | " + " | ".join(t.name for t in TARGETS) + " |", "|" + "---|" * (len(TARGETS) + 1)]
+    for name, records in groups.items():
+        metrics = [r["metrics"] for r in records if r["status"] == "ok"]
+        lines.append(f"| {name} | " + " | ".join(verdict(t, metrics) for t in TARGETS) + " |")
     return "\n".join(lines)
 
 
@@ -72,4 +167,8 @@ if __name__ == "__main__":
     if len(sys.argv) != 2 or not Path(sys.argv[1]).is_file():
         print("usage: python -m loco_cli.sweep.targets DIR/results.jsonl", file=sys.stderr)
         sys.exit(2)
-    print(table(Path(sys.argv[1])))
+    try:
+        print(table(Path(sys.argv[1])))
+    except TargetsError as error:
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)
