@@ -8,10 +8,12 @@
 # Draws: adhesion sequences of 1-3 switches among the four levels (so drops and rises,
 # at least 1.5 s apart), one of four notch profiles (full notch; an increase 4 -> 8 at 3 s,
 # often into low adhesion; a reduction 8 -> 5; 6 -> 8 -> 6), 1-6 wagons of 15-40 t, a
-# 0-1 degree grade, 5-29 km/h initial speed, sensor noise 0.5-2 x the seed's, the seed's
-# 2 % estimator model errors or none, +-1 % wear on each wheelset's rolling radius (the
-# estimator and controller assume the nominal radius), the simplified or full estimator,
-# and the noise seed.
+# downhill or uphill grade of -1 to +1 degree, 5-72 km/h (1.39-20 m/s) initial speed, sensor
+# noise 0.5-2 x the seed's, the seed's 2 % estimator model errors or none, +-1 % wear on
+# each wheelset's rolling radius (the estimator and controller assume the nominal radius),
+# the simplified or full estimator, and the noise seed. (Issue 22 widened the grade from
+# 0..+1 degree and the speed from 1.39-8 m/s: every case differs from the sweeps before,
+# see docs/sweeps.md, "The robustness sweep".)
 name: robustness
 description: >-
   Seven controllers (five kinds, the seed's, robust and robust without its rate limit) x 64 paired random draws of adhesion, notch, train, grade, speed,
@@ -41,8 +43,8 @@ factors:
       - [{t: 0.0, notch: 6}, {t: 2.0, notch: 8}, {t: 5.5, notch: 6}]
   wagon_count: {integers: [1, 6]}
   wagon_mass_each_kg: {uniform: [15000.0, 40000.0]}
-  rail_angle_rad: {uniform: [0.0, 0.01745]}
-  initial_velocity_mps: {uniform: [1.39, 8.0]}
+  rail_angle_rad: {uniform: [-0.01745, 0.01745]}     # -1 to +1 degree (uphill positive)
+  initial_velocity_mps: {uniform: [1.39, 20.0]}
   noise_scale: {uniform: [0.5, 2.0]}
   model_error: {choice: [0.0, 0.02]}
   wheel_radius_error: {uniform: [-0.01, 0.01]}

@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -263,3 +264,40 @@ def test_the_reconvergence_plot_says_how_many_cases_it_covers(finished, tmp_path
     assert summary["coverage"]["estimator_reconvergence_s"] == {"cases": converged, "of": len(records) - 1}
     metric = next(m for m in METRICS if m.key == "estimator_reconvergence_s")
     assert coverage_title(metric, 3, 4) == "3 of 4 cases re-converged after every input step"
+
+
+def test_the_report_breaks_the_suppression_down_per_axle_and_by_wear(finished, tmp_path):
+    """The tiny cases' events rewritten with known suppression times and wear: the report's per-axle and
+    wear tables, summary.json and the worst-case ranking follow suppression_s, not the time above."""
+    spec, records = finished
+    records = copy.deepcopy(records)
+    for n, r in enumerate(records.values()):
+        m = r["metrics"]
+        m["excursion_events"] = [{"t_s": 0.0, "kind": "notch_increase",
+                                  "suppression_s": {"11": 0.5 * n, "12": 0.0, "21": 0.0, "22": 1.5},
+                                  "time_above_s": {"11": 0.0, "12": 0.0, "21": 0.0, "22": 0.25 * (n + 1)},
+                                  "recovered": {"11": True, "12": True, "21": True, "22": n != 0}}]
+        m["max_suppression_s"], m["max_excursion_time_s"] = max(0.5 * n, 1.5), 0.25 * (n + 1)
+        r["scenario"]["wheel_radius_error"] = [0.01, 0.01, 0.01, 0.0]      # the front wheels 1 % larger
+    report = _report(spec, records, tmp_path / "axles")
+    section = report.split("## Suppression per axle")[1].split("\n## ")[0]
+    seed = [r for r in records.values() if r["controller"] == "seed"]
+    values_11 = sorted(r["metrics"]["excursion_events"][0]["suppression_s"]["11"] for r in seed)
+    assert f"| seed | 22 | {len(seed)} | {len(seed)} | " in section and "| seed | 21 | " in section
+    assert (f"| {np.median(values_11):.2f} / {np.percentile(values_11, 90):.2f} / {max(values_11):.2f} | "
+            in section.split("| seed | 11 |")[1].splitlines()[0])
+    summary = json.loads((tmp_path / "axles" / "summary.json").read_text())
+    worst_22 = summary["suppression_per_axle"]["seed"]["22"]
+    assert worst_22["max"] == 1.5 and worst_22["share_within_1.4_s"] == 0.0 and worst_22["share_within_1_s"] == 0.0
+    assert summary["wear_effect"]["seed"]["front"]["larger"]["n"] == 3 * len(seed)         # 11, 12, 21 of each case
+    assert summary["wear_effect"]["seed"]["front"]["smaller"]["n"] == 0
+    assert summary["wear_effect"]["seed"]["rear"]["smaller"]["n"] == len(seed)             # 22: 1 % below them
+    assert "## Wear effect" in report and "front, e_j - e_22 > +0.5 %" in report
+    for kind, (w,) in summary["worst"].items():            # worst = 1: the longest suppression of its kind
+        ranked = max((r for r in records.values() if r["controller"] == kind),
+                     key=lambda r: r["metrics"]["max_suppression_s"])
+        assert w["id"] == ranked["id"] and w["max_suppression_s"] == ranked["metrics"]["max_suppression_s"]
+    old = copy.deepcopy(records)
+    first = next(iter(old.values()))
+    del first["metrics"]["max_suppression_s"]
+    assert "**1 ok case(s) recorded before suppression_s**" in _report(spec, old, tmp_path / "old")

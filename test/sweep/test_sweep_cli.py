@@ -63,6 +63,10 @@ def test_the_smoke_sweep_writes_results_report_and_plots(smoke):
         m = r["metrics"]
         assert m["excursion_events"] and m["excursion_events"][0]["kind"] == "notch_increase"
         assert any(w["kind"] == "adhesion_drop" for w in m["excursion_events"])
+        for w in m["excursion_events"]:            # the time to the last sample above spans every sample above
+            # (a sum of sample periods against a difference of times: equal up to round-off)
+            assert all(w["suppression_s"][a] >= w["time_above_s"][a] - 1e-9 for a in ("11", "12", "21", "22"))
+        assert m["max_suppression_s"] == max(max(w["suppression_s"].values()) for w in m["excursion_events"])
         assert set(m["estimators"]) == {"simplified"}
         assert r["scenario"]["wheel_radius_error"] == r["factors"]["wheel_radius_error"]
     report = (out / "report.md").read_text()
@@ -71,8 +75,9 @@ def test_the_smoke_sweep_writes_results_report_and_plots(smoke):
         assert f"### {kind}" in report                                   # its worst case
     assert report.count("loco offline ") == len(kinds)
     plots = sorted(p.name for p in (out / "plots").glob("*.png"))
-    assert {"max_excursion_time_s.png", "max_slip_velocity_mps.png", "adhesion_utilisation.png",
-            "tractive_impulse_kNs.png", "estimator_reconvergence_s.png"} <= set(plots)
+    assert {"max_suppression_s.png", "suppression_per_event_s.png", "max_slip_velocity_mps.png",
+            "adhesion_utilisation.png", "tractive_impulse_kNs.png", "estimator_reconvergence_s.png"} <= set(plots)
+    assert "## Suppression per axle" in report and "## Wear effect" in report     # the smoke sweep wears its wheels
     assert all((out / "plots" / p).stat().st_size > 5000 for p in plots)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ok"] == len(spec.cases) and set(summary["controllers"]) == kinds
