@@ -129,12 +129,19 @@ class RobustSettings:
         against lambda_R, the seed's PI of Fig 5.3 with its gains (the wheelsets are alike, so
         G_new (5.19) is each one's plant): T_ij = min(PD output, T_c,ij - T_guard,ij). Below the
         reference the guard's reaction unwinds to 0 and the seed's structure acts alone.
+    torsional_damping: active damping of the drive's torsional modes (61 and 75 Hz, seed Section 5.4;
+        the limit cycle of docs/controller.md), motor side, N m s/rad; 0: off. Each axle's torque
+        gets T_ij -= c tau_M d/dt BP(omega_Mij): BP a band-pass (TORSIONAL_BAND_HZ, Q = 1) of the
+        motor speed, and the derivative times tau_M makes up the inverter/motor lag's -90 degrees
+        at the modes (G_M = 1/(1 + tau_M s) ~ 1/(tau_M s) there), so the torque that reaches the
+        shaft opposes the modal speed, as a damper on the motor would (c = 250: docs/controller.md).
     """
 
     reference_margin: float = 0.7
     ceiling_rise_time_s: float | None = 0.5
     hold_on_ceiling_rise: bool = True
     axle_guard: bool = True
+    torsional_damping: float = 250.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.reference_margin, (int, float)) and math.isfinite(self.reference_margin)
@@ -149,6 +156,9 @@ class RobustSettings:
             raise ValueError(f"robust.hold_on_ceiling_rise: must be true or false, got {self.hold_on_ceiling_rise!r}")
         if not isinstance(self.axle_guard, bool):
             raise ValueError(f"robust.axle_guard: must be true or false, got {self.axle_guard!r}")
+        if not (isinstance(self.torsional_damping, (int, float)) and math.isfinite(self.torsional_damping)
+                and 0.0 <= self.torsional_damping <= 5000.0):
+            raise ValueError(f"robust.torsional_damping: must be in [0, 5000] N m s/rad, got {self.torsional_damping!r}")
 
 
 def _default_scale() -> dict[str, float]:
@@ -286,7 +296,7 @@ def _rule_based_step(state, settings, held, traction, omega, notch, v_ref, a_ref
 def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status, measured_torque, slip_ratios,
                out, held, traction, ceiling, ceiling_step, hold_on_rise, invalid_mask,
                reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid,
-               pi, pi_gains, dt, pd, pd_gains, guard_on, guard):
+               pi, pi_gains, dt, pd, pd_gains, guard_on, guard, damping_gain, damping):
     """Steps 1-4 of SlipController (module docstring) into out; returns (faults, mode, level, T_react, lambda_R).
 
     The period's inputs come first (measured_torque: the rear drive's applied torque for
@@ -333,6 +343,8 @@ def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status,
     if guard_on:
         _guard_front_axles(guard, pi_gains, dt, slip_ratios, lam_r, velocity, ceiling, rises, hold_on_rise,
                            mode == MODE_SLIP_CONTROL, out)
+    if damping_gain > 0.0:
+        _damp_torsion(damping, damping_gain, omega, ceiling, out)
     faults = _finish(out, ceiling, faults)
     return faults, mode, int(reference[REF_LEVEL]), _finite_or_zero(t_react), _finite_or_zero(lam_r)
 
@@ -355,6 +367,55 @@ def _guard_front_axles(guard, pi_gains, dt, slip_ratios, lam_r, velocity, ceilin
         limit = ceiling[j] - t_guard
         if out[j] > limit:
             out[j] = limit
+
+
+TORSIONAL_BAND_HZ = (61.0, 75.0)
+TORSIONAL_Q = 2.0
+"""The drive's torsional modes (seed Section 5.4; the simulator's five-mass wheelsets): the damping's band."""
+# Layout of SlipController._damping's rows (one per axle) and columns: the band-pass's state and coefficients.
+BP_Z1, BP_Z2, BP_PREVIOUS, BP_B0, BP_B2, BP_A1, BP_A2, BP_SCALE = range(8)
+
+
+def torsional_damping_state(gain: float, tau_m: float, dt: float) -> np.ndarray:
+    """(4, 8): per axle the band-pass state and its coefficients (scipy's iirpeak: b1 = 0, b2 = -b0)."""
+    from scipy import signal
+
+    f0 = math.sqrt(TORSIONAL_BAND_HZ[0] * TORSIONAL_BAND_HZ[1])
+    b, a = signal.iirpeak(f0, TORSIONAL_Q, fs=1.0 / dt)
+    state = np.zeros((4, 8))
+    state[:, BP_B0], state[:, BP_B2], state[:, BP_A1], state[:, BP_A2] = b[0], b[2], a[1], a[2]
+    state[:, BP_SCALE] = gain * tau_m / dt         # c tau_M times the difference quotient's 1/dt
+    state[:, BP_PREVIOUS] = math.nan               # no band-passed speed yet
+    return state
+
+
+@kernel
+def _damp_torsion(damping, gain, omega, ceiling, out):
+    """RobustSettings.torsional_damping: T_ij -= c tau_M d/dt BP(omega_Mij) (a band-pass biquad, transposed
+    direct form II, then a difference quotient); an axle without a finite speed restarts its filter, and a
+    (re)start is in the steady state of the speed it starts at (no start-up transient).
+
+    The term is limited to +-min(T_ij, T_c,ij - T_ij), so that it stays an oscillation about the slip
+    loop's torque: one clipped at 0 or at the ceiling on one side only would add torque on average
+    (a slip-limited axle at 0 N m would get only the positive half).
+    """
+    for j in range(4):
+        row = damping[j]
+        if not math.isfinite(omega[j]):
+            row[BP_Z1] = row[BP_Z2] = 0.0
+            row[BP_PREVIOUS] = math.nan
+            continue
+        if not math.isfinite(row[BP_PREVIOUS]):     # (re)start in the steady state of a constant speed: BP = 0
+            row[BP_Z1] = row[BP_Z2] = -row[BP_B0] * omega[j]
+        bp = row[BP_B0] * omega[j] + row[BP_Z1]
+        row[BP_Z1] = -row[BP_A1] * bp + row[BP_Z2]
+        row[BP_Z2] = row[BP_B2] * omega[j] - row[BP_A2] * bp
+        if math.isfinite(row[BP_PREVIOUS]) and math.isfinite(out[j]):
+            room = min(out[j], ceiling[j] - out[j])
+            room = room if room > 0.0 else 0.0
+            term = row[BP_SCALE] * (bp - row[BP_PREVIOUS])
+            out[j] -= min(max(term, -room), room)
+        row[BP_PREVIOUS] = bp
 
 
 # --- the controllers ---------------------------------------------------------------------------
@@ -500,6 +561,9 @@ class SlipController(_Base):
         self._ceiling = np.zeros(4)   # T_c; with an infinite rate, T*
         self._guard = np.zeros((3, 3))   # the axle guard's PI states (pi_slip's layout), one row per front axle
         self._guard[:, PI_FAST_ACTIVE] = 1.0
+        self._damping_gain = robust.torsional_damping if robust is not None else 0.0
+        self._damping = torsional_damping_state(self._damping_gain, params.traction.tau_M, dt)
+        self._damping_initial = self._damping.copy()
         self.reference = SlipRatioReference(params, self.tables, mode=mode, scale=scale,
                                             constant=config.constant_slip_ratio,
                                             single_level=config.single_curve_level)
@@ -511,11 +575,13 @@ class SlipController(_Base):
         self._fixed = (self._held, self._traction, self._ceiling, ceiling_rate * self.dt,
                        robust is not None and robust.hold_on_ceiling_rise, config.invalid_status_mask,
                        self.reference.state, *self.reference.kernel_args(), self.pi.state, self.pi.gains, self.pi.dt,
-                       self.pd.state, self.pd.gains, robust is not None and robust.axle_guard, self._guard)
+                       self.pd.state, self.pd.gains, robust is not None and robust.axle_guard, self._guard,
+                       self._damping_gain, self._damping)
         self._warm_up()
 
     def _states(self) -> tuple[np.ndarray, ...]:
-        return self._held, self._ceiling, self.reference.state, self.pi.state, self.pd.state, self._guard
+        return (self._held, self._ceiling, self.reference.state, self.pi.state, self.pd.state, self._guard,
+                self._damping)
 
     def reset(self) -> None:
         self._held[:] = 0.0
@@ -525,6 +591,7 @@ class SlipController(_Base):
         self._ceiling[:] = 0.0
         self._guard[:] = 0.0
         self._guard[:, PI_FAST_ACTIVE] = 1.0
+        self._damping[...] = self._damping_initial
 
     def step(self, estimate: Estimate, motor_velocity, motor_torque, notch) -> TorqueCommand:
         try:
