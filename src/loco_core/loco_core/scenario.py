@@ -3,17 +3,55 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from types import MappingProxyType
+from typing import Any, Mapping, Sequence, Union
 
 from loco_core.errors import ConfigError
-from loco_core.params import (ADHESION_LEVEL_NAMES, CONFIG_DIR, LocoParameters, check_keys, load_parameters,
-                              number, parse_yaml, read_yaml, within)
+from loco_core.params import (ADHESION_LEVEL_NAMES, CONDITION_RANGE, CONFIG_DIR, POLACH_BOUNDS, AdhesionLevel,
+                              LocoParameters, check_keys, interpolated_level, load_parameters, number, parse_yaml,
+                              read_yaml, within)
 from loco_core.traction import NOTCH_MAX
 
 CONTROLLER_KINDS = ("none", "seed", "rule_based", "pi_constant", "pi_single_curve", "robust")
 ESTIMATOR_KINDS = ("none", "simplified", "full", "both")
+
+AdhesionValue = Union[str, float, AdhesionLevel]
+"""One entry of an adhesion schedule: a level name of the parameter file (`level`), a continuous condition
+(`condition`: 0..3 = very_low..dry, loco_core.params.interpolated_level) or explicit Polach parameters (`polach`)."""
+ADHESION_KINDS = ("level", "condition", "polach")
+"""The keys of an adhesion schedule entry, one of which it has besides `t`."""
+
+
+def adhesion_level(value: AdhesionValue, levels: Sequence[AdhesionLevel]) -> AdhesionLevel:
+    """The Polach parameters of a schedule value, given the parameter file's levels (in their order)."""
+    if isinstance(value, AdhesionLevel):
+        return value
+    if isinstance(value, str):
+        for level in levels:
+            if level.name == value:
+                return level
+        raise ConfigError(f"unknown adhesion level {value!r}; known: {', '.join(level.name for level in levels)}")
+    return interpolated_level(levels, value)
+
+
+def nearest_level_name(value: AdhesionValue, levels: Sequence[AdhesionLevel]) -> str:
+    """The named level a schedule value is reported as (SimGroundTruth.adhesion_level's code): a name itself; a
+    condition the nearest integer's (a half rounds up), the end level's beyond the ends; explicit parameters the
+    level of the nearest mu_0 (the lower one on a tie)."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, AdhesionLevel):
+        return min(levels, key=lambda level: abs(level.mu_0 - value.mu_0)).name
+    return levels[min(max(math.floor(value + 0.5), 0), len(levels) - 1)].name
+
+
+@functools.lru_cache(maxsize=8)
+def _file_levels(path: str, mtime_ns: int) -> tuple[AdhesionLevel, ...]:
+    return load_parameters(path).adhesion_levels
 
 
 @dataclass(frozen=True)
@@ -38,7 +76,7 @@ class Scenario:
     initial_velocity_mps: float
     rail_angle_rad: float
     notch_schedule: tuple[tuple[float, int], ...]
-    adhesion_schedule: tuple[tuple[float, str], ...]
+    adhesion_schedule: tuple[tuple[float, AdhesionValue], ...]
     noise: Noise
     radar_rate_hz: float
     seed: int
@@ -62,15 +100,26 @@ class Scenario:
     def notch_at(self, t: float) -> int:
         return _schedule_value(self.notch_schedule, t)
 
-    def level_at(self, t: float) -> str:
+    def level_at(self, t: float) -> AdhesionValue:
+        """The adhesion schedule's value at t: a level name, a condition or explicit parameters (AdhesionValue)."""
         return _schedule_value(self.adhesion_schedule, t)
+
+    def adhesion_at(self, t: float, levels: Sequence[AdhesionLevel] | None = None) -> AdhesionLevel:
+        """The true Polach parameters at t: level_at(t) resolved against `levels` (default: the parameter file's)."""
+        return adhesion_level(self.level_at(t), self.named_levels() if levels is None else levels)
+
+    def named_levels(self) -> tuple[AdhesionLevel, ...]:
+        """The parameter file's adhesion levels (read once per file and modification time)."""
+        path = self._parameters_path()
+        return _file_levels(str(path), path.stat().st_mtime_ns)
+
+    def _parameters_path(self) -> Path:
+        path = Path(self.parameters_file)
+        return path if path.is_absolute() else CONFIG_DIR / path
 
     def parameters(self) -> LocoParameters:
         """The Appendix B parameters with this scenario's wagons."""
-        path = Path(self.parameters_file)
-        if not path.is_absolute():
-            path = CONFIG_DIR / path
-        params = load_parameters(path)
+        params = load_parameters(self._parameters_path())
         wagons = params.wagons
         per_wagon_inertia = wagons.I_W / wagons.n_wagons
         params = dataclasses.replace(params, wagons=dataclasses.replace(
@@ -128,7 +177,8 @@ SEED_RANGE = (0, 2**32 - 1)
 """The noise seed (and the sweep's seed factor): a 32-bit unsigned integer."""
 
 
-def _schedule(data: Any, where: str, key: str, check) -> tuple:
+def _schedule(data: Any, where: str, key: str, entry) -> tuple:
+    """(t, entry(item, where)) of each item of a schedule list; `key` names the value in messages."""
     if not isinstance(data, list) or not data:
         raise ConfigError(f"{where}: expected a non-empty list of {{t: seconds, {key}: ...}}")
     entries = []
@@ -136,9 +186,8 @@ def _schedule(data: Any, where: str, key: str, check) -> tuple:
         w = f"{where}[{i}]"
         if not isinstance(item, Mapping):
             raise ConfigError(f"{w}: expected a mapping {{t: ..., {key}: ...}}")
-        check_keys(item, {"t", key}, w)
-        t = number(item["t"], f"{w}.t", unit="s", minimum=0.0)
-        entries.append((t, check(item[key], f"{w}.{key}")))
+        value = entry(item, w)
+        entries.append((number(item["t"], f"{w}.t", unit="s", minimum=0.0), value))
     times = [t for t, _ in entries]
     if times[0] != 0.0 or times != sorted(times):
         raise ConfigError(f"{where}: times must start at 0 and increase, got {times}")
@@ -151,8 +200,46 @@ def _level(value: Any, where: str) -> str:
     return value
 
 
+def _condition(value: Any, where: str) -> float:
+    return within(value, where, *CONDITION_RANGE,
+                  why="0, 1, 2, 3 are very_low, low, wet, dry; below: leaves, above: sand")
+
+
+_POLACH_UNITS = {"k_A": "-", "k_S": "-", "mu_0": "-", "B": "s/m"}
+_POLACH_WHY = {"k_A": "a reduction of Kalker's creep stiffness", "k_S": "a reduction of Kalker's creep stiffness",
+               "mu_0": "a wheel-rail friction coefficient", "B": "the decay of mu with slip velocity"}
+
+
+def _polach(value: Any, where: str) -> AdhesionLevel:
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{where}: expected a mapping {{k_A, k_S, mu_0, B}}, got {value!r}")
+    check_keys(value, set(POLACH_BOUNDS), where)
+    checked = {k: within(value[k], f"{where}.{k}", *POLACH_BOUNDS[k], unit=_POLACH_UNITS[k], why=_POLACH_WHY[k])
+               for k in POLACH_BOUNDS}
+    return AdhesionLevel(name="polach(" + ", ".join(f"{k}={v!r}" for k, v in checked.items()) + ")", **checked)
+
+
+ADHESION_CHECKS = MappingProxyType({"level": _level, "condition": _condition, "polach": _polach})
+"""Per ADHESION_KINDS key, check(value, where) -> AdhesionValue (one-line ConfigError naming `where`)."""
+
+
+def adhesion_value(item: Mapping[str, Any], where: str) -> AdhesionValue:
+    """The adhesion of a schedule entry: a mapping with `t` and one of level, condition, polach (checked)."""
+    check_keys(item, {"t"}, where, optional=set(ADHESION_KINDS))
+    kinds = [k for k in ADHESION_KINDS if k in item]
+    if len(kinds) != 1:
+        what = f"got {' and '.join(repr(k) for k in kinds)}" if kinds else "got neither"
+        raise ConfigError(f"{where}: expected one of level, condition, polach besides t, {what}")
+    return ADHESION_CHECKS[kinds[0]](item[kinds[0]], f"{where}.{kinds[0]}")
+
+
 def _notch(value: Any, where: str) -> int:
     return int(number(value, where, minimum=0, integer=True, maximum=NOTCH_MAX))
+
+
+def _notch_entry(item: Mapping[str, Any], where: str) -> int:
+    check_keys(item, {"t", "notch"}, where)
+    return _notch(item["notch"], f"{where}.notch")
 
 
 def _radius_errors(data: Any, where: str) -> tuple[float, float, float, float]:
@@ -245,8 +332,9 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str) -> Scenario:
                                     *INITIAL_VELOCITY_RANGE_MPS, unit="m/s", why="above any freight service speed"),
         rail_angle_rad=number(data["rail_angle_rad"], f"{where} rail_angle_rad", unit="rad", minimum=-0.1,
                               maximum=0.1),
-        notch_schedule=_schedule(data["notch"], f"{where} notch", "notch", _notch),
-        adhesion_schedule=_schedule(data["adhesion"], f"{where} adhesion", "level", _level),
+        notch_schedule=_schedule(data["notch"], f"{where} notch", "notch", _notch_entry),
+        adhesion_schedule=_schedule(data["adhesion"], f"{where} adhesion", "level | condition | polach",
+                                    adhesion_value),
         noise=_noise(data, where),
         radar_rate_hz=_radar_rate(data, where, pcc_rate),
         seed=int(within(data["seed"], f"{where} seed", *SEED_RANGE, integer=True, why="a 32-bit unsigned integer")),

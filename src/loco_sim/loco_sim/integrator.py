@@ -216,7 +216,7 @@ class ExponentialIntegrator:
             model, beta = self.model, env.rail_angle
             self._env = env
             self._env_args = (model.gravity_vector(beta), math.cos(beta), model.wagon_wheel_load(beta), model.constants,
-                              model.nonlinear_rows, model.curves[env.level].constants)
+                              model.nonlinear_rows, model.curve(env.level).constants)
         return self._env_args
 
     def _new_evaluation(self, x: np.ndarray) -> Evaluation:

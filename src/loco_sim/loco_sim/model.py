@@ -46,6 +46,7 @@ from loco_core import AXLES
 from loco_core.jit import kernel
 from loco_core.params import LocoParameters
 from loco_core.polach import PolachCurve, coefficient_and_slope_kernel, curves, reference_velocity_kernel
+from loco_core.scenario import AdhesionValue, adhesion_level
 from loco_core.suspension import COORDINATES, INDEX, VERTICAL_PITCH, locomotive_matrices, primary_vertical_elements
 
 N_Q = len(COORDINATES)            # 29
@@ -129,19 +130,21 @@ def v_index(name: str) -> int:
 
 @dataclass(frozen=True)
 class Environment:
-    """What the track imposes at a given moment: rail angle (rad, uphill positive) and adhesion level."""
+    """What the track imposes at a given moment: rail angle (rad, uphill positive) and adhesion: a level name, a
+    condition or explicit Polach parameters (loco_core.scenario.AdhesionValue)."""
 
     rail_angle: float
-    level: str
+    level: AdhesionValue
 
 
 class TrainModel:
-    """Matrices and force functions of the train; immutable after construction."""
+    """Matrices and force functions of the train; immutable after construction (but for curve()'s memo)."""
 
     def __init__(self, params: LocoParameters):
         self.params = params
         self.radius_scale = 1.0 + np.asarray(params.wheel_radius_error, dtype=float)   # r_j / r
         self.curves: dict[str, PolachCurve] = curves(params)
+        self._curves: dict[AdhesionValue, PolachCurve] = dict(self.curves)
         self._build_linear()
         self._build_contacts()
         w, rr = params.wagons, params.rolling_resistance
@@ -291,6 +294,15 @@ class TrainModel:
         x[vp] = np.linalg.solve(stiffness, self.gravity_vector(env.rail_angle)[accel_rows])
         return x
 
+    def curve(self, level: AdhesionValue) -> PolachCurve:
+        """The PolachCurve of an adhesion value: a named level's, or one built (once) for a condition or explicit
+        parameters (loco_core.scenario.adhesion_level against params.adhesion_levels)."""
+        curve = self._curves.get(level)
+        if curve is None:
+            curve = self._curves[level] = PolachCurve(self.params.polach,
+                                                      adhesion_level(level, self.params.adhesion_levels))
+        return curve
+
     # ------------------------------------------------------------------ dynamics
     def contact_forces(self, observed: np.ndarray, env: Environment, with_slope: bool):
         """The nine contact forces (N) and, optionally, their slopes, from `observed` = self.observe @ x.
@@ -300,7 +312,7 @@ class TrainModel:
         """
         forces, slope = np.empty(N_CONTACTS), np.empty(2 * N_CONTACTS)
         contacts_kernel(np.ascontiguousarray(observed, dtype=float), math.cos(env.rail_angle),
-                        self.wagon_wheel_load(env.rail_angle), self.constants, self.curves[env.level].constants,
+                        self.wagon_wheel_load(env.rail_angle), self.constants, self.curve(env.level).constants,
                         forces, slope)
         return forces, (slope if with_slope else None)
 

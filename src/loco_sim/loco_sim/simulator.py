@@ -22,7 +22,7 @@ from loco_sim.integrator import ExponentialIntegrator
 from loco_sim.pcc import command_problem
 from loco_sim.model import (COUPLER, REFERENCE, SLIP, TORQUE, V_WAG, Environment, TrainModel, normal_force_kernel,
                             q_index, v_index)
-from loco_core.scenario import Scenario
+from loco_core.scenario import AdhesionValue, Scenario, nearest_level_name
 
 
 @dataclass(slots=True)
@@ -49,6 +49,8 @@ class SimTruth:
     motor_torque: np.ndarray = field(default_factory=per_axle_zeros)
     torque_command: np.ndarray = field(default_factory=per_axle_zeros)
     adhesion_level: int = 0
+    """LEVEL_CODES of the named level in force, or of the nearest one for a condition or explicit parameters
+    (loco_core.scenario.nearest_level_name); the exact parameters: Scenario.adhesion_at(t)."""
     sim_flags: int = SIM_OK
 
 
@@ -166,6 +168,10 @@ class Simulator:
     def notch(self) -> int:
         return self.scenario.notch_at(self.time_s)
 
+    def _level_code(self, level: AdhesionValue) -> int:
+        """SimTruth.adhesion_level of an adhesion value (its nearest named level's code)."""
+        return LEVEL_CODES[nearest_level_name(level, self.params.adhesion_levels)]
+
     # --------------------------------------------------------------- advancing
     def step(self, torque_command: np.ndarray, *, fallback: bool = False) -> None:
         """Hold `torque_command` (N m per motor) over period k and advance to t_k+1.
@@ -250,6 +256,6 @@ class Simulator:
             motor_velocity=motor,
             motor_torque=torque,
             torque_command=self.last_command.copy(),
-            adhesion_level=LEVEL_CODES[env.level],
+            adhesion_level=self._level_code(env.level),
             sim_flags=SIM_FALLBACK_TORQUE if self.fallback else SIM_OK,
         )

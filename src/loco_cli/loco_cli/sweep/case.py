@@ -8,20 +8,21 @@ scenario file), through the same arrays: the two are equal to the last bit.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import socket
 import time
 import traceback
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from loco_cli import robustness
 from loco_cli.sweep.numerics import numeric_environment
 from loco_core import messages as m
-from loco_core.params import LocoParameters
-from loco_core.scenario import Scenario, scenario_from_text
+from loco_core.params import AdhesionLevel, LocoParameters
+from loco_core.scenario import Scenario, adhesion_level, scenario_from_text
 from loco_core.signals import LEVEL_CODES
 
 PEAK_LOAD_RANGE = (0.3, 1.7)
@@ -32,14 +33,22 @@ PEAK_LOADS = 29   # 5 % steps
 _TABLES: dict[tuple, Any] = {}
 
 
-def peak_function(params: LocoParameters) -> robustness.PeakFunction:
-    """(level codes, Q, v) -> (lambda_peak, mu_peak) of the true level: Polach peaks, tabulated once per process."""
+def _peak_tables(params: LocoParameters, cache: bool = True):
+    """The peak tables of params.adhesion_levels on the metrics' grid (cached per process unless `cache` is False)."""
     from loco_slip_control.reference import build_reference_tables
 
     key = (params.polach, params.adhesion_levels, params.masses, params.environment, params.traction)  # all they use
-    if key not in _TABLES:
-        _TABLES[key] = build_reference_tables(params, load_range=PEAK_LOAD_RANGE, n_loads=PEAK_LOADS)
-    tables = _TABLES[key]
+    if key in _TABLES:
+        return _TABLES[key]
+    tables = build_reference_tables(params, load_range=PEAK_LOAD_RANGE, n_loads=PEAK_LOADS)
+    if cache:
+        _TABLES[key] = tables
+    return tables
+
+
+def peak_function(params: LocoParameters) -> robustness.PeakFunction:
+    """(level codes, Q, v) -> (lambda_peak, mu_peak) of the true level: Polach peaks, tabulated once per process."""
+    tables = _peak_tables(params)
     index_of_code = {LEVEL_CODES[name]: n for n, name in enumerate(tables.level_names)}
 
     def peaks(codes: np.ndarray, wheel_load: np.ndarray, velocity: np.ndarray):
@@ -49,6 +58,38 @@ def peak_function(params: LocoParameters) -> robustness.PeakFunction:
         return np.where(known, lam, np.nan), np.where(known, mu, np.nan)
 
     return peaks
+
+
+def adhesion_peak_function(params: LocoParameters, levels: Sequence[AdhesionLevel]) -> robustness.PeakFunction:
+    """(index into `levels`, Q, v) -> (lambda_peak, mu_peak) of any Polach parameters, NaN for an index outside:
+    the named levels' from the per-process tables, the others' (conditions, explicit parameters) tabulated on the
+    same grid here (not cached: a sweep's drawn conditions rarely repeat)."""
+    extra = tuple(dict.fromkeys(level for level in levels if level not in params.adhesion_levels))
+    named = _peak_tables(params)
+    others = _peak_tables(dataclasses.replace(params, adhesion_levels=extra), cache=False) if extra else None
+    rows = [(named, params.adhesion_levels.index(level)) if level in params.adhesion_levels
+            else (others, extra.index(level)) for level in levels]
+
+    def peaks(index: np.ndarray, wheel_load: np.ndarray, velocity: np.ndarray):
+        index, wheel_load, velocity = (np.asarray(a) for a in (index, wheel_load, velocity))
+        lam, mu = np.full(wheel_load.shape, np.nan), np.full(wheel_load.shape, np.nan)
+        for i, (tables, row) in enumerate(rows):
+            mask = index == i
+            if mask.any():
+                lam[mask], mu[mask] = tables.peak_arrays(np.full(int(mask.sum()), row), wheel_load[mask],
+                                                         velocity[mask])
+        return lam, mu
+
+    return peaks
+
+
+def true_adhesion(scenario: Scenario, params: LocoParameters, periods: int) -> tuple[np.ndarray, tuple[AdhesionLevel, ...]]:
+    """(index (periods,), levels): the true Polach parameters of PCC period k are levels[index[k]], from the
+    scenario's adhesion schedule at t_k (the truth's level code names only the nearest named level)."""
+    values = [scenario.level_at(k * scenario.dt) for k in range(periods)]
+    distinct = {value: i for i, value in enumerate(dict.fromkeys(values))}
+    levels = tuple(adhesion_level(value, params.adhesion_levels) for value in distinct)
+    return np.array([distinct[value] for value in values], dtype=int), levels
 
 
 def demand_function(params: LocoParameters) -> robustness.DemandFunction:
@@ -70,10 +111,11 @@ def case_metrics(scenario: Scenario, params: LocoParameters, stamps_ns: np.ndarr
     """The robustness metrics of one run, given as arrays (one row per PCC period)."""
     time_s = (np.asarray(stamps_ns, dtype=np.int64) - int(stamps_ns[0])) * 1e-9
     notch = np.array([scenario.notch_at(k * scenario.dt) for k in range(time_s.size)], dtype=float)
-    mu_0 = {level.name: level.mu_0 for level in params.adhesion_levels}
+    mu_0 = {value: adhesion_level(value, params.adhesion_levels).mu_0 for _, value in scenario.adhesion_schedule}
     events = robustness.input_events(scenario.notch_schedule, scenario.adhesion_schedule, mu_0)
-    return robustness.run_metrics(time_s, truth, notch, estimates, events, peak_function(params),
-                                  demand_function(params), params.geometry.r)
+    index, levels = true_adhesion(scenario, params, time_s.size)
+    return robustness.run_metrics(time_s, truth, notch, estimates, events, adhesion_peak_function(params, levels),
+                                  demand_function(params), params.geometry.r, adhesion_index=index)
 
 
 _TRUTH_FIELDS = m.TRUTH_SCALARS + m.TRUTH_AXLES + ("adhesion_level",)

@@ -26,6 +26,10 @@ Factors (see FACTORS) and the distributions they accept:
                          adhesion and notch schedules: a number of switches in [min, max] at
                          times at least d apart (and d from either end), each to a value other
                          than the one before; `first` (optional) limits the value at t = 0.
+                         Adhesion values are level names, conditions (numbers) or
+                         {uniform: [low, high]} (a condition drawn in the range, 4 digits);
+                         `conditions: [low, high]` adds that range to `values` (which may then
+                         be left out). Each switch picks one of the values, equally likely.
 A case's scenario is validated as a scenario file is; every error is one line naming the
 spec's key (or the case and the scenario key).
 """
@@ -47,8 +51,9 @@ import numpy as np
 import yaml
 
 from loco_core.errors import ConfigError
-from loco_core.params import ADHESION_LEVEL_NAMES, number, read_yaml
-from loco_core.scenario import CONTROLLER_KINDS, ESTIMATOR_KINDS, MAX_WHEEL_RADIUS_ERROR, scenario_from_mapping
+from loco_core.params import POLACH_BOUNDS, AdhesionLevel, number, read_yaml
+from loco_core.scenario import (ADHESION_CHECKS, ADHESION_KINDS, CONTROLLER_KINDS, ESTIMATOR_KINDS,
+                                MAX_WHEEL_RADIUS_ERROR, scenario_from_mapping)
 from loco_core.scenario import _OPTIONAL_KEYS as _SCENARIO_OPTIONAL, _TOP_KEYS as _SCENARIO_REQUIRED
 from loco_core.traction import NOTCH_MAX
 
@@ -161,10 +166,53 @@ def _schedule_value(key: str, check_item: Callable[[Any, str], Any]):
     return check
 
 
-def _level(value, where):
-    if value not in ADHESION_LEVEL_NAMES:
-        raise ConfigError(f"{where}: unknown adhesion level {value!r} (expected one of {', '.join(ADHESION_LEVEL_NAMES)})")
-    return value
+def _adhesion_kind(item: Mapping[str, Any], where: str) -> str:
+    """The one ADHESION_KINDS key of an adhesion entry (a schedule item, or a value without t)."""
+    kinds = [k for k in ADHESION_KINDS if k in item]
+    if len(kinds) != 1:
+        what = f"got {' and '.join(repr(k) for k in kinds)}" if kinds else "got neither"
+        raise ConfigError(f"{where}: expected one of level, condition, polach, {what}")
+    return kinds[0]
+
+
+def _adhesion_plain(kind: str, value: Any, where: str) -> Any:
+    """An adhesion entry's value, checked as the scenario checks it, as plain YAML data (a case file's)."""
+    checked = ADHESION_CHECKS[kind](value, where)
+    if isinstance(checked, AdhesionLevel):
+        return {k: getattr(checked, k) for k in POLACH_BOUNDS}
+    return checked
+
+
+def _adhesion_item(item: Any, where: str) -> dict:
+    """One adhesion schedule entry {t, level | condition | polach}."""
+    if not isinstance(item, Mapping):
+        raise ConfigError(f"{where}: expected a mapping {{t: seconds, level | condition | polach: ...}}")
+    check_keys(item, {"t"}, where, optional=set(ADHESION_KINDS))
+    kind = _adhesion_kind(item, where)
+    return {"t": number(item["t"], f"{where}.t", unit="s", minimum=0.0),
+            kind: _adhesion_plain(kind, item[kind], f"{where}.{kind}")}
+
+
+def _adhesion(value, where):
+    """The adhesion factor's value: a schedule, or throughout one level name, condition (a number) or
+    {level | condition | polach: ...}."""
+    if isinstance(value, list):
+        if not value:
+            raise ConfigError(f"{where}: expected a non-empty schedule [{{t: seconds, level: ...}}, ...]")
+        return [_adhesion_item(item, f"{where}[{i}]") for i, item in enumerate(value)]
+    if isinstance(value, Mapping):
+        check_keys(value, set(), where, optional=set(ADHESION_KINDS))
+        kind = _adhesion_kind(value, where)
+        return {kind: _adhesion_plain(kind, value[kind], f"{where}.{kind}")}
+    kind = "level" if isinstance(value, str) else "condition"
+    return _adhesion_plain(kind, value, where)
+
+
+def _adhesion_entry(t: float, value: Any) -> dict:
+    """The schedule entry that sets one adhesion value (as _adhesion returns it) from time t."""
+    if isinstance(value, Mapping):
+        return {"t": t, **copy.deepcopy(dict(value))}
+    return {"t": t, "level" if isinstance(value, str) else "condition": value}
 
 
 def _radius(value, where):
@@ -188,8 +236,8 @@ FACTORS: dict[str, Factor] = {
     "estimator": Factor(_estimator, frozenset({"choice"}), "estimator kind; keeps the base's model_error"),
     "model_error": Factor(_float(0.0, 0.5), frozenset({"choice", "uniform"}),
                           "estimator parameter error fraction (the seed's 0.02)"),
-    "adhesion": Factor(_schedule_value("level", _level), frozenset({"choice", "random_sequence"}),
-                       "adhesion schedule, or one level throughout"),
+    "adhesion": Factor(_adhesion, frozenset({"choice", "random_sequence"}),
+                       "adhesion schedule, or one level, condition or Polach parameter set throughout"),
     "notch": Factor(_schedule_value("notch", _int(0, NOTCH_MAX)), frozenset({"choice", "integers", "random_sequence"}),
                     "notch schedule, or one notch throughout"),
     "wagon_count": Factor(_int(1, 200), frozenset({"choice", "integers"}), "number of wagons"),
@@ -243,19 +291,54 @@ def _check_distribution(name: str, data: Mapping[str, Any], where: str, duration
         if not isinstance(arg, list) or not arg:
             raise ConfigError(f"{w}: expected a non-empty list of values")
         return {"choice": [factor.check(v, f"{w}[{i}]") for i, v in enumerate(arg)]}
-    # random_sequence
+    return {"random_sequence": _check_sequence(name, arg, w, duration_s)}
+
+
+def _condition_range(value: Any, where: str) -> tuple[float, float]:
+    low, high = _pair(value, where)
+    for i, end in enumerate((low, high)):
+        ADHESION_CHECKS["condition"](end, f"{where}[{i}]")
+    return low, high
+
+
+def _sequence_item(name: str, value: Any, where: str) -> Any:
+    """A value of a random sequence: the factor's value, or for adhesion {uniform: [low, high]} (a condition range)."""
+    if name != "adhesion":
+        return _int(0, NOTCH_MAX)(value, where)
+    if isinstance(value, Mapping) and "uniform" in value:
+        check_keys(value, {"uniform"}, where)
+        return {"uniform": _condition_range(value["uniform"], f"{where}.uniform")}
+    return _adhesion(value, where)
+
+
+def _sequence_items(name: str, values: Any, where: str) -> list:
+    if not isinstance(values, list) or not values:
+        raise ConfigError(f"{where}: expected a non-empty list of values")
+    return [_sequence_item(name, v, f"{where}[{i}]") for i, v in enumerate(values)]
+
+
+def _is_range(item: Any) -> bool:
+    return isinstance(item, Mapping) and "uniform" in item
+
+
+def _check_sequence(name: str, arg: Any, w: str, duration_s: float) -> dict:
+    adhesion = name == "adhesion"
     if not isinstance(arg, Mapping):
         raise ConfigError(f"{w}: expected a mapping {{values, switches, min_dwell_s, first}}")
-    check_keys(arg, {"values", "switches", "min_dwell_s"}, w, optional={"first"})
-    item = _level if name == "adhesion" else _int(0, NOTCH_MAX)
-    values = arg["values"]
-    if not isinstance(values, list) or len(set(map(str, values))) < 2:
-        raise ConfigError(f"{w}.values: expected at least two different values")
-    values = [item(v, f"{w}.values[{i}]") for i, v in enumerate(values)]
-    first = arg.get("first", values)
-    if not isinstance(first, list) or not first:
-        raise ConfigError(f"{w}.first: expected a non-empty list of values")
-    first = [item(v, f"{w}.first[{i}]") for i, v in enumerate(first)]
+    if adhesion:
+        check_keys(arg, {"switches", "min_dwell_s"}, w, optional={"values", "conditions", "first"})
+        if "values" not in arg and "conditions" not in arg:
+            raise ConfigError(f"{w}: missing key 'values' or 'conditions' (at least one)")
+    else:
+        check_keys(arg, {"values", "switches", "min_dwell_s"}, w, optional={"first"})
+    values = _sequence_items(name, arg["values"], f"{w}.values") if "values" in arg else []
+    if "conditions" in arg:
+        values.append({"uniform": _condition_range(arg["conditions"], f"{w}.conditions")})
+    distinct = {json.dumps(v, sort_keys=True) for v in values}
+    if len(distinct) < 2 and not any(_is_range(v) and v["uniform"][0] < v["uniform"][1] for v in values):
+        raise ConfigError(f"{w}.{'values' if 'values' in arg else 'conditions'}: expected at least two different "
+                          f"values{' or a range of conditions' if adhesion else ''}")
+    first = _sequence_items(name, arg["first"], f"{w}.first") if "first" in arg else values
     low, high = _pair(arg["switches"], f"{w}.switches", integer=True)
     if low < 0:
         raise ConfigError(f"{w}.switches: must be >= 0, got {arg['switches']!r}")
@@ -263,7 +346,7 @@ def _check_distribution(name: str, data: Mapping[str, Any], where: str, duration
     if (high + 1) * dwell > duration_s:
         raise ConfigError(f"{w}.min_dwell_s: {high} switches at least {dwell:g} s apart do not fit in "
                           f"duration_s = {duration_s:g} s")
-    return {"random_sequence": {"values": values, "first": first, "switches": (low, high), "min_dwell_s": dwell}}
+    return {"values": values, "first": first, "switches": (low, high), "min_dwell_s": dwell}
 
 
 def _round(x: float) -> float:
@@ -281,18 +364,32 @@ def _draw(name: str, dist: Mapping[str, Any], rng: np.random.Generator, duration
         return int(rng.integers(arg[0], arg[1] + 1))
     if kind == "choice":
         return copy.deepcopy(arg[int(rng.integers(len(arg)))])
-    key = "level" if name == "adhesion" else "notch"
     k = int(rng.integers(arg["switches"][0], arg["switches"][1] + 1))
     dwell = arg["min_dwell_s"]
     free = duration_s - (k + 1) * dwell
     times = [0.0] + [round(float(u) + (i + 1) * dwell, 3) for i, u in enumerate(np.sort(rng.uniform(0.0, free, k)))]
-    value = arg["first"][int(rng.integers(len(arg["first"])))]
-    schedule = [{"t": 0.0, key: value}]
+    entry = _adhesion_entry if name == "adhesion" else (lambda t, v: {"t": t, "notch": v})  # noqa: E731
+    value = _sequence_value(arg["first"][int(rng.integers(len(arg["first"])))], None, rng)
+    schedule = [entry(0.0, value)]
     for t in times[1:]:
-        others = [v for v in arg["values"] if v != value]
-        value = others[int(rng.integers(len(others)))]
-        schedule.append({"t": t, key: value})
+        others = [v for v in arg["values"] if _is_range(v) or v != value]
+        value = _sequence_value(others[int(rng.integers(len(others)))], value, rng)
+        schedule.append(entry(t, value))
     return schedule
+
+
+def _sequence_value(item: Any, previous: Any, rng: np.random.Generator) -> Any:
+    """A random sequence's item as a value: itself, or for a range of conditions a draw in it other than `previous`
+    (a range of one value gives that value)."""
+    if not _is_range(item):
+        return copy.deepcopy(item)
+    low, high = item["uniform"]
+    value = _round(rng.uniform(low, high))
+    for _ in range(100):               # a 4-digit draw equal to the value before: draw again
+        if value != previous or low == high:
+            break
+        value = _round(rng.uniform(low, high))
+    return value
 
 
 def draw_stream(seed: int, draw: int, name: str) -> np.random.Generator:
@@ -311,9 +408,10 @@ def apply_factor(scenario: dict, name: str, value: Any) -> None:
     elif name == "model_error":
         base = scenario.get("estimator", "none")
         scenario["estimator"] = {**({"kind": base} if isinstance(base, str) else dict(base)), "model_error": value}
-    elif name in ("adhesion", "notch"):
-        key = "level" if name == "adhesion" else "notch"
-        scenario[name] = copy.deepcopy(value) if isinstance(value, list) else [{"t": 0.0, key: value}]
+    elif name == "adhesion":
+        scenario[name] = copy.deepcopy(value) if isinstance(value, list) else [_adhesion_entry(0.0, value)]
+    elif name == "notch":
+        scenario[name] = copy.deepcopy(value) if isinstance(value, list) else [{"t": 0.0, "notch": value}]
     elif name in ("wagon_count", "wagon_mass_each_kg"):
         wagons = dict(scenario.get("wagons", {"count": 1, "mass_each_kg": 15000.0}))
         wagons["count" if name == "wagon_count" else "mass_each_kg"] = value
@@ -334,11 +432,20 @@ def case_id(scenario: Mapping[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def _entry_label(item: Mapping[str, Any]) -> str:
+    """A schedule entry's value: a level name or notch as it is, a condition to 4 digits, Polach parameters as
+    polach(k_A=...,...)."""
+    kind = next(k for k in item if k != "t")
+    value = item[kind]
+    if kind == "polach":
+        return f"polach({label(value)})"
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
 def label(value: Any) -> str:
     """A factor value as a short string for tables."""
     if isinstance(value, list) and value and isinstance(value[0], Mapping):
-        key = "level" if "level" in value[0] else "notch"
-        return " ".join(f"{item[key]}@{item['t']:g}" for item in value)
+        return " ".join(f"{_entry_label(item)}@{item['t']:g}" for item in value)
     if isinstance(value, Mapping) and "kind" in value:
         rest = {k: v for k, v in value.items() if k != "kind"}
         return str(value["kind"]) + (f"({label(rest)})" if rest else "")
