@@ -9,8 +9,13 @@ import pytest
 import yaml
 
 from loco_core.errors import ConfigError
-from loco_core.params import CONFIG_DIR
-from loco_core.scenario import MAX_PERIODS, MAX_TRAILING_MASS_KG, PCC_RATE_RANGE_HZ, load_scenario, scenario_from_text
+from loco_core.params import CONFIG_DIR, AdhesionLevel, interpolated_level
+from loco_core.polach import PolachCurve
+from loco_core.scenario import (MAX_PERIODS, MAX_TRAILING_MASS_KG, PCC_RATE_RANGE_HZ, load_scenario, nearest_level_name,
+                                scenario_from_text)
+from loco_core.signals import LEVEL_CODES
+from loco_core.traction import torque_setpoint
+from loco_sim.simulator import Simulator
 
 SCENARIOS = sorted((CONFIG_DIR / "scenarios").glob("*.yaml"))
 
@@ -189,3 +194,104 @@ def test_scenario_text_from_a_topic_is_checked_as_a_file():
     text = (CONFIG_DIR / "scenarios" / "sec5_6.yaml").read_text().replace("pcc_rate_hz: 1000.0", "pcc_rate_hz: 1e9")
     with pytest.raises(ConfigError, match=r"^bag x: pcc_rate_hz: must be within \[200, 10000\] Hz"):
         scenario_from_text(text, "bag x")
+
+
+# ------------------------------------------------------------------ adhesion beyond the four levels (issue 22)
+POLACH = {"k_A": 1.0, "k_S": 1.0, "mu_0": 0.65, "B": 0.6}
+
+
+def _adhesion(*entries):
+    data = yaml.safe_load((CONFIG_DIR / "scenarios" / "sec5_6.yaml").read_text())
+    data["adhesion"] = list(entries)
+    return scenario_from_text(yaml.safe_dump(data), "a.yaml")
+
+
+def test_adhesion_entries_are_a_level_a_condition_or_polach_parameters():
+    s = _adhesion({"t": 0.0, "level": "wet"}, {"t": 1.0, "condition": 1.5}, {"t": 2.0, "condition": 3},
+                  {"t": 3.0, "polach": POLACH})
+    levels = s.named_levels()
+    assert [s.level_at(t) for t in (0.0, 1.0, 2.0)] == ["wet", 1.5, 3.0]
+    assert s.adhesion_at(0.5) is levels[2] and s.adhesion_at(2.5) is levels[3]    # condition 3 is dry itself
+    assert s.adhesion_at(1.0) == interpolated_level(levels, 1.5) and s.adhesion_at(1.0).name == "condition 1.5"
+    explicit = s.adhesion_at(3.0)
+    assert (explicit.k_A, explicit.k_S, explicit.mu_0, explicit.B) == (1.0, 1.0, 0.65, 0.6)
+    assert explicit.name == "polach(k_A=1.0, k_S=1.0, mu_0=0.65, B=0.6)"
+    assert s.adhesion_at(3.0, levels) == explicit and s.adhesion_at(0.0, levels) is levels[2]
+
+
+def test_each_adhesion_value_is_reported_as_its_nearest_named_level():
+    levels = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml").named_levels()
+    nearest = [nearest_level_name(c, levels) for c in (-0.5, 0.0, 0.49, 0.5, 1.5, 2.49, 3.0, 4.0)]
+    assert nearest == ["very_low", "very_low", "very_low", "low", "wet", "wet", "dry", "dry"]
+    assert nearest_level_name("low", levels) == "low"
+    by_mu_0 = [AdhesionLevel("x", k_A=1.0, k_S=1.0, mu_0=mu_0, B=0.6) for mu_0 in (0.01, 0.17, 0.19, 0.41, 0.9)]
+    assert [nearest_level_name(level, levels) for level in by_mu_0] == ["very_low", "low", "wet", "wet", "dry"]
+
+
+@pytest.mark.parametrize("entry, match", [
+    ({"t": 1.0, "condition": 4.5}, r"a\.yaml: adhesion\[1\]\.condition: must be within \[-0\.5, 4\] \(0, 1, 2, 3 are "
+                                   r"very_low, low, wet, dry; below: leaves, above: sand\), got 4\.5$"),
+    ({"t": 1.0, "condition": "wet"}, r"adhesion\[1\]\.condition: expected a number, got 'wet'"),
+    ({"t": 1.0, "condition": float("nan")}, r"adhesion\[1\]\.condition: must be finite"),
+    ({"t": 1.0, "level": "wet", "condition": 2.0},
+     r"adhesion\[1\]: expected one of level, condition, polach besides t, got 'level' and 'condition'$"),
+    ({"t": 1.0}, r"adhesion\[1\]: expected one of level, condition, polach besides t, got neither$"),
+    ({"t": 1.0, "friction": 0.3}, r"adhesion\[1\]\.friction: unknown key \(expected one of: condition, level, polach, t\)"),
+    ({"condition": 1.0}, r"adhesion\[1\]: missing key 't'"),
+    ({"t": 1.0, "polach": 0.3}, r"adhesion\[1\]\.polach: expected a mapping \{k_A, k_S, mu_0, B\}, got 0\.3"),
+    ({"t": 1.0, "polach": {"k_A": 1.0, "k_S": 1.0, "mu_0": 0.3}}, r"adhesion\[1\]\.polach: missing key 'B'"),
+    ({"t": 1.0, "polach": {**POLACH, "mu": 0.3}}, r"adhesion\[1\]\.polach\.mu: unknown key"),
+    ({"t": 1.0, "polach": {**POLACH, "mu_0": 0.0}},
+     r"adhesion\[1\]\.polach\.mu_0: must be within \[0\.005, 1\] \(a wheel-rail friction coefficient\), got 0$"),
+    ({"t": 1.0, "polach": {**POLACH, "k_A": 1.5}},
+     r"adhesion\[1\]\.polach\.k_A: must be within \[0\.01, 1\] \(a reduction of Kalker's creep stiffness\), got 1\.5$"),
+    ({"t": 1.0, "polach": {**POLACH, "B": -0.1}}, r"adhesion\[1\]\.polach\.B: must be within \[0, 10\] s/m"),
+    ({"t": 1.0, "polach": {**POLACH, "k_S": None}}, r"adhesion\[1\]\.polach\.k_S: expected a number, got None"),
+])
+def test_bad_adhesion_entries_give_one_line_naming_the_key(entry, match):
+    with pytest.raises(ConfigError, match=match) as info:
+        _adhesion({"t": 0.0, "level": "dry"}, entry)
+    assert "\n" not in str(info.value)
+
+
+def _max_adhesion(sim: Simulator) -> tuple[float, float, float, int]:
+    """Open loop at notch 8 (the wheels slip through the peak): the largest true mu over the run, the Polach peak
+    of the scenario's adhesion at that sample's load and speed, its largest slip ratio, and the truth's level code."""
+    p = sim.params
+    best, codes, slip = (0.0, 1.0, 0.0), set(), 0.0
+    while not sim.finished:
+        m, truth = sim.measure(), sim.truth()
+        a = int(np.argmax(truth.adhesion_coefficient))
+        if truth.adhesion_coefficient[a] > best[0]:
+            best = (float(truth.adhesion_coefficient[a]), 0.5 * float(truth.normal_force[a]), float(truth.velocity))
+        slip, codes = max(slip, float(truth.slip_ratio.max())), codes | {truth.adhesion_level}
+        sim.step(torque_setpoint(sim.notch(), m.motor_velocity, p.traction, p.geometry))
+    (code,) = codes
+    peak = PolachCurve(p.polach, sim.scenario.adhesion_at(0.0)).peak(best[1], best[2])[1]
+    return best[0], peak, slip, code
+
+
+def test_a_condition_between_two_levels_gives_a_peak_between_theirs(scenario_factory):
+    """Low, condition 1.5 and wet, 1 s from 1.39 m/s at notch 8: each slips through its peak, and the largest mu
+    of condition 1.5 is its own Polach peak (pseudo-static: within 0.1 %), between the levels' on either side."""
+    results = {}
+    for name, entry in (("low", {"level": "low"}), ("1.5", {"condition": 1.5}), ("wet", {"level": "wet"})):
+        scenario = scenario_factory(duration_s=1.0, initial_velocity_mps=1.39, notch=[{"t": 0.0, "notch": 8}],
+                                    adhesion=[{"t": 0.0, **entry}])
+        results[name] = _max_adhesion(Simulator(scenario))
+    for mu, peak, slip, _ in results.values():
+        assert mu == pytest.approx(peak, rel=1e-3) and slip > 0.5
+    assert results["low"][0] < 0.7 * results["1.5"][0] and results["1.5"][0] < 0.7 * results["wet"][0]
+    assert [r[3] for r in results.values()] == [LEVEL_CODES["low"], LEVEL_CODES["wet"], LEVEL_CODES["wet"]]
+
+
+def test_the_simulator_switches_to_explicit_parameters_at_their_period(scenario_factory):
+    scenario = scenario_factory(duration_s=0.01, adhesion=[{"t": 0.0, "condition": 0.25},
+                                                           {"t": 0.005, "polach": POLACH}])
+    sim = Simulator(scenario)
+    seen = []
+    while not sim.finished:
+        seen.append((sim.truth().adhesion_level, sim.environment().level))
+        sim.step(np.zeros(4))
+    assert seen[4] == (LEVEL_CODES["very_low"], 0.25) and seen[5][0] == LEVEL_CODES["dry"]
+    assert sim.model.curve(seen[5][1]).mu_0 == 0.65 and sim.model.curve(0.25).mu_0 == pytest.approx(0.0375)
