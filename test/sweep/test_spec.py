@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import copy
 
+import numpy as np
 import pytest
 import yaml
 
-from loco_cli.sweep.spec import case_id, load_spec, spec_from_mapping
+from loco_cli.sweep.spec import case_id, label, load_spec, spec_from_mapping
 from loco_core.errors import ConfigError
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import CONTROLLER_KINDS, load_scenario, scenario_from_text
@@ -105,6 +106,85 @@ def test_random_sequences_respect_their_switches_and_dwell():
     assert counts == {1, 2, 3}
 
 
+def test_random_conditions_are_drawn_in_their_range_and_mix_with_named_levels():
+    """`conditions: [low, high]`: each switch to a condition drawn in the range (4 digits) or, with `values`, to one
+    of the values, each option as likely; never to the value before; `first` may be a range too."""
+    seq = {"random_sequence": {"conditions": [-0.5, 3.5], "values": ["dry", "low"], "switches": [2, 3],
+                               "min_dwell_s": 0.9, "first": [{"uniform": [2.5, 3.0]}]}}
+    s = spec(draws=60, factors={"adhesion": seq})
+    kinds = {"level": 0, "condition": 0}
+    for c in s.cases:
+        schedule = c.scenario["adhesion"]
+        assert 2.5 <= schedule[0]["condition"] <= 3.0
+        for entry in schedule[1:]:
+            (kind,) = set(entry) - {"t"}
+            kinds[kind] += 1
+            if kind == "condition":
+                value = entry["condition"]
+                assert -0.5 <= value <= 3.5 and value == float(f"{value:.4g}") and isinstance(value, float)
+            else:
+                assert entry["level"] in ("dry", "low")
+        values = [entry.get("level", entry.get("condition")) for entry in schedule]
+        assert all(a != b for a, b in zip(values, values[1:]))
+        scenario = scenario_from_text(c.text, c.id)
+        assert scenario.adhesion_at(0.0).name.startswith("condition ")
+    assert min(kinds.values()) > 0.3 * sum(kinds.values())   # 2 of 3 options named, or 1 of 2 after one
+    only = spec(draws=5, factors={"adhesion": {"random_sequence": {"conditions": [0.5, 1.5], "switches": [1, 1],
+                                                                   "min_dwell_s": 1.0}}})
+    for c in only.cases:
+        assert all(0.5 <= e["condition"] <= 1.5 for e in c.scenario["adhesion"]) and len(c.scenario["adhesion"]) == 2
+
+
+def test_named_only_random_sequences_draw_as_before():
+    """The same draws (and case ids) as before conditions existed: the shipped sweeps' cases keep their ids."""
+    seq = {"random_sequence": {"values": ["dry", "wet", "low"], "first": ["dry", "wet"], "switches": [1, 2],
+                               "min_dwell_s": 1.0}}
+    s = spec(draws=2, seed=13, factors={"adhesion": seq})
+    assert [label(c.factors["adhesion"]) for c in s.cases] == ["dry@0 wet@1.29 dry@2.619", "dry@0 wet@2.424"]
+    assert [c.id for c in s.cases] == ["88ea93ebfe0e4b6e", "3ac17f5d71519bf2"]
+
+
+def test_adhesion_grid_values_are_levels_conditions_or_polach_parameters():
+    polach = {"k_A": 1.0, "k_S": 1.0, "mu_0": 0.65, "B": 0.6}
+    s = spec(draws=1, factors={"adhesion": ["wet", 1.5, 2, {"polach": polach}, {"condition": -0.25},
+                                            [{"t": 0.0, "level": "dry"}, {"t": 1.0, "condition": 0.5},
+                                             {"t": 2.0, "polach": polach}]]})
+    schedules = [c.scenario["adhesion"] for c in s.cases]
+    assert schedules[:5] == [[{"t": 0.0, "level": "wet"}], [{"t": 0.0, "condition": 1.5}],
+                             [{"t": 0.0, "condition": 2.0}], [{"t": 0.0, "polach": polach}],
+                             [{"t": 0.0, "condition": -0.25}]]
+    assert [label(c.factors["adhesion"]) for c in s.cases][-1] == \
+        "dry@0 0.5@1 polach(k_A=1,k_S=1,mu_0=0.65,B=0.6)@2"
+    scenarios = [scenario_from_text(c.text, c.id) for c in s.cases]
+    assert scenarios[2].adhesion_at(0.0) is scenarios[2].named_levels()[2]          # condition 2 is wet itself
+    assert scenarios[5].adhesion_at(2.5).mu_0 == 0.65 and scenarios[5].adhesion_at(1.0).name == "condition 0.5"
+
+
+def test_a_conditions_case_measures_against_its_true_peaks():
+    """case.true_adhesion: per period the Polach parameters of the schedule; adhesion_peak_function: their peaks,
+    against PolachCurve.peak of the interpolated level (the truth's code would give the nearest level's)."""
+    from loco_cli.sweep.case import adhesion_peak_function, true_adhesion
+    from loco_core.polach import PolachCurve
+
+    s = spec(draws=1, factors={"adhesion": [[{"t": 0.0, "level": "wet"}, {"t": 1.0, "condition": 1.5},
+                                             {"t": 2.5, "condition": 0.7}]]})
+    scenario = scenario_from_text(s.cases[0].text, "case")
+    params = scenario.parameters()
+    index, levels = true_adhesion(scenario, params, scenario.periods)
+    assert [lv.name for lv in levels] == ["wet", "condition 1.5", "condition 0.7"]
+    assert index[999] == 0 and index[1000] == 1 and index[2499] == 1 and index[2500] == 2 and index[-1] == 2
+    peaks = adhesion_peak_function(params, levels)
+    q0 = params.masses.locomotive * params.environment.g / 8.0
+    loads, speeds = q0 * np.array([0.8, 1.0, 1.2]), np.array([2.0, 5.0, 11.0])
+    for i, level in enumerate(levels):
+        lam, mu = peaks(np.full(3, i), loads, speeds)
+        for k in range(3):
+            lam_exact, mu_exact = PolachCurve(params.polach, level).peak(loads[k], speeds[k])
+            assert mu[k] == pytest.approx(mu_exact, rel=1e-3) and lam[k] == pytest.approx(lam_exact, rel=1e-3)
+    lam, mu = peaks(np.array([3]), loads[:1], speeds[:1])
+    assert np.isnan(lam[0]) and np.isnan(mu[0])
+
+
 def test_the_shipped_sweeps_expand():
     smoke = load_spec(SWEEPS / "smoke.yaml")
     robustness = load_spec(SWEEPS / "robustness.yaml")
@@ -158,6 +238,32 @@ def test_the_shipped_sweeps_expand():
      "t.yaml: factors.adhesion[0][0]: expected one of level, condition, polach, got neither"),
     ({"factors": {"notch": {"choice": [[{"t": 0, "notch": 3, "ramp": 1}]]}}},
      "t.yaml: factors.notch.choice[0][0]: unknown key 'ramp' (expected one of: notch, t)"),
+    ({"factors": {"adhesion": [4.5]}}, "t.yaml: factors.adhesion[0]: must be within [-0.5, 4] (0, 1, 2, 3 are very_low,"),
+    ({"factors": {"adhesion": [{"polach": {"k_A": 1.0, "k_S": 1.0, "mu_0": 2.0, "B": 0.6}}]}},
+     "t.yaml: factors.adhesion[0].polach.mu_0: must be within [0.005, 1] (a wheel-rail friction coefficient), got 2"),
+    ({"factors": {"adhesion": [{"level": "dry", "condition": 3.0}]}},
+     "t.yaml: factors.adhesion[0]: expected one of level, condition, polach, got 'level' and 'condition'"),
+    ({"factors": {"adhesion": [{"friction": 0.3}]}}, "t.yaml: factors.adhesion[0]: unknown key 'friction' (expected"),
+    ({"factors": {"adhesion": [[{"t": 0, "condition": -1.0}]]}}, "t.yaml: factors.adhesion[0][0].condition: must be within [-0.5, 4]"),
+    ({"factors": {"adhesion": {"random_sequence": {"conditions": [0.0, 5.0], "switches": [1, 1], "min_dwell_s": 1.0}}}},
+     "t.yaml: factors.adhesion.random_sequence.conditions[1]: must be within [-0.5, 4] (0, 1, 2, 3 are very_low,"),
+    ({"factors": {"adhesion": {"random_sequence": {"conditions": [2.0, 1.0], "switches": [1, 1], "min_dwell_s": 1.0}}}},
+     "t.yaml: factors.adhesion.random_sequence.conditions: low must be <= high, got [2.0, 1.0]"),
+    ({"factors": {"adhesion": {"random_sequence": {"conditions": [1.0, 1.0], "switches": [1, 1], "min_dwell_s": 1.0}}}},
+     "t.yaml: factors.adhesion.random_sequence.conditions: expected at least two different values or a range"),
+    ({"factors": {"adhesion": {"random_sequence": {"conditions": 1.5, "switches": [1, 1], "min_dwell_s": 1.0}}}},
+     "t.yaml: factors.adhesion.random_sequence.conditions: expected [low, high], got 1.5"),
+    ({"factors": {"adhesion": {"random_sequence": {"switches": [1, 1], "min_dwell_s": 1.0}}}},
+     "t.yaml: factors.adhesion.random_sequence: missing key 'values' or 'conditions' (at least one)"),
+    ({"factors": {"adhesion": {"random_sequence": {"values": ["dry", {"uniform": [0, 1], "x": 1}], "switches": [1, 1],
+                                                   "min_dwell_s": 1.0}}}},
+     "t.yaml: factors.adhesion.random_sequence.values[1]: unknown key 'x' (expected one of: uniform)"),
+    ({"factors": {"adhesion": {"random_sequence": {"conditions": [0, 1], "first": ["ice"], "switches": [1, 1],
+                                                   "min_dwell_s": 1.0}}}},
+     "t.yaml: factors.adhesion.random_sequence.first[0]: unknown adhesion level 'ice'"),
+    ({"factors": {"notch": {"random_sequence": {"conditions": [0, 1], "values": [3, 8], "switches": [1, 1],
+                                                "min_dwell_s": 1.0}}}},
+     "t.yaml: factors.notch.random_sequence: unknown key 'conditions' (expected one of: first, min_dwell_s"),
     ({"draws": 1, "factors": {"controller": ["seed", "seed"]}}, "factors: cases 0 and 1 are the same scenario"),
     ({"draws": 1, "factors": {"adhesion": [[{"t": 1.0, "level": "dry"}]]}}, "case 0 (adhesion=dry@1): adhesion: times must start at 0"),
 ])
