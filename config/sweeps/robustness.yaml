@@ -5,18 +5,20 @@
 #
 #   loco sweep config/sweeps/robustness.yaml --out out/sweeps/robustness
 #
-# Draws: adhesion sequences of 1-3 switches among the four levels (so drops and rises,
-# at least 1.5 s apart), one of four notch profiles (full notch; an increase 4 -> 8 at 3 s,
-# often into low adhesion; a reduction 8 -> 5; 6 -> 8 -> 6), 1-6 wagons of 15-40 t, a
+# Draws: adhesion sequences of 1-3 switches among the four levels and continuous conditions
+# 0..3 (very_low..dry; each switch to another name or to a condition, equally likely; a
+# start at low or better; drops and rises at least 1.5 s apart), one of four notch profiles
+# (full notch; an increase 4 -> 8 at 3 s, often into low adhesion; a reduction 8 -> 5;
+# 6 -> 8 -> 6), 1-6 wagons of 15-40 t, a
 # downhill or uphill grade of -1 to +1 degree, 5-72 km/h (1.39-20 m/s) initial speed, sensor
 # noise 0.5-2 x the seed's, the seed's 2 % estimator model errors or none, +-1 % wear on
 # each wheelset's rolling radius (the estimator and controller assume the nominal radius),
-# the simplified or full estimator, and the noise seed. (Issue 22 widened the grade from
-# 0..+1 degree and the speed from 1.39-8 m/s: every case differs from the sweeps before,
-# see docs/sweeps.md, "The robustness sweep".)
+# the simplified or full estimator, and the noise seed. (Issue 22 added the conditions and
+# widened the grade from 0..+1 degree and the speed from 1.39-8 m/s: every case differs from
+# the sweeps before, see docs/sweeps.md, "The robustness sweep".)
 name: robustness
 description: >-
-  Seven controllers (five kinds, the seed's, robust and robust without its rate limit) x 64 paired random draws of adhesion, notch, train, grade, speed,
+  Seven controllers (five kinds, the seed's, robust and robust without its rate limit) x 64 paired random draws of adhesion (levels and continuous conditions), notch, train, grade, speed,
   sensor noise, model errors, per-axle wheel-radius errors, estimator and seed.
 base: ../scenarios/sec5_6.yaml
 set:
@@ -33,8 +35,13 @@ factors:
     - {kind: seed, reference_scale: {very_low: 1.15}}   # as the seed tuned it (Section 5.6)
     - robust                                             # issue 14 (docs/controller.md)
     - {kind: robust, robust: {ceiling_rise_time_s: null}}   # ablation: robust without the ceiling's rate limit
-  adhesion:
-    random_sequence: {values: [dry, wet, low, very_low], first: [dry, wet, low], switches: [1, 3], min_dwell_s: 1.5}
+  adhesion:   # the four named levels and a continuous condition in 0..3 (very_low..dry), each switch one of the five
+    random_sequence:
+      values: [dry, wet, low, very_low]
+      conditions: [0.0, 3.0]
+      first: [dry, wet, low, {uniform: [1.0, 3.0]}]    # starts at low or better, as before
+      switches: [1, 3]
+      min_dwell_s: 1.5
   notch:
     choice:
       - 8

@@ -1,5 +1,6 @@
-"""config/sweeps/robustness.yaml (issue 22): downhill and uphill grades, speeds up to 20 m/s, +-1 % wear on
-every axle, paired draws, every case a valid scenario within the scenario's bounds."""
+"""config/sweeps/robustness.yaml (issue 22): the four named adhesion levels and continuous conditions, downhill
+and uphill grades, speeds up to 20 m/s, +-1 % wear on every axle, paired draws, every case a valid scenario within
+the scenario's bounds."""
 
 from __future__ import annotations
 
@@ -37,3 +38,14 @@ def test_every_controller_meets_the_same_draws():
         conditions = repr(sorted((k, v) for k, v in case.factors.items() if k != "controller"))
         met[conditions] = met.get(conditions, 0) + 1
     assert len(met) == 64 and set(met.values()) == {len(controllers)}
+
+
+def test_the_adhesion_draws_named_levels_and_continuous_conditions():
+    entries = [e for c in SPEC.cases for e in c.scenario["adhesion"]]
+    assert {e["level"] for e in entries if "level" in e} == {"dry", "wet", "low", "very_low"}
+    conditions = [e["condition"] for e in entries if "condition" in e]
+    assert conditions and all(0.0 <= x <= 3.0 for x in conditions)
+    assert any(x % 1.0 for x in conditions)                          # between the named levels
+    for case in SPEC.cases:                                          # a start at low or better, as before
+        start = case.scenario["adhesion"][0]
+        assert start.get("level") in ("dry", "wet", "low") or 1.0 <= start.get("condition", -1.0) <= 3.0

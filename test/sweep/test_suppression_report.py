@@ -152,3 +152,19 @@ def test_worst_axle_events_pool_every_case():
     events = targets.worst_axle_events([_record([_event(_axles(0.5, 1.0))])["metrics"],
                                         _record([_event(_axles(0.0, 0.0, 0.25)), _event(_axles(0.0))])["metrics"]])
     assert np.array_equal(events, [1.0, 0.25, 0.0])
+
+
+@pytest.mark.parametrize("entry, level", [
+    ({"t": 0.0, "level": "wet"}, "wet"), ({"t": 0.0, "condition": 0.49}, "very_low"),
+    ({"t": 0.0, "condition": 0.5}, "low"), ({"t": 0.0, "condition": 1.49}, "low"), ({"t": 0.0, "condition": 3.7}, "dry"),
+    ({"t": 0.0, "condition": -0.5}, "very_low"), ({"t": 0.0, "polach": {"mu_0": 0.1}}, None)])
+def test_a_schedule_entry_counts_as_its_nearest_level(entry, level):
+    assert report.schedule_level(entry) == level
+
+
+def test_time_in_low_adhesion_counts_conditions_by_their_nearest_level():
+    scenario = {"duration_s": 8.0, "adhesion": [{"t": 0.0, "level": "dry"}, {"t": 1.0, "condition": 1.25},
+                                                {"t": 3.0, "condition": 2.5}, {"t": 4.0, "level": "very_low"},
+                                                {"t": 6.5, "polach": {"mu_0": 0.05}}]}
+    record = {"factors": {"adhesion": scenario["adhesion"]}, "scenario": scenario}
+    assert report._numeric_factors(record) == {"time in low or very_low adhesion (s)": 2.0 + 2.5}

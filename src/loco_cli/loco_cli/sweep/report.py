@@ -27,6 +27,7 @@ from loco_cli.sweep import numerics
 from loco_cli.sweep.case import case_dir
 from loco_cli.sweep.spec import label
 from loco_cli.sweep.store import json_safe
+from loco_core.params import ADHESION_LEVEL_NAMES
 
 CONTROLLER_ORDER = ("none", "rule_based", "pi_constant", "pi_single_curve", "seed")
 AXLES = ("11", "12", "21", "22")
@@ -243,6 +244,7 @@ def _numeric_factors(record: Mapping[str, Any]) -> dict[str, float]:
             w = s["wagons"]
             out["trailing mass (kg)"] = w["count"] * w["mass_each_kg"]
         elif name == "adhesion":
+            # conditions count by their nearest level; explicit Polach parameters not at all
             out["time in low or very_low adhesion (s)"] = _time_at_levels(s, ("low", "very_low"))
         elif name == "notch":
             schedule = s["notch"]
@@ -255,10 +257,22 @@ def _numeric_factors(record: Mapping[str, Any]) -> dict[str, float]:
     return out
 
 
+def schedule_level(entry: Mapping[str, Any]) -> str | None:
+    """The named level an adhesion schedule entry is nearest to: a `level` itself, a `condition` (0..3 =
+    very_low..dry) its nearest integer's (a half rounds up; the end levels beyond the ends), as the simulator's
+    truth reports it (loco_core.scenario.nearest_level_name); None for explicit `polach` parameters."""
+    if "level" in entry:
+        return entry["level"]
+    if "condition" in entry:
+        names = ADHESION_LEVEL_NAMES
+        return names[min(max(math.floor(float(entry["condition"]) + 0.5), 0), len(names) - 1)]
+    return None
+
+
 def _time_at_levels(scenario: Mapping[str, Any], levels: Sequence[str]) -> float:
     schedule = scenario["adhesion"]
     ends = [e["t"] for e in schedule[1:]] + [scenario["duration_s"]]
-    return float(sum(end - e["t"] for e, end in zip(schedule, ends) if e["level"] in levels))
+    return float(sum(end - e["t"] for e, end in zip(schedule, ends) if schedule_level(e) in levels))
 
 
 def _axle_suppression(record: Mapping[str, Any], axle: str) -> float:

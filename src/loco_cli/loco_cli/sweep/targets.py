@@ -19,7 +19,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from loco_cli.sweep.report import event_suppressions, has_suppression
+from loco_cli.sweep.report import event_suppressions, has_suppression, schedule_level
 
 TWICE_SEED = {"slip_ratio_max_abs_error": 2 * 0.026, "velocity_max_abs_error_mps": 2 * 0.008,
               "adhesion_force_max_abs_error_outside_transients_N": 2 * 250.0}
@@ -79,9 +79,9 @@ def _velocity_share(metrics: list[dict[str, Any]]) -> float | None:
 
 
 def _levels(record: dict[str, Any]) -> set[str]:
-    """The named adhesion levels of a case's schedule."""
+    """The named adhesion levels of a case's schedule (a condition's nearest; explicit Polach parameters none)."""
     schedule = (record.get("scenario") or {}).get("adhesion") or ()
-    return {e["level"] for e in schedule if isinstance(e, dict) and isinstance(e.get("level"), str)}
+    return {schedule_level(e) for e in schedule if isinstance(e, dict)} - {None}
 
 
 def _percent(x: float) -> str:
