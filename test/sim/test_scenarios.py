@@ -219,6 +219,15 @@ def test_adhesion_entries_are_a_level_a_condition_or_polach_parameters():
     assert s.adhesion_at(3.0, levels) == explicit and s.adhesion_at(0.0, levels) is levels[2]
 
 
+def test_adhesion_drops_are_changes_to_a_lower_mu_0_of_any_kind():
+    s = _adhesion({"t": 0.0, "level": "dry"}, {"t": 1.0, "condition": 2.5}, {"t": 2.0, "level": "wet"},
+                  {"t": 3.0, "condition": 2.0}, {"t": 4.0, "polach": POLACH}, {"t": 5.0, "condition": -0.5},
+                  {"t": 6.0, "level": "low"})
+    assert s.adhesion_drops() == (1.0, 2.0, 5.0)          # wet -> condition 2 is no change; polach 0.65 a rise
+    sec5_6 = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml")
+    assert sec5_6.adhesion_drops() == (6.0, 14.0)          # wet, dry at 3 s, low at 6 s, very_low at 14 s
+
+
 def test_each_adhesion_value_is_reported_as_its_nearest_named_level():
     levels = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml").named_levels()
     nearest = [nearest_level_name(c, levels) for c in (-0.5, 0.0, 0.49, 0.5, 1.5, 2.49, 3.0, 4.0)]

@@ -108,6 +108,13 @@ class Scenario:
         """The true Polach parameters at t: level_at(t) resolved against `levels` (default: the parameter file's)."""
         return adhesion_level(self.level_at(t), self.named_levels() if levels is None else levels)
 
+    def adhesion_drops(self, levels: Sequence[AdhesionLevel] | None = None) -> tuple[float, ...]:
+        """Times (s) at which the adhesion changes to Polach parameters of lower mu_0 (for the named levels: to
+        a lower one of Table B.2), `levels` as for adhesion_at."""
+        levels = self.named_levels() if levels is None else levels
+        mu_0 = [(t, adhesion_level(value, levels).mu_0) for t, value in self.adhesion_schedule]
+        return tuple(t for (_, a), (t, b) in zip(mu_0, mu_0[1:]) if b < a)
+
     def named_levels(self) -> tuple[AdhesionLevel, ...]:
         """The parameter file's adhesion levels (read once per file and modification time)."""
         path = self._parameters_path()
