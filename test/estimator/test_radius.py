@@ -6,14 +6,15 @@ import numpy as np
 import pytest
 import yaml
 
-from loco_core.params import CONFIG_DIR
+from loco_core.params import CONFIG_DIR, load_parameters
 from loco_core.polach import curves
 from loco_core.scenario import scenario_from_mapping
 from loco_core.signals import STATUS_NOT_CONVERGED, Measurements
 from loco_estimator.core import EstimatorConfig
 from loco_estimator.factory import estimator_parameters
 from loco_estimator.metrics import SEED
-from loco_estimator.radius import WheelRadiusEstimator, calibration_adhesion_limit
+from loco_estimator.radius import (CreepModel, WheelRadiusEstimator, calibration_adhesion_limit, creep_cap_at,
+                                   creep_interval)
 from loco_cli.radius_study import run_case
 from loco_estimator.simplified import SimplifiedEstimator, static_normal_forces
 
@@ -22,9 +23,9 @@ WEAR = (-0.01, 0.01, -0.01, 0.01)
 """+-1 %, alternating: the pattern of sec4_8 that misses the seed's slip-ratio figure by most."""
 
 
-def test_a_calibration_sample_creeps_less_than_max_creep_on_any_rail(params):
+def test_a_light_sample_creeps_less_than_max_creep_on_any_rail(params):
     """On every level's curve (2.14), for wheel loads up to the heaviest static one and speeds up to 40 m/s,
-    the creep at which the adhesion coefficient reaches the calibration limit is at most max_creep."""
+    the creep at which the adhesion coefficient reaches the light-load limit is at most max_creep."""
     max_creep = EstimatorConfig().radius_max_creep
     static = static_normal_forces(params)
     limit = calibration_adhesion_limit(params, static, max_creep)
@@ -35,22 +36,122 @@ def test_a_calibration_sample_creeps_less_than_max_creep_on_any_rail(params):
                 assert curve.adhesion_coefficient_at(wheel_load, max_creep, v) >= limit - 1e-12
 
 
-def test_only_clean_light_fast_samples_calibrate():
-    est = WheelRadiusEstimator((1.0,) * 4, DT, 10.0, 1.4, 0.02)
+def _creep(params):
+    static = static_normal_forces(params)
+    return CreepModel(params, static, EstimatorConfig().radius_min_speed_mps), static
+
+
+def test_the_creep_interval_brackets_the_true_creep_of_every_level_that_can_carry_mu(params):
+    """For each level's curve, at creeps on its rising branch, the interval the calibration computes from mu
+    alone contains that creep; where it is narrower than max_creep its midpoint is within max_creep / 2."""
+    model, static = _creep(params)
+    feasible = model.peak_mu * 1.03 + SEED.mu_error_simplified
+    for curve in curves(params).values():
+        for q in 0.5 * static:
+            for v in (2.0, 8.0, 20.0):
+                cap = creep_cap_at(model.speeds, model.creep_cap, v)
+                assert cap < curve.peak(q, v)[0]                          # the search stays on the rising branch
+                for lam in np.linspace(0.05, 1.0, 6) * cap:
+                    mu = float(curve.adhesion_coefficient_at(q, lam, v))
+                    lo, hi = creep_interval(model.constants, feasible, cap, q, mu, v)
+                    assert lo - 1e-9 <= lam <= hi + 1e-9
+                    if hi - lo <= EstimatorConfig().radius_max_creep:
+                        assert abs(0.5 * (lo + hi) - lam) <= 0.5 * EstimatorConfig().radius_max_creep
+                    lo_n, hi_n = creep_interval(model.constants, feasible, cap, q, -mu, v)
+                    assert (lo_n, hi_n) == (-hi, -lo)                       # braking: the same, negative
+
+
+def test_under_traction_only_wet_and_dry_loads_calibrate(params):
+    """The wet and dry curves share their initial slope (k_A + k_S = 2): between the low level's peak and ~0.2 the
+    creep is known to within max_creep without knowing which; on low or very low rail under load it is not."""
+    model, static = _creep(params)
+    feasible = model.peak_mu * 1.03 + SEED.mu_error_simplified
+    q, v = 0.5 * static[0], 8.0
+    cap = creep_cap_at(model.speeds, model.creep_cap, v)
+
+    def width(mu):
+        lo, hi = creep_interval(model.constants, feasible, cap, q, mu, v)
+        return hi - lo
+
+    max_creep = EstimatorConfig().radius_max_creep
+    assert width(0.005) <= max_creep                     # light load: every level
+    assert not width(0.02) <= max_creep                  # very low near its peak could carry it
+    assert not width(0.05) <= max_creep                  # low (its creep ~0.5 %) or wet/dry (~0.03 %)
+    for mu in (0.08, 0.12, 0.18):
+        assert width(mu) <= max_creep
+    assert not width(0.29) <= max_creep                  # at the wet peak
+
+
+def _radius(initial=(1.0,) * 4, **overrides):
+    params = load_parameters()
+    config = dataclasses.replace(EstimatorConfig(dt=DT), **overrides)
+    model, _ = _creep(params)
+    return WheelRadiusEstimator(
+        initial, DT, model, time_constant_s=config.radius_time_constant_s, min_speed_mps=config.radius_min_speed_mps,
+        max_creep=config.radius_max_creep, bound=config.radius_factor_bound,
+        rate_limit_per_s=config.radius_rate_limit_per_s, sample_period_s=config.radius_sample_period_s,
+        slip_acceleration_mps2=config.radius_slip_acceleration_mps2, slip_hold_s=config.radius_slip_hold_s,
+        mu_margin=SEED.mu_error_simplified, velocity_margin_mps=0.04)
+
+
+def _feed(est, seconds, v, wheel, mu=np.zeros(4), accel=0.0, status=0, normal=np.full(4, 240e3), dv=0.0):
+    """`seconds` of PCC periods at 1 kHz; the velocity (and every wheel) rising by dv per period."""
+    learned = 0
+    for k in range(int(round(seconds / DT))):
+        learned |= est.update(v + k * dv, accel, np.asarray(wheel) * (1 + k * dv / v), normal, mu, status)
+    return learned
+
+
+def test_clean_light_fast_samples_calibrate_rate_limited_within_the_bounds():
+    est = _radius()
     wheel = np.full(4, 5.0 / 1.01)                      # every wheel 1 % larger than nominal, rolling at 5 m/s
-    est.update(5.0, wheel, np.full(4, 0.01), STATUS_NOT_CONVERGED)
-    est.update(1.0, wheel, np.full(4, 0.01), 0)         # below the minimum speed
-    est.update(5.0, wheel, np.array([0.01, 0.05, -0.05, 0.01]), 0)   # axles 12 and 21 under load
-    np.testing.assert_array_equal(est.samples, [1, 0, 0, 1])
-    np.testing.assert_allclose(est.factors, [1.01, 1.0, 1.0, 1.01], rtol=1e-12)
-    # the first tau of qualifying samples is a plain average
-    for rho in (1.02, 1.03):
-        est.update(5.0, np.full(4, 5.0 / rho), np.zeros(4), 0)
-    np.testing.assert_allclose(est.factors[0], np.mean([1.01, 1.02, 1.03]), rtol=1e-12)
+    assert _feed(est, 1.0, 5.0, wheel, status=STATUS_NOT_CONVERGED) == 0
+    assert _feed(est, 1.0, 1.0, wheel / 5.0) == 0       # below the minimum speed
+    assert _feed(est, 1.0, 5.0, wheel, mu=np.array([0.005, 0.04, -0.04, 0.005])) == 0b1001   # 12, 21: low or wet?
+    np.testing.assert_array_equal(est.samples, [100, 0, 0, 100])
+    np.testing.assert_allclose(est.means[[0, 3]], 1.01, atol=2e-4)          # creep at mu 0.005 < 0.015 %
+    rate = EstimatorConfig().radius_rate_limit_per_s
+    np.testing.assert_allclose(est.factors[[0, 3]], 1.0 + rate * 1.0, rtol=1e-9)   # 1 s of learning: rate-limited
+    _feed(est, 2.0, 5.0, wheel, mu=np.full(4, 0.005))
+    np.testing.assert_allclose(est.factors, 1.01, atol=2e-4)
+    # a factor beyond the bound is a re-profiling: such a sample is rejected, the factors stay
+    bound = EstimatorConfig().radius_factor_bound
+    assert _feed(est, 1.0, 5.0, np.full(4, 5.0 / (1 + 1.5 * bound)), mu=np.full(4, 0.005)) == 0
+    np.testing.assert_allclose(est.factors, 1.01, atol=2e-4)
     est.reset()
     np.testing.assert_array_equal(est.factors, np.ones(4))
     with pytest.raises(ValueError, match="wheel radius factors"):
-        WheelRadiusEstimator((1.0, 0.0, 1.0, 1.0), DT, 10.0, 1.4, 0.02)
+        _radius((1.0, 0.0, 1.0, 1.0))
+
+
+def test_nothing_is_learned_while_an_axle_slips_nor_for_the_hold_after():
+    """One axle's wheel accelerating away from the body (a slip's onset) stops every axle's learning, as does a
+    wheel faster than the bound allows (macro-slip); learning resumes radius_slip_hold_s after the last sign."""
+    config = EstimatorConfig()
+    est = _radius()
+    wheel = np.full(4, 5.0)
+    assert _feed(est, 0.5, 5.0, wheel, mu=np.full(4, 0.005)) == 0b1111
+    before = est.factors.copy()
+    spinning = wheel.copy()
+    learned = 0
+    for k in range(200):                                # axle 21 accelerates at 2 m/s^2 relative to the body
+        spinning[2] = 5.0 + 2.0 * k * DT
+        learned |= est.update(5.0, 0.0, spinning, np.full(4, 240e3), np.full(4, 0.005), 0)
+    assert learned == 0
+    np.testing.assert_array_equal(est.factors, before)
+    spinning[2] = 5.0 * (1 + config.radius_factor_bound) + 0.3     # then holds a macro-slip at constant speed
+    assert _feed(est, 2.0, 5.0, spinning, mu=np.full(4, 0.005)) == 0
+    np.testing.assert_array_equal(est.factors, before)
+    hold = config.radius_slip_hold_s
+    assert _feed(est, hold - 0.05, 5.0, wheel, mu=np.full(4, 0.005)) == 0   # rolling again: the hold-off
+    assert _feed(est, 0.1, 5.0, wheel, mu=np.full(4, 0.005)) == 0b1111
+
+
+def test_a_slow_acceleration_difference_is_not_a_slip():
+    """The slip test must let creep that follows the body's acceleration through: all wheels and the body
+    accelerating together at 1 m/s^2 (a notch step) calibrate."""
+    est = _radius()
+    assert _feed(est, 0.5, 5.0, np.full(4, 5.0), mu=np.full(4, 0.1), accel=1.0, dv=1.0 * DT) == 0b1111
 
 
 def _steady(params, k, omega_scale=np.ones(4), torque=0.0, v=5.0):

@@ -52,10 +52,12 @@ from loco_estimator.gate import (STEP_RESPONSE_HORIZON_S, InnovationGate, chi2_t
                                  screen_kernel, step_response_peaks)
 from loco_estimator.kalman import DiscreteKalman, LinearModel, step_product
 from loco_estimator.metrics import SEED
-from loco_estimator.radius import WheelRadiusEstimator, calibration_adhesion_limit
+from loco_estimator.radius import CreepModel, WheelRadiusEstimator
 from loco_estimator.reduction import ReducedWheelset
 
 N_AXLES = 4
+RADIUS_VELOCITY_MARGIN_MPS = 5 * SEED.velocity_error_mps
+"""m/s: the calibration's macro-slip test allows the velocity estimate this error (radius.py)."""
 MIN_NORMAL_FORCE = 1.0
 """N: normal-force floor of the division (4.60) (a lifting wheelset gives mu -> 0, not inf)."""
 
@@ -259,15 +261,31 @@ class EstimatorConfig:
     wheel_radius_factors: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     """r_eff / r per axle [11, 12, 21, 22] the outputs are corrected with (loco_estimator.radius), e.g. a
     previous calibration's; all 1: the nominal radius."""
-    wheel_radius_estimation: bool = False
-    """Learn wheel_radius_factors from the radar in light-load running (loco_estimator.radius). Off by
-    default: the seed's wheels have the nominal radius, and its scenarios never run light enough to calibrate."""
+    wheel_radius_estimation: bool = True
+    """Learn wheel_radius_factors from the radar whenever an axle's creep is known to within radius_max_creep
+    and no axle slips (loco_estimator.radius). On by default: with nominal wheels the factors stay within
+    ~0.1 % of 1 (docs/estimator.md)."""
     radius_time_constant_s: float = 10.0
     """Averaging time of the radius factors, in qualifying running (the velocity error is correlated over ~1 s)."""
     radius_min_speed_mps: float = 5.0 / 3.6
     """No calibration below 5 km/h, the seed's starting-strategy range (Section 2.5.1)."""
     radius_max_creep: float = 1e-3
-    """Largest creep a calibration sample may have on any rail: sets the adhesion-coefficient limit (radius.py)."""
+    """Widest creep interval (over the levels that can carry the sample's mu) a calibration sample may have;
+    the sample uses its midpoint (radius.py)."""
+    radius_factor_bound: float = 0.03
+    """Learned factors stay within 1 +- this; a sample implying more is rejected (beyond it: re-profiling)."""
+    radius_rate_limit_per_s: float = 0.005
+    """Largest change of a learned factor per second of qualifying running."""
+    radius_sample_period_s: float = 0.01
+    """Calibration samples are taken this often (the velocity error is correlated over ~1 s)."""
+    radius_slip_acceleration_mps2: float = 0.5
+    """A wheel's surface acceleration differing from the body's by more than this is a slip: no calibration."""
+    radius_slip_hold_s: float = 1.0
+    """No calibration for this long after a slip was seen (re-adhesion)."""
+    velocity_init_radius_uncertainty: float = 0.003
+    """Relative 1-sigma error assumed for a wheel-based initial velocity (unknown wear): the velocity warm
+    start's initial variance (velocity_warm_start_gain); 0: no warm start. 0.3 % (less than the +-1 % wear's
+    own spread) keeps the radar noise the first samples take below the seed's 2 x 0.008 m/s (docs/estimator.md)."""
 
     def __post_init__(self) -> None:
         chi2_threshold(self.gate_false_alarm_probability)          # raises on a probability outside (0, 1)
@@ -275,6 +293,13 @@ class EstimatorConfig:
             raise ValueError(f"gate_persistence_s must be > 0, got {self.gate_persistence_s!r}")
         if not 0.0 < self.radius_max_creep < 1.0:
             raise ValueError(f"radius_max_creep must be in (0, 1), got {self.radius_max_creep!r}")
+        if not 0.0 < self.radius_factor_bound < 0.5:
+            raise ValueError(f"radius_factor_bound must be in (0, 0.5), got {self.radius_factor_bound!r}")
+        for name in ("radius_rate_limit_per_s", "radius_sample_period_s", "radius_slip_acceleration_mps2"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.radius_slip_hold_s >= 0.0:
+            raise ValueError(f"radius_slip_hold_s must be >= 0, got {self.radius_slip_hold_s!r}")
 
 
 class SteadyStateEstimator:
@@ -307,10 +332,10 @@ class SteadyStateEstimator:
         self._settle_ns = int(round(config.settle_time_s * 1e9))
         self._r_over_R = params.geometry.r / params.traction.R
         self.gate = self._build_gate(max_force_step, max_body_pitch) if config.innovation_gate else None
-        self.radius = WheelRadiusEstimator(
-            config.wheel_radius_factors, config.dt, config.radius_time_constant_s, config.radius_min_speed_mps,
-            calibration_adhesion_limit(params, static_normal_forces, config.radius_max_creep))
+        self.radius = _radius_estimator(params, config, static_normal_forces)
         self._learn_radius = config.wheel_radius_estimation
+        self._radar_gain = float(self.kalman.K[0, self.ROW_RADAR])
+        self._warm = np.zeros(3)             # velocity warm start: [variance, last radar stamp used, active]
         gate = self.gate if self.gate is not None else _unused_gate(p + 1)
         self._build_workspace(gate)
         self._spec = self._kernel_constants(gate)
@@ -365,14 +390,17 @@ class SteadyStateEstimator:
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
-        """Forget the state: the next valid sample initialises the filter again."""
+        """Forget the state: the next valid sample initialises the filter again.
+
+        The learned wheel-radius factors are kept (the wheels have not changed; radius.reset() forgets them).
+        """
         self._initialised = False
         self._z[:] = 0.0                     # the prior and the held torques (u's torque entries)
         self._rail[:] = 0.0
         self._t_init_ns = 0
+        self._warm[:] = 0.0
         if self.gate is not None:
             self.gate.reset()
-        self.radius.reset()
 
     @property
     def wheel_radius_factors(self) -> np.ndarray:
@@ -452,11 +480,13 @@ class SteadyStateEstimator:
             velocity, accel, coupler = _update(self._spec, self._M, self._z, self._product, self.radius.factors, out,
                                                mask)
             beta = self.rail_angle
+        if self._warm[2]:
+            velocity = self._warm_start(meas, status, velocity, out)
         if t - self._t_init_ns < self._settle_ns:
             status |= STATUS_NOT_CONVERGED
         if self._learn_radius:
             derived = P_PRIOR + self.n           # the product's [dv_V/dt, v_dL (4), F_N (4)]: nominal-radius v_dL
-            self.radius.update(velocity, self._product[derived + 1:derived + 5], out[2], status)
+            self.radius.update(velocity, accel, self._product[derived + 1:derived + 5], out[1], out[2], status)
         return Estimate(stamp_ns=t, velocity=velocity, acceleration=accel, rail_angle=beta, coupler_force=coupler,
                         adhesion_force=out[0], normal_force=out[1], adhesion_coefficient=out[2], slip_ratio=out[3],
                         wheel_surface_velocity=out[4], status=status)
@@ -482,7 +512,30 @@ class SteadyStateEstimator:
         self._x_prior[:] = self._initial_state(velocity, omega, torque, accel)
         self._t_init_ns = meas.stamp_ns
         self._initialised = True
+        if velocity == wheel_speed and self.config.velocity_init_radius_uncertainty > 0.0:
+            self._warm[:] = ((self.config.velocity_init_radius_uncertainty * velocity) ** 2, meas.radar_stamp_ns, 1.0)
         return True
+
+    def _warm_start(self, meas: Measurements, status: int, velocity: float, out: np.ndarray) -> float:
+        """After a wheel-based initialisation: the radar's fresh samples correct v_V with the gain a time-varying
+        filter would give an initial error of variance P (velocity_warm_start_gain) beyond the steady gain;
+        ends when that gain falls to the steady one. Returns the corrected velocity."""
+        variance, last_stamp, _ = self._warm
+        sigma2 = self.config.sensor_noise.radar_speed_mps ** 2
+        if status & (STATUS_RADAR_INVALID | STATUS_RADAR_STALE | STATUS_MEASUREMENT_REJECTED) or \
+                meas.radar_stamp_ns == last_stamp:
+            return velocity
+        gain, self._warm[0] = velocity_warm_start_gain(variance, sigma2)
+        self._warm[1] = meas.radar_stamp_ns
+        extra = gain - self._radar_gain
+        if extra <= 0.0:
+            self._warm[2] = 0.0
+            return velocity
+        correction = extra * (float(meas.radar_speed) - velocity)
+        self._x_prior[0] += correction
+        velocity += correction
+        out[3] = slip_ratio(out[4] - velocity, velocity)       # (4.59) with the corrected velocity
+        return velocity
 
     # ---------------------------------------------------------------- helpers
     def _wheelset_initial_states(self, omega: np.ndarray, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -502,6 +555,25 @@ class SteadyStateEstimator:
             x_red[a, :k] = x_s
             x_red[a, k] = c
         return force, x_red
+
+
+def velocity_warm_start_gain(variance: float, sensor_variance: float) -> tuple[float, float]:
+    """(gain, variance after) of one measurement of a constant with prior variance `variance` (the initial
+    velocity's error from the wheel radius, corrected by the radar samples one by one)."""
+    gain = variance / (variance + sensor_variance)
+    return gain, variance * (1.0 - gain)
+
+
+def _radius_estimator(params: LocoParameters, config: EstimatorConfig,
+                      static_normal_forces: np.ndarray) -> WheelRadiusEstimator:
+    """The wheel-radius calibration of config (loco_estimator.radius); its mu margin is the seed's mu accuracy."""
+    return WheelRadiusEstimator(
+        config.wheel_radius_factors, config.dt, CreepModel(params, static_normal_forces, config.radius_min_speed_mps),
+        time_constant_s=config.radius_time_constant_s, min_speed_mps=config.radius_min_speed_mps,
+        max_creep=config.radius_max_creep, bound=config.radius_factor_bound,
+        rate_limit_per_s=config.radius_rate_limit_per_s, sample_period_s=config.radius_sample_period_s,
+        slip_acceleration_mps2=config.radius_slip_acceleration_mps2, slip_hold_s=config.radius_slip_hold_s,
+        mu_margin=SEED.mu_error_simplified, velocity_margin_mps=RADIUS_VELOCITY_MARGIN_MPS)
 
 
 def _workspace(*parts: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], list[int]]:
