@@ -148,12 +148,17 @@ def test_no_estimate_before_a_valid_sample(estimator, params):
 
 
 def test_step_equals_filter_matrix_product(estimator, params):
-    """step() is x+ = x- + K (y - C x- - D u), x-_next = Phi x+ + Gamma u with the precomputed matrices."""
+    """step() is x+ = x- + K (y - C x- - D u), x-_next = Phi x+ + Gamma u with the precomputed matrices (once
+    the velocity warm start after the wheel-based initialisation has ended)."""
     estimator.reset()
-    _run(estimator, params, 10)
+    n = 0
+    while n < 10 or estimator.velocity_warm_start_active:
+        _run(estimator, params, 1, start=n)
+        n += 1
+    assert n < 2000
     kf = estimator.kalman
     x_prior = estimator._x_prior.copy()
-    m = steady_sample(params, 10, acceleration=0.02, radar_speed=5.03)
+    m = steady_sample(params, n, acceleration=0.02, radar_speed=5.03)
     est = estimator.step(m)
     beta = estimator.rail_angle
     u = np.concatenate([[np.sin(beta), np.cos(beta)], m.motor_torque])
@@ -167,7 +172,9 @@ def test_step_equals_filter_matrix_product(estimator, params):
     model = kf.model
     x_post = x_prior + kf.K @ (y - model.C @ x_prior - model.D @ u)
     np.testing.assert_allclose(est.velocity, x_post[0], rtol=1e-12)
-    np.testing.assert_allclose(est.adhesion_force, x_post[estimator.FORCE_SLICE], rtol=1e-9)
+    # the outputs are corrected by the radius factors the calibration learned (radius.py): F_a / eta
+    np.testing.assert_allclose(est.adhesion_force * estimator.wheel_radius_factors, x_post[estimator.FORCE_SLICE],
+                               rtol=1e-9)
     np.testing.assert_allclose(estimator._x_prior, kf.Phi @ x_post + kf.Gamma @ u, rtol=1e-9, atol=1e-9)
 
 

@@ -390,9 +390,9 @@ class SteadyStateEstimator:
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
-        """Forget the state: the next valid sample initialises the filter again.
+        """Forget the state: the next valid sample initialises the filter again (a new run).
 
-        The learned wheel-radius factors are kept (the wheels have not changed; radius.reset() forgets them).
+        The wheel-radius factors go back to config.wheel_radius_factors; nothing else resets them (radius.py).
         """
         self._initialised = False
         self._z[:] = 0.0                     # the prior and the held torques (u's torque entries)
@@ -401,11 +401,17 @@ class SteadyStateEstimator:
         self._warm[:] = 0.0
         if self.gate is not None:
             self.gate.reset()
+        self.radius.reset()
 
     @property
     def wheel_radius_factors(self) -> np.ndarray:
         """r_eff / r per axle the outputs use (loco_estimator.radius)."""
         return self.radius.factors.copy()
+
+    @property
+    def velocity_warm_start_active(self) -> bool:
+        """True while the velocity warm start adds its gain to the steady filter's (after a wheel-based start)."""
+        return bool(self._warm[2])
 
     @property
     def initialised(self) -> bool:

@@ -41,8 +41,10 @@ outputs use follows m, clipped to 1 +- bound (default 3 %: a wheelset worn beyon
 not calibration; a sample implying a factor outside it is rejected), at no more than rate_limit_per_s
 (default 0.5 %/s). Samples are taken every sample_period_s (10 ms; the velocity error is correlated over
 far longer, so nothing is lost). Factors given at the start (a previous calibration, not all 1) count as
-tau of qualifying running already averaged. Nothing but an explicit reset() forgets the learned factors:
-not a notch or adhesion change, a fallback, a radar dropout or the estimator's reset.
+tau of qualifying running already averaged. Nothing in a run forgets the learned factors (not a notch or
+adhesion change, a slip, a fallback, a radar dropout: those only stop the learning); reset() (the estimator's,
+a new run) goes back to the initial ones, so a next run starts from a previous one's through
+EstimatorConfig.wheel_radius_factors.
 
 The estimator reports the wheel surface velocity eta v_dL, the slip ratio from it, the adhesion force
 F_a / eta, mu = F_a / F_N and the coupler force that keeps (4.18) with the corrected forces.
