@@ -126,3 +126,56 @@ def test_algorithm_1_switches_at_the_midpoints(params):
                                              (1 - 1e-6, n + 1, n), (1 + 1e-6, n + 1, n + 1)):
             detector.level = level_from
             assert detector.update(factor * middle, 2 * q, lam, v) == expected, (n, factor, level_from)
+
+
+# ------------------------------------------------------------------ continuous conditions (kind robust)
+@pytest.mark.parametrize("condition", [-0.3, 0.5, 1.5, 2.5, 3.6])
+def test_continuous_reference_finds_the_peak_of_a_curve_between_or_beyond_the_levels(params, tables, condition):
+    """mu_hat sampled from the true curve of `condition` at a slip where the curves differ: the continuous
+    reference settles on that curve's own peak (the grid's interpolation, 0.1 condition apart: within 3 %),
+    which Algorithm 1, snapping to one of the four levels, misses by more."""
+    from loco_core.params import interpolated_level
+    from loco_core.polach import PolachCurve
+    from loco_slip_control.reference import SlipRatioReference
+
+    true = PolachCurve(params.polach, interpolated_level(params.adhesion_levels, condition))
+    q0, v = static_wheel_load(params), 6.0
+    lam_true, _ = true.peak(q0, v)
+    lam = 1.3 * lam_true                                   # beyond the peak: the curves tell apart
+    mu = float(true.adhesion_coefficient_at(q0, lam, v))
+    continuous = SlipRatioReference(params, tables, mode="continuous")
+    levels = SlipRatioReference(params, tables, mode="adaptive")
+    for _ in range(2000):                                  # 2 s: far beyond the filter's 0.2 s rise time
+        continuous.update(mu, 2 * q0, lam, v)
+        levels.update(mu, 2 * q0, lam, v)
+    assert continuous.condition == pytest.approx(condition, abs=0.02)
+    assert continuous.reference == pytest.approx(lam_true, rel=0.03)
+    if not float(condition).is_integer():
+        assert abs(levels.reference - lam_true) > abs(continuous.reference - lam_true)
+
+
+def test_continuous_condition_holds_in_the_creep_region_and_falls_faster_than_it_rises(params, tables):
+    from loco_slip_control.reference import FALL_TIME_S, RISE_TIME_S, SlipRatioReference
+
+    q0, v = static_wheel_load(params), 6.0
+    ref = SlipRatioReference(params, tables, mode="continuous")
+    start = ref.condition
+    ref.update(0.0005, 2 * q0, 1e-5, v)                   # a tiny creep: every curve gives about the same mu
+    assert ref.condition == start == 3.0                  # starts at the highest named level, and holds
+    very_low = curves(params)["very_low"]
+    lam = 1.3 * very_low.peak(q0, v)[0]
+    mu = float(very_low.adhesion_coefficient_at(q0, lam, v))
+    steps_to = {}
+    for direction, (target_mu, target) in {"fall": (mu, 0.0), "rise": (None, 3.0)}.items():
+        if direction == "rise":
+            dry = curves(params)["dry"]
+            lam = 1.3 * dry.peak(q0, v)[0]
+            target_mu = float(dry.adhesion_coefficient_at(q0, lam, v))
+        begin = ref.condition
+        for k in range(1, 5000):
+            ref.update(target_mu, 2 * q0, lam, v)
+            if abs(ref.condition - target) < 0.37 * abs(target - begin):       # one time constant
+                steps_to[direction] = k
+                break
+    assert steps_to["fall"] * 1e-3 == pytest.approx(FALL_TIME_S, rel=0.1)
+    assert steps_to["rise"] * 1e-3 == pytest.approx(RISE_TIME_S, rel=0.1)

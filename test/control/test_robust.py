@@ -30,7 +30,8 @@ def _omega(params, v=10.0, lam=0.01):
 
 def test_robust_reference_is_the_margin_times_the_seeds(params, tables):
     seed = SlipController(params, DT, ControllerConfig(kind="seed"), tables=tables)
-    robust = SlipController(params, DT, ControllerConfig(kind="robust", robust=RobustSettings(reference_margin=0.7)),
+    robust = SlipController(params, DT, ControllerConfig(kind="robust", robust=RobustSettings(reference_margin=0.7,
+                                                                                              reference="levels")),
                             tables=tables)
     for lam, mu in ((0.01, 0.05), (0.06, 0.028), (0.004, 0.3)):
         a = seed.step(_estimate(params, lam22=lam, mu=mu), _omega(params, lam=lam), np.zeros(4), 8)
@@ -40,7 +41,7 @@ def test_robust_reference_is_the_margin_times_the_seeds(params, tables):
 
 
 def test_ceiling_rises_at_the_set_rate_and_falls_at_once(params, tables):
-    settings = RobustSettings(ceiling_rise_time_s=0.5, hold_on_ceiling_rise=True)
+    settings = RobustSettings(ceiling_rise_time_s=0.5, hold_on_ceiling_rise=True, reference="levels")
     ctrl = SlipController(params, DT, ControllerConfig(kind="robust", robust=settings), tables=tables)
     omega = _omega(params)
     t_star = torque_setpoint(8, omega, params.traction, params.geometry)
@@ -59,7 +60,8 @@ def test_notch_increase_while_slip_limited_holds_the_torque(params, tables):
     """Anti-windup against the notch ceiling: the seed's T = T* - T_react jumps by the notch's step;
     robust holds T_22 and lets the PI give torque back as the slip allows."""
     results = {}
-    for kind, settings in (("seed", RobustSettings()), ("robust", RobustSettings(ceiling_rise_time_s=None))):
+    for kind, settings in (("seed", RobustSettings()), ("robust", RobustSettings(ceiling_rise_time_s=None,
+                                                                                 reference="levels"))):
         ctrl = SlipController(params, DT, ControllerConfig(kind=kind, robust=settings), tables=tables)
         lam = 0.05
         for _ in range(5):   # Algorithm 1's level and lambda_R at the slip ratio just beyond lambda_R

@@ -43,3 +43,19 @@ def test_controllers_share_the_cached_tables(params):
     a = make_controller(params, 1e-3, config)
     b = make_controller(params, 1e-3, dataclasses.replace(config, kind="robust"))
     assert a.tables is b.tables is cached_reference_tables(params, **SMALL)
+
+
+def test_tables_come_back_from_disk_equal(params, tmp_path, monkeypatch):
+    """A new process (the in-process cache emptied) reads the file the first build wrote, bit for bit."""
+    import loco_slip_control.reference as reference
+
+    monkeypatch.setattr(reference, "table_file", lambda key: tmp_path / "t.npz")
+    monkeypatch.setattr(reference, "_TABLE_CACHE", {})
+    first = cached_reference_tables(params, **SMALL)
+    assert (tmp_path / "t.npz").is_file()
+    monkeypatch.setattr(reference, "_TABLE_CACHE", {})
+    monkeypatch.setattr(reference, "build_reference_tables", lambda *a, **k: (_ for _ in ()).throw(AssertionError))
+    again = cached_reference_tables(params, **SMALL)
+    assert again is not first and again.level_names == first.level_names
+    for name in ("velocity", "wheel_load", "lambda_peak", "mu_peak"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(first, name))

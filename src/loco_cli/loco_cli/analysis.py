@@ -188,18 +188,8 @@ def control_section(run: RunData) -> dict[str, Any]:
 
     command = dict(run.command, detected_level=run.command["detected_adhesion_level"])
     tables = reference_tables(run.params)
-    return control_metrics(run.time_s, run.truth, command, adhesion_drops(run.scenario), tables,
-                           wheel_radius=run.params.geometry.r)
-
-
-def adhesion_drops(scenario: Scenario) -> list[float]:
-    """Times (s) at which the adhesion level falls to a lower level (Algorithm 1 order)."""
-    order = {name: i for i, name in enumerate(("very_low", "low", "wet", "dry"))}
-    drops = []
-    for (t0, a), (t1, b) in zip(scenario.adhesion_schedule, scenario.adhesion_schedule[1:]):
-        if order[b] < order[a]:
-            drops.append(t1)
-    return drops
+    drops = list(run.scenario.adhesion_drops(run.params.adhesion_levels))
+    return control_metrics(run.time_s, run.truth, command, drops, tables, wheel_radius=run.params.geometry.r)
 
 
 def measured_section(run: RunData) -> dict[str, Any]:

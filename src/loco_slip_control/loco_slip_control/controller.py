@@ -135,6 +135,10 @@ class RobustSettings:
         motor speed, and the derivative times tau_M makes up the inverter/motor lag's -90 degrees
         at the modes (G_M = 1/(1 + tau_M s) ~ 1/(tau_M s) there), so the torque that reaches the
         shaft opposes the modal speed, as a damper on the motor would (c = 250: docs/controller.md).
+    reference: 'continuous' reads a continuous adhesion condition off the estimated mu-lambda relation
+        (loco_slip_control.reference.detect_condition, over interpolated_level's curves) and takes the
+        peak of that condition's curve, instead of snapping to the nearest of the four levels as
+        Algorithm 1 does ('levels': Algorithm 1, the seed's).
     """
 
     reference_margin: float = 0.7
@@ -142,6 +146,7 @@ class RobustSettings:
     hold_on_ceiling_rise: bool = True
     axle_guard: bool = True
     torsional_damping: float = 250.0
+    reference: str = "continuous"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.reference_margin, (int, float)) and math.isfinite(self.reference_margin)
@@ -156,6 +161,8 @@ class RobustSettings:
             raise ValueError(f"robust.hold_on_ceiling_rise: must be true or false, got {self.hold_on_ceiling_rise!r}")
         if not isinstance(self.axle_guard, bool):
             raise ValueError(f"robust.axle_guard: must be true or false, got {self.axle_guard!r}")
+        if self.reference not in ("levels", "continuous"):
+            raise ValueError(f"robust.reference: expected levels or continuous, got {self.reference!r}")
         if not (isinstance(self.torsional_damping, (int, float)) and math.isfinite(self.torsional_damping)
                 and 0.0 <= self.torsional_damping <= 5000.0):
             raise ValueError(f"robust.torsional_damping: must be in [0, 5000] N m s/rad, got {self.torsional_damping!r}")
@@ -295,7 +302,7 @@ def _rule_based_step(state, settings, held, traction, omega, notch, v_ref, a_ref
 @kernel
 def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status, measured_torque, slip_ratios,
                out, held, traction, ceiling, ceiling_step, hold_on_rise, invalid_mask,
-               reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid,
+               reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid, ref_rates,
                pi, pi_gains, dt, pd, pd_gains, guard_on, guard, damping_gain, damping):
     """Steps 1-4 of SlipController (module docstring) into out; returns (faults, mode, level, T_react, lambda_R).
 
@@ -319,7 +326,7 @@ def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status,
     mode = MODE_SLIP_CONTROL
     if finite and not status & invalid_mask:
         lam_r = reference_update(reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid,
-                                 mu_hat, normal_force, slip_ratio, velocity)
+                                 ref_rates, mu_hat, normal_force, slip_ratio, velocity)
         if rise > 0.0 and hold_on_rise and pi[PI_REACTION] > 0.0:
             pi_shift(pi, rise)   # anti-windup against the notch ceiling: T_22 stays put
         t_react = pi_step(pi, pi_gains, dt, slip_ratio, lam_r, velocity, ceiling[REAR])
@@ -555,6 +562,8 @@ class SlipController(_Base):
         if robust is not None:
             scale = {name: robust.reference_margin * scale.get(name, 1.0) for name in self.tables.level_names}
         self.robust = robust
+        if robust is not None and robust.reference == "continuous":
+            mode = "continuous"
         t_max = max_motor_torque(params.traction, params.geometry)
         ceiling_rate = (t_max / robust.ceiling_rise_time_s
                         if robust is not None and robust.ceiling_rise_time_s is not None else math.inf)
@@ -566,7 +575,7 @@ class SlipController(_Base):
         self._damping_initial = self._damping.copy()
         self.reference = SlipRatioReference(params, self.tables, mode=mode, scale=scale,
                                             constant=config.constant_slip_ratio,
-                                            single_level=config.single_curve_level)
+                                            single_level=config.single_curve_level, dt=dt)
         self._level_codes = [LEVEL_CODES[name] for name in self.tables.level_names]
         self.pi = PISlipController(PIGains.slow(c), PIGains.fast(c), dt)
         self.pd = SpeedDifferentialPD(c.K_P, c.K_D, c.tau_D, dt, n_axles=3)
@@ -609,7 +618,7 @@ class SlipController(_Base):
         faults, mode, level, reaction, reference = _slip_step(
             self._motor_velocity(motor_velocity), self._notch(notch), float(estimate.velocity), lam, mu, f_n,
             estimate.status, measured, slip_ratios, torque, *self._fixed)
-        level = self._level_codes[level] if self.reference.mode == "adaptive" else LEVEL_UNKNOWN
+        level = self._level_codes[level] if self.reference.mode in ("adaptive", "continuous") else LEVEL_UNKNOWN
         return TorqueCommand(stamp_ns=int(estimate.stamp_ns), torque_setpoint=torque, reaction_torque=reaction,
                              slip_ratio_reference=reference, detected_level=level, mode=mode, fault_flags=faults)
 

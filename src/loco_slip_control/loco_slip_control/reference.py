@@ -199,13 +199,55 @@ def table_key(params: LocoParameters, *, v_max: float = 40.0, dv: float = 0.1,
 
 def cached_reference_tables(params: LocoParameters, *, v_max: float = 40.0, dv: float = 0.1,
                             load_range: tuple[float, float] = (0.5, 1.5), n_loads: int = 21) -> ReferenceTables:
-    """`build_reference_tables`, built once per process for each `table_key` (the tables are read-only)."""
+    """`build_reference_tables`, built once per process for each `table_key` (the tables are read-only), and
+    kept on disk beside the compiled kernels (`table_file`): a build of the continuous-condition grid takes
+    seconds, which every run's start-up would otherwise pay."""
     key = table_key(params, v_max=v_max, dv=dv, load_range=load_range, n_loads=n_loads)
     tables = _TABLE_CACHE.get(key)
     if tables is None:
-        tables = build_reference_tables(params, v_max=v_max, dv=dv, load_range=load_range, n_loads=n_loads)
+        path = table_file(key)
+        tables = _load_tables(path)
+        if tables is None:
+            tables = build_reference_tables(params, v_max=v_max, dv=dv, load_range=load_range, n_loads=n_loads)
+            _save_tables(tables, path)
         _TABLE_CACHE[key] = tables
     return tables
+
+
+def table_file(key: tuple) -> Path:
+    """The disk cache's file for a table_key: under loco_core.jit's cache directory, which a change of any
+    source file of the kernel packages (the peak search's among them) replaces."""
+    import hashlib
+
+    from loco_core.jit import cache_directory
+
+    digest = hashlib.sha256(repr(key).encode()).hexdigest()[:24]
+    return cache_directory() / "reference_tables" / f"{digest}.npz"
+
+
+def _load_tables(path: Path) -> ReferenceTables | None:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return ReferenceTables(level_names=tuple(str(n) for n in data["level_names"]),
+                                   velocity=data["velocity"], wheel_load=data["wheel_load"],
+                                   lambda_peak=data["lambda_peak"], mu_peak=data["mu_peak"])
+    except (OSError, KeyError, ValueError):      # none yet, or unreadable: build it
+        return None
+
+
+def _save_tables(tables: ReferenceTables, path: Path) -> None:
+    """Atomically (processes of a sweep may build the same tables at once); a failure only costs the next build."""
+    import os
+    import tempfile
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as handle:
+            np.savez(handle, level_names=np.array(tables.level_names), velocity=tables.velocity,
+                     wheel_load=tables.wheel_load, lambda_peak=tables.lambda_peak, mu_peak=tables.mu_peak)
+        os.replace(handle.name, path)
+    except OSError:
+        pass
 
 
 def level_constants(params: LocoParameters) -> np.ndarray:
@@ -267,18 +309,109 @@ class AdhesionLevelDetector:
         return self.level
 
 
-ReferenceMode = Literal["adaptive", "single_curve", "constant"]
-MODES = ("adaptive", "single_curve", "constant")
-ADAPTIVE, SINGLE_CURVE, CONSTANT = range(3)  # codes of MODES, as reference_update takes them
-LEVEL, REFERENCE, PEAK = range(3)  # layout of SlipRatioReference.state
+# --- continuous conditions (kind robust): the condition read off the estimated mu-lambda relation ---------------
+CONDITION_STEP = 0.1
+"""Grid of the continuous conditions (loco_core.params.interpolated_level), over CONDITION_RANGE."""
+MIN_SPREAD = 0.01
+"""The condition is read only where the grid's curves differ by more than this in mu at lambda_hat (about
+the estimator's mu noise, docs/estimator.md); below it (the creep region, where every curve has nearly
+the same slope) mu_hat cannot tell them apart and the condition holds, as Algorithm 1's level does."""
+FALL_TIME_S = 0.02
+RISE_TIME_S = 0.2
+"""The condition follows a fall (worse adhesion: the slip loop must know at once) within ~20 ms, a rise within
+~0.2 s: one noisy period cannot raise the reference."""
+
+
+def condition_levels(params: LocoParameters) -> tuple:
+    """The AdhesionLevels of the continuous-condition grid, lowest first."""
+    from loco_core.params import CONDITION_RANGE, interpolated_level
+
+    low, high = CONDITION_RANGE
+    n = int(round((high - low) / CONDITION_STEP)) + 1
+    return tuple(interpolated_level(params.adhesion_levels, round(low + k * CONDITION_STEP, 10)) for k in range(n))
+
+
+def condition_parameters(params: LocoParameters) -> LocoParameters:
+    """`params` with the continuous-condition grid in place of the named levels (for its tables and curves)."""
+    import dataclasses
+
+    return dataclasses.replace(params, adhesion_levels=condition_levels(params))
 
 
 @kernel
-def reference_update(state, mode, constant, scale, curves, table, grid, mu_hat, normal_force, slip_ratio, velocity):
-    """New lambda_R from the rear wheelset's estimates (inputs finite); updates state in place."""
+def detect_condition(curves, position, mu_hat, normal_force, slip_ratio, velocity, fall, rise):
+    """The condition's grid position (fractional row of `curves`) that explains mu_hat at lambda_hat, filtered.
+
+    mu_k = f_Polach(condition k, Q, lambda_hat, v_hat) (5.21) for every grid condition; mu_hat is placed
+    between the first pair that brackets it (from the lowest condition: the most cautious reading where
+    curves cross), beyond the ends at the ends. Held where the curves do not differ by MIN_SPREAD. Then
+    a first-order step toward it: `fall` or `rise` (dt over the time constant) of the way.
+    """
+    n = curves.shape[0]
+    lowest, highest = math.inf, -math.inf
+    for k in range(n):
+        mu_k = _expected(curves, k, normal_force, slip_ratio, velocity)
+        lowest = mu_k if mu_k < lowest else lowest
+        highest = mu_k if mu_k > highest else highest
+    if highest - lowest < MIN_SPREAD:
+        return position
+    target = float(n - 1)
+    previous = _expected(curves, 0, normal_force, slip_ratio, velocity)
+    if mu_hat <= previous:
+        target = 0.0
+    else:
+        for k in range(1, n):
+            mu_k = _expected(curves, k, normal_force, slip_ratio, velocity)
+            if mu_k >= mu_hat:
+                target = k - 1 + (mu_hat - previous) / (mu_k - previous)
+                break
+            previous = mu_k
+    gain = fall if target < position else rise
+    return position + gain * (target - position)
+
+
+@kernel
+def _condition_peak(table, grid, position, wheel_load, velocity):
+    """lambda_peak at a fractional grid position: linear between the two grid conditions."""
+    k = int(math.floor(position))
+    top = table.shape[0] - 1
+    k = top - 1 if k >= top else k
+    f = position - k
+    return (1.0 - f) * table_lookup(table, grid, k, wheel_load, velocity) + f * table_lookup(table, grid, k + 1,
+                                                                                          wheel_load, velocity)
+
+
+ReferenceMode = Literal["adaptive", "single_curve", "constant", "continuous"]
+MODES = ("adaptive", "single_curve", "constant", "continuous")
+ADAPTIVE, SINGLE_CURVE, CONSTANT, CONTINUOUS = range(4)  # codes of MODES, as reference_update takes them
+LEVEL, REFERENCE, PEAK, POSITION = range(4)  # layout of SlipRatioReference.state
+
+
+@kernel
+def reference_update(state, mode, constant, scale, curves, table, grid, rates, mu_hat, normal_force, slip_ratio,
+                     velocity):
+    """New lambda_R from the rear wheelset's estimates (inputs finite); updates state in place.
+
+    CONTINUOUS: curves, table and scale are the condition grid's (condition_parameters), rates the filter's
+    (fall, rise) gains; state[POSITION] the grid position, state[LEVEL] the nearest named level's index.
+    """
     if mode == CONSTANT:
         state[REFERENCE] = constant
         return constant
+    if mode == CONTINUOUS:
+        position = detect_condition(curves, state[POSITION], mu_hat, normal_force, slip_ratio, velocity,
+                                    rates[0], rates[1])
+        state[POSITION] = position
+        condition = position * rates[2] + rates[3]              # named-level units: very_low 0 ... dry 3
+        nearest = math.floor(condition + 0.5)
+        state[LEVEL] = min(max(nearest, 0.0), rates[4])           # the nearest named level, for the command
+        k = int(math.floor(position))
+        f = position - k
+        k1 = k + 1 if k + 1 < scale.size else k
+        peak = _condition_peak(table, grid, position, 0.5 * normal_force, velocity)
+        state[PEAK] = peak
+        state[REFERENCE] = ((1.0 - f) * scale[k] + f * scale[k1]) * peak
+        return state[REFERENCE]
     level = int(state[LEVEL])
     if mode == ADAPTIVE:
         level = detect_level(curves, level, mu_hat, normal_force, slip_ratio, velocity)
@@ -293,7 +426,8 @@ class SlipRatioReference:
     """lambda_R for the PI: adaptive (seed), one pseudo-static curve, or a constant (reference_update on `state`)."""
 
     def __init__(self, params: LocoParameters, tables: ReferenceTables, *, mode: ReferenceMode = "adaptive",
-                 scale: Mapping[str, float] | None = None, constant: float = 0.02, single_level: str = "low"):
+                 scale: Mapping[str, float] | None = None, constant: float = 0.02, single_level: str = "low",
+                 dt: float = 1e-3):
         self.tables = tables
         self.mode = mode
         self.mode_code = MODES.index(mode)
@@ -306,9 +440,36 @@ class SlipRatioReference:
         self.scale = np.array([float(scale.get(name, 1.0)) for name in tables.level_names])
         self.constant = float(constant)
         self.single_index = tables.level_index(single_level)
-        self.state = np.array([self.N if mode == "adaptive" else self.single_index,
-                               constant if mode == "constant" else 0.0, 0.0], dtype=float)
+        self.rates = np.zeros(5)
+        self._start_position = 0.0
+        if mode == "continuous":
+            self._use_condition_grid(params, dt)
+        self.state = np.array([self.N if mode in ("adaptive", "continuous") else self.single_index,
+                               constant if mode == "constant" else 0.0, 0.0, self._start_position], dtype=float)
         reference_update(self.state.copy(), *self.kernel_args(), 0.0, 1.0, 0.0, 0.0)  # compile (or load) the kernel
+
+    def _use_condition_grid(self, params: LocoParameters, dt: float) -> None:
+        """Mode 'continuous': the condition grid's curves, tables (the level tables' grid) and scale."""
+        from loco_core.params import CONDITION_RANGE
+
+        t = self.tables
+        grid_params = condition_parameters(params)
+        self.curves = level_constants(grid_params)
+        self.tables = cached_reference_tables(grid_params, v_max=float(t.velocity[-1]),
+                                              dv=float(t.velocity[1] - t.velocity[0]),
+                                              load_range=(float(t.wheel_load[0] / static_wheel_load(params)),
+                                                          float(t.wheel_load[-1] / static_wheel_load(params))),
+                                              n_loads=int(t.wheel_load.size))
+        low = CONDITION_RANGE[0]
+        conditions = low + CONDITION_STEP * np.arange(self.curves.shape[0])
+        self.scale = np.interp(conditions, np.arange(self.N + 1), self.scale)   # the named levels' scale, held beyond
+        self.rates[:] = (min(1.0, dt / FALL_TIME_S), min(1.0, dt / RISE_TIME_S), CONDITION_STEP, low, self.N)
+        self._start_position = (self.N - low) / CONDITION_STEP                     # the highest named level, as Algorithm 1
+
+    @property
+    def condition(self) -> float:
+        """Mode 'continuous': the condition read (named-level units: very_low 0 ... dry 3)."""
+        return float(self.state[POSITION] * self.rates[2] + self.rates[3])
 
     @property
     def level(self) -> int:
@@ -326,12 +487,14 @@ class SlipRatioReference:
         return float(self.state[PEAK])
 
     def reset(self) -> None:
-        if self.mode == "adaptive":
+        if self.mode in ("adaptive", "continuous"):
             self.state[LEVEL] = self.N
+            self.state[POSITION] = self._start_position
 
     def kernel_args(self) -> tuple:
         """reference_update's arguments after `state`: the settings and tables it reads."""
-        return self.mode_code, self.constant, self.scale, self.curves, self.tables.lambda_peak, self.tables.grid
+        return (self.mode_code, self.constant, self.scale, self.curves, self.tables.lambda_peak, self.tables.grid,
+                self.rates)
 
     def update(self, mu_hat: float, normal_force: float, slip_ratio: float, velocity: float) -> float:
         """New lambda_R from the rear wheelset's estimates (inputs finite)."""
