@@ -188,3 +188,28 @@ def test_axle_guard_holds_on_an_unusable_estimate(params, tables):
     for _ in range(50):
         cmd = ctrl.step(bad, omega, np.zeros(4), 8)
     assert ctrl._guard[0, 1] == pytest.approx(held) and cmd.torque_setpoint[0] <= ctrl._ceiling[0] - held + 1e-9
+
+
+def test_the_reference_margin_is_what_keeps_worn_wheels_within_the_seeds_suppression_time():
+    """The issue-22 case: a light train at 8 m/s, wheels worn +-0.7 %, a notch increase 4 -> 8 in very low
+    adhesion. With the default margin every axle is back under 1.25 x its true peak within the seed's 1.4 s
+    (Section 5.6); at the seed's margin 1.0 one is not, however the rest of robust acts."""
+    from loco_cli.damping_study import suppression_s
+    from loco_core.params import CONFIG_DIR
+    from loco_core.scenario import load_scenario
+    from loco_cli.closed_loop import OfflineLoop
+    from loco_slip_control.reference import cached_reference_tables
+
+    base = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml")
+
+    def worst_suppression(robust: dict) -> float:
+        scenario = dataclasses.replace(base, duration_s=4.0, initial_velocity_mps=8.0, rail_angle_rad=0.0,
+                                       controller={"kind": "robust", "robust": robust},
+                                       adhesion_schedule=((0.0, "very_low"),), notch_schedule=((0.0, 4), (1.0, 8)),
+                                       wheel_radius_error=(0.007, -0.007, 0.007, -0.007))
+        recording = OfflineLoop(scenario).run()
+        return suppression_s(recording, "very_low", cached_reference_tables(recording.params), event_s=1.0)
+
+    assert RobustSettings().reference_margin < 1.0
+    assert worst_suppression({}) <= 1.4
+    assert worst_suppression({"reference_margin": 1.0}) > 1.4

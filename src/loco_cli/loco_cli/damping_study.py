@@ -55,8 +55,9 @@ def band_peak(x: np.ndarray, dt: float) -> tuple[float, float]:
     return float(f[k]), float(a[k])
 
 
-def suppression_s(recording, level: str, tables) -> float:
-    """From the drop to the last sample with any axle above LINE x its true peak (the seed's suppression time)."""
+def suppression_s(recording, level: str, tables, *, event_s: float = DROP_S) -> float:
+    """From the event (the drop) to the last sample with any axle above LINE x its true peak under `level`
+    (the seed's suppression time)."""
     truths = recording.truths
     t = np.array([truth.stamp_ns for truth in truths]) * 1e-9
     lam = np.array([truth.slip_ratio for truth in truths])
@@ -64,8 +65,8 @@ def suppression_s(recording, level: str, tables) -> float:
     v = np.array([truth.velocity for truth in truths])
     index = np.full(t.size, tables.level_index(level))
     peak = np.column_stack([tables.peak_arrays(index, load[:, j], v)[0] for j in range(4)])
-    above = np.any(lam > LINE * peak, axis=1) & (t >= DROP_S)
-    return float(t[above].max() - DROP_S) if above.any() else 0.0
+    above = np.any(lam > LINE * peak, axis=1) & (t >= event_s)
+    return float(t[above].max() - event_s) if above.any() else 0.0
 
 
 def measure(recording, level: str, tables) -> dict:
