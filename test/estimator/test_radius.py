@@ -260,3 +260,46 @@ def test_a_calibration_while_coasting_keeps_a_later_slip_within_the_seeds_figure
             tolerance = EstimatorConfig().radius_max_creep + SEED.velocity_error_mps / 5.0
             np.testing.assert_allclose(factors, 1.0 + np.array(WEAR), atol=tolerance)
     assert errors[False] > SEED.slip_error >= errors[True]
+
+
+WEAR_PATTERNS = [(0.01, -0.01, 0.01, -0.01), (0.01,) * 4, (-0.01, 0.004, 0.009, -0.006)]
+"""+-1 % on every axle: alternating, all larger, and four different values of both signs."""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["simplified", "full"])
+@pytest.mark.parametrize("wear", WEAR_PATTERNS)
+def test_worn_closed_loop_learns_the_factors_and_keeps_them_through_an_adhesion_change(kind, wear):
+    """sec5_6's first 8 s from 6 m/s (notch 8, wet then dry at 3 s, seed controller), wheels worn by `wear`:
+    the velocity is within the seed's 0.008 m/s after 1 s and twice that after the 0.2 s settle time (the
+    first sample's error is the slowest wheel's wear, unknowable then); the factors learn 1 + e to within
+    max_creep plus the seed's velocity accuracy over the speed, are not reset by the adhesion change, and the
+    slip-ratio bias after 4 s is within the same bound (without calibration it is ~e)."""
+    from loco_cli.closed_loop import OfflineLoop
+
+    data = yaml.safe_load((CONFIG_DIR / "scenarios" / "sec5_6.yaml").read_text())
+    data.update({"wheel_radius_error": list(wear), "initial_velocity_mps": 6.0, "duration_s": 8.0,
+                 "estimator": {"kind": kind, "model_error": 0.02}})
+    loop = OfflineLoop(scenario_from_mapping(data, "worn closed loop"))
+    estimator = loop.estimators[kind]
+    factors_at = {}
+    step = estimator.step
+
+    def logging_step(meas):
+        if meas.stamp_ns in (3_000_000_000, 3_100_000_000):
+            factors_at[meas.stamp_ns] = estimator.wheel_radius_factors
+        return step(meas)
+
+    estimator.step = logging_step
+    rec = loop.run()
+    t = np.arange(len(rec.truths)) * 1e-3
+    v_error = np.abs(np.array([e.velocity for e in rec.estimates[kind]]) - np.array([x.velocity for x in rec.truths]))
+    assert v_error[t >= EstimatorConfig().settle_time_s].max() <= 2 * SEED.velocity_error_mps
+    assert v_error[t >= 1.0].max() <= SEED.velocity_error_mps
+    tolerance = EstimatorConfig().radius_max_creep + SEED.velocity_error_mps / 6.0
+    np.testing.assert_allclose(estimator.wheel_radius_factors, 1.0 + np.array(wear), atol=tolerance)
+    before, after = factors_at[3_000_000_000], factors_at[3_100_000_000]
+    np.testing.assert_allclose(before, 1.0 + np.array(wear), atol=tolerance)     # learned in the wet 3 s
+    assert np.all(np.abs(after - before) <= 1e-3 * 0.1 * 0.01 + EstimatorConfig().radius_rate_limit_per_s * 0.1)
+    slip = np.array([e.slip_ratio for e in rec.estimates[kind]]) - np.array([x.slip_ratio for x in rec.truths])
+    assert np.all(np.abs(slip[t >= 4.0].mean(axis=0)) <= tolerance)
