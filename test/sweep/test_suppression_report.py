@@ -117,7 +117,7 @@ def test_the_targets_judge_each_variant(tmp_path):
     good = [_record([_event(_axles(0.5, 0.25)) for _ in range(4)], controller="robust", slip=1.5,
                     utilisation=u, velocity_error=0.01) for u in (0.97, 0.98, 0.99)]
     # worst axle per event: 0.5, 1.25, 1.5, 0.0 -> 2 of 4 within 1.0 s, 3 of 4 within 1.4 s
-    bad = [_record([_event(_axles(0.5)), _event(_axles(0.0, 1.25)), _event(_axles(0.0, 0.0, 0.0, 1.5)),
+    bad = [_record([_event(_axles(0.5)), _event(_axles(0.0, 1.25)), _event(_axles(0.0, 0.0, 0.0, 1.5), ("22",)),
                     _event(_axles(0.0))], controller={"kind": "seed", "reference_scale": {"very_low": 1.15}},
                    slip=3.0, utilisation=0.96, velocity_error=0.02),
            _record([_event(_axles(0.0))], controller={"kind": "seed", "reference_scale": {"very_low": 1.15}},
@@ -132,10 +132,10 @@ def test_the_targets_judge_each_variant(tmp_path):
     assert judged[3] == ('| seed {"reference_scale":{"very_low":1.15}} | 50.0 % (**missed**) | 75.0 % (**missed**) '
                          "| 3.00 m/s (**missed**) | 0.960 (**missed**) | 0.0 % (**missed**) |")
     robust_row = next(line for line in lines if line.startswith("| robust |"))
-    assert "| 3 | 12 | 0.50 / 0.50 / 0.50 | 100.0 % | 100.0 % |" in robust_row
+    assert "| 3 | 12 | 0.50 / 0.50 / 0.50 | 100.0 % | 100.0 % | 0 |" in robust_row
     seed_row = next(line for line in lines if line.startswith("| seed {"))
     p90 = f"{np.percentile([0.5, 1.25, 1.5, 0.0], 90):.2f}"
-    assert f"| 2 | 4 | 0.88 / {p90} / 1.50 | 50.0 % | 75.0 % |" in seed_row and seed_row.endswith("| 1 |")
+    assert f"| 2 | 4 | 0.88 / {p90} / 1.50 | 50.0 % | 75.0 % | 1 |" in seed_row and seed_row.endswith("| 1 |")
 
 
 def test_targets_refuse_records_without_suppression_s(tmp_path):

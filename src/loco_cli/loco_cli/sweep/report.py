@@ -360,7 +360,7 @@ def _share_cell(value: float | None) -> str:
 def _per_axle_section(kinds: Sequence[str], by_kind: Mapping[str, Sequence[Mapping[str, Any]]]
                       ) -> tuple[list[str], dict[str, Any]]:
     """The per-axle suppression table (markdown lines) and its numbers by kind and axle."""
-    limits = " | ".join(f"events <= {x:g} s" for x in SUPPRESSION_LIMITS_S)
+    limits = " | ".join(f"events <= {x:.1f} s" for x in SUPPRESSION_LIMITS_S)
     lines = ["", "## Suppression per axle", "",
              "Per excursion event and axle, the time from the event to the axle's last sample above 1.25 x its "
              "true peak before the next event (`suppression_s`); *excursions* are the events in which the axle "
@@ -392,7 +392,7 @@ def _wear_section(kinds: Sequence[str], by_kind: Mapping[str, Sequence[Mapping[s
              "the reference: a front axle's (11, 12, 21 pooled) against the rear's, the rear's against the mean of "
              "the front ones (the speed-differential PD makes the front axles follow the rear's speed, so a larger "
              "front wheel runs more slip). Each cell: mean suppression / share of events <= "
-             f"{SUPPRESSION_LIMITS_S[0]:g} s (axle-events).", "",
+             f"{SUPPRESSION_LIMITS_S[0]:.1f} s (axle-events).", "",
              "| controller | " + " | ".join(columns) + " |", "|" + "---|" * (len(columns) + 1)]
     data = {}
     for kind in kinds:

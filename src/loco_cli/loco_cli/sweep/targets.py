@@ -24,7 +24,8 @@ from loco_cli.sweep.report import event_suppressions, has_suppression, schedule_
 TWICE_SEED = {"slip_ratio_max_abs_error": 2 * 0.026, "velocity_max_abs_error_mps": 2 * 0.008,
               "adhesion_force_max_abs_error_outside_transients_N": 2 * 250.0}
 COLUMNS = ("controller", "cases", "events", "suppression per event (worst axle): median / p90 / max, s",
-           "events <= 1.0 s", "events <= 1.4 s", "max slip velocity: median / max, m/s", "cases >= 3 m/s",
+           "events <= 1.0 s", "events <= 1.4 s", "events still above at the window's end (counted as the window)",
+           "max slip velocity: median / max, m/s", "cases >= 3 m/s",
            "utilisation where demand > adhesion: median / median with low or very low / min",
            "impulse / possible: median", "torsional max: median / max, m/s", "slip-ratio error <= 0.052",
            "velocity error <= 0.016 m/s", "force error outside transients <= 500 N", "failed")
@@ -131,6 +132,7 @@ def row(name: str, records: list[dict[str, Any]]) -> list[str]:
             q(events, ".2f", np.median, lambda v: np.percentile(v, 90), np.max),
             _percent(np.mean(events <= 1.0)) if events.size else "-",
             _percent(np.mean(events <= 1.4)) if events.size else "-",
+            str(sum(not all(e["recovered"].values()) for m in metrics for e in m["excursion_events"])),
             q(slip, ".2f", np.median, np.max), str(int((slip >= 3.0).sum())),
             " / ".join(format(float(np.median(v)), ".3f") if v else "-" for v in (used, low))
             + (f" / {min(used):.3f}" if used else " / -"),
