@@ -1,13 +1,14 @@
 # Robustness of the slip controllers (issue 13; the seed's future work: noise, parameter
 # errors, wheel-radius errors; issue 14: the robust controller). Every controller meets the
-# same 64 random draws of operating conditions (paired cases): 7 x 64 = 448 closed loops of
-# 8 s at 1 kHz (the draws are those of the 5-kind sweep: adding grid entries leaves them).
+# same 64 random draws of operating conditions (paired cases): 8 x 64 = 512 closed loops of
+# 8 s at 1 kHz (adding grid entries leaves the draws).
 #
 #   loco sweep config/sweeps/robustness.yaml --out out/sweeps/robustness
 #
 # Draws: adhesion sequences of 1-3 switches among the four levels and continuous conditions
-# 0..3 (very_low..dry; each switch to another name or to a condition, equally likely; a
-# start at low or better; drops and rises at least 1.5 s apart), one of four notch profiles
+# -0.5..4 (very_low 0 .. dry 3, and beyond: leaves below very low, sand above dry; each switch
+# to another name or to a condition, equally likely; a start at low or better; drops and rises
+# at least 1.5 s apart), one of four notch profiles
 # (full notch; an increase 4 -> 8 at 3 s, often into low adhesion; a reduction 8 -> 5;
 # 6 -> 8 -> 6), 1-6 wagons of 15-40 t, a
 # downhill or uphill grade of -1 to +1 degree, 5-72 km/h (1.39-20 m/s) initial speed, sensor
@@ -18,7 +19,7 @@
 # the sweeps before, see docs/sweeps.md, "The robustness sweep".)
 name: robustness
 description: >-
-  Seven controllers (five kinds, the seed's, robust and robust without its rate limit) x 64 paired random draws of adhesion (levels and continuous conditions), notch, train, grade, speed,
+  Eight controllers (five kinds, the seed's, robust, robust without its rate limit, robust with Algorithm 1's four levels) x 64 paired random draws of adhesion (levels and continuous conditions within and beyond them), notch, train, grade, speed,
   sensor noise, model errors, per-axle wheel-radius errors, estimator and seed.
 base: ../scenarios/sec5_6.yaml
 set:
@@ -35,11 +36,12 @@ factors:
     - {kind: seed, reference_scale: {very_low: 1.15}}   # as the seed tuned it (Section 5.6)
     - robust                                             # issue 14 (docs/controller.md)
     - {kind: robust, robust: {ceiling_rise_time_s: null}}   # ablation: robust without the ceiling's rate limit
-  adhesion:   # the four named levels and a continuous condition in 0..3 (very_low..dry), each switch one of the five
+    - {kind: robust, robust: {reference: levels}}            # ablation: robust on Algorithm 1 (issue 22: the continuous reference against it)
+  adhesion:   # the four named levels and a continuous condition in -0.5..4 (CONDITION_RANGE), each switch one of the five
     random_sequence:
       values: [dry, wet, low, very_low]
-      conditions: [0.0, 3.0]
-      first: [dry, wet, low, {uniform: [1.0, 3.0]}]    # starts at low or better, as before
+      conditions: [-0.5, 4.0]
+      first: [dry, wet, low, {uniform: [1.0, 4.0]}]    # starts at low or better, as before
       switches: [1, 3]
       min_dwell_s: 1.5
   notch:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 
 from loco_cli.sweep.spec import load_spec
-from loco_core.params import CONFIG_DIR
+from loco_core.params import CONDITION_RANGE, CONFIG_DIR
 from loco_core.scenario import INITIAL_VELOCITY_RANGE_MPS, scenario_from_text
 
 SPEC = load_spec(CONFIG_DIR / "sweeps" / "robustness.yaml")
@@ -44,8 +44,10 @@ def test_the_adhesion_draws_named_levels_and_continuous_conditions():
     entries = [e for c in SPEC.cases for e in c.scenario["adhesion"]]
     assert {e["level"] for e in entries if "level" in e} == {"dry", "wet", "low", "very_low"}
     conditions = [e["condition"] for e in entries if "condition" in e]
-    assert conditions and all(0.0 <= x <= 3.0 for x in conditions)
+    low, high = CONDITION_RANGE
+    assert conditions and all(low <= x <= high for x in conditions)
     assert any(x % 1.0 for x in conditions)                          # between the named levels
+    assert any(x < 0.0 for x in conditions) and any(x > 3.0 for x in conditions)   # and beyond them
     for case in SPEC.cases:                                          # a start at low or better, as before
         start = case.scenario["adhesion"][0]
-        assert start.get("level") in ("dry", "wet", "low") or 1.0 <= start.get("condition", -1.0) <= 3.0
+        assert start.get("level") in ("dry", "wet", "low") or 1.0 <= start.get("condition", -1.0) <= high

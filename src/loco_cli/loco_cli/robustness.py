@@ -65,6 +65,16 @@ SLIP_ERROR_AFTER_S = 0.35
 """The slip-ratio error counts from 0.35 s, the seed's convergence statement (Section 4.8)."""
 
 
+def velocity_error_after_s() -> float:
+    """The velocity error counts from the end of the estimator's start-up (EstimatorConfig.settle_time_s): until
+    then its estimates carry STATUS_NOT_CONVERGED and the controller does not use them. The seed's velocity
+    starts from the truth; a PCC's starts from the slowest wheel, which an unknown wear puts off by up to 1 %
+    of the speed, the one error no estimator can remove at t = 0 (docs/estimator.md, wheel radius)."""
+    from loco_estimator.core import EstimatorConfig
+
+    return EstimatorConfig(dt=1e-3).settle_time_s
+
+
 @dataclass(frozen=True)
 class InputEvent:
     t_s: float
@@ -171,7 +181,8 @@ def estimator_errors(time_s: np.ndarray, truth: Mapping[str, np.ndarray], estima
     from loco_estimator.metrics import estimator_metrics
 
     t = np.asarray(time_s, dtype=float)
-    m = estimator_metrics(t, truth, estimate, input_steps_s=tuple(steps), slip_after_s=SLIP_ERROR_AFTER_S)
+    m = estimator_metrics(t, truth, estimate, input_steps_s=tuple(steps), slip_after_s=SLIP_ERROR_AFTER_S,
+                          velocity_after_s=velocity_error_after_s())
     reconvergence = []
     for step in m["input_steps"]:
         values = list(step["reconvergence_s"].values())
