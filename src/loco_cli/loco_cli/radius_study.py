@@ -1,10 +1,11 @@
 """The estimators' errors on sec4_8 with worn wheels (ROS-free): the table in docs/estimator.md.
 
-    python -m loco_cli.radius_study            # ~1 min: five wear patterns, both estimators
+    python -m loco_cli.radius_study [--uncalibrated | --factors]   # ~1 min: five wear patterns, both estimators
 
 Each case runs the seed's Section 4.8 scenario with per-axle rolling-radius errors (the simulator's
-`wheel_radius_error`); the estimators keep the nominal radius unless `--factors` gives them the true
-ones (what a calibration, loco_estimator.radius, would learn).
+`wheel_radius_error`); the estimators as configured by default (their radius calibration learning,
+loco_estimator.radius), or with `--uncalibrated` on the nominal radius (calibration off), or with
+`--factors` given the true factors (what a converged calibration knows).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ CASES = {"nominal": (0.0, 0.0, 0.0, 0.0), "all +1 %": (0.01,) * 4, "all -1 %": (
          "+1/-1/+1/-1 %": (0.01, -0.01, 0.01, -0.01), "-1/+1/-1/+1 %": (-0.01, 0.01, -0.01, 0.01)}
 
 
-def run_case(errors, *, give_factors: bool = False) -> dict:
+def run_case(errors, *, give_factors: bool = False, uncalibrated: bool = False) -> dict:
     """Metrics of both estimators on sec4_8 with the wheels worn by `errors`."""
     from loco_cli.closed_loop import OfflineLoop
     from loco_estimator.core import EstimatorConfig
@@ -38,9 +39,10 @@ def run_case(errors, *, give_factors: bool = False) -> dict:
     data["wheel_radius_error"] = list(errors)
     scenario = scenario_from_mapping(data, f"sec4_8 worn {errors}")
     loop = OfflineLoop(scenario)
-    if give_factors:
-        config = dataclasses.replace(EstimatorConfig(dt=scenario.dt),
-                                     wheel_radius_factors=tuple(1.0 + e for e in errors))
+    if give_factors or uncalibrated:
+        config = EstimatorConfig(dt=scenario.dt)
+        config = (dataclasses.replace(config, wheel_radius_factors=tuple(1.0 + e for e in errors)) if give_factors
+                  else dataclasses.replace(config, wheel_radius_estimation=False))
         params = estimator_parameters(scenario, loop.params)
         loop.estimators = {"simplified": SimplifiedEstimator(params, scenario.dt, config=config),
                            "full": FullEstimator(params, scenario.dt, config=config)}
@@ -69,12 +71,14 @@ def run_case(errors, *, give_factors: bool = False) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--factors", action="store_true", help="give the estimators the true radius factors")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--factors", action="store_true", help="give the estimators the true radius factors")
+    mode.add_argument("--uncalibrated", action="store_true", help="the nominal radius: the calibration off")
     args = parser.parse_args(argv)
     print("| wear [11, 12, 21, 22] | estimator | slip max | slip bias t>8 s | F conv. s | F max N | F bias t>8 s N | mu max |")
     print("|---|---|---|---|---|---|---|---|")
     for name, errors in CASES.items():
-        for kind, r in run_case(errors, give_factors=args.factors).items():
+        for kind, r in run_case(errors, give_factors=args.factors, uncalibrated=args.uncalibrated).items():
             print(f"| {name} | {kind} | {r['slip_ratio_max_abs_error']:.4f} | "
                   f"{' '.join(f'{b:+.4f}' for b in r['slip_ratio_bias_late'])} | {r['adhesion_force_convergence_s']:.3f} | "
                   f"{r['adhesion_force_max_abs_error_N']:.0f} | "
