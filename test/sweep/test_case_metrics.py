@@ -67,3 +67,19 @@ def test_an_ok_case_keeps_its_bag_on_request(tmp_path):
     assert record["bag"] == str(tmp_path / "cases" / "good" / "bag")
     assert (tmp_path / "cases" / "good" / "bag" / "metadata.yaml").exists()
     assert set(record["timing"]) == {"setup_s", "loop_s", "metrics_s", "total_s"}
+
+
+def test_a_window_ends_at_an_adhesion_rise_which_opens_none():
+    """An excursion event's window closes at the next input change of any kind: the crossing just after a rise
+    (a slip ratio beyond the new, higher curve's peak) is not the earlier event's suppression."""
+    from loco_cli.robustness import excursion_times
+
+    t = np.arange(0, 6.0, 0.01)
+    lam = np.zeros((t.size, 4))
+    lam[(t >= 0.0) & (t < 0.5)] = 2.0                    # the start's excursion: 0.5 s
+    lam[(t >= 5.0) & (t < 5.03)] = 2.0                   # a few periods just after the rise at 5.0 s
+    limit = np.ones_like(lam)
+    (window,) = excursion_times(t, lam, limit, [0.0], ends=[5.0])
+    assert window["suppression_s"]["22"] == pytest.approx(0.5) and window["recovered"]["22"]
+    (whole,) = excursion_times(t, lam, limit, [0.0])     # without the end: the late crossing counts
+    assert whole["suppression_s"]["22"] == pytest.approx(5.03)

@@ -15,7 +15,10 @@ Definitions
    per axle, the time from the event to the end of the *last* sample whose true slip ratio is
    above EXCURSION_FACTOR (1.25) times its true Polach peak lambda_peak(level, Q, v) at the
    actual wheel load Q = F_N / 2 and speed v, within the event's window (until the next
-   excursion event, or the end of the run); 0 if the axle never goes above. This is the seed's
+   input change of any kind, or the end of the run); 0 if the axle never goes above. An
+   adhesion rise or a notch decrease opens no window but closes one: the curve in force is
+   another one from there (a slip ratio beyond dry's peak just after a rise from low to dry
+   is a wheel far below that curve's mu settling onto it, not the earlier event's slip). This is the seed's
    suppression time (Section 5.6: after the adhesion drop "the unstable slip is suppressed
    within 1.4 s. After that, the slip controller effectively prevents unstable slip"; reading
    notes: "suppressed within 1.4 s of an adhesion drop, and does not recur"): the slip counts
@@ -120,20 +123,22 @@ def suppression_time(time_s: np.ndarray, periods: np.ndarray, above: np.ndarray,
 
 
 def excursion_times(time_s: np.ndarray, slip_ratio: np.ndarray, threshold: np.ndarray,
-                    starts: Sequence[float]) -> list[dict]:
-    """Per start time, per axle until the next start: suppression_s (to the end of the last sample above
-    `threshold`, the whole window if the last sample is above), time_above_s, and whether it ended below.
+                    starts: Sequence[float], ends: Sequence[float] = ()) -> list[dict]:
+    """Per start time, per axle until the next start or end: suppression_s (to the end of the last sample
+    above `threshold`, the whole window if the last sample is above), time_above_s, and whether it ended below.
 
-    slip_ratio, threshold: (n, 4). A NaN threshold never counts as exceeded.
+    slip_ratio, threshold: (n, 4). A NaN threshold never counts as exceeded. `ends`: other times that close
+    a window without opening one (run_metrics: every input change that is no excursion event).
     """
     t = np.asarray(time_s, dtype=float)
     lam, limit = np.asarray(slip_ratio, dtype=float), np.asarray(threshold, dtype=float)
     dt = sample_periods(t)
     above = lam > limit
     starts = sorted(float(s) for s in starts)
+    boundaries = sorted(set(starts) | {float(e) for e in ends})
     out = []
-    for i, t0 in enumerate(starts):
-        t1 = starts[i + 1] if i + 1 < len(starts) else math.inf
+    for t0 in starts:
+        t1 = next((b for b in boundaries if b > t0 + 1e-12), math.inf)
         window = (t >= t0 - 1e-12) & (t < t1 - 1e-12)
         if not window.any():
             continue
@@ -239,7 +244,8 @@ def run_metrics(time_s: np.ndarray, truth: Mapping[str, np.ndarray], notch: np.n
     for e in events:
         if e.excursion:
             kinds_at.setdefault(e.t_s, []).append(e.kind)
-    windows = excursion_times(t, truth["slip_ratio"], EXCURSION_FACTOR * lam_peak, list(kinds_at))
+    windows = excursion_times(t, truth["slip_ratio"], EXCURSION_FACTOR * lam_peak, list(kinds_at),
+                              ends=[e.t_s for e in events])
     for w in windows:
         w["kind"] = "+".join(sorted(kinds_at[w["t_s"]]))
     per_event_max = [max(w["time_above_s"].values()) for w in windows]
