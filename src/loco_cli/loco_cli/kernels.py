@@ -42,6 +42,7 @@ def main() -> int:
     if marker.exists():
         print(f"kernels: cached ({marker.parent})")
         return 0
+    print("kernels: compiling the per-period kernels and peak tables (about a minute the first time)...", flush=True)
     seconds = compile_all()
     marker.parent.mkdir(parents=True, exist_ok=True)
     marker.write_text("")
