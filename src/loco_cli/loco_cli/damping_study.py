@@ -25,7 +25,6 @@ DROP_S = 2.0
 DURATION_S = 6.0
 STEADY_FROM_S = 3.5
 BAND_HZ = (40.0, 100.0)
-LINE = 1.25
 CASES = ("low", "very_low")
 
 
@@ -56,8 +55,10 @@ def band_peak(x: np.ndarray, dt: float) -> tuple[float, float]:
 
 
 def suppression_s(recording, level: str, tables, *, event_s: float = DROP_S) -> float:
-    """From the event (the drop) to the last sample with any axle above LINE x its true peak under `level`
-    (the seed's suppression time)."""
+    """From the event (the drop) to the end of the last sample with any axle above 1.25 x its true peak under
+    `level`: the sweep's suppression_s (loco_cli.robustness), worst axle."""
+    from loco_cli.robustness import EXCURSION_FACTOR, excursion_times
+
     truths = recording.truths
     t = np.array([truth.stamp_ns for truth in truths]) * 1e-9
     lam = np.array([truth.slip_ratio for truth in truths])
@@ -65,8 +66,8 @@ def suppression_s(recording, level: str, tables, *, event_s: float = DROP_S) -> 
     v = np.array([truth.velocity for truth in truths])
     index = np.full(t.size, tables.level_index(level))
     peak = np.column_stack([tables.peak_arrays(index, load[:, j], v)[0] for j in range(4)])
-    above = np.any(lam > LINE * peak, axis=1) & (t >= event_s)
-    return float(t[above].max() - event_s) if above.any() else 0.0
+    (window,) = excursion_times(t, lam, EXCURSION_FACTOR * peak, [event_s])
+    return max(window["suppression_s"].values())
 
 
 def measure(recording, level: str, tables) -> dict:

@@ -11,7 +11,7 @@ higher notch. The start counts as a notch increase when the first notch is above
 (the train starts with zero motor torque).
 
 Definitions
- * suppression_s (issue 22): after each adhesion drop or notch increase ("excursion event"),
+ * suppression_s: after each adhesion drop or notch increase ("excursion event"),
    per axle, the time from the event to the end of the *last* sample whose true slip ratio is
    above EXCURSION_FACTOR (1.25) times its true Polach peak lambda_peak(level, Q, v) at the
    actual wheel load Q = F_N / 2 and speed v, within the event's window (until the next
@@ -29,7 +29,7 @@ Definitions
    is every axle against 1.25 x the true peak.) A sample stands for its sample period, so a
    single excursion that starts at the event has suppression_s equal to time_above_s.
  * time_above_s: beside it, per event and axle, the sum of the sample periods of the samples
-   above the same line in the same window (the sweep's excursion time before issue 22). The
+   above the same line in the same window (the sweep's excursion time before suppression_s). The
    peak comes from the pseudo-static tables of loco_slip_control.reference (PolachCurve
    maxima on a (Q, v) grid, bilinear; within 0.03 % of PolachCurve.peak) of the Polach
    parameters in force (loco_cli.sweep.case: from the scenario's schedule, since the truth's

@@ -307,7 +307,13 @@ def measurements_from_sensor_frame(frame: SensorFrame) -> tuple[Measurements, in
     out-of-range notch is invalid whatever its bit says. Lossless for Measurements made by
     sensor_frame_from_measurements, except that an infinite value (invalid) comes back as NaN.
     """
-    frame = checked_sensor_frame(frame)[0]
+    measurements, notch, _ = checked_measurements(frame)
+    return measurements, notch
+
+
+def checked_measurements(frame: SensorFrame) -> tuple[Measurements, int | None, ContentCheck]:
+    """measurements_from_sensor_frame, and what the content check cleared (the bridge counts it)."""
+    frame, cleared = checked_sensor_frame(frame)
 
     def value(x: float, bit: int) -> float:
         return x if frame.validity & bit else math.nan
@@ -319,7 +325,7 @@ def measurements_from_sensor_frame(frame: SensorFrame) -> tuple[Measurements, in
         radar_speed=value(frame.radar_speed, VALID_RADAR), radar_stamp_ns=frame.radar_time_ns,
         acceleration=value(frame.acceleration, VALID_ACCELERATION), pitch=value(frame.pitch, VALID_PITCH),
         pitch_rate=value(frame.pitch_rate, VALID_PITCH_RATE))
-    return m, (frame.notch if frame.validity & VALID_NOTCH else None)
+    return m, (frame.notch if frame.validity & VALID_NOTCH else None), cleared
 
 
 def torque_command_frame_from_command(c: TorqueCommand, *, sample_index: int) -> TorqueCommandFrame:

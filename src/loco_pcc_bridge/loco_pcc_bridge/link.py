@@ -48,7 +48,7 @@ from loco_core.signals import MODE_FALLBACK, Measurements
 from loco_pcc_bridge.codec import (
     DEFAULT_TIMEOUT_NS, PCC_COMMAND_MISSED, PCC_FALLBACK_ACTIVE, PD_UDP_PORT, SENSOR_FRAME_COM_ID,
     TORQUE_COMMAND_COM_ID, ReceiverCounters, SensorFrame, TelegramReceiver, TelegramSender, TorqueCommandFrame,
-    checked_sensor_frame, encode_torque_command, measurements_from_sensor_frame)
+    checked_measurements, encode_torque_command)
 
 LINK_STATES = ("OK", "WARN", "ERROR", "STALE")
 """Link states, by the names of diagnostic_msgs/DiagnosticStatus's levels (the node maps them)."""
@@ -520,11 +520,10 @@ class PccLink:
                 counter = _NOT_FRESH_COUNTERS[verdict]
                 setattr(self.counters, counter, getattr(self.counters, counter) + 1)
                 return None
-            frame, cleared = checked_sensor_frame(frame)
+            measurements, notch, cleared = checked_measurements(frame)
             if cleared:
                 self.counters.non_finite_values += cleared.non_finite_values
                 self.counters.out_of_range_notch += cleared.notch_out_of_range
-            measurements, notch = measurements_from_sensor_frame(frame)
             radar_new = self._last_radar_ns is None or frame.radar_time_ns > self._last_radar_ns
             return Sample(measurements=measurements, sample_index=frame.sample_index, notch=notch,
                           notch_changed=notch is not None and notch != self._last_notch, radar_new=radar_new,

@@ -177,7 +177,7 @@ ACK_WAIT_S = 1.0
 def finish_nodes(nodes: Sequence[Node], bus: intra.Bus) -> None:
     """Each node's `finish()`, the last one first, then what it published is delivered and acknowledged.
 
-    Last first: a container lists the recorder first and the PCC side last (loco_cli.graph), so the
+    Last first: a container lists the recorder first and the PCC side last (the orchestrator's order), so the
     PCC side answers the PCC at once and its final samples and /diagnostics still reach the recorder
     in the process, which closes the bag last. Then every reliable writer's samples are awaited
     (ACK_WAIT_S at most), so that a recorder in another process has them before this one exits.

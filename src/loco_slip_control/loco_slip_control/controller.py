@@ -303,15 +303,15 @@ def _rule_based_step(state, settings, held, traction, omega, notch, v_ref, a_ref
 def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status, measured_torque, slip_ratios,
                out, held, traction, ceiling, ceiling_step, hold_on_rise, invalid_mask,
                reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid, ref_rates,
-               pi, pi_gains, dt, pd, pd_gains, guard_on, guard, damping_gain, damping):
+               pi, pi_gains, dt, pd, pd_gains, guard_on, guard, damping_gain, damping, rises):
     """Steps 1-4 of SlipController (module docstring) into out; returns (faults, mode, level, T_react, lambda_R).
 
     The period's inputs come first (measured_torque: the rear drive's applied torque for
     feedforward="measured", else NaN), then SlipController._fixed: the state arrays, updated in
     place, and the settings. ceiling: T_c, rising at most ceiling_step a period (inf: T_c = T*).
     slip_ratios: every axle's estimated slip ratio, for the axle guard (guard_on; guard: its PI states).
+    rises: scratch, this period's rise of each axle's ceiling.
     """
-    rises = np.empty(4)
     faults = _condition(held, traction, omega, notch, out)     # out: T* until step 3
     for j in range(4):
         raised = ceiling[j] + ceiling_step
@@ -585,7 +585,7 @@ class SlipController(_Base):
                        robust is not None and robust.hold_on_ceiling_rise, config.invalid_status_mask,
                        self.reference.state, *self.reference.kernel_args(), self.pi.state, self.pi.gains, self.pi.dt,
                        self.pd.state, self.pd.gains, robust is not None and robust.axle_guard, self._guard,
-                       self._damping_gain, self._damping)
+                       self._damping_gain, self._damping, np.zeros(4))
         self._warm_up()
 
     def _states(self) -> tuple[np.ndarray, ...]:

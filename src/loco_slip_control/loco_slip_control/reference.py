@@ -349,36 +349,27 @@ def detect_condition(curves, position, mu_hat, normal_force, slip_ratio, velocit
     """
     n = curves.shape[0]
     lowest, highest = math.inf, -math.inf
+    found, target, previous = False, float(n - 1), 0.0   # none brackets it: the highest
     for k in range(n):
         mu_k = _expected(curves, k, normal_force, slip_ratio, velocity)
         lowest = mu_k if mu_k < lowest else lowest
         highest = mu_k if mu_k > highest else highest
+        if not found and mu_k >= mu_hat:                  # the first bracket from below (k = 0: below all)
+            found = True
+            target = 0.0 if k == 0 else k - 1 + (mu_hat - previous) / (mu_k - previous)
+        previous = mu_k
     if highest - lowest < MIN_SPREAD:
         return position
-    target = float(n - 1)
-    previous = _expected(curves, 0, normal_force, slip_ratio, velocity)
-    if mu_hat <= previous:
-        target = 0.0
-    else:
-        for k in range(1, n):
-            mu_k = _expected(curves, k, normal_force, slip_ratio, velocity)
-            if mu_k >= mu_hat:
-                target = k - 1 + (mu_hat - previous) / (mu_k - previous)
-                break
-            previous = mu_k
     gain = fall if target < position else rise
     return position + gain * (target - position)
 
 
 @kernel
-def _condition_peak(table, grid, position, wheel_load, velocity):
-    """lambda_peak at a fractional grid position: linear between the two grid conditions."""
+def _grid_point(position, top):
+    """(k, f): a fractional grid position as row k in [0, top - 1] and the fraction f toward row k + 1."""
     k = int(math.floor(position))
-    top = table.shape[0] - 1
     k = top - 1 if k >= top else k
-    f = position - k
-    return (1.0 - f) * table_lookup(table, grid, k, wheel_load, velocity) + f * table_lookup(table, grid, k + 1,
-                                                                                          wheel_load, velocity)
+    return k, position - k
 
 
 ReferenceMode = Literal["adaptive", "single_curve", "constant", "continuous"]
@@ -405,12 +396,11 @@ def reference_update(state, mode, constant, scale, curves, table, grid, rates, m
         condition = position * rates[2] + rates[3]              # named-level units: very_low 0 ... dry 3
         nearest = math.floor(condition + 0.5)
         state[LEVEL] = min(max(nearest, 0.0), rates[4])           # the nearest named level, for the command
-        k = int(math.floor(position))
-        f = position - k
-        k1 = k + 1 if k + 1 < scale.size else k
-        peak = _condition_peak(table, grid, position, 0.5 * normal_force, velocity)
+        k, f = _grid_point(position, table.shape[0] - 1)
+        peak = ((1.0 - f) * table_lookup(table, grid, k, 0.5 * normal_force, velocity)
+                + f * table_lookup(table, grid, k + 1, 0.5 * normal_force, velocity))
         state[PEAK] = peak
-        state[REFERENCE] = ((1.0 - f) * scale[k] + f * scale[k1]) * peak
+        state[REFERENCE] = ((1.0 - f) * scale[k] + f * scale[k + 1]) * peak
         return state[REFERENCE]
     level = int(state[LEVEL])
     if mode == ADAPTIVE:

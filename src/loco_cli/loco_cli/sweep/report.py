@@ -1,7 +1,7 @@
 """DIR/report.md, DIR/summary.json and DIR/plots/*.png of a sweep, per controller kind.
 
 Distributions (ECDF plots, and median / 90th percentile / worst in the table) of the
-robustness metrics (loco_cli.robustness): suppression time (issue 22: from an excursion
+robustness metrics (loco_cli.robustness): suppression time (from an excursion
 event to the last sample above 1.25 x the true peak), max slip velocity, adhesion
 utilisation where the notch demands more than the rail gives, tractive impulse (and its
 share of what was possible), torsional amplitude, and the estimator's slip-ratio error and
@@ -41,7 +41,7 @@ WEAR_BINS = ("smaller", "within", "larger")
 
 
 def has_suppression(metrics: Mapping[str, Any]) -> bool:
-    """A record written since issue 22 (suppression_s per event and axle); older ones have time_above_s only."""
+    """A record with suppression_s per event and axle; older ones have time_above_s only."""
     return "max_suppression_s" in metrics
 
 
@@ -209,7 +209,7 @@ def _controllers(records: Sequence[Mapping[str, Any]]) -> list[str]:
 
 def _rank_key(record: Mapping[str, Any]) -> tuple[float, float]:
     m = record["metrics"]
-    # a record from before issue 22 ranks by its time above, a lower bound of its suppression time
+    # a record without suppression_s ranks by its time above, a lower bound of its suppression time
     return (m.get("max_suppression_s", m["max_excursion_time_s"]), m["max_slip_velocity_all_mps"])
 
 
@@ -507,7 +507,7 @@ def write_report(outcome, *, plots: bool = True) -> Path:
         summary["median_case_timing_s"] = med
     stale = sum(r["status"] == "ok" and not has_suppression(r["metrics"]) for r in records)
     if stale:
-        lines += [f"**{stale} ok case(s) recorded before suppression_s** (issue 22; time above the line only): "
+        lines += [f"**{stale} ok case(s) recorded before suppression_s** (time above the line only): "
                   "their suppression figures are missing from this report. Rerun the sweep into a new --out "
                   "(--resume keeps such lines: a case's id does not change with the code)."]
     lines += ["", "Metrics are computed from the simulator's ground truth (`loco_cli/robustness.py`): an axle's "

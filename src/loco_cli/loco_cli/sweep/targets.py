@@ -2,7 +2,7 @@
 
     python -m loco_cli.sweep.targets DIR/results.jsonl     # two markdown tables on stdout
 
-Per excursion event the worst axle's suppression time (`suppression_s`, issue 22: from the event
+Per excursion event the worst axle's suppression time (`suppression_s`: from the event
 to the axle's last sample above 1.25 x the true Polach peak before the next event, the whole
 window if still above at its end): an event is within a limit when every axle is. The first
 table gives the distributions; its estimator columns count the cases whose errors stay within
