@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from loco_ros.bag import BagContents, read_bag
+from loco_ros.bag import BagError, TopicColumns, read_columns
 from loco_core import AXLES
 from loco_core import messages as m
 from loco_core.params import LocoParameters
@@ -38,12 +38,13 @@ def per_axle(values) -> dict[str, Any]:
     return {axle: (None if v is None else float(v)) for axle, v in zip(AXLES, values)}
 
 
-def _stack(msgs: list[Any], names: tuple[str, ...]) -> dict[str, np.ndarray]:
-    return {name: np.array([getattr(x, name) for x in msgs], dtype=float) for name in names}
-
-
-def _times(msgs: list[Any]) -> np.ndarray:
-    return np.array([m.stamp_of(x) for x in msgs], dtype=np.int64)
+TRUTH_FIELDS = m.TRUTH_SCALARS + m.TRUTH_AXLES + ("adhesion_level",)
+ESTIMATE_FIELDS = m.ESTIMATE_SCALARS + m.ESTIMATE_AXLES + ("status",)
+FEEDBACK_FIELDS = ("velocity", "effort")
+WANTED = {"scenario": None, "/diagnostics": None, "motor_feedback": FEEDBACK_FIELDS,
+          "sim/ground_truth": TRUTH_FIELDS, "estimate": ESTIMATE_FIELDS + ("estimator",),
+          "estimate/full": ESTIMATE_FIELDS + ("estimator",), "torque_command": COMMAND_FIELDS}
+"""What the analysis reads of a bag: per topic, the fields (loco_ros.bag.read_columns), or None for whole messages."""
 
 
 @dataclass
@@ -68,58 +69,76 @@ class RunData:
         return (self.stamps_ns - self.stamps_ns[0]) * 1e-9
 
 
-def _aligned(stamps: np.ndarray, msgs: list[Any], names: tuple[str, ...], where: str) -> dict[str, np.ndarray]:
-    """Fields of `msgs` at `stamps` (matched by header stamp; NaN where a period has no message)."""
-    own = _times(msgs)
-    index = {int(s): i for i, s in enumerate(own)}
-    rows = np.array([index.get(int(s), -1) for s in stamps])
-    data = _stack(msgs, names)
+def _floats(topic: TopicColumns, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    return {name: topic.columns[name].astype(float, copy=False) for name in names}
+
+
+def _aligned(stamps: np.ndarray, topic: TopicColumns, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Fields of a topic at `stamps` (matched by header stamp; NaN where a period has no message).
+
+    Of several messages with one stamp, the last in log order counts."""
+    own = topic.stamp_ns
+    order = np.argsort(own, kind="stable")
+    ordered = own[order]
+    last = np.searchsorted(ordered, stamps, side="right") - 1
+    found = last >= 0
+    found[found] = ordered[last[found]] == stamps[found]
+    rows = order[last[found]]
     out = {}
-    for name, values in data.items():
-        shape = (len(stamps),) + values.shape[1:]
-        aligned = np.full(shape, np.nan)
-        aligned[rows >= 0] = values[rows[rows >= 0]]
+    for name, values in _floats(topic, names).items():
+        aligned = np.full((len(stamps),) + values.shape[1:], np.nan)
+        aligned[found] = values[rows]
         out[name] = aligned
-    out["present"] = rows >= 0
+    out["present"] = found
     return out
 
 
 def load_run(bag_path: Path | str, truth_path: Path | str | None = None) -> RunData:
     """The run of a bag; the ground truth from the bag, else from `truth_path` (default: DIR/truth beside it,
-    which the sim node with `truth_bag` and the PCC emulator write, loco_sim.truth_log)."""
+    which the sim node with `truth_bag` and the PCC emulator write, loco_sim.truth_log).
+
+    The bag is read column-wise (loco_ros.bag.read_columns): only the fields below, as arrays."""
     bag_path = Path(bag_path)
-    contents: BagContents = read_bag(bag_path)
-    scenario = scenario_from_text(contents.scenario_text, f"{bag_path} (scenario)")
+    topics = read_columns(bag_path, WANTED)
+    if "scenario" not in topics or not topics["scenario"].messages:
+        raise BagError(f"{bag_path}: no messages on topic 'scenario'")
+    scenario = scenario_from_text(topics["scenario"].messages[0].data, f"{bag_path} (scenario)")
     params = scenario.parameters()
-    truth_msgs = contents.topic("sim/ground_truth", required=False)
+    truth_topic = topics.get("sim/ground_truth")
     source: str | None = "bag"
-    if not truth_msgs:
+    if truth_topic is None or not len(truth_topic):
         truth_path = Path(truth_path) if truth_path is not None else bag_path.parent / TRUTH_BAG
-        source = None
+        truth_topic, source = None, None
         if truth_path.is_dir():
-            truth_msgs = read_bag(truth_path, ("sim/ground_truth",)).topic("sim/ground_truth")
+            truth_topic = read_columns(truth_path, {"sim/ground_truth": TRUTH_FIELDS}).get("sim/ground_truth")
+            if truth_topic is None or not len(truth_topic):
+                raise BagError(f"{truth_path}: no messages on topic 'sim/ground_truth'")
             source = str(truth_path)
-    feedback_msgs = contents.topic("motor_feedback", required=not truth_msgs)
-    if truth_msgs:
-        stamps = _times(truth_msgs)
-        truth = _stack(truth_msgs, m.TRUTH_SCALARS + m.TRUTH_AXLES + ("adhesion_level",))
+    feedback = topics.get("motor_feedback")
+    if feedback is not None and not len(feedback):
+        feedback = None
+    if truth_topic is None and feedback is None:
+        raise BagError(f"{bag_path}: no messages on topic 'motor_feedback'")
+    if truth_topic is not None:
+        stamps, truth = truth_topic.stamp_ns, _floats(truth_topic, TRUTH_FIELDS)
     else:
-        stamps, truth = _times(feedback_msgs), {}
+        stamps, truth = feedback.stamp_ns, {}
+    diagnostics = topics["/diagnostics"].messages if "/diagnostics" in topics else []
     run = RunData(scenario=scenario, params=params, stamps_ns=stamps, truth=truth, truth_source=source,
-                  diagnostics=contents.topic("/diagnostics", required=False) or diagnostics_messages(bag_path))
-    if feedback_msgs:
-        run.feedback = _aligned(stamps, feedback_msgs, ("velocity", "effort"), "motor_feedback")
+                  diagnostics=diagnostics or diagnostics_messages(bag_path))
+    if feedback is not None:
+        run.feedback = _aligned(stamps, feedback, FEEDBACK_FIELDS)
     summary = bag_path.parent / EMULATOR_SUMMARY
     if source not in (None, "bag") and summary.is_file():
         run.pcc = json.loads(summary.read_text())
     for topic, name in (("estimate", None), ("estimate/full", "full")):
-        msgs = contents.topic(topic, required=False)
-        if msgs:
-            kind = name or ("full" if msgs[0].estimator == m.ESTIMATOR_CODES["full"] else "simplified")
-            run.estimates[kind] = _aligned(stamps, msgs, m.ESTIMATE_SCALARS + m.ESTIMATE_AXLES + ("status",), topic)
-    commands = contents.topic("torque_command", required=False)
-    if commands:
-        run.command = _aligned(stamps, commands, COMMAND_FIELDS, "torque_command")
+        estimates = topics.get(topic)
+        if estimates is not None and len(estimates):
+            kind = name or ("full" if estimates.columns["estimator"][0] == m.ESTIMATOR_CODES["full"] else "simplified")
+            run.estimates[kind] = _aligned(stamps, estimates, ESTIMATE_FIELDS)
+    commands = topics.get("torque_command")
+    if commands is not None and len(commands):
+        run.command = _aligned(stamps, commands, COMMAND_FIELDS)
     return run
 
 

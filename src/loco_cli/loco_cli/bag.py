@@ -1,33 +1,199 @@
-"""An offline Recording (loco_cli.closed_loop) as a rosbag2, with the topics a graph run records."""
+"""The offline loop's periods as a rosbag2, with the topics a graph run records, streamed as the loop runs.
+
+`BagSink` is an OfflineLoop sink (loco_cli.closed_loop): it keeps the last CHUNK_PERIODS
+periods' objects, then serialises each topic's messages of those periods at once
+(loco_ros.cdr_columns: one structured array per topic, the same bytes as one serialisation
+per message) and writes them in the order a graph's recorder gets them. So a run of any
+length holds at most one chunk of periods in memory. `write_recording` writes an in-memory
+Recording (the sweep's failed cases) through the same sink.
+"""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
 
 from loco_core import messages as m
+from loco_core.signals import Estimate, Measurements, TorqueCommand
 from loco_ros.bag import BagWriter
+from loco_ros.cdr import wire_types
+from loco_ros.cdr_columns import RecordLayout, stamp_columns
+
+CHUNK_PERIODS = 1000
+"""Periods serialised together: large enough that the per-topic work is vectorised, small enough to be nothing in memory."""
+
+_TRUTH_INTS = ("adhesion_level", "sim_flags")
+_COMMAND_INTS = (("detected_adhesion_level", "detected_level"), ("mode", "mode"), ("fault_flags", "fault_flags"))
+
+
+def _floats(objects: Sequence[Any], name: str) -> np.ndarray:
+    return np.array([getattr(o, name) for o in objects], dtype=float)
+
+
+def _ints(objects: Sequence[Any], name: str) -> list[int]:
+    return [int(getattr(o, name)) for o in objects]
+
+
+class BagSink:
+    """Streams an OfflineLoop's periods into the bag at `path`; use as a context manager around the run."""
+
+    def __init__(self, path: Path | str, scenario_text: str, *, chunk_periods: int = CHUNK_PERIODS):
+        self.path = Path(path)
+        self.scenario_text = scenario_text
+        self.chunk_periods = chunk_periods
+        self._bag = BagWriter(self.path)
+        self._pending: list[tuple[Measurements, Any, Sequence[Estimate], TorqueCommand]] = []
+        self._notches: list[tuple[int, int]] = []
+        self._started = False
+        self.count = 0
+
+    def __enter__(self) -> "BagSink":
+        self._bag.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if exc[0] is None:
+            self._write_pending()
+        self._bag.__exit__(*exc)
+        self.count = self._bag.count
+
+    # ------------------------------------------------------------------ the loop's sink protocol
+    def on_start(self, scenario, params, estimator_names: Sequence[str]) -> None:
+        t = wire_types
+        noise, g = scenario.noise, params.environment.g
+        self.g = g
+        self.radar_variance = noise.radar_speed_mps ** 2
+        self.topics = [("estimate" if i == 0 else f"estimate/{name}", name) for i, name in enumerate(estimator_names)]
+        sample = Measurements(stamp_ns=0, motor_velocity=np.zeros(4), motor_torque=np.zeros(4))
+        self.layouts = {
+            "motor_feedback": RecordLayout.of(m.motor_feedback_msg(t, sample)),
+            "radar/ground_speed": RecordLayout.of(m.radar_msg(t, 0.0, 0, 0.0)),
+            "imu": RecordLayout.of(m.imu_msg(t, sample, g, noise.pitch_rad ** 2, noise.pitch_rate_radps ** 2,
+                                             noise.acceleration_mps2 ** 2)),
+            "torque_command": RecordLayout.of(m.torque_command_msg(t, TorqueCommand(stamp_ns=0))),
+            "sim/ground_truth": RecordLayout.of(m.ground_truth_msg(t, _Zero())),
+        }
+        for topic, name in self.topics:
+            self.layouts[topic] = RecordLayout.of(m.estimate_msg(t, Estimate(stamp_ns=0), name))
+
+    def on_notch(self, stamp_ns: int, notch: int) -> None:
+        self._notches.append((stamp_ns, notch))
+
+    def on_period(self, measurement: Measurements, truth: Any, estimates: Sequence[Estimate],
+                  command: TorqueCommand) -> None:
+        self._pending.append((measurement, truth, estimates, command))
+        if len(self._pending) >= self.chunk_periods:
+            self._write_pending()
+
+    def on_finish(self, pcc: dict[str, Any]) -> None:
+        self._write_pending()
+
+    # ------------------------------------------------------------------ serialisation
+    def _write_pending(self) -> None:
+        pending, self._pending = self._pending, []
+        if not pending and not self._notches:
+            return
+        bag = self._bag
+        if not self._started:
+            first = pending[0][0].stamp_ns if pending else self._notches[0][0]
+            bag.write("scenario", first, wire_types("std_msgs/msg/String")(data=self.scenario_text))
+            self._started = True
+        notches, self._notches = self._notches, []
+        if not pending:
+            for stamp, notch in notches:
+                bag.write("notch", stamp, m.notch_msg(wire_types, stamp, notch))
+            return
+        meas = [p[0] for p in pending]
+        stamps = np.array([x.stamp_ns for x in meas], dtype=np.int64)
+        blobs = self._blobs(pending, meas, stamps)
+        radar = [k for k, x in enumerate(meas) if x.radar_stamp_ns == x.stamp_ns]
+        radar_row = dict(zip(radar, range(len(radar))))
+        per_period = [(topic, blobs[topic]) for topic, _ in self.topics]
+        per_period += [("torque_command", blobs["torque_command"]), ("sim/ground_truth", blobs["sim/ground_truth"])]
+        feedback, imu, radar_blob = blobs["motor_feedback"], blobs["imu"], blobs["radar/ground_speed"]
+        notch_at = 0
+        for k, stamp in enumerate(stamps.tolist()):
+            while notch_at < len(notches) and notches[notch_at][0] <= stamp:
+                bag.write("notch", notches[notch_at][0], m.notch_msg(wire_types, *notches[notch_at]))
+                notch_at += 1
+            bag.write_raw("motor_feedback", stamp, feedback[k])
+            if k in radar_row:
+                bag.write_raw("radar/ground_speed", stamp, radar_blob[radar_row[k]])
+            bag.write_raw("imu", stamp, imu[k])
+            for topic, blob in per_period:
+                bag.write_raw(topic, stamp, blob[k])
+        for stamp, notch in notches[notch_at:]:
+            bag.write("notch", stamp, m.notch_msg(wire_types, stamp, notch))
+
+    def _blobs(self, pending, meas: list[Measurements], stamps: np.ndarray) -> dict[str, list[memoryview]]:
+        """Per topic, the CDR bytes of each of its messages in these periods (as the message builders write them)."""
+        n, L = len(pending), self.layouts
+        columns: dict[str, tuple[int, dict[str, Any]]] = {}
+        columns["motor_feedback"] = (n, {**stamp_columns(stamps), "velocity": _floats(meas, "motor_velocity"),
+                                         "effort": _floats(meas, "motor_torque")})
+        radar = [x for x in meas if x.radar_stamp_ns == x.stamp_ns]
+        valid = [math.isfinite(x.radar_speed) for x in radar]
+        covariance = np.zeros((len(radar), 36))
+        covariance[:, 0] = [self.radar_variance if v else m.RADAR_INVALID_VARIANCE for v in valid]
+        columns["radar/ground_speed"] = (len(radar), {
+            **stamp_columns([x.stamp_ns for x in radar]),
+            "twist.twist.linear.x": [float(x.radar_speed) if v else 0.0 for x, v in zip(radar, valid)],
+            "twist.covariance": covariance})
+        wire = np.array([m.imu_wire(x.pitch, x.pitch_rate, x.acceleration, self.g) for x in meas], dtype=float)
+        columns["imu"] = (n, {**stamp_columns(stamps), "orientation.y": wire[:, 0], "orientation.w": wire[:, 1],
+                              "angular_velocity.y": wire[:, 2], "linear_acceleration.x": wire[:, 3],
+                              "linear_acceleration.z": wire[:, 4]})
+        for i, (topic, _) in enumerate(self.topics):
+            est = [p[2][i] for p in pending]
+            columns[topic] = (n, {**stamp_columns([e.stamp_ns for e in est]), "status": _ints(est, "status"),
+                                  **{name: _floats(est, name) for name in m.ESTIMATE_SCALARS + m.ESTIMATE_AXLES}})
+        cmd = [p[3] for p in pending]
+        columns["torque_command"] = (n, {**stamp_columns([c.stamp_ns for c in cmd]),
+                                         "torque_setpoint": _floats(cmd, "torque_setpoint"),
+                                         "reaction_torque": _floats(cmd, "reaction_torque"),
+                                         "slip_ratio_reference": _floats(cmd, "slip_ratio_reference"),
+                                         **{field: _ints(cmd, attr) for field, attr in _COMMAND_INTS}})
+        truth = [p[1] for p in pending]
+        columns["sim/ground_truth"] = (n, {**stamp_columns([x.stamp_ns for x in truth]),
+                                           **{name: _ints(truth, name) for name in _TRUTH_INTS},
+                                           **{name: _floats(truth, name) for name in m.TRUTH_SCALARS + m.TRUTH_AXLES}})
+        out = {}
+        for topic, (count, values) in columns.items():
+            layout = L[topic]
+            data = memoryview(layout.encode(count, values).tobytes())
+            out[topic] = [data[i * layout.size:(i + 1) * layout.size] for i in range(count)]
+        return out
+
+
+class _Zero:
+    """An all-zero SimTruth stand-in (only the layout of its message is used)."""
+
+    stamp_ns = 0
+    adhesion_level = 0
+    sim_flags = 0
+
+    def __getattr__(self, name: str):
+        return np.zeros(4) if name in m.TRUTH_AXLES else 0.0
 
 
 def write_recording(recording, path: Path | str, scenario_text: str) -> int:
-    """Write an offline Recording as a bag; returns the message count."""
-    scenario, g = recording.scenario, recording.params.environment.g
-    noise = scenario.noise
-    with BagWriter(path) as bag:
-        t = bag.types
-        first = recording.measurements[0].stamp_ns if recording.measurements else 0
-        bag.write("scenario", first, t("std_msgs/msg/String")(data=scenario_text))
-        for stamp, notch in recording.notches:
-            bag.write("notch", stamp, m.notch_msg(t, stamp, notch))
+    """Write an in-memory Recording (loco_cli.closed_loop) as a bag; returns the message count."""
+    with BagSink(path, scenario_text) as sink:
+        sink.on_start(recording.scenario, recording.params, list(recording.estimates))
+        notches = iter(recording.notches)
+        pending = next(notches, None)
+        names = list(recording.estimates)
         for k, meas in enumerate(recording.measurements):
-            stamp = meas.stamp_ns
-            bag.write("motor_feedback", stamp, m.motor_feedback_msg(t, meas))
-            if meas.radar_stamp_ns == stamp:
-                bag.write("radar/ground_speed", stamp, m.radar_msg(t, meas.radar_speed, stamp, noise.radar_speed_mps**2))
-            bag.write("imu", stamp, m.imu_msg(t, meas, g, noise.pitch_rad**2, noise.pitch_rate_radps**2,
-                                              noise.acceleration_mps2**2))
-            for name, estimates in recording.estimates.items():
-                topic = "estimate" if name == next(iter(recording.estimates)) else f"estimate/{name}"
-                bag.write(topic, stamp, m.estimate_msg(t, estimates[k], name))
-            bag.write("torque_command", stamp, m.torque_command_msg(t, recording.commands[k]))
-            bag.write("sim/ground_truth", stamp, m.ground_truth_msg(t, recording.truths[k]))
-        return bag.count
+            while pending is not None and pending[0] <= meas.stamp_ns:
+                sink.on_notch(*pending)
+                pending = next(notches, None)
+            sink.on_period(meas, recording.truths[k], [recording.estimates[name][k] for name in names],
+                           recording.commands[k])
+        while pending is not None:
+            sink.on_notch(*pending)
+            pending = next(notches, None)
+        sink.on_finish(recording.pcc)
+    return sink.count

@@ -11,7 +11,7 @@ A sensor fault (loco_sim.faults) acts on the samples as the sim node's does.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Protocol, Sequence, TypeVar
 
 from loco_core import messages as m
 from loco_core.params import LocoParameters
@@ -27,7 +27,11 @@ from loco_slip_control.controller import build_controller
 
 @dataclass
 class Recording:
-    """Everything one run produced, period by period."""
+    """Everything one run produced, period by period, in memory (the default sink of OfflineLoop.run).
+
+    Fine for the short runs of a sweep or a study; it grows by about 13 MB per simulated second
+    at 1 kHz, so `loco offline` streams to the bag instead (loco_cli.bag.BagSink).
+    """
 
     scenario: Scenario
     params: LocoParameters
@@ -39,9 +43,41 @@ class Recording:
     pcc: dict[str, Any] = field(default_factory=dict)
     """The PCC supervisor's summary (misses, invalid commands, fallback periods)."""
 
+    # the sink protocol (OfflineLoop.run)
+    def on_start(self, scenario: Scenario, params: LocoParameters, estimator_names: Sequence[str]) -> None:
+        self.estimates = {name: [] for name in estimator_names}
+        self._estimate_lists = list(self.estimates.values())
+
+    def on_notch(self, stamp_ns: int, notch: int) -> None:
+        self.notches.append((stamp_ns, notch))
+
+    def on_period(self, measurement: Measurements, truth: SimTruth, estimates: Sequence[Estimate],
+                  command: TorqueCommand) -> None:
+        self.measurements.append(measurement)
+        self.truths.append(truth)
+        for values, estimate in zip(self._estimate_lists, estimates):
+            values.append(estimate)
+        self.commands.append(command)
+
+    def on_finish(self, pcc: dict[str, Any]) -> None:
+        self.pcc = pcc
+
+
+class Sink(Protocol):
+    """Where OfflineLoop.run puts each period: a Recording, or a stream (loco_cli.bag.BagSink)."""
+
+    def on_start(self, scenario: Scenario, params: LocoParameters, estimator_names: Sequence[str]) -> None: ...
+    def on_notch(self, stamp_ns: int, notch: int) -> None: ...
+    def on_period(self, measurement: Measurements, truth: SimTruth, estimates: Sequence[Estimate],
+                  command: TorqueCommand) -> None: ...
+    def on_finish(self, pcc: dict[str, Any]) -> None: ...
+
+
+S = TypeVar("S", bound=Sink)
+
 
 class OfflineLoop:
-    """Runs a scenario to its end in-process; `run()` returns the Recording."""
+    """Runs a scenario to its end in-process; `run()` returns the Recording (or the sink it was given)."""
 
     def __init__(self, scenario: Scenario, *, fault: SensorFault = SensorFault(), **pcc_policy: Any):
         self.scenario = scenario
@@ -52,40 +88,41 @@ class OfflineLoop:
         self.pcc = PccSupervisor(PccConfig.for_train(self.params, scenario.pcc_rate_hz, **pcc_policy))
         self.faults = FaultInjector(fault) if fault.kind != "none" else None
 
-    def run(self, progress: Callable[[int, int], None] | None = None) -> Recording:
-        with collector_paused():           # the loop makes no reference cycles (test_closed_loop)
-            return self._run(progress)
+    def run(self, progress: Callable[[int, int], None] | None = None, *, sink: S | None = None) -> Recording | S:
+        """Run to the end; each period goes to `sink` (default: a new in-memory Recording), which is returned.
 
-    def _run(self, progress: Callable[[int, int], None] | None) -> Recording:
-        sim, recording = self.sim, Recording(self.scenario, self.params)
-        recording.estimates = {name: [] for name in self.estimators}
+        The sink sees each period's measurement as sampled (faults applied, before the IMU's
+        message encoding), the truth, the estimates (in estimator order) and the command.
+        """
+        with collector_paused():           # the loop makes no reference cycles (test_closed_loop)
+            return self._run(progress, sink if sink is not None else Recording(self.scenario, self.params))
+
+    def _run(self, progress: Callable[[int, int], None] | None, sink):
+        sim = self.sim
+        estimators = list(self.estimators.values())
+        sink.on_start(self.scenario, self.params, list(self.estimators))
         total = self.scenario.periods
         g = self.params.environment.g
         last_notch = None
         while not sim.finished:
             notch = sim.notch()
             if notch != last_notch:
-                recording.notches.append((sim.stamp_ns, notch))
+                sink.on_notch(sim.stamp_ns, notch)
                 last_notch = notch
-            measurement = sim.measure()
+            sampled = sim.measure()
             if self.faults is not None:
-                measurement = self.faults.apply(measurement, sim.time_s)
-            recording.measurements.append(measurement)
-            measurement = m.as_received(measurement, g)
-            recording.truths.append(sim.truth())
-            estimate = None
-            for name, estimator in self.estimators.items():
-                e = estimator.step(measurement)
-                recording.estimates[name].append(e)
-                estimate = estimate or e                        # the first estimator feeds the controller
-            if estimate is None:
-                estimate = Estimate(stamp_ns=measurement.stamp_ns)
+                sampled = self.faults.apply(sampled, sim.time_s)
+            measurement = m.as_received(sampled, g)
+            truth = sim.truth()
+            estimates = [estimator.step(measurement) for estimator in estimators]
+            # the first estimator feeds the controller
+            estimate = estimates[0] if estimates else Estimate(stamp_ns=measurement.stamp_ns)
             command = self.controller.step(estimate, measurement.motor_velocity, measurement.motor_torque, notch)
-            recording.commands.append(command)
+            sink.on_period(sampled, truth, estimates, command)
             self.pcc.receive(command.stamp_ns, command.torque_setpoint, measurement.stamp_ns)
             applied = self.pcc.close_period(measurement.stamp_ns)
             sim.step(applied.torque, fallback=applied.fallback)
             if progress is not None:
                 progress(sim.period, total)
-        recording.pcc = self.pcc.summary()
-        return recording
+        sink.on_finish(self.pcc.summary())
+        return sink

@@ -1,7 +1,13 @@
-"""PNG plots of a run, after the seed's figures (3.8-3.12, 4.5-4.11, 5.5-5.8)."""
+"""PNG plots of a run, after the seed's figures (3.8-3.12, 4.5-4.11, 5.5-5.8).
+
+Each figure is drawn once: fixed margins instead of tight_layout (which draws the whole figure a
+second time to measure it) and light PNG compression. `plot_run` renders the groups of figures
+in forked worker processes, one per core, when there is more than one core.
+"""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import matplotlib
@@ -16,8 +22,14 @@ from loco_core import AXLES  # noqa: E402
 COLOURS = {"11": "tab:blue", "12": "tab:orange", "21": "tab:green", "22": "tab:red"}
 
 
+PNG = {"dpi": 110, "pil_kwargs": {"compress_level": 1}}
+"""savefig options: zlib level 1 writes these line plots several times faster than the default 6, about 1.3x larger."""
+
+
 def _figure(rows: int, title: str):
-    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.6 * rows + 0.6), sharex=True, squeeze=False)
+    height = 2.6 * rows + 0.6
+    fig, axes = plt.subplots(rows, 1, figsize=(9, height), sharex=True, squeeze=False)
+    fig.subplots_adjust(left=0.09, right=0.985, top=1 - 0.42 / height, bottom=0.5 / height, hspace=0.12)
     fig.suptitle(title)
     return fig, axes[:, 0]
 
@@ -26,8 +38,7 @@ def _save(fig, path: Path) -> None:
     for ax in fig.axes:
         ax.grid(True, alpha=0.3)
     fig.axes[-1].set_xlabel("time (s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, **PNG)
     plt.close(fig)
 
 
@@ -128,6 +139,7 @@ def plot_control(run: RunData, out: Path) -> list[Path]:
     paths.append(out / "fig5_5_7_closed_loop.png"); _save(fig, paths[-1])
 
     fig, ax = plt.subplots(figsize=(7, 5))
+    fig.subplots_adjust(left=0.11, right=0.97, top=0.93, bottom=0.1)
     a = AXLES.index("22")
     ax.plot(tr["slip_ratio"][:, a], tr["adhesion_coefficient"][:, a], "r.", ms=1, label="actual")
     if run.estimates:
@@ -135,7 +147,7 @@ def plot_control(run: RunData, out: Path) -> list[Path]:
         ax.plot(est["slip_ratio"][:, a], est["adhesion_coefficient"][:, a], "b.", ms=1, label="estimated")
     ax.set_xlim(0, 0.3); ax.set_ylim(0, 0.6); ax.set_xlabel("slip ratio"); ax.set_ylabel("adhesion coefficient")
     ax.set_title("Wheelset 22 operating points (Fig 5.8)"); ax.legend(); ax.grid(True, alpha=0.3)
-    fig.tight_layout(); paths.append(out / "fig5_8_operating_points.png"); fig.savefig(paths[-1], dpi=110)
+    paths.append(out / "fig5_8_operating_points.png"); fig.savefig(paths[-1], **PNG)
     plt.close(fig)
     return paths
 
@@ -157,11 +169,42 @@ def plot_models(run: RunData, out: Path) -> list[Path]:
     return paths
 
 
-def plot_run(run: RunData, out: Path) -> list[Path]:
+def plot_run(run: RunData, out: Path, *, workers: int | None = None) -> list[Path]:
+    """Every figure of a run with a truth; `workers` processes (default: one per core, at most one per group)."""
     out.mkdir(parents=True, exist_ok=True)
-    paths = plot_sim(run, out)
+    groups = [plot_sim]
     if run.estimates:
-        paths += plot_estimator(run, out)
+        groups.insert(0, plot_estimator)                 # the costliest group first
     if run.scenario.controller["kind"] != "none" and run.command:
-        paths += plot_control(run, out)
-    return paths + plot_models(run, out)
+        groups.append(plot_control)
+    groups.append(plot_models)
+    workers = min(len(groups), workers or len(os.sched_getaffinity(0)))
+    if workers < 2 or "fork" not in _start_methods():
+        return [path for group in groups for path in group(run, out)]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    global _RUN                                          # the forked workers inherit it: nothing is pickled
+    _RUN = run
+    try:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            done = list(pool.map(_plot_group, [(group.__name__, out) for group in groups]))
+    finally:
+        _RUN = None
+    by_name = dict(zip([group.__name__ for group in groups], done))
+    order = ("plot_sim", "plot_estimator", "plot_control", "plot_models")
+    return [path for name in order if name in by_name for path in by_name[name]]
+
+
+_RUN: RunData | None = None
+
+
+def _plot_group(task: tuple[str, Path]) -> list[Path]:
+    name, out = task
+    return globals()[name](_RUN, out)
+
+
+def _start_methods() -> list[str]:
+    import multiprocessing
+
+    return multiprocessing.get_all_start_methods()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from loco_cli.bag import write_recording
+from loco_cli.bag import BagSink
 from loco_ros.bag import BagError
 from loco_cli.closed_loop import OfflineLoop, Recording
 from loco_cli.progress import ProgressBar
@@ -24,10 +24,11 @@ def prepare_out_dir(out: Path) -> Path:
     return bag
 
 
-def simulate(scenario: Scenario, *, label: str | None = None) -> Recording:
+def simulate(scenario: Scenario, *, label: str | None = None, sink=None) -> Recording:
+    """The offline loop with its progress line; each period into `sink` (returned) if given, else a Recording."""
     progress = ProgressBar(label or scenario.name)
     try:
-        return OfflineLoop(scenario).run(progress)
+        return OfflineLoop(scenario).run(progress, sink=sink)
     finally:
         progress.close()
 
@@ -46,6 +47,6 @@ def run_offline(scenario_path: Path, out: Path, overrides: dict | None = None) -
 
         scenario = scenario_from_mapping(data, str(scenario_path))
     bag = prepare_out_dir(out)
-    recording = simulate(scenario)
-    write_recording(recording, bag, text)
+    with BagSink(bag, text) as sink:          # streamed: memory does not grow with the run's length
+        simulate(scenario, sink=sink)
     return bag

@@ -26,6 +26,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any, BinaryIO, Iterator, Sequence
 
+import numpy as np
 import yaml
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
@@ -34,7 +35,7 @@ from rosbags.rosbag2.metadata import parse_qos
 
 from loco_core.errors import LocoError
 from loco_core.topics import BY_NAME, QOS_ROLES, TOPIC_TYPES, QosSpec, relative_name
-from loco_ros.typestore import typestore
+from loco_ros.typestore import shared_typestore, typestore
 
 ROS_DISTRO = "jazzy"
 _UNSET = QosTime(sec=0, nsec=0)    # deadline, lifespan, lease: the rmw default (infinite)
@@ -198,6 +199,190 @@ def read_bag(path: Path | str, topics: tuple[str, ...] | None = None) -> BagCont
     for topic, _, raw in read_raw(path, topics):
         messages[topic].append(store.deserialize_cdr(raw, TOPIC_TYPES[topic]))
     return BagContents(path=Path(path), messages=dict(messages))
+
+
+# ---------------------------------------------------------------- column-wise reading
+@dataclass
+class TopicColumns:
+    """One topic of a bag: log times and the wanted fields as arrays (one row per message, log-time order),
+    or, for a topic read whole (`fields` None), its messages deserialised."""
+
+    topic: str
+    log_ns: np.ndarray
+    columns: dict[str, np.ndarray] = field(default_factory=dict)
+    messages: list[Any] | None = None
+
+    def __len__(self) -> int:
+        return int(self.log_ns.size)
+
+    @property
+    def stamp_ns(self) -> np.ndarray:
+        """Header stamps (int64 ns); read_columns always reads them for a topic with a header."""
+        return self.columns["header.stamp.sec"].astype(np.int64) * 1_000_000_000 + self.columns["header.stamp.nanosec"]
+
+
+STAMP_FIELDS = ("header.stamp.sec", "header.stamp.nanosec")
+
+
+class _TopicReader:
+    """Gathers one topic's messages a chunk at a time into preallocated columns."""
+
+    def __init__(self, topic: str, type_name: str, fields: Sequence[str] | None, count: int, path: Path):
+        self.topic, self.type_name, self.path = topic, type_name, path
+        self.fields = None if fields is None else tuple(dict.fromkeys(tuple(STAMP_FIELDS) + tuple(fields)))
+        self.count, self.rows = count, 0
+        self.log_ns = np.empty(count, dtype=np.int64)
+        self.columns: dict[str, np.ndarray] = {}
+        self.messages: list[Any] | None = [] if fields is None else None
+        self.layout = None
+
+    def add(self, log_ns: list[int], data: list[memoryview]) -> None:
+        n = len(data)
+        if self.rows + n > self.count:
+            raise BagError(f"{self.path}: topic {self.topic} has more messages than its index counts")
+        rows = slice(self.rows, self.rows + n)
+        self.log_ns[rows] = log_ns
+        self.rows += n
+        if self.messages is not None:
+            store = shared_typestore()
+            self.messages += [store.deserialize_cdr(bytes(raw), self.type_name) for raw in data]
+            return
+        from loco_ros.cdr import from_cdr
+        from loco_ros.cdr_columns import RecordLayout
+
+        if self.layout is None:
+            self.layout = RecordLayout.of(from_cdr(bytes(data[0]), self.type_name))
+            missing = [name for name in self.fields if name not in self.layout.dtype.names]
+            if missing:
+                raise BagError(f"{self.path}: topic {self.topic} ({self.type_name}) has no field {missing[0]}")
+            for name in self.fields:
+                sub = self.layout.dtype.fields[name][0]
+                self.columns[name] = np.empty((self.count,) + sub.shape, dtype=sub.base)
+        size = self.layout.size
+        same = all(len(raw) == size for raw in data)
+        records = self.layout.decode(b"".join(data)) if same else None
+        if records is not None and bool(np.all(self.layout.matches(records))):
+            for name in self.fields:
+                self.columns[name][rows] = records[name]
+            return
+        for k, raw in zip(range(rows.start, rows.stop), data):      # another layout: message by message
+            self._one(k, raw)
+
+    def _one(self, row: int, raw: memoryview) -> None:
+        from loco_ros.cdr import from_cdr
+
+        try:
+            msg = from_cdr(bytes(raw), self.type_name)
+        except Exception as error:      # a malformed payload: rosbags and the generated decoder raise various
+            raise BagError(f"{self.path}: topic {self.topic}: message {row} does not decode: {error}") from None
+        for name in self.fields:
+            value = msg
+            for part in name.split("."):
+                value = getattr(value, part)
+            self.columns[name][row] = value
+
+    def result(self) -> TopicColumns:
+        order = np.argsort(self.log_ns[:self.rows], kind="stable")
+        if np.all(order == np.arange(self.rows)):
+            order = None
+        log_ns = self.log_ns[:self.rows] if order is None else self.log_ns[order]
+        if self.messages is not None:
+            messages = self.messages if order is None else [self.messages[i] for i in order]
+            return TopicColumns(self.topic, log_ns, messages=messages)
+        columns = {name: (values[:self.rows] if order is None else values[order])
+                   for name, values in self.columns.items()}
+        return TopicColumns(self.topic, log_ns, columns)
+
+
+def read_columns(path: Path | str, wanted: dict[str, Sequence[str] | None]) -> dict[str, TopicColumns]:
+    """The wanted topics (table names) of a bag, column by column, without a Python object per message.
+
+    `wanted` maps a topic to the fields to read (dotted paths as loco_ros.cdr_columns names them,
+    e.g. "velocity", "twist.twist.linear.x"; the header stamp is always read), or to None for a
+    topic read whole as messages (the scenario String). A topic the bag lacks is absent from the
+    result. The MCAP file is read a chunk at a time and only the wanted columns are kept, so a long
+    bag costs the memory of its arrays. Rows are in log-time order (file order among equal times).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f"{path}: no such bag")
+    try:
+        with Reader(path) as reader:
+            counts: dict[str, int] = defaultdict(int)
+            channels: dict[int, str] = {}
+            types: dict[str, str] = {}
+            for c in reader.connections:
+                name = relative_name(c.topic)
+                if name in wanted and name in TOPIC_TYPES:
+                    channels[c.id], types[name] = name, c.msgtype
+                    counts[name] += c.msgcount
+            topics = {name: _TopicReader(name, types[name], wanted[name], counts[name], path) for name in counts}
+            mcap = sorted(path.glob("*.mcap"))
+            if len(mcap) == 1:
+                _read_mcap_messages(mcap[0], channels, topics)
+            else:                                       # another storage (sqlite3): through rosbags
+                connections = [c for c in reader.connections if c.id in channels]
+                batch: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
+                for connection, log_ns, raw in reader.messages(connections=connections):
+                    logs, data = batch[channels[connection.id]]
+                    logs.append(log_ns)
+                    data.append(memoryview(raw))
+                for name, (logs, data) in batch.items():
+                    topics[name].add(logs, data)
+    except (ReaderError, OSError) as error:
+        raise BagError(f"{path}: not a readable rosbag2: {error}") from None
+    return {name: reader.result() for name, reader in topics.items()}
+
+
+_MESSAGE_HEAD = struct.Struct("<HIQQ")       # channel id, sequence, log time, publish time
+
+
+def _read_mcap_messages(mcap: Path, channels: dict[int, str], topics: dict[str, "_TopicReader"]) -> None:
+    """Every message record of the wanted channels, a chunk at a time, into the topics' readers."""
+    from rosbags.rosbag2.storage_mcap import decompress
+
+    with mcap.open("rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise BagError(f"{mcap}: not an MCAP file (no MCAP magic at its start)")
+        while True:
+            head = f.read(_RECORD_HEAD.size)
+            if len(head) < _RECORD_HEAD.size:
+                return
+            op, length = _RECORD_HEAD.unpack(head)
+            if op in (_DATA_END, _FOOTER):
+                return
+            content = f.read(length)
+            if len(content) < length:
+                raise BagError(f"{mcap}: cut short inside a record (loco bag reindex rebuilds it)")
+            if op == _CHUNK:
+                fields = _Fields(content)
+                fields.take(16)                                   # message start and end time
+                size, crc = fields.uint("<Q"), fields.uint("<I")
+                compression = fields.string()
+                records = memoryview(decompress(fields.take(fields.uint("<Q")), compression, size, crc))
+                _chunk_messages(records, channels, topics)
+            elif op == _MESSAGE:
+                _chunk_messages(memoryview(head + content), channels, topics)
+
+
+def _chunk_messages(records: memoryview, channels: dict[int, str], topics: dict[str, "_TopicReader"]) -> None:
+    batch: dict[int, tuple[list, list]] = {}
+    at, end = 0, len(records)
+    unpack_head, unpack_message = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    while at < end:
+        op, length = unpack_head(records, at)
+        start = at + 9
+        at = start + length
+        if op == _MESSAGE:
+            channel, _, log_ns, _ = unpack_message(records, start)
+            if channel in channels:
+                if channel not in batch:
+                    batch[channel] = ([], [])
+                logs, data = batch[channel]
+                logs.append(log_ns)
+                data.append(records[start + 22:at])
+    for channel, (logs, data) in batch.items():
+        topics[channels[channel]].add(logs, data)
 
 
 # ---------------------------------------------------------------- a bag whose writer died
