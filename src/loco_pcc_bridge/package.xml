@@ -9,7 +9,7 @@
 
   <exec_depend>loco_core</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- the bridge node (loco_pcc_bridge.node); the codec and link need none of these -->
+  <!-- the bridge node (loco_pcc_bridge.node); the link (and loco_trdp) need none of these -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from loco_core.signals import Measurements
-from loco_pcc_bridge import codec as c
+import loco_trdp as c
 
 PERIOD_NS = 1_000_000
 RADAR_EVERY = 10

@@ -16,7 +16,7 @@ from loco_core import messages as m
 from loco_core.scenario import load_scenario
 from loco_core.signals import MODE_FALLBACK, MODE_SLIP_CONTROL, Measurements, TorqueCommand
 from loco_core.topics import BY_NAME
-from loco_pcc_bridge import codec as c
+import loco_trdp as c
 from loco_pcc_bridge.messages import SampleMessages
 
 pytestmark = pytest.mark.ros
@@ -218,7 +218,8 @@ def test_frames_become_the_sim_nodes_messages_and_commands_become_telegrams(harn
         link_samples.append(meas)
     # the bytes published are what SampleMessages makes of the same measurements
     from link_helpers import FakeClock
-    from loco_pcc_bridge.link import Endpoint, LinkConfig, PccLink
+    from loco_pcc_bridge.link import LinkConfig, PccLink
+    from loco_trdp.udp import Endpoint
 
     replay = PccLink(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", 9), period_ns=10**6),
                      clock=FakeClock())

@@ -19,8 +19,8 @@ import pytest
 import yaml
 
 from loco_core.signals import MODE_FALLBACK
-from loco_pcc_bridge import codec as c
-from loco_pcc_bridge.link import Endpoint
+import loco_trdp as c
+from loco_trdp.udp import Endpoint
 from loco_ros.bag import read_bag
 from loco_core.scenario import load_scenario
 from loco_sim.pcc import LINK_UP_PERIODS

@@ -257,7 +257,7 @@ class WirePcc:
         from dataclasses import replace
 
         from link_helpers import measurements
-        from loco_pcc_bridge import codec as c
+        import loco_trdp as c
 
         meas = replace(measurements(0), stamp_ns=stamp_ns, radar_stamp_ns=stamp_ns)
         dataset = c.encode_sensor_frame(c.sensor_frame_from_measurements(meas, sample_index=k, notch=8))

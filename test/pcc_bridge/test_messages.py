@@ -9,9 +9,10 @@ import pytest
 
 from link_helpers import FakeClock
 from loco_core.scenario import load_scenario
-from loco_pcc_bridge import codec as c
-from loco_pcc_bridge.link import Endpoint, LinkConfig, PccLink
+import loco_trdp as c
+from loco_pcc_bridge.link import LinkConfig, PccLink
 from loco_pcc_bridge.messages import SampleMessages
+from loco_trdp.udp import Endpoint
 from loco_ros.cdr import from_cdr
 from loco_sim.faults import SensorFault
 from loco_sim.simulator import Simulator

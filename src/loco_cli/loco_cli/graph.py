@@ -170,7 +170,7 @@ class GraphConfig:
 
 def pcc_endpoint(pcc: str) -> tuple[str, int]:
     """(host, port) of `--pcc udp://HOST:PORT`; GraphError naming what is wrong."""
-    from loco_pcc_bridge.link import Endpoint, LinkError
+    from loco_trdp.udp import Endpoint, LinkError
 
     if not pcc.startswith("udp://"):
         raise GraphError(f"--pcc {pcc}: expected none, emulator or udp://HOST:PORT")

@@ -1,7 +1,7 @@
 """The bridge's side of the PCC link, ROS-free: socket, receive rules, commands, link state.
 
 One `PccLink` per bridge: a UDP socket bound to the bridge's address (sensor frames in,
-torque commands out, as TRDP's PD port 17224 does both), the codec's TelegramReceiver and
+torque commands out, as TRDP's PD port 17224 does both), loco_trdp's TelegramReceiver and
 TelegramSender, and the rules the bridge node applies before it publishes anything
 (docs/pcc-link.md, "Bridge node and emulator"):
 
@@ -11,7 +11,7 @@ TelegramSender, and the rules the bridge node applies before it publishes anythi
   (header, FCS, comId, length, sequence) and it is fresh: its sample index and sample time
   are later than the last published ones, and its transit delay exceeds the smallest recent
   delay by no more than the timeout (`SampleFreshness`). Its contents are checked against
-  the contract (`codec.checked_sensor_frame`): a non-finite value or an out-of-range notch
+  the contract (`loco_trdp.datasets.checked_sensor_frame`): a non-finite value or an out-of-range notch
   sent as valid is published as invalid (NaN; no notch) and counted. Nothing else is ever
   published: no held value for a lost telegram, nothing while the link is timed out. When
   several frames are waiting (the bridge fell behind), only the newest is published, the
@@ -32,7 +32,6 @@ Threads: `receive()` runs in one thread (the node's receive thread or its poll t
 
 from __future__ import annotations
 
-import ipaddress
 import math
 import socket
 import threading
@@ -43,89 +42,21 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from loco_core.errors import LocoError
 from loco_core.signals import MODE_FALLBACK, Measurements
-from loco_pcc_bridge.codec import (
-    DEFAULT_TIMEOUT_NS, PCC_COMMAND_MISSED, PCC_FALLBACK_ACTIVE, PD_UDP_PORT, SENSOR_FRAME_COM_ID,
-    TORQUE_COMMAND_COM_ID, ReceiverCounters, SensorFrame, TelegramReceiver, TelegramSender, TorqueCommandFrame,
-    checked_measurements, encode_torque_command)
+from loco_trdp.datasets import (PCC_COMMAND_MISSED, PCC_FALLBACK_ACTIVE, SENSOR_FRAME_COM_ID, TORQUE_COMMAND_COM_ID,
+                                SensorFrame, TorqueCommandFrame, checked_measurements, encode_torque_command)
+from loco_trdp.sequence import ReceiverCounters, TelegramReceiver, TelegramSender
+from loco_trdp.telegram import DEFAULT_TIMEOUT_NS
+from loco_trdp.udp import MAX_DATAGRAM, Endpoint, LinkError, open_udp
 
 LINK_STATES = ("OK", "WARN", "ERROR", "STALE")
 """Link states, by the names of diagnostic_msgs/DiagnosticStatus's levels (the node maps them)."""
-MAX_DATAGRAM = 2048
-"""Receive buffer per datagram: more than the largest PD datagram (1472 bytes), so an oversized
-datagram arrives whole and is rejected by its length instead of silently truncated."""
-
-
-class LinkError(LocoError):
-    """A bad address or a socket that cannot be opened: one line naming what is wrong."""
-
-
-# ------------------------------------------------------------------ addresses
-@dataclass(frozen=True)
-class Endpoint:
-    host: str
-    port: int
-
-    def __str__(self) -> str:
-        return f"{self.host}:{self.port}"
-
-    @property
-    def url(self) -> str:
-        return f"udp://{self}"
-
-    @classmethod
-    def make(cls, host: str, port: int, what: str, *, any_port: bool = False) -> "Endpoint":
-        """An IPv4 endpoint; LinkError naming `what` if the address or port is not one."""
-        try:
-            address = ipaddress.IPv4Address(host)
-        except ValueError:
-            raise LinkError(f"{what}: {host!r} is not an IPv4 address (e.g. 127.0.0.1)") from None
-        low = 0 if any_port else 1
-        if not isinstance(port, int) or isinstance(port, bool) or not low <= port <= 65535:
-            raise LinkError(f"{what}: port {port!r} is not in {low}..65535")
-        return cls(str(address), port)
-
-    @classmethod
-    def parse(cls, text: str, what: str) -> "Endpoint":
-        """`udp://HOST:PORT` or `HOST:PORT` (port defaults to TRDP's PD port 17224 when left out)."""
-        rest = text[len("udp://"):] if text.startswith("udp://") else text
-        if "://" in rest or not rest:
-            raise LinkError(f"{what}: {text!r} is not udp://HOST:PORT")
-        host, _, port = rest.partition(":")
-        if not port:
-            return cls.make(host, PD_UDP_PORT, what)
-        if not port.isdigit():
-            raise LinkError(f"{what}: {text!r}: port {port!r} is not a number")
-        return cls.make(host, int(port), what)
-
-
-def route_address(remote: Endpoint) -> str:
-    """The local IPv4 address the kernel routes to `remote` from (no datagram is sent)."""
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        probe.connect((remote.host, remote.port))
-        return probe.getsockname()[0]
-    except OSError as error:
-        raise LinkError(f"no route to the PCC udp://{remote}: {error.strerror or error}") from None
-    finally:
-        probe.close()
-
-
-def open_udp(local: Endpoint, what: str) -> socket.socket:
-    """A UDP socket bound to `local` (port 0: any free port); LinkError naming `what` on failure."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind((local.host, local.port))
-    except OSError as error:
-        sock.close()
-        raise LinkError(f"{what}: cannot bind udp://{local}: {error.strerror or error}") from None
-    return sock
 
 
 # ------------------------------------------------------------------ samples
 FRESH, STALE, REPEATED_INDEX, BACKWARDS_INDEX = "fresh", "stale", "repeated sample_index", "backwards sample_index"
 """SampleFreshness's verdicts."""
+
 
 @dataclass(frozen=True)
 class Sample:

@@ -30,13 +30,14 @@ from loco_core.params import read_text_file
 from loco_core.realtime import freeze_startup_heap
 from loco_core.scenario import scenario_from_text
 from loco_core.topics import BY_NAME
-from loco_pcc_bridge.codec import DEFAULT_TIMEOUT_NS, PD_UDP_PORT
-from loco_pcc_bridge.link import Endpoint, LinkConfig, PccLink, route_address
+from loco_pcc_bridge.link import LinkConfig, PccLink
 from loco_pcc_bridge.messages import SampleMessages, diagnostics_cdr
 from loco_ros import intra, node_helpers as rc
 from loco_ros.cdr import rclpy_types
 from loco_ros.process import DEFAULT_EXECUTOR, EXECUTORS, main as process_main
 from loco_ros.qos import topic_qos
+from loco_trdp.telegram import DEFAULT_TIMEOUT_NS, PD_UDP_PORT
+from loco_trdp.udp import Endpoint, route_address
 
 NODE_NAME = "loco_pcc_bridge"
 RECEIVE_MODES = ("spin", "thread", "handoff", "timer")

@@ -10,9 +10,9 @@ in a row were answered within a period (or `--start-timeout-s` after the first f
 k-1 is closed with the commands that arrived by tick k (loco_sim.pcc: the newest valid,
 on-time command applies; held torque, then the fallback ramp to zero after
 `--fallback-periods` without one) — as soon as its command is in, else at the tick — the
-simulator advances over it, and sample k's sensor frame (loco_pcc_bridge.codec) goes to the
+simulator advances over it, and sample k's sensor frame (loco_trdp.datasets) goes to the
 bridge on tick k, stamped with the simulation time and with the PCC flags of period k-1.
-Commands are checked by the codec's receiver (header, sequence) and must echo a sent
+Commands are checked by loco_trdp's receiver (header, sequence) and must echo a sent
 sample's sample_time and sample_index.
 
 Writes DIR/truth (rosbag2 with `sim/ground_truth`, one per period, and the `scenario`; kept in
@@ -44,15 +44,16 @@ from loco_core.errors import LocoError
 from loco_core.realtime import freeze_startup_heap, precise_timeouts
 from loco_core.scenario import Scenario, load_scenario
 from loco_core.signals import FAULT_NONE, MODE_FALLBACK
-from loco_pcc_bridge.codec import (
-    PCC_COMMAND_MISSED, PCC_FALLBACK_ACTIVE, PD_UDP_PORT, SENSOR_FRAME_COM_ID, TORQUE_COMMAND_COM_ID,
-    TelegramReceiver, TelegramSender, TorqueCommandFrame, encode_sensor_frame, sensor_frame_from_measurements)
-from loco_pcc_bridge.link import MAX_DATAGRAM, Endpoint, open_udp
 from loco_sim.faults import FAULT_KINDS, FaultInjector, SensorFault
 from loco_sim.pcc import (DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, LINK_START_TIMEOUT_S, LinkStart,
                           PccConfig, PccSupervisor)
 from loco_sim.simulator import Simulator
 from loco_sim.truth_log import TRUTH_BAG, TruthLog
+from loco_trdp.datasets import (PCC_COMMAND_MISSED, PCC_FALLBACK_ACTIVE, SENSOR_FRAME_COM_ID, TORQUE_COMMAND_COM_ID,
+                                TorqueCommandFrame, encode_sensor_frame, sensor_frame_from_measurements)
+from loco_trdp.sequence import TelegramReceiver, TelegramSender
+from loco_trdp.telegram import PD_UDP_PORT
+from loco_trdp.udp import MAX_DATAGRAM, Endpoint, open_udp
 
 NAME = "loco_pcc_emulator"
 SPIN_NS = 200_000

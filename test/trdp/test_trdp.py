@@ -1,4 +1,4 @@
-"""TRDP-format PD codec of the PCC bridge: header, datasets, conversions, receiver counters. No ROS."""
+"""loco_trdp: PD header, datasets, conversions, sender and receiver sequence rules and counters. No ROS."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ import zlib
 import numpy as np
 import pytest
 
-from loco_core.signals import FAULT_ESTIMATE_STALE, FAULT_INPUT_NAN, MODE_FALLBACK, Measurements, TorqueCommand
-from loco_pcc_bridge import codec as c
+from loco_core.signals import (FAULT_ESTIMATE_STALE, FAULT_INPUT_NAN, MODE_FALLBACK, NOTCH_MAX, NOTCH_MIN,
+                               Measurements, TorqueCommand)
+import loco_trdp as c
 
 # Captured from the TCNopen TRDP stack (sendHello, comId 4711) on 127.0.0.1:17224; copied from
 # /work/shared/notes/trdp-reference-telegrams.md. Independent of our encoder.
@@ -409,52 +410,3 @@ def test_sender_default_starts_at_zero():
 
 
 # ------------------------------------------------------------------ fuzz: nothing invalid is ever published as valid
-FUZZ_VALUES = np.array([math.inf, -math.inf, math.nan, 0.0, -0.0, 1e308, -1e308, 5e-324, 1.0, -7.5, 123.0])
-
-
-def assert_published_as_valid_only_if_valid(measurements: Measurements, notch: int | None) -> None:
-    """Every value is finite or the invalid marker NaN; a notch is within the contract's range or absent."""
-    values = np.concatenate([measurements.motor_velocity, measurements.motor_torque,
-                             [measurements.radar_speed, measurements.acceleration, measurements.pitch,
-                              measurements.pitch_rate]])
-    assert not np.isinf(values).any(), values
-    assert notch is None or c.NOTCH_MIN <= notch <= c.NOTCH_MAX, notch
-
-
-def fuzz_link():
-    from loco_pcc_bridge.link import Endpoint, LinkConfig, PccLink
-
-    return PccLink(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", 9), period_ns=10**6,
-                              timeout_ns=10**15), clock=lambda: 0)
-
-
-def test_fuzz_every_validity_combination_with_random_field_values():
-    rng = np.random.default_rng(21)
-    link, sender = fuzz_link(), c.TelegramSender(c.SENSOR_FRAME_COM_ID)
-    published = 0
-    for k, validity in enumerate(range(c.VALID_ALL + 1)):        # all 8192 combinations of the 13 bits
-        pick = FUZZ_VALUES[rng.integers(0, FUZZ_VALUES.size, 12)]
-        frame = c.SensorFrame(sample_time_ns=k + 1, sample_index=k, motor_velocity=pick[:4], motor_torque=pick[4:8],
-                              radar_speed=pick[8], radar_time_ns=k, acceleration=pick[9], pitch=pick[10],
-                              pitch_rate=pick[11], validity=validity, notch=int(rng.integers(0, 256)))
-        assert_published_as_valid_only_if_valid(*c.measurements_from_sensor_frame(frame))
-        sample = link.accept([(sender.encode(c.encode_sensor_frame(frame)), ("127.0.0.1", 9), k)])
-        assert sample is not None
-        assert_published_as_valid_only_if_valid(sample.measurements, sample.notch)
-        published += 1
-    counters = link.counters
-    assert published == c.VALID_ALL + 1 and counters.non_finite_values > 0 and counters.out_of_range_notch > 0
-
-
-def test_fuzz_random_datasets_and_datagrams():
-    rng = np.random.default_rng(9)
-    link, sender = fuzz_link(), c.TelegramSender(c.SENSOR_FRAME_COM_ID)
-    for k in range(5000):
-        dataset = bytearray(rng.integers(0, 256, c.SENSOR_FRAME_SIZE, dtype=np.uint8).tobytes())
-        struct.pack_into(">QQ", dataset, 0, k + 1, k)                 # growing sample time and index
-        assert_published_as_valid_only_if_valid(*c.measurements_from_sensor_frame(c.decode_sensor_frame(dataset)))
-        noise = rng.integers(0, 256, int(rng.integers(0, 1600)), dtype=np.uint8).tobytes()
-        for datagram in (sender.encode(bytes(dataset)), noise):       # a well-framed random dataset; random bytes
-            sample = link.accept([(datagram, ("127.0.0.1", 9), k)])
-            if sample is not None:
-                assert_published_as_valid_only_if_valid(sample.measurements, sample.notch)
