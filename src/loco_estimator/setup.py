@@ -20,6 +20,8 @@ setup(
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "loco_estimator_node = loco_estimator.node:main",
+        ],
     },
 )

@@ -20,6 +20,9 @@ setup(
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "loco_recorder = loco_ros.recorder:main",
+            "loco_container = loco_ros.container:main",
+        ],
     },
 )

@@ -20,6 +20,9 @@ setup(
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "loco_sim_node = loco_sim.node:main",
+            "loco_pcc_emulator = loco_sim.pcc_emulator:main",
+        ],
     },
 )
