@@ -599,11 +599,6 @@ def _unused_gate(rows: int) -> InnovationGate:
     return InnovationGate(zeros, zeros, zeros, 1.0, 1)
 
 
-def wheelset_blocks(reduced: ReducedWheelset) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(A_red, A_estFa, B_red[:, 4], C_red) of one wheelset (4.13), (4.15)."""
-    return reduced.A_red, reduced.A_estFa, reduced.B_red[:, 3], reduced.C_red
-
-
 def detectable_subsets(p: int, droppable: tuple[tuple[int, ...], ...]) -> list[np.ndarray]:
     """Row masks with every combination of the `droppable` row groups removed (all others kept)."""
     subsets = []

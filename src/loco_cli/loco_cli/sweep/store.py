@@ -11,7 +11,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -93,11 +93,3 @@ class ResultsStore:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def iter_records(path: Path | str) -> Iterator[dict[str, Any]]:
-    """Every record of a results file in file order (for analysis; no repair)."""
-    with open(path, "rb") as handle:
-        for line in handle:
-            if line.endswith(b"\n") and line.strip():
-                yield json.loads(line)
