@@ -299,6 +299,9 @@ class Graph:
             pcc_endpoint(c.pcc)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.domain_id = self._stack.enter_context(domain_id(selector=_PidSelector()))
+        from loco_cli.live import write_graph_info
+
+        write_graph_info(self.log_dir, self.domain_id)       # for `loco topic ... --run DIR`
         env = dict(os.environ)
         env.update(ROS_DOMAIN_ID=str(self.domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                    RMW_IMPLEMENTATION=env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
@@ -426,16 +429,22 @@ class _PidSelector:
         return value
 
 
-def run_graph(config: GraphConfig, *, timeout_s: float | None = None) -> dict[str, Any]:
+def run_graph(config: GraphConfig, *, timeout_s: float | None = None, status: bool = False) -> dict[str, Any]:
     """Run the graph to the end of the scenario (or the replayed bag); returns the run summary.
 
+    `status`: a live status line on stderr while it runs, when that is a terminal (loco_cli.live.GraphStatus).
     Raises GraphError naming the node that failed (and its last stderr line).
     """
     if timeout_s is None:
         timeout_s = _default_timeout(config)
     started = time.perf_counter()
     with Graph(config) as graph:
-        finished = graph.wait_finished(timeout_s)
+        line = _status_line(config, graph) if status else None
+        try:
+            finished = graph.wait_finished(timeout_s)
+        finally:
+            if line is not None:
+                line.stop()
         codes = graph.stop()
         summaries = graph.summaries()
         bad = [n for n in graph.nodes.values() if codes.get(n.name) not in (0,)]
@@ -443,6 +452,20 @@ def run_graph(config: GraphConfig, *, timeout_s: float | None = None) -> dict[st
             raise GraphError(graph.describe_failure(bad[0]))
     return {"domain_id": graph.domain_id, "compose": config.compose, "pcc": config.pcc,
             "wall_s": time.perf_counter() - started, "sim": finished, "nodes": summaries, "exit_codes": codes}
+
+
+def _status_line(config: GraphConfig, graph: Graph):
+    from loco_cli.live import GraphStatus
+
+    label, duration = "replay", None
+    if config.scenario is not None and config.replay is None:
+        from loco_core.scenario import load_scenario
+
+        scenario = load_scenario(config.scenario)
+        label, duration = scenario.name, scenario.duration_s
+    line = GraphStatus(label, duration_s=duration, hil=config.hil, started=lambda: graph.bridge_connected() is not None)
+    line.start(graph.domain_id)
+    return line
 
 
 def _default_timeout(config: GraphConfig) -> float:

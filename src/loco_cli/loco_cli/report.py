@@ -7,30 +7,73 @@ metrics.json under "skipped"; the design figures and a figure of the measured si
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from loco_cli.analysis import RunData, compute_metrics, load_run, write_metrics
+from loco_cli.summary import Summary, summarise
 
 TRUTH_FIGURES = "figures of the seed's Figs 3.8-3.12, 4.6-4.11 and 5.5-5.8 (truth against estimates)"
+REPORT = "report.md"
+
+
+@dataclass
+class RunReport:
+    metrics: dict[str, Any]
+    summary: Summary
+    path: Path
+    """DIR/report.md: the summary table with the plots linked inline."""
 
 
 def report_run(bag: Path, out: Path, *, plots: bool = True) -> dict[str, Any]:
+    return report(bag, out, plots=plots).metrics
+
+
+def report(bag: Path, out: Path, *, plots: bool = True, timing: dict[str, Any] | None = None,
+           source: str = "") -> RunReport:
+    """metrics.json, the plots and report.md of a bag; `timing`: the graph's figures for the summary
+    (periods/s, deadline misses, fallback periods, latency), `source`: how the run was made, for its title."""
     run = load_run(bag)
     metrics = compute_metrics(run)
     if not run.truth:
         metrics["skipped"]["plots"] = f"no ground truth ({TRUTH_FIGURES})"
     out.mkdir(parents=True, exist_ok=True)
     write_metrics(metrics, out / "metrics.json")
+    figures: list[Path] = []
     if plots:
         from loco_cli.plots import plot_models, plot_run
 
         if run.truth:
-            plot_run(run, out)
+            figures = list(plot_run(run, out) or [])
         else:
-            plot_models(run, out)
-            plot_measured(run, out)
-    return metrics
+            figures = list(plot_models(run, out) or []) + [plot_measured(run, out)]
+    drops = run.scenario.adhesion_drops(run.params.adhesion_levels)
+    summary = summarise(metrics, drops=drops, timing=timing)
+    path = out / REPORT
+    path.write_text(report_markdown(summary, bag, out, figures, plots=plots, source=source))
+    return RunReport(metrics, summary, path)
+
+
+def report_markdown(summary: Summary, bag: Path, out: Path, figures: list[Path], *, plots: bool,
+                    source: str = "") -> str:
+    lines = [f"# {summary.title}", ""]
+    if source:
+        lines += [f"Run: {source}.", ""]
+    lines += [f"Bag: `{bag}`; metrics: [metrics.json](metrics.json).", "", summary.markdown(), "", "## Plots", ""]
+    if not plots:
+        lines.append("Not drawn (`--no-plots`): `loco report BAG --out DIR` draws them.")
+    for figure in figures:
+        name = _relative(Path(figure), out)
+        lines += [f"![{Path(figure).stem}]({name})", ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _relative(path: Path, out: Path) -> str:
+    try:
+        return path.resolve().relative_to(out.resolve()).as_posix()
+    except ValueError:
+        return path.resolve().as_posix()
 
 
 def plot_measured(run: RunData, out: Path) -> Path:

@@ -7,7 +7,7 @@ from pathlib import Path
 from loco_cli.bag import BagSink
 from loco_ros.bag import BagError
 from loco_cli.closed_loop import OfflineLoop, Recording
-from loco_cli.progress import ProgressBar
+from loco_cli.progress import OfflineStatus
 from loco_core.errors import ConfigError
 from loco_core.scenario import Scenario, load_scenario
 
@@ -25,12 +25,13 @@ def prepare_out_dir(out: Path) -> Path:
 
 
 def simulate(scenario: Scenario, *, label: str | None = None, sink=None) -> Recording:
-    """The offline loop with its progress line; each period into `sink` (returned) if given, else a Recording."""
-    progress = ProgressBar(label or scenario.name)
+    """The offline loop with its status line; each period into `sink` (returned) if given, else a Recording."""
+    loop = OfflineLoop(scenario)
+    status = OfflineStatus(loop, label or scenario.name)
     try:
-        return OfflineLoop(scenario).run(progress, sink=sink)
+        return loop.run(status, sink=sink)
     finally:
-        progress.close()
+        status.close()
 
 
 def run_offline(scenario_path: Path, out: Path, overrides: dict | None = None) -> Path:

@@ -17,6 +17,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "loco_cli.commands.run",
     "loco_cli.commands.report",
     "loco_cli.commands.bag",
+    "loco_cli.commands.topic",
     "loco_cli.commands.compare",
     "loco_cli.commands.sweep",
     "loco_cli.commands.bench",

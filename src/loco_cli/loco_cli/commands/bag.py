@@ -72,13 +72,32 @@ def _indexed_info(bag: Path) -> list[str]:
                  f"Storage id:  {meta['storage_identifier']}",
                  f"ROS distro:  {meta.get('ros_distro')}",
                  f"Duration:    {duration * 1e-9:.9f} s",
-                 f"Start:       {start * 1e-9:.9f} s",
-                 f"End:         {(start + duration) * 1e-9:.9f} s",
+                 f"Start:       {_when(start)}",
+                 f"End:         {_when(start + duration)}",
                  f"Messages:    {reader.message_count}",
-                 "Topics:"]
+                 f"Topics:      {len(reader.connections)} (streams with their mean rate over the bag's duration)"]
         lines += [_topic_line(c.topic, c.msgtype, c.msgcount, c.ext.serialization_format,
-                              c.ext.offered_qos_profiles) for c in reader.connections]
+                              c.ext.offered_qos_profiles) + _rate(c.topic, c.msgcount, duration)
+                  for c in reader.connections]
     return lines
+
+
+def _when(ns: int) -> str:
+    """A bag time as `ros2 bag info` prints it: the date (UTC) and the seconds (simulated runs start at 0)."""
+    from datetime import datetime, timezone
+
+    moment = datetime.fromtimestamp(ns // 1_000_000_000, timezone.utc)
+    return f"{moment:%b %d %Y %H:%M:%S}.{ns % 1_000_000_000 // 1_000_000:03d} UTC ({ns * 1e-9:.9f} s)"
+
+
+def _rate(topic: str, count: int, duration_ns: int) -> str:
+    """A stream's mean rate (not of the latched topics, whose messages are events)."""
+    from loco_core.topics import BY_NAME, relative_name
+
+    entry = BY_NAME.get(relative_name(topic))
+    if entry is not None and entry.qos != "stream" or count < 2 or duration_ns <= 0:
+        return ""
+    return f" | {(count - 1) / (duration_ns * 1e-9):.1f} Hz"
 
 
 def _unindexed_info(bag: Path) -> list[str]:

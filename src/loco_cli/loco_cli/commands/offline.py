@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -19,12 +20,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loco_cli.report import report_run
+    from loco_cli.report import report
     from loco_cli.runs import run_offline
 
     started = time.perf_counter()
     bag = run_offline(args.scenario, args.out)
-    metrics = report_run(bag, args.out, plots=not args.no_plots)
+    result = report(bag, args.out, plots=not args.no_plots, source="loco offline")
+    metrics = result.metrics
+    print(result.summary.table(), file=sys.stderr)        # stdout keeps the one-line result scripts read
     print(f"{metrics['scenario']}: {metrics['duration_s']:.1f} s simulated in {time.perf_counter() - started:.1f} s; "
-          f"wrote {args.out / 'bag'}, {args.out / 'metrics.json'}")
+          f"wrote {args.out / 'bag'}, {args.out / 'metrics.json'}, {result.path}")
     return 0

@@ -1,4 +1,4 @@
-"""Argument types for the paths a command writes: one check, one message, for every command."""
+"""Argument types shared by the commands (the paths they write, counts): one check, one message, for every command."""
 
 from __future__ import annotations
 
@@ -18,3 +18,14 @@ def output_directory(text: str) -> Path:
     if path.exists() and not path.is_dir():
         raise argparse.ArgumentTypeError(f"{text}: exists and is not a directory")
     return path
+
+
+def positive_count(text: str) -> int:
+    """A whole number >= 1 (`--workers N`, `-n N`)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value

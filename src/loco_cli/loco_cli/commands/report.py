@@ -7,6 +7,7 @@ A bag whose recorder died (no metadata.yaml, an MCAP without its footer) is firs
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from loco_cli.commands.paths import output_directory
@@ -22,12 +23,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loco_cli.report import report_run
+    from loco_cli.report import report
     from loco_ros.bag import ensure_readable
 
     reindexed = ensure_readable(args.bag)
     if reindexed is not None:
         print(f"{reindexed.line()} (its writer died before closing it)")
-    metrics = report_run(args.bag, args.out, plots=not args.no_plots)
-    print(f"{metrics['scenario']}: {metrics['periods']} periods; wrote {args.out / 'metrics.json'}")
+    result = report(args.bag, args.out, plots=not args.no_plots, source=f"loco report {args.bag}")
+    print(result.summary.table(), file=sys.stderr)        # stdout keeps the one-line result scripts read
+    print(f"{result.metrics['scenario']}: {result.metrics['periods']} periods; wrote {args.out / 'metrics.json'}, "
+          f"{result.path}")
     return 0

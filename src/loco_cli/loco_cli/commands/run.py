@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from loco_cli.commands.paths import output_directory
@@ -45,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from loco_cli.graph import GraphConfig, run_graph
     from loco_cli.main import CliError
-    from loco_cli.report import report_run
+    from loco_cli.report import report
     from loco_cli.runs import prepare_out_dir
     from loco_sim.truth_log import TRUTH_BAG
 
@@ -73,19 +74,26 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"{args.out / TRUTH_BAG}: already exists (choose a new --out directory)")
     bag = prepare_out_dir(args.out)
     result = run_graph(GraphConfig(scenario=args.scenario, out=args.out, mode=mode, replay=args.replay,
-                                   executor=args.executor, compose=compose, pcc=args.pcc))
-    metrics = report_run(bag, args.out, plots=not args.no_plots)
+                                   executor=args.executor, compose=compose, pcc=args.pcc), status=True)
     sim = result["sim"]
     source = f"replay of {args.replay}" if args.replay is not None else mode
     if hil:
         source += f", PCC: {args.pcc}"
     if compose != "none":
         source += f", composed: {compose}"
+    timing = None
+    if "periods_per_s" in sim:
+        timing = {"periods_per_s": sim["periods_per_s"]}
+        if mode == "realtime":
+            timing.update({key: sim.get(key) for key in ("deadline_misses", "fallback_periods", "latency_s")})
+    run_report = report(bag, args.out, plots=not args.no_plots, timing=timing, source=f"loco run ({source})")
+    metrics = run_report.metrics
+    print(run_report.summary.table(), file=sys.stderr)    # stdout keeps the one-line result scripts read
     if args.pcc not in ("none", "emulator"):
         print(f"{metrics['scenario']} ({source}): {metrics['periods']} samples recorded over "
               f"{sim['duration_s']:g} s, graph on ROS domain {result['domain_id']}; skipped without ground "
               f"truth: {', '.join(metrics.get('skipped', {})) or 'nothing'}")
-        print(f"wrote {bag}, {args.out / 'metrics.json'}; logs in {args.out / 'logs'}")
+        print(f"wrote {bag}, {args.out / 'metrics.json'}, {run_report.path}; logs in {args.out / 'logs'}")
         return 0
     latency = sim["latency_s"]
     line = (f"{metrics['scenario']} ({source}): {sim['periods']} periods in {sim['wall_s']:.1f} s "
@@ -94,5 +102,5 @@ def run(args: argparse.Namespace) -> int:
         line += (f"; deadline misses {sim['deadline_misses']}, fallback periods {sim['fallback_periods']}, "
                  f"latency p50/p99 {1e3 * (latency['p50'] or 0):.2f}/{1e3 * (latency['p99'] or 0):.2f} ms")
     print(line)
-    print(f"wrote {bag}, {args.out / 'metrics.json'}; logs in {args.out / 'logs'}")
+    print(f"wrote {bag}, {args.out / 'metrics.json'}, {run_report.path}; logs in {args.out / 'logs'}")
     return 0

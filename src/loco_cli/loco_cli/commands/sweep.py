@@ -5,20 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from loco_cli.commands.paths import output_directory
+from loco_cli.commands.paths import output_directory, positive_count
 
 NAME = "sweep"
 HELP = "robustness sweep: many offline closed loops on Dask (local cluster or --scheduler); DIR/results.jsonl, report.md"
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,7 +16,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=output_directory, required=True, help="output directory (results.jsonl, report.md, plots/)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="a running Dask scheduler, e.g. tcp://HOST:8786 (default: a local cluster)")
-    parser.add_argument("--workers", type=_positive, metavar="N",
+    parser.add_argument("--workers", type=positive_count, metavar="N",
                         help="local cluster: worker processes (default: one per core)")
     parser.add_argument("--resume", action="store_true", help="go on with DIR's sweep: skip the cases already there")
     parser.add_argument("--keep-bags", action="store_true", help="keep every case's bag (default: failed and worst)")
@@ -34,8 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loco_cli.progress import ProgressBar
-    from loco_cli.sweep.engine import SweepError, run_sweep, scheduler_address
+    from loco_cli.progress import SweepStatus
+    from loco_cli.sweep.engine import RESULTS, SweepError, run_sweep, scheduler_address
     from loco_cli.sweep.report import write_report
     from loco_cli.sweep.spec import load_spec
 
@@ -44,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     if args.scheduler is not None:
         scheduler_address(args.scheduler)          # a malformed address: one line, before anything is written
     spec = load_spec(args.spec)
-    bar = ProgressBar(f"sweep {spec.name}")
+    bar = SweepStatus(f"sweep {spec.name}", args.out / RESULTS)
     try:
         outcome = run_sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers, resume=args.resume,
                             keep_bags=True if args.keep_bags else None, progress=bar)
