@@ -196,10 +196,11 @@ def input_steps(scenario: Scenario) -> tuple[float, ...]:
 
 @functools.lru_cache(maxsize=4)
 def reference_tables(params: LocoParameters):
-    """The pseudo-static peak tables (Fig 5.4) of a parameter set, built once per process (~1 s)."""
-    from loco_slip_control.reference import build_reference_tables
+    """The pseudo-static peak tables (Fig 5.4) of a parameter set: built once (~1.3 s), then read from the
+    controller's disk cache (loco_slip_control.reference.cached_reference_tables, the same arrays)."""
+    from loco_slip_control.reference import cached_reference_tables
 
-    return build_reference_tables(params)
+    return cached_reference_tables(params)
 
 
 def control_section(run: RunData) -> dict[str, Any]:

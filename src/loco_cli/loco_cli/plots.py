@@ -153,20 +153,55 @@ def plot_control(run: RunData, out: Path) -> list[Path]:
 
 
 def plot_models(run: RunData, out: Path) -> list[Path]:
-    """The design figures behind the run: Fig 4.2 (wheelset model reduction) and Fig 5.4 (references)."""
+    """The design figures behind the run: Fig 4.2 (wheelset model reduction) and Fig 5.4 (references).
+
+    They depend on the parameters alone (not on the run), so each is drawn once per parameter set and
+    then copied from a cache beside the compiled kernels (`_design_figure`)."""
     paths = []
     if run.estimates:
-        from loco_estimator.reduction import plot_bode, reduce_wheelset
+        def bode(path: Path) -> None:
+            from loco_estimator.reduction import plot_bode, reduce_wheelset
 
-        paths.append(plot_bode(reduce_wheelset(run.params), out / "fig4_2_wheelset_bode.png"))
+            plot_bode(reduce_wheelset(run.params), path)
+
+        paths.append(_design_figure(out / "fig4_2_wheelset_bode.png", (run.params,), bode))
     if run.scenario.controller["kind"] in ("seed", "pi_single_curve"):
-        from loco_cli.analysis import reference_tables
-        from loco_slip_control.reference import plot_reference_curves
-
         scale = run.scenario.controller.get("reference_scale")
-        paths.append(plot_reference_curves(reference_tables(run.params), out / "fig5_4_slip_ratio_references.png",
-                                           scale=scale))
+
+        def references(path: Path) -> None:
+            from loco_cli.analysis import reference_tables
+            from loco_slip_control.reference import plot_reference_curves
+
+            plot_reference_curves(reference_tables(run.params), path, scale=scale)
+
+        paths.append(_design_figure(out / "fig5_4_slip_ratio_references.png", (run.params, scale), references))
     return paths
+
+
+def _design_figure(path: Path, key: tuple, draw) -> Path:
+    """`draw(path)`, or a copy of the file it drew for the same `key` before.
+
+    The cache is under loco_core.jit's cache directory, which a change to the kernel packages' sources
+    (where these figures are computed and drawn) replaces; the key adds the figure, its inputs and matplotlib."""
+    import hashlib
+    import shutil
+
+    from loco_core.jit import cache_directory
+
+    digest = hashlib.sha256(repr((path.name, key, matplotlib.__version__)).encode()).hexdigest()[:24]
+    cached = cache_directory() / "figures" / f"{digest}.png"
+    if cached.is_file():
+        shutil.copyfile(cached, path)
+        return path
+    draw(path)
+    try:
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        partial = cached.with_name(f"{cached.stem}.{os.getpid()}.tmp")
+        shutil.copyfile(path, partial)
+        partial.replace(cached)                       # atomic: a concurrent run reads a whole file or none
+    except OSError:                                   # a read-only cache: draw each time
+        pass
+    return path
 
 
 def plot_run(run: RunData, out: Path, *, workers: int | None = None) -> list[Path]:
@@ -179,19 +214,21 @@ def plot_run(run: RunData, out: Path, *, workers: int | None = None) -> list[Pat
         groups.append(plot_control)
     groups.append(plot_models)
     workers = min(len(groups), workers or len(os.sched_getaffinity(0)))
+    names = [group.__name__ for group in groups]
     if workers < 2 or "fork" not in _start_methods():
-        return [path for group in groups for path in group(run, out)]
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+        done = [group(run, out) for group in groups]
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
 
-    global _RUN                                          # the forked workers inherit it: nothing is pickled
-    _RUN = run
-    try:
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
-            done = list(pool.map(_plot_group, [(group.__name__, out) for group in groups]))
-    finally:
-        _RUN = None
-    by_name = dict(zip([group.__name__ for group in groups], done))
+        global _RUN                                      # the forked workers inherit it: nothing is pickled
+        _RUN = run
+        try:
+            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+                done = list(pool.map(_plot_group, [(name, out) for name in names]))
+        finally:
+            _RUN = None
+    by_name = dict(zip(names, done))
     order = ("plot_sim", "plot_estimator", "plot_control", "plot_models")
     return [path for name in order if name in by_name for path in by_name[name]]
 
