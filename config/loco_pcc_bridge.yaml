@@ -10,8 +10,7 @@ loco_pcc_bridge:
     local_address: ""            # the bridge binds this address for the sensor frames ("": the one that routes to pcc_address; 0.0.0.0: all interfaces)
     local_port: 17224            # and this port (0: any free port)
     timeout_s: 0.1               # no fresh frame for 0.1 s: STALE (TRDP's default PD timeout)
-    receive_mode: spin           # spin (the executor thread polls; costs a core) | thread (blocks on the socket, publishes) | handoff (... the executor publishes) | timer (polls)
-    poll_period_s: 0.0002        # receive_mode timer only
+    receive_mode: spin           # spin (the loop polls; costs a core; lowest latency) | thread (blocks on the socket, publishes; any executor)
     diagnostics_period_s: 1.0    # /diagnostics at 1 Hz
     zero_torque_s: 0.01          # deactivate/shutdown/error: zero torque for the newest frame at once; if it has its answer, wait up to 10 ms for the next
     autostart: false             # true: configure + activate at start-up (no lifecycle manager here)

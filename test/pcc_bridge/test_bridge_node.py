@@ -171,7 +171,7 @@ def _bridge_process(*args: str) -> subprocess.CompletedProcess:
     (["-p", "autostart:=true"], "loco_pcc_bridge: error: parameter scenario_file: not set"),
     (["-p", "autostart:=true", "-p", f"scenario_file:={SEC5_6}", "-p", "pcc_address:=10.0.0"], "not an IPv4 address"),
     (["-p", "pcc_port:=0"], "parameter pcc_port"),
-    (["-p", "receive_mode:=fast"], "parameter receive_mode: 'fast' is not one of spin, thread, handoff, timer"),
+    (["-p", "receive_mode:=fast"], "parameter receive_mode: 'fast' is not one of spin, thread"),
     (["-p", "use_sim_time:=true"], "use_sim_time: must be false"),
 ])
 def test_bad_parameter_process_is_one_line_and_nonzero(args, words):
@@ -203,7 +203,7 @@ def test_same_topics_types_and_qos_as_the_sim_node(harness_factory):
 
 
 # ------------------------------------------------------------------ the exchange
-@pytest.mark.parametrize("mode", ["spin", "thread", "handoff", "timer"])
+@pytest.mark.parametrize("mode", ["spin", "thread"])
 def test_frames_become_the_sim_nodes_messages_and_commands_become_telegrams(harness_factory, mode):
     harness = harness_factory(receive_mode=mode)
     for topic in ("motor_feedback", "imu", "radar/ground_speed", "notch"):

@@ -468,15 +468,6 @@ def test_bad_link_config_is_refused():
         LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", 1), period_ns=PERIOD_NS, timeout_ns=0)
 
 
-def test_a_sample_superseding_another_carries_its_notch_change_and_radar_sample(link, pcc, clock):
-    first, second = deliver(link, pcc, clock, [telegram(0, notch=5), telegram(1, notch=5)])
-    assert first.notch_changed and first.radar_new and not second.notch_changed and not second.radar_new
-    merged = second.superseding(first)              # `first` was never published (the node's handoff)
-    assert merged.notch_changed and merged.radar_new and merged.sample_index == 1
-    no_notch = deliver(link, pcc, clock, [telegram(2, notch=None)])[0]
-    assert not no_notch.superseding(first).notch_changed          # no valid notch to publish
-
-
 # ------------------------------------------------------------------ loop stalls
 def test_an_absence_from_the_socket_longer_than_a_period_is_a_stall_and_its_kind_is_told(link, pcc, clock):
     deliver(link, pcc, clock, [telegram(0)])

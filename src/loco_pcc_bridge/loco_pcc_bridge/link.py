@@ -26,7 +26,7 @@ TelegramSender, and the rules the bridge node applies before it publishes anythi
   STALE, the names of diagnostic_msgs/DiagnosticStatus levels; the rules are in
   `LinkStatus`'s docstring.
 
-Threads: `receive()` runs in one thread (the node's receive thread or its poll timer),
+Threads: `receive()` runs in one thread (the node's loop or its receive thread),
 `send_command()` and `status()` in the executor's; a lock guards the shared state.
 """
 
@@ -73,12 +73,6 @@ class Sample:
     @property
     def stamp_ns(self) -> int:
         return self.measurements.stamp_ns
-
-    def superseding(self, older: "Sample") -> "Sample":
-        """This sample published in place of `older`, which never was: it carries older's notch change
-        and new radar sample along (it repeats that radar sample, or has a newer one)."""
-        return replace(self, radar_new=self.radar_new or older.radar_new,
-                       notch_changed=self.notch is not None and (self.notch_changed or older.notch_changed))
 
 
 class SampleFreshness:
@@ -417,11 +411,6 @@ class PccLink:
         if sample.notch_changed:
             self._last_notch = sample.notch
 
-    def count_superseded(self) -> None:
-        """A published sample replaced by a newer one before it reached the graph (the node's handoff)."""
-        with self._lock:
-            self.counters.superseded += 1
-            self.counters.published -= 1
 
     def handle(self, datagram: bytes, received_ns: int, source: tuple[str, int]) -> Sample | None:
         """One datagram from `source` through the source filter, the receiver, the freshness rules and

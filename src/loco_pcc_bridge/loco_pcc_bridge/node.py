@@ -4,8 +4,8 @@
         -p scenario_file:=config/scenarios/sec5_6.yaml -p autostart:=true
 
 configure: validates the parameters, reads the scenario file, binds the UDP socket,
-creates the endpoints. activate: publishes `scenario` (latched), starts the exchange (a
-receive thread blocking on the socket, or a poll timer) and `/diagnostics` at
+creates the endpoints. activate: publishes `scenario` (latched), starts the exchange (the
+loop polling the socket, or a receive thread blocking on it) and `/diagnostics` at
 `diagnostics_period_s`. Each fresh sensor frame becomes the sim node's messages of one
 period (loco_pcc_bridge.messages); each `torque_command` answering the newest one becomes a
 command telegram. deactivate, shutdown and error answer the PCC with zero torque and stop
@@ -40,11 +40,12 @@ from loco_trdp.telegram import DEFAULT_TIMEOUT_NS, PD_UDP_PORT
 from loco_trdp.udp import Endpoint, route_address
 
 NODE_NAME = "loco_pcc_bridge"
-RECEIVE_MODES = ("spin", "thread", "handoff", "timer")
+RECEIVE_MODES = ("spin", "thread")
+"""spin: the lowest latency (docs/benchmarks.md), under loco_ros.process's loop; thread: under any executor."""
 SPIN_POLL_NS = 20_000
-RECEIVE_WAIT_S = 0.002
-"""receive_mode thread/handoff: the longest blocking read, so a stop waits no more than this to answer."""
 """receive_mode spin: the socket is polled this often between the executor thread's other work."""
+RECEIVE_WAIT_S = 0.002
+"""receive_mode thread: the longest blocking read, so a stop waits no more than this to answer."""
 OUTPUTS = ("scenario", "notch", "radar/ground_speed", "imu", "motor_feedback", "/diagnostics")
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
@@ -70,11 +71,8 @@ class BridgeNode(LifecycleNode):
                            "link STALE; a frame delayed by more is not published, s", minimum=0.001, maximum=10.0),
             "receive_mode": d(self, "receive_mode", "spin", "spin: the executor's thread polls the socket between "
                               "its other work, spin-waiting (no wake-up; costs a core; lowest latency, "
-                              "docs/benchmarks.md); thread: a thread blocks on the socket and publishes; handoff: "
-                              "that thread hands each sample to the executor, which publishes; timer: a steady "
-                              "timer polls the socket", choices=RECEIVE_MODES),
-            "poll_period_s": d(self, "poll_period_s", 0.0002, "receive_mode timer: poll period, s",
-                               minimum=1e-5, maximum=0.1),
+                              "docs/benchmarks.md; needs loco_ros.process's loop); thread: a thread blocks on the "
+                              "socket and publishes (any executor)", choices=RECEIVE_MODES),
             "diagnostics_period_s": d(self, "diagnostics_period_s", 1.0, "/diagnostics period, s",
                                       minimum=0.01, maximum=60.0),
             "zero_torque_s": d(self, "zero_torque_s", 0.01, "on deactivate, shutdown or error: the newest frame "
@@ -96,7 +94,6 @@ class BridgeNode(LifecycleNode):
         self.counter = rc.Counter()
         self._running = threading.Event()
         self._thread: threading.Thread | None = None
-        self._pending, self._pending_lock = None, threading.Lock()    # receive_mode handoff
         self._polling = threading.Lock()                                # receive_mode spin
         self._timers: list[Any] = []
         self._diagnostics_pending = False
@@ -113,7 +110,7 @@ class BridgeNode(LifecycleNode):
         p = self.params
         if p["receive_mode"] == "spin" and not rc.has_bus(self):
             return self._refuse("parameter receive_mode: spin needs the loop of loco_ros.process (its bus: "
-                                "loco_ros.intra); with another executor use thread, handoff or timer")
+                                "loco_ros.intra); with another executor use thread")
         try:
             path = rc.existing_file(p["scenario_file"], "scenario_file")
             self.scenario_text = read_text_file(path)
@@ -160,11 +157,9 @@ class BridgeNode(LifecycleNode):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.params["receive_mode"] == "spin":
             self._spin_poll()
-        elif self.params["receive_mode"] != "timer":
+        else:
             self._thread = threading.Thread(target=self._receive_loop, name="pcc-link-receive", daemon=True)
             self._thread.start()
-        else:
-            self._timers.append(self.create_timer(self.params["poll_period_s"], self._poll, clock=steady))
         self._timers.append(self.create_timer(self.params["diagnostics_period_s"], self._diagnostics_due,
                                               clock=steady))
         wait_for = self.params["wait_for_subscribers"]
@@ -224,44 +219,23 @@ class BridgeNode(LifecycleNode):
     # ------------------------------------------------------------ the exchange
     def _receive_loop(self) -> None:
         link, running = self.link, self._running
-        publish = self._hand_off if self.params["receive_mode"] == "handoff" else self._publish
         while running.is_set():
             try:
                 sample = link.receive(RECEIVE_WAIT_S)
                 if sample is not None and running.is_set():
-                    publish(sample)
+                    self._publish(sample)
             except Exception as error:                 # the thread must not die silently...
                 if running.is_set() and self.context.ok():  # ...unless the process is shutting down
                     rc.fail(self, f"receive thread: {error}")
                 return
 
-    def _hand_off(self, sample) -> None:
-        """To the executor, newest first: a sample still waiting there is replaced (and counted superseded);
-        the newer one then carries the notch change or radar sample the replaced one had."""
-        with self._pending_lock:
-            waiting = self._pending
-            self._pending = sample if waiting is None else sample.superseding(waiting)
-        if waiting is not None:
-            self.link.count_superseded()
-        else:
-            self.executor.create_task(self._publish_pending)
-
-    def _publish_pending(self) -> None:
-        with self._pending_lock:
-            sample, self._pending = self._pending, None
-        if sample is not None:
-            self._publish(sample)
-
-    def _poll(self) -> None:
-        sample = self.link.receive(None)
-        if sample is not None:
-            self._publish(sample)
-
     def _spin_poll(self) -> None:
         with self._polling:                    # a stop from another thread waits for a poll under way
             if not self._running.is_set():
                 return
-            self._poll()
+            sample = self.link.receive(None)
+            if sample is not None:
+                self._publish(sample)
         rc.call_at(self, time.perf_counter_ns() + SPIN_POLL_NS, self._spin_poll)
 
     def _publish(self, sample) -> None:

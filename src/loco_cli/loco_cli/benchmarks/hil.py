@@ -5,7 +5,7 @@
   round trip p50/p99/max, the least any telegram exchange between two processes costs here;
 - HIL: `loco run SCENARIO --pcc emulator` as run by the command (emulator; bridge, estimator,
   controller and recorder in the command's real-time layout) over sec5_6 stretched to 60 s at 1 kHz, once per bridge
-  receive mode (thread, handoff, timer): deadline misses, fallback periods and the latency the
+  receive mode (spin, thread): deadline misses, fallback periods and the latency the
   emulator measures (sensor frame sent -> command telegram received: p50/p99/max), the
   bridge's own share (frame received -> command sent) and what it skipped;
 - the same at 500 Hz with the default receive mode: where the loop has twice the time;
