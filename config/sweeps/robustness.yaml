@@ -1,7 +1,7 @@
 # Robustness of the slip controllers (issue 13; the seed's future work: noise, parameter
 # errors, wheel-radius errors; issue 14: the robust controller). Every controller meets the
-# same 64 random draws of operating conditions (paired cases): 8 x 64 = 512 closed loops of
-# 8 s at 1 kHz (adding grid entries leaves the draws).
+# same 64 random draws of operating conditions (paired cases): 11 x 64 = 704 closed loops of
+# 8 s at 1 kHz (adding grid entries leaves the draws; issue 23 added smc, its integral variant and mpc).
 #
 #   loco sweep config/sweeps/robustness.yaml --out out/sweeps/robustness
 #
@@ -19,7 +19,7 @@
 # the sweeps before, see docs/sweeps.md, "The robustness sweep".)
 name: robustness
 description: >-
-  Eight controllers (five kinds, the seed's, robust, robust without its rate limit, robust with Algorithm 1's four levels) x 64 paired random draws of adhesion (levels and continuous conditions within and beyond them), notch, train, grade, speed,
+  Eleven controllers (five kinds, the seed's, robust, robust without its rate limit, robust with Algorithm 1's four levels, smc, smc with its integral variant, mpc) x 64 paired random draws of adhesion (levels and continuous conditions within and beyond them), notch, train, grade, speed,
   sensor noise, model errors, per-axle wheel-radius errors, estimator and seed.
 base: ../scenarios/sec5_6.yaml
 set:
@@ -37,6 +37,9 @@ factors:
     - robust                                             # issue 14 (docs/controller.md)
     - {kind: robust, robust: {ceiling_rise_time_s: null}}   # ablation: robust without the ceiling's rate limit
     - {kind: robust, robust: {reference: levels}}            # ablation: robust on Algorithm 1 (issue 22: the continuous reference against it)
+    - smc                                                # issue 23: sliding mode (2.16)-(2.17) on robust's reference (docs/controller.md)
+    - {kind: smc, smc: {integral: true}}                 # issue 23: its integral sliding variant
+    - mpc                                                # issue 23: model-predictive, on robust's reference
   adhesion:   # the four named levels and a continuous condition in -0.5..4 (CONDITION_RANGE), each switch one of the five
     random_sequence:
       values: [dry, wet, low, very_low]

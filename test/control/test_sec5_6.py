@@ -1,7 +1,8 @@
 """Scenario sec5_6 closed loop (seed Section 5.6) against the seed's result and the issue's targets.
 
-Run twice: with the scenario's own controller (the seed's, very-low reference x 1.15) and with
-kind 'robust' (issue 14: sec5_6 with the robust controller must still meet the seed's results)."""
+Run with the scenario's own controller (the seed's, very-low reference x 1.15) and with kinds
+'robust' (issue 14: sec5_6 with the robust controller must still meet the seed's results), 'smc'
+and 'mpc' (issue 23: the same checks)."""
 
 from __future__ import annotations
 
@@ -22,11 +23,11 @@ from loco_slip_control.reference import build_reference_tables
 pytestmark = pytest.mark.slow      # the whole 20 s scenario
 
 
-@pytest.fixture(scope="module", params=["scenario", "robust"])
+@pytest.fixture(scope="module", params=["scenario", "robust", "smc", "mpc"])
 def closed_loop(request):
     scenario = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml")
-    if request.param == "robust":
-        scenario = dataclasses.replace(scenario, controller={"kind": "robust"})
+    if request.param != "scenario":
+        scenario = dataclasses.replace(scenario, controller={"kind": request.param})
     recording = OfflineLoop(scenario).run()
     truth = {name: np.array([getattr(x, name) for x in recording.truths])
              for name in messages.TRUTH_SCALARS + messages.TRUTH_AXLES + ("adhesion_level",)}
@@ -73,7 +74,7 @@ def test_front_wheelset_slip_in_wet_is_suppressed_by_the_speed_differential_cont
         assert max(ratio) > 1.0                                  # the front wheelset does slip in wet
         cut = command["torque_setpoint"][wet, 0] < command["torque_setpoint"][wet, 3] - 100.0
         assert cut.any()                                         # the PD reduced T_11 relative to T_22
-    else:                                                        # robust: its axle guard keeps it below the line
+    else:                                        # robust, smc, mpc: the axle guard keeps it below the line
         assert max(ratio) < 1.25
     late_wet = (t > 2.0) & (t < 3.0)
     assert np.all(truth["slip_velocity"][late_wet, 0] < 0.05)

@@ -188,7 +188,7 @@ def test_a_conditions_case_measures_against_its_true_peaks():
 def test_the_shipped_sweeps_expand():
     smoke = load_spec(SWEEPS / "smoke.yaml")
     robustness = load_spec(SWEEPS / "robustness.yaml")
-    assert len(smoke.cases) <= 6
+    assert len(smoke.cases) <= len(CONTROLLER_KINDS)      # one short case per kind
     assert len(robustness.cases) >= 300
     kinds = set(CONTROLLER_KINDS)                       # every kind, in both
     assert {c.controller for c in smoke.cases} == kinds and {c.controller for c in robustness.cases} == kinds

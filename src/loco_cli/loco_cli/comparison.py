@@ -11,7 +11,7 @@ from loco_cli.analysis import _json_safe, compute_metrics, load_run, write_metri
 from loco_cli.runs import run_offline
 from loco_core.params import read_yaml
 
-ORDER = ("none", "rule_based", "pi_constant", "pi_single_curve", "seed", "robust")   # every CONTROLLER_KINDS
+ORDER = ("none", "rule_based", "pi_constant", "pi_single_curve", "seed", "robust", "smc", "mpc")   # every CONTROLLER_KINDS
 LEVELS = ("wet", "dry", "low", "very_low")
 
 
@@ -22,7 +22,7 @@ def compare_controllers(scenario_path: Path, out: Path, *, plots: bool = False) 
     rows: dict[str, Any] = {}
     for kind in ORDER:
         controller = {**base, "kind": kind}
-        if kind not in ("seed", "robust"):          # the kinds built on Algorithm 1's reference
+        if kind not in ("seed", "robust", "smc", "mpc"):          # the kinds built on Algorithm 1's reference
             controller.pop("reference_scale", None)
         run_dir = out / kind
         bag = run_offline(scenario_path, run_dir, overrides={"controller": controller})

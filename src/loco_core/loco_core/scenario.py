@@ -16,7 +16,7 @@ from loco_core.params import (ADHESION_LEVEL_NAMES, CONDITION_RANGE, CONFIG_DIR,
                               read_yaml, within)
 from loco_core.traction import NOTCH_MAX
 
-CONTROLLER_KINDS = ("none", "seed", "rule_based", "pi_constant", "pi_single_curve", "robust")
+CONTROLLER_KINDS = ("none", "seed", "rule_based", "pi_constant", "pi_single_curve", "robust", "smc", "mpc")
 ESTIMATOR_KINDS = ("none", "simplified", "full", "both")
 
 AdhesionValue = Union[str, float, AdhesionLevel]

@@ -28,6 +28,13 @@ seed's steps 1-4 with three changes:
  c. anti-windup against the notch ceiling: while T_react > 0, a rise of T_c shifts T_react and the
     PI integrator by the same amount, so T_22 stays where the slip loop had it.
 
+'smc', 'mpc' (SlipController with the law LAW_SMC or LAW_MPC; issue 23, docs/controller.md): kind robust
+(RobustSettings: reference, ceiling, axle guard, torsional damping) with the PI on the rear axle and in the
+axle guard replaced by the sliding-mode law of smc.py ((2.16)-(2.17); SMCSettings) or the model-predictive
+law of mpc.py (MPCSettings). Besides the slip they read the estimated adhesion forces and acceleration
+(their equivalent control) and, for mpc, the drive's torque feedback; a non-finite rear adhesion force or
+acceleration is an unusable estimate (FAULT_INPUT_NAN, the law's reaction held).
+
 'none' (TractiveEffortController): T_ij = T*_ij.
 'rule_based' (RuleBasedController, Section 2.5.3): see its docstring.
 
@@ -74,12 +81,19 @@ from loco_slip_control.reference import LEVEL as REF_LEVEL
 from loco_slip_control.reference import REFERENCE as REF_REFERENCE
 from loco_slip_control.reference import ReferenceTables, SlipRatioReference, cached_reference_tables, reference_update
 from loco_slip_control.speed_differential import SpeedDifferentialPD, pd_axle, pd_reset
+from loco_slip_control.mpc import mpc_hold, mpc_model, mpc_parameters, mpc_state, mpc_step
+from loco_slip_control.smc import smc_design, smc_hold, smc_parameters, smc_step
+from loco_slip_control.smc import STATE_SIZE as SMC_STATE_SIZE
 
 REAR = 3
 LEVEL_UNKNOWN = LEVEL_CODES["unknown"]
-ControllerKind = Literal["seed", "none", "rule_based", "pi_constant", "pi_single_curve", "robust"]
-KINDS = ("seed", "none", "rule_based", "pi_constant", "pi_single_curve", "robust")
-SLIP_KINDS = ("seed", "pi_constant", "pi_single_curve", "robust")
+ControllerKind = Literal["seed", "none", "rule_based", "pi_constant", "pi_single_curve", "robust", "smc", "mpc"]
+KINDS = ("seed", "none", "rule_based", "pi_constant", "pi_single_curve", "robust", "smc", "mpc")
+SLIP_KINDS = ("seed", "pi_constant", "pi_single_curve", "robust", "smc", "mpc")
+ROBUST_BASED = ("robust", "smc", "mpc")
+"""The kinds on kind robust's reference adaptation, ceiling, axle guard and torsional damping (RobustSettings)."""
+LAW_PI, LAW_SMC, LAW_MPC = range(3)
+"""The slip law of a SlipController on the rear axle and in the axle guard: the PI of Fig 5.3, smc.py, mpc.py."""
 DEFAULT_INVALID_STATUS = STATUS_RADAR_INVALID | STATUS_IMU_INVALID | STATUS_MOTOR_INVALID | STATUS_NOT_CONVERGED
 
 
@@ -168,6 +182,73 @@ class RobustSettings:
             raise ValueError(f"robust.torsional_damping: must be in [0, 5000] N m s/rad, got {self.torsional_damping!r}")
 
 
+@dataclass(frozen=True)
+class SMCSettings:
+    """The choices of kind 'smc' (issue 23; smc.py, derivation in smc.smc_design and docs/controller.md).
+
+    integral: the integral sliding variant (dI/dt = K / tau_I f(sigma): estimates the perturbation the
+        equivalent control leaves, so the slip settles on the reference instead of within the layer).
+    reaching_time_s: from a slip-velocity error of v_smax = 1 m/s (5.10a) to the boundary layer (default
+        the fast PI set's 0.5 s settling time (5.20)).
+    damping_ratio: of the boundary layer's linear loop with the motor lag (sets delta).
+    adhesion_force_error_N: the bound on the estimator's adhesion force error the switching gain covers
+        (default twice the seed's 250 N, Section 4.8).
+    slip_resolution_mps: the estimate's slip-velocity noise (1 sigma); delta is at least three of it.
+    """
+
+    integral: bool = False
+    reaching_time_s: float = 0.5
+    damping_ratio: float = 1.0 / math.sqrt(2.0)
+    adhesion_force_error_N: float = 500.0
+    slip_resolution_mps: float = 0.0025
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.integral, bool):
+            raise ValueError(f"smc.integral: must be true or false, got {self.integral!r}")
+        for name, low, high, closed in (("reaching_time_s", 0.0, 60.0, False), ("damping_ratio", 0.0, 2.0, False),
+                                        ("adhesion_force_error_N", 0.0, 1e5, True),
+                                        ("slip_resolution_mps", 0.0, 1.0, True)):
+            value = getattr(self, name)
+            if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+                    or not (low <= value if closed else low < value) or value > high):
+                raise ValueError(f"smc.{name}: must be in {'[' if closed else '('}{low:g}, {high:g}], got {value!r}")
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """The choices of kind 'mpc' (issue 23; mpc.py, design in its docstring and docs/controller.md).
+
+    horizon: moves of the prediction, PCC periods (with the LQ terminal weight the unconstrained first
+        move is the LQ feedback for any horizon; the horizon is how far ahead bounds and rates are seen).
+    rate_limit_Nm_per_s: the command's rate limit; None: T_Mmax / tau_M (a full step in the motor's
+        own time constant).
+    iterations, tolerance: the QP solver's (accelerated projected gradient) cap and stopping change,
+        in units of T_Mmax.
+    """
+
+    horizon: int = 20
+    rate_limit_Nm_per_s: float | None = None
+    iterations: int = 30
+    tolerance: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or not 1 <= self.horizon <= 200:
+            raise ValueError(f"mpc.horizon: must be a whole number in 1..200, got {self.horizon!r}")
+        if self.rate_limit_Nm_per_s is not None and (
+                isinstance(self.rate_limit_Nm_per_s, bool) or not isinstance(self.rate_limit_Nm_per_s, (int, float))
+                or not math.isfinite(self.rate_limit_Nm_per_s) or self.rate_limit_Nm_per_s <= 0.0):
+            raise ValueError(f"mpc.rate_limit_Nm_per_s: must be a finite number > 0 or null, "
+                             f"got {self.rate_limit_Nm_per_s!r}")
+        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or not 1 <= self.iterations <= 1000:
+            raise ValueError(f"mpc.iterations: must be a whole number in 1..1000, got {self.iterations!r}")
+        if not (isinstance(self.tolerance, (int, float)) and math.isfinite(self.tolerance) and self.tolerance > 0.0):
+            raise ValueError(f"mpc.tolerance: must be a finite number > 0, got {self.tolerance!r}")
+
+
+SETTINGS_SECTIONS = {"robust": RobustSettings, "smc": SMCSettings, "mpc": MPCSettings}
+"""ControllerConfig's settings sections, each a mapping in a scenario's `controller:`."""
+
+
 def _default_scale() -> dict[str, float]:
     return {"very_low": 1.0, "low": 1.0, "wet": 1.0, "dry": 1.0}
 
@@ -181,7 +262,9 @@ class ControllerConfig:
         peak near 12 m/s at the static wheel load (Fig 5.4), a mid-run value of Section 5.6.
     single_curve_level: the one pseudo-static curve of 'pi_single_curve' (default
         'low', the poorest condition a designer would plan for besides very low).
-    robust: the settings of kind 'robust' (RobustSettings; ignored by the other kinds).
+    robust: the settings of kind 'robust' (RobustSettings; also those of 'smc' and 'mpc', which run on
+        robust's reference adaptation, ceiling, axle guard and torsional damping; ignored by the others).
+    smc, mpc: the settings of kinds 'smc' and 'mpc' (SMCSettings, MPCSettings; ignored by the others).
     """
 
     kind: ControllerKind = "seed"
@@ -190,6 +273,8 @@ class ControllerConfig:
     single_curve_level: str = "low"
     rule_based: RuleBasedThresholds = field(default_factory=RuleBasedThresholds)
     robust: RobustSettings = field(default_factory=RobustSettings)
+    smc: SMCSettings = field(default_factory=SMCSettings)
+    mpc: MPCSettings = field(default_factory=MPCSettings)
     feedforward: Literal["command", "measured"] = "command"
     invalid_status_mask: int = DEFAULT_INVALID_STATUS
     table_v_max: float = 40.0
@@ -301,16 +386,19 @@ def _rule_based_step(state, settings, held, traction, omega, notch, v_ref, a_ref
 
 @kernel
 def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status, measured_torque, slip_ratios,
-               out, held, traction, ceiling, ceiling_step, hold_on_rise, invalid_mask,
-               reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid, ref_rates,
-               pi, pi_gains, dt, pd, pd_gains, guard_on, guard, damping_gain, damping, rises):
+               adhesion_forces, acceleration, applied, out, held, traction, ceiling, ceiling_step, hold_on_rise,
+               invalid_mask, reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid, ref_rates,
+               pi, pi_gains, dt, pd, pd_gains, guard_on, guard, damping_gain, damping, rises, law, law_work):
     """Steps 1-4 of SlipController (module docstring) into out; returns (faults, mode, level, T_react, lambda_R).
 
     The period's inputs come first (measured_torque: the rear drive's applied torque for
     feedforward="measured", else NaN), then SlipController._fixed: the state arrays, updated in
     place, and the settings. ceiling: T_c, rising at most ceiling_step a period (inf: T_c = T*).
     slip_ratios: every axle's estimated slip ratio, for the axle guard (guard_on; guard: its PI states).
-    rises: scratch, this period's rise of each axle's ceiling.
+    adhesion_forces, acceleration, applied: every axle's estimated adhesion force, the estimated
+    acceleration and every drive's applied torque, for the laws LAW_SMC and LAW_MPC (NaN for LAW_PI).
+    law: the slip law on the rear axle and in the guard; pi, pi_gains, guard are its state and parameters
+    (for LAW_PI the PI's). rises, law_work: scratch, this period's rise of each axle's ceiling and the law's.
     """
     faults = _condition(held, traction, omega, notch, out)     # out: T* until step 3
     for j in range(4):
@@ -321,20 +409,23 @@ def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status,
     rise = rises[REAR]
     finite = (math.isfinite(velocity) and math.isfinite(slip_ratio) and math.isfinite(mu_hat)
               and math.isfinite(normal_force))
+    if law != LAW_PI:     # the equivalent control of smc / mpc needs the rear adhesion force and the acceleration
+        finite = finite and math.isfinite(adhesion_forces[REAR]) and math.isfinite(acceleration)
     if status & STATUS_RADAR_STALE:
         faults |= FAULT_ESTIMATE_STALE
     mode = MODE_SLIP_CONTROL
     if finite and not status & invalid_mask:
         lam_r = reference_update(reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid,
                                  ref_rates, mu_hat, normal_force, slip_ratio, velocity)
-        if rise > 0.0 and hold_on_rise and pi[PI_REACTION] > 0.0:
-            pi_shift(pi, rise)   # anti-windup against the notch ceiling: T_22 stays put
-        t_react = pi_step(pi, pi_gains, dt, slip_ratio, lam_r, velocity, ceiling[REAR])
+        if law == LAW_PI and rise > 0.0 and hold_on_rise and pi[PI_REACTION] > 0.0:
+            pi_shift(pi, rise)   # anti-windup against the notch ceiling: T_22 stays put (smc, mpc: T ignores T_c)
+        t_react = _law_step(law, pi, pi_gains, dt, slip_ratio, lam_r, velocity, ceiling[REAR], adhesion_forces[REAR],
+                            acceleration, applied[REAR], law_work)
     else:
         faults |= FAULT_INPUT_NAN if not finite else FAULT_ESTIMATE_INVALID
         mode = MODE_FALLBACK
         lam_r = reference[REF_REFERENCE]
-        t_react = pi_hold(pi, ceiling[REAR])
+        t_react = _law_hold(law, pi, ceiling[REAR])
     out[REAR] = ceiling[REAR] - t_react  # Fig 2.6: T = T* - T_react
     feedforward = measured_torque if math.isfinite(measured_torque) else out[REAR]
     feedforward_only = 0.0 if feedforward < 0.0 else feedforward
@@ -349,7 +440,7 @@ def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status,
             out[j] = feedforward_only if feedforward_only < ceiling[j] else ceiling[j]
     if guard_on:
         _guard_front_axles(guard, pi_gains, dt, slip_ratios, lam_r, velocity, ceiling, rises, hold_on_rise,
-                           mode == MODE_SLIP_CONTROL, out)
+                           mode == MODE_SLIP_CONTROL, out, law, adhesion_forces, acceleration, applied, law_work)
     if damping_gain > 0.0:
         _damp_torsion(damping, damping_gain, omega, ceiling, out)
     faults = _finish(out, ceiling, faults)
@@ -357,23 +448,49 @@ def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status,
 
 
 @kernel
-def _guard_front_axles(guard, pi_gains, dt, slip_ratios, lam_r, velocity, ceiling, rises, hold_on_rise, usable, out):
+def _guard_front_axles(guard, pi_gains, dt, slip_ratios, lam_r, velocity, ceiling, rises, hold_on_rise, usable, out,
+                       law, adhesion_forces, acceleration, applied, law_work):
     """Kind robust's axle guard (RobustSettings.axle_guard): T_ij <= T_c,ij - T_guard,ij for ij = 11, 12, 21.
 
-    Each guard is the rear's PI (Fig 5.3, its gains) on its own axle's slip; with the estimate
-    unusable, or the axle's slip not finite, it holds its reaction as the rear PI does.
+    Each guard is the rear's law (the PI of Fig 5.3 with its gains; for smc and mpc their law) on its
+    own axle's slip; with the estimate unusable, or the axle's slip not finite, it holds its reaction
+    as the rear's does.
     """
     for j in range(3):
         state = guard[j]
         if usable and math.isfinite(slip_ratios[j]):
-            if rises[j] > 0.0 and hold_on_rise and state[PI_REACTION] > 0.0:
+            if law == LAW_PI and rises[j] > 0.0 and hold_on_rise and state[PI_REACTION] > 0.0:
                 pi_shift(state, rises[j])
-            t_guard = pi_step(state, pi_gains, dt, slip_ratios[j], lam_r, velocity, ceiling[j])
+            t_guard = _law_step(law, state, pi_gains, dt, slip_ratios[j], lam_r, velocity, ceiling[j],
+                                adhesion_forces[j], acceleration, applied[j], law_work)
         else:
-            t_guard = pi_hold(state, ceiling[j])
+            t_guard = _law_hold(law, state, ceiling[j])
         limit = ceiling[j] - t_guard
         if out[j] > limit:
             out[j] = limit
+
+
+@kernel
+def _law_step(law, state, parameters, dt, slip_ratio, reference, velocity, upper, adhesion_force, acceleration,
+              applied, work):
+    """One axle's reaction torque in [0, upper] by the slip law `law` (LAW_PI, LAW_SMC, LAW_MPC); slip inputs finite."""
+    if law == LAW_SMC:
+        return smc_step(state, parameters, dt, slip_ratio, reference, velocity, upper, adhesion_force,
+                                acceleration)
+    if law == LAW_MPC:
+        return mpc_step(state, parameters, dt, slip_ratio, reference, velocity, upper, adhesion_force,
+                                acceleration, applied, work)
+    return pi_step(state, parameters, dt, slip_ratio, reference, velocity, upper)
+
+
+@kernel
+def _law_hold(law, state, upper):
+    """The law's fallback: its reaction held, clipped to upper."""
+    if law == LAW_SMC:
+        return smc_hold(state, upper)
+    if law == LAW_MPC:
+        return mpc_hold(state, upper)
+    return pi_hold(state, upper)
 
 
 TORSIONAL_BAND_HZ = (61.0, 75.0)
@@ -556,9 +673,9 @@ class SlipController(_Base):
         self.tables = tables or cached_reference_tables(params, v_max=config.table_v_max, dv=config.table_dv,
                                                         n_loads=config.table_n_loads)
         mode = {"seed": "adaptive", "pi_constant": "constant", "pi_single_curve": "single_curve",
-                "robust": "adaptive"}[config.kind]
+                "robust": "adaptive", "smc": "adaptive", "mpc": "adaptive"}[config.kind]
         scale = dict(config.reference_scale) if mode == "adaptive" else None
-        robust = config.robust if config.kind == "robust" else None
+        robust = config.robust if config.kind in ROBUST_BASED else None
         if robust is not None:
             scale = {name: robust.reference_margin * scale.get(name, 1.0) for name in self.tables.level_names}
         self.robust = robust
@@ -568,8 +685,6 @@ class SlipController(_Base):
         ceiling_rate = (t_max / robust.ceiling_rise_time_s
                         if robust is not None and robust.ceiling_rise_time_s is not None else math.inf)
         self._ceiling = np.zeros(4)   # T_c; with an infinite rate, T*
-        self._guard = np.zeros((3, 3))   # the axle guard's PI states (pi_slip's layout), one row per front axle
-        self._guard[:, PI_FAST_ACTIVE] = 1.0
         self._damping_gain = robust.torsional_damping if robust is not None else 0.0
         self._damping = torsional_damping_state(self._damping_gain, params.traction.tau_M, dt)
         self._damping_initial = self._damping.copy()
@@ -578,18 +693,23 @@ class SlipController(_Base):
                                             single_level=config.single_curve_level, dt=dt)
         self._level_codes = [LEVEL_CODES[name] for name in self.tables.level_names]
         self.pi = PISlipController(PIGains.slow(c), PIGains.fast(c), dt)
+        self.law, self._law_state, self._law_parameters, self._guard, self._law_work = _slip_law(params, dt, config,
+                                                                                                  self.pi)
+        self._law_initial = self._law_state.copy()
+        self._forces, self._applied = np.zeros(4), np.zeros(4)     # the laws' per-axle inputs, copied in (writable)
+        self._guard_initial = self._guard.copy()
         self.pd = SpeedDifferentialPD(c.K_P, c.K_D, c.tau_D, dt, n_axles=3)
         self._measured_feedforward = config.feedforward == "measured"
         # _slip_step's arguments after the period's inputs (the arrays are only ever updated in place)
         self._fixed = (self._held, self._traction, self._ceiling, ceiling_rate * self.dt,
                        robust is not None and robust.hold_on_ceiling_rise, config.invalid_status_mask,
-                       self.reference.state, *self.reference.kernel_args(), self.pi.state, self.pi.gains, self.pi.dt,
-                       self.pd.state, self.pd.gains, robust is not None and robust.axle_guard, self._guard,
-                       self._damping_gain, self._damping, np.zeros(4))
+                       self.reference.state, *self.reference.kernel_args(), self._law_state, self._law_parameters,
+                       self.dt, self.pd.state, self.pd.gains, robust is not None and robust.axle_guard, self._guard,
+                       self._damping_gain, self._damping, np.zeros(4), self.law, self._law_work)
         self._warm_up()
 
     def _states(self) -> tuple[np.ndarray, ...]:
-        return (self._held, self._ceiling, self.reference.state, self.pi.state, self.pd.state, self._guard,
+        return (self._held, self._ceiling, self.reference.state, self._law_state, self.pd.state, self._guard,
                 self._damping)
 
     def reset(self) -> None:
@@ -598,8 +718,8 @@ class SlipController(_Base):
         self.pd.reset()
         self.reference.reset()
         self._ceiling[:] = 0.0
-        self._guard[:] = 0.0
-        self._guard[:, PI_FAST_ACTIVE] = 1.0
+        self._law_state[...] = self._law_initial
+        self._guard[...] = self._guard_initial
         self._damping[...] = self._damping_initial
 
     def step(self, estimate: Estimate, motor_velocity, motor_torque, notch) -> TorqueCommand:
@@ -614,16 +734,60 @@ class SlipController(_Base):
             lam = mu = f_n = math.nan
             slip_ratios = _NO_SLIP_RATIOS
         measured = float(np.asarray(motor_torque, dtype=float)[REAR]) if self._measured_feedforward else math.nan
+        if self.law == LAW_PI:
+            forces, acceleration, applied = _NO_SLIP_RATIOS, math.nan, _NO_SLIP_RATIOS
+        else:
+            forces, applied = _per_axle(self._forces, estimate.adhesion_force), _per_axle(self._applied, motor_torque)
+            acceleration = _float(estimate.acceleration)
         torque = np.empty(4)
         faults, mode, level, reaction, reference = _slip_step(
             self._motor_velocity(motor_velocity), self._notch(notch), float(estimate.velocity), lam, mu, f_n,
-            estimate.status, measured, slip_ratios, torque, *self._fixed)
+            estimate.status, measured, slip_ratios, forces, acceleration, applied, torque, *self._fixed)
         level = self._level_codes[level] if self.reference.mode in ("adaptive", "continuous") else LEVEL_UNKNOWN
         return TorqueCommand(stamp_ns=int(estimate.stamp_ns), torque_setpoint=torque, reaction_torque=reaction,
                              slip_ratio_reference=reference, detected_level=level, mode=mode, fault_flags=faults)
 
 
 _NO_SLIP_RATIOS = np.full(4, math.nan)
+
+
+def _per_axle(out: np.ndarray, values) -> np.ndarray:
+    """out filled with four per-axle floats [11, 12, 21, 22], or with NaN when values are not that (malformed)."""
+    try:
+        if np.shape(values) != (4,):
+            raise ValueError
+        out[:] = values
+    except (TypeError, ValueError):
+        out[:] = math.nan
+    return out
+
+
+def _float(value) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _slip_law(params: LocoParameters, dt: float, config: ControllerConfig, pi: PISlipController):
+    """(law, rear state, parameters, guard states (3 rows), scratch) of config.kind's slip law (LAW_PI ... LAW_MPC)."""
+    if config.kind == "smc":
+        s = config.smc
+        design = smc_design(params, integral=s.integral, reaching_time_s=s.reaching_time_s,
+                            damping_ratio=s.damping_ratio, adhesion_force_error_N=s.adhesion_force_error_N,
+                            slip_resolution_mps=s.slip_resolution_mps)
+        return (LAW_SMC, np.zeros(SMC_STATE_SIZE), smc_parameters(params, design), np.zeros((3, SMC_STATE_SIZE)),
+                np.zeros(1))
+    if config.kind == "mpc":
+        m = config.mpc
+        model = mpc_model(params, dt, m.horizon)
+        parameters = mpc_parameters(params, model, rate_limit=m.rate_limit_Nm_per_s, iterations=m.iterations,
+                                    tolerance=m.tolerance)
+        state = mpc_state(m.horizon)
+        return LAW_MPC, state, parameters, np.tile(state, (3, 1)), np.zeros(5 * m.horizon)
+    guard = np.zeros((3, pi.state.size))    # the axle guard's PI states (pi_slip's layout), one row per front axle
+    guard[:, PI_FAST_ACTIVE] = 1.0
+    return LAW_PI, pi.state, pi.gains, guard, np.zeros(1)
 
 
 def make_controller(params: LocoParameters, dt: float, config: ControllerConfig | None = None,
@@ -644,17 +808,19 @@ def controller_config(section: Mapping[str, object], source: str) -> ControllerC
         if key not in names:
             raise ConfigError(f"{source}: controller.{key}: unknown key (expected one of: {', '.join(sorted(names))})")
     values = dict(section)
-    if "robust" in values:
-        robust = values["robust"]
-        fields = {f.name for f in dataclasses.fields(RobustSettings)}
-        if not isinstance(robust, Mapping):
-            raise ConfigError(f"{source}: controller.robust: expected a mapping, got {robust!r}")
-        for key in robust:
+    for name, settings in SETTINGS_SECTIONS.items():     # robust, smc, mpc
+        if name not in values:
+            continue
+        given = values[name]
+        fields = {f.name for f in dataclasses.fields(settings)}
+        if not isinstance(given, Mapping):
+            raise ConfigError(f"{source}: controller.{name}: expected a mapping, got {given!r}")
+        for key in given:
             if key not in fields:
-                raise ConfigError(f"{source}: controller.robust.{key}: unknown key "
+                raise ConfigError(f"{source}: controller.{name}.{key}: unknown key "
                                   f"(expected one of: {', '.join(sorted(fields))})")
         try:
-            values["robust"] = RobustSettings(**robust)
+            values[name] = settings(**given)
         except ValueError as error:
             raise ConfigError(f"{source}: controller.{error}") from None
     if "reference_scale" in values:

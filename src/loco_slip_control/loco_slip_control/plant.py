@@ -148,3 +148,48 @@ def rigid_body_gain(params: LocoParameters) -> float:
     i, R = params.inertias, params.traction.R
     J = i.I_L + i.I_R + i.I_G + R**2 * (i.I_P + i.I_M)
     return params.geometry.r * R / J
+
+
+def slip_loop_poles(params: LocoParameters, dt: float, slip_gain: float, torque_gain: float = 0.0,
+                    delay_periods: int = 1) -> np.ndarray:
+    """Eigenvalues of the discrete slip loop on the full wheelset: G_M then G_new (5.19), ZOH at dt.
+
+    The law T = -slip_gain v_dL - torque_gain T_M (N m per m/s and per N m: the linear part of a slip
+    controller about its operating point, as the boundary layer of smc.py or the LQ feedback of mpc.py),
+    computed from the sample delay_periods (0 or 1) periods old. All inside the unit circle: stable.
+    `torsional_decay` reads the 61/75 Hz torsional modes' decay rate off them.
+    """
+    import scipy.linalg
+
+    if delay_periods not in (0, 1):
+        raise ValueError(f"delay_periods: 0 or 1, got {delay_periods!r}")
+    g = wheelset_plant(params).G_new
+    a_g, b_g, c_g = (np.asarray(m) for m in (g.A, g.B, g.C))
+    n = a_g.shape[0]
+    tau_m = params.traction.tau_M
+    a = np.zeros((n + 1, n + 1))            # states [T_M, G_new's]
+    a[0, 0] = -1.0 / tau_m
+    a[1:, :1] = b_g
+    a[1:, 1:] = a_g
+    b = np.zeros((n + 1, 1))
+    b[0, 0] = 1.0 / tau_m
+    block = scipy.linalg.expm(np.block([[a, b], [np.zeros((1, n + 2))]]) * dt)
+    a_d, b_d = block[:n + 1, :n + 1], block[:n + 1, n + 1:]
+    gain = np.concatenate([[torque_gain], slip_gain * c_g[0]])[None, :]
+    if delay_periods == 0:
+        closed = a_d - b_d @ gain
+    else:                                   # u_k = -gain x_{k-1}: the command as a state
+        closed = np.zeros((n + 2, n + 2))
+        closed[:n + 1, :n + 1] = a_d
+        closed[:n + 1, n + 1:] = b_d
+        closed[n + 1, :n + 1] = -gain[0]
+    return np.linalg.eigvals(closed)
+
+
+def torsional_decay(poles: np.ndarray, dt: float, band_hz: tuple[float, float] = (40.0, 100.0)) -> float:
+    """The slowest decay rate (1/s; negative: growing) of the discrete poles whose frequency is in band_hz."""
+    frequency = np.abs(np.angle(poles)) / (2.0 * np.pi * dt)
+    inside = (frequency >= band_hz[0]) & (frequency <= band_hz[1])
+    if not inside.any():
+        raise ValueError(f"no pole in {band_hz} Hz")
+    return float(np.min(-np.log(np.abs(poles[inside])) / dt))
