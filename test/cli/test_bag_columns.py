@@ -217,3 +217,14 @@ def test_the_recording_sink_is_what_run_returns_by_default():
     recording = OfflineLoop(scenario).run()
     assert len(recording.truths) == len(recording.commands) == len(recording.estimates["simplified"]) == 50
     assert recording.notches == [(recording.measurements[0].stamp_ns, 8)] and recording.pcc["periods"] == 50
+
+
+def test_a_dead_writer_process_is_one_error(tmp_path):
+    sink = BagSink(tmp_path / "bag", "scenario text")
+    with pytest.raises(BagError, match="bag writer process failed"):
+        with sink:
+            sink._writer.kill()
+            sink._writer.join()
+    (tmp_path / "taken").mkdir()
+    with pytest.raises(BagError, match="already exists"):
+        BagSink(tmp_path / "taken", "scenario text")

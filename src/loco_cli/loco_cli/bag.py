@@ -3,14 +3,18 @@
 `BagSink` is an OfflineLoop sink (loco_cli.closed_loop): it keeps the last CHUNK_PERIODS
 periods' objects, then serialises each topic's messages of those periods at once
 (loco_ros.cdr_columns: one structured array per topic, the same bytes as one serialisation
-per message) and writes them in the order a graph's recorder gets them. So a run of any
-length holds at most one chunk of periods in memory. `write_recording` writes an in-memory
-Recording (the sweep's failed cases) through the same sink.
+per message). A forked writer process puts them into the bag, period by period in the order a
+graph's recorder gets them, while the loop runs the next chunk: rosbags' writer costs a few µs
+a message, about half the loop's own time, which then no longer adds to it on a machine with a
+second core. So a run of any length holds at most a chunk or two of periods in memory.
+`write_recording` writes an in-memory Recording (the sweep's failed cases) through the same sink.
 """
 
 from __future__ import annotations
 
 import math
+import multiprocessing
+import signal
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -18,7 +22,7 @@ import numpy as np
 
 from loco_core import messages as m
 from loco_core.signals import Estimate, Measurements, TorqueCommand
-from loco_ros.bag import BagWriter
+from loco_ros.bag import BagError, BagWriter
 from loco_ros.cdr import wire_types
 from loco_ros.cdr_columns import RecordLayout, stamp_columns
 
@@ -40,25 +44,61 @@ def _ints(objects: Sequence[Any], name: str) -> list[int]:
 class BagSink:
     """Streams an OfflineLoop's periods into the bag at `path`; use as a context manager around the run."""
 
-    def __init__(self, path: Path | str, scenario_text: str, *, chunk_periods: int = CHUNK_PERIODS):
+    def __init__(self, path: Path | str, scenario_text: str, *, chunk_periods: int = CHUNK_PERIODS,
+                 background: bool = True):
+        """`background`: write in a forked process (where the platform forks); else in this one."""
         self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f"{self.path}: already exists (choose a new --out directory)")
         self.scenario_text = scenario_text
         self.chunk_periods = chunk_periods
-        self._bag = BagWriter(self.path)
+        self.background = (background and "fork" in multiprocessing.get_all_start_methods()
+                           and not multiprocessing.current_process().daemon)      # a daemon may not fork
         self._pending: list[tuple[Measurements, Any, Sequence[Estimate], TorqueCommand]] = []
         self._notches: list[tuple[int, int]] = []
         self._started = False
+        self._bag: BagWriter | None = None
+        self._writer = None
         self.count = 0
 
     def __enter__(self) -> "BagSink":
-        self._bag.__enter__()
+        if self.background:
+            here, there = multiprocessing.Pipe()
+            self._writer = multiprocessing.get_context("fork").Process(
+                target=_writer_process, args=(self.path, there), name="loco-bag-writer", daemon=True)
+            self._writer.start()
+            there.close()
+            self._pipe = here
+        else:
+            self._bag = BagWriter(self.path).__enter__()
         return self
 
     def __exit__(self, *exc) -> None:
         if exc[0] is None:
             self._write_pending()
-        self._bag.__exit__(*exc)
-        self.count = self._bag.count
+        if self._writer is None:
+            self._bag.__exit__(*exc)
+            self.count = self._bag.count
+            return
+        try:
+            self._pipe.send(None)
+            self.count = self._pipe.recv()
+        except (EOFError, OSError):
+            self.count = None
+        finally:
+            self._pipe.close()
+            self._writer.join()
+        if (self._writer.exitcode != 0 or self.count is None) and exc[0] is None:
+            raise BagError(f"{self.path}: the bag writer process failed (exit {self._writer.exitcode})")
+
+    def _put(self, payload: dict) -> None:
+        if self._writer is None:
+            _write_payload(self._bag, payload)
+            return
+        try:
+            self._pipe.send(payload)
+        except OSError:
+            raise BagError(f"{self.path}: the bag writer process died (exit {self._writer.exitcode})") from None
 
     # ------------------------------------------------------------------ the loop's sink protocol
     def on_start(self, scenario, params, estimator_names: Sequence[str]) -> None:
@@ -94,42 +134,25 @@ class BagSink:
     # ------------------------------------------------------------------ serialisation
     def _write_pending(self) -> None:
         pending, self._pending = self._pending, []
-        if not pending and not self._notches:
-            return
-        bag = self._bag
-        if not self._started:
-            first = pending[0][0].stamp_ns if pending else self._notches[0][0]
-            bag.write("scenario", first, wire_types("std_msgs/msg/String")(data=self.scenario_text))
-            self._started = True
         notches, self._notches = self._notches, []
-        if not pending:
-            for stamp, notch in notches:
-                bag.write("notch", stamp, m.notch_msg(wire_types, stamp, notch))
+        if not pending and not notches:
             return
-        meas = [p[0] for p in pending]
-        stamps = np.array([x.stamp_ns for x in meas], dtype=np.int64)
-        blobs = self._blobs(pending, meas, stamps)
-        radar = [k for k, x in enumerate(meas) if x.radar_stamp_ns == x.stamp_ns]
-        radar_row = dict(zip(radar, range(len(radar))))
-        per_period = [(topic, blobs[topic]) for topic, _ in self.topics]
-        per_period += [("torque_command", blobs["torque_command"]), ("sim/ground_truth", blobs["sim/ground_truth"])]
-        feedback, imu, radar_blob = blobs["motor_feedback"], blobs["imu"], blobs["radar/ground_speed"]
-        notch_at = 0
-        for k, stamp in enumerate(stamps.tolist()):
-            while notch_at < len(notches) and notches[notch_at][0] <= stamp:
-                bag.write("notch", notches[notch_at][0], m.notch_msg(wire_types, *notches[notch_at]))
-                notch_at += 1
-            bag.write_raw("motor_feedback", stamp, feedback[k])
-            if k in radar_row:
-                bag.write_raw("radar/ground_speed", stamp, radar_blob[radar_row[k]])
-            bag.write_raw("imu", stamp, imu[k])
-            for topic, blob in per_period:
-                bag.write_raw(topic, stamp, blob[k])
-        for stamp, notch in notches[notch_at:]:
-            bag.write("notch", stamp, m.notch_msg(wire_types, stamp, notch))
+        payload: dict[str, Any] = {"notches": notches, "stamps": [], "blobs": {}, "radar": ()}
+        if not self._started:
+            payload["scenario"] = (pending[0][0].stamp_ns if pending else notches[0][0], self.scenario_text)
+            self._started = True
+        if pending:
+            meas = [p[0] for p in pending]
+            stamps = np.array([x.stamp_ns for x in meas], dtype=np.int64)
+            payload["stamps"] = stamps.tolist()
+            payload["radar"] = [k for k, x in enumerate(meas) if x.radar_stamp_ns == x.stamp_ns]
+            payload["blobs"] = self._blobs(pending, meas, stamps)
+            payload["order"] = [topic for topic, _ in self.topics] + ["torque_command", "sim/ground_truth"]
+        self._put(payload)
 
-    def _blobs(self, pending, meas: list[Measurements], stamps: np.ndarray) -> dict[str, list[memoryview]]:
-        """Per topic, the CDR bytes of each of its messages in these periods (as the message builders write them)."""
+    def _blobs(self, pending, meas: list[Measurements], stamps: np.ndarray) -> dict[str, tuple[bytes, int]]:
+        """Per topic, (the CDR bytes of its messages in these periods back to back, one message's size), the
+        bytes the message builders of loco_core.messages and one serialisation each would give."""
         n, L = len(pending), self.layouts
         columns: dict[str, tuple[int, dict[str, Any]]] = {}
         columns["motor_feedback"] = (n, {**stamp_columns(stamps), "velocity": _floats(meas, "motor_velocity"),
@@ -160,12 +183,49 @@ class BagSink:
         columns["sim/ground_truth"] = (n, {**stamp_columns([x.stamp_ns for x in truth]),
                                            **{name: _ints(truth, name) for name in _TRUTH_INTS},
                                            **{name: _floats(truth, name) for name in m.TRUTH_SCALARS + m.TRUTH_AXLES}})
-        out = {}
-        for topic, (count, values) in columns.items():
-            layout = L[topic]
-            data = memoryview(layout.encode(count, values).tobytes())
-            out[topic] = [data[i * layout.size:(i + 1) * layout.size] for i in range(count)]
-        return out
+        return {topic: (L[topic].encode(count, values).tobytes(), L[topic].size)
+                for topic, (count, values) in columns.items()}
+
+
+def _write_payload(bag: BagWriter, payload: dict[str, Any]) -> None:
+    """One chunk of periods into the bag: per period motor_feedback, radar (when new), imu, the estimates,
+    torque_command, sim/ground_truth, each notch before the first period at or after its stamp."""
+    if "scenario" in payload:
+        stamp, text = payload["scenario"]
+        bag.write("scenario", stamp, wire_types("std_msgs/msg/String")(data=text))
+    notches, blobs = payload["notches"], payload["blobs"]
+    views = {topic: (memoryview(data), size) for topic, (data, size) in blobs.items()}
+
+    def message(topic: str, i: int) -> memoryview:
+        data, size = views[topic]
+        return data[i * size:(i + 1) * size]
+
+    radar = dict(zip(payload["radar"], range(len(payload["radar"]))))
+    at = 0
+    for k, stamp in enumerate(payload["stamps"]):
+        while at < len(notches) and notches[at][0] <= stamp:
+            bag.write("notch", notches[at][0], m.notch_msg(wire_types, *notches[at]))
+            at += 1
+        bag.write_raw("motor_feedback", stamp, message("motor_feedback", k))
+        if k in radar:
+            bag.write_raw("radar/ground_speed", stamp, message("radar/ground_speed", radar[k]))
+        bag.write_raw("imu", stamp, message("imu", k))
+        for topic in payload["order"]:
+            bag.write_raw(topic, stamp, message(topic, k))
+    for stamp, notch in notches[at:]:
+        bag.write("notch", stamp, m.notch_msg(wire_types, stamp, notch))
+
+
+def _writer_process(path: Path, pipe) -> None:
+    """The forked writer: payloads from the pipe into the bag until None, then the message count back.
+
+    It ignores SIGINT: on Ctrl-C the loop's process stops the run and closes the pipe, and the bag is closed."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with BagWriter(path) as bag:
+        while (payload := pipe.recv()) is not None:
+            _write_payload(bag, payload)
+    pipe.send(bag.count)
+    pipe.close()
 
 
 class _Zero:
@@ -181,7 +241,7 @@ class _Zero:
 
 def write_recording(recording, path: Path | str, scenario_text: str) -> int:
     """Write an in-memory Recording (loco_cli.closed_loop) as a bag; returns the message count."""
-    with BagSink(path, scenario_text) as sink:
+    with BagSink(path, scenario_text, background=False) as sink:      # nothing to overlap with
         sink.on_start(recording.scenario, recording.params, list(recording.estimates))
         notches = iter(recording.notches)
         pending = next(notches, None)
