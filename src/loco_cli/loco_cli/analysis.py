@@ -114,7 +114,7 @@ def load_run(bag_path: Path | str, truth_path: Path | str | None = None) -> RunD
             if truth_topic is None or not len(truth_topic):
                 raise BagError(f"{truth_path}: no messages on topic 'sim/ground_truth'")
             source = str(truth_path)
-    feedback = topics.get("motor_feedback")
+    feedback = topics.pop("motor_feedback", None)         # each topic's columns go once aligned: one copy at a time
     if feedback is not None and not len(feedback):
         feedback = None
     if truth_topic is None and feedback is None:
@@ -128,17 +128,19 @@ def load_run(bag_path: Path | str, truth_path: Path | str | None = None) -> RunD
                   diagnostics=diagnostics or diagnostics_messages(bag_path))
     if feedback is not None:
         run.feedback = _aligned(stamps, feedback, FEEDBACK_FIELDS)
+        del feedback
     summary = bag_path.parent / EMULATOR_SUMMARY
     if source not in (None, "bag") and summary.is_file():
         run.pcc = json.loads(summary.read_text())
     for topic, name in (("estimate", None), ("estimate/full", "full")):
-        estimates = topics.get(topic)
+        estimates = topics.pop(topic, None)
         if estimates is not None and len(estimates):
             kind = name or ("full" if estimates.columns["estimator"][0] == m.ESTIMATOR_CODES["full"] else "simplified")
             run.estimates[kind] = _aligned(stamps, estimates, ESTIMATE_FIELDS)
-    commands = topics.get("torque_command")
+    commands = topics.pop("torque_command", None)
     if commands is not None and len(commands):
         run.command = _aligned(stamps, commands, COMMAND_FIELDS)
+    del commands
     return run
 
 
