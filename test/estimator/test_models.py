@@ -3,7 +3,8 @@
 import numpy as np
 
 from loco_core.suspension import suspension_elements
-from loco_estimator.full import full_model, full_normal_force_rows, vertical_pitch_matrices
+from loco_estimator.full import full_model, full_normal_force_rows
+from loco_estimator.pitch import vertical_pitch_matrices
 from loco_estimator.perturb import perturb_parameters, perturbed_fields
 from loco_estimator.simplified import simplified_normal_forces
 

@@ -25,6 +25,7 @@ from loco_core.params import LocoParameters
 from loco_estimator.core import EstimatorConfig, SteadyStateEstimator, detectable_subsets
 from loco_estimator.gate import max_adhesion_force
 from loco_estimator.kalman import LinearModel
+from loco_estimator.pitch import max_body_pitch
 from loco_estimator.reduction import ReducedWheelset, reduce_wheelset
 
 INPUT_NAMES = ("sin_beta", "cos_beta") + tuple(f"T_M{a}" for a in AXLES)
@@ -164,7 +165,6 @@ class SimplifiedEstimator(SteadyStateEstimator):
                        _normal_force_rows(params, model)])
         # detectable without the accelerometer; radar or an encoder lost -> zeroed columns (see kalman)
         subsets = detectable_subsets(6, ((self.ROW_ACCEL,),))
-        from loco_estimator.full import max_body_pitch      # full imports this module
         static = static_normal_forces(params)
         force = max_adhesion_force(params, static)
         super().__init__(params, model, reduced, H, subsets, config, max_force_step=force,

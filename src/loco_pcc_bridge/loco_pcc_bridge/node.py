@@ -34,7 +34,7 @@ from loco_pcc_bridge.link import LinkConfig, PccLink
 from loco_pcc_bridge.messages import SampleMessages, diagnostics_cdr
 from loco_ros import intra, node_helpers as rc
 from loco_ros.cdr import rclpy_types
-from loco_ros.process import DEFAULT_EXECUTOR, EXECUTORS, main as process_main
+from loco_ros.process import main as process_main
 from loco_ros.qos import topic_qos
 from loco_trdp.telegram import DEFAULT_TIMEOUT_NS, PD_UDP_PORT
 from loco_trdp.udp import Endpoint, route_address
@@ -85,7 +85,7 @@ class BridgeNode(LifecycleNode):
             "start_timeout_s": d(self, "start_timeout_s", 60.0, "give up when the graph is not connected after "
                                  "this long, s", minimum=0.1, maximum=3600.0),
         }
-        d(self, "executor", DEFAULT_EXECUTOR, "rclpy executor of this process", choices=EXECUTORS)
+        rc.declare_executor(self)
         if self.get_parameter("use_sim_time").value:
             raise rc.NodeError("parameter use_sim_time: must be false on loco_pcc_bridge (no /clock: stamps are "
                                "the PCC's sample times)")

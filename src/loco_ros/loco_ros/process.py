@@ -20,13 +20,7 @@ from rclpy.signals import SignalHandlerOptions
 from loco_core.errors import LocoError
 from loco_core.realtime import precise_timeouts
 from loco_ros import intra
-from loco_ros.node_helpers import EXIT_FATAL, NodeError, fatal
-
-
-# ---------------------------------------------------------------- executor
-EXECUTORS = ("events", "single_threaded")
-DEFAULT_EXECUTOR = "events"
-"""EventsExecutor: the faster of the two in the lock-step loop (`loco bench graph`, docs/benchmarks.md)."""
+from loco_ros.node_helpers import DEFAULT_EXECUTOR, EXECUTORS, EXIT_FATAL, NodeError, fatal
 
 
 SPIN_BATCH = 50

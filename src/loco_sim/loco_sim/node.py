@@ -25,7 +25,7 @@ from loco_core.signals import TIMING_CODES
 from loco_core.topics import BY_NAME
 from loco_ros import node_helpers as rc
 from loco_ros.cdr import rclpy_types
-from loco_ros.process import DEFAULT_EXECUTOR, EXECUTORS, main as process_main
+from loco_ros.process import main as process_main
 from loco_sim.faults import FAULT_KINDS, SensorFault
 from loco_sim.pacing import TickSchedule
 from loco_sim.pcc import (DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, LINK_START_TIMEOUT_S, LinkStart,
@@ -69,7 +69,7 @@ class SimNode(rc.Node):
                             d(self, "fault_end_s", 0.0, "fault window end, s (simulation time)", minimum=0.0))
         truth_bag = d(self, "truth_bag", "", "rosbag2 directory (new) to write the ground truth into at the end "
                       "of the run instead of publishing sim/ground_truth (empty: publish)")
-        d(self, "executor", DEFAULT_EXECUTOR, "rclpy executor of this process", choices=EXECUTORS)
+        rc.declare_executor(self)
         if self.get_parameter("use_sim_time").value:
             raise rc.NodeError("parameter use_sim_time: must be false on loco_sim (it is the /clock source)")
 

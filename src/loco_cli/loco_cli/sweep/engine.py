@@ -487,11 +487,22 @@ def _never_ran(record: Mapping[str, Any]) -> bool:
     return record.get("status") != "ok" and error.startswith(("task: FutureCancelledError", "task: CancelledError"))
 
 
-def worst_cases(spec: SweepSpec, records: Mapping[str, Mapping[str, Any]]) -> dict[str, list[str]]:
-    """Per controller kind, the `spec.worst` ok cases with the longest excursion (then max slip velocity)."""
-    from loco_cli.sweep.report import worst_by_controller
+def _rank_key(record: Mapping[str, Any]) -> tuple[float, float]:
+    m = record["metrics"]
+    # a record without suppression_s ranks by its time above, a lower bound of its suppression time
+    return (m.get("max_suppression_s", m["max_excursion_time_s"]), m["max_slip_velocity_all_mps"])
 
-    return worst_by_controller(spec, records, spec.worst)
+
+def worst_cases(spec: SweepSpec, records: Mapping[str, Mapping[str, Any]]) -> dict[str, list[str]]:
+    """Per controller kind, the ids of its `spec.worst` ok cases of longest suppression time (then highest
+    slip velocity)."""
+    ids = {c.id for c in spec.cases}
+    by_kind: dict[str, list[Mapping[str, Any]]] = {}
+    for cid, record in records.items():
+        if cid in ids and record["status"] == "ok":
+            by_kind.setdefault(record["controller"], []).append(record)
+    return {kind: [r["id"] for r in sorted(ok, key=_rank_key, reverse=True)[:spec.worst]]
+            for kind, ok in by_kind.items()}
 
 
 def _worst_without_bags(spec: SweepSpec, records, out: Path) -> list[str]:

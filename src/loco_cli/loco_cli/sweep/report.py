@@ -25,6 +25,7 @@ import numpy as np
 
 from loco_cli.sweep import numerics
 from loco_cli.sweep.case import case_dir
+from loco_cli.sweep.engine import rerun_details, worst_cases
 from loco_cli.sweep.spec import label
 from loco_cli.sweep.store import json_safe
 from loco_core.params import ADHESION_LEVEL_NAMES
@@ -205,23 +206,6 @@ def coverage_title(metric: Metric, covered: int, possible: int) -> str:
 def _controllers(records: Sequence[Mapping[str, Any]]) -> list[str]:
     kinds = {r["controller"] for r in records}
     return [k for k in CONTROLLER_ORDER if k in kinds] + sorted(kinds - set(CONTROLLER_ORDER))
-
-
-def _rank_key(record: Mapping[str, Any]) -> tuple[float, float]:
-    m = record["metrics"]
-    # a record without suppression_s ranks by its time above, a lower bound of its suppression time
-    return (m.get("max_suppression_s", m["max_excursion_time_s"]), m["max_slip_velocity_all_mps"])
-
-
-def worst_by_controller(spec, records: Mapping[str, Mapping[str, Any]], n: int) -> dict[str, list[str]]:
-    """Per controller kind: the ids of its n ok cases of longest suppression time (then highest slip velocity)."""
-    ids = {c.id for c in spec.cases}
-    ok = [r for cid, r in records.items() if cid in ids and r["status"] == "ok"]
-    out = {}
-    for kind in _controllers(ok):
-        ranked = sorted((r for r in ok if r["controller"] == kind), key=_rank_key, reverse=True)
-        out[kind] = [r["id"] for r in ranked[:n]]
-    return out
 
 
 def _fmt(value: float | None, digits: int = 3) -> str:
@@ -466,8 +450,6 @@ def _manifest_wall(out: Path) -> tuple[float | None, int]:
 
 def write_report(outcome, *, plots: bool = True) -> Path:
     """Write report.md, summary.json and the plots for an engine.SweepOutcome; returns report.md's path."""
-    from loco_cli.sweep.engine import rerun_details, worst_cases
-
     spec, out = outcome.spec, outcome.out
     records = [outcome.records[c.id] for c in spec.cases if c.id in outcome.records]
     ok = [r for r in records if r["status"] == "ok"]
@@ -614,7 +596,8 @@ def write_report(outcome, *, plots: bool = True) -> Path:
     lines += ["## Worst cases", "", "Per controller kind, the cases with the longest suppression (then the highest slip "
               "velocity). Each is written out as a scenario file with its bag; the command reruns it.", ""]
     summary["worst"] = {}
-    for kind, ids in worst.items():
+    for kind in kinds:
+        ids = worst.get(kind)
         if not ids:
             continue
         lines += [f"### {kind}", ""]
