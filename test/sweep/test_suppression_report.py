@@ -144,7 +144,7 @@ def test_targets_refuse_records_without_suppression_s(tmp_path):
     result = subprocess.run([sys.executable, "-m", "loco_cli.sweep.targets", _results(tmp_path, [old])],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2 and result.stdout == ""
-    assert "1 ok case(s) have no suppression_s (recorded before issue 22)" in result.stderr
+    assert "1 ok case(s) have no suppression_s (recorded by an older version)" in result.stderr
     assert result.stderr.count("\n") == 1
 
 

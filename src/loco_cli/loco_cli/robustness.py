@@ -1,4 +1,4 @@
-"""Robustness metrics of one closed-loop run, from ground truth (issue 13; the robust controller's yardstick).
+"""Robustness metrics of one closed-loop run, from ground truth (the robust controller's yardstick).
 
 ROS-free: plain numpy arrays, n samples (one per PCC period), per-axle columns in the
 order [11, 12, 21, 22], SI units. `run_metrics()` gives a case's whole JSON-ready dict;

@@ -1,4 +1,4 @@
-"""Cost of one controller `step` on synthetic estimates (issue 5, Benchmark)."""
+"""Cost of one controller `step` on synthetic estimates."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Closed-loop slip-control metrics on recorded arrays (issue 5; seed Section 5.6).
+"""Closed-loop slip-control metrics on recorded arrays (seed Section 5.6).
 
 `control_metrics(time_s, truth, command, drops, reference)` takes plain numpy
 arrays, n samples, per-axle columns in the order [11, 12, 21, 22]:

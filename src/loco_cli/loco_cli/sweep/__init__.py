@@ -1,4 +1,4 @@
-"""Robustness sweeps (issue 13): many offline closed loops on a Dask cluster, metrics streamed to JSONL.
+"""Robustness sweeps: many offline closed loops on a Dask cluster, metrics streamed to JSONL.
 
 spec:   the sweep file (base scenario + factors) and its expansion into cases
 case:   one case: the offline closed loop and its robustness metrics (what a worker runs)

@@ -149,7 +149,7 @@ def load_groups(results: Path) -> dict[str, list[dict[str, Any]]]:
             groups.setdefault(variant(record), []).append(record)
     stale = sum(r["status"] == "ok" and not has_suppression(r["metrics"]) for rs in groups.values() for r in rs)
     if stale:
-        raise TargetsError(f"{results}: {stale} ok case(s) have no suppression_s (recorded before issue 22): "
+        raise TargetsError(f"{results}: {stale} ok case(s) have no suppression_s (recorded by an older version): "
                            "rerun the sweep into a new --out")
     return groups
 
