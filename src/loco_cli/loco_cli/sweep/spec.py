@@ -62,8 +62,8 @@ _TOP_OPTIONAL = {"description", "set", "draws", "seed", "worst", "keep_bags"}
 MAX_CASES = 100_000
 SIGNIFICANT_DIGITS = 4
 """Random floats are rounded to this many significant digits (readable case files, stable ids)."""
-TIME_RESOLUTION_S = 1e-3
-"""Random switch times are rounded to 1 ms."""
+SWITCH_TIME_DECIMALS = 3
+"""Random switch times are rounded to this many decimals of a second (1 ms)."""
 
 
 @dataclass(frozen=True)
@@ -367,7 +367,7 @@ def _draw(name: str, dist: Mapping[str, Any], rng: np.random.Generator, duration
     k = int(rng.integers(arg["switches"][0], arg["switches"][1] + 1))
     dwell = arg["min_dwell_s"]
     free = duration_s - (k + 1) * dwell
-    times = [0.0] + [round(float(u) + (i + 1) * dwell, 3) for i, u in enumerate(np.sort(rng.uniform(0.0, free, k)))]
+    times = [0.0] + [round(float(u) + (i + 1) * dwell, SWITCH_TIME_DECIMALS) for i, u in enumerate(np.sort(rng.uniform(0.0, free, k)))]
     entry = _adhesion_entry if name == "adhesion" else (lambda t, v: {"t": t, "notch": v})  # noqa: E731
     value = _sequence_value(arg["first"][int(rng.integers(len(arg["first"])))], None, rng)
     schedule = [entry(0.0, value)]
