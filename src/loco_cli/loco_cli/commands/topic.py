@@ -147,33 +147,50 @@ def _ready(live, args: argparse.Namespace) -> tuple[str, str]:
     return name, type_name
 
 
+class _Watch:
+    """What ends a reader besides its count: no first message within --timeout, or (--run DIR) the run's end,
+    looked at once a second."""
+
+    def __init__(self, name: str, args: argparse.Namespace):
+        self.name, self.timeout_s, self.run_dir = name, args.timeout, args.run
+        self.started = self.checked = time.monotonic()
+        self.any = False
+
+    def __call__(self, arrived: bool) -> None:
+        from loco_cli.live import LiveError
+
+        now = time.monotonic()
+        self.any = self.any or arrived
+        if not self.any and now - self.started > self.timeout_s:
+            raise LiveError(f"no message on {self.name} within {self.timeout_s:g} s")
+        if now - self.checked >= 1.0:
+            self.checked = now
+            _check_run(self.run_dir)
+
+
 def _echo(live, args: argparse.Namespace) -> None:
-    from loco_cli.live import LiveError, decode, reader_qos
+    """Every message (until -n or --once), waiting as long as the graph runs."""
+    from loco_cli.live import decode, reader_qos
 
     name, type_name = _ready(live, args)
     wanted = 1 if args.once else args.n
     received: list[bytes] = []
     live.subscribe(name, type_name, received.append, qos=reader_qos(name, 100))
-    printed, last = 0, time.monotonic()
+    watch, printed = _Watch(name, args), 0
     while wanted is None or printed < wanted:
         live.spin_for(0.05)
-        for data in received:
+        for data in received[:None if wanted is None else wanted - printed]:
             print(yaml_text(decode(data, type_name)) + "\n---", flush=True)
             printed += 1
-            if wanted is not None and printed >= wanted:
-                break
-        if received:
-            received.clear()
-            last = time.monotonic()
-        elif time.monotonic() - last > args.timeout:
-            raise LiveError(f"no message on {name} for {args.timeout:g} s")
-        _check_run(args.run)
+        watch(bool(received))
+        received.clear()
 
 
 def _hz(live, args: argparse.Namespace) -> None:
+    """Once a second, the statistics of the last --window periods between arrivals (their receive stamps)."""
     import numpy as np
 
-    from loco_cli.live import LiveError, reader_qos
+    from loco_cli.live import reader_qos
 
     name, type_name = _ready(live, args)
     stamps: list[int] = []
@@ -182,24 +199,23 @@ def _hz(live, args: argparse.Namespace) -> None:
         stamps.append(info["received_timestamp"])
 
     live.subscribe(name, type_name, on_message, qos=reader_qos(name, 1000))
-    reports, last_report, last_message = 0, time.monotonic(), time.monotonic()
-    seen = 0
+    watch, reports, last_report, counted = _Watch(name, args), 0, time.monotonic(), 0
     while args.n is None or reports < args.n:
+        before = len(stamps)
         live.spin_for(0.02)
-        if len(stamps) != seen:
-            seen, last_message = len(stamps), time.monotonic()
-        elif time.monotonic() - last_message > args.timeout:
-            raise LiveError(f"no message on {name} for {args.timeout:g} s")
+        watch(len(stamps) > before)
         if time.monotonic() - last_report < 1.0:
             continue
         last_report = time.monotonic()
         del stamps[:-args.window - 1]
-        seen = len(stamps)
         if len(stamps) < 2:                 # as `ros2 topic hz`: nothing until there is a rate
             continue
+        if stamps[-1] == counted:
+            print("no new messages", flush=True)
+            continue
+        counted = stamps[-1]
         print(hz_text(np.diff(np.array(stamps, dtype=np.int64)) * 1e-9), flush=True)
         reports += 1
-        _check_run(args.run)
 
 
 def hz_text(periods_s) -> str:
