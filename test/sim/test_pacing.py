@@ -8,7 +8,7 @@ P = 1_000_000
 def test_on_time_ticks_follow_the_fixed_schedule():
     schedule = TickSchedule(P, start_ns=5)
     assert [schedule.tick(5 + k * P + 300) for k in range(4)] == [5, 5 + P, 5 + 2 * P, 5 + 3 * P]
-    assert schedule.overruns == 0 and schedule.next_ns == 5 + 4 * P
+    assert schedule.overruns == schedule.skipped == 0 and schedule.ticks == 4 and schedule.next_ns == 5 + 4 * P
 
 
 def test_a_late_tick_within_a_period_keeps_the_schedule():
@@ -20,4 +20,5 @@ def test_a_stall_skips_the_lost_ticks_and_keeps_the_phase():
     schedule = TickSchedule(P, start_ns=0)
     schedule.tick(0)
     assert schedule.tick(int(3.5 * P)) == 3 * P           # ticks 1 and 2 are lost, not run in a burst
-    assert schedule.overruns == 1 and schedule.next_ns == 4 * P
+    assert schedule.overruns == 1 and schedule.skipped == 2 and schedule.next_ns == 4 * P
+    assert schedule.ticks == 2

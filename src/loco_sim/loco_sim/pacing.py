@@ -14,14 +14,18 @@ class TickSchedule:
             raise ValueError(f"period_ns must be positive, got {period_ns}")
         self.period_ns = period_ns
         self.next_ns = start_ns      # when the next tick is due
+        self.ticks = 0               # ticks taken
         self.overruns = 0            # stalls that skipped deadlines
+        self.skipped = 0             # deadlines those stalls skipped
 
     def tick(self, now_ns: int) -> int:
         """Take the tick that is due; returns its deadline (the closing time of the period it ends)."""
         behind = (now_ns - self.next_ns) // self.period_ns
         if behind >= 1:
             self.overruns += 1
+            self.skipped += behind
             self.next_ns += behind * self.period_ns
         deadline = self.next_ns
         self.next_ns += self.period_ns
+        self.ticks += 1
         return deadline

@@ -2,8 +2,8 @@
 
     python -m loco_sim.pcc_emulator SCENARIO --bridge HOST:PORT [--listen HOST:PORT] --out DIR
 
-A plain process on its own clock at the scenario's PCC rate (perf_counter_ns, a fixed tick
-schedule; it sleeps in select() until SPIN_NS before a tick and spin-polls from there). The
+A plain process on its own clock at the scenario's PCC rate (perf_counter_ns, the sim node's
+fixed tick schedule, loco_sim.pacing; it sleeps in select() until SPIN_NS before a tick and spin-polls from there). The
 clock starts once the link is up (loco_sim.pcc.LinkStart): until then each frame goes out
 when the previous one's command is in, with no deadline, and the first tick comes once ten
 in a row were answered within a period (or `--start-timeout-s` after the first frame). Period
@@ -45,6 +45,7 @@ from loco_core.realtime import freeze_startup_heap, precise_timeouts
 from loco_core.scenario import Scenario, load_scenario
 from loco_core.signals import FAULT_NONE, MODE_FALLBACK
 from loco_sim.faults import FAULT_KINDS, FaultInjector, SensorFault
+from loco_sim.pacing import TickSchedule
 from loco_sim.pcc import (DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, LINK_START_TIMEOUT_S, LinkStart,
                           PccConfig, PccSupervisor)
 from loco_sim.simulator import Simulator
@@ -95,9 +96,6 @@ class EmulatorConfig:
 
 @dataclass
 class EmulatorCounters:
-    ticks: int = 0
-    tick_overruns: int = 0                    # ticks late by more than a period (the lost ones skipped)
-    skipped_ticks: int = 0
     mismatched_commands: int = 0              # accepted telegrams echoing no sent (sample_time, sample_index)
     foreign_commands: int = 0                 # datagrams from another address or port than the bridge's: dropped
     degraded_commands: int = 0                # mode fallback or a fault flag: the controller says it is degraded
@@ -126,6 +124,7 @@ class PccEmulator:
         self.stop_requested = False
         self.wall_s = 0.0
         self.link = LinkStart(self.pcc.config.period_ns, int(config.start_timeout_s * 1e9))
+        self.schedule = TickSchedule(self.pcc.config.period_ns, 0)   # replaced when the clock starts
         self._ended = False
 
     # ------------------------------------------------------------ the loop
@@ -141,15 +140,15 @@ class PccEmulator:
         self._truth = TruthLog(self.scenario.periods)
         try:
             self._start_link()
-            self._next_tick = self.clock()
+            self.schedule = TickSchedule(self.pcc.config.period_ns, self.clock())
             while not self.stop_requested and not self._ended:
-                self._catch_up()
+                self._deadline_ns = self.schedule.tick(self.clock())    # lost ticks skipped, not run in a burst
                 if self._prepared is None:
                     self._take_commands()
                     if not self._close_and_prepare():
                         break
                 self._send_prepared()
-                self._next_tick += self.pcc.config.period_ns
+                self._deadline_ns = self.schedule.next_ns               # the open period closes at the next tick
                 self._wait_for_tick()
         finally:
             self.wall_s = (self.clock() - started) * 1e-9
@@ -162,7 +161,7 @@ class PccEmulator:
     def _start_link(self) -> None:
         """Lock-step (no deadlines) until the link is up; then the open period closes and the next
         frame is ready for tick 1. On a timeout the open period is left to close at tick 1."""
-        self._next_tick = None                          # close_period without a deadline
+        self._deadline_ns = None                        # close_period without a deadline
         link = self.link
         while not self.stop_requested and self._close_and_prepare():
             self._send_prepared(timed=False)
@@ -184,16 +183,6 @@ class PccEmulator:
                 return True
         return False
 
-    def _catch_up(self) -> None:
-        """A tick late by more than a period: the lost ticks are skipped (counted), not run in a burst."""
-        period = self.pcc.config.period_ns
-        behind = (self.clock() - self._next_tick) // period
-        if behind >= 1:
-            self.counters.tick_overruns += 1
-            self.counters.skipped_ticks += behind
-            self._next_tick += behind * period
-        self.counters.ticks += 1
-
     def _close_and_prepare(self) -> bool:
         """Close the open period (deadline: the coming tick), advance over it, build the next frame.
 
@@ -204,7 +193,7 @@ class PccEmulator:
         """
         sim, k = self.sim, self._k
         if self._previous is not None:
-            outcome = self.pcc.close_period(self._previous, self._next_tick)   # None: before the clock starts
+            outcome = self.pcc.close_period(self._previous, self._deadline_ns)   # None: before the clock starts
             sim.step(outcome.torque, fallback=outcome.fallback)
             self._last_valid = k - 1 if outcome.valid_command else self._last_valid
             self._note_fallback(outcome, k - 1, self._last_valid)
@@ -236,7 +225,7 @@ class PccEmulator:
     def _wait_for_tick(self) -> None:
         """Take commands until the tick (select() while it is more than spin_ns away, then spin);
         close the period early once its command is in."""
-        sock, spin, tick = self.sock, self.config.spin_ns, self._next_tick
+        sock, spin, tick = self.sock, self.config.spin_ns, self._deadline_ns
         while (remaining := tick - self.clock()) > 0:
             if remaining > spin:
                 readable, _, _ = select.select([sock], [], [], (remaining - spin) * 1e-9)
@@ -302,7 +291,8 @@ class PccEmulator:
                 "periods_per_s": periods / self.wall_s if self.wall_s > 0 else None,
                 "link_start": self.link.summary(), "start_timeout_s": self.config.start_timeout_s,
                 "watchdog_periods": self.config.watchdog_periods, "fallback_ramp_s": self.config.fallback_ramp_s,
-                "ticks": c.ticks, "tick_overruns": c.tick_overruns, "skipped_ticks": c.skipped_ticks,
+                "ticks": self.schedule.ticks, "tick_overruns": self.schedule.overruns,
+                "skipped_ticks": self.schedule.skipped,
                 "mismatched_commands": c.mismatched_commands, "foreign_commands": c.foreign_commands, "degraded_commands": c.degraded_commands,
                 "send_errors": c.send_errors, "receiver": asdict(self.receiver.counters),
                 "fallback_events": c.fallback_events}
