@@ -1,13 +1,13 @@
 """Controller step cost, the whole offline closed loop (sec5_6) as simulated time over wall time, and, side by
 side with that loop, `loco offline` and `loco report` end to end (each a process of its own, as a user runs it).
 
-The end-to-end figures are ratios to the loop measured in the same run, so they stay meaningful on a loaded
-machine; each child's peak resident memory comes from wait4.
+The end-to-end figures are also given as ratios to the loop measured in the same run. On a loaded machine
+they overstate: the bag writer and the figures run beside the loop and each other on the other core, which a
+load takes away. Each child's peak resident memory comes from wait4 (through a small process, `_MEASURE`).
 """
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import tempfile
@@ -51,18 +51,30 @@ def run(args) -> dict:
     return result
 
 
-def _timed(command: list[str]) -> dict:
+_MEASURE = """
+import os, sys
+pid = os.fork()
+if pid == 0:
+    os.execv(sys.argv[2], sys.argv[2:])
+_, status, usage = os.wait4(pid, 0)
+with open(sys.argv[1], "w") as f:
+    f.write(f"{os.waitstatus_to_exitcode(status)} {usage.ru_maxrss}")
+"""
+"""Runs a command and writes its exit code and peak RSS (KiB). A small process of its own starts it: a child
+inherits the RSS high-water mark of the process it was forked and exec'd from (Linux), here the benchmark's."""
+
+
+def _timed(command: list[str], scratch: Path) -> dict:
     """Wall time and peak resident memory of a child process (which must succeed)."""
+    figures = scratch / "rusage.txt"
     started = time.perf_counter()
-    child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(child.pid, 0)
+    child = subprocess.run([sys.executable, "-S", "-c", _MEASURE, str(figures), *command],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     wall = time.perf_counter() - started
-    stderr = child.stderr.read().decode(errors="replace")
-    child.stderr.close()
-    child.returncode = os.waitstatus_to_exitcode(status)
-    if child.returncode != 0:
-        raise RuntimeError(f"{' '.join(command)}: exit {child.returncode}: {stderr.strip().splitlines()[-1:]}")
-    return {"wall_s": wall, "peak_rss_MB": usage.ru_maxrss / 1024}
+    code, maxrss = (int(x) for x in figures.read_text().split()) if figures.is_file() else (child.returncode, 0)
+    if code != 0:
+        raise RuntimeError(f"{' '.join(command)}: exit {code}: {child.stderr.strip().splitlines()[-1:]}")
+    return {"wall_s": wall, "peak_rss_MB": maxrss / 1024}
 
 
 def end_to_end(scenario_text: str, loop_wall_s: float) -> dict:
@@ -71,13 +83,13 @@ def end_to_end(scenario_text: str, loop_wall_s: float) -> dict:
         tmp = Path(tmp)
         scenario = tmp / "scenario.yaml"
         scenario.write_text(scenario_text)
+        bag = str(tmp / "plots" / "bag")
         runs = {
-            "imports": _timed(IMPORTS),
-            "offline": _timed(LOCO + ["offline", str(scenario), "--out", str(tmp / "plots")]),
-            "offline_no_plots": _timed(LOCO + ["offline", str(scenario), "--out", str(tmp / "no_plots"), "--no-plots"]),
-            "report": _timed(LOCO + ["report", str(tmp / "plots" / "bag"), "--out", str(tmp / "report")]),
-            "report_no_plots": _timed(LOCO + ["report", str(tmp / "plots" / "bag"), "--out", str(tmp / "report_np"),
-                                              "--no-plots"]),
+            "imports": _timed(IMPORTS, tmp),
+            "offline": _timed(LOCO + ["offline", str(scenario), "--out", str(tmp / "plots")], tmp),
+            "offline_no_plots": _timed(LOCO + ["offline", str(scenario), "--out", str(tmp / "np"), "--no-plots"], tmp),
+            "report": _timed(LOCO + ["report", bag, "--out", str(tmp / "report")], tmp),
+            "report_no_plots": _timed(LOCO + ["report", bag, "--out", str(tmp / "report_np"), "--no-plots"], tmp),
         }
         bag_bytes = sum(f.stat().st_size for f in (tmp / "plots" / "bag").iterdir())
     for name, figures in runs.items():
