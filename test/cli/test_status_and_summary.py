@@ -209,7 +209,8 @@ def test_without_truth_only_what_is_measurable(offline_metrics):
     """A real PCC: no sim, estimator or control section (compute_metrics skips them)."""
     result, _ = offline_metrics["sec5_6"]
     metrics = {key: value for key, value in result.metrics.items() if key not in ("sim", "estimator", "control")}
-    metrics.update(truth=None, skipped={"sim": "...", "estimator": "...", "control": "..."})
+    metrics.update(truth=None, skipped={"sim": "...", "estimator": "...", "control": "..."},
+                   pcc={"deadline_misses": 3, "fallback_periods": 0, "latency_s": {"p50": 2e-4, "p99": 9e-4}})
     summary = summarise(metrics, timing={"periods_per_s": 1000.0, "deadline_misses": 3, "fallback_periods": 0,
                                          "latency_s": {"p50": 2e-4, "p99": 9e-4}})
     rows = _rows(summary)
@@ -217,6 +218,8 @@ def test_without_truth_only_what_is_measurable(offline_metrics):
     assert rows["periods with a command"].value == "100.0 %" and rows["deadline misses"].value == "3"
     assert rows["command latency p50 / p99"].value == "0.20 / 0.90 ms"
     assert "not measurable: sim, estimator, control" in summary.table()
+    figures = [row.figure for row in summary.rows]
+    assert len(figures) == len(set(figures))           # the graph's and the emulator's counts once
 
 
 def test_report_md_holds_the_table_and_links_every_plot(offline_metrics):

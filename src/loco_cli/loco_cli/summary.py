@@ -217,12 +217,15 @@ def summarise(metrics: dict[str, Any], *, drops: Sequence[float] = (), timing: d
                 rows.append(Row("max slip velocity", f"{worst[1]:.2f} m/s ({worst[0]})"))
         if metrics.get("estimator"):
             rows += _estimator_rows(metrics["estimator"], False)
-    if timing:
-        rows += _timing_rows(timing)
-    if metrics.get("pcc"):
-        rows += _timing_rows({"deadline_misses": metrics["pcc"].get("deadline_misses"),
-                              "fallback_periods": metrics["pcc"].get("fallback_periods"),
-                              "latency_s": metrics["pcc"].get("latency_s")})
+    timing_rows = _timing_rows(timing or {})
+    if metrics.get("pcc"):                   # the PCC emulator's own count, in the bag's analysis
+        timing_rows += _timing_rows({key: metrics["pcc"].get(key)
+                                     for key in ("deadline_misses", "fallback_periods", "latency_s")})
+    figures = set()
+    for row in timing_rows:                 # the graph's and the emulator's figures name the same periods
+        if row.figure not in figures:
+            figures.add(row.figure)
+            rows.append(row)
     if not metrics.get("truth"):
         rows += _measured_rows(metrics.get("measured") or {})
         skipped = ", ".join(metrics.get("skipped", {}))
