@@ -3,12 +3,12 @@
 Markers (registered in pytest.ini, --strict-markers):
 
 * ``ros``: the test needs the ROS 2 runtime. Set here, automatically, on every test in
-  test/graph and test/msgs and on every test that uses the ``rclpy_context`` or
+  test/graph, test/msgs and test/ros and on every test that uses the ``rclpy_context`` or
   ``ros_domain_id`` fixture (directly or through another fixture); elsewhere by hand.
 * ``slow``: set in the test files on the tests that run whole scenarios.
 
 ``-m "not ros and not slow"`` is the fast ROS-free subset. When the -m expression
-deselects every ``ros`` test, test/graph and test/msgs are not even imported (their
+deselects every ``ros`` test, test/graph, test/msgs and test/ros are not even imported (their
 modules import rclpy and the graph at collection), so the subset runs without ROS.
 """
 
@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 TEST_ROOT = Path(__file__).resolve().parent
-ROS_FOLDERS = ("graph", "msgs")
+ROS_FOLDERS = ("graph", "msgs", "ros")
 ROS_FIXTURES = frozenset({"rclpy_context", "ros_domain_id"})
 
 

@@ -15,12 +15,14 @@ The nodes do not change: they make their endpoints through loco_ros.node_helpers
 the bus when the process has one (loco_ros.process installs it; a node spun by some other
 executor gets plain DDS endpoints).
 
-Rules:
+Rules (docs/interfaces.md lists where they depart from ROS 2's semantics):
 - A subscription to a topic that has a publisher in this process takes its samples from that
   publisher only (its DDS reader is not made, or is removed when the local publisher
-  appears), as rclcpp's ignore_local_publications does for the DDS copy; a second publisher
-  of that topic in another process is then not heard. Every topic of this graph has one
-  publisher.
+  appears, and made again when the last local publisher goes), as rclcpp's
+  ignore_local_publications does for the DDS copy; a second publisher of that topic in
+  another process is then not heard. Every topic of this graph has one publisher.
+- Of a topic's QoS, local delivery honours depth (keep last) and durability (transient local);
+  reliability, deadline, lifespan and liveliness do not apply in-process.
 - Priority: foreground samples first (the sensor-to-command path), then a `call_at` that is
   due (the PCC tick); DDS writes and `background` subscriptions (the composed recorder) when
   neither waits, or once LOW_PRIORITY_BACKLOG of them wait (lock-step, where the foreground
@@ -161,7 +163,12 @@ class Bus:
             sub.drop_reader()
 
     def _remove_publisher(self, pub: LocalPublisher) -> None:
-        self.publishers[pub.topic_name] -= 1
+        topic = pub.topic_name
+        self.publishers[topic] -= 1
+        if not self.publishers[topic]:           # no local publisher left: other processes' are heard again
+            for sub in self.subscriptions.get(topic, ()):
+                if sub.dds is None:
+                    sub.dds = sub.make_reader()
 
     def _add_subscription(self, sub: LocalSubscription) -> None:
         self.subscriptions.setdefault(sub.topic_name, []).append(sub)

@@ -170,3 +170,36 @@ def test_a_due_call_at_goes_before_the_background_samples(bus_nodes):
     bus.call_at(time.perf_counter_ns(), lambda: order.append("tick"))   # due now: the PCC tick
     bus.run()
     assert order == ["tick", "recorded", "recorded", "recorded"]
+
+
+# ------------------------------------------------ departures from ROS 2 semantics (docs/interfaces.md)
+def test_the_bus_is_an_attribute_of_the_rclpy_context(bus_nodes, rclpy_context):
+    bus, (node, _) = bus_nodes
+    assert rclpy_context.loco_bus is bus and intra.bus_of(node) is bus and rc.has_bus(node)
+
+
+def test_local_delivery_ignores_reliability_where_dds_would_not_match(bus_nodes):
+    """A reliable reader does not match a best-effort writer in DDS; in-process the samples arrive."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    bus, (pub_node, sub_node) = bus_nodes
+    best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+    pub = rc.local_publisher(pub_node, pub_node.create_publisher(rc.rclpy_types(JOINT_STATE), "motor_feedback",
+                                                                 best_effort))
+    received = []
+    rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", received.append)    # reliable, the topic's
+    pub.publish(_frame(3))
+    bus.run()
+    assert _stamps(received) == [3_000_000]
+
+
+def test_other_processes_are_heard_again_once_the_last_local_publisher_goes(bus_nodes):
+    bus, (pub_node, sub_node) = bus_nodes
+    first = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
+    second = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
+    sub = rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", lambda msg: None)
+    assert sub.dds is None
+    pub_node.destroy_publisher(intra.release(first))
+    assert sub.dds is None                                     # one local publisher is left
+    pub_node.destroy_publisher(intra.release(second))
+    assert sub.dds is not None and sub.get_publisher_count() == 0
