@@ -124,7 +124,7 @@ def offline_metrics(tmp_path_factory):
         out = base / name
         scenario = scenario_file(base, duration, name=name, base=name)
         bag = run_offline(scenario, out)
-        runs[name] = (report(bag, out, plots=name == "sec5_6", source="test"), out)
+        runs[name] = (report(bag, out, plots=False, source="test"), out)
     return runs
 
 
@@ -222,16 +222,27 @@ def test_without_truth_only_what_is_measurable(offline_metrics):
     assert len(figures) == len(set(figures))           # the graph's and the emulator's counts once
 
 
-def test_report_md_holds_the_table_and_links_every_plot(offline_metrics):
-    result, out = offline_metrics["sec5_6"]
+def test_report_md_without_plots_holds_the_table_and_says_how_to_draw_them(offline_metrics):
+    result, out = offline_metrics["sec4_8"]
     text = (out / "report.md").read_text()
-    assert text.startswith(f"# {result.summary.title}\n")
-    assert result.summary.markdown() in text
+    assert text.startswith(f"# {result.summary.title}\n") and result.summary.markdown() in text
+    assert "Not drawn (`--no-plots`)" in text and not list(out.glob("*.png"))
+
+
+@pytest.mark.slow
+def test_report_md_links_every_plot_inline(offline_metrics, tmp_path):
+    """`loco report` of the sec5_6 bag, with its plots."""
+    from loco_cli.main import main
+
+    out = tmp_path / "report"
+    assert main(["report", str(offline_metrics["sec5_6"][1] / "bag"), "--out", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    assert text.startswith("# sec5_6: 0.5 s, 500 periods, controller seed; against the seed's Section 5.6")
+    assert "| figure | ours | seed | check |" in text
     pngs = sorted(p.name for p in out.glob("*.png"))
-    assert pngs
+    assert len(pngs) >= 10
     for name in pngs:
-        assert f"]({name})" in text
-    assert "Not drawn (`--no-plots`)" in (offline_metrics["sec4_8"][1] / "report.md").read_text()
+        assert f"![{name[:-4]}]({name})" in text
 
 
 # ------------------------------------------------------------------ loco bag info
