@@ -82,7 +82,7 @@ def test_non_finite_inputs_give_a_finite_command_within_limits(params, controlle
     est = _estimate(params)
     est.slip_ratio[3] = bad
     cmd = ctrl.step(est, omega, np.zeros(4), 8)
-    if kind in ("seed", "pi_constant", "pi_single_curve"):
+    if kind in ("seed", "pi_constant", "pi_single_curve", "smc", "mpc"):
         assert cmd.fault_flags & FAULT_INPUT_NAN and cmd.mode == MODE_FALLBACK
     w = omega.copy()
     w[0] = bad
