@@ -110,6 +110,7 @@ def test_the_status_line_shows_while_the_graph_runs_and_the_summary_follows(live
     draws = re.findall(r"\r(sec5_6 [^\r\n]*?)\x1b\[K", text)
     assert any(re.fullmatch(r"sec5_6 \| \d+\.\d/6\.0 s \| \d+ periods/s \| misses 0 \| fallback 0 \| "
                             r"\d+\.\d\d m/s \| slip \d+\.\d % \(\d\d\)", d) for d in draws), draws[-5:]
+    assert re.match(r"sec5_6 \| (5\.9|6\.0)/6\.0 s \|", draws[-1]), draws[-1]     # the line keeps up to the end
     assert "\r\nsec5_6: 6 s, 6000 periods, controller seed; against the seed's Section 5.6" in text
 
 

@@ -188,7 +188,8 @@ def test_sec3_8_judges_the_slip_falling_from_front_to_rear():
                "sim": {"final_velocity_mps": 3.0, "max_slip_velocity_mps": {"11": 4.0, "12": 3.0, "21": 2.0,
                                                                              "22": 1.0}}}
     rows = _rows(summarise(metrics))
-    assert rows["max slip velocity per axle"].verdict == "pass" and rows["the rear wheelset slips least"].verdict == "pass"
+    assert rows["max slip velocity per axle"].verdict == "pass"
+    assert rows["the rear wheelset slips least"].verdict == "pass"
     metrics["sim"]["max_slip_velocity_mps"]["22"] = 2.5
     rows = _rows(summarise(metrics))
     assert rows["max slip velocity per axle"].verdict == "FAIL" and rows["the rear wheelset slips least"].value == "21"

@@ -158,14 +158,19 @@ class LiveGraph:
 
         return self.node.create_subscription(rclpy_types(type_name), topic, callback, qos, raw=raw)
 
-    def drain(self, handled: Callable[[], int], limit: int = 1000) -> None:
-        """Handle what is waiting now, without waiting: until a spin handles nothing (`handled()`, the
-        callbacks' running count, stays the same) or `limit` spins."""
-        for _ in range(limit):
-            before = handled()
-            self.executor.spin_once(timeout_sec=0.0)
-            if handled() == before:
-                return
+    @staticmethod
+    def take_all(subscription, callback: Callable[[Any], None], limit: int = 1000) -> int:
+        """Every sample waiting in `subscription`'s reader, oldest first, to `callback`, without waiting
+        (what an executor does one sample per wait); returns how many."""
+        taken = 0
+        with subscription.handle:
+            while taken < limit:
+                sample = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+                if sample is None:
+                    break
+                callback(sample[0])
+                taken += 1
+        return taken
 
     def spin_for(self, seconds: float) -> None:
         """Handle what arrives for `seconds` (at least one wait)."""
@@ -174,6 +179,10 @@ class LiveGraph:
             self.executor.spin_once(timeout_sec=max(0.0, end - time.monotonic()))
             if time.monotonic() >= end:
                 return
+
+
+def _taken_by_hand(_data: bytes) -> None:
+    """The callback of a reader whose samples are taken with LiveGraph.take_all, not by an executor."""
 
 
 def decode(data: bytes, type_name: str) -> Any:
@@ -215,7 +224,6 @@ class GraphStatus:
         self.periods_per_s: float | None = None
         self.error: str | None = None
         self._text = ""
-        self._handled = 0
 
     def start(self, domain_id: int) -> None:
         if not self.line.enabled:
@@ -236,24 +244,30 @@ class GraphStatus:
         try:
             with LiveGraph(domain_id, "loco_status") as live:
                 if self.hil:
-                    live.subscribe("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", self._on_diagnostics,
-                                   qos=stream_qos(10))
+                    first = live.subscribe("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", _taken_by_hand,
+                                           qos=stream_qos(10))
+                    readers = [(first, self._on_diagnostics)]
                 else:
-                    live.subscribe("sim/status", "loco_msgs/msg/SimStatus", self._on_status, qos=stream_qos(100))
+                    first = live.subscribe("sim/status", "loco_msgs/msg/SimStatus", _taken_by_hand, qos=stream_qos(100))
+                    readers = [(first, self._on_status)]
                 estimate = None
                 # Woken 10 times a second, not by each sample: the newest estimate (depth 1) and every
                 # sim/status since the last wake (depth 100) wait in their readers meanwhile.
                 while not self._stop.wait(0.1):
-                    live.drain(lambda: self._handled)
+                    for reader, handle in readers:
+                        live.take_all(reader, handle)
                     if estimate is None and (self._last_period is not None or (self.hil and self.started())):
-                        estimate = live.subscribe("estimate", "loco_msgs/msg/AdhesionEstimate", self._on_estimate,
+                        estimate = live.subscribe("estimate", "loco_msgs/msg/AdhesionEstimate", _taken_by_hand,
                                                   qos=stream_qos(1))
+                        readers.append((estimate, self._on_estimate))
                     self._draw()
+                for reader, handle in readers:          # the end of the run, for the line's final state
+                    live.take_all(reader, handle)
+                self._draw()
         except Exception as error:              # the status line is a view: the run goes on without it
             self.error = f"status line stopped: {error}"
 
     def _on_status(self, data: bytes) -> None:
-        self._handled += 1
         msg = decode(data, "loco_msgs/msg/SimStatus")
         period = int(msg.period)
         if self._last_period is not None and self._fallback_active:
@@ -268,7 +282,6 @@ class GraphStatus:
         from loco_pcc_bridge.link import LINK_STATES
         from loco_ros.cdr import wire_types
 
-        self._handled += 1
         msg = decode(data, "diagnostic_msgs/msg/DiagnosticArray")
         if not msg.status:
             return
@@ -283,7 +296,6 @@ class GraphStatus:
             pass
 
     def _on_estimate(self, data: bytes) -> None:
-        self._handled += 1
         self._estimate = data
 
     def _count_rate(self, count: int) -> None:
@@ -311,7 +323,8 @@ class GraphStatus:
             if self.line.due():
                 self.line.show(self._text)
             return
-        parts.append(f"{self.sim_time_s:.1f}/{self.duration_s:.1f} s" if self.duration_s else f"{self.sim_time_s:.1f} s")
+        duration = f"/{self.duration_s:.1f}" if self.duration_s else ""
+        parts.append(f"{self.sim_time_s:.1f}{duration} s")
         if self.periods_per_s is not None:
             parts.append(f"{self.periods_per_s:.0f} periods/s")
         if self.hil:
