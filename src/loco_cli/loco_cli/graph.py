@@ -463,7 +463,7 @@ def _status_line(config: GraphConfig, graph: Graph):
 
         scenario = load_scenario(config.scenario)
         label, duration = scenario.name, scenario.duration_s
-    line = GraphStatus(label, duration_s=duration, hil=config.hil, started=lambda: graph.bridge_connected() is not None)
+    line = GraphStatus(label, duration_s=duration, hil=config.hil, estimate=config.mode == "lockstep")
     line.start(graph.domain_id)
     return line
 

@@ -159,16 +159,17 @@ class LiveGraph:
         return self.node.create_subscription(rclpy_types(type_name), topic, callback, qos, raw=raw)
 
     @staticmethod
-    def take_all(subscription, callback: Callable[[Any], None], limit: int = 1000) -> int:
-        """Every sample waiting in `subscription`'s reader, oldest first, to `callback`, without waiting
-        (what an executor does one sample per wait); returns how many."""
+    def take_all(subscription, callback: Callable[[Any, dict], None], limit: int = 1000) -> int:
+        """Every sample waiting in `subscription`'s reader, oldest first, to `callback(sample, info)` (info:
+        rmw's source and received timestamps, ns), without waiting (what an executor does one sample per
+        wait); returns how many."""
         taken = 0
         with subscription.handle:
             while taken < limit:
                 sample = subscription.handle.take_message(subscription.msg_type, subscription.raw)
                 if sample is None:
                     break
-                callback(sample[0])
+                callback(sample[0], sample[1])
                 taken += 1
         return taken
 
@@ -194,19 +195,20 @@ def decode(data: bytes, type_name: str) -> Any:
 class GraphStatus:
     """`loco run`'s status line, from a reader thread on the graph's domain.
 
-    Lock-step and real time: sim/status (100 Hz at 1 kHz: period, deadline misses, fallback
-    flag; every sample, depth 100) and the newest `estimate` (speed, slip), read at most 10
-    times a second. With a PCC: /diagnostics (the link state and the bridge's counters) instead
-    of sim/status. `estimate` is subscribed only once the run has begun (the first sim/status, or
-    the bridge's connection): a node waits for its outputs' subscribers before it starts, and an
-    early reader here must not count as one of them.
+    sim/status (100 Hz at 1 kHz: period, deadline misses, fallback flag; every sample, depth 100)
+    or, with a PCC, /diagnostics (1 Hz: the link state and the bridge's counters), and in
+    lock-step the newest `estimate` (speed, slip); all taken 10 times a second. `estimate` is
+    subscribed once the run has begun (the first sim/status): a node waits for its outputs'
+    subscribers before it starts, and an early reader here must not count as one of them. In
+    real time the line leaves speed and slip out: the graph runs in one process there, and a
+    reader outside it would cost the loop a DDS write of every estimate (measured 35 us a write
+    on the loop's thread, where the composed graph otherwise writes none).
     """
 
-    def __init__(self, label: str, *, duration_s: float | None, hil: bool, started: Callable[[], bool], line=None):
+    def __init__(self, label: str, *, duration_s: float | None, hil: bool, estimate: bool, line=None):
         from loco_cli.progress import StatusLine
 
-        self.label, self.duration_s, self.hil = label, duration_s, hil
-        self.started = started
+        self.label, self.duration_s, self.hil, self.read_estimate = label, duration_s, hil, estimate
         self.line = line or StatusLine()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -256,7 +258,7 @@ class GraphStatus:
                 while not self._stop.wait(0.1):
                     for reader, handle in readers:
                         live.take_all(reader, handle)
-                    if estimate is None and (self._last_period is not None or (self.hil and self.started())):
+                    if self.read_estimate and estimate is None and self._last_period is not None:
                         estimate = live.subscribe("estimate", "loco_msgs/msg/AdhesionEstimate", _taken_by_hand,
                                                   qos=stream_qos(1))
                         readers.append((estimate, self._on_estimate))
@@ -267,7 +269,7 @@ class GraphStatus:
         except Exception as error:              # the status line is a view: the run goes on without it
             self.error = f"status line stopped: {error}"
 
-    def _on_status(self, data: bytes) -> None:
+    def _on_status(self, data: bytes, info: dict) -> None:
         msg = decode(data, "loco_msgs/msg/SimStatus")
         period = int(msg.period)
         if self._last_period is not None and self._fallback_active:
@@ -276,9 +278,9 @@ class GraphStatus:
         self._last_period = self.period = period
         self.misses = int(msg.deadline_misses)
         self.sim_time_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        self._count_rate(period)
+        self._count_rate(period, info)
 
-    def _on_diagnostics(self, data: bytes) -> None:
+    def _on_diagnostics(self, data: bytes, info: dict) -> None:
         from loco_pcc_bridge.link import LINK_STATES
         from loco_ros.cdr import wire_types
 
@@ -291,15 +293,22 @@ class GraphStatus:
         self.link = {kv.key: kv.value for kv in status.values}
         self.link["message"] = status.message
         try:
-            self._count_rate(int(self.link.get("published", "0")))
+            published = int(self.link.get("published", "0"))
         except ValueError:
-            pass
+            return
+        if published:                        # the PCC's time, from the newest sample, since the first one
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            self._first_stamp_ns = self._first_stamp_ns or stamp
+            self.sim_time_s = (stamp - self._first_stamp_ns) * 1e-9
+            self._count_rate(published, info)
 
-    def _on_estimate(self, data: bytes) -> None:
+    def _on_estimate(self, data: bytes, _info: dict) -> None:
         self._estimate = data
 
-    def _count_rate(self, count: int) -> None:
-        now = time.monotonic()
+    def _count_rate(self, count: int, info: dict) -> None:
+        """Periods per second over windows of at least 1 s of the publisher's own clock (the samples'
+        source timestamps: they are taken in batches, so their arrival times would not do)."""
+        now = info["source_timestamp"] * 1e-9
         if self._rate is None:
             self._rate = (now, count)
         elif now - self._rate[0] >= 1.0:
@@ -314,10 +323,6 @@ class GraphStatus:
         estimate = decode(self._estimate, "loco_msgs/msg/AdhesionEstimate") if self._estimate else None
         if self.hil:
             parts.append(f"link {self.link_state or 'waiting'}")
-            if estimate is not None:
-                stamp = estimate.header.stamp.sec * 1_000_000_000 + estimate.header.stamp.nanosec
-                self._first_stamp_ns = self._first_stamp_ns or stamp
-                self.sim_time_s = (stamp - self._first_stamp_ns) * 1e-9
         if self.sim_time_s is None:
             self._text = f"{' | '.join(parts)} | starting the graph ({time.monotonic() - self.line.start:.0f} s)"
             if self.line.due():

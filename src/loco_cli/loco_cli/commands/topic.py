@@ -3,7 +3,9 @@
 The graph's ROS domain comes from `--run DIR` (DIR/logs/graph.json of a running `loco run`),
 `--domain N`, or ROS_DOMAIN_ID. The reader is one rclpy node of its own (loco_cli.live), BEST_EFFORT
 on the streams, so it never holds a lock-step graph back; latched topics (scenario, notch) are
-read as they are offered, so their current value arrives at once.
+read as they are offered, so their current value arrives at once. A composed graph (real time)
+writes a topic to DDS only for readers outside its process: reading one of its per-period topics
+from here costs its loop that write each period.
 """
 
 from __future__ import annotations
