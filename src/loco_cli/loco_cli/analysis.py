@@ -198,8 +198,8 @@ def input_steps(scenario: Scenario) -> tuple[float, ...]:
 
 @functools.lru_cache(maxsize=4)
 def reference_tables(params: LocoParameters):
-    """The pseudo-static peak tables (Fig 5.4) of a parameter set: built once (~1.3 s), then read from the
-    controller's disk cache (loco_slip_control.reference.cached_reference_tables, the same arrays)."""
+    """The pseudo-static peak tables (Fig 5.4) of a parameter set: built once, then read from the controller's
+    disk cache (loco_slip_control.reference.cached_reference_tables, the same arrays)."""
     from loco_slip_control.reference import cached_reference_tables
 
     return cached_reference_tables(params)

@@ -4,9 +4,9 @@
 periods' objects, then serialises each topic's messages of those periods at once
 (loco_ros.cdr_columns: one structured array per topic, the same bytes as one serialisation
 per message). A forked writer process puts them into the bag, period by period in the order a
-graph's recorder gets them, while the loop runs the next chunk: rosbags' writer costs a few µs
-a message, about half the loop's own time, which then no longer adds to it on a machine with a
-second core. So a run of any length holds at most a chunk or two of periods in memory.
+graph's recorder gets them, while the loop runs the next chunk: rosbags' writer costs a
+sizeable share of the loop's own time per message (docs/benchmarks.md), which then no longer
+adds to it on a machine with a second core. So a run of any length holds at most a chunk or two of periods in memory.
 `write_recording` writes an in-memory Recording (the sweep's failed cases) through the same sink.
 """
 

@@ -29,8 +29,8 @@ from loco_slip_control.controller import build_controller
 class Recording:
     """Everything one run produced, period by period, in memory (the default sink of OfflineLoop.run).
 
-    Fine for the short runs of a sweep or a study; it grows by about 13 MB per simulated second
-    at 1 kHz, so `loco offline` streams to the bag instead (loco_cli.bag.BagSink).
+    Fine for the short runs of a sweep or a study; it grows with every period (objects per
+    period), so `loco offline` streams to the bag instead (loco_cli.bag.BagSink).
     """
 
     scenario: Scenario

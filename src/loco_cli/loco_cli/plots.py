@@ -23,7 +23,7 @@ COLOURS = {"11": "tab:blue", "12": "tab:orange", "21": "tab:green", "22": "tab:r
 
 
 PNG = {"dpi": 110, "pil_kwargs": {"compress_level": 1}}
-"""savefig options: zlib level 1 writes these line plots several times faster than the default 6, about 1.3x larger."""
+"""savefig options: zlib level 1 writes these line plots faster than the default 6, for somewhat larger files."""
 
 
 def _figure(rows: int, title: str):
