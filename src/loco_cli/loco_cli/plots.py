@@ -2,11 +2,13 @@
 
 Each figure is drawn once: fixed margins instead of tight_layout (which draws the whole figure a
 second time to measure it) and light PNG compression. `plot_run` renders the groups of figures
-in forked worker processes, one per core, when there is more than one core.
+in forked worker processes, one per core, when there is more than one core, and draws a long
+run's lines from their envelope (MAX_POINTS), so that a figure costs the same for any length.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -123,7 +125,8 @@ def plot_estimator(run: RunData, out: Path) -> list[Path]:
     return paths
 
 
-def plot_control(run: RunData, out: Path) -> list[Path]:
+def plot_control(run: RunData, out: Path, *, points: RunData | None = None) -> list[Path]:
+    """Figs 5.5-5.7 of `run`, Fig 5.8 (a cloud of operating points) of `points` (default: `run`)."""
     t, tr, cmd = run.time_s, run.truth, run.command
     paths = []
     fig, (ax1, ax2, ax3) = _figure(3, f"{run.scenario.name}: closed loop (Figs 5.5-5.7)")
@@ -141,9 +144,10 @@ def plot_control(run: RunData, out: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(7, 5))
     fig.subplots_adjust(left=0.11, right=0.97, top=0.93, bottom=0.1)
     a = AXLES.index("22")
-    ax.plot(tr["slip_ratio"][:, a], tr["adhesion_coefficient"][:, a], "r.", ms=1, label="actual")
-    if run.estimates:
-        est = next(iter(run.estimates.values()))
+    points = points or run
+    ax.plot(points.truth["slip_ratio"][:, a], points.truth["adhesion_coefficient"][:, a], "r.", ms=1, label="actual")
+    if points.estimates:
+        est = next(iter(points.estimates.values()))
         ax.plot(est["slip_ratio"][:, a], est["adhesion_coefficient"][:, a], "b.", ms=1, label="estimated")
     ax.set_xlim(0, 0.3); ax.set_ylim(0, 0.6); ax.set_xlabel("slip ratio"); ax.set_ylabel("adhesion coefficient")
     ax.set_title("Wheelset 22 operating points (Fig 5.8)"); ax.legend(); ax.grid(True, alpha=0.3)
@@ -204,44 +208,99 @@ def _design_figure(path: Path, key: tuple, draw) -> Path:
     return path
 
 
+MAX_POINTS = 40_000
+"""Samples a figure draws per line at most: a longer run is drawn from its envelope (`envelope`), a
+cloud of points from every k-th sample (`strided`); sec5_6's 20 000 periods are drawn as they are."""
+
+
 def plot_run(run: RunData, out: Path, *, workers: int | None = None) -> list[Path]:
     """Every figure of a run with a truth; `workers` processes (default: one per core, at most one per group)."""
     out.mkdir(parents=True, exist_ok=True)
-    groups = [plot_sim]
+    names = ["plot_sim"]
     if run.estimates:
-        groups.insert(0, plot_estimator)                 # the costliest group first
+        names.insert(0, "plot_estimator")                # the costliest group first
     if run.scenario.controller["kind"] != "none" and run.command:
-        groups.append(plot_control)
-    groups.append(plot_models)
-    workers = min(len(groups), workers or len(os.sched_getaffinity(0)))
-    names = [group.__name__ for group in groups]
-    if workers < 2 or "fork" not in _start_methods():
-        done = [group(run, out) for group in groups]
-    else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
+        names.append("plot_control")
+    names.append("plot_models")
+    global _RUNS                                         # forked workers inherit them: nothing is pickled
+    _RUNS = (run, envelope(run), strided(run))
+    try:
+        workers = min(len(names), workers or len(os.sched_getaffinity(0)))
+        if workers < 2 or "fork" not in _start_methods():
+            done = [_plot_group((name, out)) for name in names]
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
 
-        global _RUN                                      # the forked workers inherit it: nothing is pickled
-        _RUN = run
-        try:
             with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
                 done = list(pool.map(_plot_group, [(name, out) for name in names]))
-        finally:
-            _RUN = None
+    finally:
+        _RUNS = None
     by_name = dict(zip(names, done))
     order = ("plot_sim", "plot_estimator", "plot_control", "plot_models")
     return [path for name in order if name in by_name for path in by_name[name]]
 
 
-_RUN: RunData | None = None
+_RUNS: tuple[RunData, RunData, RunData] | None = None
+"""(the run, its envelope, its strided samples) while plot_run draws."""
 
 
 def _plot_group(task: tuple[str, Path]) -> list[Path]:
     name, out = task
-    return globals()[name](_RUN, out)
+    run, lines, points = _RUNS
+    if name == "plot_models":
+        return plot_models(run, out)
+    if name == "plot_control":
+        return plot_control(lines, out, points=points)
+    return globals()[name](lines, out)
 
 
 def _start_methods() -> list[str]:
     import multiprocessing
 
     return multiprocessing.get_all_start_methods()
+
+
+def _map_arrays(run: RunData, stamps: np.ndarray, reduce) -> RunData:
+    """`run` with every array of its truth, estimates, command and feedback replaced by reduce(array)."""
+    def each(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {name: reduce(values) for name, values in arrays.items()}
+
+    return dataclasses.replace(run, stamps_ns=stamps, truth=each(run.truth), command=each(run.command),
+                               feedback=each(run.feedback),
+                               estimates={name: each(e) for name, e in run.estimates.items()})
+
+
+def envelope(run: RunData, max_points: int | None = None) -> RunData:
+    """`run` itself if it has at most `max_points` samples, else its envelope: the samples in max_points / 2
+    bins, each bin's minimum at its first stamp and maximum at its last (NaN ignored, as the full line shows it),
+    which at a figure's width draws what the whole line draws."""
+    max_points = max_points or MAX_POINTS
+    n = run.stamps_ns.size
+    if n <= max_points:
+        return run
+    starts = np.linspace(0, n, max_points // 2, endpoint=False).astype(np.int64)
+    ends = np.append(starts[1:], n) - 1
+    stamps = np.empty(2 * starts.size, dtype=np.int64)
+    stamps[0::2], stamps[1::2] = run.stamps_ns[starts], run.stamps_ns[ends]
+
+    def reduce(values: np.ndarray) -> np.ndarray:
+        if values.dtype == bool:
+            return np.repeat(np.logical_and.reduceat(values, starts, axis=0), 2, axis=0)
+        out = np.empty((2 * starts.size,) + values.shape[1:])
+        with np.errstate(invalid="ignore"):
+            out[0::2] = np.fmin.reduceat(values, starts, axis=0)
+            out[1::2] = np.fmax.reduceat(values, starts, axis=0)
+        return out
+
+    return _map_arrays(run, stamps, reduce)
+
+
+def strided(run: RunData, max_points: int | None = None) -> RunData:
+    """`run` itself if it has at most `max_points` samples, else every k-th sample (at most max_points)."""
+    max_points = max_points or MAX_POINTS
+    n = run.stamps_ns.size
+    if n <= max_points:
+        return run
+    step = -(-n // max_points)
+    return _map_arrays(run, run.stamps_ns[::step], lambda values: values[::step])
