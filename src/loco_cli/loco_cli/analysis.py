@@ -183,8 +183,13 @@ def estimator_section(run: RunData) -> dict[str, Any]:
     section = {}
     for name, est in run.estimates.items():
         rows = est["present"]
-        section[name] = {**estimator_metrics(run.time_s[rows], {k: v[rows] for k, v in run.truth.items()},
-                                             {k: v[rows] for k, v in est.items() if k != "present"},
+        every = bool(rows.all())                  # (offline, lock-step): the arrays as they are, not a copy of each
+
+        def scored(values: np.ndarray) -> np.ndarray:
+            return values if every else values[rows]
+
+        section[name] = {**estimator_metrics(scored(run.time_s), {k: scored(v) for k, v in run.truth.items()},
+                                             {k: scored(v) for k, v in est.items() if k != "present"},
                                              input_steps_s=steps),
                          "estimate_coverage": float(np.mean(rows))}
     return section
