@@ -41,10 +41,10 @@ the sensor's INVALID bit), as a row the filter can no longer use.
 from __future__ import annotations
 
 import math
+from statistics import NormalDist
 
 import numpy as np
 import scipy.linalg as sl
-from scipy.stats import chi2
 
 from loco_core.jit import kernel
 
@@ -56,7 +56,10 @@ def chi2_threshold(false_alarm_probability: float) -> float:
     """k^2 with P(chi^2_1 > k^2) = p: the gate's threshold on one row's NIS."""
     if not 0.0 < false_alarm_probability < 1.0:
         raise ValueError(f"false-alarm probability must be in (0, 1), got {false_alarm_probability!r}")
-    return float(chi2.ppf(1.0 - false_alarm_probability, df=1))
+    # chi^2 with one degree of freedom is a squared standard normal: k = the normal's p/2 quantile
+    # (the lower tail, without the cancellation of 1 - p); stdlib, so scipy.stats is not imported
+    k = NormalDist().inv_cdf(0.5 * false_alarm_probability)
+    return k * k
 
 
 def max_adhesion_force(params, static_normal_forces: np.ndarray) -> float:

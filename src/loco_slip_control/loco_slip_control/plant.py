@@ -26,13 +26,16 @@ to the state-space response.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control as ct
 import numpy as np
 
 from loco_core.params import LocoParameters
 from loco_core.traction import max_motor_torque
 from loco_core.wheelset import wheelset_state_space
+
+if TYPE_CHECKING:   # python-control (and the matplotlib it imports) only where a model is built
+    import control as ct
 
 V_SMAX = 1.0
 """m/s: maximum allowed slip velocity, the output scaling of (5.10a)."""
@@ -86,11 +89,15 @@ def plant_scaling(params: LocoParameters, v_smax: float = V_SMAX) -> PlantScalin
 
 
 def _minimal(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> ct.StateSpace:
+    import control as ct
+
     return ct.minreal(ct.ss(A, B.reshape(-1, 1), C.reshape(1, -1), 0.0), verbose=False)
 
 
 def wheelset_plant(params: LocoParameters, v_smax: float = V_SMAX) -> WheelsetPlant:
     """Build G~, G~_d, G_new of (5.2)-(5.6), (5.19)-(5.20) from the shared A_w, B_w (4.1a)."""
+    import control as ct
+
     A_w, B_w = wheelset_state_space(params)
     r = params.geometry.r
     B_G = B_w @ np.array([0.0, 0.0, 0.0, 1.0])  # (5.2)
@@ -137,6 +144,8 @@ def transfer_function(sys: ct.StateSpace, *, integrator_tol: float = 1e-9) -> ct
     w0 = 1.0
     shape = np.polyval(num, 1j * w0) / np.polyval(den, 1j * w0)
     gain = frequency_response(sys, np.array([w0]))[0] / shape
+    import control as ct
+
     return ct.tf(num * float(gain.real), den)
 
 
