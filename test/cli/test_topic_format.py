@@ -50,3 +50,32 @@ def test_hz_lines_as_ros2_topic_hz():
     assert rate == f"average rate: {1 / periods.mean():.3f} Hz"
     assert stats == f"\tmin: 0.000900 s max: 0.001100 s std dev: {periods.std():.6f} s window: 5"
     assert float(rate.split()[2]) == pytest.approx(1000.0)
+
+
+class _DiscoveringGraph:
+    """A LiveGraph stand-in whose estimator publisher is announced only after `late_spins` spins."""
+
+    def __init__(self, late_spins: int):
+        self.spins, self.late_spins = 0, late_spins
+        self.node = self
+
+    def spin_for(self, seconds: float) -> None:
+        self.spins += 1
+
+    def topic_types(self) -> dict[str, list[str]]:
+        return {"/estimate": ["loco_msgs/msg/AdhesionEstimate"], "/rosout": ["rcl_interfaces/msg/Log"]}
+
+    def count_publishers(self, name: str) -> int:
+        return int(self.spins >= self.late_spins)
+
+    def count_subscribers(self, name: str) -> int:
+        return 1
+
+
+def test_list_waits_for_a_late_announced_publisher(monkeypatch):
+    from loco_cli.commands import topic
+
+    monkeypatch.setattr(topic, "SETTLE_S", 0.05)
+    graph = _DiscoveringGraph(late_spins=3)
+    assert topic._settled_topics(graph) == {"/estimate": (["loco_msgs/msg/AdhesionEstimate"], 1, 1)}
+    assert graph.spins >= 3

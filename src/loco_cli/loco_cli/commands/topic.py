@@ -22,6 +22,11 @@ NAME = "topic"
 HELP = "a running graph's topics: list, echo (messages as YAML), hz (rate)"
 DISCOVERY_S = 1.0
 """How long `list` (and an unknown topic) waits for discovery before answering."""
+SETTLE_S = 0.5
+DISCOVERY_LIMIT_S = 5.0
+"""`list` answers once the discovered topics and their endpoint counts have not changed for SETTLE_S
+(discovery is eventually consistent: a busy graph's endpoints can take more than DISCOVERY_S to be
+announced), and at the latest DISCOVERY_LIMIT_S after DISCOVERY_S."""
 
 
 def _graph_arguments(parser: argparse.ArgumentParser) -> None:
@@ -92,13 +97,28 @@ def _list(live, args: argparse.Namespace) -> None:
     except LiveError:
         pass
     live.spin_for(DISCOVERY_S)
-    topics = _graph_topics(live)
+    topics = _settled_topics(live)
     if not topics:
         raise LiveError(f"no topics on ROS domain {live.domain_id} (no graph running there?)")
     width = max(len(name) for name in topics)
-    for name, types in sorted(topics.items()):
-        print(f"{name.ljust(width)}  {', '.join(types)}  ({live.node.count_publishers(name)} publishers, "
-              f"{live.node.count_subscribers(name)} subscribers)")
+    for name, (types, publishers, subscribers) in sorted(topics.items()):
+        print(f"{name.ljust(width)}  {', '.join(types)}  ({publishers} publishers, {subscribers} subscribers)")
+
+
+def _settled_topics(live) -> dict[str, tuple[list[str], int, int]]:
+    """{topic: (types, publishers, subscribers)} once it stopped changing (SETTLE_S), or at DISCOVERY_LIMIT_S."""
+    def snapshot():
+        return {name: (types, live.node.count_publishers(name), live.node.count_subscribers(name))
+                for name, types in _graph_topics(live).items()}
+
+    now = time.monotonic()
+    give_up, last, since = now + DISCOVERY_LIMIT_S, snapshot(), now
+    while now < give_up and now - since < SETTLE_S:
+        live.spin_for(0.1)
+        current, now = snapshot(), time.monotonic()
+        if current != last:
+            last, since = current, now
+    return last
 
 
 def _graph_topics(live) -> dict[str, list[str]]:
