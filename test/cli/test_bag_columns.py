@@ -17,7 +17,8 @@ from collections import defaultdict
 import numpy as np
 import pytest
 
-from loco_cli.analysis import COMMAND_FIELDS, RunData, _json_safe, compute_metrics, load_run
+from loco_cli.analysis import COMMAND_FIELDS, RunData, compute_metrics, load_run
+from loco_cli.jsonsafe import json_safe
 from loco_cli.bag import BagSink, write_recording
 from loco_cli.closed_loop import OfflineLoop
 from loco_core import messages as m
@@ -164,8 +165,8 @@ def test_column_wise_analysis_equals_the_per_message_path(bags):
     assert set(new.estimates) == {"simplified", "full"}
     assert np.isnan(new.feedback["velocity"]).any()          # the fault's NaN encoders went through as NaN
     _assert_same_run(new, old)
-    metrics = json.dumps(_json_safe(compute_metrics(new)), indent=2)
-    assert metrics == json.dumps(_json_safe(compute_metrics(old)), indent=2)
+    metrics = json.dumps(json_safe(compute_metrics(new)), indent=2)
+    assert metrics == json.dumps(json_safe(compute_metrics(old)), indent=2)
 
 
 def test_a_message_of_another_layout_is_decoded_on_its_own(bags, tmp_path):

@@ -15,7 +15,6 @@ from loco_estimator.factory import estimator_parameters
 from loco_estimator.metrics import SEED
 from loco_estimator.radius import (CreepModel, WheelRadiusEstimator, calibration_adhesion_limit, creep_cap_at,
                                    creep_interval)
-from loco_cli.radius_study import run_case
 from loco_estimator.simplified import SimplifiedEstimator, static_normal_forces
 
 DT = 1e-3

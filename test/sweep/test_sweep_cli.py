@@ -19,7 +19,7 @@ import yaml
 
 from loco_cli.sweep.case import metrics_from_bag
 from loco_cli.sweep.spec import load_spec
-from loco_cli.sweep.store import json_safe
+from loco_cli.jsonsafe import json_safe
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import CONTROLLER_KINDS
 

@@ -10,8 +10,7 @@ import zlib
 import numpy as np
 import pytest
 
-from loco_core.signals import (FAULT_ESTIMATE_STALE, FAULT_INPUT_NAN, MODE_FALLBACK, NOTCH_MAX, NOTCH_MIN,
-                               Measurements, TorqueCommand)
+from loco_core.signals import (FAULT_ESTIMATE_STALE, FAULT_INPUT_NAN, MODE_FALLBACK, Measurements, TorqueCommand)
 import loco_trdp as c
 
 # Captured from the TCNopen TRDP stack (sendHello, comId 4711) on 127.0.0.1:17224; copied from

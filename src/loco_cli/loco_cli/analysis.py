@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ from loco_core import messages as m
 from loco_core.params import LocoParameters
 from loco_core.scenario import Scenario, scenario_from_text
 from loco_core.signals import MODE_FALLBACK, MODE_SLIP_CONTROL, MODE_TRACTIVE_EFFORT
+from loco_cli.jsonsafe import json_safe
 from loco_sim.truth_log import TRUTH_BAG
 
 COMMAND_FIELDS = ("torque_setpoint", "reaction_torque", "slip_ratio_reference", "detected_adhesion_level", "mode",
@@ -281,17 +281,5 @@ def compute_metrics(run: RunData) -> dict[str, Any]:
     return metrics
 
 
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, (np.floating, float)):
-        return None if not math.isfinite(float(value)) else float(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
-
-
 def write_metrics(metrics: dict[str, Any], path: Path | str) -> None:
-    Path(path).write_text(json.dumps(_json_safe(metrics), indent=2) + "\n")
+    Path(path).write_text(json.dumps(json_safe(metrics), indent=2) + "\n")

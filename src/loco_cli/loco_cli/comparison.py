@@ -7,7 +7,8 @@ from pathlib import Path
 from typing import Any
 
 
-from loco_cli.analysis import _json_safe, compute_metrics, load_run, write_metrics
+from loco_cli.analysis import compute_metrics, load_run, write_metrics
+from loco_cli.jsonsafe import json_safe
 from loco_cli.runs import run_offline
 from loco_core.params import read_yaml
 
@@ -38,7 +39,7 @@ def compare_controllers(scenario_path: Path, out: Path, *, plots: bool = False) 
 
             plot_run(run, run_dir)
         rows[kind] = _row(metrics)
-    (out / "comparison.json").write_text(json.dumps(_json_safe({"scenario": str(scenario_path), "runs": rows}),
+    (out / "comparison.json").write_text(json.dumps(json_safe({"scenario": str(scenario_path), "runs": rows}),
                                                     indent=2) + "\n")
     table = _markdown(rows, Path(scenario_path).stem)
     (out / "comparison.md").write_text(table + "\n")

@@ -36,7 +36,6 @@ def _pong(executor_kind: str) -> int:
     import rclpy
 
     from loco_ros import node_helpers as rc
-    from loco_ros.cdr import rclpy_types
     from loco_ros.process import make_executor, spin
 
     rclpy.init()
@@ -61,7 +60,7 @@ def ping_pong(executor_kind: str, domain: int, round_trips: int) -> dict[str, An
 
     from loco_ros import node_helpers as rc
     from loco_ros.cdr import rclpy_types
-    from loco_ros.process import make_executor, spin
+    from loco_ros.process import make_executor
     from loco_core import messages as m
     from loco_core.signals import Measurements
 

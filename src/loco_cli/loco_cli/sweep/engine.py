@@ -40,7 +40,8 @@ from loco_cli.sweep.case import case_dir, run_case
 from loco_cli.sweep.lock import DirectoryLock
 from loco_cli.sweep.numerics import fingerprint
 from loco_cli.sweep.spec import Case, SweepSpec
-from loco_cli.sweep.store import ResultsStore, json_safe
+from loco_cli.jsonsafe import json_safe
+from loco_cli.sweep.store import ResultsStore
 from loco_core.errors import LocoError
 
 RESULTS = "results.jsonl"

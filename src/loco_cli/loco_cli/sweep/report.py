@@ -27,7 +27,7 @@ from loco_cli.sweep import numerics
 from loco_cli.sweep.case import case_dir
 from loco_cli.sweep.engine import rerun_details, worst_cases
 from loco_cli.sweep.spec import label
-from loco_cli.sweep.store import json_safe
+from loco_cli.jsonsafe import json_safe
 from loco_core.params import ADHESION_LEVEL_NAMES
 
 CONTROLLER_ORDER = ("none", "rule_based", "pi_constant", "pi_single_curve", "seed")

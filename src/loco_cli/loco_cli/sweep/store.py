@@ -8,33 +8,16 @@ file) so that a resumed sweep reruns that case.
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from loco_cli.jsonsafe import json_safe
 from loco_core.errors import LocoError
 
 
 class StoreError(LocoError):
     """results.jsonl cannot be read or written."""
-
-
-def json_safe(value: Any) -> Any:
-    """Plain JSON types: numpy scalars and arrays converted, non-finite floats as None."""
-    if isinstance(value, dict):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return [json_safe(v) for v in value]
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(float(value)) else None
-    return value
 
 
 class ResultsStore:
