@@ -1,4 +1,4 @@
-"""Chattering of the slip controllers (issue 23, ROS-free): the table and figure in docs/controller.md.
+"""Chattering of the slip controllers (ROS-free): the table and figure in docs/controller.md.
 
     python -m loco_cli.chattering_study --out DIR      # ~1 min: two adhesion drops, four controllers
 
@@ -14,36 +14,15 @@ would ring).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 
-from loco_cli.damping_study import CASES, DROP_S, DURATION_S, STEADY_FROM_S, measure, plot, spectrum
-from loco_core.params import CONFIG_DIR
-from loco_core.scenario import load_scenario
+from loco_cli.damping_study import CASES, STEADY_FROM_S, band_peak, case_recording, measure, write_plot
 
 CONTROLLERS = {"robust": {"kind": "robust"}, "smc": {"kind": "smc"},
                "smc integral": {"kind": "smc", "smc": {"integral": True}}, "mpc": {"kind": "mpc"}}
 LOW_BAND_HZ = (2.0, 40.0)
-
-
-def run_case(level: str, controller: dict):
-    """The offline recording of one case."""
-    from loco_cli.closed_loop import OfflineLoop
-
-    scenario = dataclasses.replace(load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml"), duration_s=DURATION_S,
-                                   controller=controller, adhesion_schedule=((0.0, "dry"), (DROP_S, level)),
-                                   notch_schedule=((0.0, 8),))
-    return OfflineLoop(scenario).run()
-
-
-def low_band_peak(x: np.ndarray, dt: float) -> tuple[float, float]:
-    """(frequency, amplitude) of the largest spectral line in LOW_BAND_HZ (damping_study.spectrum)."""
-    f, a = spectrum(x, dt)
-    band = (f >= LOW_BAND_HZ[0]) & (f <= LOW_BAND_HZ[1])
-    k = int(np.argmax(np.where(band, a, 0.0)))
-    return float(f[k]), float(a[k])
 
 
 def torsional_amplitude(recording) -> float:
@@ -78,20 +57,17 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for level in CASES:
         for name, controller in CONTROLLERS.items():
-            rec = run_case(level, controller)
+            rec = case_recording(level, controller)
             recordings[level][name] = rec
             m = measure(rec, level, cached_reference_tables(rec.params))
             t = np.array([truth.stamp_ns for truth in rec.truths]) * 1e-9
             command_22 = np.array([c.torque_setpoint for c in rec.commands])[t >= STEADY_FROM_S, 3]
-            low = low_band_peak(command_22, rec.scenario.dt)
+            low = band_peak(command_22, rec.scenario.dt, LOW_BAND_HZ)
             lines = " | ".join(f"{m[k][1]:.3g} at {m[k][0]:.0f} Hz" for k in ("lambda_22", "command_22", "command_11"))
             print(f"| {level} | {name} | {lines} | {low[1]:.3g} at {low[0]:.0f} Hz | {m['lambda_22_p2p']:.4f} | "
                   f"{torsional_amplitude(rec):.4f} | {m['suppression_s']:.2f} | {m['applied_torque_mean_Nm']:.0f} |",
                   flush=True)
-    if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        plot(recordings, args.out / "chattering_study.png")
-        print(f"wrote {args.out / 'chattering_study.png'}")
+    write_plot(recordings, args.out, "chattering_study.png")
     return 0
 
 

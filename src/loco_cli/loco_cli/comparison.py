@@ -1,4 +1,4 @@
-"""The controller comparison of issue 5: the same scenario and seed under each controller kind."""
+"""The controller comparison: the same scenario and seed under each controller kind."""
 
 from __future__ import annotations
 

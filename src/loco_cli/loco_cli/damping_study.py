@@ -28,15 +28,20 @@ BAND_HZ = (40.0, 100.0)
 CASES = ("low", "very_low")
 
 
-def run_case(level: str, damping: float | None):
-    """The offline recording of one case (damping None: the default)."""
+def case_recording(level: str, controller: dict):
+    """The offline recording of one case: sec5_6 at notch 8, dry until DROP_S, then `level`, under `controller`."""
     from loco_cli.closed_loop import OfflineLoop
 
-    robust = {} if damping is None else {"torsional_damping": damping}
     scenario = dataclasses.replace(load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml"), duration_s=DURATION_S,
-                                   controller={"kind": "robust", "robust": robust},
-                                   adhesion_schedule=((0.0, "dry"), (DROP_S, level)), notch_schedule=((0.0, 8),))
+                                   controller=controller, adhesion_schedule=((0.0, "dry"), (DROP_S, level)),
+                                   notch_schedule=((0.0, 8),))
     return OfflineLoop(scenario).run()
+
+
+def run_case(level: str, damping: float | None):
+    """The case under kind robust with torsional damping `damping` (None: the default)."""
+    robust = {} if damping is None else {"torsional_damping": damping}
+    return case_recording(level, {"kind": "robust", "robust": robust})
 
 
 def spectrum(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -46,10 +51,10 @@ def spectrum(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return np.fft.rfftfreq(x.size, dt), amplitude
 
 
-def band_peak(x: np.ndarray, dt: float) -> tuple[float, float]:
-    """(frequency, amplitude) of the largest spectral line in BAND_HZ."""
+def band_peak(x: np.ndarray, dt: float, band_hz: tuple[float, float] = BAND_HZ) -> tuple[float, float]:
+    """(frequency, amplitude) of the largest spectral line in band_hz."""
     f, a = spectrum(x, dt)
-    band = (f >= BAND_HZ[0]) & (f <= BAND_HZ[1])
+    band = (f >= band_hz[0]) & (f <= band_hz[1])
     k = int(np.argmax(np.where(band, a, 0.0)))
     return float(f[k]), float(a[k])
 
@@ -120,8 +125,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     default = RobustSettings().torsional_damping
     recordings: dict = {level: {} for level in CASES}
-    print(f"| adhesion after the drop | torsional_damping, N m s/rad | lambda_22 in 40-100 Hz | lambda_11 | "
-          f"command 11 | applied torque 22 | lambda_22 peak to peak | suppression, s | mean applied torque, N m |")
+    print("| adhesion after the drop | torsional_damping, N m s/rad | lambda_22 in 40-100 Hz | lambda_11 | "
+          "command 11 | applied torque 22 | lambda_22 peak to peak | suppression, s | mean applied torque, N m |")
     print("|---|---|---|---|---|---|---|---|---|")
     for level in CASES:
         for damping in (0.0, default):
@@ -133,11 +138,16 @@ def main(argv=None) -> int:
                                                                              "applied_22"))
             print(f"| {level} | {damping:g} | {line} | {m['lambda_22_p2p']:.4f} | {m['suppression_s']:.2f} | "
                   f"{m['applied_torque_mean_Nm']:.0f} |")
-    if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        plot(recordings, args.out / "damping_study.png")
-        print(f"wrote {args.out / 'damping_study.png'}")
+    write_plot(recordings, args.out, "damping_study.png")
     return 0
+
+
+def write_plot(recordings: dict, out: Path | None, name: str) -> None:
+    """plot(recordings) as out/name, when an --out directory was given."""
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        plot(recordings, out / name)
+        print(f"wrote {out / name}")
 
 
 if __name__ == "__main__":

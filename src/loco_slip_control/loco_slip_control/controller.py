@@ -20,7 +20,7 @@ constructor (and restores its state), so compilation or the cache load precedes 
     wheelset 22 this period (T_Mref = T of Fig 2.6; `feedforward="measured"` uses
     the drive's applied-torque feedback instead).
 
-'robust' (SlipController with RobustSettings; issue 14, evidence in docs/controller.md): the
+'robust' (SlipController with RobustSettings; evidence in docs/controller.md): the
 seed's steps 1-4 with three changes:
  a. lambda_R = reference_margin x scale[level] x lambda_peak (step 2; default margin 0.7).
  b. T* is replaced by a ceiling T_c that follows T* down at once and up at most at
@@ -28,7 +28,7 @@ seed's steps 1-4 with three changes:
  c. anti-windup against the notch ceiling: while T_react > 0, a rise of T_c shifts T_react and the
     PI integrator by the same amount, so T_22 stays where the slip loop had it.
 
-'smc', 'mpc' (SlipController with the law LAW_SMC or LAW_MPC; issue 23, docs/controller.md): kind robust
+'smc', 'mpc' (SlipController with the law LAW_SMC or LAW_MPC; docs/controller.md): kind robust
 (RobustSettings: reference, ceiling, axle guard, torsional damping) with the PI on the rear axle and in the
 axle guard replaced by the sliding-mode law of smc.py ((2.16)-(2.17); SMCSettings) or the model-predictive
 law of mpc.py (MPCSettings). Besides the slip they read the estimated adhesion forces and acceleration
@@ -127,7 +127,7 @@ class RuleBasedThresholds:
 
 @dataclass(frozen=True)
 class RobustSettings:
-    """The choices of kind 'robust' (issue 14; evidence in docs/controller.md).
+    """The choices of kind 'robust' (evidence in docs/controller.md).
 
     reference_margin: lambda_R = reference_margin x scale[level] x lambda_peak (Algorithm 1 +
         Fig 5.4 as 'seed'), below the estimated peak by the estimator's slip error and wear.
@@ -184,7 +184,7 @@ class RobustSettings:
 
 @dataclass(frozen=True)
 class SMCSettings:
-    """The choices of kind 'smc' (issue 23; smc.py, derivation in smc.smc_design and docs/controller.md).
+    """The choices of kind 'smc' (smc.py, derivation in smc.smc_design and docs/controller.md).
 
     integral: the integral sliding variant (dI/dt = K / tau_I f(sigma): estimates the perturbation the
         equivalent control leaves, so the slip settles on the reference instead of within the layer).
@@ -216,7 +216,7 @@ class SMCSettings:
 
 @dataclass(frozen=True)
 class MPCSettings:
-    """The choices of kind 'mpc' (issue 23; mpc.py, design in its docstring and docs/controller.md).
+    """The choices of kind 'mpc' (mpc.py, design in its docstring and docs/controller.md).
 
     horizon: moves of the prediction, PCC periods (with the LQ terminal weight the unconstrained first
         move is the LQ feedback for any horizon; the horizon is how far ahead bounds and rates are seen).
