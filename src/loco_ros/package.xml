@@ -3,7 +3,7 @@
 <package format="3">
   <name>loco_ros</name>
   <version>0.1.0</version>
-  <description>ROS-side code shared by the locomotive wheel-slip nodes: node helpers, QoS profiles, CDR and bag types, the recorder and the component container.</description>
+  <description>ROS-side code shared by the locomotive wheel-slip nodes: node helpers, QoS profiles, the intra-process bus, the recorder and the component container.</description>
   <maintainer email="maintainers@loco-slip.dev">loco-slip maintainers</maintainer>
   <license>Apache-2.0</license>
 

@@ -19,13 +19,13 @@ import pytest
 
 from loco_cli.analysis import COMMAND_FIELDS, RunData, compute_metrics, load_run
 from loco_cli.jsonsafe import json_safe
-from loco_cli.bag import BagSink, write_recording
-from loco_cli.closed_loop import OfflineLoop
+from loco_offline.bag_sink import BagSink, write_recording
+from loco_offline.closed_loop import OfflineLoop
 from loco_core import messages as m
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import load_scenario, scenario_from_text
-from loco_ros.bag import BagError, BagWriter, read_bag, read_columns, read_raw
-from loco_ros.typestore import shared_typestore
+from loco_bag.bag import BagError, BagWriter, read_bag, read_columns, read_raw
+from loco_bag.typestore import shared_typestore
 from loco_sim.faults import SensorFault
 
 SCENARIO = CONFIG_DIR / "scenarios" / "sec5_6.yaml"

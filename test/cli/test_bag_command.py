@@ -12,12 +12,12 @@ import shutil
 import pytest
 import yaml
 
-from loco_cli.bag import write_recording
-from loco_cli.closed_loop import OfflineLoop
+from loco_offline.bag_sink import write_recording
+from loco_offline.closed_loop import OfflineLoop
 from loco_cli.main import main
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import load_scenario
-from loco_ros.bag import BagWriter, read_bag, read_raw, scan_mcap
+from loco_bag.bag import BagWriter, read_bag, read_raw, scan_mcap
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,8 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 
 from loco_core import messages as m
 from loco_core.signals import TorqueCommand
-from loco_ros.bag import read_bag
-from loco_ros.typestore import typestore
+from loco_bag.bag import read_bag
+from loco_bag.typestore import typestore
 
 
 def test_relative_and_absolute_names_read_alike(tmp_path):

@@ -9,7 +9,7 @@ import gc
 
 import pytest
 
-from loco_cli.closed_loop import OfflineLoop
+from loco_offline.closed_loop import OfflineLoop
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import load_scenario
 from loco_sim.faults import SensorFault

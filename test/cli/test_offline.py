@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
-from loco_cli.closed_loop import OfflineLoop
+from loco_offline.closed_loop import OfflineLoop
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import load_scenario
 from loco_estimator.metrics import estimator_metrics
@@ -127,7 +127,7 @@ def test_metrics_are_physical(short_run, direct):
 @pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
 def test_bag_opens_with_rosbags_and_holds_the_run(short_run, direct):
     """Every period on every topic, and the recorded estimate and command are the in-process ones exactly."""
-    from loco_ros.bag import read_bag
+    from loco_bag.bag import read_bag
 
     bag = read_bag(short_run / "bag")
     for topic in ("motor_feedback", "imu", "radar/ground_speed", "estimate", "torque_command", "sim/ground_truth"):

@@ -39,8 +39,8 @@ def test_workers_write_every_figure_one_process_writes(short_run, tmp_path, monk
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     from loco_cli.analysis import load_run
-    from loco_cli.bag import BagSink
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.bag_sink import BagSink
+    from loco_offline.closed_loop import OfflineLoop
     from loco_core.params import CONFIG_DIR
     from loco_core.scenario import scenario_from_text
 

@@ -15,12 +15,12 @@ import pytest
 from loco_cli import analysis
 from loco_cli.analysis import (Envelope, FigureSamples, RunData, RunStream, Strided, analyse, compute_metrics,
                                load_run)
-from loco_cli.bag import BagSink
-from loco_cli.closed_loop import OfflineLoop
+from loco_offline.bag_sink import BagSink
+from loco_offline.closed_loop import OfflineLoop
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import scenario_from_text
-from loco_ros.bag import BagWriter, read_raw
-from loco_ros.typestore import shared_typestore
+from loco_bag.bag import BagWriter, read_raw
+from loco_bag.typestore import shared_typestore
 from loco_sim.truth_log import TRUTH_BAG
 
 SCENARIO = CONFIG_DIR / "scenarios" / "sec5_6.yaml"
@@ -186,7 +186,7 @@ def test_a_bag_out_of_stamp_order_is_read_whole(bag, tmp_path, monkeypatch):
 def test_a_sqlite3_bag_is_read_through_rosbags(bag, tmp_path):
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-    from loco_ros.typestore import typestore
+    from loco_bag.typestore import typestore
 
     store = typestore()
     with Reader(bag) as reader, Writer(tmp_path / "db", version=8, storage_plugin=StoragePlugin.SQLITE3) as writer:

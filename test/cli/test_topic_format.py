@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from loco_cli.commands.topic import hz_text, yaml_text
-from loco_ros.cdr import from_cdr, to_cdr, wire_types
+from loco_bag.cdr import from_cdr, to_cdr, wire_types
 
 
 def _diagnostics():

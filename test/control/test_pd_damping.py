@@ -27,7 +27,7 @@ import pytest
 import yaml
 from scipy import signal
 
-from loco_cli.closed_loop import OfflineLoop
+from loco_offline.closed_loop import OfflineLoop
 from loco_core.params import CONFIG_DIR, DEFAULT_PARAMETERS_FILE, load_parameters
 from loco_core.scenario import scenario_from_mapping
 from loco_core.wheelset import torsional_frequencies_hz

@@ -199,7 +199,7 @@ def test_the_reference_margin_is_what_keeps_worn_wheels_within_the_seeds_suppres
     from loco_cli.damping_study import suppression_s
     from loco_core.params import CONFIG_DIR
     from loco_core.scenario import load_scenario
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
     from loco_slip_control.reference import cached_reference_tables
 
     base = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml")

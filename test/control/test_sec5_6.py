@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from loco_cli.closed_loop import OfflineLoop
+from loco_offline.closed_loop import OfflineLoop
 from loco_core import messages
 from loco_core.params import CONFIG_DIR
 from loco_core.polach import curves

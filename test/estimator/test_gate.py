@@ -230,7 +230,7 @@ def test_the_controller_rides_out_rejections_and_falls_back_when_they_persist():
     not in the controller's invalid mask: slip control goes on, as through a stale radar) until the rejection
     has lasted gate_persistence_s; then RADAR_INVALID puts the controller in fallback until the radar is back.
     The velocity estimate stays within the seed's 0.008 m/s of the truth throughout (it was 1e5 m/s)."""
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
     from loco_sim.faults import SensorFault
 
     scenario = _short_sec5_6(0.8)
@@ -255,7 +255,7 @@ def test_the_controller_rides_out_rejections_and_falls_back_when_they_persist():
 def test_no_rejection_in_sec5_6():
     """The seed's closed loop (adhesion drops, wet slip, notch 8) with the seed's sensor noise: nothing is
     rejected (expected false alarms at p_fa = 1e-6 over its ~6e4 noise-dominated row samples: 0.06)."""
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
     from loco_core.scenario import load_scenario
 
     rec = OfflineLoop(load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml")).run()

@@ -194,7 +194,7 @@ def test_coasting_calibrates_the_worn_wheels(params, reduced):
 def _sec4_8(errors, **config):
     """Both estimators on sec4_8 with the wheels worn by `errors` and EstimatorConfig `config`: per kind the max
     slip-ratio error after 0.35 s, the slip-ratio bias after 8 s, the max adhesion-force error after convergence."""
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
     from loco_estimator.full import FullEstimator
 
     data = yaml.safe_load((CONFIG_DIR / "scenarios" / "sec4_8.yaml").read_text())
@@ -239,7 +239,7 @@ def test_worn_wheels_bias_sec4_8s_slip_ratios_and_known_radii_remove_it():
 def test_a_calibration_while_coasting_keeps_a_later_slip_within_the_seeds_figure():
     """6 s coasting at 5 m/s on level track, then notch 8 on low adhesion (slip up to lambda 1.7), wheels worn by
     WEAR: with the calibration on, the slip-ratio error stays within the seed's 0.026 (without it, 0.029)."""
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
 
     data = yaml.safe_load((CONFIG_DIR / "scenarios" / "sec4_8.yaml").read_text())
     data.update({"wheel_radius_error": list(WEAR), "rail_angle_rad": 0.0, "initial_velocity_mps": 5.0,
@@ -277,7 +277,7 @@ def test_worn_closed_loop_learns_the_factors_and_keeps_them_through_an_adhesion_
     first sample's error is the slowest wheel's wear, unknowable then); the factors learn 1 + e to within
     max_creep plus the seed's velocity accuracy over the speed, are not reset by the adhesion change, and the
     slip-ratio bias after 4 s is within the same bound (without calibration it is ~e)."""
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
 
     data = yaml.safe_load((CONFIG_DIR / "scenarios" / "sec5_6.yaml").read_text())
     data.update({"wheel_radius_error": list(wear), "initial_velocity_mps": 6.0, "duration_s": 8.0,

@@ -49,7 +49,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from loco_cli.closed_loop import OfflineLoop
+from loco_offline.closed_loop import OfflineLoop
 from loco_core import messages
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import load_scenario

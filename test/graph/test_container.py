@@ -7,7 +7,7 @@ import pytest
 
 from graph_helpers import short_scenario
 from loco_core.signals import TIMING_CODES
-from loco_ros.bag import read_bag
+from loco_bag.bag import read_bag
 from loco_ros.container import parse_components
 from loco_ros.node_helpers import NodeError
 from loco_estimator.node import EstimatorNode

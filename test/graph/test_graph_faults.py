@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from graph_helpers import ROOT, short_scenario
-from loco_ros.bag import read_bag
+from loco_bag.bag import read_bag
 from loco_cli.graph import Graph, GraphConfig, run_graph
 from loco_core.signals import SIM_FALLBACK_TORQUE, STATUS_RADAR_STALE
 from loco_core.traction import torque_setpoint

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from loco_core.topics import TOPIC_TYPES
-from loco_ros.bag import read_bag
-from loco_cli.closed_loop import OfflineLoop
+from loco_bag.bag import read_bag
+from loco_offline.closed_loop import OfflineLoop
 from loco_core import messages as m
 from loco_core.signals import (FAULT_INPUT_NAN, STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED, STATUS_MOTOR_INVALID,
                                TIMING_CODES)
@@ -142,7 +142,7 @@ def test_an_out_of_range_notch_through_the_sim_node_never_raises_the_torque(lock
 
     from loco_cli.graph import GraphConfig, run_graph
     from loco_core.signals import FAULT_INPUT_OUT_OF_RANGE
-    from loco_ros.bag import BagWriter, read_raw
+    from loco_bag.bag import BagWriter, read_raw
 
     _, out, _ = lockstep_run
     run = tmp_path / "bad_notch"

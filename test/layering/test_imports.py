@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[2] / "src"
-PROJECT = ("loco_core", "loco_trdp", "loco_pcc", "loco_ros", "loco_sim", "loco_estimator", "loco_slip_control",
-           "loco_pcc_bridge", "loco_cli")
+PROJECT = ("loco_core", "loco_bag", "loco_trdp", "loco_pcc", "loco_ros", "loco_sim", "loco_estimator", "loco_slip_control",
+           "loco_offline", "loco_pcc_bridge", "loco_cli")
 
 
 def imported_roots(package: str) -> dict[str, set[str]]:
@@ -48,6 +48,21 @@ def test_loco_core_depends_on_no_other_project_package():
     assert offending("loco_core", {"numpy", "scipy", "yaml", "numba"}) == {}
 
 
+def test_loco_bag_is_ros_free_and_needs_only_loco_core_and_rosbags():
+    assert offending("loco_bag", {"numpy", "yaml", "rosbags", "loco_core"}) == {}
+
+
+ROS_ROOTS = {"rclpy", "rcl_interfaces", "rosgraph_msgs", "builtin_interfaces", "std_msgs", "sensor_msgs",
+             "geometry_msgs", "diagnostic_msgs", "loco_msgs", "loco_ros"}
+
+
+def test_ros_is_imported_only_by_loco_ros_the_nodes_and_the_command():
+    """Everything else (cores, PCC sides' cores, bag and type I/O) runs without the ROS runtime."""
+    users = {path for package in PROJECT if package not in ("loco_ros", "loco_cli")
+             for path, roots in imported_roots(package).items() if roots & ROS_ROOTS}
+    assert {path for path in users if not path.endswith("/node.py")} == set()
+
+
 def test_loco_trdp_is_ros_free_and_needs_only_loco_core():
     assert offending("loco_trdp", {"numpy", "loco_core"}) == {}
 
@@ -59,7 +74,7 @@ def test_loco_pcc_is_ros_free_and_below_every_pcc_side():
         assert any("loco_pcc" in roots for roots in imported_roots(side).values()), side
 
 
-PCC_SIDES = ("loco_cli/loco_cli/closed_loop.py", "loco_sim/loco_sim/node.py", "loco_sim/loco_sim/pcc_emulator.py",
+PCC_SIDES = ("loco_offline/loco_offline/closed_loop.py", "loco_sim/loco_sim/node.py", "loco_sim/loco_sim/pcc_emulator.py",
              "loco_pcc_bridge/loco_pcc_bridge/node.py")
 
 

@@ -1,4 +1,4 @@
-"""A bag whose writer died: loco_ros.bag.reindex recovers every message of every whole chunk.
+"""A bag whose writer died: loco_bag.bag.reindex recovers every message of every whole chunk.
 
 Truncated copies of a bag (each a prefix of the file, which is what a writer killed at that
 moment leaves, since it only appends) are rebuilt and read back with rosbags; the expected
@@ -23,7 +23,7 @@ import pytest
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Reader
 
-from loco_ros.bag import BagError, BagWriter, needs_reindex, reindex, scan_mcap
+from loco_bag.bag import BagError, BagWriter, needs_reindex, reindex, scan_mcap
 
 ROOT = Path(__file__).resolve().parents[2]
 NOTCH_QOS = Qos(history=QosHistory.KEEP_LAST, depth=7, reliability=QosReliability.BEST_EFFORT,
@@ -201,7 +201,7 @@ def test_scan_counts_without_writing(written, tmp_path):
 # ---------------------------------------------------------------- the flush interval, with a real SIGKILL
 WRITER = textwrap.dedent("""
     import sys, time
-    from loco_ros.bag import BagWriter
+    from loco_bag.bag import BagWriter
     interval = None if sys.argv[2] == "none" else float(sys.argv[2])
     bag = BagWriter(sys.argv[1], chunk_bytes=1 << 20, flush_interval_s=interval).__enter__()
     print("writing", flush=True)

@@ -1,4 +1,4 @@
-"""The generated CDR codecs (loco_ros.cdr_codegen, used by loco_ros.cdr) against two oracles:
+"""The generated CDR codecs (loco_bag.cdr_codegen, used by loco_bag.cdr) against two oracles:
 rosbags (byte for byte) and rclpy's own serialiser (Fast CDR: each decodes what the other encodes). Every message type of the graph, with every
 field filled with distinct values, and with empty and odd-length strings and sequences, which
 move every later field's alignment."""
@@ -8,9 +8,9 @@ from __future__ import annotations
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
-from loco_ros import cdr
-from loco_ros.cdr_codegen import codec
-from loco_ros.typestore import shared_typestore
+from loco_bag import cdr
+from loco_bag.cdr_codegen import codec
+from loco_bag.typestore import shared_typestore
 from msg_samples import ALL_TOPICS, assert_same_fields, make_sample, type_name
 
 STORE = shared_typestore()

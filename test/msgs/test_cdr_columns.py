@@ -1,4 +1,4 @@
-"""loco_ros.cdr_columns against rosbags: n messages encoded at once are the bytes of n serialize_cdr
+"""loco_bag.cdr_columns against rosbags: n messages encoded at once are the bytes of n serialize_cdr
 calls, and decoded at once they are the fields deserialize_cdr gives, for every per-sample type the
 offline bag writes, with distinct values in every field."""
 
@@ -9,9 +9,9 @@ import pytest
 
 from loco_core import messages as m
 from loco_core.signals import Estimate, Measurements, TorqueCommand
-from loco_ros.cdr import wire_types as t
-from loco_ros.cdr_columns import RecordLayout, stamp_columns, stamps_ns
-from loco_ros.typestore import shared_typestore
+from loco_bag.cdr import wire_types as t
+from loco_bag.cdr_columns import RecordLayout, stamp_columns, stamps_ns
+from loco_bag.typestore import shared_typestore
 
 STORE = shared_typestore()
 N = 7

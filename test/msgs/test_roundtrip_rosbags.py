@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
-from loco_ros import typestore as bagtypes
+from loco_bag import typestore as bagtypes
 from msg_samples import ALL_TOPICS, LOCO_TOPICS, assert_same_fields, make_sample, type_name
 
 TYPESTORE = bagtypes.typestore()

@@ -133,7 +133,7 @@ def start(harness) -> None:
 
 
 def command_msg(stamp_ns: int, torque=(1.0, 2.0, 3.0, 4.0)):
-    from loco_ros.cdr import rclpy_types
+    from loco_ros.node_helpers import rclpy_types
 
     return m.torque_command_msg(rclpy_types, TorqueCommand(stamp_ns=stamp_ns, torque_setpoint=np.array(torque),
                                                            mode=MODE_SLIP_CONTROL))

@@ -21,7 +21,7 @@ import yaml
 from loco_core.signals import MODE_FALLBACK
 import loco_trdp as c
 from loco_trdp.udp import Endpoint
-from loco_ros.bag import read_bag
+from loco_bag.bag import read_bag
 from loco_core.scenario import load_scenario
 from loco_pcc.clock import LINK_UP_PERIODS
 from loco_sim.pcc_emulator import SUMMARY_FILE, EmulatorConfig, PccEmulator

@@ -141,7 +141,7 @@ def test_bridge_killed_emulator_falls_back_within_the_watchdog_and_ramps_to_zero
         graph.nodes["loco_pcc_bridge"].process.kill()
         summary = graph._wait(graph.emulator_finished, 60, "the emulator did not finish", ("loco_pcc_bridge",))
         graph.stop()
-    from loco_ros.bag import read_bag
+    from loco_bag.bag import read_bag
 
     event = summary["fallback_events"][-1]
     assert event["resumed_period"] is None                             # no command came back
@@ -159,7 +159,7 @@ def test_emulator_killed_diagnostics_go_stale_and_no_command_is_computed(tmp_pat
     from diagnostic_msgs.msg import DiagnosticStatus
 
     from loco_cli.analysis import diagnostics_messages
-    from loco_ros.bag import read_bag
+    from loco_bag.bag import read_bag
 
     with _hil_graph(tmp_path, 10.0, "all") as graph:
         graph.wait_connected(60)
@@ -303,7 +303,7 @@ def test_a_stop_mid_run_leaves_in_the_bag_everything_that_went_over_the_wire(tmp
     from loco_cli.analysis import diagnostics_messages
     from loco_cli.graph import Graph, GraphConfig, free_udp_ports
     from loco_core.signals import MODE_FALLBACK
-    from loco_ros.bag import read_bag
+    from loco_bag.bag import read_bag
 
     pcc = WirePcc()
     (bridge_port,) = free_udp_ports(1)

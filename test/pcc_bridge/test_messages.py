@@ -13,7 +13,7 @@ import loco_trdp as c
 from loco_pcc_bridge.link import LinkConfig, TrdpPort
 from loco_pcc_bridge.messages import SampleMessages
 from loco_trdp.udp import Endpoint
-from loco_ros.cdr import from_cdr
+from loco_bag.cdr import from_cdr
 from loco_sim.faults import SensorFault
 from loco_sim.simulator import Simulator
 
@@ -55,7 +55,7 @@ def scenario_period(scenario) -> int:
                                    SensorFault("motor_nan", 0.002, 0.004), SensorFault("imu_nan", 0.0, 0.003)],
                          ids=["no_fault", "radar_silent", "motor_nan", "imu_nan"])
 def test_same_topics_order_and_cdr_as_the_sim_node(fault):
-    from loco_ros.cdr import to_cdr
+    from loco_bag.cdr import to_cdr
     from loco_sim.port import SimPlant
     from loco_sim.sources import SimFrames
 
@@ -66,12 +66,20 @@ def test_same_topics_order_and_cdr_as_the_sim_node(fault):
     for k, (stamp, messages) in enumerate(bridged):
         frame = frames.frame(plant.sample())
         expected = [(topic, data) for topic, data in frame.messages if topic != "sim/ground_truth"]
-        if frame.notch is not None:
-            expected.insert(0, ("notch", to_cdr(from_cdr(_rclpy_to_cdr(frame.notch), "loco_msgs/msg/NotchCommand"))))
+        if frame.notch is not None:     # the CDR rclpy gives the same NotchCommand
+            from loco_core import messages as m
+            from loco_ros.node_helpers import rclpy_types
+
+            by_rclpy = _rclpy_to_cdr(m.notch_msg(rclpy_types, stamp, from_cdr(frame.notch, NOTCH).notch))
+            assert to_cdr(from_cdr(by_rclpy, NOTCH)) == frame.notch
+            expected.insert(0, ("notch", frame.notch))
         assert frame.stamp_ns == stamp
         assert [t for t, _ in messages] == [t for t, _ in expected], k
         assert messages == expected, k
         plant.advance(np.full(4, 1500.0), False)
+
+
+NOTCH = "loco_msgs/msg/NotchCommand"
 
 
 def _rclpy_to_cdr(msg) -> bytes:

@@ -10,7 +10,7 @@ import pytest
 from loco_core import messages as m
 from loco_core.signals import Measurements
 from loco_ros import intra, node_helpers as rc
-from loco_ros.cdr import to_cdr, wire_types
+from loco_bag.cdr import to_cdr, wire_types
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 

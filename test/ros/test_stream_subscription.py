@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from loco_ros import node_helpers as rc
-from loco_ros.cdr import to_cdr, wire_types
+from loco_bag.cdr import to_cdr, wire_types
 from loco_core import messages as m
 from loco_core.signals import Measurements
 

@@ -79,7 +79,7 @@ def test_the_estimator_keeps_the_nominal_radius():
     """With all wheels 1 % larger, the estimator, which knows only r, reads the wheels' surface speed from the
     encoders as r omega: 1 / (1 + e) of the true one. Without wear its surface speed is exact to 1e-6 in this
     noise-free run; with it, the bias is -e / (1 + e) to within 1 % of e."""
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
 
     e = 0.01
     bias = {}

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Iterable, Iterator
 
 import numpy as np
-from loco_ros.bag import BagError, ColumnReader, TopicColumns, read_columns
+from loco_bag.bag import BagError, ColumnReader, TopicColumns, read_columns
 from loco_core import AXLES
 from loco_core import messages as m
 from loco_core.params import LocoParameters
@@ -63,7 +63,7 @@ ALIGN_FIELDS = {"motor_feedback": FEEDBACK_FIELDS, "estimate": ESTIMATE_FIELDS, 
                 "torque_command": COMMAND_FIELDS}
 """The fields each aligned topic gives the run."""
 WANTED = {"scenario": None, "sim/ground_truth": TRUTH_FIELDS, **ALIGNED}
-"""What the analysis reads of a bag: per topic, the fields (loco_ros.bag.read_columns), or None for whole messages."""
+"""What the analysis reads of a bag: per topic, the fields (loco_bag.bag.read_columns), or None for whole messages."""
 
 
 @dataclass
@@ -135,7 +135,7 @@ def load_run(bag_path: Path | str, truth_path: Path | str | None = None) -> RunD
     """The run of a bag, whole; the ground truth from the bag, else from `truth_path` (default: DIR/truth beside
     it, which the sim node with `truth_bag` and the PCC emulator write, loco_sim.truth_log).
 
-    The bag is read column-wise (loco_ros.bag.read_columns): only the fields below, as arrays."""
+    The bag is read column-wise (loco_bag.bag.read_columns): only the fields below, as arrays."""
     bag_path = Path(bag_path)
     topics = read_columns(bag_path, WANTED)
     if "scenario" not in topics or not topics["scenario"].messages:
@@ -186,7 +186,7 @@ def diagnostics(bag_path: Path) -> Iterator[Any]:
     """
     from rosbags.rosbag2 import Reader
 
-    from loco_ros.typestore import shared_typestore
+    from loco_bag.typestore import shared_typestore
 
     store = shared_typestore()
     with Reader(bag_path) as reader:
@@ -631,7 +631,7 @@ class _LinkHealth:
 
     def result(self) -> dict[str, Any]:
         from loco_pcc_bridge.link import LINK_STATES
-        from loco_ros.cdr import wire_types
+        from loco_bag.cdr import wire_types
 
         status_type = wire_types("diagnostic_msgs/msg/DiagnosticStatus")
         names = {getattr(status_type, name): name for name in LINK_STATES}

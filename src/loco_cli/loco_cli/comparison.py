@@ -9,7 +9,7 @@ from typing import Any
 
 from loco_cli.analysis import compute_metrics, load_run, write_metrics
 from loco_cli.jsonsafe import json_safe
-from loco_cli.runs import run_offline
+from loco_offline.runs import run_offline
 from loco_core.params import read_yaml
 
 ORDER = ("none", "rule_based", "pi_constant", "pi_single_curve", "seed", "robust", "smc", "mpc")   # every CONTROLLER_KINDS

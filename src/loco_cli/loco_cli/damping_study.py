@@ -30,7 +30,7 @@ CASES = ("low", "very_low")
 
 def case_recording(level: str, controller: dict):
     """The offline recording of one case: sec5_6 at notch 8, dry until DROP_S, then `level`, under `controller`."""
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
 
     scenario = dataclasses.replace(load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml"), duration_s=DURATION_S,
                                    controller=controller, adhesion_schedule=((0.0, "dry"), (DROP_S, level)),

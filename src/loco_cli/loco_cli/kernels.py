@@ -22,7 +22,7 @@ COMPLETE = ".complete"
 
 def compile_all() -> float:
     """Build every core once (compiling or loading its kernels); returns the seconds it took."""
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
     from loco_core.params import CONFIG_DIR
     from loco_core.scenario import load_scenario
     from loco_estimator.factory import build_estimators

@@ -154,7 +154,7 @@ class LiveGraph:
         return {name: types for name, types in self.node.get_topic_names_and_types()}
 
     def subscribe(self, topic: str, type_name: str, callback: Callable[[Any], None], *, qos, raw: bool = True):
-        from loco_ros.cdr import rclpy_types
+        from loco_ros.node_helpers import rclpy_types
 
         return self.node.create_subscription(rclpy_types(type_name), topic, callback, qos, raw=raw)
 
@@ -187,7 +187,7 @@ def _taken_by_hand(_data: bytes) -> None:
 
 
 def decode(data: bytes, type_name: str) -> Any:
-    from loco_ros.cdr import from_cdr
+    from loco_bag.cdr import from_cdr
 
     return from_cdr(data, type_name)
 
@@ -206,7 +206,7 @@ class GraphStatus:
     """
 
     def __init__(self, label: str, *, duration_s: float | None, hil: bool, estimate: bool, line=None):
-        from loco_cli.progress import StatusLine
+        from loco_offline.progress import StatusLine
 
         self.label, self.duration_s, self.hil, self.read_estimate = label, duration_s, hil, estimate
         self.line = line or StatusLine()
@@ -282,7 +282,7 @@ class GraphStatus:
 
     def _on_diagnostics(self, data: bytes, info: dict) -> None:
         from loco_pcc_bridge.link import LINK_STATES
-        from loco_ros.cdr import wire_types
+        from loco_bag.cdr import wire_types
 
         msg = decode(data, "diagnostic_msgs/msg/DiagnosticArray")
         if not msg.status:
@@ -317,7 +317,7 @@ class GraphStatus:
 
     # ------------------------------------------------------------ the line
     def _draw(self) -> None:
-        from loco_cli.progress import slip_text
+        from loco_offline.progress import slip_text
 
         parts = [self.label]
         estimate = decode(self._estimate, "loco_msgs/msg/AdhesionEstimate") if self._estimate else None

@@ -29,7 +29,7 @@ CASES = {"nominal": (0.0, 0.0, 0.0, 0.0), "all +1 %": (0.01,) * 4, "all -1 %": (
 
 def run_case(errors, *, give_factors: bool = False, uncalibrated: bool = False) -> dict:
     """Metrics of both estimators on sec4_8 with the wheels worn by `errors`."""
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
     from loco_estimator.core import EstimatorConfig
     from loco_estimator.factory import estimator_parameters
     from loco_estimator.full import FullEstimator

@@ -1,7 +1,7 @@
 """The loco_msgs `.msg` files, read without ROS: where they are and the constants they define.
 
 The `.msg` files in `src/loco_msgs/msg` are the single source of the interface: rosidl
-generates the rclpy classes from them, `loco_ros.typestore` registers the same text with
+generates the rclpy classes from them, `loco_bag.typestore` registers the same text with
 rosbags, and the ROS-free cores take their constants (status bits, level codes, modes,
 flags) from here, so no number is written twice.
 """

@@ -19,7 +19,7 @@ from loco_core.realtime import freeze_startup_heap
 from loco_estimator.factory import build_estimators
 from loco_estimator.sync import SYNC_MODES, InputSync
 from loco_ros import node_helpers as rc
-from loco_ros.cdr import to_cdr, wire_types
+from loco_bag.cdr import to_cdr, wire_types
 from loco_ros.process import main as process_main
 
 NODE_NAME = "loco_estimator"

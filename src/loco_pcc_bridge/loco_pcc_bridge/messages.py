@@ -1,6 +1,6 @@
 """A received sample as the messages the sim node publishes for a period, and the link's diagnostics: CDR, no rclpy.
 
-Same builders (loco_core.messages), same types and serialisation (loco_ros.cdr.wire_types,
+Same builders (loco_core.messages), same types and serialisation (loco_bag.cdr.wire_types,
 to_cdr), same order as loco_sim's SimSource: `notch` when it changed, `radar/ground_speed`
 when the frame carries a new radar sample (stamped with its radar time), `imu`,
 `motor_feedback` last (the PCC tick the estimator and controller fire on). The sensor noise
@@ -16,7 +16,7 @@ from loco_core import messages as m
 from loco_core.scenario import Scenario
 from loco_core.signals import Measurements, TorqueCommand
 from loco_pcc_bridge.link import LinkStatus, Sample
-from loco_ros.cdr import from_cdr, to_cdr, wire_types
+from loco_bag.cdr import from_cdr, to_cdr, wire_types
 
 
 class SampleMessages:

@@ -29,7 +29,7 @@ from loco_pcc.loop import PccLoop
 from loco_pcc_bridge.link import LINK_PARAMETERS, LinkConfig, TrdpPort
 from loco_pcc_bridge.messages import SampleMessages, diagnostics_cdr
 from loco_ros import intra, node_helpers as rc
-from loco_ros.cdr import rclpy_types
+from loco_ros.node_helpers import rclpy_types
 from loco_ros.process import main as process_main
 from loco_ros.qos import topic_qos
 

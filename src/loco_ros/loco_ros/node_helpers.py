@@ -6,6 +6,8 @@ timers into calls of the ROS-free cores (loco_sim, loco_estimator, loco_slip_con
 
 from __future__ import annotations
 
+import functools
+import importlib
 import json
 import math
 import sys
@@ -22,7 +24,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 
 from loco_core.errors import LocoError
 from loco_ros import intra
-from loco_ros.cdr import from_cdr, rclpy_types
+from loco_bag.cdr import from_cdr
 from loco_ros.qos import LATEST, topic_qos
 
 EXIT_FATAL = 1
@@ -30,6 +32,13 @@ EXIT_FATAL = 1
 
 GRAPH_LINE_PREFIX = "loco-graph: "
 """Nodes print one JSON line with this prefix on stdout when they finish (the orchestrator reads it)."""
+
+
+@functools.cache
+def rclpy_types(name: str) -> Any:
+    """The rclpy class of a full type name ("sensor_msgs/msg/JointState"): the rclpy resolver for loco_core.messages."""
+    package, kind, cls = name.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), cls)
 
 
 class NodeError(LocoError):

@@ -38,15 +38,15 @@ from rclpy.clock import Clock, ClockType
 
 from loco_core.topics import HEADERLESS, TOPIC_TYPES
 from loco_ros import node_helpers as rc
-from loco_ros.bag import BagWriter
+from loco_bag.bag import BagWriter
 
 DRAIN_QUIET_S = 0.5
 DRAIN_MAX_S = 10.0
 NODE_NAME = "loco_recorder"
 CHUNK_BYTES = 16 * 1024
-"""MCAP chunk size: small, so that a chunk's close fits in a PCC period's slack (loco_ros.bag.BagWriter)."""
+"""MCAP chunk size: small, so that a chunk's close fits in a PCC period's slack (loco_bag.bag.BagWriter)."""
 FLUSH_INTERVAL_S = 1.0
-"""At most this long between two flushes of the bag file (what a crash can lose; loco_ros.bag.BagWriter)."""
+"""At most this long between two flushes of the bag file (what a crash can lose; loco_bag.bag.BagWriter)."""
 
 
 def header_stamp_ns(data: bytes) -> int:

@@ -26,7 +26,7 @@ from loco_core.realtime import freeze_startup_heap
 from loco_core.signals import TIMING_CODES
 from loco_core.topics import BY_NAME
 from loco_ros import node_helpers as rc
-from loco_ros.cdr import rclpy_types
+from loco_ros.node_helpers import rclpy_types
 from loco_ros.process import main as process_main
 from loco_pcc.clock import LINK_START_TIMEOUT_S
 from loco_pcc.loop import PccLoop

@@ -15,8 +15,8 @@ import numpy as np
 from loco_core import messages as m
 from loco_core.errors import LocoError
 from loco_core.scenario import Scenario, load_scenario, scenario_from_text
-from loco_ros.bag import BagError, read_raw
-from loco_ros.cdr import from_cdr, rclpy_types, to_cdr, wire_types
+from loco_bag.bag import BagError, read_raw
+from loco_bag.cdr import from_cdr, to_cdr, wire_types
 from loco_sim.faults import SensorFault
 from loco_sim.pcc import PccConfig, PccSupervisor
 from loco_sim.port import SimPlant, SimPort, SimSample
@@ -27,7 +27,7 @@ from loco_sim.truth_log import TRUTH_BAG, TruthLog
 class Frame:
     stamp_ns: int
     messages: list[tuple[str, bytes]]
-    notch: Any = None          # the NotchCommand (rclpy message or CDR bytes) when the notch changes
+    notch: bytes | None = None     # the NotchCommand's CDR bytes when the notch changes
 
 
 class StandIn:
@@ -96,7 +96,7 @@ class SimFrames:
         change = None
         if sample.notch != self._last_notch:
             self._last_notch = sample.notch
-            change = m.notch_msg(rclpy_types, stamp, sample.notch)
+            change = to_cdr(m.notch_msg(wire_types, stamp, sample.notch))
         return Frame(stamp, [(topic, to_cdr(msg)) for topic, msg in out], change)
 
 

@@ -16,7 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from loco_core import messages as m
-from loco_ros.bag import BagWriter
+from loco_bag.bag import BagWriter
 
 TRUTH_BAG = "truth"
 """Directory name of the truth bag inside a run directory."""

@@ -19,7 +19,7 @@ from typing import Any
 from loco_core import messages as m
 from loco_core.realtime import freeze_startup_heap
 from loco_ros import node_helpers as rc
-from loco_ros.cdr import to_cdr, wire_types
+from loco_bag.cdr import to_cdr, wire_types
 from loco_ros.process import main as process_main
 from loco_slip_control.controller import build_controller
 from loco_slip_control.pairing import StampPairing

@@ -1,4 +1,4 @@
-"""`loco bench cdr`: the generated CDR codecs (loco_ros.cdr_codegen) against rosbags' serialiser, on the messages a
+"""`loco bench cdr`: the generated CDR codecs (loco_bag.cdr_codegen) against rosbags' serialiser, on the messages a
 PCC period carries, side by side in one process: encode and decode, µs per message (median of rounds).
 
 Every period each node encodes what it publishes and decodes what it takes (six samples round the loop, and
@@ -15,8 +15,8 @@ import numpy as np
 
 from loco_core import messages as m
 from loco_core.signals import Estimate, Measurements, TorqueCommand
-from loco_ros.cdr import _codec, wire_types
-from loco_ros.typestore import shared_typestore
+from loco_bag.cdr import _codec, wire_types
+from loco_bag.typestore import shared_typestore
 
 ROUNDS = 7
 MESSAGES_PER_ROUND = 2000

@@ -14,13 +14,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from loco_cli.closed_loop import OfflineLoop
+from loco_offline.closed_loop import OfflineLoop
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import load_scenario, scenario_from_mapping
 from loco_cli.benchmarks.controller_step import bench_controller
 
 LOCO = [sys.executable, "-m", "loco_cli.main"]
-IMPORTS = [sys.executable, "-c", "import loco_cli.closed_loop, loco_cli.bag, loco_cli.report, loco_cli.plots"]
+IMPORTS = [sys.executable, "-c", "import loco_offline.closed_loop, loco_offline.bag_sink, loco_cli.report, loco_cli.plots"]
 
 
 def run(args) -> dict:

@@ -72,7 +72,7 @@ def ping_pong(executor_kind: str, domain: int, round_trips: int) -> dict[str, An
     from rclpy.context import Context
 
     from loco_ros import node_helpers as rc
-    from loco_ros.cdr import rclpy_types
+    from loco_ros.node_helpers import rclpy_types
     from loco_core import messages as m
     from loco_core.signals import Measurements
 

@@ -46,7 +46,7 @@ def _time(fn: Callable[[], Any], n: int) -> float:
 
 def cores(periods: int) -> tuple[dict[str, float], list[tuple[str, Any]], Any]:
     """Median µs per period of each core over the closed loop; the last period's messages (for the message costs)."""
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
 
     scenario = dataclasses.replace(load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml"),
                                    duration_s=periods / 1000.0)
@@ -99,7 +99,7 @@ def messages(samples, g: float, n: int) -> dict[str, dict[str, float]]:
 
     from loco_core.topics import TOPIC_TYPES
     from loco_ros import node_helpers as rc
-    from loco_ros.cdr import from_cdr, to_cdr, wire_types
+    from loco_bag.cdr import from_cdr, to_cdr, wire_types
     from loco_ros.process import make_executor
 
     from domain_coordinator import domain_id
@@ -145,8 +145,8 @@ def messages(samples, g: float, n: int) -> dict[str, dict[str, float]]:
 
 
 def recorder_write(samples, g: float, n: int) -> float:
-    from loco_ros.bag import BagWriter
-    from loco_ros.cdr import to_cdr, wire_types
+    from loco_bag.bag import BagWriter
+    from loco_bag.cdr import to_cdr, wire_types
 
     topic, value = samples[0]
     data = to_cdr(_build(topic, value, wire_types, g))

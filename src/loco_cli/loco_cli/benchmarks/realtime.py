@@ -212,7 +212,7 @@ def sleeping_udp_floor(duration_s: float, period_s: float = 1e-3) -> dict[str, A
 
 
 def offline_factor(scenario_path: Path) -> float:
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
     from loco_core.scenario import load_scenario
 
     scenario = load_scenario(scenario_path)

@@ -2,7 +2,7 @@
 
 `reindex` rebuilds a bag whose writer died (kill -9, a crash: an MCAP without summary or footer
 and no metadata.yaml, which rosbags refuses) from every whole chunk of its MCAP, keeping the
-original as `<name>.mcap.orig` (loco_ros.bag.reindex). `info` prints what a bag holds, or, for
+original as `<name>.mcap.orig` (loco_bag.bag.reindex). `info` prints what a bag holds, or, for
 such a bag, what `reindex` would recover.
 """
 
@@ -35,14 +35,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _check_directory(bag: Path) -> None:
-    from loco_ros.bag import BagError
+    from loco_bag.bag import BagError
 
     if not bag.is_dir():
         raise BagError(f"{bag}: no such bag directory")
 
 
 def reindex_bag(bag: Path) -> list[str]:
-    from loco_ros.bag import needs_reindex, reindex
+    from loco_bag.bag import needs_reindex, reindex
 
     _check_directory(bag)
     if not needs_reindex(bag):
@@ -51,7 +51,7 @@ def reindex_bag(bag: Path) -> list[str]:
 
 
 def bag_info(bag: Path) -> list[str]:
-    from loco_ros.bag import needs_reindex
+    from loco_bag.bag import needs_reindex
 
     _check_directory(bag)
     return _unindexed_info(bag) if needs_reindex(bag) else _indexed_info(bag)
@@ -101,7 +101,7 @@ def _rate(topic: str, count: int, duration_ns: int) -> str:
 
 
 def _unindexed_info(bag: Path) -> list[str]:
-    from loco_ros.bag import mcap_file, scan_mcap
+    from loco_bag.bag import mcap_file, scan_mcap
 
     topics: dict[int, list] = {}
 

@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from loco_cli.report import report
-    from loco_cli.runs import run_offline
+    from loco_offline.runs import run_offline
 
     started = time.perf_counter()
     bag = run_offline(args.scenario, args.out)

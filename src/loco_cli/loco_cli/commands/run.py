@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from loco_cli.graph import GraphConfig, run_graph
     from loco_cli.main import CliError
     from loco_cli.report import report
-    from loco_cli.runs import prepare_out_dir
+    from loco_offline.runs import prepare_out_dir
     from loco_sim.truth_log import TRUTH_BAG
 
     if args.replay is None and args.scenario is None:

@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loco_cli.progress import SweepStatus
+    from loco_offline.progress import SweepStatus
     from loco_cli.sweep.engine import RESULTS, SweepError, run_sweep, scheduler_address
     from loco_cli.sweep.report import write_report
     from loco_cli.sweep.spec import load_spec

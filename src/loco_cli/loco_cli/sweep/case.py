@@ -187,7 +187,7 @@ def run_case(payload: Mapping[str, Any]) -> dict[str, Any]:
     payload: id, scenario_text (YAML), out (DIR or None: where markers and bags go), keep_bag.
     The record carries the worker's numeric environment (loco_cli.sweep.numerics).
     """
-    from loco_cli.closed_loop import OfflineLoop
+    from loco_offline.closed_loop import OfflineLoop
 
     started = time.perf_counter()
     record: dict[str, Any] = {"id": payload["id"], "status": "failed", "metrics": None, "error": None, "bag": None,
@@ -231,7 +231,7 @@ def case_dir(out: Path | str, case_id: str) -> Path:
 
 
 def _write_bag(recording, payload: Mapping[str, Any], record: dict) -> str | None:
-    from loco_cli.bag import write_recording
+    from loco_offline.bag_sink import write_recording
 
     bag = case_dir(payload["out"], payload["id"]) / "bag"
     try:

@@ -1,24 +1,16 @@
-"""Message classes and CDR conversion: rclpy classes for rclpy, rosbags classes for the 1 kHz path.
+"""Message classes and CDR conversion without the ROS runtime: rosbags classes for the 1 kHz path.
 
-loco_core.messages builds messages through a type resolver; `rclpy_types` and
-`wire_types` are the two resolvers a node uses.
+loco_core.messages builds messages through a type resolver; `wire_types` is the ROS-free one,
+loco_ros.node_helpers.rclpy_types the rclpy one.
 """
 
 from __future__ import annotations
 
 import functools
-import importlib
 from typing import Any
 
-from loco_ros.cdr_codegen import codec
-from loco_ros.typestore import shared_typestore
-
-
-@functools.cache
-def rclpy_types(name: str) -> Any:
-    """The rclpy class of a full type name ("sensor_msgs/msg/JointState")."""
-    package, kind, cls = name.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), cls)
+from loco_bag.cdr_codegen import codec
+from loco_bag.typestore import shared_typestore
 
 
 def wire_types(name: str) -> Any:
@@ -28,7 +20,7 @@ def wire_types(name: str) -> Any:
 
 @functools.cache
 def _codec(type_name: str):
-    """The generated (encode, decode) of a type (loco_ros.cdr_codegen), or None: rosbags then."""
+    """The generated (encode, decode) of a type (loco_bag.cdr_codegen), or None: rosbags then."""
     return codec(shared_typestore(), type_name)
 
 
@@ -37,7 +29,7 @@ def to_cdr(msg: Any) -> bytes:
 
     Serialising here and publishing the bytes costs less than rclpy's conversion of the nested
     Python message to C and its serialisation; subscribers see the same CDR. The encoder is
-    generated from the type's definition (loco_ros.cdr_codegen), byte for byte what rosbags
+    generated from the type's definition (loco_bag.cdr_codegen), byte for byte what rosbags
     writes; a type it does not handle goes through rosbags.
     """
     generated = _codec(msg.__msgtype__)

@@ -36,10 +36,10 @@ from rosbags.rosbag2.metadata import parse_qos
 
 from loco_core.errors import LocoError
 from loco_core.topics import BY_NAME, QOS_ROLES, TOPIC_TYPES, QosSpec, relative_name
-from loco_ros.typestore import shared_typestore, typestore
+from loco_bag.typestore import shared_typestore, typestore
 
 if TYPE_CHECKING:
-    from loco_ros.cdr_columns import RecordLayout
+    from loco_bag.cdr_columns import RecordLayout
 
 ROS_DISTRO = "jazzy"
 _UNSET = QosTime(sec=0, nsec=0)    # deadline, lifespan, lease: the rmw default (infinite)
@@ -270,8 +270,8 @@ class _TopicDecoder:
         return TopicColumns(self.topic, log, self._columns(data, first, self.fields))
 
     def _columns(self, data: list[memoryview], first: int, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
-        from loco_ros.cdr import from_cdr
-        from loco_ros.cdr_columns import RecordLayout
+        from loco_bag.cdr import from_cdr
+        from loco_bag.cdr_columns import RecordLayout
 
         layout = self.layout
         if layout is None:
@@ -291,7 +291,7 @@ class _TopicDecoder:
         return columns
 
     def _one(self, columns: dict[str, np.ndarray], row: int, raw: memoryview, number: int) -> None:
-        from loco_ros.cdr import from_cdr
+        from loco_bag.cdr import from_cdr
 
         try:
             msg = from_cdr(bytes(raw), self.type_name)
@@ -348,7 +348,7 @@ _Batch = dict[int, tuple[list[int], list[memoryview]]]
 class ColumnReader:
     """The wanted topics (table names) of a bag, a batch of messages at a time, column by column.
 
-    `wanted` maps a topic to the fields to read (dotted paths as loco_ros.cdr_columns names them,
+    `wanted` maps a topic to the fields to read (dotted paths as loco_bag.cdr_columns names them,
     e.g. "velocity", "twist.twist.linear.x"; the header stamp is always read), or to None for a
     topic read whole as messages (the scenario String). `counts` holds each wanted topic the bag
     has, with its message count from the bag's index. `batches()` reads the MCAP file one chunk

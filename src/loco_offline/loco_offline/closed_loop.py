@@ -33,7 +33,7 @@ class Recording:
     """Everything one run produced, period by period, in memory (the default sink of OfflineLoop.run).
 
     Fine for the short runs of a sweep or a study; it grows with every period (objects per
-    period), so `loco offline` streams to the bag instead (loco_cli.bag.BagSink).
+    period), so `loco offline` streams to the bag instead (loco_offline.bag_sink.BagSink).
     """
 
     scenario: Scenario
@@ -67,7 +67,7 @@ class Recording:
 
 
 class Sink(Protocol):
-    """Where OfflineLoop.run puts each period: a Recording, or a stream (loco_cli.bag.BagSink)."""
+    """Where OfflineLoop.run puts each period: a Recording, or a stream (loco_offline.bag_sink.BagSink)."""
 
     def on_start(self, scenario: Scenario, params: LocoParameters, estimator_names: Sequence[str]) -> None: ...
     def on_notch(self, stamp_ns: int, notch: int) -> None: ...

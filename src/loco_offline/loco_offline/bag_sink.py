@@ -1,8 +1,8 @@
 """The offline loop's periods as a rosbag2, with the topics a graph run records, streamed as the loop runs.
 
-`BagSink` is an OfflineLoop sink (loco_cli.closed_loop): it keeps the last CHUNK_PERIODS
+`BagSink` is an OfflineLoop sink (loco_offline.closed_loop): it keeps the last CHUNK_PERIODS
 periods' objects, then serialises each topic's messages of those periods at once
-(loco_ros.cdr_columns: one structured array per topic, the same bytes as one serialisation
+(loco_bag.cdr_columns: one structured array per topic, the same bytes as one serialisation
 per message). A forked writer process puts them into the bag, period by period in the order a
 graph's recorder gets them, while the loop runs the next chunk: rosbags' writer costs a
 sizeable share of the loop's own time per message (docs/benchmarks.md), which then no longer
@@ -22,9 +22,9 @@ import numpy as np
 
 from loco_core import messages as m
 from loco_core.signals import Estimate, Measurements, TorqueCommand
-from loco_ros.bag import BagError, BagWriter
-from loco_ros.cdr import wire_types
-from loco_ros.cdr_columns import RecordLayout, stamp_columns
+from loco_bag.bag import BagError, BagWriter
+from loco_bag.cdr import wire_types
+from loco_bag.cdr_columns import RecordLayout, stamp_columns
 
 CHUNK_PERIODS = 1000
 """Periods serialised together: large enough that the per-topic work is vectorised, small enough to be nothing in memory."""
@@ -240,7 +240,7 @@ class _Zero:
 
 
 def write_recording(recording, path: Path | str, scenario_text: str) -> int:
-    """Write an in-memory Recording (loco_cli.closed_loop) as a bag; returns the message count."""
+    """Write an in-memory Recording (loco_offline.closed_loop) as a bag; returns the message count."""
     with BagSink(path, scenario_text, background=False) as sink:      # nothing to overlap with
         sink.on_start(recording.scenario, recording.params, list(recording.estimates))
         notches = iter(recording.notches)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from loco_cli.bag import BagSink
-from loco_ros.bag import BagError
-from loco_cli.closed_loop import OfflineLoop, Recording
-from loco_cli.progress import OfflineStatus
+from loco_offline.bag_sink import BagSink
+from loco_bag.bag import BagError
+from loco_offline.closed_loop import OfflineLoop, Recording
+from loco_offline.progress import OfflineStatus
 from loco_core.errors import ConfigError
 from loco_core.scenario import Scenario, load_scenario
 

@@ -3,7 +3,7 @@
 A per-sample topic's messages all have the same layout: the strings (frame ids, joint names)
 and sequence lengths are the same in every message, so every field sits at the same offset.
 `RecordLayout.of(msg)` takes those from one message and lays out the rest from the type's
-definition (loco_ros.cdr_codegen's field walk, the same alignment rules): a numpy dtype whose
+definition (loco_bag.cdr_codegen's field walk, the same alignment rules): a numpy dtype whose
 fields are the message's primitives and arrays, named by their dotted path
 ("header.stamp.sec", "twist.covariance"). Then `encode` turns columns into the bytes of n
 messages with one `tobytes()`, and `decode` reads n messages with one `np.frombuffer`; both
@@ -19,8 +19,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from loco_ros.cdr_codegen import PRIMITIVES, _leaves
-from loco_ros.typestore import shared_typestore
+from loco_bag.cdr_codegen import PRIMITIVES, _leaves
+from loco_bag.typestore import shared_typestore
 
 HEADER = "cdr_header"
 """The 4-byte encapsulation header (little-endian CDR) at the start of every record."""
@@ -108,7 +108,7 @@ class RecordLayout:
                 for i, text in enumerate(strings):
                     pos = add_string(f"{name}#{i}", text, _align(pos, 4))
         dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": 4 + pos})
-        from loco_ros.cdr import to_cdr
+        from loco_bag.cdr import to_cdr
 
         data = to_cdr(msg)
         if len(data) != dtype.itemsize:

@@ -14,7 +14,7 @@ serialiser sizes its buffer with the alignment of empty float64 sequences counte
 trailing bytes after such a message (rosbags rejects those).
 
 `codec(store, type_name)` returns (encode, decode) or None for a type with a construct this
-generator does not handle (bounded strings, sequences of messages, ...): loco_ros.cdr then
+generator does not handle (bounded strings, sequences of messages, ...): loco_bag.cdr then
 uses rosbags for it.
 """
 
