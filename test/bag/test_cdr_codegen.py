@@ -6,12 +6,15 @@ move every later field's alignment."""
 from __future__ import annotations
 
 import pytest
-from rclpy.serialization import deserialize_message, serialize_message
 
-from loco_bag import cdr
-from loco_bag.cdr_codegen import codec
-from loco_bag.typestore import shared_typestore
-from msg_samples import ALL_TOPICS, assert_same_fields, make_sample, type_name
+pytestmark = pytest.mark.ros          # rclpy is the oracle (conftest marks test/msgs, not test/bag)
+rclpy_serialization = pytest.importorskip("rclpy.serialization")
+deserialize_message, serialize_message = rclpy_serialization.deserialize_message, rclpy_serialization.serialize_message
+
+from loco_bag import cdr  # noqa: E402 (after the rclpy check)
+from loco_bag.cdr_codegen import codec  # noqa: E402 (after the rclpy check)
+from loco_bag.typestore import shared_typestore  # noqa: E402 (after the rclpy check)
+from msgs.msg_samples import ALL_TOPICS, assert_same_fields, make_sample, type_name  # noqa: E402 (after the rclpy check)
 
 STORE = shared_typestore()
 IDS = [t for t, _ in ALL_TOPICS]

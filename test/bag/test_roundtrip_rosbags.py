@@ -5,10 +5,13 @@ with every field intact, and the constants agree."""
 from __future__ import annotations
 
 import pytest
-from rclpy.serialization import deserialize_message, serialize_message
 
-from loco_bag import typestore as bagtypes
-from msg_samples import ALL_TOPICS, LOCO_TOPICS, assert_same_fields, make_sample, type_name
+pytestmark = pytest.mark.ros          # rclpy is the oracle (conftest marks test/msgs, not test/bag)
+rclpy_serialization = pytest.importorskip("rclpy.serialization")
+deserialize_message, serialize_message = rclpy_serialization.deserialize_message, rclpy_serialization.serialize_message
+
+from loco_bag import typestore as bagtypes  # noqa: E402 (after the rclpy check)
+from msgs.msg_samples import ALL_TOPICS, LOCO_TOPICS, assert_same_fields, make_sample, type_name  # noqa: E402 (after the rclpy check)
 
 TYPESTORE = bagtypes.typestore()
 IDS = [t for t, _ in ALL_TOPICS]
