@@ -3,7 +3,7 @@
 A short closed loop (both estimators, a 100 Hz radar, a notch change, a sensor fault) is written
 twice: streamed by BagSink in small chunks while the loop runs, and from the in-memory Recording
 by one serialisation per message (rosbags). Every topic's messages are the same bytes. The bag
-is then analysed column-wise (loco_cli.analysis.load_run) and message by message (the path
+is then analysed column-wise (loco_analysis.analysis.load_run) and message by message (the path
 load_run had before: rosbags deserialises each message, fields stacked from the objects): the
 arrays are equal to the bit, so metrics.json is the same text.
 """
@@ -17,8 +17,8 @@ from collections import defaultdict
 import numpy as np
 import pytest
 
-from loco_cli.analysis import COMMAND_FIELDS, RunData, compute_metrics, load_run
-from loco_cli.jsonsafe import json_safe
+from loco_analysis.analysis import COMMAND_FIELDS, RunData, compute_metrics, load_run
+from loco_analysis.jsonsafe import json_safe
 from loco_offline.bag_sink import BagSink, write_recording
 from loco_offline.closed_loop import OfflineLoop
 from loco_core import messages as m

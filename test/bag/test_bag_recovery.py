@@ -48,7 +48,7 @@ def written(tmp_path_factory):
         bag.add_topic("notch", bag_name="/loco1/notch", offered_qos=[NOTCH_QOS])
         for i in range(600):
             topic = "notch" if i % 97 == 0 else STREAMS[i % 3]
-            chunk = len(bag._writer.storage.chunks)          # the chunk this write goes into
+            chunk = bag.chunks                                # the chunk this write goes into
             bag.write_raw(topic, 1_000_000 * i, _payload(i))
             name = "/loco1/notch" if topic == "notch" else f"/{topic}"
             messages.append((name, 1_000_000 * i, _payload(i), chunk))
@@ -311,7 +311,7 @@ def _wait_for_bytes(mcap: Path, size: int, timeout_s: float = 90.0) -> None:
 @pytest.mark.parametrize(("compose", "killed"), [("all", "loco_recorder"), ("all+recorder", "loco_container")],
                          ids=["recorder_own_process", "recorder_composed_with_the_graph"])
 def test_recorder_killed_mid_run_is_reindexed_by_loco_report(tmp_path, capsys, compose, killed):
-    from loco_cli.graph import Graph, GraphConfig
+    from loco_launch.graph import Graph, GraphConfig
     from loco_cli.main import main
     from loco_ros.recorder import FLUSH_INTERVAL_S
 

@@ -28,14 +28,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
+import numpy.typing as npt
 import yaml
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 from rosbags.rosbag2.metadata import parse_qos
 
 from loco_core.errors import LocoError
 from loco_core.topics import BY_NAME, QOS_ROLES, TOPIC_TYPES, QosSpec, relative_name
+from loco_bag.mcap import DEFAULT_CHUNK_BYTES, McapWriter
 from loco_bag.typestore import shared_typestore, typestore
 
 if TYPE_CHECKING:
@@ -67,15 +69,16 @@ class BagWriter:
 
     `topic` is always the table name (`torque_command`); it is recorded as `bag_name` (the
     node's resolved name) or `namespace` + name, with `offered_qos` or the table role's profile.
+    The MCAP file (loco_bag.mcap) and metadata.yaml are as rosbags' Writer writes them
+    (rosbag2 version 9, uncompressed chunks), with `ros_distro: jazzy`.
     """
 
     def __init__(self, path: Path | str, *, namespace: str = "/", chunk_bytes: int | None = None,
                  flush_interval_s: float | None = None):
-        """`chunk_bytes`: close each MCAP chunk once it holds this much (default: rosbags' 1 MiB).
+        """`chunk_bytes`: close each MCAP chunk once it holds this much (default 1 MiB, as rosbags).
 
-        Closing a chunk writes its message index in Python, about 5 µs a message: 5 ms for a
-        1 MiB chunk, a stall of five PCC periods for a recorder in the PCC loop's process;
-        16 KiB chunks cost about 0.1 ms each (docs/benchmarks.md).
+        A chunk's close writes its message index (numpy, a few µs plus about 20 ns a message); small
+        chunks (a recorder's 16 KiB) keep the close, and what a crash can lose, small.
 
         `flush_interval_s`: also flush() at the first write at least this long after the last
         flush, so a writer killed mid-run leaves at most that much of a steady stream unwritten
@@ -83,80 +86,184 @@ class BagWriter:
         timer, as loco_ros.recorder does). Default: flush only when a chunk fills.
         """
         self.path = Path(path)
-        self.chunk_bytes = chunk_bytes
+        self.chunk_bytes = DEFAULT_CHUNK_BYTES if chunk_bytes is None else chunk_bytes
         self.flush_interval_ns = None if flush_interval_s is None else int(flush_interval_s * 1e9)
         self._flush_due_ns = 0
         if self.path.exists():
             raise BagError(f"{self.path}: already exists (choose a new --out directory)")
         self.namespace = namespace
         self.store = typestore()
-        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self._connections: dict[str, Any] = {}
+        self._mcap: McapWriter | None = None
+        self._by_table: dict[str, int] = {}
+        self._channels: list[_Channel] = []
+        self._schemas: dict[str, int] = {}
         self.count = 0
 
-    def types(self, name: str):
+    def types(self, name: str) -> Any:
         """The typestore class of a full type name (the `types` resolver of loco_core.messages)."""
         return self.store.types[name]
 
     def __enter__(self) -> "BagWriter":
-        self._writer.open()
-        self._writer.storage.bio.flush()             # the MCAP header: a bag killed before its first chunk is one
+        try:
+            self.path.mkdir(mode=0o755, parents=True)
+            self._mcap = McapWriter(self.path / f"{self.path.name}.mcap", library=LIBRARY,
+                                    chunk_bytes=self.chunk_bytes)
+            self._mcap.flush()             # the MCAP header: a bag killed before its first chunk is one
+        except FileExistsError:
+            raise BagError(f"{self.path}: already exists (choose a new --out directory)") from None
+        except OSError as error:
+            raise BagError(f"{self.path}: cannot write: {error.strerror}") from None
         self._schedule_flush()
         return self
 
-    def __exit__(self, *exc) -> None:
-        self._writer.close()
-        _set_ros_distro(self.path / "metadata.yaml")
+    def __exit__(self, *exc: object) -> None:
+        mcap = self._open()
+        mcap.close_chunk()
+        information = self._metadata(mcap)
+        mcap.close({"serialized_metadata": yaml.safe_dump(information).strip()})
+        self._mcap = None
+        metadata = self.path / "metadata.yaml"
+        temporary = metadata.with_suffix(".yaml.tmp")
+        temporary.write_text(yaml.safe_dump({"rosbag2_bagfile_information": information}), "utf8")
+        temporary.replace(metadata)
 
-    def add_topic(self, topic: str, *, bag_name: str | None = None, offered_qos: Sequence[Qos] | None = None):
-        """Declare a topic before its first message (write/write_raw declare it with the defaults)."""
-        if topic in self._connections:
-            return self._connections[topic]
+    def _open(self) -> McapWriter:
+        if self._mcap is None:
+            raise BagError(f"{self.path}: the bag is not open (use BagWriter as a context manager)")
+        return self._mcap
+
+    # ------------------------------------------------------------------ topics
+    def add_topic(self, topic: str, *, bag_name: str | None = None, offered_qos: Sequence[Qos] | None = None) -> int:
+        """Declare a topic before its first message (write/write_raw declare it with the defaults); its channel id."""
+        if topic in self._by_table:
+            return self._by_table[topic]
+        if topic not in TOPIC_TYPES:
+            raise BagError(f"{self.path}: unknown topic '{topic}' (loco_core.topics lists the bag's topics)")
         if offered_qos is None:
             offered_qos = [bag_qos(QOS_ROLES[BY_NAME[topic].qos])]
-        connection = self._writer.add_connection(bag_name or absolute_name(topic, self.namespace),
-                                                 TOPIC_TYPES[topic], typestore=self.store,
-                                                 offered_qos_profiles=list(offered_qos))
-        self._connections[topic] = connection
-        return connection
+        channel_id = self.add_channel(bag_name or absolute_name(topic, self.namespace), TOPIC_TYPES[topic],
+                                      offered_qos)
+        self._by_table[topic] = channel_id
+        return channel_id
 
+    def channel_id(self, topic: str) -> int:
+        """The channel of a table topic (declared with the defaults if new), for write_records."""
+        return self._by_table.get(topic) or self.add_topic(topic)
+
+    def add_channel(self, name: str, msgtype: str, offered_qos: Sequence[Qos],
+                    serialization_format: str = "cdr") -> int:
+        """Declare a bag topic by its recorded name and type (reindex); its channel id."""
+        mcap = self._open()
+        if msgtype not in self.store.types:
+            raise BagError(f"{self.path}: topic {name} has type {msgtype}, which this project does not know")
+        if msgtype not in self._schemas:
+            definition, _ = self.store.generate_msgdef(msgtype, ros_version=2)
+            encoding = "ros2idl" if definition.startswith("=" * 80 + "\nIDL: ") else "ros2msg"
+            self._schemas[msgtype] = len(self._schemas) + 1
+            mcap.add_schema(self._schemas[msgtype], msgtype, encoding, definition)
+        channel = _Channel(len(self._channels) + 1, name, msgtype, serialization_format, tuple(offered_qos),
+                           self.store.hash_rihs01(msgtype))
+        self._channels.append(channel)
+        mcap.add_channel(channel.id, self._schemas[msgtype], name, serialization_format,
+                         {"offered_qos_profiles": yaml.safe_dump(_qos_dicts(channel.offered_qos)).strip()})
+        return channel.id
+
+    # ------------------------------------------------------------------ messages
     def write(self, topic: str, stamp_ns: int, msg: Any) -> None:
         self.write_raw(topic, stamp_ns, self.store.serialize_cdr(msg, TOPIC_TYPES[topic]))
 
-    def write_raw(self, topic: str, stamp_ns: int, data: bytes) -> None:
+    def write_raw(self, topic: str, stamp_ns: int, data: bytes | memoryview) -> None:
         """Already-serialised CDR bytes (the recorder subscribes raw)."""
-        connection = self._connections.get(topic) or self.add_topic(topic)
-        self._writer.write(connection, int(stamp_ns), data)
+        self.write_channel(self._by_table.get(topic) or self.add_topic(topic), int(stamp_ns), data)
+
+    def write_channel(self, channel_id: int, log_ns: int, data: bytes | memoryview) -> None:
+        """One message on a channel of add_channel / add_topic / channel_id."""
+        self._open().write(channel_id, log_ns, data)
         self.count += 1
-        if self.chunk_bytes is not None and self._writer.storage.chunk.bio.tell() >= self.chunk_bytes:
-            self.flush()
-        elif self.flush_interval_ns is not None and time.monotonic_ns() >= self._flush_due_ns:
+        self._maybe_flush()
+
+    def write_records(self, channel_ids: npt.ArrayLike, log_ns: npt.ArrayLike, payload: Any,
+                      offsets: npt.ArrayLike, sizes: npt.ArrayLike) -> None:
+        """Many messages at once, in order: message i on channel `channel_ids[i]` (channel_id()) at `log_ns[i]`,
+        its CDR bytes `payload[offsets[i]:offsets[i] + sizes[i]]` (a bytes-like buffer)."""
+        ids = np.asarray(channel_ids, dtype=np.int64)
+        if ids.size and not set(np.unique(ids).tolist()) <= {c.id for c in self._channels}:
+            raise BagError(f"{self.path}: write_records names a channel the bag does not declare")
+        self._open().write_many(ids, log_ns, payload, offsets, sizes)
+        self.count += int(ids.size)
+        self._maybe_flush()
+
+    def _maybe_flush(self) -> None:
+        if self.flush_interval_ns is not None and time.monotonic_ns() >= self._flush_due_ns:
             self.flush()
 
     def flush(self) -> None:
         """Close the open chunk (if it holds a message) and hand the file to the OS (no fsync).
 
         After it, a killed process loses none of the messages written so far (an OS crash may).
-        It costs the chunk close and one write(2) of the chunk's message index (a few µs).
+        It costs the chunk close and one write(2) of the chunk and its message index.
         """
-        storage = self._writer.storage            # rosbags 0.11's MCAP writer (requirements.lock pins it)
-        if storage.chunk.msgs:
-            storage.close_chunk()
-        storage.bio.flush()
+        self._open().flush()
         self._schedule_flush()
+
+    @property
+    def chunks(self) -> int:
+        """The chunks written so far (the open one not counted)."""
+        return self._open().chunks
 
     def _schedule_flush(self) -> None:
         if self.flush_interval_ns is not None:
             self._flush_due_ns = time.monotonic_ns() + self.flush_interval_ns
 
+    def _metadata(self, mcap: McapWriter) -> dict[str, Any]:
+        """The rosbag2_bagfile_information of metadata.yaml, as rosbags' Writer (version 9) fills it."""
+        start = _NO_TIME if mcap.start_ns is None else mcap.start_ns
+        duration = 0 if mcap.end_ns is None else mcap.end_ns - start
+        count = sum(mcap.channel_counts.values())
+        name = mcap.path.name
+        return {
+            "version": 9, "storage_identifier": "mcap", "relative_file_paths": [name],
+            "duration": {"nanoseconds": duration}, "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": count,
+            "topics_with_message_count": [
+                {"topic_metadata": {"name": c.name, "type": c.msgtype, "serialization_format": c.serialization_format,
+                                    "offered_qos_profiles": _qos_dicts(c.offered_qos),
+                                    "type_description_hash": c.type_hash},
+                 "message_count": mcap.channel_counts[c.id]}
+                for c in self._channels],
+            "compression_format": "", "compression_mode": "",
+            "files": [{"path": name, "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": duration}, "message_count": count}],
+            "custom_data": None, "ros_distro": ROS_DISTRO,
+        }
 
-def _set_ros_distro(metadata: Path) -> None:
-    """rosbags writes `ros_distro: rosbags`; rosbag2 writes the distribution that recorded the bag."""
-    if not metadata.is_file():
-        return
-    data = yaml.safe_load(metadata.read_text())
-    data["rosbag2_bagfile_information"]["ros_distro"] = ROS_DISTRO
-    metadata.write_text(yaml.safe_dump(data, sort_keys=False))
+
+LIBRARY = "loco_bag"
+"""The MCAP header's library field."""
+_NO_TIME = 2**63 - 1        # rosbags' starting time of a bag without messages
+
+
+@dataclass(frozen=True)
+class _Channel:
+    id: int
+    name: str
+    msgtype: str
+    serialization_format: str
+    offered_qos: tuple[Qos, ...]
+    type_hash: str
+
+
+def _qos_dicts(profiles: Sequence[Qos]) -> list[dict[str, Any]]:
+    """QoS profiles as rosbag2 (version 9) lists them in metadata.yaml and the MCAP channel metadata."""
+    def duration(value: QosTime) -> dict[str, int]:
+        return {"sec": value.sec, "nsec": value.nsec}
+
+    return [{"history": q.history.name.lower(), "depth": q.depth, "reliability": q.reliability.name.lower(),
+             "durability": q.durability.name.lower(), "deadline": duration(q.deadline),
+             "lifespan": duration(q.lifespan), "liveliness": q.liveliness.name.lower(),
+             "liveliness_lease_duration": duration(q.liveliness_lease_duration),
+             "avoid_ros_namespace_conventions": q.avoid_ros_namespace_conventions}
+            for q in profiles]
 
 
 @dataclass
@@ -746,26 +853,22 @@ def reindex(path: Path | str) -> Reindexed:
 
 def _rewrite(source: Path, target: Path) -> tuple[McapScan, dict[str, int]]:
     """Copy the recoverable messages of `source` into a new bag directory `target`."""
-    store = typestore()
-    connections: dict[int, Any] = {}
+    channels: dict[int, int] = {}
+    names: dict[int, str] = {}
     topics: dict[str, int] = {}
 
     def on_topic(topic: RecoveredTopic) -> None:
-        if topic.msgtype not in store.types:
-            raise BagError(f"{source}: topic {topic.topic} has type {topic.msgtype}, which this project does not know")
-        connections[topic.channel_id] = writer.add_connection(
-            topic.topic, topic.msgtype, typestore=store, serialization_format=topic.serialization_format,
-            offered_qos_profiles=list(topic.offered_qos))
+        channels[topic.channel_id] = writer.add_channel(topic.topic, topic.msgtype, topic.offered_qos,
+                                                        topic.serialization_format)
+        names[topic.channel_id] = topic.topic
         topics.setdefault(topic.topic, 0)
 
     def on_message(channel_id: int, log_ns: int, data: bytes) -> None:
-        connection = connections[channel_id]
-        writer.write(connection, log_ns, data)
-        topics[connection.topic] += 1
+        writer.write_channel(channels[channel_id], log_ns, data)
+        topics[names[channel_id]] += 1
 
-    with Writer(target, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+    with BagWriter(target) as writer:
         scan = scan_mcap(source, on_topic, on_message)
-    _set_ros_distro(target / "metadata.yaml")
     return scan, topics
 
 
