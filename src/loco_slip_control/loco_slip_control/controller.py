@@ -64,9 +64,10 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Literal, Mapping
+from typing import Any, Literal, Mapping, cast
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from loco_core.errors import ConfigError
 from loco_core.params import LocoParameters
@@ -82,7 +83,7 @@ from loco_slip_control.pi_slip import REACTION as PI_REACTION
 from loco_slip_control.pi_slip import PIGains, PISlipController, pi_hold, pi_shift, pi_step
 from loco_slip_control.reference import LEVEL as REF_LEVEL
 from loco_slip_control.reference import REFERENCE as REF_REFERENCE
-from loco_slip_control.reference import (ReferenceTables, SlipRatioReference, cached_reference_tables, expected_mu,
+from loco_slip_control.reference import (ReferenceMode, ReferenceTables, SlipRatioReference, cached_reference_tables, expected_mu,
                                          reference_at_load, reference_update)
 from loco_slip_control.speed_differential import SpeedDifferentialPD, pd_axle, pd_reset
 from loco_slip_control.mpc import mpc_hold, mpc_model, mpc_parameters, mpc_state, mpc_step
@@ -329,7 +330,7 @@ HELD_NOTCH = 4  # _Base._held: the last finite motor speeds [0:4] and the last v
 
 
 @kernel
-def _condition(held, traction, omega, notch, t_star):
+def _condition(held: NDArray[np.float64], traction: NDArray[np.float64], omega: NDArray[np.float64], notch: float, t_star: NDArray[np.float64]) -> int:
     """T* per axle into t_star from NaN-safe motor speeds and notch (module docstring); returns the fault bits."""
     faults = FAULT_NONE
     for j in range(4):
@@ -349,7 +350,7 @@ def _condition(held, traction, omega, notch, t_star):
 
 
 @kernel
-def _finish(torque, upper, faults):
+def _finish(torque: NDArray[np.float64], upper: NDArray[np.float64], faults: int) -> int:
     """Every axle into [0, upper], a non-finite torque to 0 (FAULT_INPUT_NAN); returns the fault bits."""
     for j in range(torque.size):
         t = torque[j]
@@ -361,7 +362,7 @@ def _finish(torque, upper, faults):
 
 
 @kernel
-def _finite_or_zero(x):
+def _finite_or_zero(x: float) -> float:
     return x if math.isfinite(x) else 0.0
 
 
@@ -372,7 +373,8 @@ FRACTION, ACCEL, PREV_SURFACE, SINCE_SLIP, SINCE_STEP, SLIPPING = range(6)
 
 
 @kernel
-def _rule_based_step(state, settings, held, traction, omega, notch, v_ref, a_ref, usable, out):
+def _rule_based_step(state: NDArray[np.float64], settings: NDArray[np.float64], held: NDArray[np.float64], traction: NDArray[np.float64], omega: NDArray[np.float64], notch: float,
+                     v_ref: float, a_ref: float, usable: bool, out: NDArray[np.float64]) -> tuple[int, int, float]:
     """RuleBasedController.step into out; returns (faults, mode, reaction)."""
     faults = _condition(held, traction, omega, notch, out)     # out: T* until the end
     dt = settings[DT]
@@ -415,11 +417,16 @@ def _rule_based_step(state, settings, held, traction, omega, notch, v_ref, a_ref
 
 
 @kernel
-def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status, measured_torque, slip_ratios,
-               adhesion_forces, acceleration, applied, normal_forces, out, held, traction, ceiling, ceiling_step, hold_on_rise,
-               invalid_mask, reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid, ref_rates,
-               pi, pi_gains, dt, pd, pd_gains, guard_on, guard, damping_gain, damping, rises, law, law_work, cut,
-               own_load, guard_refs):
+def _slip_step(omega: NDArray[np.float64], notch: float, velocity: float, slip_ratio: float, mu_hat: float, normal_force: float,
+               status: int, measured_torque: float, slip_ratios: NDArray[np.float64], adhesion_forces: NDArray[np.float64],
+               acceleration: float, applied: NDArray[np.float64], normal_forces: NDArray[np.float64], out: NDArray[np.float64],
+               held: NDArray[np.float64], traction: NDArray[np.float64], ceiling: NDArray[np.float64], ceiling_step: float, hold_on_rise: bool,
+               invalid_mask: int, reference: NDArray[np.float64], ref_mode: int, ref_constant: float, ref_scale: NDArray[np.float64],
+               ref_curves: NDArray[np.float64], ref_table: NDArray[np.float64], ref_grid: NDArray[np.float64], ref_rates: NDArray[np.float64],
+               pi: NDArray[np.float64], pi_gains: NDArray[np.float64], dt: float, pd: NDArray[np.float64], pd_gains: NDArray[np.float64], guard_on: bool,
+               guard: NDArray[np.float64], damping_gain: float, damping: NDArray[np.float64], rises: NDArray[np.float64], law: int,
+               law_work: NDArray[np.float64], cut: NDArray[np.float64], own_load: bool, guard_refs: NDArray[np.float64],
+               ) -> tuple[int, int, int, float, float]:
     """Steps 1-4 of SlipController (module docstring) into out; returns (faults, mode, level, T_react, lambda_R).
 
     The period's inputs come first (measured_torque: the rear drive's applied torque for
@@ -488,9 +495,11 @@ def _slip_step(omega, notch, velocity, slip_ratio, mu_hat, normal_force, status,
 
 
 @kernel
-def _guard_front_axles(guard, pi_gains, dt, slip_ratios, references, velocity, ceiling, rises, hold_on_rise, usable,
-                       out, law, adhesion_forces, acceleration, applied, law_work, cut, normal_forces, reference,
-                       ref_mode, ref_curves):
+def _guard_front_axles(guard: NDArray[np.float64], pi_gains: NDArray[np.float64], dt: float, slip_ratios: NDArray[np.float64], references: NDArray[np.float64],
+                       velocity: float, ceiling: NDArray[np.float64], rises: NDArray[np.float64], hold_on_rise: bool, usable: bool,
+                       out: NDArray[np.float64], law: int, adhesion_forces: NDArray[np.float64], acceleration: float, applied: NDArray[np.float64],
+                       law_work: NDArray[np.float64], cut: NDArray[np.float64], normal_forces: NDArray[np.float64], reference: NDArray[np.float64],
+                       ref_mode: int, ref_curves: NDArray[np.float64]) -> None:
     """Kind robust's axle guard (RobustSettings.axle_guard): T_ij <= T_c,ij - T_guard,ij for ij = 11, 12, 21.
 
     Each guard is the rear's law (the PI of Fig 5.3 with its gains; for smc and mpc their law) on its
@@ -523,11 +532,12 @@ peak, on the curve's falling side, where the slip runs away unless the torque fa
 
 
 @kernel
-def _cut_plausible(cut, reference, ref_mode, ref_curves, adhesion_force, normal_force, slip_ratio, velocity):
+def _cut_plausible(cut: NDArray[np.float64], reference: NDArray[np.float64], ref_mode: int, ref_curves: NDArray[np.float64], adhesion_force: float,
+                   normal_force: float, slip_ratio: float, velocity: float) -> bool:
     """Whether an axle's estimated slip past the line is a slip (RobustSettings.readhesion_gate): its mu_hat =
     F_a_hat / F_N_hat at least gate x the mu the detected curve carries at that slip. A wheel read high by its
     wear carries far less than the curve at its reading; one slipping past the peak carries about the peak."""
-    gate = cut[READHESION_GATE]
+    gate: float = cut[READHESION_GATE]
     if gate <= 0.0:
         return True
     expected = expected_mu(reference, ref_mode, ref_curves, normal_force, slip_ratio, velocity)
@@ -537,8 +547,9 @@ def _cut_plausible(cut, reference, ref_mode, ref_curves, adhesion_force, normal_
 
 
 @kernel
-def _readhesion_cut(cut, state, t_react, slip_ratio, lam_r, upper, adhesion_force, acceleration, normal_force, velocity,
-                    reference, ref_mode, ref_curves):
+def _readhesion_cut(cut: NDArray[np.float64], state: NDArray[np.float64], t_react: float, slip_ratio: float, lam_r: float, upper: float,
+                    adhesion_force: float, acceleration: float, normal_force: float, velocity: float,
+                    reference: NDArray[np.float64], ref_mode: int, ref_curves: NDArray[np.float64]) -> float:
     """RobustSettings.readhesion_cut on one axle's PI (state) after its step: while lambda_hat > cut[READHESION_AT] x
     lambda_R (READHESION_LINE x the estimated peak) and the axle carries what the detected curve carries there
     (_cut_plausible), T_react >= T_c - f T_L_hat, T_L_hat = (r/R) F_a_hat + a_hat / k the estimated load torque
@@ -561,8 +572,9 @@ def _readhesion_cut(cut, state, t_react, slip_ratio, lam_r, upper, adhesion_forc
 
 
 @kernel
-def _law_step(law, state, parameters, dt, slip_ratio, reference, velocity, upper, adhesion_force, acceleration,
-              applied, work):
+def _law_step(law: int, state: NDArray[np.float64], parameters: NDArray[np.float64], dt: float, slip_ratio: float, reference: float,
+              velocity: float, upper: float, adhesion_force: float, acceleration: float, applied: float,
+              work: NDArray[np.float64]) -> float:
     """One axle's reaction torque in [0, upper] by the slip law `law` (LAW_PI, LAW_SMC, LAW_MPC); slip inputs finite."""
     if law == LAW_SMC:
         return smc_step(state, parameters, dt, slip_ratio, reference, velocity, upper, adhesion_force,
@@ -574,7 +586,7 @@ def _law_step(law, state, parameters, dt, slip_ratio, reference, velocity, upper
 
 
 @kernel
-def _law_hold(law, state, upper):
+def _law_hold(law: int, state: NDArray[np.float64], upper: float) -> float:
     """The law's fallback: its reaction held, clipped to upper."""
     if law == LAW_SMC:
         return smc_hold(state, upper)
@@ -600,7 +612,7 @@ def peak_biquad(f0_hz: float, quality: float, dt: float) -> tuple[tuple[float, f
     return (1.0 - gain, 0.0, -(1.0 - gain)), (1.0, -2.0 * gain * math.cos(w0 * math.pi), 2.0 * gain - 1.0)
 
 
-def torsional_damping_state(gain: float, tau_m: float, dt: float) -> np.ndarray:
+def torsional_damping_state(gain: float, tau_m: float, dt: float) -> NDArray[np.float64]:
     """(4, 8): per axle the band-pass state and its coefficients (a peaking biquad: b1 = 0, b2 = -b0)."""
     f0 = math.sqrt(TORSIONAL_BAND_HZ[0] * TORSIONAL_BAND_HZ[1])
     b, a = peak_biquad(f0, TORSIONAL_Q, dt)
@@ -612,7 +624,7 @@ def torsional_damping_state(gain: float, tau_m: float, dt: float) -> np.ndarray:
 
 
 @kernel
-def _damp_torsion(damping, gain, omega, ceiling, out):
+def _damp_torsion(damping: NDArray[np.float64], gain: float, omega: NDArray[np.float64], ceiling: NDArray[np.float64], out: NDArray[np.float64]) -> None:
     """RobustSettings.torsional_damping: T_ij -= c tau_M d/dt BP(omega_Mij) (a band-pass biquad, transposed
     direct form II, then a difference quotient); an axle without a finite speed restarts its filter, and a
     (re)start is in the steady state of the speed it starts at (no start-up transient).
@@ -658,6 +670,11 @@ class _Base:
         """Every array a step updates."""
         return (self._held,)
 
+    def step(self, estimate: Estimate, motor_velocity: ArrayLike, motor_torque: ArrayLike, notch: float,
+             ) -> TorqueCommand:
+        """The period's torque command (each controller's own)."""
+        raise NotImplementedError
+
     def _warm_up(self) -> None:
         """Compile (or load) the step's kernels before the PCC loop, for writable (offline) and read-only
         (a node's) input arrays: a step with each, then the state as it was."""
@@ -669,14 +686,14 @@ class _Base:
             state[...] = value
 
     @staticmethod
-    def _motor_velocity(motor_velocity) -> np.ndarray:
+    def _motor_velocity(motor_velocity: ArrayLike) -> NDArray[np.float64]:
         omega = np.ascontiguousarray(motor_velocity, dtype=float)
         if omega.shape != (4,):
             raise ValueError(f"motor_velocity: expected 4 values (axles 11, 12, 21, 22), got shape {omega.shape}")
         return omega
 
     @staticmethod
-    def _notch(notch) -> float:
+    def _notch(notch: float) -> float:
         try:
             return float(notch)
         except (TypeError, ValueError):
@@ -695,7 +712,8 @@ class TractiveEffortController(_Base):
     def reset(self) -> None:
         self._held[:] = 0.0
 
-    def step(self, estimate: Estimate, motor_velocity, motor_torque, notch) -> TorqueCommand:
+    def step(self, estimate: Estimate, motor_velocity: ArrayLike, motor_torque: ArrayLike, notch: float,
+             ) -> TorqueCommand:
         t_star = np.empty(4)  # finite and within [0, T*]: nothing to clip
         faults = _condition(self._held, self._traction, self._motor_velocity(motor_velocity), self._notch(notch),
                             t_star)
@@ -741,7 +759,8 @@ class RuleBasedController(_Base):
         self.state[PREV_SURFACE] = math.nan
         self.state[SINCE_SLIP] = math.inf
 
-    def step(self, estimate: Estimate, motor_velocity, motor_torque, notch) -> TorqueCommand:
+    def step(self, estimate: Estimate, motor_velocity: ArrayLike, motor_torque: ArrayLike, notch: float,
+             ) -> TorqueCommand:
         v_ref, a_ref = float(estimate.velocity), float(estimate.acceleration)
         usable = math.isfinite(v_ref) and math.isfinite(a_ref) and not (estimate.status & self.invalid_mask)
         torque = np.empty(4)
@@ -770,12 +789,15 @@ class SlipController(_Base):
         c = params.controller
         self.tables = tables or cached_reference_tables(params, v_max=config.table_v_max, dv=config.table_dv,
                                                         n_loads=config.table_n_loads)
-        mode = {"seed": "adaptive", "pi_constant": "constant", "pi_single_curve": "single_curve",
-                "robust": "adaptive", "smc": "adaptive", "mpc": "adaptive"}[config.kind]
+        modes: dict[str, ReferenceMode] = {"seed": "adaptive", "pi_constant": "constant",
+                                           "pi_single_curve": "single_curve", "robust": "adaptive", "smc": "adaptive",
+                                           "mpc": "adaptive"}
+        mode = modes[config.kind]
         scale = dict(config.reference_scale) if mode == "adaptive" else None
         robust = config.robust if config.kind in ROBUST_BASED else None
         if robust is not None:
-            scale = {name: robust.reference_margin * scale.get(name, 1.0) for name in self.tables.level_names}
+            base = cast(dict[str, float], scale)   # the ROBUST_BASED kinds' mode is 'adaptive': a dict
+            scale = {name: robust.reference_margin * base.get(name, 1.0) for name in self.tables.level_names}
         self.robust = robust
         if robust is not None and robust.reference == "continuous":
             mode = "continuous"
@@ -798,7 +820,7 @@ class SlipController(_Base):
         self._normal_forces = np.zeros(4)                          # the axle guard's (RobustSettings.guard_own_load)
         self._guard_initial = self._guard.copy()
         cut_on = robust is not None and robust.readhesion_cut is not None and self.law == LAW_PI
-        self._cut = np.array([robust.readhesion_cut if cut_on else -1.0,
+        self._cut = np.array([robust.readhesion_cut if cut_on and robust is not None else -1.0,
                               READHESION_LINE / robust.reference_margin if robust is not None else math.inf,
                               params.geometry.r / params.traction.R, 1.0 / rigid_body_gain(params),
                               robust.readhesion_gate if robust is not None else 0.0])
@@ -829,7 +851,8 @@ class SlipController(_Base):
         self._guard[...] = self._guard_initial
         self._damping[...] = self._damping_initial
 
-    def step(self, estimate: Estimate, motor_velocity, motor_torque, notch) -> TorqueCommand:
+    def step(self, estimate: Estimate, motor_velocity: ArrayLike, motor_torque: ArrayLike, notch: float,
+             ) -> TorqueCommand:
         try:
             lam = float(estimate.slip_ratio[REAR])
             mu = float(estimate.adhesion_coefficient[REAR])
@@ -859,8 +882,11 @@ class SlipController(_Base):
 
 _NO_SLIP_RATIOS = np.full(4, math.nan)
 
+Controller = TractiveEffortController | RuleBasedController | SlipController
+"""What make_controller builds: step(estimate, motor_velocity, motor_torque, notch) -> TorqueCommand."""
 
-def _per_axle(out: np.ndarray, values) -> np.ndarray:
+
+def _per_axle(out: NDArray[np.float64], values: ArrayLike) -> NDArray[np.float64]:
     """out filled with four per-axle floats [11, 12, 21, 22], or with NaN when values are not that (malformed)."""
     try:
         if np.shape(values) != (4,):
@@ -871,14 +897,15 @@ def _per_axle(out: np.ndarray, values) -> np.ndarray:
     return out
 
 
-def _float(value) -> float:
+def _float(value: float) -> float:
     try:
         return float(value)
     except (TypeError, ValueError):
         return math.nan
 
 
-def _slip_law(params: LocoParameters, dt: float, config: ControllerConfig, pi: PISlipController):
+def _slip_law(params: LocoParameters, dt: float, config: ControllerConfig, pi: PISlipController,
+              ) -> tuple[int, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """(law, rear state, parameters, guard states (3 rows), scratch) of config.kind's slip law (LAW_PI ... LAW_MPC)."""
     if config.kind == "smc":
         s = config.smc
@@ -900,7 +927,7 @@ def _slip_law(params: LocoParameters, dt: float, config: ControllerConfig, pi: P
 
 
 def make_controller(params: LocoParameters, dt: float, config: ControllerConfig | None = None,
-                    tables: ReferenceTables | None = None):
+                    tables: ReferenceTables | None = None) -> Controller:
     """The controller of config.kind; all have step(estimate, motor_velocity, motor_torque, notch) -> TorqueCommand."""
     config = config or ControllerConfig()
     if config.kind == "none":
@@ -916,7 +943,7 @@ def controller_config(section: Mapping[str, object], source: str) -> ControllerC
     for key in section:
         if key not in names:
             raise ConfigError(f"{source}: controller.{key}: unknown key (expected one of: {', '.join(sorted(names))})")
-    values = dict(section)
+    values: dict[str, Any] = dict(section)   # checked by the settings' and ControllerConfig's own validation
     for name, settings in SETTINGS_SECTIONS.items():     # robust, smc, mpc
         if name not in values:
             continue
@@ -942,6 +969,6 @@ def controller_config(section: Mapping[str, object], source: str) -> ControllerC
         raise ConfigError(f"{source}: controller.{error}") from None
 
 
-def build_controller(scenario: Scenario, params: LocoParameters):
+def build_controller(scenario: Scenario, params: LocoParameters) -> Controller:
     """The scenario's controller; the offline loop and the controller node both build it here."""
     return make_controller(params, scenario.dt, controller_config(scenario.controller, scenario.source))

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from loco_core.signals import LEVEL_CODES, LEVEL_NAMES
 from loco_slip_control.reference import ReferenceTables
@@ -213,13 +214,13 @@ class _Utilisation:
         return {name: self.weighted[name] / self.weights[name] for name in self.codes if name in self.weights}
 
 
-def _gradient(t: np.ndarray, before: float | None, last: bool) -> np.ndarray:
+def _gradient(t: NDArray[np.float64], before: float | None, last: bool) -> NDArray[np.float64]:
     """np.gradient(whole t) at these samples: `before` the time of the sample before t[0] (None: t[0] is
     the first), `last`: t[-1] is the last (else its entry is not used)."""
     if before is None and last and t.size == 1:
         return np.ones(1)
     padded = np.concatenate([[t[0] if before is None else before], t, [t[-1]]])
-    weights = (padded[2:] - padded[:-2]) / 2.0
+    weights: NDArray[np.float64] = (padded[2:] - padded[:-2]) / 2.0
     if before is None:
         weights[0] = t[1] - t[0]
     if last:
@@ -250,14 +251,15 @@ class _Moments:
                 count > 0, self.squares + squares + delta ** 2 * self.count * count / total, self.squares))
         self.count = total
 
-    def rms(self) -> np.ndarray:
+    def rms(self) -> NDArray[np.float64]:
         with np.errstate(invalid="ignore", divide="ignore"):
-            return np.sqrt(np.where(self.count > 0, self.squares / self.count, np.nan))
+            rms: NDArray[np.float64] = np.sqrt(np.where(self.count > 0, self.squares / self.count, np.nan))
+            return rms
 
 
 def _fmax(current: np.ndarray | None, values: np.ndarray) -> np.ndarray:
     """np.nanmax's answer over all chunks (NaN where a column has no number), without its warning."""
-    chunk = np.fmax.reduce(values, axis=0)
+    chunk: np.ndarray = np.fmax.reduce(values, axis=0)
     return chunk if current is None else np.fmax(current, chunk)
 
 

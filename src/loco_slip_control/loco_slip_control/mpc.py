@@ -44,6 +44,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 import scipy.linalg
 
 from loco_core.jit import kernel
@@ -144,7 +145,7 @@ def mpc_parameters(params: LocoParameters, model: MPCModel, *, rate_limit: float
     return out
 
 
-def mpc_state(horizon: int) -> np.ndarray:
+def mpc_state(horizon: int) -> NDArray[np.float64]:
     """One axle's state row, reset: no reaction, no last command yet (NaN), no prediction."""
     state = np.zeros(SOLUTION + horizon)
     state[LAST_COMMAND] = math.nan
@@ -153,7 +154,8 @@ def mpc_state(horizon: int) -> np.ndarray:
 
 
 @kernel
-def solve_box_qp(p, x0, x1, lower, upper, z, work):
+def solve_box_qp(p: NDArray[np.float64], x0: float, x1: float, lower: NDArray[np.float64], upper: NDArray[np.float64], z: NDArray[np.float64],
+                 work: NDArray[np.float64]) -> int:
     """min 1/2 z' H z + z' F x within lower <= z <= upper (H, F in p), from z (warm start) in place: FISTA.
 
     work: scratch of 3 N. Returns the iterations used.
@@ -197,7 +199,8 @@ def solve_box_qp(p, x0, x1, lower, upper, z, work):
 
 
 @kernel
-def mpc_step(state, p, dt, slip_ratio, reference, velocity, upper, adhesion_force, acceleration, applied, work):
+def mpc_step(state: NDArray[np.float64], p: NDArray[np.float64], dt: float, slip_ratio: float, reference: float, velocity: float, upper: float,
+             adhesion_force: float, acceleration: float, applied: float, work: NDArray[np.float64]) -> float:
     """One period of the MPC on one axle: T_react = T_c - T_0 in [0, upper]; updates state in place.
 
     The slip inputs are finite (the caller checks); without a finite adhesion force or acceleration
@@ -240,7 +243,7 @@ def mpc_step(state, p, dt, slip_ratio, reference, velocity, upper, adhesion_forc
 
 
 @kernel
-def mpc_hold(state, upper):
+def mpc_hold(state: NDArray[np.float64], upper: float) -> float:
     """Fallback (estimate unusable): the reaction held, clipped to the new ceiling (smc_hold: REACTION is the first
     entry of both layouts); the last command follows."""
     t = smc_hold(state, upper)

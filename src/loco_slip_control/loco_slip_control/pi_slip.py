@@ -45,6 +45,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from loco_core.jit import kernel
 from loco_core.params import ControllerGains
@@ -70,7 +71,8 @@ class PIGains:
 
 
 @kernel
-def pi_step(state, gains, dt, slip_ratio, reference, velocity, upper):
+def pi_step(state: NDArray[np.float64], gains: NDArray[np.float64], dt: float, slip_ratio: float, reference: float,
+            velocity: float, upper: float) -> float:
     """One period of Fig 5.3: T_react in [0, upper]; updates state in place (inputs finite)."""
     e = velocity * (slip_ratio - reference)  # (5.15): slip-velocity error, m/s
     fast = e < 0.0  # fast set while lambda_hat < lambda_R
@@ -87,13 +89,13 @@ def pi_step(state, gains, dt, slip_ratio, reference, velocity, upper):
 
 
 @kernel
-def pi_shift(state, delta):
+def pi_shift(state: NDArray[np.float64], delta: float) -> None:
     state[INTEGRATOR] += delta
     state[REACTION] += delta
 
 
 @kernel
-def pi_hold(state, upper):
+def pi_hold(state: NDArray[np.float64], upper: float) -> float:
     upper = upper if upper > 0.0 else 0.0
     t = state[REACTION] if state[REACTION] < upper else upper
     state[REACTION] = t

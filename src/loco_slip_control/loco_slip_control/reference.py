@@ -42,14 +42,15 @@ and ReferenceTables.grid. The controller's compiled step calls them; the classes
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Mapping
+from typing import Any, Literal, Mapping, cast
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from loco_core.jit import kernel
-from loco_core.params import LocoParameters
+from loco_core.params import AdhesionLevel, LocoParameters
 from loco_core.polach import PolachCurve, coefficient_kernel, curves
 
 INVPHI = (math.sqrt(5.0) - 1.0) / 2.0
@@ -63,8 +64,8 @@ def static_wheel_load(params: LocoParameters) -> float:
     return params.masses.locomotive * params.environment.g / (2 * params.traction.n_axles)
 
 
-def _vector_peak(curve: PolachCurve, Q: np.ndarray, v: np.ndarray, max_slip_ratio: float = 1.0,
-                 samples: int = 600, iterations: int = 60) -> tuple[np.ndarray, np.ndarray]:
+def _vector_peak(curve: PolachCurve, Q: NDArray[np.float64], v: NDArray[np.float64], max_slip_ratio: float = 1.0,
+                 samples: int = 600, iterations: int = 60) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """PolachCurve.peak for arrays Q, v of one shape: geometric-grid bracket, then golden section.
 
     The characteristic is unimodal in lambda, so any bracket of the grid maximum
@@ -84,7 +85,8 @@ def _vector_peak(curve: PolachCurve, Q: np.ndarray, v: np.ndarray, max_slip_rati
         lo = np.where(left, m1, lo)
         hi = np.where(left, hi, m2)
     lam = 0.5 * (lo + hi)
-    return lam, curve.adhesion_coefficient_at(Q, lam, v)
+    # Q, v arrays: adhesion_coefficient_at returns an array, not its scalar case.
+    return lam, cast(NDArray[np.float64], curve.adhesion_coefficient_at(Q, lam, v))
 
 
 @dataclass(frozen=True)
@@ -96,6 +98,7 @@ class ReferenceTables:
     wheel_load: np.ndarray  # N, uniform (or a single value)
     lambda_peak: np.ndarray
     mu_peak: np.ndarray
+    grid: NDArray[np.float64] = field(init=False, repr=False, compare=False)  # table_lookup's grid (V0 ... NQ), set below
 
     def __post_init__(self) -> None:
         self.velocity.setflags(write=False)
@@ -121,21 +124,22 @@ class ReferenceTables:
         return (table_lookup(self.lambda_peak, self.grid, level, wheel_load, velocity),
                 table_lookup(self.mu_peak, self.grid, level, wheel_load, velocity))
 
-    def peak_arrays(self, level: np.ndarray, wheel_load: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Vectorised `peak` for arrays of level index, wheel load and velocity (broadcast)."""
-        level, wheel_load, velocity = np.broadcast_arrays(np.asarray(level, dtype=np.int64),
-                                                          np.asarray(wheel_load, float), np.asarray(velocity, float))
-        flat = [np.ascontiguousarray(a).reshape(-1) for a in (level, wheel_load, velocity)]
-        out = []
+    def peak_arrays(self, level: ArrayLike, wheel_load: ArrayLike, velocity: ArrayLike,
+                    ) -> tuple[NDArray[np.float64] | float, NDArray[np.float64] | float]:
+        """Vectorised `peak` for arrays of level index, wheel load and velocity (broadcast; floats for scalars)."""
+        levels, loads, velocities = np.broadcast_arrays(np.asarray(level, dtype=np.int64),
+                                                        np.asarray(wheel_load, float), np.asarray(velocity, float))
+        flat = [np.ascontiguousarray(a).reshape(-1) for a in (levels, loads, velocities)]
+        out: list[NDArray[np.float64] | float] = []
         for table in (self.lambda_peak, self.mu_peak):
             values = np.empty(flat[0].size)
-            _lookup_array(table, self.grid, *flat, values)
-            out.append(values.reshape(level.shape)[()])
+            _lookup_array(table, self.grid, flat[0], flat[1], flat[2], values)
+            out.append(values.reshape(levels.shape)[()])
         return out[0], out[1]
 
 
 @kernel
-def table_lookup(table, grid, level, wheel_load, velocity):
+def table_lookup(table: NDArray[np.float64], grid: NDArray[np.float64], level: int, wheel_load: float, velocity: float) -> float:
     """table[level] (one of ReferenceTables' arrays) at (Q, v): bilinear, clamped at the edges; NaN in, NaN out."""
     if math.isnan(wheel_load) or math.isnan(velocity):
         return math.nan
@@ -154,11 +158,13 @@ def table_lookup(table, grid, level, wheel_load, velocity):
     r0, r1 = table[level, i0], table[level, i1]
     a = r0[j] + fx * (r0[j + 1] - r0[j])
     b = r1[j] + fx * (r1[j + 1] - r1[j])
-    return a + fy * (b - a)
+    value: float = a + fy * (b - a)
+    return value
 
 
 @kernel
-def _lookup_array(table, grid, level, wheel_load, velocity, out):
+def _lookup_array(table: NDArray[np.float64], grid: NDArray[np.float64], level: NDArray[np.int64], wheel_load: NDArray[np.float64], velocity: NDArray[np.float64],
+                  out: NDArray[np.float64]) -> None:
     for k in range(out.size):
         out[k] = table_lookup(table, grid, level[k], wheel_load[k], velocity[k])
 
@@ -182,11 +188,11 @@ def build_reference_tables(params: LocoParameters, *, v_max: float = 40.0, dv: f
                            lambda_peak=lam, mu_peak=mu)
 
 
-_TABLE_CACHE: dict[tuple, ReferenceTables] = {}
+_TABLE_CACHE: dict[tuple[Any, ...], ReferenceTables] = {}
 
 
 def table_key(params: LocoParameters, *, v_max: float = 40.0, dv: float = 0.1,
-              load_range: tuple[float, float] = (0.5, 1.5), n_loads: int = 21) -> tuple:
+              load_range: tuple[float, float] = (0.5, 1.5), n_loads: int = 21) -> tuple[Any, ...]:
     """What `build_reference_tables` reads: the frozen parameter groups it uses, and the grid settings.
 
     Polach constants and levels (the curves), masses, traction (n_axles) and environment (g)
@@ -214,7 +220,7 @@ def cached_reference_tables(params: LocoParameters, *, v_max: float = 40.0, dv: 
     return tables
 
 
-def table_file(key: tuple) -> Path:
+def table_file(key: tuple[Any, ...]) -> Path:
     """The disk cache's file for a table_key: under loco_core.jit's cache directory, which a change of any
     source file of the kernel packages (the peak search's among them) replaces."""
     import hashlib
@@ -250,26 +256,27 @@ def _save_tables(tables: ReferenceTables, path: Path) -> None:
         pass
 
 
-def level_constants(params: LocoParameters) -> np.ndarray:
+def level_constants(params: LocoParameters) -> NDArray[np.float64]:
     """PolachCurve.constants of every adhesion level, one row per level in level order: (n_levels, 6)."""
     by_level = curves(params)
     return np.stack([by_level[name].constants for name in params.level_names])
 
 
 @kernel
-def _expected(curves, n, normal_force, slip_ratio, velocity):
+def _expected(curves: NDArray[np.float64], n: int, normal_force: float, slip_ratio: float, velocity: float) -> float:
     """(mu_actual)_n of (5.21) for level n (row n of level_constants), Q = F_N / 2."""
     return coefficient_kernel(curves[n], 0.5 * normal_force, slip_ratio, slip_ratio * velocity)
 
 
 @kernel
-def _expected_all(curves, normal_force, slip_ratio, velocity, out):
+def _expected_all(curves: NDArray[np.float64], normal_force: float, slip_ratio: float, velocity: float, out: NDArray[np.float64]) -> None:
     for n in range(out.size):
         out[n] = _expected(curves, n, normal_force, slip_ratio, velocity)
 
 
 @kernel
-def detect_level(curves, level, mu_hat, normal_force, slip_ratio, velocity):
+def detect_level(curves: NDArray[np.float64], level: int, mu_hat: float, normal_force: float, slip_ratio: float,
+                 velocity: float) -> int:
     """One period of Algorithm 1 from level index `level` (inputs finite); returns the new level index."""
     top = curves.shape[0] - 1
     n = level
@@ -296,7 +303,7 @@ class AdhesionLevelDetector:
     def reset(self) -> None:
         self.level = self.N
 
-    def expected(self, normal_force: float, slip_ratio: float, velocity: float) -> np.ndarray:
+    def expected(self, normal_force: float, slip_ratio: float, velocity: float) -> NDArray[np.float64]:
         """(mu_actual)_n of (5.21) for all levels n, Q = F_N / 2."""
         out = np.empty(self.N + 1)
         _expected_all(self.curves, float(normal_force), float(slip_ratio), float(velocity), out)
@@ -322,7 +329,7 @@ RISE_TIME_S = 0.2
 ~0.2 s: one noisy period cannot raise the reference."""
 
 
-def condition_levels(params: LocoParameters) -> tuple:
+def condition_levels(params: LocoParameters) -> tuple[AdhesionLevel, ...]:
     """The AdhesionLevels of the continuous-condition grid, lowest first."""
     from loco_core.params import CONDITION_RANGE, interpolated_level
 
@@ -339,7 +346,8 @@ def condition_parameters(params: LocoParameters) -> LocoParameters:
 
 
 @kernel
-def detect_condition(curves, position, mu_hat, normal_force, slip_ratio, velocity, fall, rise):
+def detect_condition(curves: NDArray[np.float64], position: float, mu_hat: float, normal_force: float, slip_ratio: float,
+                     velocity: float, fall: float, rise: float) -> float:
     """The condition's grid position (fractional row of `curves`) that explains mu_hat at lambda_hat, filtered.
 
     mu_k = f_Polach(condition k, Q, lambda_hat, v_hat) (5.21) for every grid condition; mu_hat is placed
@@ -365,7 +373,7 @@ def detect_condition(curves, position, mu_hat, normal_force, slip_ratio, velocit
 
 
 @kernel
-def _grid_point(position, top):
+def _grid_point(position: float, top: int) -> tuple[int, float]:
     """(k, f): a fractional grid position as row k in [0, top - 1] and the fraction f toward row k + 1."""
     k = int(math.floor(position))
     k = top - 1 if k >= top else k
@@ -379,8 +387,9 @@ LEVEL, REFERENCE, PEAK, POSITION = range(4)  # layout of SlipRatioReference.stat
 
 
 @kernel
-def reference_update(state, mode, constant, scale, curves, table, grid, rates, mu_hat, normal_force, slip_ratio,
-                     velocity):
+def reference_update(state: NDArray[np.float64], mode: int, constant: float, scale: NDArray[np.float64], curves: NDArray[np.float64], table: NDArray[np.float64],
+                     grid: NDArray[np.float64], rates: NDArray[np.float64], mu_hat: float, normal_force: float, slip_ratio: float,
+                     velocity: float) -> float:
     """New lambda_R from the rear wheelset's estimates (inputs finite); updates state in place.
 
     CONTINUOUS: curves, table and scale are the condition grid's (condition_parameters), rates the filter's
@@ -401,7 +410,8 @@ def reference_update(state, mode, constant, scale, curves, table, grid, rates, m
                 + f * table_lookup(table, grid, k + 1, 0.5 * normal_force, velocity))
         state[PEAK] = peak
         state[REFERENCE] = ((1.0 - f) * scale[k] + f * scale[k + 1]) * peak
-        return state[REFERENCE]
+        reference: float = state[REFERENCE]
+        return reference
     level = int(state[LEVEL])
     if mode == ADAPTIVE:
         level = detect_level(curves, level, mu_hat, normal_force, slip_ratio, velocity)
@@ -409,11 +419,13 @@ def reference_update(state, mode, constant, scale, curves, table, grid, rates, m
     peak = table_lookup(table, grid, level, 0.5 * normal_force, velocity)
     state[PEAK] = peak
     state[REFERENCE] = scale[level] * peak
-    return state[REFERENCE]
+    updated: float = state[REFERENCE]
+    return updated
 
 
 @kernel
-def reference_at_load(state, mode, constant, scale, curves, table, grid, rates, normal_force, velocity):
+def reference_at_load(state: NDArray[np.float64], mode: int, constant: float, scale: NDArray[np.float64], curves: NDArray[np.float64], table: NDArray[np.float64],
+                      grid: NDArray[np.float64], rates: NDArray[np.float64], normal_force: float, velocity: float) -> float:
     """lambda_R at another wheelset's load: the level or condition of the last reference_update (state, not
     updated), the peak at Q = normal_force / 2 (the axle guard's reference for a front axle; NaN in, NaN out)."""
     if mode == CONSTANT:
@@ -422,13 +434,16 @@ def reference_at_load(state, mode, constant, scale, curves, table, grid, rates, 
         k, f = _grid_point(state[POSITION], table.shape[0] - 1)
         peak = ((1.0 - f) * table_lookup(table, grid, k, 0.5 * normal_force, velocity)
                 + f * table_lookup(table, grid, k + 1, 0.5 * normal_force, velocity))
-        return ((1.0 - f) * scale[k] + f * scale[k + 1]) * peak
+        at_load: float = ((1.0 - f) * scale[k] + f * scale[k + 1]) * peak
+        return at_load
     level = int(state[LEVEL])
-    return scale[level] * table_lookup(table, grid, level, 0.5 * normal_force, velocity)
+    reference: float = scale[level] * table_lookup(table, grid, level, 0.5 * normal_force, velocity)
+    return reference
 
 
 @kernel
-def expected_mu(state, mode, curves, normal_force, slip_ratio, velocity):
+def expected_mu(state: NDArray[np.float64], mode: int, curves: NDArray[np.float64], normal_force: float, slip_ratio: float,
+                velocity: float) -> float:
     """mu_actual (5.21) at (Q = normal_force / 2, lambda, v) on the curve of the last reference_update's level or
     condition (state, not updated): what an axle at that slip on that rail carries. NaN in modes without curves."""
     if mode == CONTINUOUS:
@@ -509,7 +524,7 @@ class SlipRatioReference:
             self.state[LEVEL] = self.N
             self.state[POSITION] = self._start_position
 
-    def kernel_args(self) -> tuple:
+    def kernel_args(self) -> tuple[int, float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """reference_update's arguments after `state`: the settings and tables it reads."""
         return (self.mode_code, self.constant, self.scale, self.curves, self.tables.lambda_peak, self.tables.grid,
                 self.rates)

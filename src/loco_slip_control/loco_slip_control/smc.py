@@ -41,6 +41,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from loco_core.jit import kernel
 from loco_core.params import LocoParameters
@@ -125,7 +126,7 @@ def smc_design(params: LocoParameters, *, integral: bool = False, reaching_time_
                      adhesion_torque_error=torque_error, k=k, integral=bool(integral))
 
 
-def smc_parameters(params: LocoParameters, design: SMCDesign) -> np.ndarray:
+def smc_parameters(params: LocoParameters, design: SMCDesign) -> NDArray[np.float64]:
     """The parameter array smc_step reads (layout K_SWITCH ... INTEGRAL_ON)."""
     out = np.zeros(7)
     out[K_SWITCH], out[DELTA] = design.K, design.delta
@@ -136,26 +137,27 @@ def smc_parameters(params: LocoParameters, design: SMCDesign) -> np.ndarray:
 
 
 @kernel
-def sliding_variable(slip_ratio, reference, velocity):
+def sliding_variable(slip_ratio: float, reference: float, velocity: float) -> float:
     """sigma = v_hat (lambda_hat - lambda_R): the surface (2.16) in slip velocity (m/s), as (5.15)."""
     return velocity * (slip_ratio - reference)
 
 
 @kernel
-def switching(sigma, delta):
+def switching(sigma: float, delta: float) -> float:
     """f(sigma) = sigma / (|sigma| + delta) (2.17): -1 < f < 1, f(+-delta) = +-1/2."""
     return sigma / (abs(sigma) + delta)
 
 
 @kernel
-def load_torque(wheel_per_motor, inv_k, adhesion_force, acceleration):
+def load_torque(wheel_per_motor: float, inv_k: float, adhesion_force: float, acceleration: float) -> float:
     """T_L_hat = (r / R) F_a_hat + a_hat / k, N m: the motor torque that holds the slip velocity (the equivalent
     control of the rigid wheelset)."""
     return wheel_per_motor * adhesion_force + acceleration * inv_k
 
 
 @kernel
-def smc_step(state, parameters, dt, slip_ratio, reference, velocity, upper, adhesion_force, acceleration):
+def smc_step(state: NDArray[np.float64], parameters: NDArray[np.float64], dt: float, slip_ratio: float, reference: float, velocity: float,
+             upper: float, adhesion_force: float, acceleration: float) -> float:
     """One period of the law (module docstring): T_react in [0, upper]; updates state in place.
 
     The slip inputs are finite (the caller checks); a non-finite adhesion force or acceleration
@@ -180,7 +182,7 @@ def smc_step(state, parameters, dt, slip_ratio, reference, velocity, upper, adhe
 
 
 @kernel
-def smc_hold(state, upper):
+def smc_hold(state: NDArray[np.float64], upper: float) -> float:
     """Fallback (estimate unusable): the reaction held, clipped to the new ceiling; the integral frozen."""
     upper = upper if upper > 0.0 else 0.0
     t = state[REACTION] if state[REACTION] < upper else upper

@@ -42,10 +42,18 @@ y_{k-1} = y_k (no derivative kick).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from loco_core.jit import kernel
 from loco_slip_control.plant import frequency_response
+
+if TYPE_CHECKING:
+    import control as ct
+
+    from loco_slip_control.plant import WheelsetPlant
 
 # Layout of SpeedDifferentialPD.gains and the rows of its .state, the arrays the kernels take.
 GAIN_P, GAIN_D, FILTER_A, FILTER_B = range(4)
@@ -53,7 +61,8 @@ Y_PREV, DERIVATIVE, STARTED = range(3)
 
 
 @kernel
-def pd_axle(gains, state, j, omega_ref, omega, feedforward, upper):
+def pd_axle(gains: NDArray[np.float64], state: NDArray[np.float64], j: int, omega_ref: float, omega: float,
+            feedforward: float, upper: float) -> float:
     """Torque command (N m) of front axle j within [0, upper]; omega (rad/s) finite; updates state[:, j]."""
     if state[STARTED, j] == 0.0:  # first sample after reset: no derivative kick
         state[Y_PREV, j] = omega
@@ -67,13 +76,14 @@ def pd_axle(gains, state, j, omega_ref, omega, feedforward, upper):
 
 
 @kernel
-def pd_reset(state, j):
+def pd_reset(state: NDArray[np.float64], j: int) -> None:
     state[STARTED, j] = 0.0
     state[DERIVATIVE, j] = 0.0
 
 
 @kernel
-def _pd_step(gains, state, omega_ref, omega, feedforward, upper, out):
+def _pd_step(gains: NDArray[np.float64], state: NDArray[np.float64], omega_ref: float, omega: NDArray[np.float64],
+             feedforward: float, upper: NDArray[np.float64], out: NDArray[np.float64]) -> None:
     for j in range(out.size):
         out[j] = pd_axle(gains, state, j, omega_ref, omega[j], feedforward, upper[j])
 
@@ -99,29 +109,32 @@ class SpeedDifferentialPD:
         for j in range(self.state.shape[1]) if axle is None else (axle,):
             pd_reset(self.state, j)
 
-    def step(self, omega_ref: float, omega: np.ndarray, feedforward: float, upper: np.ndarray) -> np.ndarray:
+    def step(self, omega_ref: float, omega: ArrayLike, feedforward: float, upper: ArrayLike) -> NDArray[np.float64]:
         """Torque command (N m) per front axle, within [0, upper]; omega (rad/s) must be finite."""
         out = np.empty(self.state.shape[1])
-        upper = np.broadcast_to(np.asarray(upper, dtype=float), out.shape)
-        _pd_step(self.gains, self.state, float(omega_ref), np.asarray(omega, dtype=float), float(feedforward), upper,
+        upper_ = np.broadcast_to(np.asarray(upper, dtype=float), out.shape)
+        _pd_step(self.gains, self.state, float(omega_ref), np.asarray(omega, dtype=float), float(feedforward), upper_,
                  out)
         return out
 
     @property
-    def derivative(self) -> np.ndarray:
+    def derivative(self) -> NDArray[np.float64]:
         """Filtered motor acceleration estimate D(s) omega, rad/s^2."""
-        return self.state[DERIVATIVE].copy()
+        derivative: NDArray[np.float64] = self.state[DERIVATIVE].copy()
+        return derivative
 
 
 # --- frequency-domain analysis of Fig 5.2 ------------------------------------------------------
 
-def derivative_filter_response(tau_D: float, omega: np.ndarray) -> np.ndarray:
+def derivative_filter_response(tau_D: float, omega: ArrayLike) -> NDArray[np.complex128]:
     """D(j w) = j w / (tau_D j w + 1)."""
     s = 1j * np.asarray(omega, dtype=float)
-    return s / (tau_D * s + 1.0)
+    response: NDArray[np.complex128] = s / (tau_D * s + 1.0)
+    return response
 
 
-def loop_responses(G_tilde, K_P: float, K_D: float, tau_D: float, omega: np.ndarray, motor_lag=None) -> dict:
+def loop_responses(G_tilde: ct.StateSpace, K_P: float, K_D: float, tau_D: float, omega: NDArray[np.float64],
+                   motor_lag: ct.StateSpace | None = None) -> dict[str, NDArray[np.complex128]]:
     """Frequency responses of the Fig 5.1 loop on the physical plant G~ (N m -> rad/s).
 
     Returns L_P = K_P G, L_PD of (5.13), and the complementary loop gains
@@ -141,13 +154,15 @@ def loop_responses(G_tilde, K_P: float, K_D: float, tau_D: float, omega: np.ndar
     }
 
 
-def disturbance_gain(plant, K_P: float, K_D: float, tau_D: float, omega: np.ndarray, *, with_motor_lag: bool = False) -> np.ndarray:
+def disturbance_gain(plant: WheelsetPlant, K_P: float, K_D: float, tau_D: float, omega: NDArray[np.float64], *,
+                     with_motor_lag: bool = False) -> NDArray[np.float64]:
     """|y/d| = |S G_d| in the scaled units of (5.9): (5.12) holds where this is < 1."""
     lag = plant.motor_lag if with_motor_lag else None
     loops = loop_responses(plant.G_tilde, K_P, K_D, tau_D, omega, motor_lag=lag)
     g_d = frequency_response(plant.G_d, omega)
     key = "S_PD" if K_D != 0.0 else "S_P"
-    return np.abs(loops[key] * g_d)
+    gain: NDArray[np.float64] = np.abs(loops[key] * g_d)
+    return gain
 
 
 def discrete_derivative_coefficients(tau_D: float, dt: float) -> tuple[float, float]:
