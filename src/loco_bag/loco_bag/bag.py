@@ -169,8 +169,12 @@ class BagWriter:
         return channel.id
 
     # ------------------------------------------------------------------ messages
+    def serialize(self, topic: str, msg: Any) -> bytes:
+        """A message of a table topic as its CDR bytes."""
+        return bytes(self.store.serialize_cdr(msg, TOPIC_TYPES[topic]))
+
     def write(self, topic: str, stamp_ns: int, msg: Any) -> None:
-        self.write_raw(topic, stamp_ns, self.store.serialize_cdr(msg, TOPIC_TYPES[topic]))
+        self.write_raw(topic, stamp_ns, self.serialize(topic, msg))
 
     def write_raw(self, topic: str, stamp_ns: int, data: bytes | memoryview) -> None:
         """Already-serialised CDR bytes (the recorder subscribes raw)."""

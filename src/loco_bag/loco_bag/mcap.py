@@ -153,23 +153,34 @@ class McapWriter:
 
     def _append(self, channel: IndexArray, log: IndexArray, data: npt.NDArray[np.uint8],
                 start: IndexArray, size: IndexArray) -> None:
-        """The Message records of one run of messages onto the open chunk (numpy: heads and data scattered)."""
+        """The Message records of one run of messages onto the open chunk.
+
+        Copied a strided block at a time: per channel, the messages whose places in the records
+        and in `data` advance by the same steps (a topic's messages of a regular schedule) are one
+        numpy view each side, so a batch costs a few numpy calls per channel, not per message."""
         chunk = self._chunk
         record_size = MESSAGE_HEAD.size + size
-        at = np.zeros(size.size, dtype=np.int64)
-        np.cumsum(record_size[:-1], out=at[1:])
+        at = np.cumsum(record_size) - record_size
         out = np.empty(int(record_size.sum()), dtype=np.uint8)
-        heads = np.empty(size.size, dtype=MESSAGE_HEAD_DTYPE)
-        heads["op"], heads["length"], heads["channel"] = MESSAGE, MESSAGE_FIELDS + size, channel
-        heads["sequence"], heads["log_time"], heads["publish_time"] = 0, log, log
-        _scatter(out, at, heads.view(np.uint8).reshape(size.size, MESSAGE_HEAD.size))
-        body = at + MESSAGE_HEAD.size
-        for width in np.unique(size):                               # a few sizes: a gather and a scatter each
-            same = size == width
-            if width:
-                _scatter(out, body[same], data[start[same, None] + np.arange(width)])
+        for run in _strided_runs(channel, at, start, size):
+            self._copy_run(out, run, channel, log, at, data, start, size)
         chunk.add_batch(channel, log, at + len(chunk.records))
         chunk.records += out.tobytes()
+
+    @staticmethod
+    def _copy_run(out: npt.NDArray[np.uint8], run: IndexArray, channel: IndexArray, log: IndexArray,
+                  at: IndexArray, data: npt.NDArray[np.uint8], start: IndexArray, size: IndexArray) -> None:
+        first, n, width = int(run[0]), run.size, int(size[run[0]])
+        out_step = int(at[run[1]] - at[first]) if n > 1 else 0
+        data_step = int(start[run[1]] - start[first]) if n > 1 else 0
+        heads = np.ndarray((n,), dtype=MESSAGE_HEAD_DTYPE, buffer=out, offset=int(at[first]), strides=(out_step,))
+        heads["op"], heads["length"], heads["channel"], heads["sequence"] = MESSAGE, MESSAGE_FIELDS + width, channel[first], 0
+        heads["log_time"] = heads["publish_time"] = log[run]
+        if width:
+            body = np.ndarray((n, width), dtype=np.uint8, buffer=out, offset=int(at[first]) + MESSAGE_HEAD.size,
+                              strides=(out_step, 1))
+            body[...] = np.ndarray((n, width), dtype=np.uint8, buffer=data, offset=int(start[first]),
+                                   strides=(data_step, 1))
 
     # ------------------------------------------------------------------ chunks and the file
     def close_chunk(self) -> None:
@@ -239,9 +250,20 @@ class McapWriter:
                       + struct.pack("<I", len(counts)) + counts)
 
 
-def _scatter(out: npt.NDArray[np.uint8], at: IndexArray, rows: npt.NDArray[np.uint8]) -> None:
-    """Row i of `rows` into `out` from `at[i]` on."""
-    out[at[:, None] + np.arange(rows.shape[1])] = rows
+def _strided_runs(channel: IndexArray, at: IndexArray, start: IndexArray, size: IndexArray) -> list[IndexArray]:
+    """The messages (indices) in runs of one channel and size whose record and data offsets each advance
+    by a constant step (the data's not backwards): every message in exactly one run."""
+    order = np.argsort(channel, kind="stable")
+    c, a, s, w = channel[order], at[order], start[order], size[order]
+    step_a, step_s = np.diff(a), np.diff(s)
+    new = np.ones(order.size, dtype=bool)                    # message k starts a run
+    if order.size > 1:
+        same = (c[1:] == c[:-1]) & (w[1:] == w[:-1]) & (step_s >= 0)
+        steady = np.ones(order.size - 1, dtype=bool)
+        steady[1:] = (step_a[1:] == step_a[:-1]) & (step_s[1:] == step_s[:-1])
+        new[1:] = ~same | ~steady
+    # a run's second message may join with a new step: the greedy split above keeps each run's steps equal
+    return np.split(order, np.flatnonzero(new[1:]) + 1)
 
 
 def _message_indexes(channels: IndexArray, logs: IndexArray, offsets: IndexArray,

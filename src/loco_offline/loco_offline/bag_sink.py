@@ -21,6 +21,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from loco_core import messages as m
+from loco_core.realtime import collector_paused
 from loco_core.signals import Estimate, Measurements, TorqueCommand
 from loco_bag.bag import BagError, BagWriter
 from loco_bag.cdr import wire_types
@@ -189,39 +190,71 @@ class BagSink:
 
 def _write_payload(bag: BagWriter, payload: dict[str, Any]) -> None:
     """One chunk of periods into the bag: per period motor_feedback, radar (when new), imu, the estimates,
-    torque_command, sim/ground_truth, each notch before the first period at or after its stamp."""
+    torque_command, sim/ground_truth, each notch before the first period at or after its stamp.
+
+    All messages of the chunk go in with one write_records: their channels, log times and places in
+    one payload buffer (the topics' blobs, then the notches' CDR) laid out with numpy."""
     if "scenario" in payload:
         stamp, text = payload["scenario"]
         bag.write("scenario", stamp, wire_types("std_msgs/msg/String")(data=text))
-    notches, blobs = payload["notches"], payload["blobs"]
-    views = {topic: (memoryview(data), size) for topic, (data, size) in blobs.items()}
+    stamps = np.asarray(payload["stamps"], dtype=np.int64)
+    periods = _PeriodMessages(payload, stamps)
+    notches = payload["notches"]
+    notch_data = [bag.serialize("notch", m.notch_msg(wire_types, stamp, notch)) for stamp, notch in notches]
+    notch_sizes = np.array([len(d) for d in notch_data], dtype=np.int64)
+    notch_offsets = sum(periods.payload_bytes) + np.cumsum(notch_sizes) - notch_sizes
+    due = np.searchsorted(stamps, [stamp for stamp, _ in notches], side="left")    # the first period at/after each
+    at = np.append(periods.first_message, periods.topics.size)[due]
+    topics = np.insert(periods.topics, at, len(periods.names))
+    channels = _channel_ids(bag, [*periods.names, "notch"], topics)
+    log_ns = np.insert(periods.log_ns, at, [stamp for stamp, _ in notches])
+    offsets = np.insert(periods.offsets, at, notch_offsets)
+    sizes = np.insert(periods.sizes, at, notch_sizes)
+    bag.write_records(channels, log_ns, b"".join(periods.blobs + notch_data), offsets, sizes)
 
-    def message(topic: str, i: int) -> memoryview:
-        data, size = views[topic]
-        return data[i * size:(i + 1) * size]
 
-    radar = dict(zip(payload["radar"], range(len(payload["radar"]))))
-    at = 0
-    for k, stamp in enumerate(payload["stamps"]):
-        while at < len(notches) and notches[at][0] <= stamp:
-            bag.write("notch", notches[at][0], m.notch_msg(wire_types, *notches[at]))
-            at += 1
-        bag.write_raw("motor_feedback", stamp, message("motor_feedback", k))
-        if k in radar:
-            bag.write_raw("radar/ground_speed", stamp, message("radar/ground_speed", radar[k]))
-        bag.write_raw("imu", stamp, message("imu", k))
-        for topic in payload["order"]:
-            bag.write_raw(topic, stamp, message(topic, k))
-    for stamp, notch in notches[at:]:
-        bag.write("notch", stamp, m.notch_msg(wire_types, stamp, notch))
+def _channel_ids(bag: BagWriter, names: list[str], topics: np.ndarray) -> np.ndarray:
+    """The bag's channel of each message (`topics`: indices into `names`), a new topic declared at its first message."""
+    present, first = np.unique(topics, return_index=True)
+    ids = np.zeros(len(names), dtype=np.int64)
+    for topic in present[np.argsort(first)]:
+        ids[topic] = bag.channel_id(names[topic])
+    return ids[topics]
+
+
+class _PeriodMessages:
+    """The periods' messages in bag order: topic (an index into `names`), log time, place in the joined
+    `blobs`; and each period's first message."""
+
+    def __init__(self, payload: dict[str, Any], stamps: np.ndarray):
+        blobs: dict[str, tuple[bytes, int]] = payload["blobs"]
+        n = stamps.size
+        self.names = ["motor_feedback", "radar/ground_speed", "imu", *payload.get("order", ())] if n else []
+        present = np.ones((n, len(self.names)), dtype=bool)
+        row = np.repeat(np.arange(n)[:, None], len(self.names), axis=1)
+        if n:
+            radar = np.zeros(n, dtype=bool)
+            radar[np.asarray(payload["radar"], dtype=np.int64)] = True
+            present[:, 1] = radar
+            row[:, 1] = np.cumsum(radar) - 1              # the radar blob holds only the new samples
+        self.blobs = [blobs[name][0] for name in self.names]
+        self.payload_bytes = [len(blob) for blob in self.blobs]
+        size = np.array([blobs[name][1] for name in self.names], dtype=np.int64)
+        base = np.cumsum(self.payload_bytes, dtype=np.int64) - self.payload_bytes
+        self.topics = np.broadcast_to(np.arange(len(self.names)), present.shape)[present]
+        self.log_ns = np.broadcast_to(stamps[:, None], present.shape)[present]
+        self.offsets = (base + row * size)[present]
+        self.sizes = np.broadcast_to(size, present.shape)[present]
+        self.first_message = np.cumsum(present.sum(axis=1)) - present.sum(axis=1)
 
 
 def _writer_process(path: Path, pipe) -> None:
     """The forked writer: payloads from the pipe into the bag until None, then the message count back.
 
-    It ignores SIGINT: on Ctrl-C the loop's process stops the run and closes the pipe, and the bag is closed."""
+    It ignores SIGINT: on Ctrl-C the loop's process stops the run and closes the pipe, and the bag is closed.
+    It makes no reference cycles, so the cyclic collector stays off (it would only rescan the fork's heap)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    with BagWriter(path) as bag:
+    with collector_paused(), BagWriter(path) as bag:
         while (payload := pipe.recv()) is not None:
             _write_payload(bag, payload)
     pipe.send(bag.count)
