@@ -39,6 +39,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from loco_core.jit import kernel
 from loco_core.params import LocoParameters
@@ -78,7 +79,7 @@ _slip_ratio = kernel(slip_ratio)
 
 
 @kernel
-def _update_rail_angle(rail, pitch, alpha, warm_samples):
+def _update_rail_angle(rail: NDArray[np.float64], pitch: float, alpha: float, warm_samples: int) -> None:
     """(4.20) discretised exactly: beta <- beta + alpha (beta_IMU - beta), alpha = 1 - exp(-dt / tau).
 
     rail = [beta, samples taken]; over the first warm_samples the plain average (warm start).
@@ -93,8 +94,10 @@ def _update_rail_angle(rail, pitch, alpha, warm_samples):
 
 
 @kernel
-def _read_sample(spec, settings, z, rail, table, counts, gated, omega, torque, radar, radar_age_ns,
-                 accel, pitch, pitch_rate):
+def _read_sample(spec: NDArray[np.int64], settings: NDArray[np.float64], z: NDArray[np.float64],
+                 rail: NDArray[np.float64], table: NDArray[np.float64], counts: NDArray[np.int64], gated: bool,
+                 omega: NDArray[np.float64], torque: NDArray[np.float64], radar: float, radar_age_ns: int, accel: float,
+                 pitch: float, pitch_rate: float) -> tuple[int, int, float, float]:
     """Validate one sample (module docstring) into u and y of z = [x_k|k-1; u; y], with the rail-angle filter.
 
     The held torques are u's torque entries. Returns (mask of usable rows, status, the rail state before).
@@ -157,7 +160,9 @@ def _read_sample(spec, settings, z, rail, table, counts, gated, omega, torque, r
 
 
 @kernel
-def _screen(spec, settings, CD_T, z, rail, table, counts, mask, status, beta_before, samples_before):
+def _screen(spec: NDArray[np.int64], settings: NDArray[np.float64], CD_T: NDArray[np.float64], z: NDArray[np.float64],
+            rail: NDArray[np.float64], table: NDArray[np.float64], counts: NDArray[np.int64], mask: int, status: int,
+            beta_before: float, samples_before: float) -> tuple[int, int]:
     """Gate the valid rows on their innovations y - C x_k|k-1 - D u_k; returns the new (mask, status)."""
     n, m = spec[S_N], spec[S_M]
     y = z[n + m:]
@@ -180,7 +185,8 @@ def _screen(spec, settings, CD_T, z, rail, table, counts, mask, status, beta_bef
 
 
 @kernel
-def _update(spec, M, z, product, eta, out, mask):
+def _update(spec: NDArray[np.int64], M: NDArray[np.float64], z: NDArray[np.float64], product: NDArray[np.float64],
+            eta: NDArray[np.float64], out: NDArray[np.float64], mask: int) -> tuple[float, float, float]:
     """The filter step with mask's matrix, then the outputs (4.59), (4.60) into out's rows
     [F_a, F_N, mu, lambda, v_dL]; returns (v, dv/dt, F_C)."""
     n = spec[S_N]
@@ -210,7 +216,9 @@ def _update(spec, M, z, product, eta, out, mask):
 
 
 @kernel
-def _workspace_parts(spec, work):
+def _workspace_parts(spec: NDArray[np.int64], work: NDArray[np.float64],
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                                NDArray[np.float64], NDArray[np.float64]]:
     """(settings, gate table, [C D]^T, z, rail, product): views of the workspace (SteadyStateEstimator._workspace)."""
     n, m = spec[S_N], spec[S_M]
     table, CD_T, z, rail, product = spec[S_WORK:S_WORK + 5]
@@ -220,7 +228,10 @@ def _workspace_parts(spec, work):
 
 
 @kernel
-def _step_kernel(spec, work, M, counts, eta, out, omega, torque, radar, radar_age_ns, accel, pitch, pitch_rate):
+def _step_kernel(spec: NDArray[np.int64], work: NDArray[np.float64], M: NDArray[np.float64], counts: NDArray[np.int64],
+                 eta: NDArray[np.float64], out: NDArray[np.float64], omega: NDArray[np.float64],
+                 torque: NDArray[np.float64], radar: float, radar_age_ns: int, accel: float, pitch: float,
+                 pitch_rate: float) -> tuple[int, float, float, float, float]:
     """One period of an initialised estimator: read, gate, update. Returns (status, v, dv/dt, F_C, beta)."""
     settings, table, CD_T, z, rail, product = _workspace_parts(spec, work)
     gated = spec[S_GATED] == 1
@@ -480,7 +491,9 @@ class SteadyStateEstimator:
         sample = (meas.motor_velocity, meas.motor_torque, meas.radar_speed, t - meas.radar_stamp_ns,
                   meas.acceleration, meas.pitch, meas.pitch_rate)
         if self._initialised:
-            status, velocity, accel, coupler, beta = _step_kernel(*self._kernel_arrays, out, *sample)
+            # numba's Dispatcher.__call__ takes the kernel's ParamSpec, which mypy cannot match to two unpacked tuples
+            status, velocity, accel, coupler, beta = _step_kernel(
+                *self._kernel_arrays, out, *sample)  # type: ignore[arg-type]
         else:
             mask, status, _, _ = _read_sample(self._spec, self._settings, self._z, self._rail, self._gate_table,
                                               self._gate_counts, False, *sample)

@@ -35,7 +35,8 @@ I_DQ = slice(12, 18)         # dz, dtheta
 WHEELSET_OFFSET = 18
 
 
-def full_model(params: LocoParameters, reduced: ReducedWheelset, *, coupler_noise_all_axles: bool = True) -> LinearModel:
+def full_model(params: LocoParameters, reduced: ReducedWheelset, *, coupler_noise_all_axles: bool = True,
+               ) -> LinearModel:
     """(A_Full, B_Full, C_Full, D_Full, Q_Full, R_Full) of (4.35)-(4.46) with u = [sin, cos, T_M (4)].
 
     coupler_noise_all_axles: the coupler force's process noise as coupler_noise_intensity (else the seed's).

@@ -41,12 +41,15 @@ the sensor's INVALID bit), as a row the filter can no longer use.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from statistics import NormalDist
 
 import numpy as np
+from numpy.typing import NDArray
 import scipy.linalg as sl
 
 from loco_core.jit import kernel
+from loco_core.params import LocoParameters
 
 STEP_RESPONSE_HORIZON_S = 2.0
 """s: horizon of the innovation step responses: the filter's slowest placed mode (F_C, ~0.1 s) has long decayed."""
@@ -62,10 +65,11 @@ def chi2_threshold(false_alarm_probability: float) -> float:
     return k * k
 
 
-def max_adhesion_force(params, static_normal_forces: np.ndarray) -> float:
+def max_adhesion_force(params: LocoParameters, static_normal_forces: np.ndarray) -> float:
     """dF_max = (1 + 1/pi) mu_0,max F_N,max (N): no adhesion force of any level exceeds it, (2.11), (2.14)."""
     mu_0 = max(level.mu_0 for level in params.adhesion_levels)
-    return (1.0 + 1.0 / math.pi) * mu_0 * float(np.max(static_normal_forces))
+    limit: float = (1.0 + 1.0 / math.pi) * mu_0 * float(np.max(static_normal_forces))
+    return limit
 
 
 def noise_innovation_variance(Phi: np.ndarray, K: np.ndarray, C: np.ndarray, sensor_variance: np.ndarray) -> np.ndarray:
@@ -77,10 +81,12 @@ def noise_innovation_variance(Phi: np.ndarray, K: np.ndarray, C: np.ndarray, sen
     A = Phi @ (np.eye(Phi.shape[0]) - K @ C)
     B = Phi @ K
     P = sl.solve_discrete_lyapunov(A, B @ np.diag(sensor_variance) @ B.T)
-    return np.diag(C @ P @ C.T) + sensor_variance
+    variance: np.ndarray = np.diag(C @ P @ C.T) + sensor_variance
+    return variance
 
 
-def step_response_peaks(Phi: np.ndarray, K: np.ndarray, C: np.ndarray, columns, samples: int) -> np.ndarray:
+def step_response_peaks(Phi: np.ndarray, K: np.ndarray, C: np.ndarray, columns: Sequence[int], samples: int,
+                        ) -> np.ndarray:
     """max over k < samples and over `columns` j of |C (Phi (I - K C))^k e_j|, per row.
 
     The innovation's response to a unit step of state j of the truth (the model itself, noise-free):
@@ -102,16 +108,19 @@ UNUSED, REJECTED = range(2)
 
 
 @kernel
-def threshold_kernel(table, k, counts, row):
+def threshold_kernel(table: NDArray[np.float64], k: float, counts: NDArray[np.int64], row: int) -> float:
     """|nu| above this is rejected now: d + k sqrt(s^2 + c g)."""
     c = counts[UNUSED, row]
     if c == 0 or table[INFLATION, row] == 0.0:
-        return table[BASE, row]
-    return table[ALLOWANCE, row] + k * math.sqrt(table[VARIANCE, row] + c * table[INFLATION, row])
+        base: float = table[BASE, row]
+        return base
+    threshold: float = table[ALLOWANCE, row] + k * math.sqrt(table[VARIANCE, row] + c * table[INFLATION, row])
+    return threshold
 
 
 @kernel
-def screen_kernel(table, k, persistence, counts, row, valid, innovation):
+def screen_kernel(table: NDArray[np.float64], k: float, persistence: int, counts: NDArray[np.int64], row: int,
+                  valid: bool, innovation: float) -> tuple[bool, bool]:
     """(use the row, its rejection has persisted) for one sample of one row; updates the counts."""
     if not valid:
         counts[UNUSED, row] += 1

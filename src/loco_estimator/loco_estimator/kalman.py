@@ -32,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 import scipy.linalg as sl
 
 from loco_core.jit import kernel
@@ -64,7 +65,8 @@ class LinearModel:
 
     @property
     def n_states(self) -> int:
-        return self.A.shape[0]
+        n: int = self.A.shape[0]
+        return n
 
 
 def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -92,7 +94,8 @@ def van_loan(A: np.ndarray, Q: np.ndarray, dt: float) -> np.ndarray:
     E = sl.expm(aug * dt)
     Phi = E[n:, n:].T
     Qd = Phi @ E[:n, n:] * scale
-    return 0.5 * (Qd + Qd.T)
+    symmetric: np.ndarray = 0.5 * (Qd + Qd.T)
+    return symmetric
 
 
 def continuous_gain(A: np.ndarray, C: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,7 +124,7 @@ def _state_scaling(Q: np.ndarray) -> np.ndarray:
     The seed's Q spans 1 to 1e12 (forces in N next to velocities in m/s);
     the Riccati solvers are far better conditioned in scaled coordinates.
     """
-    d = np.sqrt(np.abs(np.diag(Q)))
+    d: np.ndarray = np.sqrt(np.abs(np.diag(Q)))
     d[d == 0.0] = 1.0
     return d
 
@@ -134,7 +137,7 @@ def kalman_bucy_matrix(model: LinearModel, K: np.ndarray) -> tuple[np.ndarray, n
 
 
 @kernel
-def step_product(M_T, z, out):
+def step_product(M_T: NDArray[np.float64], z: NDArray[np.float64], out: NDArray[np.float64]) -> None:
     """out = M z for M given as its transpose M_T (contiguous): the sample's one matrix-vector product.
 
     Column by column, so that the inner loop runs over independent rows (vectorised without

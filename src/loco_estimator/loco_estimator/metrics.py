@@ -81,7 +81,8 @@ def _max(values: np.ndarray, axis: int = 0) -> np.ndarray:
     """Column maxima; -inf for no rows (the `None` of an empty selection)."""
     if values.shape[0] == 0:
         return np.full(values.shape[1:], -np.inf)
-    return np.max(values, axis=axis)
+    maxima: np.ndarray = np.max(values, axis=axis)
+    return maxima
 
 
 def _value(maximum: float) -> float | None:

@@ -29,15 +29,20 @@ on every body in proportion to its mass, like the common acceleration).
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from loco_core.params import LocoParameters
 from loco_core.suspension import VERTICAL_PITCH, assemble, suspension_elements
+
+VerticalPitch = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                      NDArray[np.float64]]
+"""(M, K, C, G_F, G_u) of vertical_pitch_matrices."""
 
 N_VP = 6
 """Vertical/pitch displacements [z_V, z_B1, z_B2, theta_V, theta_B1, theta_B2] (3.16)."""
 
 
-def vertical_pitch_matrices(params: LocoParameters):
+def vertical_pitch_matrices(params: LocoParameters) -> VerticalPitch:
     """M (6x6), K (6x6), C (6x6), G_F (6x5), G_u (6x6) of the vertical/pitch estimation model.
 
     M q'' + C q' + K q = G_F [F_a; F_C] + G_u u, q = (3.16), u = [sin, cos, T_M (4)].
@@ -76,7 +81,7 @@ def vertical_pitch_matrices(params: LocoParameters):
     return M, K, C, G_F, G_u
 
 
-def static_body_pitch(vp) -> float:
+def static_body_pitch(vp: VerticalPitch) -> float:
     """theta_V of the vertical/pitch model at rest on level track with zero torque: K q = G_u u0."""
     _, K, _, _, G_u = vp
     u0 = np.zeros(G_u.shape[1])

@@ -55,8 +55,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import NDArray
 
 from loco_core.jit import kernel
+from loco_core.params import LocoParameters
 from loco_core.polach import coefficient_and_slope_kernel, coefficient_kernel, curves
 
 CALIBRATION_SPEED_MPS = 40.0
@@ -70,7 +72,7 @@ CAP_FRACTION = 0.8
 NEWTON_ITERATIONS = 8
 
 
-def calibration_adhesion_limit(params, static_normal_forces: np.ndarray, max_creep: float) -> float:
+def calibration_adhesion_limit(params: LocoParameters, static_normal_forces: np.ndarray, max_creep: float) -> float:
     """The lowest level's adhesion coefficient at slip ratio max_creep (heaviest wheel, 40 m/s): below it every
     level creeps less than max_creep (light load)."""
     wheel_load = 0.5 * float(np.max(static_normal_forces))           # (3.46a): Q = F_N / 2 per wheel
@@ -84,7 +86,7 @@ class CreepModel:
     lambda_cap against speed, CAP_FRACTION x the smallest peak creep of any level and load between a grid
     speed and the one below it (the peaks' creeps fall with speed: the wet curve's from ~1 % at 2 m/s)."""
 
-    def __init__(self, params, static_normal_forces: np.ndarray, min_speed_mps: float):
+    def __init__(self, params: LocoParameters, static_normal_forces: np.ndarray, min_speed_mps: float):
         levels = list(curves(params).values())
         heaviest = 0.5 * float(np.max(static_normal_forces))
         loads = heaviest * np.linspace(*LOAD_RANGE, 5)
@@ -97,16 +99,18 @@ class CreepModel:
 
 
 @kernel
-def creep_cap_at(speeds, caps, velocity):
+def creep_cap_at(speeds: NDArray[np.float64], caps: NDArray[np.float64], velocity: float) -> float:
     """lambda_cap at this speed: the entry of the first grid speed at or above it (the last one beyond)."""
     for i in range(speeds.size):
         if velocity <= speeds[i]:
-            return caps[i]
-    return caps[-1]
+            cap: float = caps[i]
+            return cap
+    last: float = caps[-1]
+    return last
 
 
 @kernel
-def _creep_on_level(c, wheel_load, mu, velocity, cap):
+def _creep_on_level(c: NDArray[np.float64], wheel_load: float, mu: float, velocity: float, cap: float) -> float:
     """The creep at which level c's rising branch reaches mu (> 0) at this wheel load and speed; inf above cap.
 
     Newton from lambda = 0 on the concave rising branch approaches the root from below.
@@ -127,7 +131,8 @@ def _creep_on_level(c, wheel_load, mu, velocity, cap):
 
 
 @kernel
-def creep_interval(constants, peak_mu, cap, wheel_load, mu, velocity):
+def creep_interval(constants: NDArray[np.float64], peak_mu: NDArray[np.float64], cap: float, wheel_load: float,
+                   mu: float, velocity: float) -> tuple[float, float]:
     """(lambda_lo, lambda_hi) over the levels that can carry |mu| (peak_mu >= |mu|: peaks with their margins),
     signed as mu; (nan, nan) if none can, (., inf) if one of them would need more than cap."""
     target = abs(mu)
@@ -154,7 +159,9 @@ ST_HOLD, ST_PREVIOUS = 0, 1
 
 
 @kernel
-def _slipping(settings, state, factors, previous, velocity, acceleration, wheel, cap):
+def _slipping(settings: NDArray[np.float64], state: NDArray[np.float64], factors: NDArray[np.float64],
+              previous: NDArray[np.float64], velocity: float, acceleration: float, wheel: NDArray[np.float64],
+              cap: float) -> bool:
     """The slip test of the module docstring on this sample; stores the surface velocities for the next one."""
     slip = False
     limit = (settings[C_BOUND] + cap) * velocity + settings[C_VELOCITY_MARGIN]
@@ -171,8 +178,11 @@ def _slipping(settings, state, factors, previous, velocity, acceleration, wheel,
 
 
 @kernel
-def calibrate_kernel(constants, feasible_peak, speeds, caps, settings, state, factors, means, counts, previous,
-                     velocity, acceleration, wheel, normal, mu, status):
+def calibrate_kernel(constants: NDArray[np.float64], feasible_peak: NDArray[np.float64], speeds: NDArray[np.float64],
+                     caps: NDArray[np.float64], settings: NDArray[np.float64], state: NDArray[np.float64],
+                     factors: NDArray[np.float64], means: NDArray[np.float64], counts: NDArray[np.float64],
+                     previous: NDArray[np.float64], velocity: float, acceleration: float, wheel: NDArray[np.float64],
+                     normal: NDArray[np.float64], mu: NDArray[np.float64], status: int) -> int:
     """One calibration sample (module docstring). Returns a bit per axle that learned from it."""
     if status != 0 or velocity < settings[C_MIN_SPEED]:
         state[ST_PREVIOUS] = 0.0

@@ -89,7 +89,8 @@ def minimal_realisation(params: LocoParameters) -> tuple[np.ndarray, np.ndarray,
     return A[:order, :order].copy(), B[:order, :m].copy(), C[:p, :order].copy()
 
 
-def separate_integrator(A: np.ndarray, B: np.ndarray, C: np.ndarray):
+def separate_integrator(A: np.ndarray, B: np.ndarray, C: np.ndarray,
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(4.6)-(4.9): block-diagonalise A into the stable part and the integrator.
 
     Returns (A11, A22, B1, B2, C1, C2) of Abar = V Q A Q^T V^-1, Bbar = V Q B, Cbar = C Q^T V^-1.
@@ -124,7 +125,8 @@ def hankel_singular_values(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.nd
     return np.sort(np.sqrt(np.abs(np.linalg.eigvals(Wc @ Wo))))[::-1]
 
 
-def balanced_truncation(A: np.ndarray, B: np.ndarray, C: np.ndarray, order: int):
+def balanced_truncation(A: np.ndarray, B: np.ndarray, C: np.ndarray, order: int,
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Square-root balanced truncation (4.11); returns (A_r, B_r, C_r, hsv)."""
     Wc, Wo = gramians(A, B, C)
     Lc = _psd_factor(Wc)
@@ -142,7 +144,8 @@ def _psd_factor(W: np.ndarray) -> np.ndarray:
         return np.linalg.cholesky(W)
     except np.linalg.LinAlgError:
         w, v = np.linalg.eigh(W)
-        return v * np.sqrt(np.clip(w, 0.0, None))
+        factor: np.ndarray = v * np.sqrt(np.clip(w, 0.0, None))
+        return factor
 
 
 def reduce_wheelset(params: LocoParameters) -> ReducedWheelset:

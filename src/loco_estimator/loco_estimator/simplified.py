@@ -18,6 +18,7 @@ what makes the four normal forces sum to m_L g cos(beta)).
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from loco_core import AXLES
 from loco_core.params import LocoParameters
@@ -82,7 +83,9 @@ def simplified_model(params: LocoParameters, reduced: ReducedWheelset, *,
                        output_names=outputs)
 
 
-def simplified_normal_forces(params: LocoParameters, a_V, F_a, F_C, sin_beta, cos_beta) -> np.ndarray:
+def simplified_normal_forces(params: LocoParameters, a_V: float | np.ndarray, F_a: ArrayLike,
+                             F_C: float | np.ndarray, sin_beta: float | np.ndarray, cos_beta: float | np.ndarray,
+                             ) -> np.ndarray:
     """F_N11..F_N22 of (4.55)-(4.58b) (broadcasts; F_a has the axles on its last axis)."""
     e, m, g = params.estimation_geometry, params.masses, params.environment.g
     F_a = np.asarray(F_a, dtype=float)
@@ -125,7 +128,8 @@ def _normal_force_rows(params: LocoParameters, model: LinearModel) -> np.ndarray
     E[1:6, 1:6] = np.eye(5)                 # F_a11..F_a22, F_C
     E[6, n + 0] = 1.0                       # sin(beta)
     E[7, n + 1] = 1.0                       # cos(beta)
-    return N_w @ E
+    rows: np.ndarray = N_w @ E
+    return rows
 
 
 def derived_output_rows(params: LocoParameters, model: LinearModel, reduced: ReducedWheelset,
