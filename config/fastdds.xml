@@ -1,5 +1,5 @@
 <?xml version="1.0" encoding="UTF-8" ?>
-<!-- Fast DDS defaults for the loco graph (FASTRTPS_DEFAULT_PROFILES_FILE, set by loco_cli.runtime).
+<!-- Fast DDS defaults for the loco graph (FASTRTPS_DEFAULT_PROFILES_FILE, set by loco_launch.runtime).
      ROS QoS (reliability, durability, history, depth) still comes from the nodes (loco_ros.qos);
      this only sets what ROS QoS cannot: how soon a reliable writer announces what it has sent.
      Fast DDS's default heartbeat period is 3 s: a sample a loaded subscriber missed at the end

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from loco_cli.benchmarks import cdr
+from loco_bench import cdr
 
 
 def test_every_period_message_is_timed_both_ways_on_the_same_bytes(monkeypatch):

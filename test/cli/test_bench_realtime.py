@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from loco_cli.benchmarks.realtime import (TARGETS, _judge, _reference_work, reference_workload_us, scheduling_gaps,
+from loco_bench.realtime import (TARGETS, _judge, _reference_work, reference_workload_us, scheduling_gaps,
                                            scheduling_gaps_in_pairs, sleeping_udp_floor)
 
 
@@ -52,7 +52,7 @@ def test_the_sleeping_floor_counts_every_period_once():
 
 
 def test_graph_processes_report_their_cpu_per_period():
-    from loco_cli.benchmarks.graph import cpu_per_period
+    from loco_bench.graph import cpu_per_period
 
     result = {"nodes": {"loco_container": [{"event": "cpu", "nodes": ["a", "b"], "cpu_s": 2.0, "spin_wall_s": 8.0},
                                            {"event": "stopped"}],

@@ -99,3 +99,25 @@ def test_a_bug_keeps_its_traceback() -> None:
     command = _fake_command("crash", ZeroDivisionError("division by zero"))
     with pytest.raises(ZeroDivisionError):
         loco_main.main(["crash"], commands=[command])
+
+
+HEAVY = ("rclpy", "matplotlib", "numba", "loco_launch", "loco_sweep", "dask")
+"""Not imported by `loco`'s argparse set-up; nor any benchmark (loco_bench itself is only the targets' names)."""
+
+
+def test_loading_the_commands_imports_nothing_heavy() -> None:
+    """The commands' argparse set-up stays cheap: each imports its heavy modules inside run()."""
+    script = ("import json, sys\n"
+              "import loco_cli.main\n"
+              "loco_cli.main.build_parser(loco_cli.main.load_commands())\n"
+              f"print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r}\n"
+              "                        or m.startswith('loco_bench.'))))\n")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True)
+    assert result.stdout.strip() == "[]"
+
+
+def test_the_run_commands_compositions_are_the_launchers() -> None:
+    from loco_cli.commands.run import COMPOSE_CHOICES
+    from loco_launch.graph import COMPOSITIONS
+
+    assert COMPOSE_CHOICES == tuple(COMPOSITIONS)

@@ -51,7 +51,7 @@ def short_run(tmp_path_factory, short_scenario):
 @pytest.fixture(scope="module")
 def direct(short_scenario):
     """The same scenario run in-process, and its metrics computed straight from the Recording with the
-    cores' metric functions (no bag, no loco_cli.analysis)."""
+    cores' metric functions (no bag, no loco_analysis.analysis)."""
     scenario = load_scenario(short_scenario)
     recording = OfflineLoop(scenario).run()
     t = np.arange(scenario.periods) * scenario.dt
@@ -98,7 +98,7 @@ def _assert_same(recorded, computed, where="metrics"):
 
 @pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
 def test_metrics_equal_those_computed_from_the_run(short_run, direct):
-    """metrics.json went sim -> bag -> loco_cli.analysis; every entry equals the direct computation."""
+    """metrics.json went sim -> bag -> loco_analysis.analysis; every entry equals the direct computation."""
     m = json.loads((short_run / "metrics.json").read_text())
     assert (m["scenario"], m["pcc_rate_hz"], m["periods"], m["controller"]) == ("sec5_6_short", 1000.0, 400, "seed")
     assert m["duration_s"] == pytest.approx(0.4)

@@ -1,4 +1,4 @@
-"""loco_cli.plots: the design figures (functions of the parameters alone) are drawn once per key and
+"""loco_analysis.plots: the design figures (functions of the parameters alone) are drawn once per key and
 copied after that; plot_run in worker processes writes the same files as drawn in one process."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from loco_cli import plots
-from loco_cli.plots import _design_figure, envelope, plot_run, strided
+from loco_analysis import plots
+from loco_analysis.plots import _design_figure, envelope, plot_run, strided
 
 
 def test_a_design_figure_is_drawn_once_per_key(tmp_path, monkeypatch):
@@ -38,7 +38,7 @@ def test_workers_write_every_figure_one_process_writes(short_run, tmp_path, monk
 
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
-    from loco_cli.analysis import load_run
+    from loco_analysis.analysis import load_run
     from loco_offline.bag_sink import BagSink
     from loco_offline.closed_loop import OfflineLoop
     from loco_core.params import CONFIG_DIR

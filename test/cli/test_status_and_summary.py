@@ -1,4 +1,4 @@
-"""The live status line (loco_offline.progress), the end-of-run summary (loco_cli.summary), report.md and
+"""The live status line (loco_offline.progress), the end-of-run summary (loco_analysis.summary), report.md and
 `loco bag info`: a terminal gets the line, a pipe gets no control characters; each seed scenario's
 figures are judged against the thresholds the tests hold them to, a non-seed scenario has no seed
 column, a run without truth lists what is measurable."""
@@ -16,7 +16,7 @@ import pytest
 from cli_helpers import CONTROL_CHARACTERS, LOCO, Terminal, scenario_file
 from loco_offline.closed_loop import OfflineLoop
 from loco_offline.progress import ERASE_TO_END, OfflineStatus, StatusLine, SweepStatus
-from loco_cli.summary import MAX_SLIP_VELOCITY_MPS, MIN_UTILISATION, SUPPRESSION_LIMIT_S, summarise
+from loco_analysis.summary import MAX_SLIP_VELOCITY_MPS, MIN_UTILISATION, SUPPRESSION_LIMIT_S, summarise
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import load_scenario
 from loco_estimator.metrics import SEED
@@ -115,7 +115,7 @@ def test_loco_offline_shows_the_line_at_a_terminal_and_nothing_of_it_in_a_pipe(t
 @pytest.fixture(scope="module")
 def offline_metrics(tmp_path_factory):
     """metrics of sec4_8 cut to 1 s (both estimators, no controller), and of sec5_6 cut to 0.5 s, by report()."""
-    from loco_cli.report import report
+    from loco_analysis.report import report
     from loco_offline.runs import run_offline
 
     base = tmp_path_factory.mktemp("summary")

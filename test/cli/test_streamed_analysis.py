@@ -1,4 +1,4 @@
-"""loco_cli.analysis.analyse reads a bag a chunk of periods at a time: its metrics.json and the figures'
+"""loco_analysis.analysis.analyse reads a bag a chunk of periods at a time: its metrics.json and the figures'
 samples are those of the run read whole (load_run, compute_metrics, Envelope and Strided of the whole
 arrays), with chunks that end inside the events (input steps, adhesion drops, periods without an
 estimate, a stamp recorded twice), for a truth in the bag, beside it (DIR/truth) or absent; a bag too
@@ -12,8 +12,8 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from loco_cli import analysis
-from loco_cli.analysis import (Envelope, FigureSamples, RunData, RunStream, Strided, analyse, compute_metrics,
+from loco_analysis import analysis
+from loco_analysis.analysis import (Envelope, FigureSamples, RunData, RunStream, Strided, analyse, compute_metrics,
                                load_run)
 from loco_offline.bag_sink import BagSink
 from loco_offline.closed_loop import OfflineLoop

@@ -5,7 +5,7 @@ import pytest
 
 from loco_core.polach import curves
 from loco_core.signals import LEVEL_CODES
-from loco_cli.benchmarks.controller_step import bench_controller
+from loco_bench.controller_step import bench_controller
 from loco_slip_control.metrics import control_metrics, suppression_times
 from loco_slip_control.reference import static_wheel_load
 

@@ -217,7 +217,7 @@ START_LOW_WORN_11 = {    # draw 25: notch 8 from 11.5 m/s in low adhesion, six 3
 def _start_suppression(case: dict, robust: dict) -> float:
     """The sweep's suppression_s of the start (worst axle, 1.25 x the true low-adhesion peak)."""
     from loco_offline.closed_loop import OfflineLoop
-    from loco_cli.damping_study import suppression_s
+    from loco_analysis.damping_study import suppression_s
     from loco_core.scenario import scenario_from_mapping
     from loco_slip_control.reference import cached_reference_tables
 

@@ -196,7 +196,7 @@ def test_the_reference_margin_is_what_keeps_worn_wheels_within_the_seeds_suppres
     (Section 5.6); at the seed's margin 1.0 one is not, however the rest of robust's PI structure acts (the
     re-adhesion cut and the guard's own-load reference off: with them this case is within 1.4 s at either
     margin; test_readhesion.py pins the margin with them on)."""
-    from loco_cli.damping_study import suppression_s
+    from loco_analysis.damping_study import suppression_s
     from loco_core.params import CONFIG_DIR
     from loco_core.scenario import load_scenario
     from loco_offline.closed_loop import OfflineLoop

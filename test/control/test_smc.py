@@ -222,7 +222,7 @@ def test_scenario_section_and_bad_keys(params):
 def test_integral_variant_on_sec5_6_suppresses_the_drop_to_low(params):
     """sec5_6 to 9 s (wet, dry, the drop to low at 6 s), kind smc with integral: the seed's 1.4 s."""
     from loco_offline.closed_loop import OfflineLoop
-    from loco_cli.robustness import EXCURSION_FACTOR, excursion_times
+    from loco_analysis.robustness import EXCURSION_FACTOR, excursion_times
     from loco_core.params import CONFIG_DIR
     from loco_core.scenario import load_scenario
     from loco_slip_control.reference import cached_reference_tables

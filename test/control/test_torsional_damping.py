@@ -58,7 +58,7 @@ def test_a_motor_without_a_speed_restarts_its_filter():
 def test_the_limit_cycle_in_very_low_adhesion_is_damped_and_the_slip_loop_settles_as_fast():
     """sec5_6 (robust) falling from dry to very low: the default damping cuts the 61/75 Hz lines of lambda_22
     to below half (docs/controller.md measures), the suppression time stays within 0.1 s."""
-    from loco_cli.damping_study import measure, run_case
+    from loco_analysis.damping_study import measure, run_case
     from loco_slip_control.reference import cached_reference_tables
 
     default = RobustSettings().torsional_damping

@@ -13,7 +13,7 @@ def lockstep_run(request, tmp_path_factory):
     """One lock-step graph run of sec5_6 cut to 0.5 s per composition (one process per node; sim,
     estimator and controller in one container; and the recorder with them): (scenario path, out
     dir, run summary)."""
-    from loco_cli.graph import GraphConfig, run_graph
+    from loco_launch.graph import GraphConfig, run_graph
 
     base = tmp_path_factory.mktemp(f"lockstep_{request.param.replace('+', '_')}")
     scenario = short_scenario(base, 0.5)

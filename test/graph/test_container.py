@@ -41,7 +41,7 @@ def test_bad_component_specs_are_node_errors(argv):
 def test_composed_realtime_run_records_every_period(tmp_path):
     """Real time with the sim spin-waiting for its ticks, composed: every period is simulated and
     recorded, and each command answers a published frame (deadline misses are the bench's matter)."""
-    from loco_cli.graph import GraphConfig, run_graph
+    from loco_launch.graph import GraphConfig, run_graph
 
     scenario = short_scenario(tmp_path, 0.5)
     summary = run_graph(GraphConfig(scenario=scenario, out=tmp_path / "run", mode="realtime", compose="all"),

@@ -11,7 +11,7 @@ import pytest
 
 from graph_helpers import ROOT, short_scenario
 from loco_bag.bag import read_bag
-from loco_cli.graph import Graph, GraphConfig, run_graph
+from loco_launch.graph import Graph, GraphConfig, run_graph
 from loco_core.signals import SIM_FALLBACK_TORQUE, STATUS_RADAR_STALE
 from loco_core.traction import torque_setpoint
 from loco_core.scenario import load_scenario
@@ -142,7 +142,7 @@ def test_loco_run_with_a_bad_scenario_is_one_line(tmp_path):
 
 
 def test_a_dead_recorder_is_reported_with_how_to_recover_its_bag(tmp_path):
-    from loco_cli.graph import RECORDER, Graph, GraphConfig, NodeProcess
+    from loco_launch.graph import RECORDER, Graph, GraphConfig, NodeProcess
 
     graph = Graph(GraphConfig(scenario=None, out=tmp_path))
     (tmp_path / "bag").mkdir()

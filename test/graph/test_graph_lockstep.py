@@ -70,7 +70,7 @@ def test_lockstep_nothing_lost(lockstep_run):
 
 def test_replay_runs_estimator_and_controller_on_a_recorded_bag(lockstep_run, tmp_path):
     """Replaying the graph's own bag gives the same estimates and commands (same inputs, same cores)."""
-    from loco_cli.graph import GraphConfig, run_graph
+    from loco_launch.graph import GraphConfig, run_graph
 
     _, out, first = lockstep_run
     original = read_bag(out / "bag")
@@ -94,7 +94,7 @@ def test_replay_runs_estimator_and_controller_on_a_recorded_bag(lockstep_run, tm
 def test_bad_sensor_values_never_reach_a_torque_command(tmp_path, fault):
     """A sensor fault acts in the graph exactly as offline (loco_sim.faults), and no command carries it."""
     from graph_helpers import short_scenario
-    from loco_cli.graph import GraphConfig, run_graph
+    from loco_launch.graph import GraphConfig, run_graph
     from loco_core.traction import torque_setpoint
     from loco_sim.faults import SensorFault
 
@@ -140,7 +140,7 @@ def test_an_out_of_range_notch_through_the_sim_node_never_raises_the_torque(lock
     the sim node's replay: the last valid notch holds, so every command is the original one, flagged."""
     import shutil
 
-    from loco_cli.graph import GraphConfig, run_graph
+    from loco_launch.graph import GraphConfig, run_graph
     from loco_core.signals import FAULT_INPUT_OUT_OF_RANGE
     from loco_bag.bag import BagWriter, read_raw
 

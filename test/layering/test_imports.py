@@ -10,7 +10,7 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[2] / "src"
 PROJECT = ("loco_core", "loco_bag", "loco_trdp", "loco_pcc", "loco_ros", "loco_sim", "loco_estimator", "loco_slip_control",
-           "loco_offline", "loco_pcc_bridge", "loco_cli")
+           "loco_offline", "loco_pcc_bridge", "loco_analysis", "loco_launch", "loco_sweep", "loco_bench", "loco_cli")
 
 
 def imported_roots(package: str) -> dict[str, set[str]]:
@@ -39,9 +39,9 @@ def offending(package: str, allowed: set[str]) -> dict[str, set[str]]:
 
 
 def test_the_scan_sees_function_local_imports():
-    source = (SRC / "loco_cli/loco_cli/graph.py").read_text()
+    source = (SRC / "loco_launch/loco_launch/graph.py").read_text()
     assert "\n    from loco_trdp.udp import" in source and "\nfrom loco_trdp" not in source
-    assert "loco_trdp" in imported_roots("loco_cli")["loco_cli/loco_cli/graph.py"]
+    assert "loco_trdp" in imported_roots("loco_launch")["loco_launch/loco_launch/graph.py"]
 
 
 def test_loco_core_depends_on_no_other_project_package():
@@ -56,9 +56,14 @@ ROS_ROOTS = {"rclpy", "rcl_interfaces", "rosgraph_msgs", "builtin_interfaces", "
              "geometry_msgs", "diagnostic_msgs", "loco_msgs", "loco_ros"}
 
 
-def test_ros_is_imported_only_by_loco_ros_the_nodes_and_the_command():
-    """Everything else (cores, PCC sides' cores, bag and type I/O) runs without the ROS runtime."""
-    users = {path for package in PROJECT if package not in ("loco_ros", "loco_cli")
+ROS_PACKAGES = ("loco_ros", "loco_launch", "loco_bench", "loco_cli")
+"""ROS throughout: loco_ros, the graph's launcher and live readers, the benchmarks that drive the graph, the command."""
+
+
+def test_ros_is_imported_only_by_loco_ros_the_nodes_the_launcher_the_benchmarks_and_the_command():
+    """Everything else (cores, PCC sides' cores, bag and type I/O, the offline loop, the analysis, the sweeps)
+    runs without the ROS runtime."""
+    users = {path for package in PROJECT if package not in ROS_PACKAGES
              for path, roots in imported_roots(package).items() if roots & ROS_ROOTS}
     assert {path for path in users if not path.endswith("/node.py")} == set()
 
@@ -174,3 +179,24 @@ def test_no_import_cycle_between_project_modules():
     graph = module_graph()
     assert "loco_estimator.pitch" in graph["loco_estimator.simplified"]       # the scan resolves imports
     assert cycles(graph) == []
+
+
+def package_graph() -> dict[str, set[str]]:
+    """Project package -> the other project packages its modules import (function-local imports too)."""
+    return {package: {root for roots in imported_roots(package).values() for root in roots
+                      if root in PROJECT and root != package} for package in PROJECT}
+
+
+def test_no_import_cycle_between_project_packages():
+    assert cycles(package_graph()) == []
+
+
+LAYERS = (("loco_cli",), ("loco_bench",), ("loco_sweep", "loco_launch"), ("loco_analysis",), ("loco_offline",))
+"""The upper layers, top down: a package imports only packages of the layers below its own (the cores below all)."""
+
+
+@pytest.mark.parametrize("layer", range(len(LAYERS)))
+def test_the_upper_packages_import_only_downwards(layer):
+    above = {package for upper in LAYERS[:layer + 1] for package in upper}
+    uses = {package: package_graph()[package] & above for package in LAYERS[layer]}
+    assert uses == {package: set() for package in LAYERS[layer]}

@@ -93,7 +93,7 @@ def test_emulator_run_writes_bag_truth_metrics_and_plots_as_the_sim_graph(runs):
 
 
 def test_same_control_outcome_as_the_sim_graph_within_the_timing_bound(runs):
-    from loco_cli.analysis import load_run
+    from loco_analysis.analysis import load_run
 
     path, sil, hil = runs
     reference, run = load_run(sil / "bag"), load_run(hil / "bag")
@@ -119,7 +119,7 @@ def test_same_control_outcome_as_the_sim_graph_within_the_timing_bound(runs):
 
 
 def _hil_graph(tmp_path: Path, duration_s: float, compose: str):
-    from loco_cli.graph import Graph, GraphConfig
+    from loco_launch.graph import Graph, GraphConfig
 
     return Graph(GraphConfig(scenario=scenario(tmp_path, duration_s), out=tmp_path / "run", mode="realtime",
                              compose=compose, pcc="emulator",
@@ -158,7 +158,7 @@ def test_bridge_killed_emulator_falls_back_within_the_watchdog_and_ramps_to_zero
 def test_emulator_killed_diagnostics_go_stale_and_no_command_is_computed(tmp_path):
     from diagnostic_msgs.msg import DiagnosticStatus
 
-    from loco_cli.analysis import diagnostics_messages
+    from loco_analysis.analysis import diagnostics_messages
     from loco_bag.bag import read_bag
 
     with _hil_graph(tmp_path, 10.0, "all") as graph:
@@ -190,8 +190,8 @@ def test_emulator_killed_diagnostics_go_stale_and_no_command_is_computed(tmp_pat
 
 def test_real_pcc_address_runs_without_truth_and_lists_what_it_skipped(tmp_path):
     """`--pcc udp://HOST:PORT`: a PCC of its own (here an emulator started apart), no truth, no emulator."""
-    from loco_cli.graph import GraphConfig, free_udp_ports, run_graph
-    from loco_cli.report import report_run
+    from loco_launch.graph import GraphConfig, free_udp_ports, run_graph
+    from loco_analysis.report import report_run
 
     bridge_port, pcc_port = free_udp_ports(2)
     pcc = subprocess.Popen([sys.executable, "-m", "loco_sim.pcc_emulator", str(scenario(tmp_path, 30.0, "pcc.yaml")),
@@ -300,8 +300,8 @@ class WirePcc:
 def test_a_stop_mid_run_leaves_in_the_bag_everything_that_went_over_the_wire(tmp_path, compose):
     """SIGINT to the graph while the PCC keeps sending: one zero-torque command at once for the newest frame,
     none after; every frame answered, every command sent and the final /diagnostics are in the bag."""
-    from loco_cli.analysis import diagnostics_messages
-    from loco_cli.graph import Graph, GraphConfig, free_udp_ports
+    from loco_analysis.analysis import diagnostics_messages
+    from loco_launch.graph import Graph, GraphConfig, free_udp_ports
     from loco_core.signals import MODE_FALLBACK
     from loco_bag.bag import read_bag
 

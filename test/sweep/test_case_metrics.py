@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from loco_cli.sweep.case import demand_function, peak_function, run_case
+from loco_sweep.case import demand_function, peak_function, run_case
 from loco_core.params import CONFIG_DIR
 from loco_core.polach import curves
 from loco_core.scenario import load_scenario
@@ -72,7 +72,7 @@ def test_an_ok_case_keeps_its_bag_on_request(tmp_path):
 def test_a_window_ends_at_an_adhesion_rise_which_opens_none():
     """An excursion event's window closes at the next input change of any kind: the crossing just after a rise
     (a slip ratio beyond the new, higher curve's peak) is not the earlier event's suppression."""
-    from loco_cli.robustness import excursion_times
+    from loco_analysis.robustness import excursion_times
 
     t = np.arange(0, 6.0, 0.01)
     lam = np.zeros((t.size, 4))

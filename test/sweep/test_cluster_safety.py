@@ -17,7 +17,7 @@ import psutil
 import pytest
 import yaml
 
-from loco_cli.sweep.spec import load_spec
+from loco_sweep.spec import load_spec
 from loco_core.params import CONFIG_DIR
 
 LOCO = [sys.executable, "-m", "loco_cli.main"]
@@ -74,7 +74,7 @@ class Cluster:
         _wait(self._listening, 60, "the scheduler to listen", self.scheduler)
         self.worker = subprocess.Popen([str(DASK), "worker", self.address, "--no-nanny", "--nthreads", "1",
                                         "--no-dashboard", "--local-directory", str(self.workdir),
-                                        "--preload", "loco_cli.sweep.worker"],
+                                        "--preload", "loco_sweep.worker"],
                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         return self
 

@@ -1,4 +1,4 @@
-"""loco_cli.robustness on synthetic signals whose answers are known by construction."""
+"""loco_analysis.robustness on synthetic signals whose answers are known by construction."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from loco_cli import robustness as rb
+from loco_analysis import robustness as rb
 
 DT = 1e-3
 MU_0 = {"very_low": 0.03, "low": 0.06, "wet": 0.3, "dry": 0.55}

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-from loco_cli.sweep.spec import load_spec
+from loco_sweep.spec import load_spec
 from loco_core.params import CONDITION_RANGE, CONFIG_DIR
 from loco_core.scenario import INITIAL_VELOCITY_RANGE_MPS, scenario_from_text
 

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import yaml
 
-from loco_cli.sweep import numerics
-from loco_cli.sweep.engine import (SweepError, SweepOutcome, killed_worker_message, lost_record, rerun_details,
+from loco_sweep import numerics
+from loco_sweep.engine import (SweepError, SweepOutcome, killed_worker_message, lost_record, rerun_details,
                                    scheduler_address, _never_ran)
-from loco_cli.sweep.lock import DirectoryLock, DirectoryLocked
-from loco_cli.sweep.report import METRICS, coverage_title, rerun_verdict, write_report
+from loco_sweep.lock import DirectoryLock, DirectoryLocked
+from loco_sweep.report import METRICS, coverage_title, rerun_verdict, write_report
 from loco_core.params import CONFIG_DIR
 
 LOCO = [sys.executable, "-m", "loco_cli.main"]
@@ -60,7 +60,7 @@ def test_a_malformed_scheduler_is_one_line_and_leaves_nothing_behind(tmp_path, a
 
 
 # ------------------------------------------------------------------ one driver per directory
-_HOLD = ("import sys, time; from loco_cli.sweep.lock import DirectoryLock; lock = DirectoryLock(sys.argv[1]); "
+_HOLD = ("import sys, time; from loco_sweep.lock import DirectoryLock; lock = DirectoryLock(sys.argv[1]); "
          "lock.acquire(); print('locked', flush=True); time.sleep(float(sys.argv[2])); "
          "sys.exit(0) if sys.argv[3] == 'exit' else (_ for _ in ()).throw(RuntimeError('boom'))")
 
@@ -139,7 +139,7 @@ def test_the_numeric_environment_names_numpy_blas_threads_and_cpu():
 def _env_in_subprocess(**variables: str) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in numerics.THREAD_VARIABLES}
     env.update(variables)
-    code = "import json; from loco_cli.sweep.numerics import numeric_environment as e; print(json.dumps(e()))"
+    code = "import json; from loco_sweep.numerics import numeric_environment as e; print(json.dumps(e()))"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60,
                             check=True)
     return json.loads(result.stdout)
@@ -184,9 +184,9 @@ def test_a_line_of_a_case_whose_future_was_cancelled_is_not_a_result():
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
     """Four tiny cases run in this process, as a sweep's records."""
-    from loco_cli.sweep.case import run_case
-    from loco_cli.sweep.engine import full_record, payload
-    from loco_cli.sweep.spec import load_spec
+    from loco_sweep.case import run_case
+    from loco_sweep.engine import full_record, payload
+    from loco_sweep.spec import load_spec
 
     tmp = tmp_path_factory.mktemp("report")
     spec = load_spec(_tiny_spec(tmp))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from loco_cli.sweep.spec import case_id, label, load_spec, spec_from_mapping
+from loco_sweep.spec import case_id, label, load_spec, spec_from_mapping
 from loco_core.errors import ConfigError
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import CONTROLLER_KINDS, load_scenario, scenario_from_text
@@ -163,7 +163,7 @@ def test_adhesion_grid_values_are_levels_conditions_or_polach_parameters():
 def test_a_conditions_case_measures_against_its_true_peaks():
     """case.true_adhesion: per period the Polach parameters of the schedule; adhesion_peak_function: their peaks,
     against PolachCurve.peak of the interpolated level (the truth's code would give the nearest level's)."""
-    from loco_cli.sweep.case import adhesion_peak_function, true_adhesion
+    from loco_sweep.case import adhesion_peak_function, true_adhesion
     from loco_core.polach import PolachCurve
 
     s = spec(draws=1, factors={"adhesion": [[{"t": 0.0, "level": "wet"}, {"t": 1.0, "condition": 1.5},

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from loco_cli.jsonsafe import json_safe
-from loco_cli.sweep.store import ResultsStore, StoreError
+from loco_analysis.jsonsafe import json_safe
+from loco_sweep.store import ResultsStore, StoreError
 
 
 def test_records_round_trip_and_the_last_one_wins(tmp_path):

@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from loco_cli.sweep import report, targets
+from loco_sweep import report, targets
 
 
 def _event(suppression: dict[str, float], unrecovered: tuple[str, ...] = ()) -> dict:
@@ -122,7 +122,7 @@ def test_the_targets_judge_each_variant(tmp_path):
                    slip=3.0, utilisation=0.96, velocity_error=0.02),
            _record([_event(_axles(0.0))], controller={"kind": "seed", "reference_scale": {"very_low": 1.15}},
                    status="failed")]
-    result = subprocess.run([sys.executable, "-m", "loco_cli.sweep.targets", _results(tmp_path, good + bad)],
+    result = subprocess.run([sys.executable, "-m", "loco_sweep.targets", _results(tmp_path, good + bad)],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
@@ -141,7 +141,7 @@ def test_the_targets_judge_each_variant(tmp_path):
 def test_targets_refuse_records_without_suppression_s(tmp_path):
     old = _record([_event(_axles(0.5))])
     del old["metrics"]["max_suppression_s"]
-    result = subprocess.run([sys.executable, "-m", "loco_cli.sweep.targets", _results(tmp_path, [old])],
+    result = subprocess.run([sys.executable, "-m", "loco_sweep.targets", _results(tmp_path, [old])],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2 and result.stdout == ""
     assert "1 ok case(s) have no suppression_s (recorded by an older version)" in result.stderr

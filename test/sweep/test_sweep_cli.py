@@ -17,9 +17,9 @@ import psutil
 import pytest
 import yaml
 
-from loco_cli.sweep.case import metrics_from_bag
-from loco_cli.sweep.spec import load_spec
-from loco_cli.jsonsafe import json_safe
+from loco_sweep.case import metrics_from_bag
+from loco_sweep.spec import load_spec
+from loco_analysis.jsonsafe import json_safe
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import CONTROLLER_KINDS
 
@@ -283,7 +283,7 @@ def test_a_running_cluster_given_by_scheduler_address(tmp_path):
         address = json.loads(scheduler_file.read_text())["address"]
         started.append(subprocess.Popen([str(dask), "worker", address, "--nworkers", "1", "--nthreads", "1",
                                          "--no-dashboard", "--local-directory", str(tmp_path / "worker"),
-                                         "--preload", "loco_cli.sweep.worker"],
+                                         "--preload", "loco_sweep.worker"],
                                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         spec = _spec_file(tmp_path, "remote", 0.3, ["none", "seed"], 1)
         out = tmp_path / "out"

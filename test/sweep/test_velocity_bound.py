@@ -1,4 +1,4 @@
-"""The ideal-estimator bound on the velocity target (loco_cli.sweep.velocity_bound): its running mean and its
+"""The ideal-estimator bound on the velocity target (loco_sweep.velocity_bound): its running mean and its
 probabilities against closed forms."""
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from loco_cli.sweep.velocity_bound import bound, within_probabilities
+from loco_sweep.velocity_bound import bound, within_probabilities
 
 
 def test_with_a_flat_prior_the_error_at_n_samples_is_the_radar_mean_and_its_spread_sigma_over_root_n():

@@ -1,5 +1,5 @@
 """The velocity target's window: from the estimator's declared convergence (its STATUS_NOT_CONVERGED cleared), with the
-whole run's figure and the convergence time beside it (loco_cli.sweep.case.velocity_windows, targets)."""
+whole run's figure and the convergence time beside it (loco_sweep.case.velocity_windows, targets)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from loco_cli.sweep import targets
-from loco_cli.sweep.case import velocity_windows
+from loco_sweep import targets
+from loco_sweep.case import velocity_windows
 from loco_core.signals import STATUS_NOT_CONVERGED, STATUS_RADAR_STALE
 
 DT = 1e-3

@@ -58,7 +58,7 @@ def build_parser(commands: Sequence[ModuleType]) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None, *, commands: Sequence[ModuleType] | None = None) -> int:
     """Parse ``argv`` (default: ``sys.argv[1:]``), run the subcommand, return its exit code."""
     if argv is None:
-        from loco_cli import runtime
+        from loco_launch import runtime
 
         runtime.ensure()      # the ROS run-time environment, however `loco` was started
     if commands is None:

@@ -3,7 +3,7 @@
 The line is plain text redrawn in place: a carriage return, the text clipped to the terminal's
 width, and an erase-to-end-of-line; at most 10 times a second, and only after `delay_s` of
 running so that a short command does not flash one. On close it stays as the final state, with
-a newline. The owners of the figures (OfflineStatus, SweepStatus, loco_cli.live.GraphStatus)
+a newline. The owners of the figures (OfflineStatus, SweepStatus, loco_launch.live.GraphStatus)
 build the text only when a line is due.
 """
 

@@ -18,7 +18,7 @@ HELP = ("benchmarks: sim (vs scipy RK45), estimator, control (step cost, closed 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from loco_cli.benchmarks import TARGETS
+    from loco_bench import TARGETS
 
     parser.add_argument("target", choices=sorted(TARGETS), help="what to measure")
     parser.add_argument("--out", type=Path, help="JSON file to write (default out/bench/TARGET.json)")
@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loco_cli.benchmarks import TARGETS
+    from loco_bench import TARGETS
     from loco_core.errors import LocoError
 
     module = importlib.import_module(TARGETS[args.target])

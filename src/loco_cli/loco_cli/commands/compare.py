@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loco_cli.comparison import compare_controllers
+    from loco_analysis.comparison import compare_controllers
 
     table = compare_controllers(args.scenario, args.out, plots=args.plots)
     print(table)

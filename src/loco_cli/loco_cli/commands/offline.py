@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loco_cli.report import report
+    from loco_analysis.report import report
     from loco_offline.runs import run_offline
 
     started = time.perf_counter()

@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loco_cli.report import report
+    from loco_analysis.report import report
     from loco_bag.bag import ensure_readable
 
     reindexed = ensure_readable(args.bag)

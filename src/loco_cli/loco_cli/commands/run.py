@@ -7,17 +7,11 @@ import sys
 from pathlib import Path
 
 from loco_cli.commands.paths import output_directory
-from loco_cli.graph import COMPOSITIONS
 
 NAME = "run"
-REALTIME_COMPOSE = "all+recorder"
-"""The layout of `--mode realtime` without --compose: the whole graph in one process (sim or bridge,
-estimator, controller, recorder). Each sample goes round the loop by in-process delivery
-(loco_ros.intra): no DDS write, no process wake-up; the recording is done in the loop's slack.
-With the recorder in a process of its own (`all`), every sample is also a DDS write to it from the
-loop's thread, and on a 2-core machine the second busy process competes with the loop: `all`
-missed more deadlines than all+recorder, by far more when the machine was busy
-(docs/benchmarks.md, `loco bench realtime`)."""
+COMPOSE_CHOICES = ("none", "all", "all+recorder")
+"""loco_launch.graph.COMPOSITIONS's keys, written out so that `loco --help` does not import the launcher
+(test/cli/test_loco_help.py holds them equal)."""
 HELP = "run a scenario through the ROS 2 node graph (sim, estimator, controller, recorder); write DIR/bag, metrics"
 
 
@@ -29,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "timer (always with --pcc)")
     parser.add_argument("--replay", type=Path, metavar="BAG",
                         help="republish the sensor topics of a recorded bag instead of simulating")
-    parser.add_argument("--compose", choices=tuple(COMPOSITIONS), default=None,
+    parser.add_argument("--compose", choices=COMPOSE_CHOICES, default=None,
                         help="nodes sharing one process (loco_ros.container; same nodes and topics, intra-process "
                              "delivery): none (the default in lock-step), all (the sim or the bridge, estimator and "
                              "controller), all+recorder (the whole graph: the default in real time and with --pcc)")
@@ -42,9 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loco_cli.graph import GraphConfig, run_graph
+    from loco_launch.graph import REALTIME_COMPOSE, GraphConfig, run_graph
     from loco_cli.main import CliError
-    from loco_cli.report import report
+    from loco_analysis.report import report
     from loco_offline.runs import prepare_out_dir
     from loco_sim.truth_log import TRUTH_BAG
 
@@ -52,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("a SCENARIO file is needed (or --replay BAG)")
     hil = args.pcc != "none"
     if hil:
-        from loco_cli.graph import pcc_endpoint
+        from loco_launch.graph import pcc_endpoint
 
         if args.pcc != "emulator":
             pcc_endpoint(args.pcc)                  # GraphError (one line) for a bad address

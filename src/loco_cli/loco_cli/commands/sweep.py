@@ -25,9 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from loco_offline.progress import SweepStatus
-    from loco_cli.sweep.engine import RESULTS, SweepError, run_sweep, scheduler_address
-    from loco_cli.sweep.report import write_report
-    from loco_cli.sweep.spec import load_spec
+    from loco_sweep.engine import RESULTS, SweepError, run_sweep, scheduler_address
+    from loco_sweep.report import write_report
+    from loco_sweep.spec import load_spec
 
     if args.scheduler is not None and args.workers:
         raise SweepError("--workers sizes the local cluster; a --scheduler's cluster has its own workers")

@@ -1,7 +1,7 @@
 """``loco topic list|echo|hz``: a running graph's topics, as `ros2 topic` shows them (no ros2 CLI here).
 
 The graph's ROS domain comes from `--run DIR` (DIR/logs/graph.json of a running `loco run`),
-`--domain N`, or ROS_DOMAIN_ID. The reader is one rclpy node of its own (loco_cli.live), BEST_EFFORT
+`--domain N`, or ROS_DOMAIN_ID. The reader is one rclpy node of its own (loco_launch.live), BEST_EFFORT
 on the streams, so it never holds a lock-step graph back; latched topics (scenario, notch) are
 read as they are offered, so their current value arrives at once. A composed graph (real time)
 writes a topic to DDS only for readers outside its process: reading one of its per-period topics
@@ -60,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _domain(args: argparse.Namespace) -> int:
-    from loco_cli.live import LiveError, check_domain, run_domain
+    from loco_launch.live import LiveError, check_domain, run_domain
 
     if args.run is not None:
         return run_domain(args.run)
@@ -76,7 +76,7 @@ def _domain(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loco_cli.live import LiveGraph
+    from loco_launch.live import LiveGraph
 
     domain = _domain(args)
     action = {"list": _list, "echo": _echo, "hz": _hz}[args.topic_action]
@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _list(live, args: argparse.Namespace) -> None:
     """Once the run has begun (all its nodes up; at most --timeout), else what is there by then."""
-    from loco_cli.live import LiveError, wait_until_running
+    from loco_launch.live import LiveError, wait_until_running
 
     try:
         wait_until_running(live, args.timeout)
@@ -129,7 +129,7 @@ def _graph_topics(live) -> dict[str, list[str]]:
 
 def _resolve(live, topic: str, timeout_s: float, run_dir: Path | None) -> tuple[str, str]:
     """(absolute name, type) of a topic with a publisher; LiveError when none comes within the timeout."""
-    from loco_cli.live import LiveError
+    from loco_launch.live import LiveError
     from loco_core.topics import BY_NAME
 
     name = topic if topic.startswith("/") else "/" + topic
@@ -154,14 +154,14 @@ def _resolve(live, topic: str, timeout_s: float, run_dir: Path | None) -> tuple[
 def _check_run(run_dir: Path | None) -> None:
     """A LiveError once the `loco run` of --run DIR has finished."""
     if run_dir is not None:
-        from loco_cli.live import run_domain
+        from loco_launch.live import run_domain
 
         run_domain(run_dir)
 
 
 def _ready(live, args: argparse.Namespace) -> tuple[str, str]:
-    """The topic's (name, type), once it may be read (loco_cli.live.GATED)."""
-    from loco_cli.live import GATED, wait_until_running
+    """The topic's (name, type), once it may be read (loco_launch.live.GATED)."""
+    from loco_launch.live import GATED, wait_until_running
 
     name, type_name = _resolve(live, args.topic, args.timeout, args.run)
     if name in GATED:
@@ -179,7 +179,7 @@ class _Watch:
         self.any = False
 
     def __call__(self, arrived: bool) -> None:
-        from loco_cli.live import LiveError
+        from loco_launch.live import LiveError
 
         now = time.monotonic()
         self.any = self.any or arrived
@@ -192,7 +192,7 @@ class _Watch:
 
 def _echo(live, args: argparse.Namespace) -> None:
     """Every message (until -n or --once), waiting as long as the graph runs."""
-    from loco_cli.live import decode, reader_qos
+    from loco_launch.live import decode, reader_qos
 
     name, type_name = _ready(live, args)
     wanted = 1 if args.once else args.n
@@ -212,7 +212,7 @@ def _hz(live, args: argparse.Namespace) -> None:
     """Once a second, the statistics of the last --window periods between arrivals (their receive stamps)."""
     import numpy as np
 
-    from loco_cli.live import reader_qos
+    from loco_launch.live import reader_qos
 
     name, type_name = _ready(live, args)
     stamps: list[int] = []
