@@ -1,7 +1,7 @@
-# Robustness of the slip controllers (issue 13; the seed's future work: noise, parameter
-# errors, wheel-radius errors; issue 14: the robust controller). Every controller meets the
+# Robustness of the slip controllers (the seed's future work: noise, parameter
+# errors, wheel-radius errors; and the robust controller). Every controller meets the
 # same 64 random draws of operating conditions (paired cases): 11 x 64 = 704 closed loops of
-# 8 s at 1 kHz (adding grid entries leaves the draws; issue 23 added smc, its integral variant and mpc).
+# 8 s at 1 kHz (adding grid entries leaves the draws; smc, its integral variant and mpc came last).
 #
 #   loco sweep config/sweeps/robustness.yaml --out out/sweeps/robustness
 #
@@ -14,7 +14,7 @@
 # downhill or uphill grade of -1 to +1 degree, 5-72 km/h (1.39-20 m/s) initial speed, sensor
 # noise 0.5-2 x the seed's, the seed's 2 % estimator model errors or none, +-1 % wear on
 # each wheelset's rolling radius (the estimator and controller assume the nominal radius),
-# the simplified or full estimator, and the noise seed. (Issue 22 added the conditions and
+# the simplified or full estimator, and the noise seed. (The continuous conditions were added, and the sweep
 # widened the grade from 0..+1 degree and the speed from 1.39-8 m/s: every case differs from
 # the sweeps before, see docs/sweeps.md, "The robustness sweep".)
 name: robustness
@@ -34,12 +34,12 @@ factors:
     - pi_constant
     - pi_single_curve
     - {kind: seed, reference_scale: {very_low: 1.15}}   # as the seed tuned it (Section 5.6)
-    - robust                                             # issue 14 (docs/controller.md)
+    - robust                                             # the robust controller (docs/controller.md)
     - {kind: robust, robust: {ceiling_rise_time_s: null}}   # ablation: robust without the ceiling's rate limit
-    - {kind: robust, robust: {reference: levels}}            # ablation: robust on Algorithm 1 (issue 22: the continuous reference against it)
-    - smc                                                # issue 23: sliding mode (2.16)-(2.17) on robust's reference (docs/controller.md)
-    - {kind: smc, smc: {integral: true}}                 # issue 23: its integral sliding variant
-    - mpc                                                # issue 23: model-predictive, on robust's reference
+    - {kind: robust, robust: {reference: levels}}            # ablation: robust on Algorithm 1 (the continuous reference against it)
+    - smc                                                # sliding mode (2.16)-(2.17) on robust's reference (docs/controller.md)
+    - {kind: smc, smc: {integral: true}}                 # its integral sliding variant
+    - mpc                                                # model-predictive, on robust's reference
   adhesion:   # the four named levels and a continuous condition in -0.5..4 (CONDITION_RANGE), each switch one of the five
     random_sequence:
       values: [dry, wet, low, very_low]

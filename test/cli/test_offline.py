@@ -196,7 +196,7 @@ def test_user_errors_are_one_line(tmp_path, args, message):
     assert "Traceback" not in result.stderr
 
 
-# ------------------------------------------------- issue 21: fuzzed scenario and spec files, one line each
+# ---------------------------------- bad input: fuzzed scenario and spec files, one line each
 def _sec5_6_with(**changes) -> str:
     data = yaml.safe_load((CONFIG_DIR / "scenarios" / "sec5_6.yaml").read_text())
     data.update(changes)

@@ -1,4 +1,4 @@
-"""Motor-housing reaction model of (3.40)/(3.44): 'seed' (T_M, the seed's text) or 'geared' (R T_M); issue 14 item 4."""
+"""Motor-housing reaction model of (3.40)/(3.44): 'seed' (T_M, the seed's text) or 'geared' (R T_M)."""
 
 import dataclasses
 

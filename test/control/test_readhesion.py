@@ -1,4 +1,4 @@
-"""Kind 'robust' (issue 22): the re-adhesion cut, its plausibility gate, and the guard's reference at each axle's load.
+"""Kind 'robust': the re-adhesion cut, its plausibility gate, and the guard's reference at each axle's load.
 
 Unit tests on synthetic estimates (the cut's law exactly, the gate, the per-axle reference), and closed-loop
 pins on two starts of the robustness sweep that the PI alone did not suppress within the issue's 1.0 s.

@@ -1,4 +1,4 @@
-"""Kind 'robust' (issue 14): reference margin, anti-windup against the notch ceiling, the ceiling's rate limit."""
+"""Kind 'robust': reference margin, anti-windup against the notch ceiling, the ceiling's rate limit."""
 
 import dataclasses
 import math
@@ -191,7 +191,7 @@ def test_axle_guard_holds_on_an_unusable_estimate(params, tables):
 
 
 def test_the_reference_margin_is_what_keeps_worn_wheels_within_the_seeds_suppression_time():
-    """The issue-22 case: a light train at 8 m/s, wheels worn +-0.7 %, a notch increase 4 -> 8 in very low
+    """A hard case: a light train at 8 m/s, wheels worn +-0.7 %, a notch increase 4 -> 8 in very low
     adhesion. With the default margin every axle is back under 1.25 x its true peak within the seed's 1.4 s
     (Section 5.6); at the seed's margin 1.0 one is not, however the rest of robust's PI structure acts (the
     re-adhesion cut and the guard's own-load reference off: with them this case is within 1.4 s at either

@@ -1,8 +1,8 @@
 """Scenario sec5_6 closed loop (seed Section 5.6) against the seed's result and the issue's targets.
 
 Run with the scenario's own controller (the seed's, very-low reference x 1.15) and with kinds
-'robust' (issue 14: sec5_6 with the robust controller must still meet the seed's results), 'smc'
-and 'mpc' (issue 23: the same checks)."""
+'robust' (sec5_6 with the robust controller must still meet the seed's results), 'smc'
+and 'mpc' (the same checks)."""
 
 from __future__ import annotations
 

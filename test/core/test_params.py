@@ -106,7 +106,7 @@ def test_parameters_are_immutable(params):
     assert math.isfinite(params.masses.m_V)
 
 
-# ------------------------------------------------------------------ files that are not YAML text (issue 21)
+# ------------------------------------------------------------------ files that are not YAML text
 PNG_HEADER = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR"
 
 

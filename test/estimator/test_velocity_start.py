@@ -1,5 +1,5 @@
 """The velocity at initialisation: the wheels' mean when they roll, the slowest under traction, and the warm start
-after either source (issue 22: the robustness sweep's velocity error in its first 0.6 s)."""
+after either source (the robustness sweep's velocity error in its first 0.6 s)."""
 
 import numpy as np
 import pytest

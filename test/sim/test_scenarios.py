@@ -59,7 +59,7 @@ def _bad(tmp_path: Path, edit) -> Path:
     (lambda d: d["noise"].update(lidar=0.1), r"noise\.lidar: unknown key"),
     (lambda d: d.update(controller={"kind": "fuzzy"}), r"controller\.kind: unknown kind 'fuzzy'"),
     (lambda d: d.update(radar_rate_hz=2000.0), r"radar_rate_hz: must be within \[10, 1000\] Hz"),
-    # issue 21: values beyond the documented physical and computational bounds (docs/simulator.md)
+    # bad input: values beyond the documented physical and computational bounds (docs/simulator.md)
     (lambda d: d.update(pcc_rate_hz=1e9), r"pcc_rate_hz: must be within \[200, 10000\] Hz .*, got 1e\+09$"),
     (lambda d: d.update(pcc_rate_hz="1e9"), r"pcc_rate_hz: must be within \[200, 10000\] Hz"),
     (lambda d: d.update(pcc_rate_hz=150.0), r"pcc_rate_hz: must be within \[200, 10000\] Hz .*, got 150$"),
@@ -196,7 +196,7 @@ def test_scenario_text_from_a_topic_is_checked_as_a_file():
         scenario_from_text(text, "bag x")
 
 
-# ------------------------------------------------------------------ adhesion beyond the four levels (issue 22)
+# ------------------------------------------------------------------ adhesion beyond the four levels
 POLACH = {"k_A": 1.0, "k_S": 1.0, "mu_0": 0.65, "B": 0.6}
 
 

@@ -51,7 +51,7 @@ def test_excursion_time_counts_the_samples_above_until_the_next_event():
     assert windows[1]["recovered"]["22"] is False
 
 
-# The suppression time (issue 22) on a binary time base: every time and sum below is exact in floating point.
+# The suppression time on a binary time base: every time and sum below is exact in floating point.
 BIN_DT = 2.0 ** -10
 
 

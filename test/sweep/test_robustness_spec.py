@@ -1,4 +1,4 @@
-"""config/sweeps/robustness.yaml (issue 22): the four named adhesion levels and continuous conditions, downhill
+"""config/sweeps/robustness.yaml: the four named adhesion levels and continuous conditions, downhill
 and uphill grades, speeds up to 20 m/s, +-1 % wear on every axle, paired draws, every case a valid scenario within
 the scenario's bounds."""
 

@@ -1,4 +1,4 @@
-"""The suppression time in the report and the targets (issue 22): per-axle breakdown, wear-effect bins, targets.
+"""The suppression time in the report and the targets: per-axle breakdown, wear-effect bins, targets.
 
 Synthetic records whose answers are known by construction; values on a binary grid where a sum or a
 share is exact.
