@@ -83,8 +83,8 @@ from loco_slip_control.pi_slip import REACTION as PI_REACTION
 from loco_slip_control.pi_slip import PIGains, PISlipController, pi_hold, pi_shift, pi_step
 from loco_slip_control.reference import LEVEL as REF_LEVEL
 from loco_slip_control.reference import REFERENCE as REF_REFERENCE
-from loco_slip_control.reference import (ReferenceMode, ReferenceTables, SlipRatioReference, cached_reference_tables, expected_mu,
-                                         reference_at_load, reference_update)
+from loco_slip_control.reference import (ReferenceMode, ReferenceTables, SlipRatioReference, cached_reference_tables,
+                                         expected_mu, reference_at_load, reference_update)
 from loco_slip_control.speed_differential import SpeedDifferentialPD, pd_axle, pd_reset
 from loco_slip_control.mpc import mpc_hold, mpc_model, mpc_parameters, mpc_state, mpc_step
 from loco_slip_control.plant import rigid_body_gain
@@ -330,7 +330,8 @@ HELD_NOTCH = 4  # _Base._held: the last finite motor speeds [0:4] and the last v
 
 
 @kernel
-def _condition(held: NDArray[np.float64], traction: NDArray[np.float64], omega: NDArray[np.float64], notch: float, t_star: NDArray[np.float64]) -> int:
+def _condition(held: NDArray[np.float64], traction: NDArray[np.float64], omega: NDArray[np.float64], notch: float,
+               t_star: NDArray[np.float64]) -> int:
     """T* per axle into t_star from NaN-safe motor speeds and notch (module docstring); returns the fault bits."""
     faults = FAULT_NONE
     for j in range(4):
@@ -373,8 +374,9 @@ FRACTION, ACCEL, PREV_SURFACE, SINCE_SLIP, SINCE_STEP, SLIPPING = range(6)
 
 
 @kernel
-def _rule_based_step(state: NDArray[np.float64], settings: NDArray[np.float64], held: NDArray[np.float64], traction: NDArray[np.float64], omega: NDArray[np.float64], notch: float,
-                     v_ref: float, a_ref: float, usable: bool, out: NDArray[np.float64]) -> tuple[int, int, float]:
+def _rule_based_step(state: NDArray[np.float64], settings: NDArray[np.float64], held: NDArray[np.float64],
+                     traction: NDArray[np.float64], omega: NDArray[np.float64], notch: float, v_ref: float,
+                     a_ref: float, usable: bool, out: NDArray[np.float64]) -> tuple[int, int, float]:
     """RuleBasedController.step into out; returns (faults, mode, reaction)."""
     faults = _condition(held, traction, omega, notch, out)     # out: T* until the end
     dt = settings[DT]
@@ -417,16 +419,18 @@ def _rule_based_step(state: NDArray[np.float64], settings: NDArray[np.float64], 
 
 
 @kernel
-def _slip_step(omega: NDArray[np.float64], notch: float, velocity: float, slip_ratio: float, mu_hat: float, normal_force: float,
-               status: int, measured_torque: float, slip_ratios: NDArray[np.float64], adhesion_forces: NDArray[np.float64],
-               acceleration: float, applied: NDArray[np.float64], normal_forces: NDArray[np.float64], out: NDArray[np.float64],
-               held: NDArray[np.float64], traction: NDArray[np.float64], ceiling: NDArray[np.float64], ceiling_step: float, hold_on_rise: bool,
-               invalid_mask: int, reference: NDArray[np.float64], ref_mode: int, ref_constant: float, ref_scale: NDArray[np.float64],
-               ref_curves: NDArray[np.float64], ref_table: NDArray[np.float64], ref_grid: NDArray[np.float64], ref_rates: NDArray[np.float64],
-               pi: NDArray[np.float64], pi_gains: NDArray[np.float64], dt: float, pd: NDArray[np.float64], pd_gains: NDArray[np.float64], guard_on: bool,
-               guard: NDArray[np.float64], damping_gain: float, damping: NDArray[np.float64], rises: NDArray[np.float64], law: int,
-               law_work: NDArray[np.float64], cut: NDArray[np.float64], own_load: bool, guard_refs: NDArray[np.float64],
-               ) -> tuple[int, int, int, float, float]:
+def _slip_step(omega: NDArray[np.float64], notch: float, velocity: float, slip_ratio: float, mu_hat: float,
+               normal_force: float, status: int, measured_torque: float, slip_ratios: NDArray[np.float64],
+               adhesion_forces: NDArray[np.float64], acceleration: float, applied: NDArray[np.float64],
+               normal_forces: NDArray[np.float64], out: NDArray[np.float64], held: NDArray[np.float64],
+               traction: NDArray[np.float64], ceiling: NDArray[np.float64], ceiling_step: float, hold_on_rise: bool,
+               invalid_mask: int, reference: NDArray[np.float64], ref_mode: int, ref_constant: float,
+               ref_scale: NDArray[np.float64], ref_curves: NDArray[np.float64], ref_table: NDArray[np.float64],
+               ref_grid: NDArray[np.float64], ref_rates: NDArray[np.float64], pi: NDArray[np.float64],
+               pi_gains: NDArray[np.float64], dt: float, pd: NDArray[np.float64], pd_gains: NDArray[np.float64],
+               guard_on: bool, guard: NDArray[np.float64], damping_gain: float, damping: NDArray[np.float64],
+               rises: NDArray[np.float64], law: int, law_work: NDArray[np.float64], cut: NDArray[np.float64],
+               own_load: bool, guard_refs: NDArray[np.float64]) -> tuple[int, int, int, float, float]:
     """Steps 1-4 of SlipController (module docstring) into out; returns (faults, mode, level, T_react, lambda_R).
 
     The period's inputs come first (measured_torque: the rear drive's applied torque for
@@ -495,11 +499,13 @@ def _slip_step(omega: NDArray[np.float64], notch: float, velocity: float, slip_r
 
 
 @kernel
-def _guard_front_axles(guard: NDArray[np.float64], pi_gains: NDArray[np.float64], dt: float, slip_ratios: NDArray[np.float64], references: NDArray[np.float64],
-                       velocity: float, ceiling: NDArray[np.float64], rises: NDArray[np.float64], hold_on_rise: bool, usable: bool,
-                       out: NDArray[np.float64], law: int, adhesion_forces: NDArray[np.float64], acceleration: float, applied: NDArray[np.float64],
-                       law_work: NDArray[np.float64], cut: NDArray[np.float64], normal_forces: NDArray[np.float64], reference: NDArray[np.float64],
-                       ref_mode: int, ref_curves: NDArray[np.float64]) -> None:
+def _guard_front_axles(guard: NDArray[np.float64], pi_gains: NDArray[np.float64], dt: float,
+                       slip_ratios: NDArray[np.float64], references: NDArray[np.float64], velocity: float,
+                       ceiling: NDArray[np.float64], rises: NDArray[np.float64], hold_on_rise: bool, usable: bool,
+                       out: NDArray[np.float64], law: int, adhesion_forces: NDArray[np.float64], acceleration: float,
+                       applied: NDArray[np.float64], law_work: NDArray[np.float64], cut: NDArray[np.float64],
+                       normal_forces: NDArray[np.float64], reference: NDArray[np.float64], ref_mode: int,
+                       ref_curves: NDArray[np.float64]) -> None:
     """Kind robust's axle guard (RobustSettings.axle_guard): T_ij <= T_c,ij - T_guard,ij for ij = 11, 12, 21.
 
     Each guard is the rear's law (the PI of Fig 5.3 with its gains; for smc and mpc their law) on its
@@ -532,8 +538,9 @@ peak, on the curve's falling side, where the slip runs away unless the torque fa
 
 
 @kernel
-def _cut_plausible(cut: NDArray[np.float64], reference: NDArray[np.float64], ref_mode: int, ref_curves: NDArray[np.float64], adhesion_force: float,
-                   normal_force: float, slip_ratio: float, velocity: float) -> bool:
+def _cut_plausible(cut: NDArray[np.float64], reference: NDArray[np.float64], ref_mode: int,
+                   ref_curves: NDArray[np.float64], adhesion_force: float, normal_force: float, slip_ratio: float,
+                   velocity: float) -> bool:
     """Whether an axle's estimated slip past the line is a slip (RobustSettings.readhesion_gate): its mu_hat =
     F_a_hat / F_N_hat at least gate x the mu the detected curve carries at that slip. A wheel read high by its
     wear carries far less than the curve at its reading; one slipping past the peak carries about the peak."""
@@ -547,9 +554,10 @@ def _cut_plausible(cut: NDArray[np.float64], reference: NDArray[np.float64], ref
 
 
 @kernel
-def _readhesion_cut(cut: NDArray[np.float64], state: NDArray[np.float64], t_react: float, slip_ratio: float, lam_r: float, upper: float,
-                    adhesion_force: float, acceleration: float, normal_force: float, velocity: float,
-                    reference: NDArray[np.float64], ref_mode: int, ref_curves: NDArray[np.float64]) -> float:
+def _readhesion_cut(cut: NDArray[np.float64], state: NDArray[np.float64], t_react: float, slip_ratio: float,
+                    lam_r: float, upper: float, adhesion_force: float, acceleration: float, normal_force: float,
+                    velocity: float, reference: NDArray[np.float64], ref_mode: int, ref_curves: NDArray[np.float64],
+                    ) -> float:
     """RobustSettings.readhesion_cut on one axle's PI (state) after its step: while lambda_hat > cut[READHESION_AT] x
     lambda_R (READHESION_LINE x the estimated peak) and the axle carries what the detected curve carries there
     (_cut_plausible), T_react >= T_c - f T_L_hat, T_L_hat = (r/R) F_a_hat + a_hat / k the estimated load torque
@@ -572,9 +580,9 @@ def _readhesion_cut(cut: NDArray[np.float64], state: NDArray[np.float64], t_reac
 
 
 @kernel
-def _law_step(law: int, state: NDArray[np.float64], parameters: NDArray[np.float64], dt: float, slip_ratio: float, reference: float,
-              velocity: float, upper: float, adhesion_force: float, acceleration: float, applied: float,
-              work: NDArray[np.float64]) -> float:
+def _law_step(law: int, state: NDArray[np.float64], parameters: NDArray[np.float64], dt: float, slip_ratio: float,
+              reference: float, velocity: float, upper: float, adhesion_force: float, acceleration: float,
+              applied: float, work: NDArray[np.float64]) -> float:
     """One axle's reaction torque in [0, upper] by the slip law `law` (LAW_PI, LAW_SMC, LAW_MPC); slip inputs finite."""
     if law == LAW_SMC:
         return smc_step(state, parameters, dt, slip_ratio, reference, velocity, upper, adhesion_force,
@@ -602,7 +610,8 @@ TORSIONAL_Q = 2.0
 BP_Z1, BP_Z2, BP_PREVIOUS, BP_B0, BP_B2, BP_A1, BP_A2, BP_SCALE = range(8)
 
 
-def peak_biquad(f0_hz: float, quality: float, dt: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+def peak_biquad(f0_hz: float, quality: float, dt: float,
+                ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """(b, a) of the second-order peaking (band-pass) filter at f0 with -3 dB bandwidth f0 / Q, bilinear
     (Orfanidis, Introduction to Signal Processing, (11.3.6), (11.3.21)); the coefficients of scipy's
     `iirpeak(f0, Q, fs=1/dt)`, without importing scipy.signal (half a second of start-up)."""
@@ -624,7 +633,8 @@ def torsional_damping_state(gain: float, tau_m: float, dt: float) -> NDArray[np.
 
 
 @kernel
-def _damp_torsion(damping: NDArray[np.float64], gain: float, omega: NDArray[np.float64], ceiling: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+def _damp_torsion(damping: NDArray[np.float64], gain: float, omega: NDArray[np.float64], ceiling: NDArray[np.float64],
+                  out: NDArray[np.float64]) -> None:
     """RobustSettings.torsional_damping: T_ij -= c tau_M d/dt BP(omega_Mij) (a band-pass biquad, transposed
     direct form II, then a difference quotient); an axle without a finite speed restarts its filter, and a
     (re)start is in the steady state of the speed it starts at (no start-up transient).

@@ -154,8 +154,8 @@ def mpc_state(horizon: int) -> NDArray[np.float64]:
 
 
 @kernel
-def solve_box_qp(p: NDArray[np.float64], x0: float, x1: float, lower: NDArray[np.float64], upper: NDArray[np.float64], z: NDArray[np.float64],
-                 work: NDArray[np.float64]) -> int:
+def solve_box_qp(p: NDArray[np.float64], x0: float, x1: float, lower: NDArray[np.float64], upper: NDArray[np.float64],
+                 z: NDArray[np.float64], work: NDArray[np.float64]) -> int:
     """min 1/2 z' H z + z' F x within lower <= z <= upper (H, F in p), from z (warm start) in place: FISTA.
 
     work: scratch of 3 N. Returns the iterations used.
@@ -199,8 +199,9 @@ def solve_box_qp(p: NDArray[np.float64], x0: float, x1: float, lower: NDArray[np
 
 
 @kernel
-def mpc_step(state: NDArray[np.float64], p: NDArray[np.float64], dt: float, slip_ratio: float, reference: float, velocity: float, upper: float,
-             adhesion_force: float, acceleration: float, applied: float, work: NDArray[np.float64]) -> float:
+def mpc_step(state: NDArray[np.float64], p: NDArray[np.float64], dt: float, slip_ratio: float, reference: float,
+             velocity: float, upper: float, adhesion_force: float, acceleration: float, applied: float,
+             work: NDArray[np.float64]) -> float:
     """One period of the MPC on one axle: T_react = T_c - T_0 in [0, upper]; updates state in place.
 
     The slip inputs are finite (the caller checks); without a finite adhesion force or acceleration

@@ -98,7 +98,8 @@ class ReferenceTables:
     wheel_load: np.ndarray  # N, uniform (or a single value)
     lambda_peak: np.ndarray
     mu_peak: np.ndarray
-    grid: NDArray[np.float64] = field(init=False, repr=False, compare=False)  # table_lookup's grid (V0 ... NQ), set below
+    grid: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    """table_lookup's grid (layout V0 ... NQ), set by __post_init__."""
 
     def __post_init__(self) -> None:
         self.velocity.setflags(write=False)
@@ -139,7 +140,8 @@ class ReferenceTables:
 
 
 @kernel
-def table_lookup(table: NDArray[np.float64], grid: NDArray[np.float64], level: int, wheel_load: float, velocity: float) -> float:
+def table_lookup(table: NDArray[np.float64], grid: NDArray[np.float64], level: int, wheel_load: float, velocity: float,
+                 ) -> float:
     """table[level] (one of ReferenceTables' arrays) at (Q, v): bilinear, clamped at the edges; NaN in, NaN out."""
     if math.isnan(wheel_load) or math.isnan(velocity):
         return math.nan
@@ -163,8 +165,8 @@ def table_lookup(table: NDArray[np.float64], grid: NDArray[np.float64], level: i
 
 
 @kernel
-def _lookup_array(table: NDArray[np.float64], grid: NDArray[np.float64], level: NDArray[np.int64], wheel_load: NDArray[np.float64], velocity: NDArray[np.float64],
-                  out: NDArray[np.float64]) -> None:
+def _lookup_array(table: NDArray[np.float64], grid: NDArray[np.float64], level: NDArray[np.int64],
+                  wheel_load: NDArray[np.float64], velocity: NDArray[np.float64], out: NDArray[np.float64]) -> None:
     for k in range(out.size):
         out[k] = table_lookup(table, grid, level[k], wheel_load[k], velocity[k])
 
@@ -269,7 +271,8 @@ def _expected(curves: NDArray[np.float64], n: int, normal_force: float, slip_rat
 
 
 @kernel
-def _expected_all(curves: NDArray[np.float64], normal_force: float, slip_ratio: float, velocity: float, out: NDArray[np.float64]) -> None:
+def _expected_all(curves: NDArray[np.float64], normal_force: float, slip_ratio: float, velocity: float,
+                  out: NDArray[np.float64]) -> None:
     for n in range(out.size):
         out[n] = _expected(curves, n, normal_force, slip_ratio, velocity)
 
@@ -346,8 +349,8 @@ def condition_parameters(params: LocoParameters) -> LocoParameters:
 
 
 @kernel
-def detect_condition(curves: NDArray[np.float64], position: float, mu_hat: float, normal_force: float, slip_ratio: float,
-                     velocity: float, fall: float, rise: float) -> float:
+def detect_condition(curves: NDArray[np.float64], position: float, mu_hat: float, normal_force: float,
+                     slip_ratio: float, velocity: float, fall: float, rise: float) -> float:
     """The condition's grid position (fractional row of `curves`) that explains mu_hat at lambda_hat, filtered.
 
     mu_k = f_Polach(condition k, Q, lambda_hat, v_hat) (5.21) for every grid condition; mu_hat is placed
@@ -387,9 +390,10 @@ LEVEL, REFERENCE, PEAK, POSITION = range(4)  # layout of SlipRatioReference.stat
 
 
 @kernel
-def reference_update(state: NDArray[np.float64], mode: int, constant: float, scale: NDArray[np.float64], curves: NDArray[np.float64], table: NDArray[np.float64],
-                     grid: NDArray[np.float64], rates: NDArray[np.float64], mu_hat: float, normal_force: float, slip_ratio: float,
-                     velocity: float) -> float:
+def reference_update(state: NDArray[np.float64], mode: int, constant: float, scale: NDArray[np.float64],
+                     curves: NDArray[np.float64], table: NDArray[np.float64], grid: NDArray[np.float64],
+                     rates: NDArray[np.float64], mu_hat: float, normal_force: float, slip_ratio: float, velocity: float,
+                     ) -> float:
     """New lambda_R from the rear wheelset's estimates (inputs finite); updates state in place.
 
     CONTINUOUS: curves, table and scale are the condition grid's (condition_parameters), rates the filter's
@@ -424,8 +428,9 @@ def reference_update(state: NDArray[np.float64], mode: int, constant: float, sca
 
 
 @kernel
-def reference_at_load(state: NDArray[np.float64], mode: int, constant: float, scale: NDArray[np.float64], curves: NDArray[np.float64], table: NDArray[np.float64],
-                      grid: NDArray[np.float64], rates: NDArray[np.float64], normal_force: float, velocity: float) -> float:
+def reference_at_load(state: NDArray[np.float64], mode: int, constant: float, scale: NDArray[np.float64],
+                      curves: NDArray[np.float64], table: NDArray[np.float64], grid: NDArray[np.float64],
+                      rates: NDArray[np.float64], normal_force: float, velocity: float) -> float:
     """lambda_R at another wheelset's load: the level or condition of the last reference_update (state, not
     updated), the peak at Q = normal_force / 2 (the axle guard's reference for a front axle; NaN in, NaN out)."""
     if mode == CONSTANT:
@@ -442,8 +447,8 @@ def reference_at_load(state: NDArray[np.float64], mode: int, constant: float, sc
 
 
 @kernel
-def expected_mu(state: NDArray[np.float64], mode: int, curves: NDArray[np.float64], normal_force: float, slip_ratio: float,
-                velocity: float) -> float:
+def expected_mu(state: NDArray[np.float64], mode: int, curves: NDArray[np.float64], normal_force: float,
+                slip_ratio: float, velocity: float) -> float:
     """mu_actual (5.21) at (Q = normal_force / 2, lambda, v) on the curve of the last reference_update's level or
     condition (state, not updated): what an axle at that slip on that rail carries. NaN in modes without curves."""
     if mode == CONTINUOUS:
@@ -524,7 +529,8 @@ class SlipRatioReference:
             self.state[LEVEL] = self.N
             self.state[POSITION] = self._start_position
 
-    def kernel_args(self) -> tuple[int, float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    def kernel_args(self) -> tuple[int, float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                                   NDArray[np.float64], NDArray[np.float64]]:
         """reference_update's arguments after `state`: the settings and tables it reads."""
         return (self.mode_code, self.constant, self.scale, self.curves, self.tables.lambda_peak, self.tables.grid,
                 self.rates)

@@ -156,8 +156,8 @@ def load_torque(wheel_per_motor: float, inv_k: float, adhesion_force: float, acc
 
 
 @kernel
-def smc_step(state: NDArray[np.float64], parameters: NDArray[np.float64], dt: float, slip_ratio: float, reference: float, velocity: float,
-             upper: float, adhesion_force: float, acceleration: float) -> float:
+def smc_step(state: NDArray[np.float64], parameters: NDArray[np.float64], dt: float, slip_ratio: float,
+             reference: float, velocity: float, upper: float, adhesion_force: float, acceleration: float) -> float:
     """One period of the law (module docstring): T_react in [0, upper]; updates state in place.
 
     The slip inputs are finite (the caller checks); a non-finite adhesion force or acceleration
