@@ -47,8 +47,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
+from numpy.typing import NDArray
 import scipy.linalg
 
 from loco_core.jit import kernel
@@ -73,7 +75,7 @@ class Evaluation:
 
 
 @kernel
-def _matvec_add(matrix_t, x, out):
+def _matvec_add(matrix_t: NDArray[np.float64], x: NDArray[np.float64], out: NDArray[np.float64]) -> None:
     """out += M @ x, given matrix_t = M.T (C-contiguous).
 
     Column by column: the inner loop has no reduction, so it vectorises without reassociating
@@ -88,7 +90,7 @@ def _matvec_add(matrix_t, x, out):
 
 
 @kernel
-def _solve(a, b):
+def _solve(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
     """b = a^-1 b in place by Gaussian elimination with partial pivoting (a is overwritten); False if singular."""
     n = b.size
     for k in range(n):
@@ -120,15 +122,20 @@ def _solve(a, b):
 # ExponentialIntegrator._operators stacks, as row blocks, the transposed matrices that map into the state
 # space (see _matvec_add), so that a kernel takes them as one argument.
 @kernel
-def _blocks(operators, n, m):
+def _blocks(operators: NDArray[np.float64], n: int, m: int,
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                       NDArray[np.float64]]:
     """The row blocks of `operators`: [Phi - I, Psi]^T (2n rows), A^T (n), P^T = (Psi B_F)^T (m), B_F^T (m), B_u^T."""
     return (operators[:2 * n], operators[2 * n:3 * n], operators[3 * n:3 * n + m],
             operators[3 * n + m:3 * n + 2 * m], operators[3 * n + 2 * m:])
 
 
 @kernel
-def _evaluate(x, operators, observe_t, gravity, cos_b, wagon_load, constants, rows, curve,
-              linear, observed, forces, slope, f):
+def _evaluate(x: NDArray[np.float64], operators: NDArray[np.float64], observe_t: NDArray[np.float64],
+              gravity: NDArray[np.float64], cos_b: float, wagon_load: float, constants: NDArray[np.float64],
+              rows: NDArray[np.int64], curve: NDArray[np.float64], linear: NDArray[np.float64],
+              observed: NDArray[np.float64], forces: NDArray[np.float64], slope: NDArray[np.float64],
+              f: NDArray[np.float64]) -> None:
     """linear = A x, observed, the contact forces and slopes, f = dx/dt without B_u T*."""
     _, a_t, _, b_f_t, _ = _blocks(operators, x.size, forces.size)
     linear[:] = 0.0
@@ -142,7 +149,9 @@ def _evaluate(x, operators, observe_t, gravity, cos_b, wagon_load, constants, ro
 
 
 @kernel
-def _step(x, derivative, linear, slope, torque, operators, observe_t, x_sv, x_next):
+def _step(x: NDArray[np.float64], derivative: NDArray[np.float64], linear: NDArray[np.float64],
+          slope: NDArray[np.float64], torque: NDArray[np.float64], operators: NDArray[np.float64],
+          observe_t: NDArray[np.float64], x_sv: NDArray[np.float64], x_next: NDArray[np.float64]) -> bool:
     """x_next = x + r + P u with (I - D_s X_s - D_v X_v) u = D_s S r + D_v V r (module docstring); False if singular."""
     n, m = x.size, x_sv.shape[1]
     propagate_t, _, p_t, _, b_u_t = _blocks(operators, n, m)
@@ -170,8 +179,12 @@ def _step(x, derivative, linear, slope, torque, operators, observe_t, x_sv, x_ne
 
 
 @kernel
-def _advance(steps, x, derivative, linear, slope, torque, operators, observe_t, x_sv, gravity, cos_b, wagon_load,
-             constants, rows, curve, x_end, linear_end, observed_end, forces_end, slope_end, f_end):
+def _advance(steps: int, x: NDArray[np.float64], derivative: NDArray[np.float64], linear: NDArray[np.float64],
+             slope: NDArray[np.float64], torque: NDArray[np.float64], operators: NDArray[np.float64],
+             observe_t: NDArray[np.float64], x_sv: NDArray[np.float64], gravity: NDArray[np.float64], cos_b: float,
+             wagon_load: float, constants: NDArray[np.float64], rows: NDArray[np.int64], curve: NDArray[np.float64],
+             x_end: NDArray[np.float64], linear_end: NDArray[np.float64], observed_end: NDArray[np.float64],
+             forces_end: NDArray[np.float64], slope_end: NDArray[np.float64], f_end: NDArray[np.float64]) -> bool:
     """`steps` (>= 1) steps from the evaluation at x; the evaluation at the end state into the *_end arrays."""
     for k in range(steps):
         if k > 0:
@@ -182,6 +195,9 @@ def _advance(steps, x, derivative, linear, slope, torque, operators, observe_t, 
                   linear_end, observed_end, forces_end, slope_end, f_end)
     return True
 
+
+_EnvArgs = tuple[NDArray[np.float64], float, float, NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]
+"""ExponentialIntegrator._context: b(beta), cos(beta), Q_W, the model's constants and nonlinear rows, the curve's."""
 
 _SINGULAR = "integrator step: singular contact Jacobian update"
 
@@ -207,9 +223,9 @@ class ExponentialIntegrator:
                                                           model.B_u.T]))   # the blocks of _blocks
         self._observe_t = np.ascontiguousarray(model.observe.T)
         self._env: Environment | None = None
-        self._env_args: tuple = ()
+        self._env_args = cast(_EnvArgs, ())      # set by the first _context (no env yet)
 
-    def _context(self, env: Environment) -> tuple:
+    def _context(self, env: Environment) -> _EnvArgs:
         """The kernels' arguments that depend on env or the model: b(beta), cos(beta), Q_W (3.48a), the model's
         constants and nonlinear rows, the level's PolachCurve.constants; rebuilt when env changes."""
         if env is not self._env and env != self._env:

@@ -41,6 +41,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from loco_core import AXLES
 from loco_core.jit import kernel
@@ -68,23 +69,27 @@ ROW_THETA_V, ROW_VX_V, ROW_VZ_V, ROW_VTHETA_V, ROW_V_WAG = range(5)
 
 
 @kernel
-def davis_kernel(v_wagons, constants):
+def davis_kernel(v_wagons: float, constants: NDArray[np.float64]) -> float:
     """F_r of (3.50), N (see TrainModel.davis_resistance)."""
     m_w, n_axles = constants[M_WAG], constants[WAGON_AXLES]
     m_a = m_w / n_axles
     v_kmh = 3.6 * v_wagons
     per_tonne = 2.943 + 89000.0 / m_a + 0.0305 * abs(v_kmh) + 1718.0 * constants[K_AD] * v_kmh**2 / (m_a * n_axles)
-    return m_w / 1000.0 * constants[K_A] * per_tonne * math.tanh(v_wagons / DAVIS_V_SIGN)
+    resistance: float = m_w / 1000.0 * constants[K_A] * per_tonne * math.tanh(v_wagons / DAVIS_V_SIGN)
+    return resistance
 
 
 @kernel
-def normal_force_kernel(observed, axle, cos_b, constants):
+def normal_force_kernel(observed: NDArray[np.float64], axle: int, cos_b: float, constants: NDArray[np.float64],
+                        ) -> float:
     """F_N of wheelset `axle` (3.44), N, from observed = TrainModel.observe @ x."""
-    return observed[NORMAL + axle] + constants[UNSPRUNG_WEIGHT] * cos_b
+    normal: float = observed[NORMAL + axle] + constants[UNSPRUNG_WEIGHT] * cos_b
+    return normal
 
 
 @kernel
-def contacts_kernel(observed, cos_b, wagon_load, constants, curve, forces, slope):
+def contacts_kernel(observed: NDArray[np.float64], cos_b: float, wagon_load: float, constants: NDArray[np.float64],
+                    curve: NDArray[np.float64], forces: NDArray[np.float64], slope: NDArray[np.float64]) -> None:
     """The nine contact forces (N) into `forces`, their slopes d F / d s, d F / d v (N s/m) into `slope` (18).
 
     observed = TrainModel.observe @ x; wagon_load is Q_W (3.48a); curve the level's PolachCurve.constants.
@@ -107,7 +112,8 @@ def contacts_kernel(observed, cos_b, wagon_load, constants, curve, forces, slope
 
 
 @kernel
-def nonlinear_kernel(f, x, coupler_force, constants, rows):
+def nonlinear_kernel(f: NDArray[np.float64], x: NDArray[np.float64], coupler_force: float,
+                     constants: NDArray[np.float64], rows: NDArray[np.int64]) -> None:
     """f += n(x): the coupler's cos/sin(theta_V) remainders and the Davis resistance, as accelerations."""
     theta = x[rows[ROW_THETA_V]]
     cos_m1 = math.cos(theta) - 1.0
@@ -144,7 +150,7 @@ class TrainModel:
         self.params = params
         self.radius_scale = 1.0 + np.asarray(params.wheel_radius_error, dtype=float)   # r_j / r
         self.curves: dict[str, PolachCurve] = curves(params)
-        self._curves: dict[AdhesionValue, PolachCurve] = dict(self.curves)
+        self._curves: dict[AdhesionValue, PolachCurve] = {name: curve for name, curve in self.curves.items()}
         self._build_linear()
         self._build_contacts()
         w, rr = params.wagons, params.rolling_resistance
@@ -255,7 +261,8 @@ class TrainModel:
 
     def normal_forces(self, x: np.ndarray, rail_angle: float) -> np.ndarray:
         """F_Nij (3.44) for the four wheelsets, N."""
-        return self.normal_rows @ x + self.unsprung_weight * math.cos(rail_angle)
+        forces: np.ndarray = self.normal_rows @ x + self.unsprung_weight * math.cos(rail_angle)
+        return forces
 
     def wagon_wheel_load(self, rail_angle: float) -> float:
         """Q_W of (3.48a)."""
@@ -304,7 +311,8 @@ class TrainModel:
         return curve
 
     # ------------------------------------------------------------------ dynamics
-    def contact_forces(self, observed: np.ndarray, env: Environment, with_slope: bool):
+    def contact_forces(self, observed: np.ndarray, env: Environment, with_slope: bool,
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
         """The nine contact forces (N) and, optionally, their slopes, from `observed` = self.observe @ x.
 
         The slopes (18) are d F / d s (N s/m) and d F / d v (N s/m): with s = S x and
@@ -328,6 +336,6 @@ class TrainModel:
             gravity = self.gravity_vector(env.rail_angle)
         observed = self.observe @ x
         forces, _ = self.contact_forces(observed, env, with_slope=False)
-        f = self.A @ x + self.B_u @ torque_command + gravity + self.B_F @ forces
+        f: np.ndarray = self.A @ x + self.B_u @ torque_command + gravity + self.B_F @ forces
         self.add_nonlinear_terms(f, x, observed[COUPLER])
         return f

@@ -27,8 +27,10 @@ import math
 from array import array
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from loco_core.params import LocoParameters
 from loco_core.traction import max_motor_torque
@@ -61,7 +63,7 @@ class PccConfig:
             raise ValueError(f"fallback_ramp_s must be >= 0, got {self.fallback_ramp_s}")
 
     @classmethod
-    def for_train(cls, params: LocoParameters, pcc_rate_hz: float, **policy) -> "PccConfig":
+    def for_train(cls, params: LocoParameters, pcc_rate_hz: float, **policy: Any) -> "PccConfig":
         return cls(period_ns=int(round(1e9 / pcc_rate_hz)),
                    torque_ceiling_Nm=max_motor_torque(params.traction, params.geometry), **policy)
 
@@ -85,10 +87,10 @@ class PccCounters:
     stale_commands: int = 0      # commands that answered an older sample than the newest received
     fallback_periods: int = 0
     fallback_entries: int = 0
-    latencies_ns: array = field(default_factory=lambda: array("q"))   # compact: 8 bytes a period
+    latencies_ns: array[int] = field(default_factory=lambda: array("q"))   # compact: 8 bytes a period
 
 
-def command_problem(torque, ceiling_Nm: float) -> str | None:
+def command_problem(torque: Any, ceiling_Nm: float) -> str | None:
     """Why a torque setpoint may not be applied (None: it may): shape, finiteness, sign, ceiling.
 
     Plain float comparisons rather than numpy reductions: this runs twice per PCC period.
@@ -132,7 +134,7 @@ class PccSupervisor:
         while len(self._sent) > self.config.latency_keep:
             self._sent.popitem(last=False)
 
-    def receive(self, stamp_ns: int, torque, now_ns: int) -> bool:
+    def receive(self, stamp_ns: int, torque: ArrayLike, now_ns: int) -> bool:
         """Take a command; False when it is stale (answers an older sample than one already received)."""
         sent = self._sent.pop(stamp_ns, None)
         if sent is not None:
@@ -151,13 +153,14 @@ class PccSupervisor:
         command = self._command
         on_time = (command is not None and command[0] == stamp_ns
                    and (deadline_ns is None or command[2] <= deadline_ns))
-        valid = on_time and command_problem(command[1], self.config.torque_ceiling_Nm) is None
+        valid = on_time and command is not None and command_problem(command[1], self.config.torque_ceiling_Nm) is None
         if not on_time:
             counters.deadline_misses += 1
         elif not valid:
             counters.invalid_commands += 1
         was_fallback = self.fallback
         if valid:
+            assert command is not None          # valid: on time, so there is a command
             self.misses_in_row = 0
             self.fallback = False
             torque = command[1].copy()
@@ -184,7 +187,7 @@ class PccSupervisor:
         return self._fallback_from * scale
 
     # ------------------------------------------------------------ reporting
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         c = self.counters
         lat = np.array(c.latencies_ns, dtype=float) * 1e-9
 

@@ -40,7 +40,8 @@ import time
 from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from types import FrameType
+from typing import Any, Callable, NoReturn
 
 from loco_core.errors import LocoError
 from loco_core.realtime import freeze_startup_heap, precise_timeouts
@@ -49,7 +50,7 @@ from loco_core.signals import FAULT_NONE, MODE_FALLBACK
 from loco_pcc.clock import LINK_START_TIMEOUT_S
 from loco_pcc.loop import PccLoop
 from loco_sim.faults import FAULT_KINDS, SensorFault
-from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, PccConfig, PccSupervisor
+from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, PccConfig, PccSupervisor, PeriodOutcome
 from loco_sim.port import SimPlant, SimPort, SimSample
 from loco_sim.truth_log import TRUTH_BAG, TruthLog
 from loco_trdp.datasets import (PCC_COMMAND_MISSED, PCC_FALLBACK_ACTIVE, SENSOR_FRAME_COM_ID, TORQUE_COMMAND_COM_ID,
@@ -242,7 +243,7 @@ class PccEmulator:
         while len(self._sent) > self.pcc.config.latency_keep:
             self._sent.popitem(last=False)
 
-    def _note_fallback(self, outcome, period: int, last_valid: int | None) -> None:
+    def _note_fallback(self, outcome: PeriodOutcome, period: int, last_valid: int | None) -> None:
         events = self.counters.fallback_events
         if outcome.entered_fallback and len(events) < MAX_EVENTS:
             events.append({"entered_period": period, "last_valid_period": last_valid, "zero_period": None,
@@ -272,7 +273,7 @@ class PccEmulator:
 
 # ---------------------------------------------------------------- command line
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:     # one line, no usage block
+    def error(self, message: str) -> NoReturn:     # one line, no usage block
         print(f"{NAME}: error: {message}", file=sys.stderr)
         raise SystemExit(2)
 
@@ -328,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     freeze_startup_heap()               # a process setting, so here and not in run(), which tests call in-process
 
-    def on_signal(signum, frame) -> None:
+    def on_signal(signum: int, frame: FrameType | None) -> None:
         emulator.stop_requested = True
 
     signal.signal(signal.SIGINT, on_signal)

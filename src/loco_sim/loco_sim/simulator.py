@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from loco_core import AXLES
 from loco_core.jit import kernel
@@ -67,7 +68,8 @@ SENSED_MOTOR_VELOCITY, SENSED_MOTOR_TORQUE, SENSED_RADAR, SENSED_ACCELERATION, S
 
 
 @kernel
-def _sense(x, derivative, rows, draws, sigma, pitch_offset, out):
+def _sense(x: NDArray[np.float64], derivative: NDArray[np.float64], rows: NDArray[np.int64], draws: NDArray[np.float64],
+           sigma: NDArray[np.float64], pitch_offset: NDArray[np.float64], out: NDArray[np.float64]) -> None:
     """The noisy sensor sample (layout SENSED_*) from the state and one standard normal draw per noise
     sample, in the order radar (when len(draws) is 12), motor velocities, motor torques, accelerometer,
     pitch, pitch rate; sigma holds the Noise deviations in that order."""
@@ -84,7 +86,8 @@ def _sense(x, derivative, rows, draws, sigma, pitch_offset, out):
 
 
 @kernel
-def _gather_truth(x, observed, forces, cos_b, constants, rows, r, out):
+def _gather_truth(x: NDArray[np.float64], observed: NDArray[np.float64], forces: NDArray[np.float64], cos_b: float,
+                  constants: NDArray[np.float64], rows: NDArray[np.int64], r: float, out: NDArray[np.float64]) -> None:
     """SimTruth's per-axle arrays into out[0:10] (its field order, adhesion_force to motor_torque) and
     position, velocity, body_pitch, wagon_velocity into out[10]."""
     for a in range(4):

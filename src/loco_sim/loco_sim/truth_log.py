@@ -12,11 +12,15 @@ from __future__ import annotations
 
 from pathlib import Path
 from types import SimpleNamespace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from loco_core import messages as m
 from loco_bag.bag import BagWriter
+
+if TYPE_CHECKING:
+    from loco_sim.simulator import SimTruth
 
 TRUTH_BAG = "truth"
 """Directory name of the truth bag inside a run directory."""
@@ -36,7 +40,7 @@ class TruthLog:
     def __len__(self) -> int:
         return self.count
 
-    def append(self, truth) -> None:
+    def append(self, truth: SimTruth) -> None:
         """Copy one SimTruth (loco_sim.simulator) in; the log grows when full."""
         i = self.count
         if i == self.stamps.size:
@@ -58,7 +62,7 @@ class TruthLog:
             new[:old.shape[0]] = old
             setattr(self, name, new)
 
-    def row(self, i: int) -> dict:
+    def row(self, i: int) -> dict[str, Any]:
         """Row i as a SimGroundTruth-shaped mapping (field names of the message)."""
         row = {name: self.scalars[i, j] for j, name in enumerate(m.TRUTH_SCALARS)}
         row.update({name: self.axles[i, j] for j, name in enumerate(m.TRUTH_AXLES)})
