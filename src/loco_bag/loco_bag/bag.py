@@ -20,6 +20,7 @@ from __future__ import annotations
 import shutil
 import struct
 import time
+import zlib
 from collections import defaultdict
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -37,7 +38,8 @@ from rosbags.rosbag2.metadata import parse_qos
 
 from loco_core.errors import LocoError
 from loco_core.topics import BY_NAME, QOS_ROLES, TOPIC_TYPES, QosSpec, relative_name
-from loco_bag.mcap import DEFAULT_CHUNK_BYTES, McapWriter
+from loco_bag.mcap import (DEFAULT_CHUNK_BYTES, MESSAGE_HEAD, MESSAGE_HEAD_DTYPE, ChunkSpan, McapWriter,
+                           chunk_message_offsets, chunk_records, read_summary, read_summary_chunks)
 from loco_bag.typestore import shared_typestore, typestore
 
 if TYPE_CHECKING:
@@ -366,39 +368,38 @@ class _TopicDecoder:
         self.layout: RecordLayout | None = None
         self.decoded = 0
 
-    def decode(self, log_ns: list[int], data: list[memoryview]) -> TopicColumns:
+    def decode(self, messages: "_Messages") -> TopicColumns:
         """The batch's messages as columns, in log-time order (file order among equal times)."""
-        log = np.asarray(log_ns, dtype=np.int64)
-        order = np.argsort(log, kind="stable")
+        order = np.argsort(messages.log_ns, kind="stable")
         if np.any(order[1:] < order[:-1]):
-            data = [data[i] for i in order]
-            log = log[order]
-        first, self.decoded = self.decoded, self.decoded + len(data)
+            messages = messages.take(order)
+        first, self.decoded = self.decoded, self.decoded + len(messages)
         if self.fields is None:
             store = shared_typestore()
-            return TopicColumns(self.topic, log, messages=[store.deserialize_cdr(bytes(raw), self.type_name)
-                                                           for raw in data])
-        return TopicColumns(self.topic, log, self._columns(data, first, self.fields))
+            return TopicColumns(self.topic, messages.log_ns, messages=[
+                store.deserialize_cdr(bytes(messages.payload(i)), self.type_name) for i in range(len(messages))])
+        return TopicColumns(self.topic, messages.log_ns, self._columns(messages, first, self.fields))
 
-    def _columns(self, data: list[memoryview], first: int, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
+    def _columns(self, messages: "_Messages", first: int, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
         from loco_bag.cdr import from_cdr
         from loco_bag.cdr_columns import RecordLayout
 
         layout = self.layout
         if layout is None:
-            layout = self.layout = RecordLayout.of(from_cdr(bytes(data[0]), self.type_name))
+            layout = self.layout = RecordLayout.of(from_cdr(bytes(messages.payload(0)), self.type_name))
             missing = [name for name in fields if name not in (layout.dtype.names or ())]
             if missing:
                 raise BagError(f"{self.path}: topic {self.topic} ({self.type_name}) has no field {missing[0]}")
-        records = layout.decode(b"".join(data)) if all(len(raw) == layout.size for raw in data) else None
+        rows = messages.rows(layout.size)
+        records = None if rows is None else layout.decode(rows)
         if records is not None and bool(np.all(layout.matches(records))):
             return {name: records[name].copy() for name in fields}
         columns = {}
         for name in fields:
             sub = layout.dtype[name]
-            columns[name] = np.empty((len(data),) + sub.shape, dtype=sub.base)
-        for row, raw in enumerate(data):                  # another layout: message by message
-            self._one(columns, row, raw, first + row)
+            columns[name] = np.empty((len(messages),) + sub.shape, dtype=sub.base)
+        for row in range(len(messages)):                  # another layout: message by message
+            self._one(columns, row, messages.payload(row), first + row)
         return columns
 
     def _one(self, columns: dict[str, np.ndarray], row: int, raw: memoryview, number: int) -> None:
@@ -452,8 +453,66 @@ class _TopicReader:
         return TopicColumns(self.topic, log_ns, columns)
 
 
-_Batch = dict[int, tuple[list[int], list[memoryview]]]
-"""Messages of some channels: channel id -> (log times, CDR payloads)."""
+@dataclass
+class _Messages:
+    """Some messages of one channel: log times, and where each one's CDR bytes are in a buffer."""
+
+    log_ns: np.ndarray
+    data: np.ndarray
+    """uint8: the buffer (a chunk's records, or the payloads back to back)."""
+    starts: np.ndarray
+    sizes: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.log_ns.size)
+
+    @classmethod
+    def of(cls, log_ns: Sequence[int], payloads: Sequence[bytes | memoryview]) -> "_Messages":
+        sizes = np.array([len(p) for p in payloads], dtype=np.int64)
+        return cls(np.asarray(log_ns, dtype=np.int64), np.frombuffer(b"".join(payloads), dtype=np.uint8),
+                   np.cumsum(sizes) - sizes, sizes)
+
+    def payload(self, i: int) -> memoryview:
+        start = int(self.starts[i])
+        return memoryview(self.data)[start:start + int(self.sizes[i])]
+
+    def take(self, index: np.ndarray) -> "_Messages":
+        return _Messages(self.log_ns[index], self.data, self.starts[index], self.sizes[index])
+
+    def rows(self, width: int) -> np.ndarray | None:
+        """The payloads as an (n, width) uint8 array if every one is `width` bytes long, else None."""
+        if not bool(np.all(self.sizes == width)):
+            return None
+        n = len(self)
+        steps = np.diff(self.starts)
+        if n == 1 or (bool(np.all(steps == steps[0])) and steps[0] >= 0):   # a steady schedule: a strided view
+            step = int(steps[0]) if n > 1 else width
+            view = np.ndarray((n, width), dtype=np.uint8, buffer=self.data, offset=int(self.starts[0]),
+                              strides=(step, 1))
+            return np.ascontiguousarray(view)
+        return self.data[self.starts[:, None] + np.arange(width)]
+
+    def compact(self) -> "_Messages":
+        """The same messages with their payloads back to back in a buffer of their own."""
+        width = int(self.sizes[0])
+        rows = self.rows(width)
+        if rows is None:
+            return _Messages.of(self.log_ns, [self.payload(i) for i in range(len(self))])
+        return _Messages(self.log_ns, rows.reshape(-1), np.arange(len(self), dtype=np.int64) * width, self.sizes)
+
+    @classmethod
+    def concatenate(cls, parts: Sequence["_Messages"]) -> "_Messages":
+        if len(parts) == 1:
+            return parts[0]
+        compact = [p.compact() for p in parts]
+        offsets = np.cumsum([p.data.size for p in compact]) - [p.data.size for p in compact]
+        return cls(np.concatenate([p.log_ns for p in compact]), np.concatenate([p.data for p in compact]),
+                   np.concatenate([p.starts + at for p, at in zip(compact, offsets)]),
+                   np.concatenate([p.sizes for p in compact]))
+
+
+_Batch = dict[int, _Messages]
+"""Messages of some channels: channel id -> its messages."""
 
 
 class ColumnReader:
@@ -477,15 +536,29 @@ class ColumnReader:
             raise BagError(f"{self.path}: no such bag")
         self.counts: dict[str, int] = defaultdict(int)
         self._channels: dict[int, str] = {}
+        self._channel_counts: dict[int, int] = {}
         types: dict[str, str] = {}
-        with self._errors(), Reader(self.path) as reader:
-            for c in reader.connections:
-                name = relative_name(c.topic)
-                if name in wanted and name in TOPIC_TYPES:
-                    self._channels[c.id], types[name] = name, c.msgtype
-                    self.counts[name] += c.msgcount
+        for channel_id, topic, msgtype, count in self._topics():
+            name = relative_name(topic)
+            if name in wanted and name in TOPIC_TYPES:
+                self._channels[channel_id], types[name] = name, msgtype
+                self._channel_counts[channel_id] = count
+                self.counts[name] += count
         self.counts = dict(self.counts)
         self._decoders = {name: _TopicDecoder(name, types[name], wanted[name], self.path) for name in self.counts}
+
+    def _topics(self) -> list[tuple[int, str, str, int]]:
+        """(channel id, topic, type, message count) of each channel: from the MCAP summary when the bag is
+        one finished MCAP (no YAML to parse), else as rosbags' Reader lists them."""
+        mcap = sorted(self.path.glob("*.mcap")) if self.path.is_dir() else []
+        if len(mcap) == 1 and (self.path / "metadata.yaml").is_file():
+            with self._errors(), mcap[0].open("rb") as f:
+                summary = read_summary(f, mcap[0].stat().st_size)
+            counts = None if summary is None else summary.message_counts
+            if summary is not None and counts is not None and not any(span.compression for span in summary.chunks):
+                return [(i, topic, msgtype, counts.get(i, 0)) for i, (topic, msgtype) in summary.channels.items()]
+        with self._errors(), Reader(self.path) as reader:
+            return [(c.id, c.topic, c.msgtype, c.msgcount) for c in reader.connections]
 
     @contextmanager
     def _errors(self) -> Iterator[None]:
@@ -497,36 +570,33 @@ class ColumnReader:
     def batches(self) -> Iterator[dict[str, TopicColumns]]:
         mcap = sorted(self.path.glob("*.mcap"))
         with self._errors():
-            raw = _mcap_batches(mcap[0], self._channels) if len(mcap) == 1 else self._rosbags_batches()
+            raw = (_mcap_batches(mcap[0], self._channels, self._channel_counts)
+                   if len(mcap) == 1 and not _compressed(mcap[0]) else self._rosbags_batches())
             for batch in _merged(raw, self.BATCH_MESSAGES):
-                yield {self._channels[c]: self._decoders[self._channels[c]].decode(logs, data)
-                       for c, (logs, data) in batch.items()}
+                yield {self._channels[c]: self._decoders[self._channels[c]].decode(messages)
+                       for c, messages in batch.items()}
 
     def _rosbags_batches(self) -> Iterator[_Batch]:
         """Another storage (sqlite3): through rosbags."""
         with Reader(self.path) as reader:
             connections = [c for c in reader.connections if c.id in self._channels]
             for connection, log_ns, raw in reader.messages(connections=connections):
-                yield {connection.id: ([log_ns], [memoryview(raw)])}
+                yield {connection.id: _Messages.of([log_ns], [raw])}
 
 
 def _merged(batches: Iterable[_Batch], messages: int) -> Iterator[_Batch]:
     """The batches joined (in order) into batches of at least `messages` messages (the last may hold fewer)."""
-    joined: _Batch = {}
+    joined: dict[int, list[_Messages]] = {}
     count = 0
     for batch in batches:
-        for channel, (logs, data) in batch.items():
-            if channel in joined:
-                joined[channel][0].extend(logs)
-                joined[channel][1].extend(data)
-            else:
-                joined[channel] = (list(logs), list(data))
-            count += len(logs)
+        for channel, part in batch.items():
+            joined.setdefault(channel, []).append(part)
+            count += len(part)
         if count >= messages:
-            yield joined
+            yield {channel: _Messages.concatenate(parts) for channel, parts in joined.items()}
             joined, count = {}, 0
     if joined:
-        yield joined
+        yield {channel: _Messages.concatenate(parts) for channel, parts in joined.items()}
 
 
 def read_columns(path: Path | str, wanted: Mapping[str, Sequence[str] | None]) -> dict[str, TopicColumns]:
@@ -547,40 +617,112 @@ def read_columns(path: Path | str, wanted: Mapping[str, Sequence[str] | None]) -
 _MESSAGE_HEAD = struct.Struct("<HIQQ")       # channel id, sequence, log time, publish time
 
 
-def _mcap_batches(mcap: Path, channels: dict[int, str]) -> Iterator[_Batch]:
+def _mcap_batches(mcap: Path, channels: dict[int, str], counts: Mapping[int, int]) -> Iterator[_Batch]:
     """The message records of the wanted channels, per MCAP chunk (or lone message record): channel ->
-    (log times, CDR payloads)."""
-    from rosbags.rosbag2.storage_mcap import decompress
-
+    its messages. Through the chunks' message indexes when the summary indexes every message
+    (`counts` per channel), else a scan of every record."""
     with mcap.open("rb") as f:
         if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise BagError(f"{mcap}: not an MCAP file (no MCAP magic at its start)")
-        while True:
-            head = f.read(_RECORD_HEAD.size)
-            if len(head) < _RECORD_HEAD.size:
-                return
-            op, length = _RECORD_HEAD.unpack(head)
-            if op in (_DATA_END, _FOOTER):
-                return
-            content = f.read(length)
-            if len(content) < length:
-                raise BagError(f"{mcap}: cut short inside a record (loco bag reindex rebuilds it)")
-            batch = None
-            if op == _CHUNK:
-                fields = _Fields(content)
-                fields.take(16)                                   # message start and end time
-                size, crc = fields.uint("<Q"), fields.uint("<I")
-                compression = fields.string()
-                records = memoryview(decompress(fields.take(fields.uint("<Q")), compression, size, crc))
-                batch = _chunk_messages(records, channels)
-            elif op == _MESSAGE:
-                batch = _chunk_messages(memoryview(head + content), channels)
-            if batch:
-                yield batch
+        spans = read_summary_chunks(f, mcap.stat().st_size)
+        if spans is not None and _indexes_all(spans, counts):
+            yield from _indexed_batches(f, mcap, sorted(spans, key=lambda span: span.start), set(channels))
+        else:
+            f.seek(len(MCAP_MAGIC))
+            yield from _scanned_batches(f, mcap, channels)
+
+
+def _compressed(mcap: Path) -> bool:
+    """A finished MCAP with compressed chunks (rosbag2 may write zstd or lz4): read through rosbags."""
+    with mcap.open("rb") as f:
+        spans = read_summary_chunks(f, mcap.stat().st_size)
+    return spans is not None and any(span.compression for span in spans)
+
+
+def _indexes_all(spans: Sequence[ChunkSpan], counts: Mapping[int, int]) -> bool:
+    """The chunks' message indexes count every message of the wanted channels."""
+    indexed: dict[int, int] = defaultdict(int)
+    for span in spans:
+        for channel, count in span.message_counts().items():
+            indexed[channel] += count
+    return all(indexed.get(channel, 0) == count for channel, count in counts.items())
+
+
+def _indexed_batches(f: BinaryIO, mcap: Path, spans: Sequence[ChunkSpan], channels: set[int]) -> Iterator[_Batch]:
+    for span in spans:
+        if not channels & span.index_offsets.keys():
+            continue
+        try:
+            records = np.frombuffer(chunk_records(f, span), dtype=np.uint8)
+            batch = {channel: _indexed_messages(records, channel, log_ns, offsets)
+                     for channel, (log_ns, offsets) in chunk_message_offsets(f, span, channels).items()}
+        except (ValueError, struct.error):
+            raise BagError(f"{mcap}: a chunk at byte {span.start} does not match its index "
+                           f"(loco bag reindex rebuilds the bag)") from None
+        if batch:
+            yield batch
+
+
+def _indexed_messages(records: np.ndarray, channel: int, log_ns: np.ndarray, offsets: np.ndarray) -> _Messages:
+    """A channel's messages of a chunk at their indexed offsets, in file order; ValueError if a record is not there."""
+    order = np.argsort(offsets, kind="stable")
+    offsets, log_ns = offsets[order], log_ns[order]
+    if offsets.size and (offsets[0] < 0 or offsets[-1] + MESSAGE_HEAD.size > records.size):
+        raise ValueError("an index entry outside its chunk")
+    steps = np.diff(offsets)
+    if steps.size and bool(np.all(steps == steps[0])):          # a steady schedule: the heads as a strided view
+        heads = np.ndarray((offsets.size,), dtype=MESSAGE_HEAD_DTYPE, buffer=records, offset=int(offsets[0]),
+                           strides=(int(steps[0]),))
+    else:
+        heads = records[offsets[:, None] + np.arange(MESSAGE_HEAD.size)].view(MESSAGE_HEAD_DTYPE).ravel()
+    sizes = heads["length"].astype(np.int64) - 22
+    starts = offsets + MESSAGE_HEAD.size
+    if (np.any(heads["op"] != _MESSAGE) or np.any(heads["channel"] != channel) or np.any(sizes < 0)
+            or np.any(heads["log_time"].astype(np.int64) != log_ns) or np.any(starts + sizes > records.size)):
+        raise ValueError("an index entry that is not its message")
+    return _Messages(log_ns, records, starts, sizes)
+
+
+def _scanned_batches(f: BinaryIO, mcap: Path, channels: dict[int, str]) -> Iterator[_Batch]:
+    """Every record in file order (a bag without a usable index)."""
+    while True:
+        head = f.read(_RECORD_HEAD.size)
+        if len(head) < _RECORD_HEAD.size:
+            return
+        op, length = _RECORD_HEAD.unpack(head)
+        if op in (_DATA_END, _FOOTER):
+            return
+        content = f.read(length)
+        if len(content) < length:
+            raise BagError(f"{mcap}: cut short inside a record (loco bag reindex rebuilds it)")
+        batch = None
+        if op == _CHUNK:
+            try:
+                batch = _chunk_messages(memoryview(_chunk_content(content)), channels)
+            except _Torn:
+                raise BagError(f"{mcap}: a chunk does not read (loco bag reindex rebuilds the bag)") from None
+        elif op == _MESSAGE:
+            batch = _chunk_messages(memoryview(head + content), channels)
+        if batch:
+            yield batch
+
+
+def _chunk_content(content: bytes) -> bytes:
+    """The records of a Chunk record's content; _Torn if they do not check out."""
+    fields = _Fields(content)
+    fields.take(16)                                   # message start and end time
+    size, crc = fields.uint("<Q"), fields.uint("<I")
+    compression = fields.string()
+    records = fields.take(fields.uint("<Q"))
+    if compression:
+        raise BagError(f"chunk compression {compression!r}: loco_bag reads uncompressed MCAP only")
+    if len(records) != size or (crc and zlib.crc32(records) != crc):
+        raise _Torn
+    return records
 
 
 def _chunk_messages(records: memoryview, channels: dict[int, str]) -> _Batch:
-    batch: _Batch = {}
+    found: dict[int, tuple[list[int], list[memoryview]]] = {}
     at, end = 0, len(records)
     unpack_head, unpack_message = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
     while at < end:
@@ -590,12 +732,10 @@ def _chunk_messages(records: memoryview, channels: dict[int, str]) -> _Batch:
         if op == _MESSAGE:
             channel, _, log_ns, _ = unpack_message(records, start)
             if channel in channels:
-                if channel not in batch:
-                    batch[channel] = ([], [])
-                logs, data = batch[channel]
+                logs, data = found.setdefault(channel, ([], []))
                 logs.append(log_ns)
                 data.append(records[start + 22:at])
-    return batch
+    return {channel: _Messages.of(logs, data) for channel, (logs, data) in found.items()}
 
 
 # ---------------------------------------------------------------- a bag whose writer died
@@ -724,18 +864,7 @@ class _Scanner:
             self.apply([(op, content)])
 
     def chunk(self, content: bytes) -> None:
-        from rosbags.rosbag2.storage_mcap import decompress
-
-        fields = _Fields(content)
-        fields.take(16)                                  # message start and end time
-        size, crc = fields.uint("<Q"), fields.uint("<I")
-        compression = fields.string()
-        records = fields.take(fields.uint("<Q"))
-        try:
-            records = decompress(records, compression, size, crc)
-        except ReaderError:
-            raise _Torn from None
-        self.apply(list(_records(records)))              # a chunk counts whole or not at all
+        self.apply(list(_records(_chunk_content(content))))   # a chunk counts whole or not at all
         self.scan.chunks += 1
 
     def apply(self, records: list[tuple[int, bytes]]) -> None:

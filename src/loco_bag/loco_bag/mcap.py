@@ -296,29 +296,69 @@ class ChunkSpan:
     compression: str
     records_size: int
 
+    def message_counts(self) -> dict[int, int]:
+        """Messages per channel, from where the message indexes (written back to back after the chunk) start."""
+        starts = sorted((at, channel) for channel, at in self.index_offsets.items())
+        ends = [at for at, _ in starts[1:]] + [self.start + self.length + self.index_length]
+        return {channel: (end - at - RECORD_HEAD.size - 6) // 16 for (at, channel), end in zip(starts, ends)}
 
-def read_summary_chunks(f: BinaryIO, file_size: int) -> list[ChunkSpan] | None:
-    """The chunks of a finished MCAP from its summary's ChunkIndex records; None if it has no usable summary."""
+
+@dataclass
+class Summary:
+    """What a finished MCAP's summary section lists."""
+
+    chunks: list[ChunkSpan] = field(default_factory=list)
+    channels: dict[int, tuple[str, str]] = field(default_factory=dict)
+    """Channel id -> (topic, schema name)."""
+    message_counts: dict[int, int] | None = None
+    """Messages per channel (the Statistics record), None without one."""
+
+
+def read_summary(f: BinaryIO, file_size: int) -> Summary | None:
+    """The summary of a finished MCAP; None if it has none (a torn file, a writer without one)."""
     if file_size < len(MAGIC) + 37:
         return None
     f.seek(file_size - 37)
     footer = f.read(37)
     if footer[:9] != RECORD_HEAD.pack(FOOTER, 20) or footer[29:] != MAGIC:
         return None
-    summary_start, summary_offset_start, _ = struct.unpack_from("<QQI", footer, 9)
-    if not summary_start:
+    summary_start, _, _ = struct.unpack_from("<QQI", footer, 9)
+    if not summary_start or summary_start > file_size - 37:
         return None
     f.seek(summary_start)
-    summary = f.read(file_size - 37 - summary_start)
-    spans = []
+    content = f.read(file_size - 37 - summary_start)
+    found, schemas = Summary(), {}
     at = 0
-    while at + RECORD_HEAD.size <= len(summary):
-        op, length = RECORD_HEAD.unpack_from(summary, at)
-        at += RECORD_HEAD.size
+    while at + RECORD_HEAD.size <= len(content):
+        op, length = RECORD_HEAD.unpack_from(content, at)
+        body = content[at + RECORD_HEAD.size:at + RECORD_HEAD.size + length]
+        at += RECORD_HEAD.size + length
         if op == CHUNK_INDEX:
-            spans.append(_chunk_span(summary[at:at + length]))
-        at += length
-    return spans
+            found.chunks.append(_chunk_span(body))
+        elif op == SCHEMA:
+            schemas[struct.unpack_from("<H", body)[0]] = _strings(body, 2, 1)[0]
+        elif op == CHANNEL:
+            channel_id, schema_id = struct.unpack_from("<HH", body)
+            found.channels[channel_id] = (_strings(body, 4, 1)[0], schemas.get(schema_id, ""))
+        elif op == STATISTICS:
+            (map_length,) = struct.unpack_from("<I", body, 42)
+            found.message_counts = dict(struct.iter_unpack("<HQ", body[46:46 + map_length]))
+    return found
+
+
+def read_summary_chunks(f: BinaryIO, file_size: int) -> list[ChunkSpan] | None:
+    """The chunks of a finished MCAP from its summary's ChunkIndex records; None if it has no summary."""
+    summary = read_summary(f, file_size)
+    return None if summary is None else summary.chunks
+
+
+def _strings(content: bytes, at: int, n: int) -> list[str]:
+    found = []
+    for _ in range(n):
+        (length,) = struct.unpack_from("<I", content, at)
+        found.append(content[at + 4:at + 4 + length].decode())
+        at += 4 + length
+    return found
 
 
 def _chunk_span(content: bytes) -> ChunkSpan:
@@ -334,10 +374,10 @@ def _chunk_span(content: bytes) -> ChunkSpan:
     return ChunkSpan(start, length, index_offsets, index_length, compression, records_size)
 
 
-def chunk_records(f: BinaryIO, span: ChunkSpan) -> bytes:
+def chunk_records(f: BinaryIO, span: ChunkSpan) -> memoryview:
     """The (uncompressed) records of a chunk; ValueError if they are not what its index says."""
     f.seek(span.start)
-    data = f.read(span.length)
+    data = memoryview(f.read(span.length))
     op, _ = RECORD_HEAD.unpack_from(data, 0)
     _, _, size, crc = CHUNK_HEAD.unpack_from(data, RECORD_HEAD.size)
     (compression_length,) = struct.unpack_from("<I", data, RECORD_HEAD.size + CHUNK_HEAD.size)
