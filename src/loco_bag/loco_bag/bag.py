@@ -26,7 +26,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, BinaryIO, Iterable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, BinaryIO, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -289,10 +289,10 @@ class BagContents:
     @cached_property
     def scenario_text(self) -> str:
         msgs = self.topic("scenario")
-        return msgs[0].data
+        return str(msgs[0].data)
 
 
-def read_raw(path: Path | str, topics: Sequence[str] | None = None):
+def read_raw(path: Path | str, topics: Sequence[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
     """(table topic name, log time ns, CDR bytes) of the named topics (default: all known), in log order."""
     path = Path(path)
     if not path.exists():
@@ -335,7 +335,9 @@ class TopicColumns:
     @property
     def stamp_ns(self) -> np.ndarray:
         """Header stamps (int64 ns); read_columns always reads them for a topic with a header."""
-        return self.columns["header.stamp.sec"].astype(np.int64) * 1_000_000_000 + self.columns["header.stamp.nanosec"]
+        stamps: np.ndarray = (self.columns["header.stamp.sec"].astype(np.int64) * 1_000_000_000
+                              + self.columns["header.stamp.nanosec"])
+        return stamps
 
     def rows(self, index: slice | np.ndarray) -> "TopicColumns":
         """The rows `index` selects (a slice, a mask or indices), as a TopicColumns of their own."""
@@ -467,14 +469,14 @@ class _Messages:
         return int(self.log_ns.size)
 
     @classmethod
-    def of(cls, log_ns: Sequence[int], payloads: Sequence[bytes | memoryview]) -> "_Messages":
+    def of(cls, log_ns: Sequence[int] | np.ndarray, payloads: Sequence[bytes | memoryview]) -> "_Messages":
         sizes = np.array([len(p) for p in payloads], dtype=np.int64)
         return cls(np.asarray(log_ns, dtype=np.int64), np.frombuffer(b"".join(payloads), dtype=np.uint8),
                    np.cumsum(sizes) - sizes, sizes)
 
     def payload(self, i: int) -> memoryview:
         start = int(self.starts[i])
-        return memoryview(self.data)[start:start + int(self.sizes[i])]
+        return memoryview(self.data.data)[start:start + int(self.sizes[i])]
 
     def take(self, index: np.ndarray) -> "_Messages":
         return _Messages(self.log_ns[index], self.data, self.starts[index], self.sizes[index])
@@ -490,7 +492,8 @@ class _Messages:
             view = np.ndarray((n, width), dtype=np.uint8, buffer=self.data, offset=int(self.starts[0]),
                               strides=(step, 1))
             return np.ascontiguousarray(view)
-        return self.data[self.starts[:, None] + np.arange(width)]
+        gathered: np.ndarray = self.data[self.starts[:, None] + np.arange(width)]
+        return gathered
 
     def compact(self) -> "_Messages":
         """The same messages with their payloads back to back in a buffer of their own."""
@@ -763,7 +766,8 @@ class _Fields:
         return self.data[self.at - n:self.at]
 
     def uint(self, fmt: str) -> int:
-        return struct.unpack(fmt, self.take(struct.calcsize(fmt)))[0]
+        value: int = struct.unpack(fmt, self.take(struct.calcsize(fmt)))[0]
+        return value
 
     def string(self) -> str:
         try:
@@ -827,10 +831,14 @@ class McapScan:
         return 0 if self.complete else self.size - self.readable_bytes
 
 
+OnTopic = Callable[[RecoveredTopic], None]
+OnMessage = Callable[[int, int, bytes], None]
+
+
 class _Scanner:
     """Reads MCAP records in file order, passing on every topic and message of each whole record."""
 
-    def __init__(self, scan: McapScan, on_topic, on_message):
+    def __init__(self, scan: McapScan, on_topic: OnTopic, on_message: OnMessage):
         self.scan, self.on_topic, self.on_message = scan, on_topic, on_message
         self.schemas: dict[int, str] = {}
         self.channels: set[int] = set()
@@ -877,7 +885,7 @@ class _Scanner:
                 self.scan.messages += 1
                 self.on_message(*item)
 
-    def parse(self, op: int, content: bytes):
+    def parse(self, op: int, content: bytes) -> RecoveredTopic | tuple[int, int, bytes] | None:
         fields = _Fields(content)
         if op == _SCHEMA:
             schema_id, name = fields.uint("<H"), fields.string()
@@ -899,7 +907,15 @@ class _Scanner:
         return None                                       # indexes, statistics, attachments: rebuilt or not needed
 
 
-def scan_mcap(path: Path | str, on_topic=lambda topic: None, on_message=lambda channel, log_ns, data: None) -> McapScan:
+def _no_topic(topic: RecoveredTopic) -> None:
+    pass
+
+
+def _no_message(channel_id: int, log_ns: int, data: bytes) -> None:
+    pass
+
+
+def scan_mcap(path: Path | str, on_topic: OnTopic = _no_topic, on_message: OnMessage = _no_message) -> McapScan:
     """Read an MCAP file record by record up to its end or its first torn record.
 
     Calls `on_topic(RecoveredTopic)` for each channel and `on_message(channel id, log time ns,

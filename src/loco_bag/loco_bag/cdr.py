@@ -7,7 +7,7 @@ loco_ros.node_helpers.rclpy_types the rclpy one.
 from __future__ import annotations
 
 import functools
-from typing import Any
+from typing import Any, Callable
 
 from loco_bag.cdr_codegen import codec
 from loco_bag.typestore import shared_typestore
@@ -19,7 +19,7 @@ def wire_types(name: str) -> Any:
 
 
 @functools.cache
-def _codec(type_name: str):
+def _codec(type_name: str) -> tuple[Callable[[Any], bytes], Callable[[bytes], Any]] | None:
     """The generated (encode, decode) of a type (loco_bag.cdr_codegen), or None: rosbags then."""
     return codec(shared_typestore(), type_name)
 

@@ -21,14 +21,20 @@ uses rosbags for it.
 from __future__ import annotations
 
 import struct
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
+
+Leaf = tuple[Any, ...]
+"""(kind, path, detail) of one field in wire order."""
 
 # rosbags' Nodetype values (rosbags.typesys.base.Nodetype): BASE, NAME, ARRAY, SEQUENCE
 BASE, NAME, ARRAY, SEQUENCE = 1, 2, 3, 4
 
-PRIMITIVES = {  # type: (struct code, size = alignment, numpy dtype)
+PRIMITIVES = {  # the type's (struct code, size = alignment, numpy dtype)
     "bool": ("?", 1, "?"), "byte": ("B", 1, "u1"), "char": ("B", 1, "u1"), "octet": ("B", 1, "u1"),
     "int8": ("b", 1, "i1"), "uint8": ("B", 1, "u1"), "int16": ("h", 2, "<i2"), "uint16": ("H", 2, "<u2"),
     "int32": ("i", 4, "<i4"), "uint32": ("I", 4, "<u4"), "int64": ("q", 8, "<i8"), "uint64": ("Q", 8, "<u8"),
@@ -40,10 +46,11 @@ class Unsupported(Exception):
     """A construct the generator leaves to rosbags."""
 
 
-def _leaves(store, type_name: str, path: str) -> list[tuple]:
+def _leaves(store: Typestore, type_name: str, path: str) -> list[Leaf]:
     """The type's fields in wire order, nested messages expanded: (kind, path, detail)."""
-    out: list[tuple] = []
-    for name, (node, desc) in store.fielddefs[type_name][1]:
+    out: list[Leaf] = []
+    fielddefs: list[tuple[str, tuple[int, Any]]] = list(store.fielddefs[type_name][1])
+    for name, (node, desc) in fielddefs:
         field = f"{path}.{name}"
         if node == NAME:
             out.append(("begin", field, desc))
@@ -80,9 +87,9 @@ class _Source:
         self.lines.append("    " * self.indent + line)
 
 
-def _runs(leaves: list[tuple]):
+def _runs(leaves: list[Leaf]) -> Iterator[Leaf]:
     """Group consecutive primitives into runs; other leaves pass through."""
-    run: list[tuple] = []
+    run: list[Leaf] = []
     for leaf in leaves:
         if leaf[0] == "prim":
             run.append(leaf)
@@ -95,7 +102,7 @@ def _runs(leaves: list[tuple]):
         yield ("run", run)
 
 
-def _run_format(run: list[tuple], known: int) -> tuple[str, int]:
+def _run_format(run: list[Leaf], known: int) -> tuple[str, int]:
     """(struct format with pad bytes, known alignment after) of a run that starts aligned to its
     first element; the caller aligns pos there first."""
     first = PRIMITIVES[run[0][2]][1]
@@ -115,9 +122,10 @@ def _run_format(run: list[tuple], known: int) -> tuple[str, int]:
     return fmt, after
 
 
-def _split_runs(run: list[tuple], known: int):
+def _split_runs(run: list[Leaf], known: int) -> list[list[Leaf]]:
     """Split a run where an element needs more alignment than its start guarantees."""
-    pieces, current = [], []
+    pieces: list[list[Leaf]] = []
+    current: list[Leaf] = []
     align = known
     for leaf in run:
         size = PRIMITIVES[leaf[2]][1]
@@ -130,7 +138,7 @@ def _split_runs(run: list[tuple], known: int):
     return pieces
 
 
-def _encoder(store, type_name: str) -> Callable[[Any], bytes]:
+def _encoder(store: Typestore, type_name: str) -> Callable[[Any], bytes]:
     leaves = _leaves(store, type_name, "m")
     src = _Source()
     src.add("out = [b'\\x00\\x01\\x00\\x00']")
@@ -192,7 +200,8 @@ def _encoder(store, type_name: str) -> Callable[[Any], bytes]:
     code = "def encode(m):\n" + "\n".join(src.lines) + "\n"
     namespace: dict[str, Any] = {"pack": struct.pack, "asarray": np.asarray, "string_bytes": _string_bytes}
     exec(compile(code, f"<cdr encode {type_name}>", "exec"), namespace)
-    return namespace["encode"]
+    encode: Callable[[Any], bytes] = namespace["encode"]
+    return encode
 
 
 def _known_after(known: int, size: int, count: int) -> int:
@@ -214,7 +223,7 @@ def _string_bytes(text: str) -> bytes:
     return struct.pack("<I", len(data) + 1) + data + b"\x00"
 
 
-def _read_string(buf, pos: int) -> tuple[str, int]:
+def _read_string(buf: memoryview, pos: int) -> tuple[str, int]:
     """The CDR string at pos (aligned by the caller) and the position after it."""
     length, = struct.unpack_from("<I", buf, pos)
     if length < 1 or buf[pos + 3 + length] != 0:
@@ -222,7 +231,7 @@ def _read_string(buf, pos: int) -> tuple[str, int]:
     return bytes(buf[pos + 4:pos + 3 + length]).decode(), pos + 4 + length
 
 
-def _decoder(store, type_name: str) -> Callable[[bytes], Any]:
+def _decoder(store: Typestore, type_name: str) -> Callable[[bytes], Any]:
     leaves = _leaves(store, type_name, "m")
     src = _Source()
     src.add("if len(data) < 4 or data[0] != 0 or data[1] != 1: raise ValueError('not little-endian CDR')")
@@ -321,10 +330,11 @@ def _decoder(store, type_name: str) -> Callable[[bytes], Any]:
         if kind == "begin":
             namespace[f"T_{desc.replace('/', '_')}"] = store.types[desc]
     exec(compile(code, f"<cdr decode {type_name}>", "exec"), namespace)
-    return namespace["decode"]
+    decode: Callable[[bytes], Any] = namespace["decode"]
+    return decode
 
 
-def codec(store, type_name: str) -> tuple[Callable[[Any], bytes], Callable[[bytes], Any]] | None:
+def codec(store: Typestore, type_name: str) -> tuple[Callable[[Any], bytes], Callable[[bytes], Any]] | None:
     """(encode(msg) -> CDR bytes, decode(CDR bytes) -> msg) for the type, or None (use rosbags)."""
     try:
         return _encoder(store, type_name), _decoder(store, type_name)

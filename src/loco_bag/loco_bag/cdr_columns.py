@@ -15,12 +15,15 @@ layout's (`matches` is False for it) is left to the per-message decoder.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
 from loco_bag.cdr_codegen import PRIMITIVES, _leaves
 from loco_bag.typestore import shared_typestore
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
 
 HEADER = "cdr_header"
 """The 4-byte encapsulation header (little-endian CDR) at the start of every record."""
@@ -50,15 +53,18 @@ class RecordLayout:
     constant_fields: tuple[str, ...]
 
     @classmethod
-    def of(cls, msg: Any, type_name: str | None = None, store=None) -> "RecordLayout":
+    def of(cls, msg: Any, type_name: str | None = None, store: Typestore | None = None) -> "RecordLayout":
         """The layout of messages shaped like `msg` (a rosbags message: same strings and sequence lengths)."""
         store = store or shared_typestore()
         type_name = type_name or msg.__msgtype__
-        names, formats, offsets = [HEADER], ["V4"], [0]
-        fields, constant_fields = [], [HEADER]
+        names: list[str] = [HEADER]
+        formats: list[Any] = ["V4"]
+        offsets = [0]
+        fields: list[str] = []
+        constant_fields = [HEADER]
         pos = 0
 
-        def add(name: str, fmt, at: int, varying: bool) -> None:
+        def add(name: str, fmt: Any, at: int, varying: bool) -> None:
             end = offsets[-1] + np.dtype(formats[-1]).itemsize
             if 4 + at > end:                  # alignment padding as a field of its own: copies keep its zeros
                 names.append(f"#pad{len(names)}")
@@ -107,14 +113,14 @@ class RecordLayout:
                     pos += 4
                 for i, text in enumerate(strings):
                     pos = add_string(f"{name}#{i}", text, _align(pos, 4))
-        dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": 4 + pos})
+        layout = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": 4 + pos})
         from loco_bag.cdr import to_cdr
 
         data = to_cdr(msg)
-        if len(data) != dtype.itemsize:
-            raise ValueError(f"{type_name}: layout of {dtype.itemsize} bytes for a {len(data)}-byte message")
-        constant = np.frombuffer(data, dtype=dtype).copy()
-        return cls(type_name, dtype, tuple(fields), constant, tuple(constant_fields))
+        if len(data) != layout.itemsize:
+            raise ValueError(f"{type_name}: layout of {layout.itemsize} bytes for a {len(data)}-byte message")
+        constant = np.frombuffer(data, dtype=layout).copy()
+        return cls(type_name, layout, tuple(fields), constant, tuple(constant_fields))
 
     @property
     def size(self) -> int:
@@ -128,7 +134,7 @@ class RecordLayout:
             records[name] = values
         return records
 
-    def decode(self, data: bytes | memoryview, n: int | None = None) -> np.ndarray:
+    def decode(self, data: bytes | memoryview | np.ndarray, n: int | None = None) -> np.ndarray:
         """The records of `data` (n back-to-back messages of this layout), read in place."""
         return np.frombuffer(data, dtype=self.dtype, count=-1 if n is None else n)
 
@@ -142,7 +148,8 @@ class RecordLayout:
 
 def stamps_ns(records: np.ndarray, prefix: str = "header.stamp") -> np.ndarray:
     """Header stamps (int64 ns) of records that start with a std_msgs/Header."""
-    return records[f"{prefix}.sec"].astype(np.int64) * 1_000_000_000 + records[f"{prefix}.nanosec"]
+    stamps: np.ndarray = records[f"{prefix}.sec"].astype(np.int64) * 1_000_000_000 + records[f"{prefix}.nanosec"]
+    return stamps
 
 
 def stamp_columns(stamps: np.ndarray, prefix: str = "header.stamp") -> dict[str, np.ndarray]:

@@ -127,7 +127,7 @@ class McapWriter:
         if len(chunk.records) >= self.chunk_bytes:
             self.close_chunk()
 
-    def write_many(self, channels: npt.ArrayLike, log_ns: npt.ArrayLike, payload: npt.ArrayLike,
+    def write_many(self, channels: npt.ArrayLike, log_ns: npt.ArrayLike, payload: bytes | memoryview | np.ndarray,
                    offsets: npt.ArrayLike, sizes: npt.ArrayLike) -> None:
         """Messages `i` on channel `channels[i]` at `log_ns[i]` with data `payload[offsets[i]:offsets[i] + sizes[i]]`,
         in that order; the chunks close as `write` would close them (at `chunk_bytes`, after a whole message)."""
@@ -135,7 +135,7 @@ class McapWriter:
         log = np.asarray(log_ns, dtype=np.int64)
         start = np.asarray(offsets, dtype=np.int64)
         size = np.asarray(sizes, dtype=np.int64)
-        data = np.frombuffer(payload, dtype=np.uint8) if not isinstance(payload, np.ndarray) else payload.view(np.uint8)
+        data = payload.view(np.uint8) if isinstance(payload, np.ndarray) else np.frombuffer(payload, dtype=np.uint8)
         for channel_id, count in zip(*np.unique(channel, return_counts=True)):
             self.channel_counts[int(channel_id)] += int(count)
         ends = np.cumsum(MESSAGE_HEAD.size + size)
