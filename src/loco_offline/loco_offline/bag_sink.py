@@ -3,10 +3,10 @@
 `BagSink` is an OfflineLoop sink (loco_offline.closed_loop): it keeps the last CHUNK_PERIODS
 periods' objects, then serialises each topic's messages of those periods at once
 (loco_bag.cdr_columns: one structured array per topic, the same bytes as one serialisation
-per message). A forked writer process puts them into the bag, period by period in the order a
-graph's recorder gets them, while the loop runs the next chunk: rosbags' writer costs a
-sizeable share of the loop's own time per message (docs/benchmarks.md), which then no longer
-adds to it on a machine with a second core. So a run of any length holds at most a chunk or two of periods in memory.
+per message). A forked writer process puts them into the bag, in the order a graph's recorder
+gets them, with one BagWriter.write_records per chunk, while the loop runs the next chunk: the
+writing then does not add to the loop's time on a machine with a second core. So a run of any
+length holds at most a chunk or two of periods in memory.
 `write_recording` writes an in-memory Recording (the sweep's failed cases) through the same sink.
 """
 
