@@ -4,7 +4,7 @@ For sec3_8, sec4_8 and sec5_6 each figure is judged against the seed's statement
 seed states none, the project's target), with the figures the tests hold them to: the
 estimators' from loco_estimator.metrics.SEED (test/estimator/test_sec4_8.py), the suppression
 time from loco_analysis.robustness.SUPPRESSION_LIMITS_S, the closed loop's targets below
-(test/control/test_sec5_6.py). Another scenario gets its figures without a seed column. Without
+(test/slip_control/test_sec5_6.py). Another scenario gets its figures without a seed column. Without
 a ground truth (a real PCC) only what is measurable is listed, and a note says what is not.
 """
 

@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from cli_helpers import CONTROL_CHARACTERS, LOCO, Terminal, scenario_file
+from cli.cli_helpers import CONTROL_CHARACTERS, LOCO, Terminal, scenario_file
 
 pytestmark = pytest.mark.ros           # a node graph, rclpy readers
 
