@@ -6,5 +6,5 @@ loco_estimator:
     estimator_kind: scenario     # scenario | simplified | full | both
     radar_timeout_s: 0.1         # radar older than this -> RADAR_STALE (the offline loop's default)
     sync: stamp                  # stamp (lock-step, deterministic) | latest (real time, real PCC)
-    wait_for_subscribers: 0      # matched `estimate` subscribers before subscribing to the sensors
+    wait_for_subscribers: 0      # matched `estimate` subscribers (one fewer on `estimate/full`) before subscribing to the sensors
     start_timeout_s: 60.0

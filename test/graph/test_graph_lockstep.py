@@ -171,3 +171,25 @@ def test_every_process_reports_its_cpu_time_while_it_spun(lockstep_run):
                                                                 "loco_slip_control"]   # each process once
     for line in cpu:
         assert 0.0 < line["cpu_s"] and 0.0 < line["spin_wall_s"]
+
+
+@pytest.mark.parametrize("estimator", ["none", "both"], ids=["no_estimator", "both_estimators"])
+def test_every_estimator_layout_runs_and_equals_offline(tmp_path, estimator):
+    """The seed's Section 3.8 runs open loop without an estimator (the graph then has no estimator node and the
+    controller steps on each motor frame), Section 4.8 runs both estimators (`estimate/full` read by the recorder
+    alone): both start, and equal the offline loop."""
+    from graph_helpers import short_scenario
+    from loco_launch.graph import GraphConfig, run_graph
+
+    scenario_path = short_scenario(tmp_path, 0.2, estimator={"kind": estimator, "model_error": 0.02})
+    out = tmp_path / "run"
+    summary = run_graph(GraphConfig(scenario=scenario_path, out=out, mode="lockstep"), timeout_s=120)
+    assert ("loco_estimator" in summary["nodes"]) == (estimator != "none")
+    recording = OfflineLoop(load_scenario(scenario_path)).run()
+    bag = read_bag(out / "bag")
+    _compare_commands(bag.topic("torque_command"), recording.commands)
+    if estimator == "both":
+        _compare_estimates(bag.topic("estimate"), recording.estimates["simplified"])
+        _compare_estimates(bag.topic("estimate/full"), recording.estimates["full"])
+    else:
+        assert recording.estimates == {} and not bag.messages.get("estimate")

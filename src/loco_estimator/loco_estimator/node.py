@@ -62,8 +62,15 @@ class EstimatorNode(rc.Node):
             topic = "estimate" if i == 0 else f"estimate/{name}"
             pub = rc.publisher(self, "loco_msgs/msg/AdhesionEstimate", topic)
             self.pubs.append((name, pub, self.counter.wrap(pub, topic)))
-        rc.when_subscribed(self, [p for _, p, _ in self.pubs], self.wait_for, self._subscribe, self.start_timeout,
-                           "`estimate`")
+        # The controller reads `estimate` alone; `estimate/full` has the other readers (the recorder) only.
+        primary, *others = [p for _, p, _ in self.pubs]
+
+        def ready() -> bool:
+            return (primary.get_subscription_count() >= self.wait_for
+                    and all(p.get_subscription_count() >= self.wait_for - 1 for p in others))
+
+        rc.wait_then(self, ready, self._subscribe, self.start_timeout,
+                     f"{self.wait_for} `estimate` subscribers ({self.wait_for - 1} on the others)")
 
     def _subscribe(self) -> None:
         freeze_startup_heap()

@@ -44,6 +44,7 @@ import sys
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -230,14 +231,15 @@ class Graph:
         nodes = {
             "loco_slip_control": ("loco_slip_control.node", "ControllerNode", ["--params-file",
                                   str(CONFIG_DIR / "loco_slip_control.yaml"), *_param_args(ctl)]),
-            "loco_estimator": ("loco_estimator.node", "EstimatorNode", ["--params-file",
-                               str(CONFIG_DIR / "loco_estimator.yaml"), *_param_args(est)]),
         }
+        if self.estimating:
+            nodes["loco_estimator"] = ("loco_estimator.node", "EstimatorNode", ["--params-file",
+                                       str(CONFIG_DIR / "loco_estimator.yaml"), *_param_args(est)])
         if c.hil:
             nodes[BRIDGE] = ("loco_pcc_bridge.node", "BridgeNode", ["--params-file",
                              str(CONFIG_DIR / "loco_pcc_bridge.yaml"), *_param_args(self._bridge_params())])
         else:
-            sim = {"timing_mode": c.mode, "wait_for_subscribers": 3 if c.record else 2}
+            sim = {"timing_mode": c.mode, "wait_for_subscribers": self._feedback_readers()}
             if c.replay is not None:
                 sim["replay_bag"] = str(c.replay.resolve())
             elif c.scenario is not None:
@@ -266,9 +268,38 @@ class Graph:
                 argv[name] = [py, "-m", module, "--ros-args", *ros_args]
         return argv
 
+    @cached_property
+    def estimating(self) -> bool:
+        """Whether the graph has an estimator node: not for a scenario (or an estimator_kind) of `none`, e.g. the
+        seed's open loop of Section 3.8; the controller then steps on each motor frame alone, as offline."""
+        kind = self.config.estimator_params.get("estimator_kind", "scenario")
+        if kind != "scenario":
+            return bool(kind != "none")
+        scenario = self._scenario()
+        return scenario is None or scenario.estimator["kind"] != "none"
+
+    def _scenario(self) -> Any:
+        """The run's scenario (from its file, or the replayed bag's), None when neither can be read here: the
+        nodes then report the problem themselves."""
+        from loco_core.scenario import load_scenario, scenario_from_text
+
+        c = self.config
+        try:
+            if c.replay is not None:
+                from loco_bag.bag import read_bag
+
+                return scenario_from_text(read_bag(c.replay, ("scenario",)).scenario_text(), f"{c.replay} (scenario)")
+            return load_scenario(c.scenario) if c.scenario is not None else None
+        except LocoError:
+            return None
+
+    def _feedback_readers(self) -> int:
+        """Subscribers the PCC side waits for on motor_feedback: the controller, the estimator, the recorder."""
+        return 1 + int(self.estimating) + int(self.config.record)
+
     def _bridge_params(self) -> dict[str, Any]:
         c = self.config
-        params: dict[str, Any] = {"autostart": True, "wait_for_subscribers": 3 if c.record else 2,
+        params: dict[str, Any] = {"autostart": True, "wait_for_subscribers": self._feedback_readers(),
                                   "scenario_file": str(c.scenario.resolve())}
         if c.pcc == "emulator":
             self.bridge_port, self.emulator_port = free_udp_ports(2)
