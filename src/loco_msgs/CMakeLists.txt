@@ -7,7 +7,7 @@ find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 
 # The .msg files are the single source of the interface: the rosbags type
-# registration in loco_cli.bagtypes reads the same files.
+# registration in loco_bag.typestore reads the same files.
 set(msg_files
   "msg/NotchCommand.msg"
   "msg/AdhesionEstimate.msg"

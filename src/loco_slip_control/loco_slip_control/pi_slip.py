@@ -10,7 +10,7 @@ Gain units. Multiplying the slip-ratio error by the estimated velocity (5.15)
 makes the error a slip-velocity error, v_hat lambda_hat - v_hat lambda_R =
 v_s - v_sR (m/s), so K_p is N m per m/s and K_i N m per m (Table B.12's "N s/m"
 and "N/m" with the metre of the torque dropped). The design plant is G_new of
-(5.19), T_M (N m) -> v_dL (m/s). Check (test/control/test_pi_slip.py): on G_new
+(5.19), T_M (N m) -> v_dL (m/s). Check (test/slip_control/test_pi_slip.py): on G_new
 the closed-loop dominant poles are -4.31 +/- 0.82j (K_p, K_i) and
 -7.80 +/- 7.85j (K_pfast, K_ifast), i.e. 2 % envelope settling times
 ln(50)/sigma = 0.91 s and 0.50 s against the seed's 0.88 s and 0.5 s.

@@ -15,7 +15,7 @@ Gain units. Table B.12 gives K_P in "N s/rad" and K_D in "N s^2/rad": torque per
 motor speed, i.e. they act on the *physical* plant G~ (N m per rad/s and
 N m per rad/s^2). For a SISO loop L = G K = G~ K~ with K = D_u^-1 K~ D_e, so the
 (5.12) test is scale-free once K is placed consistently. Evidence for the
-physical reading (test/control/test_speed_differential.py):
+physical reading (test/slip_control/test_speed_differential.py):
   * with K_P = 1000 N m s/rad the low-frequency disturbance gain is
     |S G_d| -> 0.95 T_Mmax / (D_e K_P) = 0.56 < 1: (5.12) holds where the
     wheelset's integrator dominates, and the PD meets (5.12) at every frequency
