@@ -24,6 +24,8 @@ description: >-
 base: ../scenarios/sec5_6.yaml
 set:
   duration_s: 8.0
+  substeps: 2      # 0.5 ms plant steps, the PCC still at 1 kHz: one step a period can fall into a period-2
+                   # orbit of the creep force after a rise to dry at low speed (docs/controller.md)
 draws: 64
 seed: 13
 worst: 3
