@@ -42,9 +42,10 @@ def _expression_deselects_ros(config: pytest.Config) -> bool:
         from _pytest.mark.expression import Expression
 
         expression = Expression.compile(text)
-        return not any(expression.evaluate(lambda name, /, **kwargs: name in marks)
-                       for marks in ({"ros"}, {"ros", "slow"}))
-    except Exception:   # a pytest without this (internal) API: collect everything, -m still filters
+        return not any(
+            expression.evaluate(lambda name, /, **kwargs: name in marks) for marks in ({"ros"}, {"ros", "slow"})
+        )
+    except Exception:  # a pytest without this (internal) API: collect everything, -m still filters
         return False
 
 

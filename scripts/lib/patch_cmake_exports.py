@@ -21,10 +21,7 @@ BUILD_NUMPY_INCLUDE = "/opt/python/cp311-cp311/lib/python3.11/site-packages/nump
 
 def main() -> int:
     prefix = Path(sys.prefix)
-    replacements = {
-        BUILD_PYTHON_INCLUDE: sysconfig.get_paths()["include"],
-        BUILD_NUMPY_INCLUDE: numpy.get_include(),
-    }
+    replacements = {BUILD_PYTHON_INCLUDE: sysconfig.get_paths()["include"], BUILD_NUMPY_INCLUDE: numpy.get_include()}
     for target in replacements.values():
         if not Path(target).is_dir():
             print(f"patch_cmake_exports: missing include dir {target}", file=sys.stderr)

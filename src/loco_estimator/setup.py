@@ -16,12 +16,9 @@ setup(
     zip_safe=True,
     maintainer="loco-slip maintainers",
     maintainer_email="maintainers@loco-slip.dev",
-    description="Adhesion estimator node: estimates velocity, rail angle and per-axle adhesion from motor feedback, radar and IMU.",
+    description="Adhesion estimator node: estimates velocity, rail angle and per-axle adhesion from motor feedback, "
+    "radar and IMU.",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
-    entry_points={
-        "console_scripts": [
-            "loco_estimator_node = loco_estimator.node:main",
-        ],
-    },
+    entry_points={"console_scripts": ["loco_estimator_node = loco_estimator.node:main"]},
 )

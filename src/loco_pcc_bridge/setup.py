@@ -16,12 +16,9 @@ setup(
     zip_safe=True,
     maintainer="loco-slip maintainers",
     maintainer_email="maintainers@loco-slip.dev",
-    description="PCC bridge: TRDP-format process-data telegrams over UDP between the locomotive's power converter cubicle and the ROS 2 graph.",
+    description="PCC bridge: TRDP-format process-data telegrams over UDP between the locomotive's power converter "
+    "cubicle and the ROS 2 graph.",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
-    entry_points={
-        "console_scripts": [
-            "loco_pcc_bridge_node = loco_pcc_bridge.node:main",
-        ],
-    },
+    entry_points={"console_scripts": ["loco_pcc_bridge_node = loco_pcc_bridge.node:main"]},
 )

@@ -16,13 +16,11 @@ setup(
     zip_safe=True,
     maintainer="loco-slip maintainers",
     maintainer_email="maintainers@loco-slip.dev",
-    description="ROS-side code shared by the locomotive wheel-slip nodes: node helpers, QoS profiles, the intra-process bus, the recorder and the component container.",
+    description="ROS-side code shared by the locomotive wheel-slip nodes: node helpers, QoS profiles, the "
+    "intra-process bus, the recorder and the component container.",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={
-        "console_scripts": [
-            "loco_recorder = loco_ros.recorder:main",
-            "loco_container = loco_ros.container:main",
-        ],
+        "console_scripts": ["loco_recorder = loco_ros.recorder:main", "loco_container = loco_ros.container:main"]
     },
 )

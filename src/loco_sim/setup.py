@@ -16,13 +16,11 @@ setup(
     zip_safe=True,
     maintainer="loco-slip maintainers",
     maintainer_email="maintainers@loco-slip.dev",
-    description="Locomotive simulator node: stands in for the PCC (motor feedback, radar, IMU, /clock) and publishes ground truth.",
+    description="Locomotive simulator node: stands in for the PCC (motor feedback, radar, IMU, /clock) and publishes "
+    "ground truth.",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={
-        "console_scripts": [
-            "loco_sim_node = loco_sim.node:main",
-            "loco_pcc_emulator = loco_sim.pcc_emulator:main",
-        ],
+        "console_scripts": ["loco_sim_node = loco_sim.node:main", "loco_pcc_emulator = loco_sim.pcc_emulator:main"]
     },
 )

@@ -16,12 +16,9 @@ setup(
     zip_safe=True,
     maintainer="loco-slip maintainers",
     maintainer_email="maintainers@loco-slip.dev",
-    description="Wheel-slip controller node: computes per-axle torque setpoints from the notch command and the adhesion estimate.",
+    description="Wheel-slip controller node: computes per-axle torque setpoints from the notch command and the "
+    "adhesion estimate.",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
-    entry_points={
-        "console_scripts": [
-            "loco_slip_control_node = loco_slip_control.node:main",
-        ],
-    },
+    entry_points={"console_scripts": ["loco_slip_control_node = loco_slip_control.node:main"]},
 )

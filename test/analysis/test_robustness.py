@@ -19,11 +19,16 @@ def _time(seconds: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_input_events_classify_every_change():
-    events = rb.input_events([(0.0, 4), (2.0, 8), (5.0, 6)],
-                             [(0.0, "dry"), (3.0, "low"), (4.0, "wet"), (4.5, "wet")], MU_0)
+    events = rb.input_events(
+        [(0.0, 4), (2.0, 8), (5.0, 6)], [(0.0, "dry"), (3.0, "low"), (4.0, "wet"), (4.5, "wet")], MU_0
+    )
     assert [(e.t_s, e.kind) for e in events] == [
-        (0.0, "notch_increase"), (2.0, "notch_increase"), (3.0, "adhesion_drop"), (4.0, "adhesion_rise"),
-        (5.0, "notch_decrease")]
+        (0.0, "notch_increase"),
+        (2.0, "notch_increase"),
+        (3.0, "adhesion_drop"),
+        (4.0, "adhesion_rise"),
+        (5.0, "notch_decrease"),
+    ]
     assert [e.excursion for e in events] == [True, True, True, False, False]
 
 
@@ -34,13 +39,13 @@ def test_a_start_at_notch_zero_is_no_event():
 def test_excursion_time_counts_the_samples_above_until_the_next_event():
     k, t = _time(4.0)
     lam = np.zeros((k.size, 4))
-    lam[(k >= 500) & (k < 700), 0] = 1.0     # before the first event: not counted
-    lam[(k >= 1000) & (k < 1500), 0] = 1.0   # 0.5 s
-    lam[(k >= 1200) & (k < 1300), 1] = 1.0   # 0.1 s + 0.1 s
+    lam[(k >= 500) & (k < 700), 0] = 1.0  # before the first event: not counted
+    lam[(k >= 1000) & (k < 1500), 0] = 1.0  # 0.5 s
+    lam[(k >= 1200) & (k < 1300), 1] = 1.0  # 0.1 s + 0.1 s
     lam[(k >= 1600) & (k < 1700), 1] = 1.0
-    lam[k >= 3500, 3] = 1.0                  # 0.5 s, still above at the end
+    lam[k >= 3500, 3] = 1.0  # 0.5 s, still above at the end
     threshold = np.full_like(lam, 0.1)
-    threshold[:, 2] = np.nan                 # unknown peak: never counted
+    threshold[:, 2] = np.nan  # unknown peak: never counted
     lam[:, 2] = 1.0
     windows = rb.excursion_times(t, lam, threshold, [1.0, 3.0])
     assert [w["t_s"] for w in windows] == [1.0, 3.0]
@@ -52,7 +57,7 @@ def test_excursion_time_counts_the_samples_above_until_the_next_event():
 
 
 # The suppression time on a binary time base: every time and sum below is exact in floating point.
-BIN_DT = 2.0 ** -10
+BIN_DT = 2.0**-10
 
 
 def _suppression(above_01: np.ndarray, starts=(1.0,)) -> list[dict]:
@@ -69,7 +74,7 @@ def _samples(seconds: float) -> int:
 
 def test_a_single_excursion_from_the_event_is_suppressed_when_it_ends():
     above = np.zeros(_samples(3.0))
-    above[_samples(1.0):_samples(1.5)] = 1.0
+    above[_samples(1.0) : _samples(1.5)] = 1.0
     (w,) = _suppression(above)
     assert w["suppression_s"] == {"11": 0.5, "12": 0.0, "21": 0.0, "22": 0.0}
     assert w["time_above_s"]["11"] == w["suppression_s"]["11"]
@@ -78,7 +83,7 @@ def test_a_single_excursion_from_the_event_is_suppressed_when_it_ends():
 
 def test_an_excursion_that_starts_late_counts_from_the_event():
     above = np.zeros(_samples(3.0))
-    above[_samples(1.25):_samples(1.5)] = 1.0
+    above[_samples(1.25) : _samples(1.5)] = 1.0
     (w,) = _suppression(above)
     assert w["suppression_s"]["11"] == 0.5 and w["time_above_s"]["11"] == 0.25
 
@@ -86,9 +91,9 @@ def test_an_excursion_that_starts_late_counts_from_the_event():
 def test_a_slip_hovering_about_the_line_counts_until_its_last_sample_above():
     above = np.zeros(_samples(3.0))
     start, end = _samples(1.0), _samples(1.75)
-    above[start:end:2] = 1.0                   # every other sample above for 0.75 s: half the time above
+    above[start:end:2] = 1.0  # every other sample above for 0.75 s: half the time above
     (w,) = _suppression(above)
-    last = start + (end - start - 1) // 2 * 2   # the last sample above, 0.75 s - 2 samples after the event
+    last = start + (end - start - 1) // 2 * 2  # the last sample above, 0.75 s - 2 samples after the event
     assert w["suppression_s"]["11"] == (last + 1) * BIN_DT - 1.0 == 0.75 - BIN_DT
     assert w["time_above_s"]["11"] == 0.375
     assert w["recovered"]["11"] is True
@@ -97,7 +102,7 @@ def test_a_slip_hovering_about_the_line_counts_until_its_last_sample_above():
 def test_repeated_crossings_count_until_the_last_one():
     above = np.zeros(_samples(4.0))
     for a, b in ((1.0, 1.125), (1.5, 1.5625), (2.25, 2.375)):
-        above[_samples(a):_samples(b)] = 1.0
+        above[_samples(a) : _samples(b)] = 1.0
     (w,) = _suppression(above)
     assert w["suppression_s"]["11"] == 1.375
     assert w["time_above_s"]["11"] == 0.3125
@@ -105,8 +110,8 @@ def test_repeated_crossings_count_until_the_last_one():
 
 def test_an_axle_still_above_at_the_windows_end_counts_the_whole_window_unrecovered():
     above = np.zeros(_samples(4.0))
-    above[_samples(1.5):_samples(2.5)] = 1.0    # above past the next event at 2.0 s, below again at 2.5 s
-    above[_samples(3.75):] = 1.0                 # above at the end of the run
+    above[_samples(1.5) : _samples(2.5)] = 1.0  # above past the next event at 2.0 s, below again at 2.5 s
+    above[_samples(3.75) :] = 1.0  # above at the end of the run
     first, second, third = _suppression(above, starts=(1.0, 2.0, 3.0))
     assert first["suppression_s"]["11"] == 1.0 and first["time_above_s"]["11"] == 0.5
     assert first["recovered"]["11"] is False
@@ -119,8 +124,8 @@ def test_an_axle_still_above_at_the_windows_end_counts_the_whole_window_unrecove
 def test_slip_before_the_first_event_and_an_unknown_peak_count_nothing():
     t = np.arange(_samples(2.0)) * BIN_DT
     lam = np.zeros((t.size, 4))
-    lam[:_samples(0.5), 0] = 1.0                # before the event
-    lam[:, 1] = 1.0                             # above throughout, but its peak is unknown
+    lam[: _samples(0.5), 0] = 1.0  # before the event
+    lam[:, 1] = 1.0  # above throughout, but its peak is unknown
     threshold = np.full_like(lam, 0.5)
     threshold[:, 1] = np.nan
     (w,) = rb.excursion_times(t, lam, threshold, [1.0])
@@ -140,7 +145,7 @@ def test_utilisation_counts_only_where_demand_exceeds_adhesion():
 
 
 def test_tractive_impulse_is_the_integral_of_the_summed_force():
-    _, t = _time(2.001)          # 0 .. 2.000 s
+    _, t = _time(2.001)  # 0 .. 2.000 s
     assert rb.tractive_impulse(t, np.full((t.size, 4), 1000.0)) == pytest.approx(8000.0, rel=1e-9)
     # the trapezoidal rule is exact for a ramp: int_0^2 1000 t dt = 2000 N s
     assert rb.tractive_impulse(t, 1000.0 * t) == pytest.approx(2000.0, rel=1e-9)
@@ -160,9 +165,15 @@ def test_torsional_amplitude_of_a_sine():
 
 
 def _estimator_arrays(n: int):
-    truth = {"velocity": np.full(n, 5.0), "acceleration": np.zeros(n), "rail_angle": np.full(n, 0.01),
-             "adhesion_force": np.full((n, 4), 10e3), "adhesion_coefficient": np.full((n, 4), 0.1),
-             "slip_ratio": np.full((n, 4), 0.02), "normal_force": np.full((n, 4), 100e3)}
+    truth = {
+        "velocity": np.full(n, 5.0),
+        "acceleration": np.zeros(n),
+        "rail_angle": np.full(n, 0.01),
+        "adhesion_force": np.full((n, 4), 10e3),
+        "adhesion_coefficient": np.full((n, 4), 0.1),
+        "slip_ratio": np.full((n, 4), 0.02),
+        "normal_force": np.full((n, 4), 100e3),
+    }
     estimate = {key: value.copy() for key, value in truth.items()}
     return truth, estimate
 
@@ -170,8 +181,8 @@ def _estimator_arrays(n: int):
 def test_estimator_errors_and_reconvergence_after_a_step():
     k, t = _time(3.0)
     truth, estimate = _estimator_arrays(k.size)
-    estimate["adhesion_force"][(k >= 1000) & (k < 1200), 2] += 1000.0   # outside the 1.5 % band (150 N) for 0.2 s
-    estimate["adhesion_force"][(k >= 2000) & (k < 2050)] += 500.0          # all axles, 0.05 s
+    estimate["adhesion_force"][(k >= 1000) & (k < 1200), 2] += 1000.0  # outside the 1.5 % band (150 N) for 0.2 s
+    estimate["adhesion_force"][(k >= 2000) & (k < 2050)] += 500.0  # all axles, 0.05 s
     estimate["slip_ratio"] += 0.01
     estimate["velocity"] += 0.002
     out = rb.estimator_errors(t, truth, estimate, [1.0, 2.0])
@@ -202,10 +213,16 @@ def test_run_metrics_on_a_synthetic_run():
     n = k.size
     after = k >= 1000
     slip = np.where(((k >= 1000) & (k < 1300))[:, None], 0.02, 0.005) * np.ones((n, 4))
-    truth = {"velocity": np.full(n, 5.0), "slip_ratio": slip, "slip_velocity": 5.0 * slip,
-             "adhesion_force": np.where(after[:, None], 9e3, 0.0) * np.ones((n, 4)),
-             "normal_force": np.full((n, 4), 100e3), "adhesion_level": np.zeros(n),
-             "wheel_left_velocity": np.full((n, 4), 8.0), "wheel_right_velocity": np.full((n, 4), 8.0)}
+    truth = {
+        "velocity": np.full(n, 5.0),
+        "slip_ratio": slip,
+        "slip_velocity": 5.0 * slip,
+        "adhesion_force": np.where(after[:, None], 9e3, 0.0) * np.ones((n, 4)),
+        "normal_force": np.full((n, 4), 100e3),
+        "adhesion_level": np.zeros(n),
+        "wheel_left_velocity": np.full((n, 4), 8.0),
+        "wheel_right_velocity": np.full((n, 4), 8.0),
+    }
     events = rb.input_events([(0.0, 0), (1.0, 8)], [(0.0, "dry"), (1.0, "low")], MU_0)
 
     def peaks(codes, load, v):

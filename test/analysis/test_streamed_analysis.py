@@ -13,8 +13,16 @@ import numpy as np
 import pytest
 
 from loco_analysis import analysis
-from loco_analysis.analysis import (Envelope, FigureSamples, RunData, RunStream, Strided, analyse, compute_metrics,
-                               load_run)
+from loco_analysis.analysis import (
+    Envelope,
+    FigureSamples,
+    RunData,
+    RunStream,
+    Strided,
+    analyse,
+    compute_metrics,
+    load_run,
+)
 from loco_offline.bag_sink import BagSink
 from loco_offline.closed_loop import OfflineLoop
 from loco_core.params import CONFIG_DIR
@@ -33,8 +41,11 @@ def _scenario_text(duration_s: float = 1.2) -> str:
     text = SCENARIO.read_text().replace("duration_s: 20.0", f"duration_s: {duration_s}")
     text = text.replace("estimator: {kind: simplified,", "estimator: {kind: both,")
     text = text.replace("  - {t: 0.0, notch: 8}", "  - {t: 0.0, notch: 8}\n  - {t: 0.6, notch: 5}")
-    for old, new in (("3.0, level: dry", "0.2, level: dry"), ("6.0, level: low", "0.4, level: low"),
-                     ("14.0, level: very_low", "0.8, level: very_low")):
+    for old, new in (
+        ("3.0, level: dry", "0.2, level: dry"),
+        ("6.0, level: low", "0.4, level: low"),
+        ("14.0, level: very_low", "0.8, level: very_low"),
+    ):
         text = text.replace(old, new)
     return text
 
@@ -120,7 +131,7 @@ def test_chunked_analysis_equals_the_whole(bag):
     assert set(whole["estimator"]) == {"simplified", "full"}
     assert [step["t_s"] for step in whole["estimator"]["simplified"]["input_steps"]] == [0.2, 0.4, 0.6, 0.8]
     assert len(whole["control"]["slip_suppression_time_s"]) == 2
-    run = load_run(bag)                                  # a run of at most `whole` periods: drawn as it is
+    run = load_run(bag)  # a run of at most `whole` periods: drawn as it is
     result = analyse(bag, figures=FigureSamples(whole=run.stamps_ns.size, envelope=100), chunk_periods=64)
     _assert_same_arrays(result.lines, run)
     assert result.points is None
@@ -134,7 +145,7 @@ def test_periods_without_an_estimate_and_a_stamp_recorded_twice(bag, tmp_path):
         if topic in counts:
             counts[topic] += 1
         if topic == "estimate" and counts[topic] % 50 in (3, 4, 5):
-            return []                                    # periods without an estimate
+            return []  # periods without an estimate
         if topic == "torque_command" and counts[topic] % 60 == 11:
             msg = store.deserialize_cdr(raw, "loco_msgs/msg/TorqueCommand")
             msg.torque_setpoint = msg.torque_setpoint + 1.0
@@ -142,7 +153,7 @@ def test_periods_without_an_estimate_and_a_stamp_recorded_twice(bag, tmp_path):
         return [(log_ns, raw)]
 
     _rewritten(bag, tmp_path / "mixed", edit)
-    whole = _assert_streams_as_whole(tmp_path / "mixed", chunks=(61,))          # ends drift across the pairs
+    whole = _assert_streams_as_whole(tmp_path / "mixed", chunks=(61,))  # ends drift across the pairs
     assert 0.9 < whole["estimator"]["simplified"]["estimate_coverage"] < 1.0
 
 
@@ -197,15 +208,15 @@ def test_a_sqlite3_bag_is_read_through_rosbags(bag, tmp_path):
     _assert_streams_as_whole(tmp_path / "db", chunks=(333,))
 
 
-@pytest.mark.slow       # two closed loops of 3 s and 12 s with their bags (~20 s)
+@pytest.mark.slow  # two closed loops of 3 s and 12 s with their bags (~20 s)
 def test_the_analysis_memory_does_not_grow_with_the_run(tmp_path, monkeypatch):
     """Python-allocated peak (tracemalloc, numpy's arrays included) of analyse with its figures' samples:
     about the same for 3 s and 12 s, while the run read whole grows by its arrays (~1 kB a period). Both runs
     are past the first chunks, whose buffers fill up to their bound (a chunk, the slack, an MCAP chunk)."""
     bags = {duration: _bag(tmp_path / f"bag_{duration:g}", duration) for duration in (3.0, 12.0)}
     samples = FigureSamples(whole=1000, envelope=200)
-    monkeypatch.setattr(analysis, "ALIGN_SLACK_S", 0.2)            # the runs are shorter than the default slack
-    analyse(bags[3.0], figures=samples, chunk_periods=500)        # caches (reference tables, layouts) filled
+    monkeypatch.setattr(analysis, "ALIGN_SLACK_S", 0.2)  # the runs are shorter than the default slack
+    analyse(bags[3.0], figures=samples, chunk_periods=500)  # caches (reference tables, layouts) filled
 
     def peak(function, *args, **kwargs) -> int:
         tracemalloc.start()
@@ -218,5 +229,5 @@ def test_the_analysis_memory_does_not_grow_with_the_run(tmp_path, monkeypatch):
     streamed = {d: peak(analyse, b, figures=samples, chunk_periods=500) for d, b in bags.items()}
     whole = {d: peak(load_run, b) for d, b in bags.items()}
     grows = whole[12.0] - whole[3.0]
-    assert grows > 6e6, whole                         # ~1 kB a period read whole
+    assert grows > 6e6, whole  # ~1 kB a period read whole
     assert streamed[12.0] - streamed[3.0] < 0.2 * grows, (streamed, whole)

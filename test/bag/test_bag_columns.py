@@ -47,7 +47,7 @@ def bags(tmp_path_factory):
     assert scenario.estimator["kind"] == "both" and scenario.radar_rate_hz == 100.0
     fault = SensorFault("motor_nan", 0.2, 0.25)
     out = tmp_path_factory.mktemp("bags")
-    with BagSink(out / "streamed", text, chunk_periods=37) as sink:      # chunks that end mid-radar-interval
+    with BagSink(out / "streamed", text, chunk_periods=37) as sink:  # chunks that end mid-radar-interval
         returned = OfflineLoop(scenario, fault=fault).run(sink=sink)
     assert returned is sink
     recording = OfflineLoop(scenario, fault=fault).run()
@@ -69,9 +69,14 @@ def _write_per_message(recording, path, text: str) -> None:
             stamp = meas.stamp_ns
             bag.write("motor_feedback", stamp, m.motor_feedback_msg(t, meas))
             if meas.radar_stamp_ns == stamp:
-                bag.write("radar/ground_speed", stamp, m.radar_msg(t, meas.radar_speed, stamp, noise.radar_speed_mps**2))
-            bag.write("imu", stamp, m.imu_msg(t, meas, g, noise.pitch_rad**2, noise.pitch_rate_radps**2,
-                                              noise.acceleration_mps2**2))
+                bag.write(
+                    "radar/ground_speed", stamp, m.radar_msg(t, meas.radar_speed, stamp, noise.radar_speed_mps**2)
+                )
+            bag.write(
+                "imu",
+                stamp,
+                m.imu_msg(t, meas, g, noise.pitch_rad**2, noise.pitch_rate_radps**2, noise.acceleration_mps2**2),
+            )
             for name in names:
                 topic = "estimate" if name == names[0] else f"estimate/{name}"
                 bag.write(topic, stamp, m.estimate_msg(t, recording.estimates[name][k], name))
@@ -89,8 +94,21 @@ def _by_topic(path) -> dict[str, list[tuple[int, bytes]]]:
 def test_streamed_bag_holds_the_same_messages_as_one_serialisation_each(bags):
     streamed, per_message, recording = bags
     a, b = _by_topic(streamed), _by_topic(per_message)
-    assert set(a) == set(b) == {"scenario", "notch", "motor_feedback", "radar/ground_speed", "imu", "estimate",
-                                "estimate/full", "torque_command", "sim/ground_truth"}
+    assert (
+        set(a)
+        == set(b)
+        == {
+            "scenario",
+            "notch",
+            "motor_feedback",
+            "radar/ground_speed",
+            "imu",
+            "estimate",
+            "estimate/full",
+            "torque_command",
+            "sim/ground_truth",
+        }
+    )
     for topic in b:
         assert a[topic] == b[topic], topic
     assert len(a["radar/ground_speed"]) == 60 and len(a["notch"]) == 2
@@ -130,8 +148,13 @@ def load_run_per_message(bag_path) -> RunData:
     scenario = scenario_from_text(contents.scenario_text, f"{bag_path} (scenario)")
     truth = contents.topic("sim/ground_truth")
     stamps = _times(truth)
-    run = RunData(scenario=scenario, params=scenario.parameters(), stamps_ns=stamps, truth_source="bag",
-                  truth=_stack(truth, m.TRUTH_SCALARS + m.TRUTH_AXLES + ("adhesion_level",)))
+    run = RunData(
+        scenario=scenario,
+        params=scenario.parameters(),
+        stamps_ns=stamps,
+        truth_source="bag",
+        truth=_stack(truth, m.TRUTH_SCALARS + m.TRUTH_AXLES + ("adhesion_level",)),
+    )
     run.feedback = _aligned(stamps, contents.topic("motor_feedback"), ("velocity", "effort"))
     for topic, name in (("estimate", None), ("estimate/full", "full")):
         msgs = contents.topic(topic, required=False)
@@ -163,7 +186,7 @@ def test_column_wise_analysis_equals_the_per_message_path(bags):
     streamed, _, _ = bags
     new, old = load_run(streamed), load_run_per_message(streamed)
     assert set(new.estimates) == {"simplified", "full"}
-    assert np.isnan(new.feedback["velocity"]).any()          # the fault's NaN encoders went through as NaN
+    assert np.isnan(new.feedback["velocity"]).any()  # the fault's NaN encoders went through as NaN
     _assert_same_run(new, old)
     metrics = json.dumps(json_safe(compute_metrics(new)), indent=2)
     assert metrics == json.dumps(json_safe(compute_metrics(old)), indent=2)
@@ -178,11 +201,11 @@ def test_a_message_of_another_layout_is_decoded_on_its_own(bags, tmp_path):
     with BagWriter(path) as bag:
         for k, (topic, log_ns, raw) in enumerate(read_raw(streamed)):
             if topic == "estimate" and k % 50 == 3:
-                continue                                        # a period without an estimate
+                continue  # a period without an estimate
             if topic == "motor_feedback" and k % 40 == 7:
                 msg = store.deserialize_cdr(raw, "sensor_msgs/msg/JointState")
                 msg.header.frame_id = "another_frame"
-                raw = bytes(store.serialize_cdr(msg, "sensor_msgs/msg/JointState")) + bytes(4)   # trailing bytes
+                raw = bytes(store.serialize_cdr(msg, "sensor_msgs/msg/JointState")) + bytes(4)  # trailing bytes
             bag.write_raw(topic, log_ns, raw)
             if topic == "torque_command" and k % 60 == 11:
                 msg = store.deserialize_cdr(raw, "loco_msgs/msg/TorqueCommand")

@@ -26,10 +26,17 @@ from rosbags.rosbag2 import Reader
 from loco_bag.bag import BagError, BagWriter, needs_reindex, reindex, scan_mcap
 
 ROOT = Path(__file__).resolve().parents[2]
-NOTCH_QOS = Qos(history=QosHistory.KEEP_LAST, depth=7, reliability=QosReliability.BEST_EFFORT,
-                durability=QosDurability.TRANSIENT_LOCAL, deadline=QosTime(sec=1, nsec=5),
-                lifespan=QosTime(sec=0, nsec=0), liveliness=QosLiveliness.AUTOMATIC,
-                liveliness_lease_duration=QosTime(sec=0, nsec=0), avoid_ros_namespace_conventions=False)
+NOTCH_QOS = Qos(
+    history=QosHistory.KEEP_LAST,
+    depth=7,
+    reliability=QosReliability.BEST_EFFORT,
+    durability=QosDurability.TRANSIENT_LOCAL,
+    deadline=QosTime(sec=1, nsec=5),
+    lifespan=QosTime(sec=0, nsec=0),
+    liveliness=QosLiveliness.AUTOMATIC,
+    liveliness_lease_duration=QosTime(sec=0, nsec=0),
+    avoid_ros_namespace_conventions=False,
+)
 STREAMS = ("motor_feedback", "imu", "torque_command")
 
 
@@ -48,7 +55,7 @@ def written(tmp_path_factory):
         bag.add_topic("notch", bag_name="/loco1/notch", offered_qos=[NOTCH_QOS])
         for i in range(600):
             topic = "notch" if i % 97 == 0 else STREAMS[i % 3]
-            chunk = bag.chunks                                # the chunk this write goes into
+            chunk = bag.chunks  # the chunk this write goes into
             bag.write_raw(topic, 1_000_000 * i, _payload(i))
             name = "/loco1/notch" if topic == "notch" else f"/{topic}"
             messages.append((name, 1_000_000 * i, _payload(i), chunk))
@@ -62,8 +69,10 @@ def written(tmp_path_factory):
 
 def _connections(bag: Path) -> dict[str, tuple]:
     with Reader(bag) as reader:
-        return {c.topic: (c.msgtype, c.ext.serialization_format, tuple(c.ext.offered_qos_profiles))
-                for c in reader.connections}
+        return {
+            c.topic: (c.msgtype, c.ext.serialization_format, tuple(c.ext.offered_qos_profiles))
+            for c in reader.connections
+        }
 
 
 def _messages(bag: Path) -> list[tuple[str, int, bytes]]:
@@ -84,7 +93,7 @@ def _streamed(path: Path) -> list[tuple[str, int, bytes]]:
                     channels[record.id] = record.topic
                 elif isinstance(record, Message):
                     found.append((channels[record.channel_id], record.log_time, record.data))
-        except Exception:      # the torn end: EndOfFile, a short read, ...
+        except Exception:  # the torn end: EndOfFile, a short read, ...
             pass
     return found
 
@@ -102,8 +111,11 @@ def _channels(path: Path) -> dict[str, tuple]:
                 if isinstance(record, Schema):
                     schemas[record.id] = record.name
                 elif isinstance(record, Channel):
-                    found[record.topic] = (schemas[record.schema_id], record.message_encoding,
-                                           tuple(parse_qos(record.metadata["offered_qos_profiles"])))
+                    found[record.topic] = (
+                        schemas[record.schema_id],
+                        record.message_encoding,
+                        tuple(parse_qos(record.metadata["offered_qos_profiles"])),
+                    )
         except Exception:
             pass
     return found
@@ -119,8 +131,8 @@ CUTS = {
     "magic_and_header_only": lambda starts, ends: starts[0],
     "mid_first_chunk": lambda starts, ends: starts[0] + (ends[0] - starts[0]) // 2,
     "at_a_chunk_end": lambda starts, ends: ends[2],
-    "mid_record_head": lambda starts, ends: ends[2] + 4,            # inside the next record's opcode+length
-    "mid_message_index": lambda starts, ends: ends[2] + 14,          # inside the message index after chunk 2
+    "mid_record_head": lambda starts, ends: ends[2] + 4,  # inside the next record's opcode+length
+    "mid_message_index": lambda starts, ends: ends[2] + 14,  # inside the message index after chunk 2
     "mid_chunk_record": lambda starts, ends: starts[5] + 30,
     "last_chunk_short_by_a_byte": lambda starts, ends: ends[-1] - 1,
     "all_chunks_no_summary": lambda starts, ends: ends[-1],
@@ -139,15 +151,15 @@ def test_truncated_bag_recovers_every_message_of_every_whole_chunk(written, tmp_
 
     assert result.scan.messages == len(expected) and not result.scan.complete
     assert result.scan.readable_bytes <= size and result.original == torn / "bag.mcap.orig"
-    assert result.original.read_bytes() == (bag_dir / "bag.mcap").read_bytes()[:size]   # kept as it was
+    assert result.original.read_bytes() == (bag_dir / "bag.mcap").read_bytes()[:size]  # kept as it was
     assert not needs_reindex(torn) and not (torn / ".reindex").exists()
     recovered = _messages(torn)
     assert sorted(recovered, key=lambda m: m[1]) == expected
-    assert sorted(_streamed(result.original), key=lambda m: m[1]) == expected         # an independent reader agrees
+    assert sorted(_streamed(result.original), key=lambda m: m[1]) == expected  # an independent reader agrees
     original = _connections(bag_dir)
     rebuilt = _connections(torn)
     assert {topic for topic, _, _ in expected} <= set(rebuilt)
-    for topic, connection in rebuilt.items():                                         # type, format, QoS survive
+    for topic, connection in rebuilt.items():  # type, format, QoS survive
         assert connection == original[topic], topic
     with Reader(torn) as reader:
         assert reader.message_count == len(expected)
@@ -158,7 +170,7 @@ def test_unclosed_bag_with_summary_but_no_metadata_recovers_everything(written, 
     torn = _cut_copy(bag_dir, tmp_path / "bag", (bag_dir / "bag.mcap").stat().st_size)
     result = reindex(torn)
     assert result.scan.complete and result.scan.messages == len(messages) and result.scan.torn_bytes == 0
-    assert result.scan.readable_bytes < (bag_dir / "bag.mcap").stat().st_size          # the summary is not read
+    assert result.scan.readable_bytes < (bag_dir / "bag.mcap").stat().st_size  # the summary is not read
     assert sorted(_messages(torn), key=lambda m: m[1]) == [m[:3] for m in messages]
     assert result.topics == dict(Counter(topic for topic, _, _, _ in messages))
 
@@ -234,7 +246,7 @@ def test_sigkilled_writer_loses_at_most_the_flush_interval(tmp_path):
     assert stamps == sorted(stamps) and len(stamps) == result.scan.messages
     # the last flush was at most interval_s + one write period (20 ms) + scheduling slack before the kill
     assert stamps and killed_ns - stamps[-1] <= (interval_s + 0.25) * 1e9, (killed_ns - stamps[-1]) / 1e9
-    assert len(stamps) >= (2.5 - interval_s - 0.25) / 0.02 * 0.5          # even at half the write rate
+    assert len(stamps) >= (2.5 - interval_s - 0.25) / 0.02 * 0.5  # even at half the write rate
 
 
 def test_without_the_interval_a_sigkilled_writer_leaves_nothing(tmp_path):
@@ -246,8 +258,15 @@ def test_without_the_interval_a_sigkilled_writer_leaves_nothing(tmp_path):
 # ---------------------------------------------------------------- the recorder, killed in both layouts
 RECORDER_ARGV = {
     "own_process": lambda bag: ["-m", "loco_ros.recorder", "--out", str(bag)],
-    "container": lambda bag: ["-m", "loco_ros.container", "loco_ros.recorder:RecorderNode", "--ros-args",
-                              "-p", f"out:={bag}", "--"],
+    "container": lambda bag: [
+        "-m",
+        "loco_ros.container",
+        "loco_ros.recorder:RecorderNode",
+        "--ros-args",
+        "-p",
+        f"out:={bag}",
+        "--",
+    ],
 }
 
 
@@ -261,8 +280,12 @@ def test_recorder_flushes_a_slow_stream_on_its_timer(tmp_path, rclpy_context, la
     from loco_ros.recorder import FLUSH_INTERVAL_S
 
     bag = tmp_path / "bag"
-    recorder = subprocess.Popen([sys.executable, *RECORDER_ARGV[layout](bag)], stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, start_new_session=True)
+    recorder = subprocess.Popen(
+        [sys.executable, *RECORDER_ARGV[layout](bag)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     node = rclpy.create_node("slow_publisher", context=rclpy_context)
     executor = rclpy.executors.SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
@@ -294,7 +317,7 @@ def _graph_scenario(directory: Path) -> Path:
     import yaml
 
     data = yaml.safe_load((ROOT / "config" / "scenarios" / "sec5_6.yaml").read_text())
-    data["duration_s"] = 20.0                  # longer than the test: the kill comes mid-run
+    data["duration_s"] = 20.0  # longer than the test: the kill comes mid-run
     path = directory / "sec5_6_20s.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
@@ -308,8 +331,11 @@ def _wait_for_bytes(mcap: Path, size: int, timeout_s: float = 90.0) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("compose", "killed"), [("all", "loco_recorder"), ("all+recorder", "loco_container")],
-                         ids=["recorder_own_process", "recorder_composed_with_the_graph"])
+@pytest.mark.parametrize(
+    ("compose", "killed"),
+    [("all", "loco_recorder"), ("all+recorder", "loco_container")],
+    ids=["recorder_own_process", "recorder_composed_with_the_graph"],
+)
 def test_recorder_killed_mid_run_is_reindexed_by_loco_report(tmp_path, capsys, compose, killed):
     from loco_launch.graph import Graph, GraphConfig
     from loco_cli.main import main
@@ -318,10 +344,10 @@ def test_recorder_killed_mid_run_is_reindexed_by_loco_report(tmp_path, capsys, c
     out = tmp_path / "run"
     mcap = out / "bag" / "bag.mcap"
     with Graph(GraphConfig(scenario=_graph_scenario(tmp_path), out=out, mode="realtime", compose=compose)) as graph:
-        _wait_for_bytes(mcap, 256 * 1024)                    # samples are flowing: the PCC clock runs
+        _wait_for_bytes(mcap, 256 * 1024)  # samples are flowing: the PCC clock runs
         snapshot = tmp_path / "snapshot"
         snapshot.mkdir()
-        shutil.copyfile(mcap, snapshot / "bag.mcap")        # what was on disk then: a prefix of the file
+        shutil.copyfile(mcap, snapshot / "bag.mcap")  # what was on disk then: a prefix of the file
         time.sleep(FLUSH_INTERVAL_S + 0.5)
         graph.nodes[killed].process.send_signal(signal.SIGKILL)
         assert graph.nodes[killed].process.wait(10) == -signal.SIGKILL
@@ -334,12 +360,12 @@ def test_recorder_killed_mid_run_is_reindexed_by_loco_report(tmp_path, capsys, c
     assert "reindexed" in lines[0] and "bag.mcap.orig" in lines[0] and "writer died" in lines[0]
     assert (tmp_path / "report" / "metrics.json").is_file()
     recovered = _messages(out / "bag")
-    assert len(recovered) > flushed                           # what came after the snapshot was flushed too
+    assert len(recovered) > flushed  # what came after the snapshot was flushed too
     snapshot_messages = _streamed(snapshot / "bag.mcap")
-    assert recovered[:len(snapshot_messages)] == snapshot_messages
+    assert recovered[: len(snapshot_messages)] == snapshot_messages
     connections = _connections(out / "bag")
     for topic in ("/scenario", "/notch", "/motor_feedback", "/imu", "/estimate", "/torque_command"):
         assert topic in connections, topic
-    assert connections == _channels(out / "bag" / "bag.mcap.orig")     # type, format, offered QoS as recorded
+    assert connections == _channels(out / "bag" / "bag.mcap.orig")  # type, format, offered QoS as recorded
     assert connections["/scenario"][2][0].durability == QosDurability.TRANSIENT_LOCAL
     assert connections["/motor_feedback"][2][0].reliability == QosReliability.RELIABLE

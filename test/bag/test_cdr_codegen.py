@@ -1,5 +1,6 @@
 """The generated CDR codecs (loco_bag.cdr_codegen, used by loco_bag.cdr) against two oracles:
-rosbags (byte for byte) and rclpy's own serialiser (Fast CDR: each decodes what the other encodes). Every message type of the graph, with every
+rosbags (byte for byte) and rclpy's own serialiser (Fast CDR: each decodes what the other encodes). Every message
+type of the graph, with every
 field filled with distinct values, and with empty and odd-length strings and sequences, which
 move every later field's alignment."""
 
@@ -7,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-pytestmark = pytest.mark.ros          # rclpy is the oracle (conftest marks test/msgs, not test/bag)
+pytestmark = pytest.mark.ros  # rclpy is the oracle (conftest marks test/msgs, not test/bag)
 rclpy_serialization = pytest.importorskip("rclpy.serialization")
 deserialize_message, serialize_message = rclpy_serialization.deserialize_message, rclpy_serialization.serialize_message
 
@@ -80,6 +81,6 @@ def test_trailing_bytes_are_ignored_as_fast_cdr_does() -> None:
 def test_malformed_payloads_raise(topic: str, msg_type: type) -> None:
     data = serialize_message(make_sample(msg_type))
     name = type_name(msg_type)
-    for bad in (data[:-8], data[:len(data) // 2], data[:3], b"\x07\x07" + data[2:]):
+    for bad in (data[:-8], data[: len(data) // 2], data[:3], b"\x07\x07" + data[2:]):
         with pytest.raises(Exception):  # noqa: B017 (rosbags' and the generated decoder's errors differ)
             cdr.from_cdr(bad, name)

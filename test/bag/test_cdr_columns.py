@@ -22,8 +22,16 @@ def _messages(kind: str, rng) -> list:
     for k in range(N):
         stamp = 1_700_000_000_123_456_789 + k * 1_000_001
         v = rng.standard_normal(40)
-        meas = Measurements(stamp_ns=stamp, motor_velocity=v[:4], motor_torque=v[4:8], radar_speed=v[8],
-                            radar_stamp_ns=stamp, acceleration=v[9], pitch=v[10] * 0.01, pitch_rate=v[11])
+        meas = Measurements(
+            stamp_ns=stamp,
+            motor_velocity=v[:4],
+            motor_torque=v[4:8],
+            radar_speed=v[8],
+            radar_stamp_ns=stamp,
+            acceleration=v[9],
+            pitch=v[10] * 0.01,
+            pitch_rate=v[11],
+        )
         if kind == "motor_feedback":
             out.append(m.motor_feedback_msg(t, meas))
         elif kind == "radar":
@@ -70,6 +78,6 @@ def test_a_message_with_other_strings_does_not_match():
     meas = Measurements(stamp_ns=5, motor_velocity=np.ones(4), motor_torque=np.ones(4))
     layout = RecordLayout.of(m.motor_feedback_msg(t, meas))
     other = m.motor_feedback_msg(t, meas)
-    other.name = ["motor_A1", "motor_12", "motor_21", "motor_22"]          # same length, other text
+    other.name = ["motor_A1", "motor_12", "motor_21", "motor_22"]  # same length, other text
     data = bytes(STORE.serialize_cdr(other, other.__msgtype__))
     assert len(data) == layout.size and not layout.matches(layout.decode(data)).any()

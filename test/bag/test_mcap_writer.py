@@ -33,17 +33,18 @@ def _write(bag_dir: Path, chunk_bytes: int | None) -> list[tuple[str, int, bytes
     with BagWriter(bag_dir, chunk_bytes=chunk_bytes) as bag:
         bag.add_topic("notch", bag_name="/loco1/notch")
         for batch in range(6):
-            for i in range(5):                            # one at a time
+            for i in range(5):  # one at a time
                 t = 1_000_000 * (100 * batch + i)
                 bag.write_raw(STREAMS[i % 3], t, _payload(i, 40 + 8 * (i % 3)))
                 written.append((f"/{STREAMS[i % 3]}", t, _payload(i, 40 + 8 * (i % 3))))
-            n = 300 if batch % 2 else 7                   # then many at once, interleaved topics and sizes
+            n = 300 if batch % 2 else 7  # then many at once, interleaved topics and sizes
             topics = [STREAMS[k % 3] if k % 50 else "notch" for k in range(n)]
             datas = [_payload(k, 24 + 12 * (k % 3) + (4 if topics[k] == "notch" else 0)) for k in range(n)]
             logs = [1_000_000 * (100 * batch + 10) + 1000 * (k // 3) for k in range(n)]
             sizes = np.array([len(d) for d in datas])
-            bag.write_records([bag.channel_id(t) for t in topics], logs, b"".join(datas),
-                              np.cumsum(sizes) - sizes, sizes)
+            bag.write_records(
+                [bag.channel_id(t) for t in topics], logs, b"".join(datas), np.cumsum(sizes) - sizes, sizes
+            )
             written += [("/loco1/notch" if t == "notch" else f"/{t}", log, d) for t, log, d in zip(topics, logs, datas)]
         assert bag.count == len(written)
     return written
@@ -72,9 +73,11 @@ def test_the_mcap_package_reads_the_file_with_valid_crcs_and_summary(bag):
     with (bag_dir / "bag.mcap").open("rb") as f:
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
-        got = [(channel.topic, message.log_time, message.data)
-               for _, channel, message in reader.iter_messages(log_time_order=False)]
-    assert got == written                                     # file order: the order of the writes
+        got = [
+            (channel.topic, message.log_time, message.data)
+            for _, channel, message in reader.iter_messages(log_time_order=False)
+        ]
+    assert got == written  # file order: the order of the writes
     stats = summary.statistics
     assert stats.message_count == len(written) and stats.chunk_count == len(summary.chunk_indexes)
     assert sum(stats.channel_message_counts.values()) == len(written)
@@ -86,8 +89,11 @@ def test_scan_mcap_sees_the_writes_in_file_order(bag):
     bag_dir, written = bag
     names: dict[int, str] = {}
     found: list[tuple[str, int, bytes]] = []
-    scan = scan_mcap(bag_dir / "bag.mcap", lambda t: names.__setitem__(t.channel_id, t.topic),
-                     lambda c, t, d: found.append((names[c], t, bytes(d))))
+    scan = scan_mcap(
+        bag_dir / "bag.mcap",
+        lambda t: names.__setitem__(t.channel_id, t.topic),
+        lambda c, t, d: found.append((names[c], t, bytes(d))),
+    )
     assert scan.complete and found == written
 
 
@@ -99,8 +105,13 @@ def test_write_records_writes_what_write_raw_writes(tmp_path):
             one.write_raw(topic, t, data)
     with BagWriter(tmp_path / "many" / "bag", chunk_bytes=4096) as many:
         sizes = np.array([len(d) for _, _, d in messages])
-        many.write_records([many.channel_id(t) for t, _, _ in messages], [t for _, t, _ in messages],
-                           b"".join(d for _, _, d in messages), np.cumsum(sizes) - sizes, sizes)
+        many.write_records(
+            [many.channel_id(t) for t, _, _ in messages],
+            [t for _, t, _ in messages],
+            b"".join(d for _, _, d in messages),
+            np.cumsum(sizes) - sizes,
+            sizes,
+        )
     assert (tmp_path / "one" / "bag" / "bag.mcap").read_bytes() == (tmp_path / "many" / "bag" / "bag.mcap").read_bytes()
 
 
@@ -112,12 +123,15 @@ def test_the_column_reader_index_and_scan_agree(bag):
     counts = reader._channel_counts
 
     def flat(counted: dict[int, int]) -> list[tuple[int, int, bytes]]:
-        return [(c, int(m.log_ns[i]), bytes(m.payload(i)))
-                for batch in _mcap_batches(bag_dir / "bag.mcap", channels, counted)
-                for c, m in batch.items() for i in range(len(m))]
+        return [
+            (c, int(m.log_ns[i]), bytes(m.payload(i)))
+            for batch in _mcap_batches(bag_dir / "bag.mcap", channels, counted)
+            for c, m in batch.items()
+            for i in range(len(m))
+        ]
 
     indexed = flat(counts)
-    assert indexed and indexed == flat({c: n + 1 for c, n in counts.items()})       # a count off: the scan
+    assert indexed and indexed == flat({c: n + 1 for c, n in counts.items()})  # a count off: the scan
 
 
 def test_a_torn_batch_written_bag_is_recovered_chunk_by_chunk(tmp_path):
@@ -125,14 +139,19 @@ def test_a_torn_batch_written_bag_is_recovered_chunk_by_chunk(tmp_path):
     writer = BagWriter(bag_dir, chunk_bytes=2048).__enter__()
     n = 400
     sizes = np.full(n, 48)
-    writer.write_records([writer.channel_id(STREAMS[k % 3]) for k in range(n)], 1000 * np.arange(n),
-                         b"".join(_payload(k, 48) for k in range(n)), 48 * np.arange(n), sizes)
+    writer.write_records(
+        [writer.channel_id(STREAMS[k % 3]) for k in range(n)],
+        1000 * np.arange(n),
+        b"".join(_payload(k, 48) for k in range(n)),
+        48 * np.arange(n),
+        sizes,
+    )
     writer.flush()
     whole = (bag_dir / "bag.mcap").stat().st_size
     writer.write_raw("imu", 10**9, _payload(0, 48))
-    writer._open().abort()                                  # killed: no summary, no footer, no metadata.yaml
+    writer._open().abort()  # killed: no summary, no footer, no metadata.yaml
     with (bag_dir / "bag.mcap").open("ab") as f:
-        f.write(b"\x06" + struct.pack("<Q", 5000) + b"\x00" * 100)           # a torn chunk after the last whole one
+        f.write(b"\x06" + struct.pack("<Q", 5000) + b"\x00" * 100)  # a torn chunk after the last whole one
     rebuilt = reindex(bag_dir)
     assert rebuilt.scan.messages == n and rebuilt.scan.readable_bytes == whole
     with Reader(bag_dir) as reader:
@@ -148,7 +167,7 @@ def test_a_bad_message_index_is_one_error(tmp_path):
     mcap = bag_dir / "bag.mcap"
     data = bytearray(mcap.read_bytes())
     first_message = data.index(b"\x05" + struct.pack("<Q", 22 + 40))
-    data[first_message + 9:first_message + 11] = struct.pack("<H", 99)           # another channel id
+    data[first_message + 9 : first_message + 11] = struct.pack("<H", 99)  # another channel id
     mcap.write_bytes(bytes(data))
     with pytest.raises(BagError, match="does not match its index"):
         read_columns(bag_dir, {"imu": ["linear_acceleration.x"]})

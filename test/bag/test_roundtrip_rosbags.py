@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-pytestmark = pytest.mark.ros          # rclpy is the oracle (conftest marks test/msgs, not test/bag)
+pytestmark = pytest.mark.ros  # rclpy is the oracle (conftest marks test/msgs, not test/bag)
 rclpy_serialization = pytest.importorskip("rclpy.serialization")
 deserialize_message, serialize_message = rclpy_serialization.deserialize_message, rclpy_serialization.serialize_message
 
@@ -59,16 +59,36 @@ def test_documented_constant_values() -> None:
 
     assert (NotchCommand.NOTCH_MIN, NotchCommand.NOTCH_MAX) == (0, 8)
     assert (AdhesionEstimate.SIMPLIFIED, AdhesionEstimate.FULL) == (0, 1)
-    flags = [AdhesionEstimate.RADAR_STALE, AdhesionEstimate.RADAR_INVALID, AdhesionEstimate.IMU_INVALID,
-             AdhesionEstimate.MOTOR_INVALID, AdhesionEstimate.NOT_CONVERGED, AdhesionEstimate.MEASUREMENT_REJECTED]
+    flags = [
+        AdhesionEstimate.RADAR_STALE,
+        AdhesionEstimate.RADAR_INVALID,
+        AdhesionEstimate.IMU_INVALID,
+        AdhesionEstimate.MOTOR_INVALID,
+        AdhesionEstimate.NOT_CONVERGED,
+        AdhesionEstimate.MEASUREMENT_REJECTED,
+    ]
     assert (AdhesionEstimate.OK, flags) == (0, [1, 2, 4, 8, 16, 32])
-    levels = [TorqueCommand.LEVEL_UNKNOWN, TorqueCommand.LEVEL_WET, TorqueCommand.LEVEL_DRY,
-              TorqueCommand.LEVEL_LOW, TorqueCommand.LEVEL_VERY_LOW]
+    levels = [
+        TorqueCommand.LEVEL_UNKNOWN,
+        TorqueCommand.LEVEL_WET,
+        TorqueCommand.LEVEL_DRY,
+        TorqueCommand.LEVEL_LOW,
+        TorqueCommand.LEVEL_VERY_LOW,
+    ]
     assert levels == [0, 1, 2, 3, 4]
-    assert [getattr(SimGroundTruth, n) for n in ("LEVEL_UNKNOWN", "LEVEL_WET", "LEVEL_DRY", "LEVEL_LOW",
-                                                 "LEVEL_VERY_LOW")] == levels
-    assert [TorqueCommand.MODE_TRACTIVE_EFFORT, TorqueCommand.MODE_SLIP_CONTROL, TorqueCommand.MODE_FALLBACK] == [0, 1, 2]
-    assert [TorqueCommand.FAULT_NONE, TorqueCommand.FAULT_ESTIMATE_INVALID, TorqueCommand.FAULT_ESTIMATE_STALE,
-            TorqueCommand.FAULT_INPUT_NAN] == [0, 1, 2, 4]
+    assert [
+        getattr(SimGroundTruth, n) for n in ("LEVEL_UNKNOWN", "LEVEL_WET", "LEVEL_DRY", "LEVEL_LOW", "LEVEL_VERY_LOW")
+    ] == levels
+    assert [TorqueCommand.MODE_TRACTIVE_EFFORT, TorqueCommand.MODE_SLIP_CONTROL, TorqueCommand.MODE_FALLBACK] == [
+        0,
+        1,
+        2,
+    ]
+    assert [
+        TorqueCommand.FAULT_NONE,
+        TorqueCommand.FAULT_ESTIMATE_INVALID,
+        TorqueCommand.FAULT_ESTIMATE_STALE,
+        TorqueCommand.FAULT_INPUT_NAN,
+    ] == [0, 1, 2, 4]
     assert (SimGroundTruth.SIM_OK, SimGroundTruth.SIM_FALLBACK_TORQUE) == (0, 1)
     assert (SimStatus.LOCKSTEP, SimStatus.REALTIME, SimStatus.REPLAY) == (0, 1, 2)

@@ -47,7 +47,7 @@ class Terminal:
         while True:
             try:
                 data = os.read(self.master, 65536)
-            except OSError:                      # EIO: the command's side is closed
+            except OSError:  # EIO: the command's side is closed
                 return
             if not data:
                 return

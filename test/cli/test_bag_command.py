@@ -29,13 +29,15 @@ def killed_bag(tmp_path_factory):
     (base / "short.yaml").write_text(yaml.safe_dump(data))
     scenario = load_scenario(base / "short.yaml")
     write_recording(OfflineLoop(scenario).run(), base / "offline", (base / "short.yaml").read_text())
-    with BagWriter(base / "whole", chunk_bytes=16 * 1024) as bag:        # as the recorder chunks it
+    with BagWriter(base / "whole", chunk_bytes=16 * 1024) as bag:  # as the recorder chunks it
         for topic, stamp, raw in read_raw(base / "offline"):
             bag.write_raw(topic, stamp, raw)
     mcap = (base / "whole" / "whole.mcap").read_bytes()
     (base / "torn" / "bag").mkdir(parents=True)
-    (base / "torn" / "bag" / "bag.mcap").write_bytes(mcap[:int(len(mcap) * 0.6)])   # mid-run
-    assert 0 < scan_mcap(base / "torn" / "bag" / "bag.mcap").messages < scan_mcap(base / "whole" / "whole.mcap").messages
+    (base / "torn" / "bag" / "bag.mcap").write_bytes(mcap[: int(len(mcap) * 0.6)])  # mid-run
+    assert (
+        0 < scan_mcap(base / "torn" / "bag" / "bag.mcap").messages < scan_mcap(base / "whole" / "whole.mcap").messages
+    )
     return base
 
 
@@ -63,7 +65,7 @@ def test_info_says_what_reindex_would_recover_then_what_the_bag_holds(torn, caps
     before = capsys.readouterr().out
     assert f"recovers {expected.messages} messages from {expected.chunks} chunks" in before
     assert "/motor_feedback | sensor_msgs/msg/JointState |" in before
-    assert sorted(p.name for p in torn.iterdir()) == ["bag.mcap"]                    # info changes nothing
+    assert sorted(p.name for p in torn.iterdir()) == ["bag.mcap"]  # info changes nothing
     main(["bag", "reindex", str(torn)])
     capsys.readouterr()
     assert main(["bag", "info", str(torn)]) == 0
@@ -79,7 +81,7 @@ def test_report_reindexes_on_its_own_with_one_line(torn, tmp_path, capsys):
     assert len(lines) == 2 and "reindexed" in lines[0] and "writer died" in lines[0]
     truth = read_bag(torn).topic("sim/ground_truth")
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["periods"] == len(truth) and 0 < len(truth) < 300      # the run up to the cut (0.3 s at 1 kHz)
+    assert metrics["periods"] == len(truth) and 0 < len(truth) < 300  # the run up to the cut (0.3 s at 1 kHz)
     assert (torn / "bag.mcap.orig").is_file()
 
 
@@ -102,9 +104,10 @@ def _bad(tmp_path, case: str):
     return bag
 
 
-@pytest.mark.parametrize(("case", "message"), [("missing", "no such bag directory"),
-                                               ("two_mcaps", "expected one .mcap file"),
-                                               ("not_mcap", "not an MCAP file")])
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [("missing", "no such bag directory"), ("two_mcaps", "expected one .mcap file"), ("not_mcap", "not an MCAP file")],
+)
 @pytest.mark.parametrize("action", ["reindex", "info"])
 def test_user_errors_are_one_line(tmp_path, capsys, action, case, message):
     assert main(["bag", action, str(_bad(tmp_path, case))]) == 2

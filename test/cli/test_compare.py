@@ -31,8 +31,12 @@ def comparison(tmp_path_factory):
     scenario = tmp / "wet.yaml"
     scenario.write_text(yaml.safe_dump(data))
     out = tmp / "cmp"
-    result = subprocess.run([sys.executable, "-m", "loco_cli.main", "compare", str(scenario), "--out", str(out)],
-                            capture_output=True, text=True, timeout=600)
+    result = subprocess.run(
+        [sys.executable, "-m", "loco_cli.main", "compare", str(scenario), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert result.returncode == 0, result.stderr
     table = json.loads((out / "comparison.json").read_text())["runs"]
     metrics = {kind: json.loads((out / kind / "metrics.json").read_text()) for kind in table}

@@ -22,8 +22,14 @@ def test_venv_loco_runs_the_graph_from_an_empty_environment(tmp_path):
     path = tmp_path / "one_second.yaml"
     path.write_text(yaml.safe_dump(scenario))
     env = {"PATH": "/usr/bin:/bin", "HOME": os.environ.get("HOME", str(tmp_path))}
-    result = subprocess.run([str(VENV_LOCO), "run", str(path), "--out", str(tmp_path / "run")], env=env,
-                            cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [str(VENV_LOCO), "run", str(path), "--out", str(tmp_path / "run")],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     info = yaml.safe_load((tmp_path / "run" / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}

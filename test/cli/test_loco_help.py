@@ -52,7 +52,7 @@ def test_every_command_module_has_the_registry_interface() -> None:
         assert callable(module.add_arguments) and callable(module.run)
 
 
-@pytest.mark.ros   # imports rclpy and the built loco_msgs rclpy classes
+@pytest.mark.ros  # imports rclpy and the built loco_msgs rclpy classes
 def test_env_reports_versions_and_loco_msgs() -> None:
     result = _run_loco("env")
     assert result.returncode == 0, result.stderr
@@ -107,11 +107,13 @@ HEAVY = ("rclpy", "matplotlib", "numba", "loco_launch", "loco_sweep", "dask")
 
 def test_loading_the_commands_imports_nothing_heavy() -> None:
     """The commands' argparse set-up stays cheap: each imports its heavy modules inside run()."""
-    script = ("import json, sys\n"
-              "import loco_cli.main\n"
-              "loco_cli.main.build_parser(loco_cli.main.load_commands())\n"
-              f"print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r}\n"
-              "                        or m.startswith('loco_bench.'))))\n")
+    script = (
+        "import json, sys\n"
+        "import loco_cli.main\n"
+        "loco_cli.main.build_parser(loco_cli.main.load_commands())\n"
+        f"print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r}\n"
+        "                        or m.startswith('loco_bench.'))))\n"
+    )
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True)
     assert result.stdout.strip() == "[]"
 

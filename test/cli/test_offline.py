@@ -23,10 +23,28 @@ from loco_slip_control.reference import build_reference_tables
 
 LOCO = [sys.executable, "-m", "loco_cli.main"]
 AXLE_KEYS = ("11", "12", "21", "22")
-TRUTH_NAMES = ("velocity", "acceleration", "rail_angle", "adhesion_force", "normal_force", "adhesion_coefficient",
-               "slip_ratio", "slip_velocity", "wheel_left_velocity", "wheel_right_velocity", "adhesion_level")
-ESTIMATE_NAMES = ("velocity", "acceleration", "rail_angle", "adhesion_force", "normal_force", "adhesion_coefficient",
-                  "slip_ratio")
+TRUTH_NAMES = (
+    "velocity",
+    "acceleration",
+    "rail_angle",
+    "adhesion_force",
+    "normal_force",
+    "adhesion_coefficient",
+    "slip_ratio",
+    "slip_velocity",
+    "wheel_left_velocity",
+    "wheel_right_velocity",
+    "adhesion_level",
+)
+ESTIMATE_NAMES = (
+    "velocity",
+    "acceleration",
+    "rail_angle",
+    "adhesion_force",
+    "normal_force",
+    "adhesion_coefficient",
+    "slip_ratio",
+)
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +60,12 @@ def short_scenario(tmp_path_factory):
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory, short_scenario):
     out = tmp_path_factory.mktemp("offline") / "out"
-    result = subprocess.run(LOCO + ["offline", str(short_scenario), "--out", str(out), "--plots"],
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        LOCO + ["offline", str(short_scenario), "--out", str(out), "--plots"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     return out
 
@@ -58,11 +80,13 @@ def direct(short_scenario):
     truth = {name: np.array([getattr(x, name) for x in recording.truths], dtype=float) for name in TRUTH_NAMES}
     (estimates,) = recording.estimates.values()
     estimate = {name: np.array([getattr(e, name) for e in estimates], dtype=float) for name in ESTIMATE_NAMES}
-    command = {name: np.array([getattr(c, name) for c in recording.commands], dtype=float)
-               for name in ("torque_setpoint", "reaction_torque", "slip_ratio_reference", "detected_level")}
+    command = {
+        name: np.array([getattr(c, name) for c in recording.commands], dtype=float)
+        for name in ("torque_setpoint", "reaction_torque", "slip_ratio_reference", "detected_level")
+    }
     r = recording.params.geometry.r
     per_axle = lambda values: dict(zip(AXLE_KEYS, map(float, values)))  # noqa: E731
-    steps = (3.0, 6.0, 14.0)           # sec5_6's adhesion changes; none inside 0.4 s
+    steps = (3.0, 6.0, 14.0)  # sec5_6's adhesion changes; none inside 0.4 s
     metrics = {
         "sim": {
             "max_slip_velocity_mps": per_axle(truth["slip_velocity"].max(axis=0)),
@@ -70,11 +94,13 @@ def direct(short_scenario):
             "final_velocity_mps": float(truth["velocity"][-1]),
             "max_velocity_mps": float(truth["velocity"].max()),
             "max_left_right_wheel_speed_difference_mps": per_axle(
-                np.abs(truth["wheel_left_velocity"] - truth["wheel_right_velocity"]).max(axis=0) * r),
+                np.abs(truth["wheel_left_velocity"] - truth["wheel_right_velocity"]).max(axis=0) * r
+            ),
         },
         "estimator": {"simplified": estimator_metrics(t, truth, estimate, input_steps_s=steps)},
-        "control": control_metrics(t, truth, command, [6.0, 14.0], build_reference_tables(recording.params),
-                                   wheel_radius=r),
+        "control": control_metrics(
+            t, truth, command, [6.0, 14.0], build_reference_tables(recording.params), wheel_radius=r
+        ),
     }
     return SimpleNamespace(recording=recording, truth=truth, estimate=estimate, command=command, metrics=metrics)
 
@@ -96,7 +122,7 @@ def _assert_same(recorded, computed, where="metrics"):
         assert recorded == pytest.approx(computed, rel=1e-9, abs=1e-12), where
 
 
-@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
+@pytest.mark.slow  # a `loco offline` run with bag and plots (~5 s)
 def test_metrics_equal_those_computed_from_the_run(short_run, direct):
     """metrics.json went sim -> bag -> loco_analysis.analysis; every entry equals the direct computation."""
     m = json.loads((short_run / "metrics.json").read_text())
@@ -105,10 +131,10 @@ def test_metrics_equal_those_computed_from_the_run(short_run, direct):
     for section in ("sim", "estimator", "control"):
         _assert_same(m[section], direct.metrics[section], section)
     assert set(m["estimator"]) == {"simplified"}
-    assert m["estimator"]["simplified"]["estimate_coverage"] == 1.0      # offline: an estimate every period
+    assert m["estimator"]["simplified"]["estimate_coverage"] == 1.0  # offline: an estimate every period
 
 
-@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
+@pytest.mark.slow  # a `loco offline` run with bag and plots (~5 s)
 def test_metrics_are_physical(short_run, direct):
     """Checks that do not depend on the implementation: the tractive impulse is the integral of the
     true adhesion forces and below the tractive-effort ceiling F_max t; the velocity gain matches it
@@ -124,7 +150,7 @@ def test_metrics_are_physical(short_run, direct):
     assert set(m["control"]["adhesion_utilisation"]) == {"wet"}
 
 
-@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
+@pytest.mark.slow  # a `loco offline` run with bag and plots (~5 s)
 def test_bag_opens_with_rosbags_and_holds_the_run(short_run, direct):
     """Every period on every topic, and the recorded estimate and command are the in-process ones exactly."""
     from loco_bag.bag import read_bag
@@ -139,7 +165,7 @@ def test_bag_opens_with_rosbags_and_holds_the_run(short_run, direct):
     np.testing.assert_array_equal(recorded, direct.command["torque_setpoint"])
 
 
-@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
+@pytest.mark.slow  # a `loco offline` run with bag and plots (~5 s)
 def test_bag_opens_with_an_independent_mcap_reader(short_run, direct):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -147,15 +173,17 @@ def test_bag_opens_with_an_independent_mcap_reader(short_run, direct):
     (path,) = (short_run / "bag").glob("*.mcap")
     counts: dict[str, int] = {}
     with path.open("rb") as handle:
-        for _schema, channel, _, decoded in make_reader(handle, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+        for _schema, channel, _, decoded in make_reader(
+            handle, decoder_factories=[DecoderFactory()]
+        ).iter_decoded_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic == "/torque_command":
                 last_command = list(decoded.torque_setpoint)
-    assert counts["/estimate"] == 400 and counts["/sim/ground_truth"] == 400     # absolute names, as rosbag2
+    assert counts["/estimate"] == 400 and counts["/sim/ground_truth"] == 400  # absolute names, as rosbag2
     assert last_command == list(direct.command["torque_setpoint"][-1])
 
 
-@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
+@pytest.mark.slow  # a `loco offline` run with bag and plots (~5 s)
 def test_bag_metadata_is_as_rosbag2_writes_it(short_run):
     """Absolute topic names, each with its offered QoS (latched topics transient local), ros_distro jazzy."""
     import yaml
@@ -171,24 +199,31 @@ def test_bag_metadata_is_as_rosbag2_writes_it(short_run):
         assert qos["durability"] == ("transient_local" if name in ("/scenario", "/notch") else "volatile")
 
 
-@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
+@pytest.mark.slow  # a `loco offline` run with bag and plots (~5 s)
 def test_plots_are_written(short_run):
     names = {p.name for p in short_run.glob("*.png")}
     assert {"fig3_8_velocities.png", "fig4_7_normal_forces.png", "fig5_5_7_closed_loop.png"} <= names
 
 
-@pytest.mark.slow       # a `loco offline` run with bag and plots (~5 s)
+@pytest.mark.slow  # a `loco offline` run with bag and plots (~5 s)
 def test_existing_bag_is_not_overwritten(short_run):
-    result = subprocess.run(LOCO + ["offline", str(CONFIG_DIR / "scenarios" / "sec3_8.yaml"), "--out", str(short_run)],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        LOCO + ["offline", str(CONFIG_DIR / "scenarios" / "sec3_8.yaml"), "--out", str(short_run)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 2
     assert result.stderr.strip().count("\n") == 0 and "already exists" in result.stderr
 
 
-@pytest.mark.parametrize("args, message", [
-    (["offline", "no/such/scenario.yaml", "--out", "{tmp}/x"], "file not found"),
-    (["report", "{tmp}/no_bag", "--out", "{tmp}/r"], "no such bag"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["offline", "no/such/scenario.yaml", "--out", "{tmp}/x"], "file not found"),
+        (["report", "{tmp}/no_bag", "--out", "{tmp}/r"], "no such bag"),
+    ],
+)
 def test_user_errors_are_one_line(tmp_path, args, message):
     result = subprocess.run(LOCO + [a.format(tmp=tmp_path) for a in args], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
@@ -206,17 +241,28 @@ def _sec5_6_with(**changes) -> str:
 PNG = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00\x01\x00"
 
 
-@pytest.mark.parametrize("command, content, message", [
-    ("offline", _sec5_6_with(pcc_rate_hz=1e9), "pcc_rate_hz: must be within [200, 10000] Hz"),
-    ("offline", _sec5_6_with(duration_s=1e9), "duration_s: must be within [0.001, 86400] s at pcc_rate_hz 1000"),
-    ("offline", _sec5_6_with(wagons={"count": 1000000, "mass_each_kg": 1e9}), "wagons.count: must be within [1, 400]"),
-    ("offline", _sec5_6_with(wagons={"count": 400, "mass_each_kg": 150e3}),
-     "wagons: count x mass_each_kg must be within [10000, 4.5e+07] kg"),
-    ("offline", PNG, "not a UTF-8 text file (byte 0x89 at offset 0)"),
-    ("offline", b"name: sec5_6\x00\x00", "not valid YAML: character U+0000"),
-    ("sweep", PNG, "not a UTF-8 text file (byte 0x89 at offset 0)"),
-    ("sweep", b"name: x\nbase: \x00\n", "not valid YAML: character U+0000"),
-], ids=["pcc_rate", "duration", "wagons", "trailing_mass", "binary", "nul", "sweep_binary", "sweep_nul"])
+@pytest.mark.parametrize(
+    "command, content, message",
+    [
+        ("offline", _sec5_6_with(pcc_rate_hz=1e9), "pcc_rate_hz: must be within [200, 10000] Hz"),
+        ("offline", _sec5_6_with(duration_s=1e9), "duration_s: must be within [0.001, 86400] s at pcc_rate_hz 1000"),
+        (
+            "offline",
+            _sec5_6_with(wagons={"count": 1000000, "mass_each_kg": 1e9}),
+            "wagons.count: must be within [1, 400]",
+        ),
+        (
+            "offline",
+            _sec5_6_with(wagons={"count": 400, "mass_each_kg": 150e3}),
+            "wagons: count x mass_each_kg must be within [10000, 4.5e+07] kg",
+        ),
+        ("offline", PNG, "not a UTF-8 text file (byte 0x89 at offset 0)"),
+        ("offline", b"name: sec5_6\x00\x00", "not valid YAML: character U+0000"),
+        ("sweep", PNG, "not a UTF-8 text file (byte 0x89 at offset 0)"),
+        ("sweep", b"name: x\nbase: \x00\n", "not valid YAML: character U+0000"),
+    ],
+    ids=["pcc_rate", "duration", "wagons", "trailing_mass", "binary", "nul", "sweep_binary", "sweep_nul"],
+)
 def test_bad_files_are_one_line_naming_file_and_key(tmp_path, capsys, command, content, message):
     """In-process through the CLI's main(): exit code 2, one line naming the file, nothing written."""
     from loco_cli.main import main
@@ -235,7 +281,8 @@ def test_a_binary_scenario_is_one_line_from_the_command(tmp_path):
     """The same through a `loco` process: no UnicodeDecodeError traceback."""
     path = tmp_path / "scenario.yaml"
     path.write_bytes(PNG)
-    result = subprocess.run(LOCO + ["offline", str(path), "--out", str(tmp_path / "out")], capture_output=True,
-                            text=True, timeout=60)
+    result = subprocess.run(
+        LOCO + ["offline", str(path), "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 2
     assert result.stderr == f"loco: error: {path}: not a UTF-8 text file (byte 0x89 at offset 0); a binary file?\n"

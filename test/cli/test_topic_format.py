@@ -13,31 +13,53 @@ from loco_bag.cdr import from_cdr, to_cdr, wire_types
 def _diagnostics():
     t = wire_types
     status = t("diagnostic_msgs/msg/DiagnosticStatus")(
-        level=2, name="pcc link", message="3 lost: see values", hardware_id="udp://127.0.0.1:5000",
-        values=[t("diagnostic_msgs/msg/KeyValue")(key="lost", value="3"),
-                t("diagnostic_msgs/msg/KeyValue")(key="last_error", value="")])
+        level=2,
+        name="pcc link",
+        message="3 lost: see values",
+        hardware_id="udp://127.0.0.1:5000",
+        values=[
+            t("diagnostic_msgs/msg/KeyValue")(key="lost", value="3"),
+            t("diagnostic_msgs/msg/KeyValue")(key="last_error", value=""),
+        ],
+    )
     header = t("std_msgs/msg/Header")(stamp=t("builtin_interfaces/msg/Time")(sec=12, nanosec=5), frame_id="")
-    return from_cdr(to_cdr(t("diagnostic_msgs/msg/DiagnosticArray")(header=header, status=[status])),
-                    "diagnostic_msgs/msg/DiagnosticArray")
+    return from_cdr(
+        to_cdr(t("diagnostic_msgs/msg/DiagnosticArray")(header=header, status=[status])),
+        "diagnostic_msgs/msg/DiagnosticArray",
+    )
 
 
 def test_echo_yaml_reads_back_as_the_message_fields():
     text = yaml_text(_diagnostics())
     assert yaml.safe_load(text) == {
         "header": {"stamp": {"sec": 12, "nanosec": 5}, "frame_id": ""},
-        "status": [{"level": 2, "name": "pcc link", "message": "3 lost: see values",
-                    "hardware_id": "udp://127.0.0.1:5000",
-                    "values": [{"key": "lost", "value": "3"}, {"key": "last_error", "value": ""}]}]}
-    assert "ERROR" not in text and "__msgtype__" not in text           # the type's constants are not fields
+        "status": [
+            {
+                "level": 2,
+                "name": "pcc link",
+                "message": "3 lost: see values",
+                "hardware_id": "udp://127.0.0.1:5000",
+                "values": [{"key": "lost", "value": "3"}, {"key": "last_error", "value": ""}],
+            }
+        ],
+    }
+    assert "ERROR" not in text and "__msgtype__" not in text  # the type's constants are not fields
 
 
 def test_echo_yaml_prints_fixed_arrays_as_flow_lists():
     t = wire_types
-    header = t("std_msgs/msg/Header")(stamp=t("builtin_interfaces/msg/Time")(sec=0, nanosec=1000000),
-                                      frame_id="base_link")
-    command = t("loco_msgs/msg/TorqueCommand")(header=header, torque_setpoint=np.array([1.5, 2.0, 0.0, 1e4]),
-                                               reaction_torque=-3.25, slip_ratio_reference=0.02,
-                                               detected_adhesion_level=3, mode=1, fault_flags=0)
+    header = t("std_msgs/msg/Header")(
+        stamp=t("builtin_interfaces/msg/Time")(sec=0, nanosec=1000000), frame_id="base_link"
+    )
+    command = t("loco_msgs/msg/TorqueCommand")(
+        header=header,
+        torque_setpoint=np.array([1.5, 2.0, 0.0, 1e4]),
+        reaction_torque=-3.25,
+        slip_ratio_reference=0.02,
+        detected_adhesion_level=3,
+        mode=1,
+        fault_flags=0,
+    )
     text = yaml_text(from_cdr(to_cdr(command), "loco_msgs/msg/TorqueCommand"))
     assert "torque_setpoint: [1.5, 2.0, 0.0, 10000.0]" in text.splitlines()
     loaded = yaml.safe_load(text)

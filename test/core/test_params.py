@@ -18,18 +18,18 @@ def params():
 
 
 def test_appendix_b_values_in_si_units(params):
-    assert params.masses.m_V == 62120.0                      # Table B.3, kg
+    assert params.masses.m_V == 62120.0  # Table B.3, kg
     assert params.masses.locomotive == pytest.approx(97720.0)  # m of Table B.3
     assert params.masses.locomotive / 4 == pytest.approx(24430.0)  # m_A
-    assert params.inertias.I_V == 3793457.0                  # kg m^2
-    assert params.stiffness.k_1 == pytest.approx(30.152e6)   # N m/rad
-    assert params.stiffness.k_PX == pytest.approx(101.5e6)   # N/m
-    assert params.damping.c_S == pytest.approx(50e6)         # N s/m
-    assert params.geometry.L_V22 == pytest.approx(3.725)     # m
+    assert params.inertias.I_V == 3793457.0  # kg m^2
+    assert params.stiffness.k_1 == pytest.approx(30.152e6)  # N m/rad
+    assert params.stiffness.k_PX == pytest.approx(101.5e6)  # N/m
+    assert params.damping.c_S == pytest.approx(50e6)  # N s/m
+    assert params.geometry.L_V22 == pytest.approx(3.725)  # m
     assert params.traction.R == pytest.approx(115 / 17)
-    assert params.traction.P_max == pytest.approx(800e3)     # W
+    assert params.traction.P_max == pytest.approx(800e3)  # W
     assert params.wagons.c_C == pytest.approx(300e6)
-    assert params.polach.G == pytest.approx(82.677e9)        # Pa
+    assert params.polach.G == pytest.approx(82.677e9)  # Pa
     assert params.controller.K_a == pytest.approx(442.1e-6)
     assert params.estimation_geometry.H_BR == pytest.approx(0.7954)
 
@@ -110,12 +110,15 @@ def test_parameters_are_immutable(params):
 PNG_HEADER = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR"
 
 
-@pytest.mark.parametrize("content, match", [
-    (PNG_HEADER, r"not a UTF-8 text file \(byte 0x89 at offset 0\); a binary file\?"),
-    (b"masses:\n  m_V: 62120\x00\x01\x02\n", r"not valid YAML: character U\+0000 at offset 20 is not allowed"),
-    (b"[" * 200_000, r"not valid YAML \(nested too deeply\)"),
-    (b"# padding\n" * (MAX_FILE_BYTES // 10 + 1), r"larger than 1 MiB"),
-])
+@pytest.mark.parametrize(
+    "content, match",
+    [
+        (PNG_HEADER, r"not a UTF-8 text file \(byte 0x89 at offset 0\); a binary file\?"),
+        (b"masses:\n  m_V: 62120\x00\x01\x02\n", r"not valid YAML: character U\+0000 at offset 20 is not allowed"),
+        (b"[" * 200_000, r"not valid YAML \(nested too deeply\)"),
+        (b"# padding\n" * (MAX_FILE_BYTES // 10 + 1), r"larger than 1 MiB"),
+    ],
+)
 def test_files_that_are_not_yaml_text_give_one_line_naming_the_file(tmp_path, content, match):
     path = tmp_path / "odd.yaml"
     path.write_bytes(content)
@@ -139,31 +142,38 @@ def test_parse_yaml_names_the_source():
         parse_yaml("name: \x07\n", "topic /scenario")
 
 
-@pytest.mark.parametrize("edit, match", [
-    (lambda d: d["masses"].update(m_V=10**400), r"masses\.m_V: must be finite, got a 401-digit number"),
-    (lambda d: d["masses"].update({7: 1.0, "m_Z": 2.0}), r"masses\.7: unknown key"),
-    (lambda d: d["masses"].update(m_V="x" * 10_000), r"masses\.m_V: expected a number, got 'x{36}\.\.\.$"),
-])
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda d: d["masses"].update(m_V=10**400), r"masses\.m_V: must be finite, got a 401-digit number"),
+        (lambda d: d["masses"].update({7: 1.0, "m_Z": 2.0}), r"masses\.7: unknown key"),
+        (lambda d: d["masses"].update(m_V="x" * 10_000), r"masses\.m_V: expected a number, got 'x{36}\.\.\.$"),
+    ],
+)
 def test_huge_numbers_odd_keys_and_long_values_stay_one_short_line(tmp_path, edit, match):
     message = _one_line_error(_write_modified(tmp_path, edit), match)
     assert len(message) < 300 + len(str(tmp_path))
 
 
-@pytest.mark.parametrize("value, kwargs, result", [
-    (500, {}, 500.0), (10_000.0, {}, 10_000.0), ("1e3", {}, 1000.0), (3, {"integer": True}, 3),
-])
+@pytest.mark.parametrize(
+    "value, kwargs, result",
+    [(500, {}, 500.0), (10_000.0, {}, 10_000.0), ("1e3", {}, 1000.0), (3, {"integer": True}, 3)],
+)
 def test_within_accepts_its_closed_range(value, kwargs, result):
     checked = within(value, "f: k", 500 if not kwargs else 1, 10_000 if not kwargs else 400, **kwargs)
     assert checked == result and type(checked) is type(result)
 
 
-@pytest.mark.parametrize("value, match", [
-    (499.9, r"^f: k: must be within \[500, 10000\] Hz \(a reason\), got 499\.9$"),
-    (1e9, r"^f: k: must be within \[500, 10000\] Hz \(a reason\), got 1e\+09$"),
-    (float("nan"), r"^f: k: must be finite"),
-    (float("inf"), r"^f: k: must be finite"),
-    ("fast", r"^f: k: expected a number, got 'fast'$"),
-])
+@pytest.mark.parametrize(
+    "value, match",
+    [
+        (499.9, r"^f: k: must be within \[500, 10000\] Hz \(a reason\), got 499\.9$"),
+        (1e9, r"^f: k: must be within \[500, 10000\] Hz \(a reason\), got 1e\+09$"),
+        (float("nan"), r"^f: k: must be finite"),
+        (float("inf"), r"^f: k: must be finite"),
+        ("fast", r"^f: k: expected a number, got 'fast'$"),
+    ],
+)
 def test_within_names_the_range(value, match):
     with pytest.raises(ConfigError, match=match):
         within(value, "f: k", 500.0, 10_000.0, unit="Hz", why="a reason")
@@ -191,7 +201,14 @@ def test_the_configuration_is_package_data_or_an_explicit_directory(tmp_path):
     shutil.copytree(CONFIG_DIR, other)
     text = (other / "locomotive.yaml").read_text()
     (other / "locomotive.yaml").write_text(text.replace("g: 9.81", "g: 9.80665", 1))
-    code = "from loco_core.params import CONFIG_DIR, load_parameters; print(CONFIG_DIR, load_parameters().environment.g)"
-    out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "LOCO_CONFIG_DIR": str(other)},
-                         capture_output=True, text=True, check=True).stdout.split()
+    code = (
+        "from loco_core.params import CONFIG_DIR, load_parameters; print(CONFIG_DIR, load_parameters().environment.g)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env={**os.environ, "LOCO_CONFIG_DIR": str(other)},
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
     assert out == [str(other), "9.80665"]

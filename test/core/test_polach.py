@@ -12,7 +12,7 @@ from loco_core.polach import V_REGULARISATION, PolachCurve, curves, slip_ratio
 @pytest.fixture(scope="module")
 def setup():
     p = load_parameters()
-    return p, curves(p), p.masses.locomotive * p.environment.g / 8   # static wheel load Q
+    return p, curves(p), p.masses.locomotive * p.environment.g / 8  # static wheel load Q
 
 
 def test_zero_slip_gives_zero_adhesion_and_odd_symmetry(setup):
@@ -20,7 +20,9 @@ def test_zero_slip_gives_zero_adhesion_and_odd_symmetry(setup):
     for curve in c.values():
         assert curve.adhesion_coefficient_at(Q, 0.0, 5.0) == 0.0
         lam = np.array([0.002, 0.02, 0.2])
-        np.testing.assert_allclose(curve.adhesion_coefficient_at(Q, -lam, 5.0), -curve.adhesion_coefficient_at(Q, lam, 5.0))
+        np.testing.assert_allclose(
+            curve.adhesion_coefficient_at(Q, -lam, 5.0), -curve.adhesion_coefficient_at(Q, lam, 5.0)
+        )
 
 
 def test_friction_decays_from_mu0_to_mu_inf(setup):
@@ -64,15 +66,20 @@ def test_slope_matches_finite_difference(setup):
         mu, slope, slope_ref = curve.coefficient_and_slope(Q, s, v_ref)
         np.testing.assert_allclose(mu, curve.adhesion_coefficient(Q, s / v_ref, s), rtol=1e-12)
         h = 1e-7
-        fd = (curve.adhesion_coefficient(Q, (s + h) / v_ref, s + h) - curve.adhesion_coefficient(Q, (s - h) / v_ref, s - h)) / (2 * h)
+        fd = (
+            curve.adhesion_coefficient(Q, (s + h) / v_ref, s + h)
+            - curve.adhesion_coefficient(Q, (s - h) / v_ref, s - h)
+        ) / (2 * h)
         np.testing.assert_allclose(slope, fd, rtol=1e-5, atol=1e-9)
-        fd_ref = (curve.adhesion_coefficient(Q, s / (v_ref + h), s) - curve.adhesion_coefficient(Q, s / (v_ref - h), s)) / (2 * h)
+        fd_ref = (
+            curve.adhesion_coefficient(Q, s / (v_ref + h), s) - curve.adhesion_coefficient(Q, s / (v_ref - h), s)
+        ) / (2 * h)
         np.testing.assert_allclose(slope_ref, fd_ref, rtol=1e-5, atol=1e-9)
 
 
 def test_slip_ratio_regularisation_is_finite_at_rest_and_exact_when_moving():
     assert slip_ratio(0.1, 0.0) == pytest.approx(0.1 / V_REGULARISATION)
-    assert slip_ratio(0.1, 1.39) == pytest.approx(0.1 / 1.39, rel=1e-3)   # 5 km/h: within 0.1 %
+    assert slip_ratio(0.1, 1.39) == pytest.approx(0.1 / 1.39, rel=1e-3)  # 5 km/h: within 0.1 %
 
 
 def test_small_creep_is_kalkers_linear_theory(setup):
@@ -101,7 +108,11 @@ def test_peak_is_the_maximum_of_the_curve():
         for load, speed in [(50e3, 2.0), (110e3, 10.0), (130e3, 30.0)]:
             lam, mu = curve.peak(load, speed)
             assert mu == curve.adhesion_coefficient_at(load, lam, speed)
-            found = minimize_scalar(lambda x: -curve.adhesion_coefficient_at(load, x, speed),
-                                    bounds=(0.5 * lam, 2.0 * lam), method="bounded", options={"xatol": 1e-12})
-            assert mu >= -found.fun - 1e-12                     # no higher point on the curve
-            assert abs(lam - found.x) <= 1e-5 * lam             # the same creep (the top is flat: mu is quadratic)
+            found = minimize_scalar(
+                lambda x: -curve.adhesion_coefficient_at(load, x, speed),
+                bounds=(0.5 * lam, 2.0 * lam),
+                method="bounded",
+                options={"xatol": 1e-12},
+            )
+            assert mu >= -found.fun - 1e-12  # no higher point on the curve
+            assert abs(lam - found.x) <= 1e-5 * lam  # the same creep (the top is flat: mu is quadratic)

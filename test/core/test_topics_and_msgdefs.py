@@ -11,8 +11,9 @@ def test_constants_come_from_the_msg_files():
     text = (msgdefs.msg_dir() / "TorqueCommand.msg").read_text()
     assert "uint8 MODE_FALLBACK=2" in text and signals.MODE_FALLBACK == 2
     assert signals.LEVEL_CODES == {"unknown": 0, "wet": 1, "dry": 2, "low": 3, "very_low": 4}
-    assert signals.LEVEL_CODES == {name: msgdefs.constants("SimGroundTruth")[f"LEVEL_{name.upper()}"]
-                                   for name in signals.LEVEL_CODES}        # both messages agree
+    assert signals.LEVEL_CODES == {
+        name: msgdefs.constants("SimGroundTruth")[f"LEVEL_{name.upper()}"] for name in signals.LEVEL_CODES
+    }  # both messages agree
     assert signals.TIMING_CODES == {"lockstep": 0, "realtime": 1, "replay": 2}
     assert (signals.NOTCH_MIN, signals.NOTCH_MAX) == (0, 8)
 
@@ -39,13 +40,19 @@ def test_the_topic_table():
     assert topics.TOPIC_TYPES["estimate/full"] == topics.TOPIC_TYPES["estimate"]
     assert topics.HEADERLESS == {"scenario"}
     for spec in topics.QOS_ROLES.values():
-        assert spec.reliable                                  # every endpoint matches every other
+        assert spec.reliable  # every endpoint matches every other
 
 
-@pytest.mark.parametrize(("bag_name", "table_name"), [
-    ("/torque_command", "torque_command"), ("torque_command", "torque_command"),
-    ("/loco1/estimate/full", "estimate/full"), ("/loco1/sim/ground_truth", "sim/ground_truth"),
-    ("/other", "other"), ("/diagnostics", "/diagnostics"),
-])
+@pytest.mark.parametrize(
+    ("bag_name", "table_name"),
+    [
+        ("/torque_command", "torque_command"),
+        ("torque_command", "torque_command"),
+        ("/loco1/estimate/full", "estimate/full"),
+        ("/loco1/sim/ground_truth", "sim/ground_truth"),
+        ("/other", "other"),
+        ("/diagnostics", "/diagnostics"),
+    ],
+)
 def test_bag_names_map_to_table_names(bag_name, table_name):
     assert topics.relative_name(bag_name) == table_name

@@ -8,7 +8,7 @@ from loco_estimator.kalman import DiscreteKalman, continuous_gain, kalman_bucy_m
 from loco_estimator.simplified import simplified_model
 
 DT = 1e-3
-SUB = 20           # fine integration steps per PCC period for the truth and the Kalman-Bucy filter
+SUB = 20  # fine integration steps per PCC period for the truth and the Kalman-Bucy filter
 DURATION = 1.5
 
 
@@ -36,7 +36,9 @@ def _synthetic_run(model, force_index, coupler_index):
         x[coupler_index] = fc
         t_hold = np.floor(t / DT + 1e-9) * DT
         fa_hold, _ = forces(t_hold)
-        u = np.concatenate([[np.sin(0.0175), np.cos(0.0175)], fa_hold * 0.61 / 6.7647 + 300 * np.sin(2 * np.pi * 3 * t_hold)])
+        u = np.concatenate(
+            [[np.sin(0.0175), np.cos(0.0175)], fa_hold * 0.61 / 6.7647 + 300 * np.sin(2 * np.pi * 3 * t_hold)]
+        )
         xs.append(x.copy())
         us.append(u)
         x = Phi_h @ x + Gam_h @ u
@@ -54,7 +56,7 @@ def _run_filters(model, detectable, force_index, coupler_index):
     kf = DiscreteKalman(model, DT, detectable)
     M = kf.step_matrices[2 ** model.C.shape[0] - 1]
     x0 = xs[0].copy()
-    x0[force_index] += 2e3          # a common initial error: the transients are compared too
+    x0[force_index] += 2e3  # a common initial error: the transients are compared too
     x0[0] += 0.05
     xc = x0.copy()
     x_prior = x0.copy()
@@ -104,6 +106,7 @@ def test_discrete_filter_tracks_kalman_bucy(params, reduced, which):
     assert 20.0 < omega_f < 200.0
     rate = np.abs(np.diff(true, axis=0)) / DT
     skip = 2  # the initial sample: both filters start from the same x0
+
     def accelerometer_row_force(x):
         return x[:, force_index].sum(axis=1, keepdims=True) - x[:, [coupler_index]]
 

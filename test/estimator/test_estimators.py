@@ -5,8 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from loco_core.signals import (STATUS_OK, STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED, STATUS_MOTOR_INVALID,
-                               STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE)
+from loco_core.signals import (
+    STATUS_OK,
+    STATUS_IMU_INVALID,
+    STATUS_MEASUREMENT_REJECTED,
+    STATUS_MOTOR_INVALID,
+    STATUS_NOT_CONVERGED,
+    STATUS_RADAR_INVALID,
+    STATUS_RADAR_STALE,
+)
 from loco_estimator.core import EstimatorConfig
 from loco_estimator.full import FullEstimator
 from loco_estimator.simplified import SimplifiedEstimator
@@ -23,8 +30,13 @@ def estimator(request, params, reduced):
 
 def _finite(est):
     values = [est.velocity, est.acceleration, est.rail_angle, est.coupler_force]
-    arrays = [est.adhesion_force, est.normal_force, est.adhesion_coefficient, est.slip_ratio,
-              est.wheel_surface_velocity]
+    arrays = [
+        est.adhesion_force,
+        est.normal_force,
+        est.adhesion_coefficient,
+        est.slip_ratio,
+        est.wheel_surface_velocity,
+    ]
     return all(math.isfinite(x) for x in values) and all(np.all(np.isfinite(a)) for a in arrays)
 
 
@@ -71,11 +83,14 @@ def test_not_converged_flag_until_settle_time(estimator, params):
     assert not est.status & STATUS_NOT_CONVERGED
 
 
-@pytest.mark.parametrize("field,value,flag", [
-    ("radar_speed", float("nan"), STATUS_RADAR_INVALID),
-    ("acceleration", float("nan"), STATUS_IMU_INVALID),
-    ("pitch", float("nan"), STATUS_IMU_INVALID),
-])
+@pytest.mark.parametrize(
+    "field,value,flag",
+    [
+        ("radar_speed", float("nan"), STATUS_RADAR_INVALID),
+        ("acceleration", float("nan"), STATUS_IMU_INVALID),
+        ("pitch", float("nan"), STATUS_IMU_INVALID),
+    ],
+)
 def test_invalid_scalar_inputs_are_flagged_and_skipped(estimator, params, field, value, flag):
     estimator.reset()
     _run(estimator, params, 500)
@@ -85,7 +100,7 @@ def test_invalid_scalar_inputs_are_flagged_and_skipped(estimator, params, field,
         assert est.status & flag
         assert _finite(est)
     if field == "pitch":
-        assert estimator.rail_angle == beta_before          # the rail-angle filter holds
+        assert estimator.rail_angle == beta_before  # the rail-angle filter holds
     np.testing.assert_allclose(est.velocity, 5.0, atol=0.01)
     est = estimator.step(steady_sample(params, 700))
     assert est.status == STATUS_OK
@@ -115,7 +130,7 @@ def test_stale_radar(estimator, params):
     _run(estimator, params, 300)
     for k in range(300, 600):
         m = steady_sample(params, k)
-        m.radar_stamp_ns = 300 * 1_000_000 - 1              # last radar sample frozen
+        m.radar_stamp_ns = 300 * 1_000_000 - 1  # last radar sample frozen
         est = estimator.step(m)
         late = (m.stamp_ns - m.radar_stamp_ns) > 0.1e9
         assert bool(est.status & STATUS_RADAR_STALE) == late
@@ -166,24 +181,25 @@ def test_step_equals_filter_matrix_product(estimator, params):
     y[estimator.ROW_ACCEL] = m.acceleration
     y[estimator.ROW_RADAR] = m.radar_speed
     y[list(estimator.MOTOR_ROWS)] = m.motor_velocity
-    level_pitch = getattr(estimator, "level_body_pitch", 0.0)   # IMU aligned on level track (full only)
+    level_pitch = getattr(estimator, "level_body_pitch", 0.0)  # IMU aligned on level track (full only)
     for row, value in zip(estimator.PITCH_ROWS, (m.pitch - beta + level_pitch, m.pitch_rate)):
         y[row] = value
     model = kf.model
     x_post = x_prior + kf.K @ (y - model.C @ x_prior - model.D @ u)
     np.testing.assert_allclose(est.velocity, x_post[0], rtol=1e-12)
     # the outputs are corrected by the radius factors the calibration learned (radius.py): F_a / eta
-    np.testing.assert_allclose(est.adhesion_force * estimator.wheel_radius_factors, x_post[estimator.FORCE_SLICE],
-                               rtol=1e-9)
+    np.testing.assert_allclose(
+        est.adhesion_force * estimator.wheel_radius_factors, x_post[estimator.FORCE_SLICE], rtol=1e-9
+    )
     np.testing.assert_allclose(estimator._x_prior, kf.Phi @ x_post + kf.Gamma @ u, rtol=1e-9, atol=1e-9)
 
 
 def test_precomputed_masks_are_not_unstable(estimator):
     """Every row subset's error transition has spectral radius <= 1 (skipped rows: marginal, never divergent)."""
     kf = estimator.kalman
-    for mask in range(2 ** kf.p):
+    for mask in range(2**kf.p):
         assert np.max(np.abs(np.linalg.eigvals(kf.error_dynamics(mask)))) <= 1.0 + 1e-9
-    assert np.max(np.abs(np.linalg.eigvals(kf.error_dynamics(2 ** kf.p - 1)))) < 1.0
+    assert np.max(np.abs(np.linalg.eigvals(kf.error_dynamics(2**kf.p - 1)))) < 1.0
 
 
 def test_radar_timeout_is_configurable(params, reduced):
@@ -199,7 +215,7 @@ def test_the_kernels_are_compiled_before_the_first_step(estimator, params):
     """Construction runs every step kernel (compiled, or loaded from numba's cache): the PCC loop compiles nothing."""
     from loco_estimator import core
 
-    kernels = (core._read_sample, core._update, core._step_kernel)       # the ones Python calls
+    kernels = (core._read_sample, core._update, core._step_kernel)  # the ones Python calls
     before = [len(k.signatures) for k in kernels]
     assert all(before)
     estimator.reset()
@@ -212,9 +228,25 @@ def test_each_estimate_owns_its_arrays(estimator, params):
     """An Estimate kept across periods is not overwritten by the next step."""
     estimator.reset()
     first = _run(estimator, params, 5)
-    kept = [a.copy() for a in (first.adhesion_force, first.normal_force, first.adhesion_coefficient,
-                               first.slip_ratio, first.wheel_surface_velocity)]
+    kept = [
+        a.copy()
+        for a in (
+            first.adhesion_force,
+            first.normal_force,
+            first.adhesion_coefficient,
+            first.slip_ratio,
+            first.wheel_surface_velocity,
+        )
+    ]
     _run(estimator, params, 5, start=5, torque=3000.0)
-    for a, b in zip(kept, (first.adhesion_force, first.normal_force, first.adhesion_coefficient,
-                           first.slip_ratio, first.wheel_surface_velocity)):
+    for a, b in zip(
+        kept,
+        (
+            first.adhesion_force,
+            first.normal_force,
+            first.adhesion_coefficient,
+            first.slip_ratio,
+            first.wheel_surface_velocity,
+        ),
+    ):
         np.testing.assert_array_equal(a, b)

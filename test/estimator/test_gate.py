@@ -8,8 +8,16 @@ import yaml
 
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import scenario_from_mapping
-from loco_core.signals import (STATUS_OK, MODE_FALLBACK, MODE_SLIP_CONTROL, STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED,
-                               STATUS_MOTOR_INVALID, STATUS_RADAR_INVALID, Measurements)
+from loco_core.signals import (
+    STATUS_OK,
+    MODE_FALLBACK,
+    MODE_SLIP_CONTROL,
+    STATUS_IMU_INVALID,
+    STATUS_MEASUREMENT_REJECTED,
+    STATUS_MOTOR_INVALID,
+    STATUS_RADAR_INVALID,
+    Measurements,
+)
 from loco_estimator.core import EstimatorConfig
 from loco_estimator.full import FullEstimator
 from loco_estimator.gate import chi2_threshold, max_adhesion_force
@@ -79,7 +87,7 @@ def test_a_spike_is_rejected_flagged_and_leaves_the_estimates_alone(params, redu
         a = np.array([getattr(e, name) for e in admitted])
         effect = np.max(np.abs(a - c))
         if name == "rail_angle" and field != "pitch":
-            continue                                   # only the IMU angle feeds the rail-angle filter (4.20)
+            continue  # only the IMU angle feeds the rail-angle filter (4.20)
         assert effect > 0.0, name
         assert np.max(np.abs(g - c)) <= 0.01 * effect, name
 
@@ -132,8 +140,9 @@ def test_a_radar_offset_is_readmitted_as_the_gate_widens(params, reduced, kind):
         est.step(steady_sample(params, k))
     gate, row = est.gate, est.ROW_RADAR
     offset = 1.0
-    c_star = math.ceil((((offset - gate.allowance[row]) / gate.k) ** 2 - gate.noise_variance[row])
-                       / gate.inflation[row])
+    c_star = math.ceil(
+        (((offset - gate.allowance[row]) / gate.k) ** 2 - gate.noise_variance[row]) / gate.inflation[row]
+    )
     assert 0 < c_star < gate.persistence
     statuses = [est.step(steady_sample(params, SETTLE + j, radar_speed=5.0 + offset)).status for j in range(200)]
     rejected = [bool(s & STATUS_MEASUREMENT_REJECTED) for s in statuses]
@@ -186,11 +195,16 @@ def _model_truth_run(est, params, force_step, samples=2000):
     for j in range(samples):
         y = kf.model.C @ x + kf.model.D @ u
         stamp = (SETTLE + j) * 1_000_000
-        m = Measurements(stamp_ns=stamp, motor_velocity=y[list(est.MOTOR_ROWS)], motor_torque=u[2:].copy(),
-                         radar_speed=float(y[est.ROW_RADAR]), radar_stamp_ns=stamp,
-                         acceleration=float(y[est.ROW_ACCEL]),
-                         pitch=float(y[est.PITCH_ROWS[0]]) + beta - level if est.PITCH_ROWS else beta,
-                         pitch_rate=float(y[est.PITCH_ROWS[1]]) if est.PITCH_ROWS else 0.0)
+        m = Measurements(
+            stamp_ns=stamp,
+            motor_velocity=y[list(est.MOTOR_ROWS)],
+            motor_torque=u[2:].copy(),
+            radar_speed=float(y[est.ROW_RADAR]),
+            radar_stamp_ns=stamp,
+            acceleration=float(y[est.ROW_ACCEL]),
+            pitch=float(y[est.PITCH_ROWS[0]]) + beta - level if est.PITCH_ROWS else beta,
+            pitch_rate=float(y[est.PITCH_ROWS[1]]) if est.PITCH_ROWS else 0.0,
+        )
         statuses.append(est.step(m).status)
         x = kf.Phi @ x + kf.Gamma @ u
     assert n == x.size
@@ -274,16 +288,16 @@ def test_innovation_gate_screen_rejects_persists_and_readmits():
     from loco_estimator.gate import InnovationGate
 
     gate = InnovationGate(np.array([1.0]), np.array([1.0]), np.array([1.0]), 4.0, 3)
-    assert gate.threshold(0) == 3.0                                    # d + k s
+    assert gate.threshold(0) == 3.0  # d + k s
     assert gate.screen(0, True, 2.9) == (True, False)
-    assert gate.screen(0, True, -3.1) == (False, False)               # rejected; c = 1 widens the gate
+    assert gate.screen(0, True, -3.1) == (False, False)  # rejected; c = 1 widens the gate
     assert gate.threshold(0) == pytest.approx(1.0 + 2.0 * math.sqrt(2.0))
-    assert gate.screen(0, True, 3.5) == (True, False)                 # admitted by the widened gate, c kept
+    assert gate.screen(0, True, 3.5) == (True, False)  # admitted by the widened gate, c kept
     assert gate.unused[0] == 1
-    assert gate.screen(0, True, 2.0) == (True, False)                 # back inside the normal gate: c = 0
+    assert gate.screen(0, True, 2.0) == (True, False)  # back inside the normal gate: c = 0
     assert gate.unused[0] == 0
     assert [gate.screen(0, True, 100.0) for _ in range(3)] == [(False, False), (False, False), (False, True)]
-    assert gate.screen(0, False, 0.0) == (False, False)               # invalid: counts unused, ends the rejection
+    assert gate.screen(0, False, 0.0) == (False, False)  # invalid: counts unused, ends the rejection
     assert (gate.unused[0], gate.rejected[0]) == (4, 0)
     gate.reset()
     assert (gate.unused[0], gate.rejected[0]) == (0, 0)

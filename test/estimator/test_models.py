@@ -44,18 +44,34 @@ def _body_frame_forces(params, q, dq, F, u):
     L_M = g_.L_MP + g_.L_MW
     FMB = {ij: T[k] / L_M - g_.L_MW / L_M * m.m_MH * g * cosb for k, ij in enumerate(("11", "12", "21", "22"))}
     Fa, FC = F[:4], F[4]
-    a = (Fa.sum() - FC - m_L * g * sinb) / m_L                                   # (4.18)
+    a = (Fa.sum() - FC - m_L * g * sinb) / m_L  # (4.18)
     spec = a + g * sinb
-    FPX = {ij: Fa[k] - m.m_W * spec for k, ij in enumerate(("11", "12", "21", "22"))}   # (3.6c), x'' = a
+    FPX = {ij: Fa[k] - m.m_W * spec for k, ij in enumerate(("11", "12", "21", "22"))}  # (3.6c), x'' = a
     FT = {i: FPX[f"{i}1"] + FPX[f"{i}2"] - m_B * spec for i, m_B in ((1, m.m_B1), (2, m.m_B2))}  # (3.6b)
-    body_z = -sum(FS.values()) + m.m_V * g * cosb                                          # (3.13a)
-    bogie_z = [-FP[f"{i}1"] - FP[f"{i}2"] - FMB[f"{i}1"] - FMB[f"{i}2"] + FS[f"{i}1"] + FS[f"{i}2"]
-               + m_B * g * cosb for i, m_B in ((1, m.m_B1), (2, m.m_B2))]                 # (3.13b)
-    body_pitch = (g_.L_V11 * FS["11"] + g_.L_V12 * FS["12"] - g_.L_V21 * FS["21"] - g_.L_V22 * FS["22"]
-                  + g_.H_VT * (FT[1] + FT[2]) - g_.H_C * FC)                                # (3.19a)
-    bogie_pitch = [g_.L_P * FP[f"{i}1"] - g_.L_P * FP[f"{i}2"] - g_.L_S * FS[f"{i}1"] + g_.L_S * FS[f"{i}2"]
-                   + g_.L_MB * FMB[f"{i}1"] - g_.L_MB * FMB[f"{i}2"] + g_.H_P * (FPX[f"{i}1"] + FPX[f"{i}2"])
-                   + g_.H_BT * FT[i] for i in (1, 2)]                                        # (3.19b)
+    body_z = -sum(FS.values()) + m.m_V * g * cosb  # (3.13a)
+    bogie_z = [
+        -FP[f"{i}1"] - FP[f"{i}2"] - FMB[f"{i}1"] - FMB[f"{i}2"] + FS[f"{i}1"] + FS[f"{i}2"] + m_B * g * cosb
+        for i, m_B in ((1, m.m_B1), (2, m.m_B2))
+    ]  # (3.13b)
+    body_pitch = (
+        g_.L_V11 * FS["11"]
+        + g_.L_V12 * FS["12"]
+        - g_.L_V21 * FS["21"]
+        - g_.L_V22 * FS["22"]
+        + g_.H_VT * (FT[1] + FT[2])
+        - g_.H_C * FC
+    )  # (3.19a)
+    bogie_pitch = [
+        g_.L_P * FP[f"{i}1"]
+        - g_.L_P * FP[f"{i}2"]
+        - g_.L_S * FS[f"{i}1"]
+        + g_.L_S * FS[f"{i}2"]
+        + g_.L_MB * FMB[f"{i}1"]
+        - g_.L_MB * FMB[f"{i}2"]
+        + g_.H_P * (FPX[f"{i}1"] + FPX[f"{i}2"])
+        + g_.H_BT * FT[i]
+        for i in (1, 2)
+    ]  # (3.19b)
     # (3.6a) must hold with the same a: the equilibrium substitution is consistent
     np.testing.assert_allclose(m.m_V * a, FT[1] + FT[2] - FC - m.m_V * g * sinb, rtol=1e-9, atol=1e-6)
     return np.array([body_z, *bogie_z, body_pitch, *bogie_pitch])

@@ -17,9 +17,9 @@ def test_simplified_model_is_observable(params, reduced):
 
 def test_simplified_needs_radar_and_every_encoder(params, reduced):
     model = simplified_model(params, reduced)
-    assert unobservable_directions(model.A, np.delete(model.C, 1, axis=0)) == [0j]   # v_V without radar
-    assert not is_observable(model.A, np.delete(model.C, 2, axis=0))                  # an encoder lost
-    assert is_observable(model.A, np.delete(model.C, 0, axis=0))                      # accelerometer optional
+    assert unobservable_directions(model.A, np.delete(model.C, 1, axis=0)) == [0j]  # v_V without radar
+    assert not is_observable(model.A, np.delete(model.C, 2, axis=0))  # an encoder lost
+    assert is_observable(model.A, np.delete(model.C, 0, axis=0))  # accelerometer optional
 
 
 def test_full_model_is_detectable_and_only_antisymmetric_bogie_pitch_is_unobservable(params, reduced):
@@ -33,7 +33,7 @@ def test_full_model_is_detectable_and_only_antisymmetric_bogie_pitch_is_unobserv
     w, V = np.linalg.eig(model.A)
     for lam in lost:
         v = V[:, np.argmin(np.abs(w - lam))].real
-        np.testing.assert_allclose(v[5], -v[6], atol=1e-9 * np.max(np.abs(v)))          # theta_B1 = -theta_B2
+        np.testing.assert_allclose(v[5], -v[6], atol=1e-9 * np.max(np.abs(v)))  # theta_B1 = -theta_B2
     # measuring one bogie pitch as well makes it observable
     assert is_observable(model.A, np.vstack([model.C, np.eye(model.n_states)[5]]))
     # without the pitch measurements the suspension is unobservable (the seed: p is needed)

@@ -13,8 +13,13 @@ from loco_core.signals import STATUS_NOT_CONVERGED, Measurements
 from loco_estimator.core import EstimatorConfig
 from loco_estimator.factory import estimator_parameters
 from loco_estimator.metrics import SEED
-from loco_estimator.radius import (CreepModel, WheelRadiusEstimator, calibration_adhesion_limit, creep_cap_at,
-                                   creep_interval)
+from loco_estimator.radius import (
+    CreepModel,
+    WheelRadiusEstimator,
+    calibration_adhesion_limit,
+    creep_cap_at,
+    creep_interval,
+)
 from loco_estimator.simplified import SimplifiedEstimator, static_normal_forces
 
 DT = 1e-3
@@ -49,7 +54,7 @@ def test_the_creep_interval_brackets_the_true_creep_of_every_level_that_can_carr
         for q in 0.5 * static:
             for v in (2.0, 8.0, 20.0):
                 cap = creep_cap_at(model.speeds, model.creep_cap, v)
-                assert cap < curve.peak(q, v)[0]                          # the search stays on the rising branch
+                assert cap < curve.peak(q, v)[0]  # the search stays on the rising branch
                 for lam in np.linspace(0.05, 1.0, 6) * cap:
                     mu = float(curve.adhesion_coefficient_at(q, lam, v))
                     lo, hi = creep_interval(model.constants, feasible, cap, q, mu, v)
@@ -57,7 +62,7 @@ def test_the_creep_interval_brackets_the_true_creep_of_every_level_that_can_carr
                     if hi - lo <= EstimatorConfig().radius_max_creep:
                         assert abs(0.5 * (lo + hi) - lam) <= 0.5 * EstimatorConfig().radius_max_creep
                     lo_n, hi_n = creep_interval(model.constants, feasible, cap, q, -mu, v)
-                    assert (lo_n, hi_n) == (-hi, -lo)                       # braking: the same, negative
+                    assert (lo_n, hi_n) == (-hi, -lo)  # braking: the same, negative
 
 
 def test_under_traction_only_wet_and_dry_loads_calibrate(params):
@@ -73,12 +78,12 @@ def test_under_traction_only_wet_and_dry_loads_calibrate(params):
         return hi - lo
 
     max_creep = EstimatorConfig().radius_max_creep
-    assert width(0.005) <= max_creep                     # light load: every level
-    assert not width(0.02) <= max_creep                  # very low near its peak could carry it
-    assert not width(0.05) <= max_creep                  # low (its creep ~0.5 %) or wet/dry (~0.03 %)
+    assert width(0.005) <= max_creep  # light load: every level
+    assert not width(0.02) <= max_creep  # very low near its peak could carry it
+    assert not width(0.05) <= max_creep  # low (its creep ~0.5 %) or wet/dry (~0.03 %)
     for mu in (0.08, 0.12, 0.18):
         assert width(mu) <= max_creep
-    assert not width(0.29) <= max_creep                  # at the wet peak
+    assert not width(0.29) <= max_creep  # at the wet peak
 
 
 def _radius(initial=(1.0,) * 4, **overrides):
@@ -86,11 +91,20 @@ def _radius(initial=(1.0,) * 4, **overrides):
     config = dataclasses.replace(EstimatorConfig(dt=DT), **overrides)
     model, _ = _creep(params)
     return WheelRadiusEstimator(
-        initial, DT, model, time_constant_s=config.radius_time_constant_s, min_speed_mps=config.radius_min_speed_mps,
-        max_creep=config.radius_max_creep, bound=config.radius_factor_bound,
-        rate_limit_per_s=config.radius_rate_limit_per_s, sample_period_s=config.radius_sample_period_s,
-        slip_acceleration_mps2=config.radius_slip_acceleration_mps2, slip_hold_s=config.radius_slip_hold_s,
-        mu_margin=SEED.mu_error_simplified, velocity_margin_mps=0.04)
+        initial,
+        DT,
+        model,
+        time_constant_s=config.radius_time_constant_s,
+        min_speed_mps=config.radius_min_speed_mps,
+        max_creep=config.radius_max_creep,
+        bound=config.radius_factor_bound,
+        rate_limit_per_s=config.radius_rate_limit_per_s,
+        sample_period_s=config.radius_sample_period_s,
+        slip_acceleration_mps2=config.radius_slip_acceleration_mps2,
+        slip_hold_s=config.radius_slip_hold_s,
+        mu_margin=SEED.mu_error_simplified,
+        velocity_margin_mps=0.04,
+    )
 
 
 def _feed(est, seconds, v, wheel, mu=np.zeros(4), accel=0.0, status=0, normal=np.full(4, 240e3), dv=0.0):
@@ -103,14 +117,14 @@ def _feed(est, seconds, v, wheel, mu=np.zeros(4), accel=0.0, status=0, normal=np
 
 def test_clean_light_fast_samples_calibrate_rate_limited_within_the_bounds():
     est = _radius()
-    wheel = np.full(4, 5.0 / 1.01)                      # every wheel 1 % larger than nominal, rolling at 5 m/s
+    wheel = np.full(4, 5.0 / 1.01)  # every wheel 1 % larger than nominal, rolling at 5 m/s
     assert _feed(est, 1.0, 5.0, wheel, status=STATUS_NOT_CONVERGED) == 0
-    assert _feed(est, 1.0, 1.0, wheel / 5.0) == 0       # below the minimum speed
-    assert _feed(est, 1.0, 5.0, wheel, mu=np.array([0.005, 0.04, -0.04, 0.005])) == 0b1001   # 12, 21: low or wet?
+    assert _feed(est, 1.0, 1.0, wheel / 5.0) == 0  # below the minimum speed
+    assert _feed(est, 1.0, 5.0, wheel, mu=np.array([0.005, 0.04, -0.04, 0.005])) == 0b1001  # 12, 21: low or wet?
     np.testing.assert_array_equal(est.samples, [100, 0, 0, 100])
-    np.testing.assert_allclose(est.means[[0, 3]], 1.01, atol=2e-4)          # creep at mu 0.005 < 0.015 %
+    np.testing.assert_allclose(est.means[[0, 3]], 1.01, atol=2e-4)  # creep at mu 0.005 < 0.015 %
     rate = EstimatorConfig().radius_rate_limit_per_s
-    np.testing.assert_allclose(est.factors[[0, 3]], 1.0 + rate * 1.0, rtol=1e-9)   # 1 s of learning: rate-limited
+    np.testing.assert_allclose(est.factors[[0, 3]], 1.0 + rate * 1.0, rtol=1e-9)  # 1 s of learning: rate-limited
     _feed(est, 2.0, 5.0, wheel, mu=np.full(4, 0.005))
     np.testing.assert_allclose(est.factors, 1.01, atol=2e-4)
     # a factor beyond the bound is a re-profiling: such a sample is rejected, the factors stay
@@ -133,16 +147,16 @@ def test_nothing_is_learned_while_an_axle_slips_nor_for_the_hold_after():
     before = est.factors.copy()
     spinning = wheel.copy()
     learned = 0
-    for k in range(200):                                # axle 21 accelerates at 2 m/s^2 relative to the body
+    for k in range(200):  # axle 21 accelerates at 2 m/s^2 relative to the body
         spinning[2] = 5.0 + 2.0 * k * DT
         learned |= est.update(5.0, 0.0, spinning, np.full(4, 240e3), np.full(4, 0.005), 0)
     assert learned == 0
     np.testing.assert_array_equal(est.factors, before)
-    spinning[2] = 5.0 * (1 + config.radius_factor_bound) + 0.3     # then holds a macro-slip at constant speed
+    spinning[2] = 5.0 * (1 + config.radius_factor_bound) + 0.3  # then holds a macro-slip at constant speed
     assert _feed(est, 2.0, 5.0, spinning, mu=np.full(4, 0.005)) == 0
     np.testing.assert_array_equal(est.factors, before)
     hold = config.radius_slip_hold_s
-    assert _feed(est, hold - 0.05, 5.0, wheel, mu=np.full(4, 0.005)) == 0   # rolling again: the hold-off
+    assert _feed(est, hold - 0.05, 5.0, wheel, mu=np.full(4, 0.005)) == 0  # rolling again: the hold-off
     assert _feed(est, 0.1, 5.0, wheel, mu=np.full(4, 0.005)) == 0b1111
 
 
@@ -156,8 +170,16 @@ def test_a_slow_acceleration_difference_is_not_a_slip():
 def _steady(params, k, omega_scale=np.ones(4), torque=0.0, v=5.0):
     stamp = k * 1_000_000
     omega = v * params.traction.R / params.geometry.r * omega_scale
-    return Measurements(stamp_ns=stamp, motor_velocity=omega, motor_torque=np.full(4, torque), radar_speed=v,
-                        radar_stamp_ns=stamp, acceleration=0.0, pitch=0.0, pitch_rate=0.0)
+    return Measurements(
+        stamp_ns=stamp,
+        motor_velocity=omega,
+        motor_torque=np.full(4, torque),
+        radar_speed=v,
+        radar_stamp_ns=stamp,
+        acceleration=0.0,
+        pitch=0.0,
+        pitch_rate=0.0,
+    )
 
 
 def test_given_factors_correct_the_outputs_consistently(params, reduced):
@@ -166,8 +188,9 @@ def test_given_factors_correct_the_outputs_consistently(params, reduced):
     above the radar so that both initialise from the radar, not from the radius-dependent wheel speed.)"""
     eta = np.array([1.01, 0.99, 1.005, 0.995])
     plain = SimplifiedEstimator(params, DT, reduced=reduced)
-    corrected = SimplifiedEstimator(params, DT, reduced=reduced,
-                                    config=EstimatorConfig(dt=DT, wheel_radius_factors=tuple(eta)))
+    corrected = SimplifiedEstimator(
+        params, DT, reduced=reduced, config=EstimatorConfig(dt=DT, wheel_radius_factors=tuple(eta))
+    )
     spinning = np.full(4, 5.7 / 5.0)
     for k in range(600):
         a = plain.step(_steady(params, k, omega_scale=spinning, torque=2000.0))
@@ -176,8 +199,9 @@ def test_given_factors_correct_the_outputs_consistently(params, reduced):
     np.testing.assert_allclose(b.wheel_surface_velocity, eta * a.wheel_surface_velocity, rtol=1e-12)
     np.testing.assert_allclose(b.adhesion_force, a.adhesion_force / eta, rtol=1e-12)
     np.testing.assert_allclose(b.adhesion_coefficient, b.adhesion_force / b.normal_force, rtol=1e-12)
-    np.testing.assert_allclose(b.coupler_force - a.coupler_force, np.sum(b.adhesion_force - a.adhesion_force),
-                               rtol=1e-9)
+    np.testing.assert_allclose(
+        b.coupler_force - a.coupler_force, np.sum(b.adhesion_force - a.adhesion_force), rtol=1e-9
+    )
 
 
 def test_coasting_calibrates_the_worn_wheels(params, reduced):
@@ -203,16 +227,20 @@ def _sec4_8(errors, **config):
     loop = OfflineLoop(scenario)
     est_config = dataclasses.replace(EstimatorConfig(dt=scenario.dt), **config)
     est_params = estimator_parameters(scenario, dataclasses.replace(loop.params, wheel_radius_error=(0.0,) * 4))
-    loop.estimators = {"simplified": SimplifiedEstimator(est_params, scenario.dt, config=est_config),
-                       "full": FullEstimator(est_params, scenario.dt, config=est_config)}
+    loop.estimators = {
+        "simplified": SimplifiedEstimator(est_params, scenario.dt, config=est_config),
+        "full": FullEstimator(est_params, scenario.dt, config=est_config),
+    }
     rec = loop.run()
     t = np.arange(scenario.periods) * scenario.dt
     truth = {n: np.array([getattr(x, n) for x in rec.truths]) for n in ("slip_ratio", "adhesion_force")}
     out = {}
     for kind, values in rec.estimates.items():
         slip = np.array([e.slip_ratio for e in values]) - truth["slip_ratio"]
-        out[kind] = {"slip_max": np.abs(slip[t >= SEED.slip_convergence_s]).max(),
-                     "slip_bias_late": slip[t >= 8.0].mean(axis=0)}
+        out[kind] = {
+            "slip_max": np.abs(slip[t >= SEED.slip_convergence_s]).max(),
+            "slip_bias_late": slip[t >= 8.0].mean(axis=0),
+        }
     return out
 
 
@@ -242,20 +270,29 @@ def test_a_calibration_while_coasting_keeps_a_later_slip_within_the_seeds_figure
     from loco_offline.closed_loop import OfflineLoop
 
     data = yaml.safe_load((CONFIG_DIR / "scenarios" / "sec4_8.yaml").read_text())
-    data.update({"wheel_radius_error": list(WEAR), "rail_angle_rad": 0.0, "initial_velocity_mps": 5.0,
-                 "duration_s": 9.0, "notch": [{"t": 0.0, "notch": 0}, {"t": 6.0, "notch": 8}],
-                 "estimator": {"kind": "simplified", "model_error": 0.02}})
+    data.update(
+        {
+            "wheel_radius_error": list(WEAR),
+            "rail_angle_rad": 0.0,
+            "initial_velocity_mps": 5.0,
+            "duration_s": 9.0,
+            "notch": [{"t": 0.0, "notch": 0}, {"t": 6.0, "notch": 8}],
+            "estimator": {"kind": "simplified", "model_error": 0.02},
+        }
+    )
     scenario = scenario_from_mapping(data, "coast then slip")
     errors = {}
     for learn in (False, True):
         loop = OfflineLoop(scenario)
         config = dataclasses.replace(EstimatorConfig(dt=scenario.dt), wheel_radius_estimation=learn)
-        loop.estimators = {"simplified": SimplifiedEstimator(estimator_parameters(scenario, loop.params), scenario.dt,
-                                                             config=config)}
+        loop.estimators = {
+            "simplified": SimplifiedEstimator(estimator_parameters(scenario, loop.params), scenario.dt, config=config)
+        }
         rec = loop.run()
         t = np.arange(scenario.periods) * scenario.dt
-        error = np.abs(np.array([e.slip_ratio for e in rec.estimates["simplified"]])
-                       - np.array([x.slip_ratio for x in rec.truths]))
+        error = np.abs(
+            np.array([e.slip_ratio for e in rec.estimates["simplified"]]) - np.array([x.slip_ratio for x in rec.truths])
+        )
         errors[learn] = error[t >= 6.0].max()
         if learn:
             factors = loop.estimators["simplified"].wheel_radius_factors
@@ -280,8 +317,14 @@ def test_worn_closed_loop_learns_the_factors_and_keeps_them_through_an_adhesion_
     from loco_offline.closed_loop import OfflineLoop
 
     data = yaml.safe_load((CONFIG_DIR / "scenarios" / "sec5_6.yaml").read_text())
-    data.update({"wheel_radius_error": list(wear), "initial_velocity_mps": 6.0, "duration_s": 8.0,
-                 "estimator": {"kind": kind, "model_error": 0.02}})
+    data.update(
+        {
+            "wheel_radius_error": list(wear),
+            "initial_velocity_mps": 6.0,
+            "duration_s": 8.0,
+            "estimator": {"kind": kind, "model_error": 0.02},
+        }
+    )
     loop = OfflineLoop(scenario_from_mapping(data, "worn closed loop"))
     estimator = loop.estimators[kind]
     factors_at = {}
@@ -301,7 +344,7 @@ def test_worn_closed_loop_learns_the_factors_and_keeps_them_through_an_adhesion_
     tolerance = EstimatorConfig().radius_max_creep + SEED.velocity_error_mps / 6.0
     np.testing.assert_allclose(estimator.wheel_radius_factors, 1.0 + np.array(wear), atol=tolerance)
     before, after = factors_at[3_000_000_000], factors_at[3_100_000_000]
-    np.testing.assert_allclose(before, 1.0 + np.array(wear), atol=tolerance)     # learned in the wet 3 s
+    np.testing.assert_allclose(before, 1.0 + np.array(wear), atol=tolerance)  # learned in the wet 3 s
     assert np.all(np.abs(after - before) <= 1e-3 * 0.1 * 0.01 + EstimatorConfig().radius_rate_limit_per_s * 0.1)
     slip = np.array([e.slip_ratio for e in rec.estimates[kind]]) - np.array([x.slip_ratio for x in rec.truths])
     assert np.all(np.abs(slip[t >= 4.0].mean(axis=0)) <= tolerance)

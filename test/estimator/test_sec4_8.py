@@ -69,11 +69,17 @@ MU_PRECISION = {"simplified": 0.0025, "full": 0.0015}
 
 def _arrays(recording, scenario):
     t = np.arange(scenario.periods) * scenario.dt
-    truth = {name: np.array([getattr(x, name) for x in recording.truths])
-             for name in messages.TRUTH_SCALARS + messages.TRUTH_AXLES}
-    estimates = {kind: {name: np.array([getattr(e, name) for e in values])
-                        for name in messages.ESTIMATE_SCALARS + messages.ESTIMATE_AXLES + ("status",)}
-                 for kind, values in recording.estimates.items()}
+    truth = {
+        name: np.array([getattr(x, name) for x in recording.truths])
+        for name in messages.TRUTH_SCALARS + messages.TRUTH_AXLES
+    }
+    estimates = {
+        kind: {
+            name: np.array([getattr(e, name) for e in values])
+            for name in messages.ESTIMATE_SCALARS + messages.ESTIMATE_AXLES + ("status",)
+        }
+        for kind, values in recording.estimates.items()
+    }
     return t, truth, estimates
 
 
@@ -82,10 +88,13 @@ def run():
     scenario = load_scenario(SCENARIO)
     recording = OfflineLoop(scenario).run()
     t, truth, estimates = _arrays(recording, scenario)
-    metrics = {kind: estimator_metrics(t, truth, est, input_steps_s=(NOTCH_STEP_S,), mu_accuracy=MU_ERROR[kind])
-               for kind, est in estimates.items()}
-    return SimpleNamespace(scenario=scenario, params=recording.params, t=t, truth=truth, estimates=estimates,
-                           metrics=metrics)
+    metrics = {
+        kind: estimator_metrics(t, truth, est, input_steps_s=(NOTCH_STEP_S,), mu_accuracy=MU_ERROR[kind])
+        for kind, est in estimates.items()
+    }
+    return SimpleNamespace(
+        scenario=scenario, params=recording.params, t=t, truth=truth, estimates=estimates, metrics=metrics
+    )
 
 
 def _error(run, kind, name):
@@ -144,8 +153,11 @@ def test_every_estimate_reconverges_after_the_notch_step_within_the_seeds_initia
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="full mu error 0.00132 > 0.001 on axle 12 (1.5-7.3 s), after the step too: "
-                   "a steady -1.2 % bias of the full estimator's normal force on that axle")
+@pytest.mark.xfail(
+    strict=True,
+    reason="full mu error 0.00132 > 0.001 on axle 12 (1.5-7.3 s), after the step too: "
+    "a steady -1.2 % bias of the full estimator's normal force on that axle",
+)
 def test_full_mu_reconverges_into_0_001_after_the_notch_step(run):
     (step,) = run.metrics["full"]["input_steps"]
     settling = step["settling_s"]["adhesion_coefficient"]
@@ -186,8 +198,11 @@ def test_mu_error_simplified_within_0_002_to_the_seeds_precision(run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="simplified mu error 0.00217 > 0.002 on axle 21 at 1.075-1.18 s: the "
-                   "simplified normal force is 2.6 % low there while the front axles slip (no bogie suspension)")
+@pytest.mark.xfail(
+    strict=True,
+    reason="simplified mu error 0.00217 > 0.002 on axle 21 at 1.075-1.18 s: the "
+    "simplified normal force is 2.6 % low there while the front axles slip (no bogie suspension)",
+)
 def test_mu_error_simplified_below_0_002_after_0_5_s(run):
     assert _mu_outside_the_step(run, "simplified") <= SEED.mu_error_simplified
 
@@ -199,8 +214,11 @@ def test_mu_error_full_within_0_001_to_the_seeds_precision(run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="full mu error 0.00132 > 0.001 on axle 12 (1.5-7.3 s): a steady -1.2 % "
-                   "bias of the full estimator's normal force on that axle")
+@pytest.mark.xfail(
+    strict=True,
+    reason="full mu error 0.00132 > 0.001 on axle 12 (1.5-7.3 s): a steady -1.2 % "
+    "bias of the full estimator's normal force on that axle",
+)
 def test_mu_error_full_below_0_001_after_0_5_s(run):
     assert _mu_outside_the_step(run, "full") <= SEED.mu_error_full
 
@@ -252,11 +270,15 @@ def test_the_coupler_noise_of_all_axles_reconverges_faster_than_the_seeds(run):
     scenario = run.scenario
     loop = OfflineLoop(scenario)
     config = dataclasses.replace(EstimatorConfig(dt=scenario.dt), coupler_noise_all_axles=False)
-    loop.estimators = {"simplified": SimplifiedEstimator(estimator_parameters(scenario, loop.params), scenario.dt,
-                                                         config=config)}
+    loop.estimators = {
+        "simplified": SimplifiedEstimator(estimator_parameters(scenario, loop.params), scenario.dt, config=config)
+    }
     t, truth, estimates = _arrays(loop.run(), scenario)
     seed_q = estimator_metrics(t, truth, estimates["simplified"], input_steps_s=(NOTCH_STEP_S,))
     ours = run.metrics["simplified"]
     (seed_step,), (our_step,) = seed_q["input_steps"], ours["input_steps"]
-    assert our_step["settling_s"]["acceleration"] < seed_step["settling_s"]["acceleration"] <= \
-        SEED.acceleration_convergence_s
+    assert (
+        our_step["settling_s"]["acceleration"]
+        < seed_step["settling_s"]["acceleration"]
+        <= SEED.acceleration_convergence_s
+    )

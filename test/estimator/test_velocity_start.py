@@ -12,7 +12,7 @@ from estimator_samples import steady_sample
 
 DT = 1e-3
 V = 10.0
-WEAR = np.array([0.008, -0.004, 0.006, -0.009])      # r_eff / r - 1 per axle: each wheel turns 1 / (1 + e) as fast
+WEAR = np.array([0.008, -0.004, 0.006, -0.009])  # r_eff / r - 1 per axle: each wheel turns 1 / (1 + e) as fast
 
 
 @pytest.fixture(scope="module", params=["simplified", "full"])
@@ -43,13 +43,13 @@ def test_the_mean_of_four_worn_wheels_has_half_the_spread_of_one_and_no_bias():
     by the lowest order statistic of four (-0.6 % of v); the mean is unbiased with sigma / 2 (0.29 %)."""
     rng = np.random.default_rng(5)
     wear = rng.uniform(-0.01, 0.01, size=(200_000, 4))
-    surface = 1.0 / (1.0 + wear)                                  # v = 1
+    surface = 1.0 / (1.0 + wear)  # v = 1
     mean_error = surface.mean(axis=1) - 1.0
     slowest_error = surface.min(axis=1) - 1.0
     sigma = 0.01 / np.sqrt(3.0)
     assert abs(mean_error.mean()) < 1e-4 and mean_error.std() == pytest.approx(sigma / 2.0, rel=0.01)
     assert slowest_error.mean() == pytest.approx(-0.006, abs=2e-4)
-    assert np.sqrt(np.mean(mean_error ** 2)) < 0.5 * np.sqrt(np.mean(slowest_error ** 2))
+    assert np.sqrt(np.mean(mean_error**2)) < 0.5 * np.sqrt(np.mean(slowest_error**2))
 
 
 def test_the_rolling_torque_is_creep_free_on_every_level(params):
@@ -78,7 +78,7 @@ def test_a_rolling_start_takes_the_wheels_mean_whatever_one_radar_sample_says(es
     # started on the mean; the first update moves it by the steady radar gain times the innovation, no more
     assert abs(est.velocity - mean) <= 1.01 * estimator._radar_gain * abs(V - 0.6 - mean)
     estimator.reset()
-    est = estimator.step(_worn_sample(params, 0, 2000.0, V - 0.6))      # under traction: the radar, as before
+    est = estimator.step(_worn_sample(params, 0, 2000.0, V - 0.6))  # under traction: the radar, as before
     assert est.velocity == pytest.approx(V - 0.6, abs=1e-6)
 
 
@@ -88,7 +88,7 @@ def test_a_radar_start_is_warm_started_with_one_radar_samples_variance(estimator
     first sample's over n + 1. Without the warm start the steady gain (~0.0012) would take ~0.8 s per e-fold."""
     sigma = EstimatorConfig().sensor_noise.radar_speed_mps
     estimator.reset()
-    first = V - 6.0 * sigma                                   # beyond wheel_speed_init_tolerance_mps of every wheel
+    first = V - 6.0 * sigma  # beyond wheel_speed_init_tolerance_mps of every wheel
     assert np.min(V / (1.0 + WEAR)) - first > EstimatorConfig().wheel_speed_init_tolerance_mps
     assert estimator.step(_worn_sample(params, 0, 2000.0, first)).velocity == pytest.approx(first, abs=1e-3)
     assert estimator.velocity_warm_start_active

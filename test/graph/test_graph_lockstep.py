@@ -9,8 +9,13 @@ from loco_core.topics import TOPIC_TYPES
 from loco_bag.bag import read_bag
 from loco_offline.closed_loop import OfflineLoop
 from loco_core import messages as m
-from loco_core.signals import (FAULT_INPUT_NAN, STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED, STATUS_MOTOR_INVALID,
-                               TIMING_CODES)
+from loco_core.signals import (
+    FAULT_INPUT_NAN,
+    STATUS_IMU_INVALID,
+    STATUS_MEASUREMENT_REJECTED,
+    STATUS_MOTOR_INVALID,
+    TIMING_CODES,
+)
 from loco_sim.faults import OUT_OF_RANGE_SPEED_MPS
 from loco_core.scenario import load_scenario
 
@@ -25,8 +30,9 @@ def _compare_estimates(graph_msgs, reference):
         got = m.estimate_from_msg(msg)
         assert got.status == ref.status, f"status at {ref.stamp_ns}"
         for name in m.ESTIMATE_SCALARS + m.ESTIMATE_AXLES:
-            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name),
-                                          err_msg=f"estimate.{name} at {ref.stamp_ns}")
+            np.testing.assert_array_equal(
+                getattr(got, name), getattr(ref, name), err_msg=f"estimate.{name} at {ref.stamp_ns}"
+            )
 
 
 def _compare_commands(graph_msgs, reference):
@@ -34,7 +40,7 @@ def _compare_commands(graph_msgs, reference):
     for msg, ref in zip(graph_msgs, reference):
         got = m.torque_command_from_msg(msg)
         assert (got.mode, got.fault_flags, got.detected_level) == (ref.mode, ref.fault_flags, ref.detected_level)
-        np.testing.assert_array_equal(got.torque_setpoint, ref.torque_setpoint)     # bit for bit
+        np.testing.assert_array_equal(got.torque_setpoint, ref.torque_setpoint)  # bit for bit
         assert got.slip_ratio_reference == ref.slip_ratio_reference
 
 
@@ -45,12 +51,13 @@ def test_lockstep_equals_offline_closed_loop(lockstep_run):
     assert len(bag.topic("motor_feedback")) == load_scenario(scenario_path).periods
     _compare_estimates(bag.topic("estimate"), recording.estimates["simplified"])
     _compare_commands(bag.topic("torque_command"), recording.commands)
-    truth = read_bag(out / "truth").topic("sim/ground_truth")       # the sim's truth bag (loco_sim.truth_log)
-    assert "sim/ground_truth" not in bag.messages                   # kept off the DDS path
+    truth = read_bag(out / "truth").topic("sim/ground_truth")  # the sim's truth bag (loco_sim.truth_log)
+    assert "sim/ground_truth" not in bag.messages  # kept off the DDS path
     assert [m.stamp_of(t) for t in truth] == [t.stamp_ns for t in recording.truths]
     for name in m.TRUTH_SCALARS + m.TRUTH_AXLES:
-        np.testing.assert_array_equal([getattr(t, name) for t in truth], [getattr(t, name) for t in recording.truths],
-                                      err_msg=f"truth.{name}")
+        np.testing.assert_array_equal(
+            [getattr(t, name) for t in truth], [getattr(t, name) for t in recording.truths], err_msg=f"truth.{name}"
+        )
 
 
 def test_lockstep_nothing_lost(lockstep_run):
@@ -75,13 +82,14 @@ def test_replay_runs_estimator_and_controller_on_a_recorded_bag(lockstep_run, tm
     _, out, first = lockstep_run
     original = read_bag(out / "bag")
     compose = first["compose"]
-    summary = run_graph(GraphConfig(scenario=None, out=tmp_path / "replay", replay=out / "bag", compose=compose),
-                        timeout_s=120)
+    summary = run_graph(
+        GraphConfig(scenario=None, out=tmp_path / "replay", replay=out / "bag", compose=compose), timeout_s=120
+    )
     assert summary["sim"]["replay"] is True
     replayed = read_bag(tmp_path / "replay" / "bag")
     for topic in ("motor_feedback", "imu", "radar/ground_speed"):
         assert len(replayed.topic(topic)) == len(original.topic(topic)), topic
-    recorded_truth = read_bag(out / "truth").topic("sim/ground_truth")      # republished from the truth bag
+    recorded_truth = read_bag(out / "truth").topic("sim/ground_truth")  # republished from the truth bag
     assert [m.stamp_of(t) for t in replayed.topic("sim/ground_truth")] == [m.stamp_of(t) for t in recorded_truth]
     ref_estimates = [m.estimate_from_msg(x) for x in original.topic("estimate")]
     ref_commands = [m.torque_command_from_msg(x) for x in original.topic("torque_command")]
@@ -99,8 +107,14 @@ def test_bad_sensor_values_never_reach_a_torque_command(tmp_path, fault):
     from loco_sim.faults import SensorFault
 
     scenario = short_scenario(tmp_path, 0.3)
-    run_graph(GraphConfig(scenario=scenario, out=tmp_path / "run", sim_params={
-        "fault": fault, "fault_start_s": 0.1, "fault_end_s": 0.2}), timeout_s=120)
+    run_graph(
+        GraphConfig(
+            scenario=scenario,
+            out=tmp_path / "run",
+            sim_params={"fault": fault, "fault_start_s": 0.1, "fault_end_s": 0.2},
+        ),
+        timeout_s=120,
+    )
     bag = read_bag(tmp_path / "run" / "bag")
     commands = bag.topic("torque_command")
     assert len(commands) == 300
@@ -111,7 +125,7 @@ def test_bad_sensor_values_never_reach_a_torque_command(tmp_path, fault):
     assert np.all(np.isfinite(torque))
     assert np.all(torque >= 0.0)
     params = load_scenario(scenario).parameters()
-    ceiling = torque_setpoint(8, np.zeros(4), params.traction, params.geometry)   # tractive-effort curve at rest
+    ceiling = torque_setpoint(8, np.zeros(4), params.traction, params.geometry)  # tractive-effort curve at rest
     assert np.all(torque <= ceiling + 1e-9)
     flags = np.array([e.status for e in bag.topic("estimate")])
     window = slice(100, 200)
@@ -126,12 +140,12 @@ def test_bad_sensor_values_never_reach_a_torque_command(tmp_path, fault):
         stamps = np.array([m.stamp_of(r) for r in bag.topic("radar/ground_speed")]) * 1e-9
         in_window = (stamps >= 0.1 - 1e-9) & (stamps < 0.2 - 1e-9)
         assert in_window.any() and np.all(radar[in_window] == OUT_OF_RANGE_SPEED_MPS)
-        assert np.all(radar[~in_window] < 10.0)                         # the train runs at 1.39 m/s
-        assert np.all(flags[window] & STATUS_MEASUREMENT_REJECTED)      # the innovation gate keeps it out
+        assert np.all(radar[~in_window] < 10.0)  # the train runs at 1.39 m/s
+        assert np.all(flags[window] & STATUS_MEASUREMENT_REJECTED)  # the innovation gate keeps it out
         assert not np.any(flags[:100] & STATUS_MEASUREMENT_REJECTED)
         v_hat = np.array([e.velocity for e in bag.topic("estimate")])
         v = np.array([t.velocity for t in read_bag(tmp_path / "run" / "truth").topic("sim/ground_truth")])
-        assert np.max(np.abs(v_hat - v)) < 0.05                         # radar noise 0.1 m/s, filtered
+        assert np.max(np.abs(v_hat - v)) < 0.05  # radar noise 0.1 m/s, filtered
 
 
 @pytest.mark.parametrize("lockstep_run", ["all"], indirect=True, ids=["composed"])
@@ -167,8 +181,12 @@ def test_an_out_of_range_notch_through_the_sim_node_never_raises_the_torque(lock
 def test_every_process_reports_its_cpu_time_while_it_spun(lockstep_run):
     _, _, summary = lockstep_run
     cpu = [line for lines in summary["nodes"].values() for line in lines if line.get("event") == "cpu"]
-    assert sorted(n for line in cpu for n in line["nodes"]) == ["loco_estimator", "loco_recorder", "loco_sim",
-                                                                "loco_slip_control"]   # each process once
+    assert sorted(n for line in cpu for n in line["nodes"]) == [
+        "loco_estimator",
+        "loco_recorder",
+        "loco_sim",
+        "loco_slip_control",
+    ]  # each process once
     for line in cpu:
         assert 0.0 < line["cpu_s"] and 0.0 < line["spin_wall_s"]
 

@@ -14,7 +14,7 @@ import pytest
 
 from cli.cli_helpers import CONTROL_CHARACTERS, LOCO, Terminal, scenario_file
 
-pytestmark = pytest.mark.ros           # a node graph, rclpy readers
+pytestmark = pytest.mark.ros  # a node graph, rclpy readers
 
 
 def _topic(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
@@ -78,7 +78,7 @@ def test_echo_prints_n_messages_as_yaml(live_run):
     assert len(messages) == 2
     for message in messages:
         assert "header:\n  stamp:\n    sec: " in message and re.search(r"^period: \d+$", message, re.M)
-        assert "timing_mode: 0" in message and "LOCKSTEP" not in message        # fields, not the constants
+        assert "timing_mode: 0" in message and "LOCKSTEP" not in message  # fields, not the constants
 
 
 def test_echo_once_of_a_latched_topic_and_of_a_gated_one(live_run):
@@ -108,9 +108,15 @@ def test_the_status_line_shows_while_the_graph_runs_and_the_summary_follows(live
     _, code, text, _ = live_run
     assert code == 0
     draws = re.findall(r"\r(sec5_6 [^\r\n]*?)\x1b\[K", text)
-    assert any(re.fullmatch(r"sec5_6 \| \d+\.\d/6\.0 s \| \d+ periods/s \| misses 0 \| fallback 0 \| "
-                            r"\d+\.\d\d m/s \| slip \d+\.\d % \(\d\d\)", d) for d in draws), draws[-5:]
-    assert re.match(r"sec5_6 \| (5\.9|6\.0)/6\.0 s \|", draws[-1]), draws[-1]     # the line keeps up to the end
+    assert any(
+        re.fullmatch(
+            r"sec5_6 \| \d+\.\d/6\.0 s \| \d+ periods/s \| misses 0 \| fallback 0 \| "
+            r"\d+\.\d\d m/s \| slip \d+\.\d % \(\d\d\)",
+            d,
+        )
+        for d in draws
+    ), draws[-5:]
+    assert re.match(r"sec5_6 \| (5\.9|6\.0)/6\.0 s \|", draws[-1]), draws[-1]  # the line keeps up to the end
     assert "\r\nsec5_6: 6 s, 6000 periods, controller seed; against the seed's Section 5.6" in text
 
 
@@ -135,8 +141,12 @@ def test_an_empty_domain_a_bad_one_and_none_given_are_one_line(ros_domain_id, tm
 
 
 def test_loco_run_in_a_pipe_writes_no_control_characters(tmp_path):
-    result = subprocess.run(LOCO + ["run", str(scenario_file(tmp_path, 0.5)), "--out", str(tmp_path / "run"),
-                                    "--no-plots"], capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        LOCO + ["run", str(scenario_file(tmp_path, 0.5)), "--out", str(tmp_path / "run"), "--no-plots"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     assert not CONTROL_CHARACTERS.search(result.stdout + result.stderr)
     assert "periods/s |" not in result.stderr and "against the seed's Section 5.6" in result.stderr

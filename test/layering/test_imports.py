@@ -9,8 +9,23 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[2] / "src"
-PROJECT = ("loco_core", "loco_bag", "loco_trdp", "loco_pcc", "loco_ros", "loco_sim", "loco_estimator", "loco_slip_control",
-           "loco_offline", "loco_pcc_bridge", "loco_analysis", "loco_launch", "loco_sweep", "loco_bench", "loco_cli")
+PROJECT = (
+    "loco_core",
+    "loco_bag",
+    "loco_trdp",
+    "loco_pcc",
+    "loco_ros",
+    "loco_sim",
+    "loco_estimator",
+    "loco_slip_control",
+    "loco_offline",
+    "loco_pcc_bridge",
+    "loco_analysis",
+    "loco_launch",
+    "loco_sweep",
+    "loco_bench",
+    "loco_cli",
+)
 
 
 def imported_roots(package: str) -> dict[str, set[str]]:
@@ -29,7 +44,7 @@ def imported_roots(package: str) -> dict[str, set[str]]:
 
 def offending(package: str, allowed: set[str]) -> dict[str, set[str]]:
     """Imports outside the standard library and `allowed`, by file."""
-    stdlib = set(sys.stdlib_module_names) | {"__future__", "_typeshed"}       # _typeshed: type checking only
+    stdlib = set(sys.stdlib_module_names) | {"__future__", "_typeshed"}  # _typeshed: type checking only
     out = {}
     for path, roots in imported_roots(package).items():
         bad = roots - stdlib - allowed - {package}
@@ -52,8 +67,18 @@ def test_loco_bag_is_ros_free_and_needs_only_loco_core_and_rosbags():
     assert offending("loco_bag", {"numpy", "yaml", "rosbags", "loco_core"}) == {}
 
 
-ROS_ROOTS = {"rclpy", "rcl_interfaces", "rosgraph_msgs", "builtin_interfaces", "std_msgs", "sensor_msgs",
-             "geometry_msgs", "diagnostic_msgs", "loco_msgs", "loco_ros"}
+ROS_ROOTS = {
+    "rclpy",
+    "rcl_interfaces",
+    "rosgraph_msgs",
+    "builtin_interfaces",
+    "std_msgs",
+    "sensor_msgs",
+    "geometry_msgs",
+    "diagnostic_msgs",
+    "loco_msgs",
+    "loco_ros",
+}
 
 
 ROS_PACKAGES = ("loco_ros", "loco_launch", "loco_bench", "loco_cli")
@@ -63,8 +88,13 @@ ROS_PACKAGES = ("loco_ros", "loco_launch", "loco_bench", "loco_cli")
 def test_ros_is_imported_only_by_loco_ros_the_nodes_the_launcher_the_benchmarks_and_the_command():
     """Everything else (cores, PCC sides' cores, bag and type I/O, the offline loop, the analysis, the sweeps)
     runs without the ROS runtime."""
-    users = {path for package in PROJECT if package not in ROS_PACKAGES
-             for path, roots in imported_roots(package).items() if roots & ROS_ROOTS}
+    users = {
+        path
+        for package in PROJECT
+        if package not in ROS_PACKAGES
+        for path, roots in imported_roots(package).items()
+        if roots & ROS_ROOTS
+    }
     assert {path for path in users if not path.endswith("/node.py")} == set()
 
 
@@ -79,8 +109,12 @@ def test_loco_pcc_is_ros_free_and_below_every_pcc_side():
         assert any("loco_pcc" in roots for roots in imported_roots(side).values()), side
 
 
-PCC_SIDES = ("loco_offline/loco_offline/closed_loop.py", "loco_sim/loco_sim/node.py", "loco_sim/loco_sim/pcc_emulator.py",
-             "loco_pcc_bridge/loco_pcc_bridge/node.py")
+PCC_SIDES = (
+    "loco_offline/loco_offline/closed_loop.py",
+    "loco_sim/loco_sim/node.py",
+    "loco_sim/loco_sim/pcc_emulator.py",
+    "loco_pcc_bridge/loco_pcc_bridge/node.py",
+)
 
 
 @pytest.mark.parametrize("path", PCC_SIDES)
@@ -88,15 +122,25 @@ def test_every_pcc_side_runs_on_the_one_loop(path):
     """The offline loop, the sim node, the emulator and the bridge node drive a port with loco_pcc's PccLoop;
     the tick schedule and the link start are loco_pcc's alone (written once)."""
     tree = ast.parse((SRC / path).read_text())
-    names = {alias.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module
-             and node.module.startswith("loco_pcc.") for alias in node.names}
+    names = {
+        alias.name
+        for node in ast.walk(tree)
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("loco_pcc.")
+        for alias in node.names
+    }
     assert "PccLoop" in names and not names & {"TickSchedule", "LinkStart"}
 
 
 def test_the_tick_schedule_and_link_start_are_written_once():
-    defined = {path for package in PROJECT for path in imported_roots(package)
-               if any(isinstance(node, ast.ClassDef) and node.name in ("TickSchedule", "LinkStart")
-                      for node in ast.walk(ast.parse((SRC / path).read_text())))}
+    defined = {
+        path
+        for package in PROJECT
+        for path in imported_roots(package)
+        if any(
+            isinstance(node, ast.ClassDef) and node.name in ("TickSchedule", "LinkStart")
+            for node in ast.walk(ast.parse((SRC / path).read_text()))
+        )
+    }
     assert defined == {"loco_pcc/loco_pcc/clock.py"}
 
 
@@ -132,7 +176,7 @@ def module_graph() -> dict[str, set[str]]:
             elif isinstance(node, ast.ImportFrom):
                 base = node.module or ""
                 if node.level:
-                    up = package.split(".")[:len(package.split(".")) - node.level + 1]
+                    up = package.split(".")[: len(package.split(".")) - node.level + 1]
                     base = ".".join(up + ([base] if base else []))
                 deps.update(m for m in [base] + [f"{base}.{a.name}" for a in node.names] if m in modules)
         graph[name] = deps - {name}
@@ -177,14 +221,18 @@ def test_the_cycle_finder_finds_a_cycle():
 
 def test_no_import_cycle_between_project_modules():
     graph = module_graph()
-    assert "loco_estimator.pitch" in graph["loco_estimator.simplified"]       # the scan resolves imports
+    assert "loco_estimator.pitch" in graph["loco_estimator.simplified"]  # the scan resolves imports
     assert cycles(graph) == []
 
 
 def package_graph() -> dict[str, set[str]]:
     """Project package -> the other project packages its modules import (function-local imports too)."""
-    return {package: {root for roots in imported_roots(package).values() for root in roots
-                      if root in PROJECT and root != package} for package in PROJECT}
+    return {
+        package: {
+            root for roots in imported_roots(package).values() for root in roots if root in PROJECT and root != package
+        }
+        for package in PROJECT
+    }
 
 
 def test_no_import_cycle_between_project_packages():
@@ -197,6 +245,6 @@ LAYERS = (("loco_cli",), ("loco_bench",), ("loco_sweep", "loco_launch"), ("loco_
 
 @pytest.mark.parametrize("layer", range(len(LAYERS)))
 def test_the_upper_packages_import_only_downwards(layer):
-    above = {package for upper in LAYERS[:layer + 1] for package in upper}
+    above = {package for upper in LAYERS[: layer + 1] for package in upper}
     uses = {package: package_graph()[package] & above for package in LAYERS[layer]}
     assert uses == {package: set() for package in LAYERS[layer]}

@@ -12,13 +12,7 @@ from geometry_msgs.msg import TwistWithCovarianceStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 
-from loco_msgs.msg import (
-    AdhesionEstimate,
-    NotchCommand,
-    SimGroundTruth,
-    SimStatus,
-    TorqueCommand,
-)
+from loco_msgs.msg import AdhesionEstimate, NotchCommand, SimGroundTruth, SimStatus, TorqueCommand
 
 #: (topic as in docs/interfaces.md, rclpy class)
 LOCO_TOPICS: tuple[tuple[str, type], ...] = (
@@ -37,10 +31,16 @@ STANDARD_TOPICS: tuple[tuple[str, type], ...] = (
 ALL_TOPICS = LOCO_TOPICS + STANDARD_TOPICS
 
 _INT_RANGES = {
-    "octet": (0, 255), "uint8": (0, 255), "int8": (-128, 127), "char": (0, 255),
-    "uint16": (0, 2**16 - 1), "int16": (-(2**15), 2**15 - 1),
-    "uint32": (0, 2**32 - 1), "int32": (-(2**31), 2**31 - 1),
-    "uint64": (0, 2**64 - 1), "int64": (-(2**63), 2**63 - 1),
+    "octet": (0, 255),
+    "uint8": (0, 255),
+    "int8": (-128, 127),
+    "char": (0, 255),
+    "uint16": (0, 2**16 - 1),
+    "int16": (-(2**15), 2**15 - 1),
+    "uint32": (0, 2**32 - 1),
+    "int32": (-(2**31), 2**31 - 1),
+    "uint64": (0, 2**64 - 1),
+    "int64": (-(2**63), 2**63 - 1),
 }
 _FLOATS = {"float", "double"}
 _SEQUENCE_LENGTH = 4

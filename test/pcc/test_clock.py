@@ -19,7 +19,7 @@ def test_a_late_tick_within_a_period_keeps_the_schedule():
 def test_a_stall_skips_the_lost_ticks_and_keeps_the_phase():
     schedule = TickSchedule(P, start_ns=0)
     schedule.tick(0)
-    assert schedule.tick(int(3.5 * P)) == 3 * P           # ticks 1 and 2 are lost, not run in a burst
+    assert schedule.tick(int(3.5 * P)) == 3 * P  # ticks 1 and 2 are lost, not run in a burst
     assert schedule.overruns == 1 and schedule.skipped == 2 and schedule.next_ns == 4 * P
     assert schedule.ticks == 2
 
@@ -28,11 +28,11 @@ def test_the_link_is_up_after_enough_answers_in_a_row_within_a_period():
     period = 1_000_000
     link = LinkStart(period, timeout_ns=10**9)
     now = 0
-    for latency in [5 * period] + [period // 2] * (LINK_UP_PERIODS - 1) + [period + 1]:   # slow first, one late
+    for latency in [5 * period] + [period // 2] * (LINK_UP_PERIODS - 1) + [period + 1]:  # slow first, one late
         link.sent(now)
         now += latency
         assert not link.answered(latency, now)
-    for i in range(LINK_UP_PERIODS):                 # the streak starts again after the late one
+    for i in range(LINK_UP_PERIODS):  # the streak starts again after the late one
         link.sent(now)
         now += period
         assert link.answered(period, now) == (i == LINK_UP_PERIODS - 1)

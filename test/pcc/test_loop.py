@@ -26,8 +26,8 @@ class SimulatedPort:
     def __init__(self, periods: int):
         self.periods, self.k = periods, 0
         self.open: int | None = None
-        self.closes: list[tuple[int, int | None]] = []       # (closed stamp, deadline)
-        self.commands: list[tuple[int, int]] = []            # (stamp, arrival)
+        self.closes: list[tuple[int, int | None]] = []  # (closed stamp, deadline)
+        self.commands: list[tuple[int, int]] = []  # (stamp, arrival)
 
     def read_sample(self, deadline_ns):
         if self.open is not None:
@@ -46,8 +46,14 @@ class SimulatedPort:
 
 def loop_on(port, clock=None, **options):
     sent, ended = [], []
-    loop = PccLoop(port, lambda sample, timed: sent.append((sample, timed)), clock=clock or Clock(),
-                   end=lambda: ended.append(True), period_ns=P, **options)
+    loop = PccLoop(
+        port,
+        lambda sample, timed: sent.append((sample, timed)),
+        clock=clock or Clock(),
+        end=lambda: ended.append(True),
+        period_ns=P,
+        **options,
+    )
     return loop, sent, ended
 
 
@@ -56,13 +62,13 @@ def test_lockstep_sends_the_next_sample_once_the_open_one_is_answered():
     loop, sent, ended = loop_on(port)
     loop.start()
     assert sent == [(0, False)]
-    assert not loop.command(5 * P, [0.0] * 4)                 # answers no open sample: nothing moves
+    assert not loop.command(5 * P, [0.0] * 4)  # answers no open sample: nothing moves
     assert loop.command(0, [0.0] * 4) and sent == [(0, False), (P, False)]
     loop.command(P, [0.0] * 4)
     loop.command(2 * P, [0.0] * 4)
     assert port.closes == [(0, None), (P, None), (2 * P, None)]
     assert ended == [True] and not loop.running and loop.finished
-    assert not loop.command(2 * P, [0.0] * 4)                # after the end: not taken
+    assert not loop.command(2 * P, [0.0] * 4)  # after the end: not taken
     assert loop.due_ns is None and loop.summary() == {"ticks": 0, "tick_overruns": 0, "skipped_ticks": 0}
 
 
@@ -79,12 +85,12 @@ def test_real_time_starts_its_clock_once_the_link_answers_in_time():
     port = SimulatedPort(100)
     loop, sent, _ = loop_on(port, clock, realtime=True, clock_started=lambda: started.append(clock.now))
     loop.start()
-    for k in range(LINK_UP_PERIODS - 1):                      # lock-step, each answered within a period
+    for k in range(LINK_UP_PERIODS - 1):  # lock-step, each answered within a period
         clock.now += P // 2
         loop.command(k * P, [0.0] * 4)
     assert loop.schedule is None and all(not timed for _, timed in sent) and len(sent) == LINK_UP_PERIODS
     clock.now += P // 2
-    loop.command((LINK_UP_PERIODS - 1) * P, [0.0] * 4)        # the tenth: the clock starts, its first tick at once
+    loop.command((LINK_UP_PERIODS - 1) * P, [0.0] * 4)  # the tenth: the clock starts, its first tick at once
     assert started == [clock.now] and sent[-1] == (LINK_UP_PERIODS * P, True)
     assert port.closes[-1] == ((LINK_UP_PERIODS - 1) * P, None)
     assert loop.due_ns == clock.now + P and loop.summary()["link_start"]["link_up"]
@@ -96,18 +102,18 @@ def test_real_time_closes_a_period_when_its_command_is_in_and_sends_the_next_on_
     loop, sent, _ = loop_on(port, clock, realtime=True, link_timeout_ns=10 * P)
     loop.start()
     clock.now = 10 * P
-    loop.tick()                                               # no answer: the clock starts at the timeout
+    loop.tick()  # no answer: the clock starts at the timeout
     assert port.closes == [(0, 10 * P)] and sent[-1] == (P, True)
     clock.now += P // 3
-    loop.command(P, [0.0] * 4)                                # closed now, with the coming tick as deadline
+    loop.command(P, [0.0] * 4)  # closed now, with the coming tick as deadline
     assert port.closes[-1] == (P, 11 * P) and sent[-1] == (P, True)
     clock.now = 11 * P
     loop.tick()
     assert sent[-1] == (2 * P, True)
-    clock.now = 12 * P                                        # sample 2 unanswered: closed at its tick
+    clock.now = 12 * P  # sample 2 unanswered: closed at its tick
     loop.tick()
     assert port.closes[-1] == (2 * P, 12 * P) and sent[-1] == (3 * P, True)
-    clock.now = 15 * P + 10                                   # a stall: the lost ticks are skipped
+    clock.now = 15 * P + 10  # a stall: the lost ticks are skipped
     loop.tick()
     assert port.closes[-1] == (3 * P, 15 * P)
     assert loop.summary()["tick_overruns"] == 1 and loop.summary()["skipped_ticks"] == 2
@@ -169,11 +175,11 @@ def test_a_driver_chain_of_an_earlier_start_ends_when_the_loop_starts_again():
     loop.start()
     loop.tick_with(lambda due, fn: calls.append(fn), every_ns=10)
     loop.stop()
-    loop.start()                                              # re-activated before the old chain's next call
+    loop.start()  # re-activated before the old chain's next call
     loop.tick_with(lambda due, fn: calls.append(fn), every_ns=10)
     link.arrived.append(P)
     old, new = calls
     old()
-    assert sent == [] and len(calls) == 2                     # the old chain did nothing and ended
+    assert sent == [] and len(calls) == 2  # the old chain did nothing and ended
     new()
     assert sent == [(P, True)] and len(calls) == 3

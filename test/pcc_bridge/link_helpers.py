@@ -33,26 +33,36 @@ def measurements(k: int, *, stamp_ns: int | None = None) -> Measurements:
     """Sample k of a plausible stream (radar every RADAR_EVERY samples), stamps k periods apart."""
     stamp = k * PERIOD_NS if stamp_ns is None else stamp_ns
     radar_k = k - k % RADAR_EVERY
-    return Measurements(stamp_ns=stamp, motor_velocity=np.array([100.0, 100.5, 101.0, 101.5]) + k,
-                        motor_torque=np.array([3000.0, 3001.0, 3002.0, 3003.0]) - k,
-                        radar_speed=8.0 + 0.01 * radar_k, radar_stamp_ns=stamp - (k - radar_k) * PERIOD_NS,
-                        acceleration=0.2, pitch=0.0175, pitch_rate=1e-4)
+    return Measurements(
+        stamp_ns=stamp,
+        motor_velocity=np.array([100.0, 100.5, 101.0, 101.5]) + k,
+        motor_torque=np.array([3000.0, 3001.0, 3002.0, 3003.0]) - k,
+        radar_speed=8.0 + 0.01 * radar_k,
+        radar_stamp_ns=stamp - (k - radar_k) * PERIOD_NS,
+        acceleration=0.2,
+        pitch=0.0175,
+        pitch_rate=1e-4,
+    )
 
 
 def sensor_dataset(k: int, *, notch: int | None = 8, flags: int = 0, stamp_ns: int | None = None) -> bytes:
-    return c.encode_sensor_frame(c.sensor_frame_from_measurements(measurements(k, stamp_ns=stamp_ns), sample_index=k,
-                                                                  notch=notch, pcc_flags=flags))
+    return c.encode_sensor_frame(
+        c.sensor_frame_from_measurements(
+            measurements(k, stamp_ns=stamp_ns), sample_index=k, notch=notch, pcc_flags=flags
+        )
+    )
 
 
 def telegram(k: int, seq: int | None = None, **kwargs) -> bytes:
     """Sample k's telegram with sequence counter `seq` (default k)."""
-    return c.encode_telegram(sensor_dataset(k, **kwargs), sequence_counter=k if seq is None else seq,
-                             com_id=c.SENSOR_FRAME_COM_ID)
+    return c.encode_telegram(
+        sensor_dataset(k, **kwargs), sequence_counter=k if seq is None else seq, com_id=c.SENSOR_FRAME_COM_ID
+    )
 
 
 def corrupt_fcs(data: bytes) -> bytes:
     out = bytearray(data)
-    out[4] ^= 0x01                              # protocolVersion byte: covered by the FCS
+    out[4] ^= 0x01  # protocolVersion byte: covered by the FCS
     return bytes(out)
 
 

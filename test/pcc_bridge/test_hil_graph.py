@@ -72,22 +72,33 @@ def runs(tmp_path_factory):
 def test_emulator_run_writes_bag_truth_metrics_and_plots_as_the_sim_graph(runs):
     _, sil, hil = runs
     topics = bag_topics(hil / "bag")
-    for topic in ("/scenario", "/notch", "/radar/ground_speed", "/imu", "/motor_feedback", "/estimate",
-                  "/torque_command", "/diagnostics"):
+    for topic in (
+        "/scenario",
+        "/notch",
+        "/radar/ground_speed",
+        "/imu",
+        "/motor_feedback",
+        "/estimate",
+        "/torque_command",
+        "/diagnostics",
+    ):
         assert topics.get(topic, 0) > 0, topic
-    assert "/sim/ground_truth" not in topics and "/sim/status" not in topics    # the bridge is not a simulator
+    assert "/sim/ground_truth" not in topics and "/sim/status" not in topics  # the bridge is not a simulator
     assert bag_topics(hil / "truth")["/sim/ground_truth"] == int(1.5 * RATE_HZ)
     sil_metrics, hil_metrics = (json.loads((d / "metrics.json").read_text()) for d in (sil, hil))
     assert {"sim", "estimator", "control"} <= set(hil_metrics) and "skipped" not in hil_metrics
     assert hil_metrics["truth"].endswith("truth") and hil_metrics["pcc"]["periods"] == int(1.5 * RATE_HZ)
     emulator = json.loads((hil / "pcc_emulator.json").read_text())
-    assert 0.0 < emulator["cpu_s"] <= 1.2 * emulator["wall_s"]         # while it ticked: one thread, one core
+    assert 0.0 < emulator["cpu_s"] <= 1.2 * emulator["wall_s"]  # while it ticked: one thread, one core
     assert set(hil_metrics["control"]) == set(sil_metrics["control"])
     assert sorted(p.name for p in sil.glob("*.png")) == sorted(p.name for p in hil.glob("*.png")) != []
-    link = hil_metrics["measured"]["link"]            # at 1 Hz: the last one recorded may precede the end
+    link = hil_metrics["measured"]["link"]  # at 1 Hz: the last one recorded may precede the end
     assert link["diagnostics"] >= 1 and 0 < int(link["last"]["received"]) <= int(1.5 * RATE_HZ)
-    lines = [json.loads(line.split("loco-graph: ", 1)[1]) for line in
-             (hil / "logs" / "loco_container.out").read_text().splitlines() if line.startswith("loco-graph: ")]
+    lines = [
+        json.loads(line.split("loco-graph: ", 1)[1])
+        for line in (hil / "logs" / "loco_container.out").read_text().splitlines()
+        if line.startswith("loco-graph: ")
+    ]
     (bridge,) = [x for x in lines if x["node"] == "loco_pcc_bridge" and x["event"] == "stopped"]
     assert bridge["receiver"]["received"] == int(1.5 * RATE_HZ) and bridge["receiver"]["lost"] == 0
 
@@ -97,21 +108,26 @@ def test_same_control_outcome_as_the_sim_graph_within_the_timing_bound(runs):
 
     path, sil, hil = runs
     reference, run = load_run(sil / "bag"), load_run(hil / "bag")
-    assert np.array_equal(reference.stamps_ns, run.stamps_ns)          # merged on the emulator's truth stamps
+    assert np.array_equal(reference.stamps_ns, run.stamps_ns)  # merged on the emulator's truth stamps
     pcc = json.loads((hil / "pcc_emulator.json").read_text())
     unseen = int(np.sum(~run.feedback["present"]))
     faulty = pcc["deadline_misses"] + unseen
     p = run.params
     dt = 1.0 / RATE_HZ
-    mass = (p.masses.m_V + p.masses.m_B1 + p.masses.m_B2 + 4 * p.masses.m_W
-            + run.scenario.wagon_count * run.scenario.wagon_mass_each_kg)
+    mass = (
+        p.masses.m_V
+        + p.masses.m_B1
+        + p.masses.m_B2
+        + 4 * p.masses.m_W
+        + run.scenario.wagon_count * run.scenario.wagon_mass_each_kg
+    )
     impulse_per_period = 4 * max_motor_torque(p.traction, p.geometry) * p.traction.R / p.geometry.r * dt
     v_ref, v = reference.truth["velocity"][-1], run.truth["velocity"][-1]
     assert abs(v - v_ref) <= faulty * impulse_per_period / mass + 1e-9 * abs(v_ref), (faulty, v, v_ref)
     ref_metrics, metrics = (json.loads((d / "metrics.json").read_text()) for d in (sil, hil))
     impulse_ref, impulse = (x["control"]["tractive_impulse_Ns"] for x in (ref_metrics, metrics))
     assert abs(impulse - impulse_ref) <= faulty * impulse_per_period + 1e-9 * impulse_ref
-    if faulty == 0:                                                      # the same computation
+    if faulty == 0:  # the same computation
         np.testing.assert_allclose(run.command["torque_setpoint"], reference.command["torque_setpoint"], rtol=1e-9)
     # one command per sample the graph saw, each answering its sample
     commands = run.command["present"]
@@ -121,9 +137,16 @@ def test_same_control_outcome_as_the_sim_graph_within_the_timing_bound(runs):
 def _hil_graph(tmp_path: Path, duration_s: float, compose: str):
     from loco_launch.graph import Graph, GraphConfig
 
-    return Graph(GraphConfig(scenario=scenario(tmp_path, duration_s), out=tmp_path / "run", mode="realtime",
-                             compose=compose, pcc="emulator",
-                             sim_params={"fallback_periods": WATCHDOG, "fallback_ramp_s": RAMP_S}))
+    return Graph(
+        GraphConfig(
+            scenario=scenario(tmp_path, duration_s),
+            out=tmp_path / "run",
+            mode="realtime",
+            compose=compose,
+            pcc="emulator",
+            sim_params={"fallback_periods": WATCHDOG, "fallback_ramp_s": RAMP_S},
+        )
+    )
 
 
 def _ticking(emulator, timeout_s: float = 60.0) -> None:
@@ -137,22 +160,22 @@ def test_bridge_killed_emulator_falls_back_within_the_watchdog_and_ramps_to_zero
     with _hil_graph(tmp_path, 3.0, "none") as graph:
         graph.wait_connected(60)
         _ticking(graph.start_emulator())
-        time.sleep(0.8)                                   # ~200 periods under control
+        time.sleep(0.8)  # ~200 periods under control
         graph.nodes["loco_pcc_bridge"].process.kill()
         summary = graph._wait(graph.emulator_finished, 60, "the emulator did not finish", ("loco_pcc_bridge",))
         graph.stop()
     from loco_bag.bag import read_bag
 
     event = summary["fallback_events"][-1]
-    assert event["resumed_period"] is None                             # no command came back
+    assert event["resumed_period"] is None  # no command came back
     assert event["entered_period"] - event["last_valid_period"] == WATCHDOG
     ramp_periods = int(round(RAMP_S * RATE_HZ))
     assert event["zero_period"] - event["entered_period"] == ramp_periods - 1
     truth = read_bag(tmp_path / "run" / "truth").topic("sim/ground_truth")
-    applied = np.array([t.torque_command for t in truth])[1:]          # sample k+1 carries period k's torque
-    ramp = applied[event["entered_period"]:event["zero_period"] + 1]
+    applied = np.array([t.torque_command for t in truth])[1:]  # sample k+1 carries period k's torque
+    ramp = applied[event["entered_period"] : event["zero_period"] + 1]
     assert np.all(np.diff(ramp, axis=0) <= 0) and np.all(ramp[-1] == 0) and np.all(ramp[0] > 0)
-    assert np.all(applied[event["zero_period"]:] == 0)
+    assert np.all(applied[event["zero_period"] :] == 0)
 
 
 def test_emulator_killed_diagnostics_go_stale_and_no_command_is_computed(tmp_path):
@@ -165,10 +188,10 @@ def test_emulator_killed_diagnostics_go_stale_and_no_command_is_computed(tmp_pat
         graph.wait_connected(60)
         emulator = graph.start_emulator()
         _ticking(emulator)
-        time.sleep(1.6)                                   # at least one diagnostics period while it runs
+        time.sleep(1.6)  # at least one diagnostics period while it runs
         emulator.process.send_signal(signal.SIGKILL)
         killed_at = time.monotonic()
-        time.sleep(2.5)                                   # two diagnostics periods after the timeout
+        time.sleep(2.5)  # two diagnostics periods after the timeout
         codes = graph.stop()
     assert codes["loco_container"] == 0 and codes["loco_recorder"] == 0
     bag = read_bag(tmp_path / "run" / "bag")
@@ -176,13 +199,13 @@ def test_emulator_killed_diagnostics_go_stale_and_no_command_is_computed(tmp_pat
     commands = stamps(bag.topic("torque_command"))
     estimates = stamps(bag.topic("estimate"))
     assert commands.max() <= feedback.max() and np.all(np.isin(commands, feedback))
-    assert np.all(np.isin(estimates, feedback))           # nothing estimated without a sample
+    assert np.all(np.isin(estimates, feedback))  # nothing estimated without a sample
     diagnostics = diagnostics_messages(tmp_path / "run" / "bag")
     levels = [d.status[0].level for d in diagnostics]
     assert levels[-1] == int.from_bytes(DiagnosticStatus.STALE, "little")
     stale = int.from_bytes(DiagnosticStatus.STALE, "little")
     running = [i for i, level in enumerate(levels) if level != stale]
-    assert running and running[-1] < len(levels) - 1                  # not stale while it ran, stale after
+    assert running and running[-1] < len(levels) - 1  # not stale while it ran, stale after
     last = {kv.key: kv.value for kv in diagnostics[-1].status[0].values}
     assert int(last["published"]) == feedback.size
     assert time.monotonic() - killed_at > 2.0
@@ -194,14 +217,34 @@ def test_real_pcc_address_runs_without_truth_and_lists_what_it_skipped(tmp_path)
     from loco_analysis.report import report_run
 
     bridge_port, pcc_port = free_udp_ports(2)
-    pcc = subprocess.Popen([sys.executable, "-m", "loco_sim.pcc_emulator", str(scenario(tmp_path, 30.0, "pcc.yaml")),
-                            "--bridge", f"127.0.0.1:{bridge_port}", "--listen", f"127.0.0.1:{pcc_port}",
-                            "--out", str(tmp_path / "pcc")], cwd=ROOT, stdout=subprocess.DEVNULL)
+    pcc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "loco_sim.pcc_emulator",
+            str(scenario(tmp_path, 30.0, "pcc.yaml")),
+            "--bridge",
+            f"127.0.0.1:{bridge_port}",
+            "--listen",
+            f"127.0.0.1:{pcc_port}",
+            "--out",
+            str(tmp_path / "pcc"),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+    )
     try:
         out = tmp_path / "run"
-        result = run_graph(GraphConfig(scenario=scenario(tmp_path, 1.0), out=out, mode="realtime", compose="all",
-                                       pcc=f"udp://127.0.0.1:{pcc_port}",
-                                       bridge_params={"local_address": "127.0.0.1", "local_port": bridge_port}))
+        result = run_graph(
+            GraphConfig(
+                scenario=scenario(tmp_path, 1.0),
+                out=out,
+                mode="realtime",
+                compose="all",
+                pcc=f"udp://127.0.0.1:{pcc_port}",
+                bridge_params={"local_address": "127.0.0.1", "local_port": bridge_port},
+            )
+        )
     finally:
         pcc.send_signal(signal.SIGINT)
         pcc.wait(30)
@@ -215,14 +258,31 @@ def test_real_pcc_address_runs_without_truth_and_lists_what_it_skipped(tmp_path)
     assert not (out / "fig3_8_velocities.png").exists()
 
 
-@pytest.mark.parametrize(("args", "words"), [
-    (["--pcc", "serial"], "--pcc serial: expected none, emulator or udp://HOST:PORT"),
-    (["--pcc", "udp://pcc.local:17224"], "'pcc.local' is not an IPv4 address"),
-    (["--pcc", "emulator", "--mode", "lockstep"], "--pcc runs in real time"),
-])
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--pcc", "serial"], "--pcc serial: expected none, emulator or udp://HOST:PORT"),
+        (["--pcc", "udp://pcc.local:17224"], "'pcc.local' is not an IPv4 address"),
+        (["--pcc", "emulator", "--mode", "lockstep"], "--pcc runs in real time"),
+    ],
+)
 def test_bad_pcc_options_are_one_line(tmp_path, args, words):
-    result = subprocess.run([sys.executable, "-m", "loco_cli.main", "run", str(scenario(tmp_path, 1.0)), "--out",
-                             str(tmp_path / "o"), *args], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "loco_cli.main",
+            "run",
+            str(scenario(tmp_path, 1.0)),
+            "--out",
+            str(tmp_path / "o"),
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1 and words in lines[0], result.stderr
 
@@ -237,12 +297,14 @@ class WirePcc:
         from link_helpers import FakePcc
 
         self.fake = FakePcc()
-        self.sent: list[int] = []                     # sample times of the frames sent
+        self.sent: list[int] = []  # sample times of the frames sent
         self.commands: list = []
         self.bridge_port = 0
         self._stop = threading.Event()
-        self._threads = [threading.Thread(target=self._send, daemon=True),
-                         threading.Thread(target=self._receive, daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._send, daemon=True),
+            threading.Thread(target=self._receive, daemon=True),
+        ]
 
     @property
     def port(self) -> int:
@@ -307,32 +369,39 @@ def test_a_stop_mid_run_leaves_in_the_bag_everything_that_went_over_the_wire(tmp
 
     pcc = WirePcc()
     (bridge_port,) = free_udp_ports(1)
-    config = GraphConfig(scenario=scenario(tmp_path, 30.0), out=tmp_path / "run", mode="realtime", compose=compose,
-                         pcc=f"udp://127.0.0.1:{pcc.port}",
-                         bridge_params={"local_port": bridge_port, "pcc_source_port": pcc.port})
+    config = GraphConfig(
+        scenario=scenario(tmp_path, 30.0),
+        out=tmp_path / "run",
+        mode="realtime",
+        compose=compose,
+        pcc=f"udp://127.0.0.1:{pcc.port}",
+        bridge_params={"local_port": bridge_port, "pcc_source_port": pcc.port},
+    )
     try:
         with Graph(config) as graph:
             graph.wait_connected(60)
             pcc.start(bridge_port)
             time.sleep(1.5)
-            codes = graph.stop()                          # as Ctrl-C: the bridge first, the recorder after it
-            time.sleep(0.2)                               # the PCC goes on sending: nothing answers now
+            codes = graph.stop()  # as Ctrl-C: the bridge first, the recorder after it
+            time.sleep(0.2)  # the PCC goes on sending: nothing answers now
     finally:
         pcc.stop()
     assert set(codes.values()) == {0}
     bag = read_bag(tmp_path / "run" / "bag")
     feedback = stamps(bag.topic("motor_feedback"))
-    recorded = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: tuple(m.torque_setpoint)
-                for m in bag.topic("torque_command")}
+    recorded = {
+        m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: tuple(m.torque_setpoint)
+        for m in bag.topic("torque_command")
+    }
     wire = pcc.commands
     *answers, zero = wire
-    assert zero.mode == MODE_FALLBACK and zero.torque_setpoint == (0.0,) * 4       # the last one, and only one
+    assert zero.mode == MODE_FALLBACK and zero.torque_setpoint == (0.0,) * 4  # the last one, and only one
     assert not any(cmd.torque_setpoint == zero.torque_setpoint for cmd in answers) and len(answers) > 100
-    assert zero.sample_time_ns == feedback.max()                  # the newest frame, published before its answer
-    assert np.all(np.isin([cmd.sample_time_ns for cmd in wire], feedback))   # every frame answered is in the bag
-    for cmd in answers:                                          # every command sent is in the bag, as sent
+    assert zero.sample_time_ns == feedback.max()  # the newest frame, published before its answer
+    assert np.all(np.isin([cmd.sample_time_ns for cmd in wire], feedback))  # every frame answered is in the bag
+    for cmd in answers:  # every command sent is in the bag, as sent
         assert recorded[cmd.sample_time_ns] == cmd.torque_setpoint
     final = {kv.key: kv.value for kv in diagnostics_messages(tmp_path / "run" / "bag")[-1].status[0].values}
     assert int(final["commands_sent"]) == len(answers) and int(final["zero_commands"]) == 1
     assert int(final["published"]) == feedback.size
-    assert len(pcc.sent) > len(wire)                              # frames after the stop got no answer
+    assert len(pcc.sent) > len(wire)  # frames after the stop got no answer

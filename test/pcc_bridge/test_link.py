@@ -11,8 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from link_helpers import (PERIOD_NS, RADAR_EVERY, FakeClock, FakePcc, corrupt_fcs, measurements, telegram,
-                          with_com_id)
+from link_helpers import PERIOD_NS, RADAR_EVERY, FakeClock, FakePcc, corrupt_fcs, measurements, telegram, with_com_id
 import loco_trdp as c
 from loco_core.signals import MODE_FALLBACK, MODE_SLIP_CONTROL, NOTCH_MAX, NOTCH_MIN, Measurements
 from loco_pcc_bridge.link import LinkConfig, TrdpPort, SampleFreshness
@@ -35,8 +34,16 @@ def clock():
 
 @pytest.fixture
 def link(pcc, clock):
-    link = TrdpPort(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", pcc.port),
-                              period_ns=PERIOD_NS, timeout_ns=TIMEOUT_NS, zero_torque_ns=0), clock=clock)
+    link = TrdpPort(
+        LinkConfig(
+            local=Endpoint("127.0.0.1", 0),
+            pcc=Endpoint("127.0.0.1", pcc.port),
+            period_ns=PERIOD_NS,
+            timeout_ns=TIMEOUT_NS,
+            zero_torque_ns=0,
+        ),
+        clock=clock,
+    )
     link.open()
     yield link
     link.close()
@@ -76,17 +83,25 @@ def test_in_order_frames_are_published_once_each_with_their_values(link, pcc, cl
         assert s.stamp_ns == expected.stamp_ns
         for name in ("motor_velocity", "motor_torque", "radar_speed", "acceleration", "pitch", "pitch_rate"):
             assert same(getattr(s.measurements, name), getattr(expected, name)), name
-        assert s.radar_new == (k % RADAR_EVERY == 0)       # a radar sample is published once, on its first frame
+        assert s.radar_new == (k % RADAR_EVERY == 0)  # a radar sample is published once, on its first frame
     assert [s.notch_changed for s in samples] == [True] + [False] * 24
     assert link.counters.published == 25 and link.status().state == "OK"
 
 
 def test_invalid_fields_are_nan_and_a_missing_notch_is_not_published(link, pcc, clock):
     frame = c.sensor_frame_from_measurements(measurements(0), sample_index=0, notch=None)
-    frame = c.SensorFrame(**{**{f: getattr(frame, f) for f in frame.__dataclass_fields__},
-                             "validity": frame.validity & ~(c.VALID_MOTOR_VELOCITY[1] | c.VALID_RADAR | c.VALID_PITCH)})
-    (sample,) = deliver(link, pcc, clock, [c.encode_telegram(c.encode_sensor_frame(frame), sequence_counter=0,
-                                                             com_id=c.SENSOR_FRAME_COM_ID)])
+    frame = c.SensorFrame(
+        **{
+            **{f: getattr(frame, f) for f in frame.__dataclass_fields__},
+            "validity": frame.validity & ~(c.VALID_MOTOR_VELOCITY[1] | c.VALID_RADAR | c.VALID_PITCH),
+        }
+    )
+    (sample,) = deliver(
+        link,
+        pcc,
+        clock,
+        [c.encode_telegram(c.encode_sensor_frame(frame), sequence_counter=0, com_id=c.SENSOR_FRAME_COM_ID)],
+    )
     assert math.isnan(sample.measurements.motor_velocity[1]) and math.isnan(sample.measurements.radar_speed)
     assert math.isnan(sample.measurements.pitch) and sample.measurements.motor_velocity[0] == 100.0
     assert sample.notch is None and not sample.notch_changed
@@ -101,7 +116,7 @@ def test_notch_change_is_flagged_once(link, pcc, clock):
 def test_dropped_telegrams_are_counted_lost_and_never_filled_in(link, pcc, clock):
     sent = [k for k in range(12) if k not in (3, 4, 9)]
     samples = deliver(link, pcc, clock, [telegram(k) for k in sent])
-    assert [s.sample_index for s in samples] == sent           # nothing published for 3, 4, 9
+    assert [s.sample_index for s in samples] == sent  # nothing published for 3, 4, 9
     assert link.receiver.counters.lost == 3
     status = link.status()
     assert status.state == "WARN" and "3 lost" in status.message and status.values["lost"] == "3"
@@ -122,14 +137,17 @@ def test_reordered_telegrams_late_one_is_dropped(link, pcc, clock):
     assert "1 reordered" in link.status().message
 
 
-@pytest.mark.parametrize(("corrupt", "counter", "words"), [
-    (corrupt_fcs, "bad_fcs", "FCS errors"),
-    (lambda d: with_com_id(d, c.TORQUE_COMMAND_COM_ID), "wrong_com_id", "wrong comId"),
-    (lambda d: d[:-4], "format_errors", "format errors"),                # too short for its datasetLength
-    (lambda d: d + bytes(4), "format_errors", "format errors"),          # trailing bytes
-    (lambda d: d[:30], "format_errors", "format errors"),                # shorter than the header
-    (lambda d: d + bytes(1900), "format_errors", "format errors"),       # larger than any PD datagram
-])
+@pytest.mark.parametrize(
+    ("corrupt", "counter", "words"),
+    [
+        (corrupt_fcs, "bad_fcs", "FCS errors"),
+        (lambda d: with_com_id(d, c.TORQUE_COMMAND_COM_ID), "wrong_com_id", "wrong comId"),
+        (lambda d: d[:-4], "format_errors", "format errors"),  # too short for its datasetLength
+        (lambda d: d + bytes(4), "format_errors", "format errors"),  # trailing bytes
+        (lambda d: d[:30], "format_errors", "format errors"),  # shorter than the header
+        (lambda d: d + bytes(1900), "format_errors", "format errors"),  # larger than any PD datagram
+    ],
+)
 def test_rejected_telegrams_are_counted_not_published(link, pcc, clock, corrupt, counter, words):
     datagrams = [telegram(0), telegram(1), corrupt(telegram(2)), telegram(3)]
     samples = deliver(link, pcc, clock, datagrams)
@@ -181,7 +199,7 @@ def test_sample_delayed_by_more_than_the_timeout_is_not_published(link, pcc, clo
 
 def test_publisher_restart_from_zero_is_published_at_once(link, pcc, clock):
     deliver(link, pcc, clock, [telegram(k) for k in range(30)])
-    restarted = deliver(link, pcc, clock, [telegram(k) for k in range(3)])   # counter and stamps from 0 again
+    restarted = deliver(link, pcc, clock, [telegram(k) for k in range(3)])  # counter and stamps from 0 again
     assert [s.sample_index for s in restarted] == [0, 1, 2]
     assert link.counters.restarts == 1 and restarted[0].notch_changed and restarted[0].radar_new
 
@@ -190,10 +208,10 @@ def test_backlog_publishes_the_newest_and_counts_the_rest_superseded(link, pcc, 
     for k in range(5):
         pcc.send(telegram(k), link.bound.port)
     clock.advance(PERIOD_NS)
-    time.sleep(0.05)                          # all five are waiting in the socket buffer (loopback)
+    time.sleep(0.05)  # all five are waiting in the socket buffer (loopback)
     sample = receive(link, 1.0)
     assert sample.sample_index == 4 and link.counters.superseded == 4 and link.counters.published == 1
-    assert sample.radar_new and sample.notch_changed         # relative to what was published before: nothing
+    assert sample.radar_new and sample.notch_changed  # relative to what was published before: nothing
 
 
 # ------------------------------------------------------------------ commands
@@ -201,7 +219,7 @@ def test_command_for_the_newest_sample_is_sent_once_echoing_its_index(link, pcc,
     deliver(link, pcc, clock, [telegram(k) for k in range(7)])
     stamp = measurements(6).stamp_ns
     assert link.write_command(stamp, [1.0, 2.0, 3.0, 4.0], MODE_SLIP_CONTROL, 0)
-    assert not link.write_command(stamp, [9.0, 9.0, 9.0, 9.0], MODE_SLIP_CONTROL, 0)   # one answer per sample
+    assert not link.write_command(stamp, [9.0, 9.0, 9.0, 9.0], MODE_SLIP_CONTROL, 0)  # one answer per sample
     (command,) = pcc.commands()
     assert (command.sample_time_ns, command.sample_index) == (stamp, 6)
     assert command.torque_setpoint == (1.0, 2.0, 3.0, 4.0) and command.mode == MODE_SLIP_CONTROL
@@ -209,10 +227,10 @@ def test_command_for_the_newest_sample_is_sent_once_echoing_its_index(link, pcc,
 
 
 def test_stale_command_is_not_sent(link, pcc, clock):
-    assert not link.write_command(0, [1.0] * 4, 0, 0)             # nothing published yet
+    assert not link.write_command(0, [1.0] * 4, 0, 0)  # nothing published yet
     deliver(link, pcc, clock, [telegram(k) for k in range(3)])
-    assert not link.write_command(measurements(1).stamp_ns, [1.0] * 4, 0, 0)   # answers an older sample
-    assert not link.write_command(12345, [1.0] * 4, 0, 0)                      # answers no sample
+    assert not link.write_command(measurements(1).stamp_ns, [1.0] * 4, 0, 0)  # answers an older sample
+    assert not link.write_command(12345, [1.0] * 4, 0, 0)  # answers no sample
     assert pcc.commands() == []
     status = link.status()
     assert link.counters.stale_commands == 3 and status.state == "WARN" and "3 stale commands" in status.message
@@ -243,8 +261,14 @@ def test_pcc_flags_missed_warns_and_fallback_is_an_error(link, pcc, clock):
 @pytest.fixture
 def stopping_link(pcc):
     """A link on the real clock (stop() waits up to zero_torque_ns for a frame)."""
-    link = TrdpPort(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", pcc.port),
-                              period_ns=PERIOD_NS, zero_torque_ns=200_000_000))
+    link = TrdpPort(
+        LinkConfig(
+            local=Endpoint("127.0.0.1", 0),
+            pcc=Endpoint("127.0.0.1", pcc.port),
+            period_ns=PERIOD_NS,
+            zero_torque_ns=200_000_000,
+        )
+    )
     link.open()
     yield link
     link.close()
@@ -264,7 +288,7 @@ def test_stop_answers_the_unanswered_newest_sample_at_once(stopping_link, pcc):
     receive_all(link, 1)
     started = time.perf_counter()
     assert link.stop(published.append).sample_index == 0
-    assert time.perf_counter() - started < 0.05              # no wait for another frame
+    assert time.perf_counter() - started < 0.05  # no wait for another frame
     (command,) = pcc.commands()
     assert command.sample_index == 0 and command.torque_setpoint == (0.0,) * 4 and command.mode == MODE_FALLBACK
     assert published == [] and link.counters.zero_commands == 1 and link.counters.published == 1
@@ -276,16 +300,18 @@ def test_stop_answers_the_newest_waiting_frame_once_publishing_it_first(stopping
     (first,) = receive_all(link, 1)
     assert link.write_command(first.stamp_ns, [5.0] * 4, MODE_SLIP_CONTROL, 0)
     for k in (1, 2, 3):
-        pcc.send(telegram(k), link.bound.port)               # waiting when the stop comes
+        pcc.send(telegram(k), link.bound.port)  # waiting when the stop comes
     time.sleep(0.05)
     final = link.stop(published.append)
     assert [s.sample_index for s in published] == [3] and final is published[0]
     commands = pcc.commands()
     assert [(cmd.sample_index, cmd.torque_setpoint[0], cmd.mode) for cmd in commands] == [
-        (0, 5.0, MODE_SLIP_CONTROL), (3, 0.0, MODE_FALLBACK)]               # no burst of answers to 1 and 2
+        (0, 5.0, MODE_SLIP_CONTROL),
+        (3, 0.0, MODE_FALLBACK),
+    ]  # no burst of answers to 1 and 2
     counters = link.counters
     assert counters.dropped_at_stop == 2 and counters.published == 2 and counters.zero_commands == 1
-    assert not link.write_command(final.stamp_ns, [5.0] * 4, MODE_SLIP_CONTROL, 0)   # the graph's answer: too late
+    assert not link.write_command(final.stamp_ns, [5.0] * 4, MODE_SLIP_CONTROL, 0)  # the graph's answer: too late
 
 
 def test_stop_after_an_answered_sample_waits_for_the_next_frame(stopping_link, pcc):
@@ -295,14 +321,20 @@ def test_stop_after_an_answered_sample_waits_for_the_next_frame(stopping_link, p
     pcc.send(telegram(0), link.bound.port)
     (first,) = receive_all(link, 1)
     link.write_command(first.stamp_ns, [5.0] * 4, MODE_SLIP_CONTROL, 0)
-    threading.Timer(0.02, lambda: pcc.send(telegram(1), link.bound.port)).start()   # the PCC's next tick
+    threading.Timer(0.02, lambda: pcc.send(telegram(1), link.bound.port)).start()  # the PCC's next tick
     assert link.stop(published.append).sample_index == 1
     assert [cmd.sample_index for cmd in pcc.commands()] == [0, 1] and len(published) == 1
 
 
 def test_stop_without_any_frame_sends_nothing(pcc):
-    link = TrdpPort(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", pcc.port),
-                              period_ns=PERIOD_NS, zero_torque_ns=20_000_000))
+    link = TrdpPort(
+        LinkConfig(
+            local=Endpoint("127.0.0.1", 0),
+            pcc=Endpoint("127.0.0.1", pcc.port),
+            period_ns=PERIOD_NS,
+            zero_torque_ns=20_000_000,
+        )
+    )
     link.open()
     try:
         assert link.stop(lambda sample: None) is None
@@ -319,8 +351,12 @@ def other_sender(host: str = "127.0.0.1") -> socket.socket:
 
 
 def test_frames_from_another_port_are_dropped_when_the_source_port_is_set(pcc, clock):
-    link = TrdpPort(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", 9), period_ns=PERIOD_NS,
-                              pcc_source_port=pcc.port), clock=clock)
+    link = TrdpPort(
+        LinkConfig(
+            local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", 9), period_ns=PERIOD_NS, pcc_source_port=pcc.port
+        ),
+        clock=clock,
+    )
     link.open()
     intruder = other_sender()
     try:
@@ -328,7 +364,7 @@ def test_frames_from_another_port_are_dropped_when_the_source_port_is_set(pcc, c
         intruder.sendto(telegram(1), ("127.0.0.1", link.bound.port))
         clock.advance(PERIOD_NS)
         assert receive(link, 1.0) is None
-        assert not link.write_command(measurements(1).stamp_ns, [1.0] * 4, 0, 0)   # nothing to answer
+        assert not link.write_command(measurements(1).stamp_ns, [1.0] * 4, 0, 0)  # nothing to answer
         assert link.counters.foreign_port == 1 and link.receiver.counters.received == 1
         assert "1 datagrams from another port" in link.status().message
     finally:
@@ -337,7 +373,7 @@ def test_frames_from_another_port_are_dropped_when_the_source_port_is_set(pcc, c
 
 
 def test_frames_from_another_address_are_dropped(link, pcc, clock):
-    intruder = other_sender("127.0.0.2")         # loopback answers the whole 127/8
+    intruder = other_sender("127.0.0.2")  # loopback answers the whole 127/8
     try:
         intruder.sendto(telegram(0), ("127.0.0.1", link.bound.port))
         assert receive(link, 1.0) is None and link.counters.foreign_address == 1
@@ -360,8 +396,12 @@ def frame_telegram(k: int, **fields) -> bytes:
 
 
 def test_non_finite_values_sent_as_valid_are_published_as_nan_and_counted(link, pcc, clock):
-    (sample,) = deliver(link, pcc, clock, [frame_telegram(0, motor_velocity=(math.inf, 1.0, 2.0, 3.0),
-                                                          acceleration=-math.inf, pitch=math.nan)])
+    (sample,) = deliver(
+        link,
+        pcc,
+        clock,
+        [frame_telegram(0, motor_velocity=(math.inf, 1.0, 2.0, 3.0), acceleration=-math.inf, pitch=math.nan)],
+    )
     m = sample.measurements
     assert math.isnan(m.motor_velocity[0]) and math.isnan(m.acceleration) and math.isnan(m.pitch)
     assert m.motor_velocity[1] == 1.0 and m.radar_speed == measurements(0).radar_speed
@@ -378,10 +418,14 @@ def test_an_out_of_range_notch_is_not_published(link, pcc, clock, notch):
 
 
 def test_a_repeated_or_older_sample_index_is_dropped_and_counted(link, pcc, clock):
-    later = 10 * PERIOD_NS                       # newer sample times throughout: only the index is wrong
-    datagrams = [frame_telegram(0), frame_telegram(1, sample_time_ns=later + 1),
-                 frame_telegram(2, sample_index=1, sample_time_ns=later + 2),
-                 frame_telegram(3, sample_index=0, sample_time_ns=later + 3), frame_telegram(4, sample_time_ns=later + 4)]
+    later = 10 * PERIOD_NS  # newer sample times throughout: only the index is wrong
+    datagrams = [
+        frame_telegram(0),
+        frame_telegram(1, sample_time_ns=later + 1),
+        frame_telegram(2, sample_index=1, sample_time_ns=later + 2),
+        frame_telegram(3, sample_index=0, sample_time_ns=later + 3),
+        frame_telegram(4, sample_time_ns=later + 4),
+    ]
     assert [s.sample_index for s in deliver(link, pcc, clock, datagrams)] == [0, 1, 4]
     assert link.counters.repeated_sample_index == 1 and link.counters.backwards_sample_index == 1
     message = link.status().message
@@ -427,7 +471,7 @@ def test_freshness_measures_against_the_offset_before_a_stall():
     # the bridge stalls 300 ms: the backlog arrives at once
     now = 1300 * PERIOD_NS
     verdicts = [fresh.check(k * PERIOD_NS, now) for k in range(1000, 1300)]
-    assert not any(verdicts[:200]) and all(verdicts[200:])     # 200: delayed 100 ms - 40 µs
+    assert not any(verdicts[:200]) and all(verdicts[200:])  # 200: delayed 100 ms - 40 µs
 
 
 def test_freshness_restarts_after_a_stale_stream_outlasts_the_timeout():
@@ -442,13 +486,16 @@ def test_freshness_restarts_after_a_stale_stream_outlasts_the_timeout():
 
 
 # ------------------------------------------------------------------ addresses
-@pytest.mark.parametrize(("text", "words"), [
-    ("udp://localhost:17224", "'localhost' is not an IPv4 address"),
-    ("udp://10.0.0.1:99999", "port 99999 is not in 1..65535"),
-    ("udp://10.0.0.1:ab", "port 'ab' is not a number"),
-    ("tcp://10.0.0.1:1", "is not udp://HOST:PORT"),
-    ("", "is not udp://HOST:PORT"),
-])
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        ("udp://localhost:17224", "'localhost' is not an IPv4 address"),
+        ("udp://10.0.0.1:99999", "port 99999 is not in 1..65535"),
+        ("udp://10.0.0.1:ab", "port 'ab' is not a number"),
+        ("tcp://10.0.0.1:1", "is not udp://HOST:PORT"),
+        ("", "is not udp://HOST:PORT"),
+    ],
+)
 def test_bad_endpoint_is_one_line(text, words):
     with pytest.raises(LinkError, match=words) as error:
         Endpoint.parse(text, "--pcc")
@@ -476,12 +523,12 @@ def test_bad_link_config_is_refused():
 # ------------------------------------------------------------------ loop stalls
 def test_an_absence_from_the_socket_longer_than_a_period_is_a_stall_and_its_kind_is_told(link, pcc, clock):
     deliver(link, pcc, clock, [telegram(0)])
-    clock.advance(PERIOD_NS // 2)                      # short: not a stall
+    clock.advance(PERIOD_NS // 2)  # short: not a stall
     receive(link, None)
-    clock.advance(30 * PERIOD_NS)                      # 30 ms away, and this thread hardly ran: descheduled
+    clock.advance(30 * PERIOD_NS)  # 30 ms away, and this thread hardly ran: descheduled
     receive(link, None)
     busy_until = time.thread_time_ns() + 3 * PERIOD_NS
-    while time.thread_time_ns() < busy_until:          # 3 ms of this thread's own work, in 2 ms of the clock
+    while time.thread_time_ns() < busy_until:  # 3 ms of this thread's own work, in 2 ms of the clock
         pass
     clock.advance(2 * PERIOD_NS)
     receive(link, None)
@@ -490,7 +537,7 @@ def test_an_absence_from_the_socket_longer_than_a_period_is_a_stall_and_its_kind
     assert summary["loop_stall_max_s"] == pytest.approx(0.030) and summary["loop_stall_max_cpu_s"] < 0.015
     status = link.status()
     assert status.values["loop_stalls"] == "2" and "2 loop stalls (1 descheduled by the OS)" in status.message
-    link.stop(lambda sample: None)                     # a stop (and what it waits) is no stall
+    link.stop(lambda sample: None)  # a stop (and what it waits) is no stall
     assert link.summary()["loop_stalls"] == 2
 
 
@@ -500,27 +547,43 @@ FUZZ_VALUES = np.array([math.inf, -math.inf, math.nan, 0.0, -0.0, 1e308, -1e308,
 
 def assert_published_as_valid_only_if_valid(measurements: Measurements, notch: int | None) -> None:
     """Every value is finite or the invalid marker NaN; a notch is within the contract's range or absent."""
-    values = np.concatenate([measurements.motor_velocity, measurements.motor_torque,
-                             [measurements.radar_speed, measurements.acceleration, measurements.pitch,
-                              measurements.pitch_rate]])
+    values = np.concatenate(
+        [
+            measurements.motor_velocity,
+            measurements.motor_torque,
+            [measurements.radar_speed, measurements.acceleration, measurements.pitch, measurements.pitch_rate],
+        ]
+    )
     assert not np.isinf(values).any(), values
     assert notch is None or NOTCH_MIN <= notch <= NOTCH_MAX, notch
 
 
 def fuzz_link():
-    return TrdpPort(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", 9), period_ns=10**6,
-                              timeout_ns=10**15), clock=lambda: 0)
+    return TrdpPort(
+        LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", 9), period_ns=10**6, timeout_ns=10**15),
+        clock=lambda: 0,
+    )
 
 
 def test_fuzz_every_validity_combination_with_random_field_values():
     rng = np.random.default_rng(21)
     link, sender = fuzz_link(), c.TelegramSender(c.SENSOR_FRAME_COM_ID)
     published = 0
-    for k, validity in enumerate(range(c.VALID_ALL + 1)):        # all 8192 combinations of the 13 bits
+    for k, validity in enumerate(range(c.VALID_ALL + 1)):  # all 8192 combinations of the 13 bits
         pick = FUZZ_VALUES[rng.integers(0, FUZZ_VALUES.size, 12)]
-        frame = c.SensorFrame(sample_time_ns=k + 1, sample_index=k, motor_velocity=pick[:4], motor_torque=pick[4:8],
-                              radar_speed=pick[8], radar_time_ns=k, acceleration=pick[9], pitch=pick[10],
-                              pitch_rate=pick[11], validity=validity, notch=int(rng.integers(0, 256)))
+        frame = c.SensorFrame(
+            sample_time_ns=k + 1,
+            sample_index=k,
+            motor_velocity=pick[:4],
+            motor_torque=pick[4:8],
+            radar_speed=pick[8],
+            radar_time_ns=k,
+            acceleration=pick[9],
+            pitch=pick[10],
+            pitch_rate=pick[11],
+            validity=validity,
+            notch=int(rng.integers(0, 256)),
+        )
         assert_published_as_valid_only_if_valid(*c.measurements_from_sensor_frame(frame))
         sample = link.accept([(sender.encode(c.encode_sensor_frame(frame)), ("127.0.0.1", 9), k)])
         assert sample is not None
@@ -535,10 +598,10 @@ def test_fuzz_random_datasets_and_datagrams():
     link, sender = fuzz_link(), c.TelegramSender(c.SENSOR_FRAME_COM_ID)
     for k in range(5000):
         dataset = bytearray(rng.integers(0, 256, c.SENSOR_FRAME_SIZE, dtype=np.uint8).tobytes())
-        struct.pack_into(">QQ", dataset, 0, k + 1, k)                 # growing sample time and index
+        struct.pack_into(">QQ", dataset, 0, k + 1, k)  # growing sample time and index
         assert_published_as_valid_only_if_valid(*c.measurements_from_sensor_frame(c.decode_sensor_frame(dataset)))
         noise = rng.integers(0, 256, int(rng.integers(0, 1600)), dtype=np.uint8).tobytes()
-        for datagram in (sender.encode(bytes(dataset)), noise):       # a well-framed random dataset; random bytes
+        for datagram in (sender.encode(bytes(dataset)), noise):  # a well-framed random dataset; random bytes
             sample = link.accept([(datagram, ("127.0.0.1", 9), k)])
             if sample is not None:
                 assert_published_as_valid_only_if_valid(sample.measurements, sample.notch)

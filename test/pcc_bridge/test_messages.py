@@ -26,8 +26,10 @@ def through_the_link(scenario, periods: int, fault: SensorFault = SensorFault())
     from loco_sim.faults import FaultInjector
 
     sim, clock = Simulator(scenario), FakeClock()
-    link = TrdpPort(LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", 9),
-                              period_ns=scenario_period(scenario)), clock=clock)
+    link = TrdpPort(
+        LinkConfig(local=Endpoint("127.0.0.1", 0), pcc=Endpoint("127.0.0.1", 9), period_ns=scenario_period(scenario)),
+        clock=clock,
+    )
     sender, builder = c.TelegramSender(c.SENSOR_FRAME_COM_ID), SampleMessages(scenario)
     faults = FaultInjector(fault) if fault.kind != "none" else None
     out = []
@@ -50,10 +52,17 @@ def scenario_period(scenario) -> int:
     return int(round(1e9 / scenario.pcc_rate_hz))
 
 
-@pytest.mark.ros      # SimFrames builds its notch message with the rclpy class
-@pytest.mark.parametrize("fault", [SensorFault(), SensorFault("radar_silent", 0.005, 0.03),
-                                   SensorFault("motor_nan", 0.002, 0.004), SensorFault("imu_nan", 0.0, 0.003)],
-                         ids=["no_fault", "radar_silent", "motor_nan", "imu_nan"])
+@pytest.mark.ros  # SimFrames builds its notch message with the rclpy class
+@pytest.mark.parametrize(
+    "fault",
+    [
+        SensorFault(),
+        SensorFault("radar_silent", 0.005, 0.03),
+        SensorFault("motor_nan", 0.002, 0.004),
+        SensorFault("imu_nan", 0.0, 0.003),
+    ],
+    ids=["no_fault", "radar_silent", "motor_nan", "imu_nan"],
+)
 def test_same_topics_order_and_cdr_as_the_sim_node(fault):
     from loco_bag.cdr import to_cdr
     from loco_sim.port import SimPlant
@@ -66,7 +75,7 @@ def test_same_topics_order_and_cdr_as_the_sim_node(fault):
     for k, (stamp, messages) in enumerate(bridged):
         frame = frames.frame(plant.sample())
         expected = [(topic, data) for topic, data in frame.messages if topic != "sim/ground_truth"]
-        if frame.notch is not None:     # the CDR rclpy gives the same NotchCommand
+        if frame.notch is not None:  # the CDR rclpy gives the same NotchCommand
             from loco_core import messages as m
             from loco_ros.node_helpers import rclpy_types
 
@@ -92,18 +101,22 @@ def test_radar_published_on_its_own_stamp_once_per_radar_sample(tmp_path):
     import yaml
 
     data = yaml.safe_load(SEC5_6.read_text())
-    data["radar_rate_hz"] = 100.0                      # the radar slower than the PCC: frames repeat its sample
+    data["radar_rate_hz"] = 100.0  # the radar slower than the PCC: frames repeat its sample
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(data))
     scenario = load_scenario(tmp_path / "s.yaml")
     every = int(round(scenario.pcc_rate_hz / scenario.radar_rate_hz))
     assert every == 10
     bridged = through_the_link(scenario, 3 * every + 1)
-    radar = [(stamp, from_cdr(data, "geometry_msgs/msg/TwistWithCovarianceStamped"))
-             for stamp, messages in bridged for topic, data in messages if topic == "radar/ground_speed"]
+    radar = [
+        (stamp, from_cdr(data, "geometry_msgs/msg/TwistWithCovarianceStamped"))
+        for stamp, messages in bridged
+        for topic, data in messages
+        if topic == "radar/ground_speed"
+    ]
     assert [stamp for stamp, _ in radar] == [k * every * scenario_period(scenario) for k in range(4)]
     for stamp, msg in radar:
         assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == stamp and msg.header.frame_id == "radar_link"
-        assert msg.twist.covariance[0] == pytest.approx(scenario.noise.radar_speed_mps ** 2)
+        assert msg.twist.covariance[0] == pytest.approx(scenario.noise.radar_speed_mps**2)
     topics = [[t for t, _ in messages] for _, messages in bridged]
     assert topics[0] == ["notch", "radar/ground_speed", "imu", "motor_feedback"]
     assert topics[1] == ["imu", "motor_feedback"]

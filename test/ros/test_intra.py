@@ -40,26 +40,26 @@ def test_a_local_sample_reaches_the_subscriber_with_its_qos_depth(bus_nodes):
     bus, (pub_node, sub_node) = bus_nodes
     pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
     latest, stream = [], []
-    rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", latest.append)          # keep last 1
-    rc.subscription(sub_node, JOINT_STATE, "motor_feedback", stream.append)                 # stream: 1000
+    rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", latest.append)  # keep last 1
+    rc.subscription(sub_node, JOINT_STATE, "motor_feedback", stream.append)  # stream: 1000
     for k in range(3):
         pub.publish(_frame(k))
-    assert latest == [] and stream == []                       # delivered by the loop, not inside publish
+    assert latest == [] and stream == []  # delivered by the loop, not inside publish
     bus.run()
-    assert _stamps(latest) == [2_000_000]                      # the newest only, as a LATEST reader takes it
-    assert _stamps(stream) == [0, 1_000_000, 2_000_000]        # all of them, in order
+    assert _stamps(latest) == [2_000_000]  # the newest only, as a LATEST reader takes it
+    assert _stamps(stream) == [0, 1_000_000, 2_000_000]  # all of them, in order
 
 
 def test_no_dds_reader_for_a_topic_published_in_the_process(bus_nodes):
     bus, (pub_node, sub_node) = bus_nodes
     early = rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", lambda msg: None)
-    assert early.dds is not None                               # nothing local yet: outside publishers are heard
+    assert early.dds is not None  # nothing local yet: outside publishers are heard
     pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
     late = rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", lambda msg: None)
-    assert early.dds is None and late.dds is None              # no DDS copy of the local samples
+    assert early.dds is None and late.dds is None  # no DDS copy of the local samples
     assert pub.get_subscription_count() == 2 and late.get_publisher_count() == 1
     pub.publish(_frame(0))
-    assert not bus.outbound                                    # no outside subscriber: no DDS write
+    assert not bus.outbound  # no outside subscriber: no DDS write
 
 
 def test_an_outside_subscriber_gets_the_sample_over_dds(bus_nodes, ros_domain_id):
@@ -80,11 +80,11 @@ def test_an_outside_subscriber_gets_the_sample_over_dds(bus_nodes, ros_domain_id
         deadline = time.monotonic() + 10.0
         while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
             time.sleep(0.01)
-        pub._counted_at = -intra.SUBSCRIBER_COUNT_TTL_NS          # recount now, not after the TTL
+        pub._counted_at = -intra.SUBSCRIBER_COUNT_TTL_NS  # recount now, not after the TTL
         local = []
         rc.stream_subscription(bus_nodes[1][1], JOINT_STATE, "motor_feedback", local.append)
         pub.publish(_frame(7))
-        assert len(bus.outbound) == 1 and not received          # the DDS write waits for the local work
+        assert len(bus.outbound) == 1 and not received  # the DDS write waits for the local work
         bus.run()
         assert _stamps(local) == [7_000_000] and not bus.outbound
         while not received and time.monotonic() < deadline:
@@ -106,15 +106,16 @@ def test_a_latched_sample_reaches_a_later_local_subscription(bus_nodes):
     received = []
     rc.subscription(sub_node, "std_msgs/msg/String", "scenario", received.append)
     bus.run()
-    assert [msg.data for msg in received] == ["current"]       # transient local, keep last 1
+    assert [msg.data for msg in received] == ["current"]  # transient local, keep last 1
 
 
 def test_background_subscriptions_wait_for_the_foreground(bus_nodes):
     bus, (pub_node, sub_node) = bus_nodes
     pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
     order = []
-    rc.subscription(sub_node, JOINT_STATE, "motor_feedback", lambda data: order.append("recorder"), raw=True,
-                    background=True)
+    rc.subscription(
+        sub_node, JOINT_STATE, "motor_feedback", lambda data: order.append("recorder"), raw=True, background=True
+    )
     rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", lambda msg: order.append("estimator"))
     pub.publish(_frame(0))
     pub.publish(_frame(1))
@@ -154,20 +155,21 @@ def test_local_subscriptions_of_a_sample_share_one_decoded_message(bus_nodes):
     for k in range(2):
         pub.publish(_frame(k))
         bus.run()
-    assert [a is b for a, b in zip(first, second)] == [True, True]     # decoded once per sample
+    assert [a is b for a, b in zip(first, second)] == [True, True]  # decoded once per sample
     assert _stamps(first) == _stamps(second) == [0, 1_000_000]
-    assert not first[1].velocity.flags.writeable                       # nobody can change it under the other
+    assert not first[1].velocity.flags.writeable  # nobody can change it under the other
 
 
 def test_a_due_call_at_goes_before_the_background_samples(bus_nodes):
     bus, (pub_node, sub_node) = bus_nodes
     pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
     order = []
-    rc.subscription(sub_node, JOINT_STATE, "motor_feedback", lambda data: order.append("recorded"), raw=True,
-                    background=True)                                 # as the composed recorder's
+    rc.subscription(
+        sub_node, JOINT_STATE, "motor_feedback", lambda data: order.append("recorded"), raw=True, background=True
+    )  # as the composed recorder's
     for k in range(3):
         pub.publish(_frame(k))
-    bus.call_at(time.perf_counter_ns(), lambda: order.append("tick"))   # due now: the PCC tick
+    bus.call_at(time.perf_counter_ns(), lambda: order.append("tick"))  # due now: the PCC tick
     bus.run()
     assert order == ["tick", "recorded", "recorded", "recorded"]
 
@@ -184,10 +186,11 @@ def test_local_delivery_ignores_reliability_where_dds_would_not_match(bus_nodes)
 
     bus, (pub_node, sub_node) = bus_nodes
     best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
-    pub = rc.local_publisher(pub_node, pub_node.create_publisher(rc.rclpy_types(JOINT_STATE), "motor_feedback",
-                                                                 best_effort))
+    pub = rc.local_publisher(
+        pub_node, pub_node.create_publisher(rc.rclpy_types(JOINT_STATE), "motor_feedback", best_effort)
+    )
     received = []
-    rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", received.append)    # reliable, the topic's
+    rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", received.append)  # reliable, the topic's
     pub.publish(_frame(3))
     bus.run()
     assert _stamps(received) == [3_000_000]
@@ -200,6 +203,6 @@ def test_other_processes_are_heard_again_once_the_last_local_publisher_goes(bus_
     sub = rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", lambda msg: None)
     assert sub.dds is None
     pub_node.destroy_publisher(intra.release(first))
-    assert sub.dds is None                                     # one local publisher is left
+    assert sub.dds is None  # one local publisher is left
     pub_node.destroy_publisher(intra.release(second))
     assert sub.dds is not None and sub.get_publisher_count() == 0

@@ -21,8 +21,11 @@ def _node_and_inputs(context):
 
 def test_a_sample_arrives_decoded_with_the_rclpy_field_names(rclpy_context):
     node, deliver, received = _node_and_inputs(rclpy_context)
-    sample = Measurements(stamp_ns=1_500_000_000, motor_velocity=np.array([1.0, 2.0, 3.0, 4.0]),
-                          motor_torque=np.array([10.0, 20.0, 30.0, 40.0]))
+    sample = Measurements(
+        stamp_ns=1_500_000_000,
+        motor_velocity=np.array([1.0, 2.0, 3.0, 4.0]),
+        motor_torque=np.array([10.0, 20.0, 30.0, 40.0]),
+    )
     deliver(to_cdr(m.motor_feedback_msg(wire_types, sample)))
     assert len(received) == 1
     velocity, effort = m.motor_feedback_arrays(received[0])
@@ -34,8 +37,8 @@ def test_a_sample_arrives_decoded_with_the_rclpy_field_names(rclpy_context):
 
 def test_an_undecodable_payload_is_dropped_and_counted(rclpy_context):
     node, deliver, received = _node_and_inputs(rclpy_context)
-    deliver(b"\x00\x01\x00\x00\x07")          # a CDR header and one stray byte
-    deliver(None)                             # a sample replaced before it was taken (depth 1)
+    deliver(b"\x00\x01\x00\x00\x07")  # a CDR header and one stray byte
+    deliver(None)  # a sample replaced before it was taken (depth 1)
     assert received == [] and node.undecodable == 1
     assert getattr(node, "fatal_error", None) is None
     node.destroy_node()

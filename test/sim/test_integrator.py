@@ -57,8 +57,9 @@ def slipping_start(model):
     gravity = model.gravity_vector(env.rail_angle)
     x, ref = x0, []
     for command in commands:
-        sol = solve_ivp(lambda t, y: model.derivative(y, command, env, gravity), (0.0, DT), x,
-                        method="Radau", rtol=1e-8, atol=1e-9)
+        sol = solve_ivp(
+            lambda t, y: model.derivative(y, command, env, gravity), (0.0, DT), x, method="Radau", rtol=1e-8, atol=1e-9
+        )
         x = sol.y[:, -1]
         ref.append(x)
     return env, x0, commands, np.array(ref)
@@ -69,16 +70,18 @@ def test_slipping_start_matches_radau(model, slipping_start):
     X = _run(model, x0, env, commands, substeps=1)
     deviation = np.abs(_surface_velocities(model, X) - _surface_velocities(model, ref))
     slip = _surface_velocities(model, X)[:, 1:] - X[:, [v_index(f"x_W{a}") for a in AXLES for _ in (0, 1)]]
-    assert slip.max() > 0.1      # beyond the peak (v_s,peak = lambda_peak v < 0.01 m/s here): unstable slip
+    assert slip.max() > 0.1  # beyond the peak (v_s,peak = lambda_peak v < 0.01 m/s here): unstable slip
     assert deviation.max() <= VELOCITY_TOLERANCE
-    assert deviation[:, 0].max() <= VELOCITY_TOLERANCE / 10   # the locomotive velocity is far closer
+    assert deviation[:, 0].max() <= VELOCITY_TOLERANCE / 10  # the locomotive velocity is far closer
 
 
 def test_error_falls_with_the_step(model, slipping_start):
     """First order in the contact forces' variation: halving h at least nearly halves the error."""
     env, x0, commands, ref = slipping_start
-    errors = [np.abs(_surface_velocities(model, _run(model, x0, env, commands, n)) - _surface_velocities(model, ref)).max()
-              for n in (1, 2, 4)]
+    errors = [
+        np.abs(_surface_velocities(model, _run(model, x0, env, commands, n)) - _surface_velocities(model, ref)).max()
+        for n in (1, 2, 4)
+    ]
     assert errors[0] / errors[1] > 1.8 and errors[1] / errors[2] > 1.8, errors
 
 
@@ -86,10 +89,10 @@ def test_linear_dynamics_are_exact_no_numerical_damping():
     """With the contact forces switched off, a twisted wheelset rings at its torsional modes; the
     integrator must reproduce expm exactly (no numerical damping of the 61/75/561 Hz modes)."""
     model = TrainModel(load_parameters())
-    model.B_F = np.zeros_like(model.B_F)                  # wheels on ice: no contact force acts
+    model.B_F = np.zeros_like(model.B_F)  # wheels on ice: no contact force acts
     env = Environment(0.0, "dry")
     x0 = model.initial_state(0.0, env)
-    x0[q_index("theta_L11")] += 1e-4                      # twist the left wheel against the gear wheel
+    x0[q_index("theta_L11")] += 1e-4  # twist the left wheel against the gear wheel
     steps = 200
     X = _run(model, x0, env, [np.zeros(4)] * steps, substeps=1)
     b = model.gravity_vector(0.0)
@@ -100,4 +103,4 @@ def test_linear_dynamics_are_exact_no_numerical_damping():
     exact = scipy.linalg.expm(aug * DT * steps) @ np.append(x0, 1.0)
     i = v_index("theta_L11")
     np.testing.assert_allclose(X[-1, i], exact[i], rtol=1e-6, atol=1e-9)
-    assert abs(X[:, i]).max() > 1e-3                       # it does ring (rad/s)
+    assert abs(X[:, i]).max() > 1e-3  # it does ring (rad/s)

@@ -64,13 +64,21 @@ def test_longitudinal_momentum_balance(model):
     rng = np.random.default_rng(11)
     x = model.initial_state(3.0, env)
     x[[q_index(n) for n in ("x_B1", "x_W11", "x_W22", "z_V", "theta_B2")]] += rng.normal(scale=1e-4, size=5)
-    x[v_index("theta_L11")] += 0.5 / p.geometry.r          # wheelset 11 slipping
+    x[v_index("theta_L11")] += 0.5 / p.geometry.r  # wheelset 11 slipping
     x[v_index("theta_R22")] += 0.1 / p.geometry.r
     x[q_index("theta_V")] = 0.0
     x[TORQUE] = 4000.0
     dx = model.derivative(x, np.full(4, 4000.0), env)
     m = p.masses
-    masses = {"x_V": m.m_V, "x_B1": m.m_B1, "x_B2": m.m_B2, "x_W11": m.m_W, "x_W12": m.m_W, "x_W21": m.m_W, "x_W22": m.m_W}
+    masses = {
+        "x_V": m.m_V,
+        "x_B1": m.m_B1,
+        "x_B2": m.m_B2,
+        "x_W11": m.m_W,
+        "x_W12": m.m_W,
+        "x_W21": m.m_W,
+        "x_W22": m.m_W,
+    }
     momentum_rate = sum(mass * dx[v_index(n)] for n, mass in masses.items()) + p.wagons.m_W * dx[V_WAG]
     forces, _ = model.contact_forces(model.observe @ x, env, with_slope=False)
     total_mass = m.locomotive + p.wagons.m_W
@@ -80,8 +88,9 @@ def test_longitudinal_momentum_balance(model):
 
 def test_standstill_start_does_not_blow_up(scenario_factory):
     """Full notch from rest on dry rail: the slip-ratio regularisation keeps everything finite and bounded."""
-    sim = Simulator(scenario_factory(duration_s=2.0, notch=[{"t": 0.0, "notch": 8}],
-                                     adhesion=[{"t": 0.0, "level": "dry"}]))
+    sim = Simulator(
+        scenario_factory(duration_s=2.0, notch=[{"t": 0.0, "notch": 8}], adhesion=[{"t": 0.0, "level": "dry"}])
+    )
     p = sim.params
     while not sim.finished:
         m = sim.measure()
@@ -102,9 +111,10 @@ def test_davis_resistance_is_3_50_with_the_seeds_constants(model, v):
     n = w.n_axles
     m_a = w.m_W / n
     v_kmh = 3.6 * v
-    expected = w.m_W / 1000.0 * rr.K_a * (2.943 + 89000.0 / m_a + 0.0305 * v_kmh
-                                          + 1718.0 * rr.k_ad * v_kmh**2 / (m_a * n))
-    assert model.davis_resistance(v) == pytest.approx(expected, rel=1e-6)   # tanh(v / 0.01 m/s) = 1 here
+    expected = (
+        w.m_W / 1000.0 * rr.K_a * (2.943 + 89000.0 / m_a + 0.0305 * v_kmh + 1718.0 * rr.k_ad * v_kmh**2 / (m_a * n))
+    )
+    assert model.davis_resistance(v) == pytest.approx(expected, rel=1e-6)  # tanh(v / 0.01 m/s) = 1 here
     assert model.davis_resistance(-v) == pytest.approx(-expected, rel=1e-6)
     assert model.davis_resistance(0.0) == 0.0
     if v == 10.0:

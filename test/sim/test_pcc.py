@@ -12,10 +12,10 @@ from loco_core.params import CONFIG_DIR, load_parameters
 from loco_core.traction import max_motor_torque
 from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, PccConfig, PccSupervisor, command_problem
 
-PERIOD_NS = 1_000_000                       # 1 kHz
+PERIOD_NS = 1_000_000  # 1 kHz
 CEILING = 5000.0
 WATCHDOG = 5
-RAMP_S = 0.010                              # 10 periods
+RAMP_S = 0.010  # 10 periods
 TORQUE = np.array([1000.0, 1100.0, 1200.0, 1300.0])
 
 
@@ -29,7 +29,8 @@ def stamp(k: int) -> int:
 
 
 def run_periods(pcc: PccSupervisor, commands: dict[int, np.ndarray], periods: int, *, late: set[int] = frozenset()):
-    """Lock-step-like periods with deadlines: the command of period k arrives before (or, if late, after) its deadline."""
+    """Lock-step-like periods with deadlines: the command of period k arrives before (or, if late, after) its
+    deadline."""
     outcomes = []
     for k in range(periods):
         deadline = stamp(k) + PERIOD_NS
@@ -55,10 +56,10 @@ def test_valid_on_time_commands_are_applied_as_they_are():
 def test_missing_commands_hold_the_last_valid_torque_then_ramp_to_zero_after_the_watchdog():
     pcc = supervisor()
     outcomes = run_periods(pcc, {0: TORQUE, 1: TORQUE}, 30)
-    for k in range(2, 2 + WATCHDOG - 1):            # held while the watchdog counts
+    for k in range(2, 2 + WATCHDOG - 1):  # held while the watchdog counts
         np.testing.assert_array_equal(outcomes[k].torque, TORQUE)
         assert not outcomes[k].fallback
-    first = 2 + WATCHDOG - 1                         # the WATCHDOG-th period without a command
+    first = 2 + WATCHDOG - 1  # the WATCHDOG-th period without a command
     assert outcomes[first].fallback and outcomes[first].entered_fallback
     assert not outcomes[first - 1].fallback
     ramp_periods = round(RAMP_S * 1e9 / PERIOD_NS)
@@ -73,21 +74,27 @@ def test_missing_commands_hold_the_last_valid_torque_then_ramp_to_zero_after_the
 def test_a_late_command_counts_as_missed_and_is_not_applied():
     pcc = supervisor()
     outcomes = run_periods(pcc, {0: TORQUE, 1: 2 * TORQUE}, 2, late={1})
-    np.testing.assert_array_equal(outcomes[1].torque, TORQUE)       # held: the late one is not applied
+    np.testing.assert_array_equal(outcomes[1].torque, TORQUE)  # held: the late one is not applied
     assert not outcomes[1].valid_command and pcc.counters.deadline_misses == 1
-    assert pcc.summary()["latency_s"]["count"] == 2                 # its latency is still measured
+    assert pcc.summary()["latency_s"]["count"] == 2  # its latency is still measured
 
 
 def test_lockstep_without_deadline_applies_whatever_came_in():
     pcc = supervisor()
-    pcc.receive(stamp(0), TORQUE, 10**12)                           # however late: no deadline
+    pcc.receive(stamp(0), TORQUE, 10**12)  # however late: no deadline
     np.testing.assert_array_equal(pcc.close_period(stamp(0)).torque, TORQUE)
 
 
-@pytest.mark.parametrize("bad", [
-    [math.nan, 0.0, 0.0, 0.0], [0.0, math.inf, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0],
-    [CEILING * 1.001, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        [math.nan, 0.0, 0.0, 0.0],
+        [0.0, math.inf, 0.0, 0.0],
+        [-1.0, 0.0, 0.0, 0.0],
+        [CEILING * 1.001, 0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.0],
+    ],
+)
 def test_an_invalid_command_is_rejected_and_the_last_valid_torque_held(bad):
     pcc = supervisor()
     outcomes = run_periods(pcc, {0: TORQUE, 1: np.array(bad)}, 2)

@@ -60,7 +60,7 @@ def test_rear_wheelset_slips_least_and_carries_most(run):
     _, data = run
     max_slip = data["slip_velocity"].max(axis=0)
     assert np.argmin(max_slip) == 3
-    assert np.all(np.diff(max_slip) < 0)          # the slip falls from the front to the rear
+    assert np.all(np.diff(max_slip) < 0)  # the slip falls from the front to the rear
     assert np.argmax(data["normal_force"].mean(axis=0)) == 3
 
 

@@ -46,7 +46,7 @@ def test_noise_free_sensors_read_the_truth(scenario_factory):
         np.testing.assert_array_equal(m.motor_velocity, truth.motor_velocity)
         np.testing.assert_array_equal(m.motor_torque, truth.motor_torque)
         assert m.pitch == pytest.approx(truth.rail_angle + truth.body_pitch - level, abs=1e-15)
-    assert truth.acceleration > 0.0        # it was driving up the grade (rolling back: -0.17 m/s^2)
+    assert truth.acceleration > 0.0  # it was driving up the grade (rolling back: -0.17 m/s^2)
 
 
 def test_noise_has_the_scenarios_standard_deviations(scenario_factory):
@@ -74,8 +74,9 @@ def test_truth_slip_ratio_is_over_the_wheelsets_own_speed(scenario_factory):
         pass
     v_wheelset = truth.wheel_surface_velocity - truth.slip_velocity
     assert np.all(truth.slip_velocity > 2.0 * v_wheelset)
-    np.testing.assert_allclose(truth.slip_ratio, truth.slip_velocity / np.sqrt(v_wheelset**2 + V_REGULARISATION**2),
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        truth.slip_ratio, truth.slip_velocity / np.sqrt(v_wheelset**2 + V_REGULARISATION**2), rtol=1e-12
+    )
 
 
 def test_truth_adhesion_force_is_both_wheels_contact_forces(scenario_factory):
@@ -93,7 +94,7 @@ def test_truth_adhesion_force_is_both_wheels_contact_forces(scenario_factory):
         forces, _ = model.contact_forces(observed, sim.environment(), with_slope=False)
         np.testing.assert_allclose(truth.adhesion_force, forces[0:8:2] + forces[1:8:2], rtol=1e-12)
         differs = max(differs, float(np.max(np.abs(forces[0:8:2] - forces[1:8:2]))))
-    assert differs > 1.0          # N: the check saw unequal left and right forces
+    assert differs > 1.0  # N: the check saw unequal left and right forces
 
 
 def test_each_noise_sample_is_the_next_draw_of_the_seeded_stream(scenario_factory):

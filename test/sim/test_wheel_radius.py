@@ -48,17 +48,19 @@ def test_a_uniform_error_equals_a_larger_nominal_radius():
     e = 0.01
     worn = _scenario(wheel_radius_error=[e] * 4, initial_velocity_mps=5.0)
     nominal_params = worn.parameters()
-    bigger = dataclasses.replace(nominal_params, wheel_radius_error=(0.0,) * 4,
-                                 geometry=dataclasses.replace(nominal_params.geometry,
-                                                              r=nominal_params.geometry.r * (1 + e)))
-    a = _drive(Simulator(worn), 600, 6000.0)          # 0.6 s, enough torque to creep into the nonlinear range
+    bigger = dataclasses.replace(
+        nominal_params,
+        wheel_radius_error=(0.0,) * 4,
+        geometry=dataclasses.replace(nominal_params.geometry, r=nominal_params.geometry.r * (1 + e)),
+    )
+    a = _drive(Simulator(worn), 600, 6000.0)  # 0.6 s, enough torque to creep into the nonlinear range
     b = _drive(Simulator(worn, params=bigger), 600, 6000.0)
     for ta, tb in zip(a, b):
         for name in ("velocity", "motor_velocity", "slip_velocity", "wheel_surface_velocity"):
             assert np.allclose(getattr(ta, name), getattr(tb, name), rtol=1e-9, atol=1e-9), name
         assert np.allclose(ta.adhesion_force, tb.adhesion_force, rtol=1e-7, atol=1e-4)
         assert np.allclose(ta.wheel_left_velocity, (1 + e) * tb.wheel_left_velocity, rtol=1e-9, atol=1e-9)
-    assert np.max(np.abs([t.slip_velocity for t in a])) > 1e-3    # the contact did work
+    assert np.max(np.abs([t.slip_velocity for t in a])) > 1e-3  # the contact did work
 
 
 def test_one_worn_wheelset_rolls_with_a_faster_motor():
@@ -84,9 +86,15 @@ def test_the_estimator_keeps_the_nominal_radius():
     e = 0.01
     bias = {}
     for error in (0.0, e):
-        sc = _scenario(wheel_radius_error=[error] * 4, duration_s=1.0, initial_velocity_mps=5.0,
-                       notch=[{"t": 0.0, "notch": 3}], adhesion=[{"t": 0.0, "level": "dry"}],
-                       controller={"kind": "none"}, estimator={"kind": "simplified"})
+        sc = _scenario(
+            wheel_radius_error=[error] * 4,
+            duration_s=1.0,
+            initial_velocity_mps=5.0,
+            notch=[{"t": 0.0, "notch": 3}],
+            adhesion=[{"t": 0.0, "level": "dry"}],
+            controller={"kind": "none"},
+            estimator={"kind": "simplified"},
+        )
         rec = OfflineLoop(sc).run()
         tail = slice(500, None)
         true_surface = np.array([t.wheel_surface_velocity for t in rec.truths])[tail]

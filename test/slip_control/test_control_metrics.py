@@ -26,16 +26,24 @@ def _run(params, tables):
     names = np.where(t < 2.0, "low", "very_low")
     mu = np.array([float(by_level[nm].adhesion_coefficient_at(q, lam_i, 10.0)) for nm, lam_i in zip(names, lam)])
     truth = {
-        "time": t, "velocity": v, "slip_ratio": slip_ratio, "slip_velocity": slip_ratio * 10.0,
-        "adhesion_force": np.repeat((mu * 2 * q)[:, None], 4, axis=1), "normal_force": np.full((n, 4), 2 * q),
+        "time": t,
+        "velocity": v,
+        "slip_ratio": slip_ratio,
+        "slip_velocity": slip_ratio * 10.0,
+        "adhesion_force": np.repeat((mu * 2 * q)[:, None], 4, axis=1),
+        "normal_force": np.full((n, 4), 2 * q),
         "wheel_left_velocity": np.full((n, 4), 16.0) + 0.01 * np.sin(2 * np.pi * 60 * t)[:, None],
         "wheel_right_velocity": np.full((n, 4), 16.0) - 0.01 * np.sin(2 * np.pi * 60 * t)[:, None],
         "adhesion_level": level,
     }
     reference = np.where(t < 2.0, lam_low, 1.05 * lam_vl)
     detected = np.where(t < 2.3, LEVEL_CODES["low"], LEVEL_CODES["very_low"])
-    command = {"torque_setpoint": np.zeros((n, 4)), "reaction_torque": np.zeros(n),
-               "slip_ratio_reference": reference, "detected_level": detected}
+    command = {
+        "torque_setpoint": np.zeros((n, 4)),
+        "reaction_torque": np.zeros(n),
+        "slip_ratio_reference": reference,
+        "detected_level": detected,
+    }
     return t, truth, command, mu, lam_vl
 
 

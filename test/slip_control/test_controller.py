@@ -6,8 +6,17 @@ import numpy as np
 import pytest
 
 from loco_core.polach import curves
-from loco_core.signals import (FAULT_ESTIMATE_INVALID, FAULT_INPUT_NAN, FAULT_INPUT_OUT_OF_RANGE, LEVEL_CODES, MODE_FALLBACK,
-                               STATUS_NOT_CONVERGED, STATUS_RADAR_STALE, FAULT_ESTIMATE_STALE, Estimate)
+from loco_core.signals import (
+    FAULT_ESTIMATE_INVALID,
+    FAULT_INPUT_NAN,
+    FAULT_INPUT_OUT_OF_RANGE,
+    LEVEL_CODES,
+    MODE_FALLBACK,
+    STATUS_NOT_CONVERGED,
+    STATUS_RADAR_STALE,
+    FAULT_ESTIMATE_STALE,
+    Estimate,
+)
 from loco_core.traction import torque_setpoint
 from loco_slip_control.controller import KINDS, ControllerConfig, SlipController, make_controller
 from loco_slip_control.reference import static_wheel_load
@@ -17,14 +26,24 @@ DT = 1e-3
 
 @pytest.fixture(scope="module")
 def controllers(params, tables):
-    return {kind: (lambda k=kind: make_controller(params, DT, ControllerConfig(kind=k), tables=tables)) for kind in KINDS}
+    return {
+        kind: (lambda k=kind: make_controller(params, DT, ControllerConfig(kind=k), tables=tables)) for kind in KINDS
+    }
 
 
 def _estimate(params, v=10.0, lam22=0.03, mu=0.05, status=0):
     q0 = static_wheel_load(params)
-    return Estimate(stamp_ns=123, velocity=v, acceleration=0.2, normal_force=np.full(4, 2 * q0),
-                    adhesion_coefficient=np.full(4, mu), slip_ratio=np.array([0.01, 0.01, 0.01, lam22]),
-                    adhesion_force=np.full(4, mu * 2 * q0), wheel_surface_velocity=np.full(4, v), status=status)
+    return Estimate(
+        stamp_ns=123,
+        velocity=v,
+        acceleration=0.2,
+        normal_force=np.full(4, 2 * q0),
+        adhesion_coefficient=np.full(4, mu),
+        slip_ratio=np.array([0.01, 0.01, 0.01, lam22]),
+        adhesion_force=np.full(4, mu * 2 * q0),
+        wheel_surface_velocity=np.full(4, v),
+        status=status,
+    )
 
 
 def _omega(params, v, lam):
@@ -92,12 +111,12 @@ def test_non_finite_inputs_give_a_finite_command_within_limits(params, controlle
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("bad_notch", [9, 255, -1, 4.5, float("nan"), float("inf")])
 def test_an_invalid_notch_holds_the_last_valid_one_never_a_higher(params, controllers, kind, bad_notch):
-    ctrl, twin = controllers[kind](), controllers[kind]()        # twin: the notch stays at 5
+    ctrl, twin = controllers[kind](), controllers[kind]()  # twin: the notch stays at 5
     omega = _omega(params, 10.0, [0.01, 0.01, 0.01, 0.01])
     for _ in range(50):
         ctrl.step(_estimate(params, lam22=0.01), omega, np.zeros(4), 5)
         twin.step(_estimate(params, lam22=0.01), omega, np.zeros(4), 5)
-    limit = torque_setpoint(5, omega, params.traction, params.geometry)      # the last valid notch's T*
+    limit = torque_setpoint(5, omega, params.traction, params.geometry)  # the last valid notch's T*
     for _ in range(50):
         cmd = ctrl.step(_estimate(params, lam22=0.01), omega, np.zeros(4), bad_notch)
         held = twin.step(_estimate(params, lam22=0.01), omega, np.zeros(4), 5)
@@ -199,8 +218,14 @@ def _one_wheelset_loop(params, ctrl, level, seconds=6.0, v=10.0):
         lam = (w * r - v) / v
         mu = curve.adhesion_coefficient_at(q, lam, v)
         f_a = mu * 2 * q
-        est = Estimate(stamp_ns=k, velocity=v, normal_force=np.full(4, 2 * q), adhesion_coefficient=mu,
-                       slip_ratio=lam, adhesion_force=f_a)
+        est = Estimate(
+            stamp_ns=k,
+            velocity=v,
+            normal_force=np.full(4, 2 * q),
+            adhesion_coefficient=mu,
+            slip_ratio=lam,
+            adhesion_force=f_a,
+        )
         cmd = ctrl.step(est, w * R, t_m, 8)
         t_m += DT / params.traction.tau_M * (cmd.torque_setpoint - t_m)
         w += DT * (R * t_m - r * f_a) / J

@@ -39,8 +39,9 @@ def test_geared_option_scales_exactly_the_housing_terms_by_R(params, models):
     torque_columns = np.zeros(N_STATES, dtype=bool)
     torque_columns[TORQUE] = True
     rows = [v_index(name) for name in ("z_B1", "z_B2", "theta_B1", "theta_B2")]
-    np.testing.assert_allclose(geared.A[np.ix_(rows, torque_columns)], R * seed.A[np.ix_(rows, torque_columns)],
-                               rtol=1e-14)
+    np.testing.assert_allclose(
+        geared.A[np.ix_(rows, torque_columns)], R * seed.A[np.ix_(rows, torque_columns)], rtol=1e-14
+    )
     np.testing.assert_allclose(geared.normal_rows[:, TORQUE], R * seed.normal_rows[:, TORQUE], rtol=1e-14)
     # nothing else moves: the motor's own row (3.23c), the lag (3.39), every other column
     other = np.ones_like(seed.A, dtype=bool)

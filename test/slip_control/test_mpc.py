@@ -33,8 +33,9 @@ def test_reduced_model_is_the_rigid_wheelset_with_the_motor_lag(params, model):
     """Continuous model of the docstring, scaled by v_smax and T_Mmax, discretised by ZOH."""
     k, tau = rigid_body_gain(params), params.traction.tau_M
     t_max = max_motor_torque(params.traction, params.geometry)
-    sys = control.c2d(control.ss([[0.0, k * t_max / V_SMAX], [0.0, -1.0 / tau]], [[0.0], [1.0 / tau]],
-                                 np.eye(2), 0.0), DT, "zoh")
+    sys = control.c2d(
+        control.ss([[0.0, k * t_max / V_SMAX], [0.0, -1.0 / tau]], [[0.0], [1.0 / tau]], np.eye(2), 0.0), DT, "zoh"
+    )
     np.testing.assert_allclose(model.A, sys.A, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(model.B, sys.B, rtol=1e-12, atol=1e-15)
 
@@ -51,7 +52,7 @@ def test_unconstrained_first_move_is_the_lq_feedback(params, horizon):
     model = mpc.mpc_model(params, DT, horizon)
     first = np.linalg.solve(model.H, model.F)[0]
     np.testing.assert_allclose(first, model.K_lq, rtol=1e-9)
-    assert np.linalg.cond(model.H) < 2.0            # the docstring's conditioning claim
+    assert np.linalg.cond(model.H) < 2.0  # the docstring's conditioning claim
 
 
 @pytest.mark.parametrize("sigma, torque_offset", [(0.02, 0.0), (-0.01, 30.0), (0.005, -50.0), (0.0, 80.0)])
@@ -70,9 +71,14 @@ def test_mpc_step_without_active_bounds_commands_the_lq_feedback(params, model, 
 
 def _box_qp_reference(model, x0, lower, upper):
     c = model.F @ x0
-    result = scipy.optimize.minimize(lambda z: 0.5 * z @ model.H @ z + z @ c, np.clip(np.zeros(model.horizon), lower, upper),
-                                     jac=lambda z: model.H @ z + c, bounds=list(zip(lower, upper)), method="L-BFGS-B",
-                                     options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 1000})
+    result = scipy.optimize.minimize(
+        lambda z: 0.5 * z @ model.H @ z + z @ c,
+        np.clip(np.zeros(model.horizon), lower, upper),
+        jac=lambda z: model.H @ z + c,
+        bounds=list(zip(lower, upper)),
+        method="L-BFGS-B",
+        options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 1000},
+    )
     return result.x
 
 
@@ -97,7 +103,7 @@ def test_box_qp_solver_agrees_with_scipy_where_bounds_are_active(params, model):
         np.testing.assert_allclose(z, reference, atol=1e-6)
         assert np.all(z >= lower) and np.all(z <= upper)
         active += np.any(np.isclose(z, lower) | np.isclose(z, upper))
-    assert active > 10                     # the cases do exercise the bounds
+    assert active > 10  # the cases do exercise the bounds
 
 
 def test_bounds_and_rate_limits_hold_in_a_random_run(params, model):
@@ -110,10 +116,21 @@ def test_bounds_and_rate_limits_hold_in_a_random_run(params, model):
     last = None
     for k in range(5000):
         if k % 700 == 0:
-            upper = rng.uniform(0.0, 6400.0)        # the ceiling moves (the notch), down at once
+            upper = rng.uniform(0.0, 6400.0)  # the ceiling moves (the notch), down at once
         fell = last is not None and last > upper
-        t_react = mpc.mpc_step(state, p, DT, rng.uniform(0.0, 0.1), 0.02, rng.uniform(2.0, 30.0), upper,
-                               rng.uniform(0.0, 80e3), rng.uniform(-0.5, 0.5), rng.uniform(0.0, 6400.0), work)
+        t_react = mpc.mpc_step(
+            state,
+            p,
+            DT,
+            rng.uniform(0.0, 0.1),
+            0.02,
+            rng.uniform(2.0, 30.0),
+            upper,
+            rng.uniform(0.0, 80e3),
+            rng.uniform(-0.5, 0.5),
+            rng.uniform(0.0, 6400.0),
+            work,
+        )
         command = upper - t_react
         assert 0.0 <= t_react <= upper and 0.0 <= command <= upper
         if last is not None and not fell:
@@ -128,11 +145,11 @@ def test_falling_ceiling_passes_at_once(params, model):
     state = mpc.mpc_state(model.horizon)
     work = np.zeros(5 * model.horizon)
     load = params.geometry.r / params.traction.R * 30e3
-    for _ in range(200):      # far below the reference (sigma = -0.5 m/s): the command rises to the ceiling
+    for _ in range(200):  # far below the reference (sigma = -0.5 m/s): the command rises to the ceiling
         t = mpc.mpc_step(state, p, DT, 0.0, 0.05, 10.0, 5000.0, 30e3, 0.0, load, work)
     assert t == pytest.approx(0.0, abs=1e-6)
     t = mpc.mpc_step(state, p, DT, 0.0, 0.05, 10.0, 1000.0, 30e3, 0.0, load, work)
-    assert t == pytest.approx(0.0, abs=1e-9)         # the command is the new ceiling at once
+    assert t == pytest.approx(0.0, abs=1e-9)  # the command is the new ceiling at once
 
 
 def test_lq_feedback_on_the_full_wheelset_keeps_the_torsional_modes_stable(params, model):
@@ -147,9 +164,16 @@ def test_lq_feedback_on_the_full_wheelset_keeps_the_torsional_modes_stable(param
 
 def _estimate(params, lam22, v=10.0):
     q0 = static_wheel_load(params)
-    return Estimate(stamp_ns=1, velocity=v, acceleration=0.2, normal_force=np.full(4, 2 * q0),
-                    adhesion_coefficient=np.full(4, 0.03), slip_ratio=np.array([0.005, 0.005, 0.005, lam22]),
-                    adhesion_force=np.full(4, 0.03 * 2 * q0), wheel_surface_velocity=np.full(4, v))
+    return Estimate(
+        stamp_ns=1,
+        velocity=v,
+        acceleration=0.2,
+        normal_force=np.full(4, 2 * q0),
+        adhesion_coefficient=np.full(4, 0.03),
+        slip_ratio=np.array([0.005, 0.005, 0.005, lam22]),
+        adhesion_force=np.full(4, 0.03 * 2 * q0),
+        wheel_surface_velocity=np.full(4, v),
+    )
 
 
 def _omega(params, v, lam):

@@ -16,12 +16,12 @@ def test_either_may_come_first():
 
 def test_older_entries_are_dropped_once_a_newer_pair_is_made():
     pairing = StampPairing()
-    pairing.add_frame(1, "f1")                    # its estimate was lost
-    pairing.add_estimate(2, "e2")                 # its frame was lost
+    pairing.add_frame(1, "f1")  # its estimate was lost
+    pairing.add_estimate(2, "e2")  # its frame was lost
     pairing.add_frame(3, "f3")
     assert pairing.add_estimate(3, "e3") == ("e3", "f3")
     assert pairing.pending == (0, 0) and pairing.dropped == 2
-    assert pairing.add_estimate(1, "e1-late") is None     # too late to pair: kept until a newer pair
+    assert pairing.add_estimate(1, "e1-late") is None  # too late to pair: kept until a newer pair
 
 
 def test_unmatched_entries_are_bounded():
@@ -30,4 +30,4 @@ def test_unmatched_entries_are_bounded():
         pairing.add_frame(k, k)
     assert pairing.pending == (4, 0) and pairing.dropped == 96
     assert pairing.add_estimate(99, "e") == ("e", 99)
-    assert pairing.add_estimate(0, "e0") is None           # dropped long ago
+    assert pairing.add_estimate(0, "e0") is None  # dropped long ago

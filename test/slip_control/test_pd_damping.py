@@ -35,7 +35,7 @@ from loco_core.wheelset import torsional_frequencies_hz
 DURATION_S = 1.5
 WINDOW_S = (0.3, 1.5)
 BAND_HZ = (45.0, 95.0)
-FRONT = 0                      # wheelset 11
+FRONT = 0  # wheelset 11
 
 
 def _parameters_with_zero_K_D(tmp_path):
@@ -61,8 +61,10 @@ def runs(tmp_path_factory):
         loop = OfflineLoop(scenario_from_mapping(data, f"<sec5_6 {label}>"))
         recording = loop.run()
         assert loop.controller.pd.K_D == (nominal.controller.K_D if label == "K_D" else 0.0)
-        out[label] = {name: np.array([getattr(x, name) for x in recording.truths])
-                      for name in ("motor_velocity", "slip_velocity", "torque_command")}
+        out[label] = {
+            name: np.array([getattr(x, name) for x in recording.truths])
+            for name in ("motor_velocity", "slip_velocity", "torque_command")
+        }
         out[label]["t"] = np.arange(len(recording.truths)) * recording.scenario.dt
     return out
 
@@ -90,7 +92,7 @@ def test_the_front_wheelset_slips_in_both_runs(runs):
 def test_without_K_D_the_75_Hz_mode_oscillates(runs):
     run = runs["no K_D"]
     rms = _torsional_rms(run)
-    assert rms > 0.01                                   # rad/s; measured 0.033
+    assert rms > 0.01  # rad/s; measured 0.033
     x = _band(run["motor_velocity"][:, FRONT])[_window(run)]
     spectrum = np.abs(np.fft.rfft(x * np.hanning(x.size), n=8 * x.size))
     frequency = np.fft.rfftfreq(8 * x.size, d=1e-3)[int(np.argmax(spectrum))]

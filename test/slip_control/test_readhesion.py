@@ -12,8 +12,13 @@ import pytest
 
 from loco_core.errors import ConfigError
 from loco_core.signals import Estimate
-from loco_slip_control.controller import (READHESION_LINE, ControllerConfig, RobustSettings, SlipController,
-                                          controller_config)
+from loco_slip_control.controller import (
+    READHESION_LINE,
+    ControllerConfig,
+    RobustSettings,
+    SlipController,
+    controller_config,
+)
 from loco_slip_control.plant import rigid_body_gain
 from loco_slip_control.reference import expected_mu, reference_at_load, static_wheel_load
 
@@ -22,8 +27,7 @@ V = 4.0
 
 
 def _robust(params, tables, **settings):
-    return SlipController(params, DT, ControllerConfig(kind="robust", robust=RobustSettings(**settings)),
-                          tables=tables)
+    return SlipController(params, DT, ControllerConfig(kind="robust", robust=RobustSettings(**settings)), tables=tables)
 
 
 def _curve_mu(ctrl, normal_force, lam, v=V):
@@ -36,8 +40,16 @@ def _estimate(params, lam, mu, v=V, loads=None, acceleration=0.1):
     """Every axle at slip ratio lam[j] carrying mu[j] (F_a = mu F_N), loads F_N per axle (default 2 Q_static)."""
     lam, mu = np.broadcast_to(lam, 4).astype(float), np.broadcast_to(mu, 4).astype(float)
     f_n = np.full(4, 2.0 * static_wheel_load(params)) if loads is None else np.asarray(loads, dtype=float)
-    return Estimate(stamp_ns=1, velocity=v, acceleration=acceleration, normal_force=f_n, adhesion_coefficient=mu,
-                    slip_ratio=lam.copy(), adhesion_force=mu * f_n, wheel_surface_velocity=v * (1.0 + lam))
+    return Estimate(
+        stamp_ns=1,
+        velocity=v,
+        acceleration=acceleration,
+        normal_force=f_n,
+        adhesion_coefficient=mu,
+        slip_ratio=lam.copy(),
+        adhesion_force=mu * f_n,
+        wheel_surface_velocity=v * (1.0 + lam),
+    )
 
 
 def _omega(params, lam, v=V):
@@ -47,8 +59,9 @@ def _omega(params, lam, v=V):
 
 def _load_torque(params, estimate, j):
     """T_L_hat = (r/R) F_a_hat + a_hat / k (smc.load_torque), N m."""
-    return (params.geometry.r / params.traction.R * estimate.adhesion_force[j]
-            + estimate.acceleration / rigid_body_gain(params))
+    return params.geometry.r / params.traction.R * estimate.adhesion_force[j] + estimate.acceleration / rigid_body_gain(
+        params
+    )
 
 
 def _settled(params, tables, ctrl, lam=0.01, mu=0.05, periods=2500):
@@ -68,7 +81,7 @@ def test_past_the_peak_the_torque_goes_at_once_to_the_cut_fraction_of_the_load_t
     plain = _robust(params, tables, readhesion_cut=None)
     for ctrl in (cut, plain):
         _settled(params, tables, ctrl)
-    peak = cut.reference.state[2]                          # reference.PEAK: the estimated peak, the rear's load
+    peak = cut.reference.state[2]  # reference.PEAK: the estimated peak, the rear's load
     assert cut.reference.reference == pytest.approx(0.7 * peak, rel=1e-12)
     lam = 1.3 * peak
     f_n = 2.0 * static_wheel_load(params)
@@ -77,7 +90,7 @@ def test_past_the_peak_the_torque_goes_at_once_to_the_cut_fraction_of_the_load_t
     b = plain.step(est, _omega(params, 0.01), np.zeros(4), 8)
     for j in range(4):
         assert a.torque_setpoint[j] == pytest.approx(0.9 * _load_torque(params, est, j), rel=1e-9)
-        assert b.torque_setpoint[j] > 1.2 * _load_torque(params, est, j)          # the PI has hardly moved yet
+        assert b.torque_setpoint[j] > 1.2 * _load_torque(params, est, j)  # the PI has hardly moved yet
     assert RobustSettings().readhesion_cut == 0.9 and READHESION_LINE == 1.0
 
 
@@ -88,13 +101,13 @@ def test_the_cut_acts_past_the_estimated_peak_and_not_before(params, tables):
         _settled(params, tables, ctrl)
     peak = cut.reference.state[2]
     f_n = 2.0 * static_wheel_load(params)
-    lam = 0.98 * peak                                      # beyond lambda_R (the PI acts), short of the peak
+    lam = 0.98 * peak  # beyond lambda_R (the PI acts), short of the peak
     est = _estimate(params, lam, _curve_mu(cut, f_n, lam))
     for _ in range(50):
         a = cut.step(est, _omega(params, 0.01), np.zeros(4), 8)
         b = plain.step(est, _omega(params, 0.01), np.zeros(4), 8)
         np.testing.assert_array_equal(a.torque_setpoint, b.torque_setpoint)
-    assert b.reaction_torque > 0.0                         # the PI is reacting: only the cut is missing
+    assert b.reaction_torque > 0.0  # the PI is reacting: only the cut is missing
 
 
 def test_after_the_cut_the_pi_goes_on_from_it_and_gives_the_torque_back(params, tables):
@@ -160,13 +173,13 @@ def test_the_guard_holds_each_front_axle_at_the_reference_of_its_own_load(params
     lam_r = r.reference
     own_11 = reference_at_load(r.state, *r.kernel_args(), loads[0], V)
     assert reference_at_load(r.state, *r.kernel_args(), loads[3], V) == pytest.approx(lam_r, rel=1e-12)
-    assert own_11 < 0.95 * lam_r                                 # a lighter wheel's peak slip ratio is lower
+    assert own_11 < 0.95 * lam_r  # a lighter wheel's peak slip ratio is lower
     lam = np.array([0.5 * (own_11 + lam_r), 0.01, 0.01, 0.01])
     est = _estimate(params, lam, 0.05, loads=loads)
     for _ in range(300):
         a = own.step(est, _omega(params, 0.01), np.zeros(4), 8)
         b = rear.step(est, _omega(params, 0.01), np.zeros(4), 8)
-    assert own._guard[0, 1] > 0.0 and rear._guard[0, 1] == 0.0      # PI_REACTION: only the own-load guard reacts
+    assert own._guard[0, 1] > 0.0 and rear._guard[0, 1] == 0.0  # PI_REACTION: only the own-load guard reacts
     assert a.torque_setpoint[0] == pytest.approx(own._ceiling[0] - own._guard[0, 1], rel=1e-9)
     assert a.torque_setpoint[0] < b.torque_setpoint[0]
     np.testing.assert_array_equal(a.torque_setpoint[1:], b.torque_setpoint[1:])
@@ -174,8 +187,9 @@ def test_the_guard_holds_each_front_axle_at_the_reference_of_its_own_load(params
 
 def test_reference_at_load_is_the_level_tables_peak_at_that_load(params, tables):
     """With Algorithm 1's levels: margin x lambda_peak(level, Q, v) of Fig 5.4's tables at the given load."""
-    ctrl = SlipController(params, DT, ControllerConfig(kind="robust", robust=RobustSettings(reference="levels")),
-                          tables=tables)
+    ctrl = SlipController(
+        params, DT, ControllerConfig(kind="robust", robust=RobustSettings(reference="levels")), tables=tables
+    )
     _settled(params, tables, ctrl)
     r = ctrl.reference
     q = static_wheel_load(params)
@@ -185,33 +199,60 @@ def test_reference_at_load_is_the_level_tables_peak_at_that_load(params, tables)
 
 
 def test_readhesion_settings_are_validated():
-    config = controller_config({"kind": "robust", "robust": {"readhesion_cut": None, "readhesion_gate": 0.5,
-                                                             "guard_own_load": False}}, "x.yaml")
+    config = controller_config(
+        {"kind": "robust", "robust": {"readhesion_cut": None, "readhesion_gate": 0.5, "guard_own_load": False}},
+        "x.yaml",
+    )
     assert config.robust == RobustSettings(readhesion_cut=None, readhesion_gate=0.5, guard_own_load=False)
-    for bad in ({"readhesion_cut": 1.0}, {"readhesion_cut": -0.1}, {"readhesion_cut": math.nan},
-                {"readhesion_gate": 1.5}, {"guard_own_load": 1}):
+    for bad in (
+        {"readhesion_cut": 1.0},
+        {"readhesion_cut": -0.1},
+        {"readhesion_cut": math.nan},
+        {"readhesion_gate": 1.5},
+        {"guard_own_load": 1},
+    ):
         with pytest.raises(ConfigError, match=r"controller.robust.(readhesion|guard)"):
             controller_config({"kind": "robust", "robust": bad}, "x.yaml")
 
 
 # --- closed loop: two starts of config/sweeps/robustness.yaml (draws 5 and 25, seed 13) -------------------------
 
-START_LOW_2_MPS = {     # draw 5: notch 8 from 2.2 m/s in low adhesion, four 32 t wagons (docs/controller.md)
-    "duration_s": 1.6, "pcc_rate_hz": 1000.0, "initial_velocity_mps": 2.213, "rail_angle_rad": -0.01215,
-    "wagons": {"count": 4, "mass_each_kg": 31650.0}, "notch": [{"t": 0.0, "notch": 8}],
+START_LOW_2_MPS = {  # draw 5: notch 8 from 2.2 m/s in low adhesion, four 32 t wagons (docs/controller.md)
+    "duration_s": 1.6,
+    "pcc_rate_hz": 1000.0,
+    "initial_velocity_mps": 2.213,
+    "rail_angle_rad": -0.01215,
+    "wagons": {"count": 4, "mass_each_kg": 31650.0},
+    "notch": [{"t": 0.0, "notch": 8}],
     "adhesion": [{"t": 0.0, "level": "low"}],
-    "noise": {"radar_speed_mps": 0.1138, "acceleration_mps2": 0.01138, "pitch_rad": 0.01138,
-              "pitch_rate_radps": 0.01138},
-    "seed": 839333, "estimator": {"kind": "simplified", "model_error": 0.02},
-    "wheel_radius_error": [-0.000662, 0.005087, 0.00756, -0.001979]}
-START_LOW_WORN_11 = {    # draw 25: notch 8 from 11.5 m/s in low adhesion, six 39 t wagons, axle 11's wheel 1 % larger
-    "duration_s": 1.6, "pcc_rate_hz": 1000.0, "initial_velocity_mps": 11.53, "rail_angle_rad": -0.003419,
-    "wagons": {"count": 6, "mass_each_kg": 39360.0}, "notch": [{"t": 0.0, "notch": 8}],
+    "noise": {
+        "radar_speed_mps": 0.1138,
+        "acceleration_mps2": 0.01138,
+        "pitch_rad": 0.01138,
+        "pitch_rate_radps": 0.01138,
+    },
+    "seed": 839333,
+    "estimator": {"kind": "simplified", "model_error": 0.02},
+    "wheel_radius_error": [-0.000662, 0.005087, 0.00756, -0.001979],
+}
+START_LOW_WORN_11 = {  # draw 25: notch 8 from 11.5 m/s in low adhesion, six 39 t wagons, axle 11's wheel 1 % larger
+    "duration_s": 1.6,
+    "pcc_rate_hz": 1000.0,
+    "initial_velocity_mps": 11.53,
+    "rail_angle_rad": -0.003419,
+    "wagons": {"count": 6, "mass_each_kg": 39360.0},
+    "notch": [{"t": 0.0, "notch": 8}],
     "adhesion": [{"t": 0.0, "level": "low"}],
-    "noise": {"radar_speed_mps": 0.1029, "acceleration_mps2": 0.01029, "pitch_rad": 0.01029,
-              "pitch_rate_radps": 0.01029},
-    "seed": 173710, "estimator": {"kind": "full", "model_error": 0.02},
-    "wheel_radius_error": [0.00994, 0.003288, 0.007559, 8.474e-05]}
+    "noise": {
+        "radar_speed_mps": 0.1029,
+        "acceleration_mps2": 0.01029,
+        "pitch_rad": 0.01029,
+        "pitch_rate_radps": 0.01029,
+    },
+    "seed": 173710,
+    "estimator": {"kind": "full", "model_error": 0.02},
+    "wheel_radius_error": [0.00994, 0.003288, 0.007559, 8.474e-05],
+}
 
 
 def _start_suppression(case: dict, robust: dict) -> float:
@@ -240,4 +281,4 @@ def test_the_own_load_reference_and_the_cut_hold_a_worn_light_front_axle():
     within the issue's 1.0 s."""
     assert _start_suppression(START_LOW_WORN_11, {}) <= 1.0
     assert _start_suppression(START_LOW_WORN_11, {"guard_own_load": False}) > 1.0
-    assert _start_suppression(START_LOW_WORN_11, {"reference_margin": 1.0}) > 1.0   # the cut needs the margin
+    assert _start_suppression(START_LOW_WORN_11, {"reference_margin": 1.0}) > 1.0  # the cut needs the margin

@@ -4,7 +4,12 @@ import numpy as np
 import pytest
 
 from loco_core.polach import curves
-from loco_slip_control.reference import AdhesionLevelDetector, SlipRatioReference, plot_reference_curves, static_wheel_load
+from loco_slip_control.reference import (
+    AdhesionLevelDetector,
+    SlipRatioReference,
+    plot_reference_curves,
+    static_wheel_load,
+)
 
 
 def test_tables_match_polach_peak_at_grid_points(params, tables):
@@ -122,8 +127,12 @@ def test_algorithm_1_switches_at_the_midpoints(params):
     assert np.all(np.diff(mu) > 0)
     for n in range(len(mu) - 1):
         middle = 0.5 * (mu[n] + mu[n + 1])
-        for factor, level_from, expected in ((1 + 1e-6, n, n + 1), (1 - 1e-6, n, n),
-                                             (1 - 1e-6, n + 1, n), (1 + 1e-6, n + 1, n + 1)):
+        for factor, level_from, expected in (
+            (1 + 1e-6, n, n + 1),
+            (1 - 1e-6, n, n),
+            (1 - 1e-6, n + 1, n),
+            (1 + 1e-6, n + 1, n + 1),
+        ):
             detector.level = level_from
             assert detector.update(factor * middle, 2 * q, lam, v) == expected, (n, factor, level_from)
 
@@ -141,11 +150,11 @@ def test_continuous_reference_finds_the_peak_of_a_curve_between_or_beyond_the_le
     true = PolachCurve(params.polach, interpolated_level(params.adhesion_levels, condition))
     q0, v = static_wheel_load(params), 6.0
     lam_true, _ = true.peak(q0, v)
-    lam = 1.3 * lam_true                                   # beyond the peak: the curves tell apart
+    lam = 1.3 * lam_true  # beyond the peak: the curves tell apart
     mu = float(true.adhesion_coefficient_at(q0, lam, v))
     continuous = SlipRatioReference(params, tables, mode="continuous")
     levels = SlipRatioReference(params, tables, mode="adaptive")
-    for _ in range(2000):                                  # 2 s: far beyond the filter's 0.2 s rise time
+    for _ in range(2000):  # 2 s: far beyond the filter's 0.2 s rise time
         continuous.update(mu, 2 * q0, lam, v)
         levels.update(mu, 2 * q0, lam, v)
     assert continuous.condition == pytest.approx(condition, abs=0.02)
@@ -160,8 +169,8 @@ def test_continuous_condition_holds_in_the_creep_region_and_falls_faster_than_it
     q0, v = static_wheel_load(params), 6.0
     ref = SlipRatioReference(params, tables, mode="continuous")
     start = ref.condition
-    ref.update(0.0005, 2 * q0, 1e-5, v)                   # a tiny creep: every curve gives about the same mu
-    assert ref.condition == start == 3.0                  # starts at the highest named level, and holds
+    ref.update(0.0005, 2 * q0, 1e-5, v)  # a tiny creep: every curve gives about the same mu
+    assert ref.condition == start == 3.0  # starts at the highest named level, and holds
     very_low = curves(params)["very_low"]
     lam = 1.3 * very_low.peak(q0, v)[0]
     mu = float(very_low.adhesion_coefficient_at(q0, lam, v))
@@ -174,7 +183,7 @@ def test_continuous_condition_holds_in_the_creep_region_and_falls_faster_than_it
         begin = ref.condition
         for k in range(1, 5000):
             ref.update(target_mu, 2 * q0, lam, v)
-            if abs(ref.condition - target) < 0.37 * abs(target - begin):       # one time constant
+            if abs(ref.condition - target) < 0.37 * abs(target - begin):  # one time constant
                 steps_to[direction] = k
                 break
     assert steps_to["fall"] * 1e-3 == pytest.approx(FALL_TIME_S, rel=0.1)

@@ -9,8 +9,13 @@ import pytest
 from loco_core.errors import ConfigError
 from loco_core.signals import Estimate
 from loco_core.traction import max_motor_torque, torque_setpoint
-from loco_slip_control.controller import (ControllerConfig, RobustSettings, SlipController, controller_config,
-                                          make_controller)
+from loco_slip_control.controller import (
+    ControllerConfig,
+    RobustSettings,
+    SlipController,
+    controller_config,
+    make_controller,
+)
 from loco_slip_control.pi_slip import PIGains, PISlipController
 from loco_slip_control.reference import static_wheel_load
 
@@ -19,9 +24,16 @@ DT = 1e-3
 
 def _estimate(params, v=10.0, lam22=0.01, mu=0.05):
     q0 = static_wheel_load(params)
-    return Estimate(stamp_ns=1, velocity=v, acceleration=0.2, normal_force=np.full(4, 2 * q0),
-                    adhesion_coefficient=np.full(4, mu), slip_ratio=np.array([0.01, 0.01, 0.01, lam22]),
-                    adhesion_force=np.full(4, mu * 2 * q0), wheel_surface_velocity=np.full(4, v))
+    return Estimate(
+        stamp_ns=1,
+        velocity=v,
+        acceleration=0.2,
+        normal_force=np.full(4, 2 * q0),
+        adhesion_coefficient=np.full(4, mu),
+        slip_ratio=np.array([0.01, 0.01, 0.01, lam22]),
+        adhesion_force=np.full(4, mu * 2 * q0),
+        wheel_surface_velocity=np.full(4, v),
+    )
 
 
 def _omega(params, v=10.0, lam=0.01):
@@ -30,13 +42,16 @@ def _omega(params, v=10.0, lam=0.01):
 
 def test_robust_reference_is_the_margin_times_the_seeds(params, tables):
     seed = SlipController(params, DT, ControllerConfig(kind="seed"), tables=tables)
-    robust = SlipController(params, DT, ControllerConfig(kind="robust", robust=RobustSettings(reference_margin=0.7,
-                                                                                              reference="levels")),
-                            tables=tables)
+    robust = SlipController(
+        params,
+        DT,
+        ControllerConfig(kind="robust", robust=RobustSettings(reference_margin=0.7, reference="levels")),
+        tables=tables,
+    )
     for lam, mu in ((0.01, 0.05), (0.06, 0.028), (0.004, 0.3)):
         a = seed.step(_estimate(params, lam22=lam, mu=mu), _omega(params, lam=lam), np.zeros(4), 8)
         b = robust.step(_estimate(params, lam22=lam, mu=mu), _omega(params, lam=lam), np.zeros(4), 8)
-        assert b.detected_level == a.detected_level                 # Algorithm 1 as the seed's
+        assert b.detected_level == a.detected_level  # Algorithm 1 as the seed's
         assert b.slip_ratio_reference == pytest.approx(0.7 * a.slip_ratio_reference, rel=1e-12)
 
 
@@ -53,33 +68,38 @@ def test_ceiling_rises_at_the_set_rate_and_falls_at_once(params, tables):
     assert rear[-1] == pytest.approx(t_star[3], rel=1e-12)
     low = torque_setpoint(4, omega, params.traction, params.geometry)
     cmd = ctrl.step(_estimate(params), omega, np.zeros(4), 4)
-    assert cmd.torque_setpoint[3] == pytest.approx(low[3], rel=1e-12)   # down with T* in one period
+    assert cmd.torque_setpoint[3] == pytest.approx(low[3], rel=1e-12)  # down with T* in one period
 
 
 def test_notch_increase_while_slip_limited_holds_the_torque(params, tables):
     """Anti-windup against the notch ceiling: the seed's T = T* - T_react jumps by the notch's step;
     robust holds T_22 and lets the PI give torque back as the slip allows."""
     results = {}
-    for kind, settings in (("seed", RobustSettings()), ("robust", RobustSettings(ceiling_rise_time_s=None,
-                                                                                 reference="levels"))):
+    for kind, settings in (
+        ("seed", RobustSettings()),
+        ("robust", RobustSettings(ceiling_rise_time_s=None, reference="levels")),
+    ):
         ctrl = SlipController(params, DT, ControllerConfig(kind=kind, robust=settings), tables=tables)
         lam = 0.05
-        for _ in range(5):   # Algorithm 1's level and lambda_R at the slip ratio just beyond lambda_R
-            reference = ctrl.step(_estimate(params, v=4.0, lam22=lam, mu=0.055), _omega(params, 4.0, lam),
-                                  np.zeros(4), 5).slip_ratio_reference
-            lam = 1.3 * reference                                     # a moderate reaction
+        for _ in range(5):  # Algorithm 1's level and lambda_R at the slip ratio just beyond lambda_R
+            reference = ctrl.step(
+                _estimate(params, v=4.0, lam22=lam, mu=0.055), _omega(params, 4.0, lam), np.zeros(4), 5
+            ).slip_ratio_reference
+            lam = 1.3 * reference  # a moderate reaction
         ctrl.reset()
         slipping, omega = _estimate(params, v=4.0, lam22=lam, mu=0.055), _omega(params, 4.0, lam)
         for _ in range(1000):
             before = ctrl.step(slipping, omega, np.zeros(4), 5)
         t_star_5 = torque_setpoint(5, omega, params.traction, params.geometry)[3]
-        assert 100.0 < before.reaction_torque < t_star_5 - 100.0   # slip-limited at notch 5, not saturated
+        assert 100.0 < before.reaction_torque < t_star_5 - 100.0  # slip-limited at notch 5, not saturated
         after = ctrl.step(slipping, omega, np.zeros(4), 8)
         results[kind] = after.torque_setpoint[3] - before.torque_setpoint[3]
-    step = (torque_setpoint(8, omega, params.traction, params.geometry)
-            - torque_setpoint(5, omega, params.traction, params.geometry))[3]
-    assert results["seed"] > 0.9 * step                             # the seed passes the step on
-    assert abs(results["robust"]) < 0.02 * step                     # robust: only the PI's own one-period change
+    step = (
+        torque_setpoint(8, omega, params.traction, params.geometry)
+        - torque_setpoint(5, omega, params.traction, params.geometry)
+    )[3]
+    assert results["seed"] > 0.9 * step  # the seed passes the step on
+    assert abs(results["robust"]) < 0.02 * step  # robust: only the PI's own one-period change
 
 
 def test_pi_shift_moves_output_and_integrator_together():
@@ -89,14 +109,17 @@ def test_pi_shift_moves_output_and_integrator_together():
     twin = PISlipController(pi.slow, pi.fast, DT)
     twin.integrator, twin.reaction = pi.integrator, pi.reaction
     pi.shift(300.0)
-    assert pi.integrator == pytest.approx(twin.integrator + 300.0) and pi.reaction == pytest.approx(twin.reaction + 300.0)
+    assert pi.integrator == pytest.approx(twin.integrator + 300.0) and pi.reaction == pytest.approx(
+        twin.reaction + 300.0
+    )
     # the next output is the unshifted one plus the shift (same error, no clipping in between)
     assert pi.step(0.05, 0.03, 10.0, 1e5) == pytest.approx(twin.step(0.05, 0.03, 10.0, 1e5) + 300.0, rel=1e-12)
 
 
 def test_robust_settings_are_validated_and_read_from_a_scenario_mapping():
-    config = controller_config({"kind": "robust", "robust": {"reference_margin": 0.8, "ceiling_rise_time_s": None}},
-                               "x.yaml")
+    config = controller_config(
+        {"kind": "robust", "robust": {"reference_margin": 0.8, "ceiling_rise_time_s": None}}, "x.yaml"
+    )
     assert config.robust == RobustSettings(reference_margin=0.8, ceiling_rise_time_s=None)
     with pytest.raises(ConfigError, match=r"x.yaml: controller.robust.margin: unknown key"):
         controller_config({"kind": "robust", "robust": {"margin": 0.8}}, "x.yaml")
@@ -109,8 +132,15 @@ def test_robust_settings_are_validated_and_read_from_a_scenario_mapping():
 def test_seed_kind_ignores_the_robust_settings(params, tables):
     """kind 'seed' stays the seed's method whatever the robust section says."""
     plain = make_controller(params, DT, ControllerConfig(kind="seed"), tables=tables)
-    other = make_controller(params, DT, ControllerConfig(kind="seed", robust=RobustSettings(
-        reference_margin=0.5, ceiling_rise_time_s=0.1, hold_on_ceiling_rise=False)), tables=tables)
+    other = make_controller(
+        params,
+        DT,
+        ControllerConfig(
+            kind="seed",
+            robust=RobustSettings(reference_margin=0.5, ceiling_rise_time_s=0.1, hold_on_ceiling_rise=False),
+        ),
+        tables=tables,
+    )
     rng = np.random.default_rng(3)
     for k in range(500):
         lam = float(rng.uniform(0.0, 0.1))
@@ -142,34 +172,35 @@ def test_axle_guard_holds_a_slipping_front_axle_with_the_rear_pi_on_its_own_slip
     """A front axle above lambda_R while the rear is fine: without the guard nothing acts on its own slip
     (the PD only equalises speeds); with it, T_11 <= T_c - T_guard, T_guard the seed's PI on lambda_11."""
     guarded = SlipController(params, DT, ControllerConfig(kind="robust"), tables=tables)
-    unguarded = SlipController(params, DT, ControllerConfig(kind="robust", robust=RobustSettings(axle_guard=False)),
-                               tables=tables)
+    unguarded = SlipController(
+        params, DT, ControllerConfig(kind="robust", robust=RobustSettings(axle_guard=False)), tables=tables
+    )
     reference_pi = PISlipController(PIGains.slow(params.controller), PIGains.fast(params.controller), DT)
     est, omega = _front_slipping(params, lam11=0.08)
     ceiling = 0.0
-    for _ in range(600):                           # the ceiling reaches T* (0.5 s) and the guard builds up
+    for _ in range(600):  # the ceiling reaches T* (0.5 s) and the guard builds up
         a = guarded.step(est, omega, np.zeros(4), 8)
         b = unguarded.step(est, omega, np.zeros(4), 8)
         ceiling, rise = guarded._ceiling[0], guarded._ceiling[0] - ceiling
         if rise > 0.0 and reference_pi.reaction > 0.0:
-            reference_pi.shift(rise)                   # the anti-windup against the ceiling's rise, as the rear's
+            reference_pi.shift(rise)  # the anti-windup against the ceiling's rise, as the rear's
         t_guard = reference_pi.step(0.08, a.slip_ratio_reference, 10.0, ceiling)
-        assert a.torque_setpoint[0] == pytest.approx(min(b.torque_setpoint[0], ceiling - t_guard), rel=1e-9,
-                                                     abs=1e-9)
+        assert a.torque_setpoint[0] == pytest.approx(min(b.torque_setpoint[0], ceiling - t_guard), rel=1e-9, abs=1e-9)
     assert t_guard > 0.2 * ceiling and a.torque_setpoint[0] < 0.8 * b.torque_setpoint[0]
-    np.testing.assert_array_equal(a.torque_setpoint[1:], b.torque_setpoint[1:])      # the others untouched
+    np.testing.assert_array_equal(a.torque_setpoint[1:], b.torque_setpoint[1:])  # the others untouched
 
 
 def test_axle_guard_gives_the_torque_back_below_the_reference(params, tables):
     guarded = SlipController(params, DT, ControllerConfig(kind="robust"), tables=tables)
-    unguarded = SlipController(params, DT, ControllerConfig(kind="robust", robust=RobustSettings(axle_guard=False)),
-                               tables=tables)
+    unguarded = SlipController(
+        params, DT, ControllerConfig(kind="robust", robust=RobustSettings(axle_guard=False)), tables=tables
+    )
     slipping, omega_slip = _front_slipping(params, lam11=0.08)
     calm, omega = _front_slipping(params, lam11=0.005)
     for _ in range(600):
         guarded.step(slipping, omega_slip, np.zeros(4), 8)
         unguarded.step(slipping, omega_slip, np.zeros(4), 8)
-    for _ in range(2000):                          # the fast set unwinds the guard to zero within ~0.5 s
+    for _ in range(2000):  # the fast set unwinds the guard to zero within ~0.5 s
         a = guarded.step(calm, omega, np.zeros(4), 8)
         b = unguarded.step(calm, omega, np.zeros(4), 8)
     np.testing.assert_array_equal(a.torque_setpoint, b.torque_setpoint)
@@ -205,14 +236,20 @@ def test_the_reference_margin_is_what_keeps_worn_wheels_within_the_seeds_suppres
     base = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml")
 
     def worst_suppression(robust: dict) -> float:
-        scenario = dataclasses.replace(base, duration_s=4.0, initial_velocity_mps=8.0, rail_angle_rad=0.0,
-                                       controller={"kind": "robust", "robust": robust},
-                                       adhesion_schedule=((0.0, "very_low"),), notch_schedule=((0.0, 4), (1.0, 8)),
-                                       wheel_radius_error=(0.007, -0.007, 0.007, -0.007))
+        scenario = dataclasses.replace(
+            base,
+            duration_s=4.0,
+            initial_velocity_mps=8.0,
+            rail_angle_rad=0.0,
+            controller={"kind": "robust", "robust": robust},
+            adhesion_schedule=((0.0, "very_low"),),
+            notch_schedule=((0.0, 4), (1.0, 8)),
+            wheel_radius_error=(0.007, -0.007, 0.007, -0.007),
+        )
         recording = OfflineLoop(scenario).run()
         return suppression_s(recording, "very_low", cached_reference_tables(recording.params), event_s=1.0)
 
     assert RobustSettings().reference_margin < 1.0
-    alone = {"readhesion_cut": None, "guard_own_load": False}      # the PI structure before the cut and own-load
+    alone = {"readhesion_cut": None, "guard_own_load": False}  # the PI structure before the cut and own-load
     assert worst_suppression(alone) <= 1.4
     assert worst_suppression({**alone, "reference_margin": 1.0}) > 1.4

@@ -20,7 +20,7 @@ from loco_core.traction import torque_setpoint
 from loco_slip_control.metrics import control_metrics
 from loco_slip_control.reference import build_reference_tables
 
-pytestmark = pytest.mark.slow      # the whole 20 s scenario
+pytestmark = pytest.mark.slow  # the whole 20 s scenario
 
 
 @pytest.fixture(scope="module", params=["scenario", "robust", "smc", "mpc"])
@@ -29,12 +29,16 @@ def closed_loop(request):
     if request.param != "scenario":
         scenario = dataclasses.replace(scenario, controller={"kind": request.param})
     recording = OfflineLoop(scenario).run()
-    truth = {name: np.array([getattr(x, name) for x in recording.truths])
-             for name in messages.TRUTH_SCALARS + messages.TRUTH_AXLES + ("adhesion_level",)}
-    command = {"torque_setpoint": np.array([c.torque_setpoint for c in recording.commands]),
-               "reaction_torque": np.array([c.reaction_torque for c in recording.commands]),
-               "slip_ratio_reference": np.array([c.slip_ratio_reference for c in recording.commands]),
-               "detected_level": np.array([c.detected_level for c in recording.commands])}
+    truth = {
+        name: np.array([getattr(x, name) for x in recording.truths])
+        for name in messages.TRUTH_SCALARS + messages.TRUTH_AXLES + ("adhesion_level",)
+    }
+    command = {
+        "torque_setpoint": np.array([c.torque_setpoint for c in recording.commands]),
+        "reaction_torque": np.array([c.reaction_torque for c in recording.commands]),
+        "slip_ratio_reference": np.array([c.slip_ratio_reference for c in recording.commands]),
+        "detected_level": np.array([c.detected_level for c in recording.commands]),
+    }
     t = np.arange(scenario.periods) * scenario.dt
     tables = build_reference_tables(recording.params)
     metrics = control_metrics(t, truth, command, [6.0, 14.0], tables, wheel_radius=recording.params.geometry.r)
@@ -71,10 +75,10 @@ def test_front_wheelset_slip_in_wet_is_suppressed_by_the_speed_differential_cont
     v = truth["velocity"]
     ratio = [lam[k, 0] / peak.peak(0.5 * truth["normal_force"][k, 0], v[k])[0] for k in np.flatnonzero(wet)[::20]]
     if scenario.controller["kind"] == "seed":
-        assert max(ratio) > 1.0                                  # the front wheelset does slip in wet
+        assert max(ratio) > 1.0  # the front wheelset does slip in wet
         cut = command["torque_setpoint"][wet, 0] < command["torque_setpoint"][wet, 3] - 100.0
-        assert cut.any()                                         # the PD reduced T_11 relative to T_22
-    else:                                        # robust, smc, mpc: the axle guard keeps it below the line
+        assert cut.any()  # the PD reduced T_11 relative to T_22
+    else:  # robust, smc, mpc: the axle guard keeps it below the line
         assert max(ratio) < 1.25
     late_wet = (t > 2.0) & (t < 3.0)
     assert np.all(truth["slip_velocity"][late_wet, 0] < 0.05)
@@ -84,8 +88,10 @@ def test_slip_does_not_recur_after_suppression(closed_loop):
     """Seed: after the reaction the slip controller prevents unstable slip from recurring: the rear
     wheelset's slip ratio stays within the 10 % band of its reference to the end of each phase."""
     scenario, recording, t, truth, command, metrics = closed_loop
-    for t_drop, suppression, t_end in ((6.0, metrics["slip_suppression_time_s"][0], 14.0),
-                                       (14.0, metrics["slip_suppression_time_s"][1], 20.0)):
+    for t_drop, suppression, t_end in (
+        (6.0, metrics["slip_suppression_time_s"][0], 14.0),
+        (14.0, metrics["slip_suppression_time_s"][1], 20.0),
+    ):
         after = (t > t_drop + suppression) & (t < t_end)
         assert np.all(truth["slip_ratio"][after, 3] <= 1.1 * command["slip_ratio_reference"][after])
 

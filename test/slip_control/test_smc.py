@@ -28,8 +28,9 @@ def _law(params, design):
 
 # --- (2.16), (2.17) ------------------------------------------------------------------------------
 
+
 def test_sliding_variable_is_2_16_in_slip_velocity():
-    assert smc.sliding_variable(0.03, 0.02, 10.0) == pytest.approx(0.1)      # v (lambda - lambda_R)
+    assert smc.sliding_variable(0.03, 0.02, 10.0) == pytest.approx(0.1)  # v (lambda - lambda_R)
     assert smc.sliding_variable(0.02, 0.02, 10.0) == 0.0
     assert smc.sliding_variable(0.01, 0.02, 5.0) == pytest.approx(-0.05)
 
@@ -39,16 +40,17 @@ def test_switching_is_2_17_inside_and_outside_the_boundary_layer(delta):
     f = smc.switching
     assert f(0.0, delta) == 0.0
     assert f(delta, delta) == pytest.approx(0.5) and f(-delta, delta) == pytest.approx(-0.5)
-    small = 1e-3 * delta                                         # inside: linear, slope 1/delta
+    small = 1e-3 * delta  # inside: linear, slope 1/delta
     assert f(small, delta) == pytest.approx(small / delta, rel=2e-3)
-    assert f(100 * delta, delta) == pytest.approx(100 / 101)     # outside: the sign, to 1 %
+    assert f(100 * delta, delta) == pytest.approx(100 / 101)  # outside: the sign, to 1 %
     s = np.linspace(-20 * delta, 20 * delta, 4001)
     values = np.array([f(x, delta) for x in s])
-    assert np.all(np.abs(values) < 1.0) and np.all(np.diff(values) > 0.0)     # bounded, increasing
-    np.testing.assert_allclose(values, -values[::-1], atol=1e-15)              # odd
+    assert np.all(np.abs(values) < 1.0) and np.all(np.diff(values) > 0.0)  # bounded, increasing
+    np.testing.assert_allclose(values, -values[::-1], atol=1e-15)  # odd
 
 
 # --- the derivation (smc_design) -------------------------------------------------------------------
+
 
 def test_boundary_layer_gives_the_layer_loop_its_damping_ratio(params, design):
     """Inside the layer tau_M sigma'' + sigma' + k (K/delta) sigma = 0: its roots have damping ratio zeta."""
@@ -67,7 +69,7 @@ def test_switching_gain_reaches_the_layer_from_v_smax_in_the_reaching_time(param
     assert design.adhesion_torque_error == pytest.approx(params.geometry.r / params.traction.R * 500.0)
     assert design.K < max_motor_torque(params.traction, params.geometry)
     slower = smc.smc_design(params, reaching_time_s=1.0)
-    assert slower.K < design.K and slower.delta < design.delta     # a slower reaching needs less gain
+    assert slower.K < design.K and slower.delta < design.delta  # a slower reaching needs less gain
 
 
 def test_noise_bound_on_delta_is_inactive_with_the_projects_sensors(params, design):
@@ -93,6 +95,7 @@ def test_boundary_layer_keeps_the_torsional_modes_damped_and_a_narrower_one_woul
 
 # --- the law (smc_step) ----------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("sigma_over_delta", [-30.0, -1.0, -0.1, 0.0, 0.1, 1.0, 30.0])
 def test_reaction_is_the_equivalent_control_plus_the_switching_term(params, design, sigma_over_delta):
     p, state = _law(params, design)
@@ -102,7 +105,7 @@ def test_reaction_is_the_equivalent_control_plus_the_switching_term(params, desi
     t = smc.smc_step(state, p, DT, ref + sigma / v, ref, v, upper, force, accel)
     expected = upper - load + design.K * sigma / (abs(sigma) + design.delta)
     assert t == pytest.approx(min(max(expected, 0.0), upper), abs=1e-9)
-    assert state[smc.REACTION] == t and state[smc.INTEGRAL] == 0.0          # no integral in the plain law
+    assert state[smc.REACTION] == t and state[smc.INTEGRAL] == 0.0  # no integral in the plain law
 
 
 def test_reaction_increases_with_s_and_stays_within_its_bounds(params, design):
@@ -117,19 +120,19 @@ def test_reaction_increases_with_s_and_stays_within_its_bounds(params, design):
 def test_integral_variant_integrates_the_switching_function_and_is_clamped(params):
     design = smc.smc_design(params, integral=True)
     p, state = _law(params, design)
-    sigma = 0.5 * design.delta                                # f = 1/3
+    sigma = 0.5 * design.delta  # f = 1/3
     load_force = 30e3
     lam = 0.02 + sigma / 10.0
     for k in range(1, 101):
         smc.smc_step(state, p, DT, lam, 0.02, 10.0, 6000.0, load_force, 0.0)
         assert state[smc.INTEGRAL] == pytest.approx(k * DT * design.K / design.tau_I / 3.0, rel=1e-9)
-    for _ in range(20000):                                    # winds up to its limit, no further
+    for _ in range(20000):  # winds up to its limit, no further
         smc.smc_step(state, p, DT, lam, 0.02, 10.0, 6000.0, load_force, 0.0)
     assert state[smc.INTEGRAL] == pytest.approx(design.K)
-    before = state[smc.INTEGRAL]                              # saturated at the ceiling: no further winding
+    before = state[smc.INTEGRAL]  # saturated at the ceiling: no further winding
     t = smc.smc_step(state, p, DT, 0.5, 0.02, 10.0, 100.0, 0.0, 0.0)
     assert t == 100.0 and state[smc.INTEGRAL] == before
-    hold = smc.smc_hold(state, 50.0)                          # fallback: held, clipped, integral frozen
+    hold = smc.smc_hold(state, 50.0)  # fallback: held, clipped, integral frozen
     assert hold == 50.0 and state[smc.INTEGRAL] == before
 
 
@@ -145,8 +148,17 @@ def test_integral_variant_removes_the_offset_a_biased_load_estimate_leaves(param
         t_l, bias, upper, lam_r = 2000.0, -300.0, 6000.0, 0.02
         sigma, t_m = 0.0, upper
         for _ in range(20000):
-            t_react = smc.smc_step(state, p, DT, lam_r + sigma / v, lam_r, v, upper,
-                                   (t_l - bias) * params.traction.R / params.geometry.r, 0.0)
+            t_react = smc.smc_step(
+                state,
+                p,
+                DT,
+                lam_r + sigma / v,
+                lam_r,
+                v,
+                upper,
+                (t_l - bias) * params.traction.R / params.geometry.r,
+                0.0,
+            )
             t_m += DT / tau * ((upper - t_react) - t_m)
             sigma += DT * k * (t_m - t_l)
         settled[integral] = sigma
@@ -157,12 +169,19 @@ def test_integral_variant_removes_the_offset_a_biased_load_estimate_leaves(param
 
 # --- the controller (kind smc) ---------------------------------------------------------------------
 
+
 def _estimate(params, lam22, force=None, acceleration=0.2, v=10.0):
     q0 = static_wheel_load(params)
-    return Estimate(stamp_ns=1, velocity=v, acceleration=acceleration, normal_force=np.full(4, 2 * q0),
-                    adhesion_coefficient=np.full(4, 0.03), slip_ratio=np.array([0.005, 0.005, 0.005, lam22]),
-                    adhesion_force=np.full(4, 0.03 * 2 * q0) if force is None else force,
-                    wheel_surface_velocity=np.full(4, v))
+    return Estimate(
+        stamp_ns=1,
+        velocity=v,
+        acceleration=acceleration,
+        normal_force=np.full(4, 2 * q0),
+        adhesion_coefficient=np.full(4, 0.03),
+        slip_ratio=np.array([0.005, 0.005, 0.005, lam22]),
+        adhesion_force=np.full(4, 0.03 * 2 * q0) if force is None else force,
+        wheel_surface_velocity=np.full(4, v),
+    )
 
 
 def _omega(params, v, lam):
@@ -171,8 +190,7 @@ def _omega(params, v, lam):
 
 @pytest.mark.parametrize("integral", [False, True])
 def test_a_slipping_rear_axle_is_cut_towards_its_load_torque(params, tables, integral):
-    ctrl = make_controller(params, DT, ControllerConfig(kind="smc", smc=SMCSettings(integral=integral)),
-                           tables=tables)
+    ctrl = make_controller(params, DT, ControllerConfig(kind="smc", smc=SMCSettings(integral=integral)), tables=tables)
     omega = _omega(params, 10.0, [0.005, 0.005, 0.005, 0.2])
     for _ in range(600):
         cmd = ctrl.step(_estimate(params, 0.2), omega, np.zeros(4), 8)
@@ -210,6 +228,7 @@ def test_scenario_section_and_bad_keys(params):
     config = controller_config({"kind": "smc", "smc": {"integral": True}}, "s.yaml")
     assert config.smc.integral is True and config.kind == "smc"
     from loco_core.errors import ConfigError
+
     with pytest.raises(ConfigError, match="controller.smc.gain: unknown key"):
         controller_config({"kind": "smc", "smc": {"gain": 1.0}}, "s.yaml")
     with pytest.raises(ConfigError, match="smc.integral"):
@@ -227,8 +246,11 @@ def test_integral_variant_on_sec5_6_suppresses_the_drop_to_low(params):
     from loco_core.scenario import load_scenario
     from loco_slip_control.reference import cached_reference_tables
 
-    scenario = dataclasses.replace(load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml"), duration_s=9.0,
-                                   controller={"kind": "smc", "smc": {"integral": True}})
+    scenario = dataclasses.replace(
+        load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml"),
+        duration_s=9.0,
+        controller={"kind": "smc", "smc": {"integral": True}},
+    )
     recording = OfflineLoop(scenario).run()
     truths = recording.truths
     t = np.array([x.stamp_ns for x in truths]) * 1e-9

@@ -5,8 +5,12 @@ import numpy as np
 import pytest
 
 from loco_core.wheelset import torsional_frequencies_hz
-from loco_slip_control.speed_differential import (SpeedDifferentialPD, discrete_derivative_coefficients,
-                                                  disturbance_gain, loop_responses)
+from loco_slip_control.speed_differential import (
+    SpeedDifferentialPD,
+    discrete_derivative_coefficients,
+    disturbance_gain,
+    loop_responses,
+)
 
 OMEGA = np.logspace(-2, 4.5, 6000)  # rad/s, past the 561 Hz mode (3.5e3 rad/s)
 

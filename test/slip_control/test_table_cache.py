@@ -7,7 +7,7 @@ import numpy as np
 from loco_slip_control.controller import ControllerConfig, make_controller
 from loco_slip_control.reference import build_reference_tables, cached_reference_tables
 
-SMALL = {"v_max": 5.0, "dv": 0.5, "n_loads": 3}   # a small grid: the test is about the cache, not the tables
+SMALL = {"v_max": 5.0, "dv": 0.5, "n_loads": 3}  # a small grid: the test is about the cache, not the tables
 
 
 def test_cached_tables_equal_a_fresh_build_and_are_built_once(params):
@@ -29,7 +29,7 @@ def test_cache_rebuilds_when_parameters_or_grid_differ(params):
     other_curve = dataclasses.replace(params, polach=dataclasses.replace(params.polach, C1=0.9 * params.polach.C1))
     changed = cached_reference_tables(other_curve, **SMALL)
     assert changed is not first
-    assert not np.array_equal(changed.lambda_peak, first.lambda_peak)   # the curves moved, so did the peaks
+    assert not np.array_equal(changed.lambda_peak, first.lambda_peak)  # the curves moved, so did the peaks
     np.testing.assert_array_equal(changed.lambda_peak, build_reference_tables(other_curve, **SMALL).lambda_peak)
     heavier = dataclasses.replace(params, masses=dataclasses.replace(params.masses, m_V=1.1 * params.masses.m_V))
     assert not np.array_equal(cached_reference_tables(heavier, **SMALL).wheel_load, first.wheel_load)
@@ -38,8 +38,9 @@ def test_cache_rebuilds_when_parameters_or_grid_differ(params):
 
 
 def test_controllers_share_the_cached_tables(params):
-    config = ControllerConfig(kind="seed", table_v_max=SMALL["v_max"], table_dv=SMALL["dv"],
-                              table_n_loads=SMALL["n_loads"])
+    config = ControllerConfig(
+        kind="seed", table_v_max=SMALL["v_max"], table_dv=SMALL["dv"], table_n_loads=SMALL["n_loads"]
+    )
     a = make_controller(params, 1e-3, config)
     b = make_controller(params, 1e-3, dataclasses.replace(config, kind="robust"))
     assert a.tables is b.tables is cached_reference_tables(params, **SMALL)

@@ -5,8 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from loco_slip_control.controller import (BP_SCALE, TORSIONAL_BAND_HZ, TORSIONAL_Q, RobustSettings, _damp_torsion,
-                                          torsional_damping_state)
+from loco_slip_control.controller import (
+    BP_SCALE,
+    TORSIONAL_BAND_HZ,
+    TORSIONAL_Q,
+    RobustSettings,
+    _damp_torsion,
+    torsional_damping_state,
+)
 
 DT = 1e-3
 TAU_M = 0.05
@@ -20,7 +26,7 @@ def test_the_term_is_c_tau_m_times_the_rate_of_the_band_passed_motor_speed():
     state = torsional_damping_state(c, TAU_M, DT)
     f0 = math.sqrt(TORSIONAL_BAND_HZ[0] * TORSIONAL_BAND_HZ[1])
     t = np.arange(400) * DT
-    omega = 300.0 + 0.2 * np.sin(2 * np.pi * f0 * t)[:, None] * np.array([1.0, 0.5, -1.0, 2.0])   # within the room
+    omega = 300.0 + 0.2 * np.sin(2 * np.pi * f0 * t)[:, None] * np.array([1.0, 0.5, -1.0, 2.0])  # within the room
     ceiling = np.full(4, 6000.0)
     terms = []
     for row in omega:
@@ -28,7 +34,7 @@ def test_the_term_is_c_tau_m_times_the_rate_of_the_band_passed_motor_speed():
         _damp_torsion(state, c, row, ceiling, out)
         terms.append(3000.0 - out)
     b, a = signal.iirpeak(f0, TORSIONAL_Q, fs=1 / DT)
-    bp, _ = signal.lfilter(b, a, omega, axis=0, zi=signal.lfilter_zi(b, a)[:, None] * omega[0])   # from steady state
+    bp, _ = signal.lfilter(b, a, omega, axis=0, zi=signal.lfilter_zi(b, a)[:, None] * omega[0])  # from steady state
     expected = c * TAU_M * np.diff(bp, axis=0) / DT
     np.testing.assert_allclose(np.array(terms)[1:], expected, rtol=1e-9, atol=1e-9)
     # at the modes the term leads the speed by about 90 degrees and has c tau_M omega_0 A at most
@@ -52,7 +58,7 @@ def test_a_motor_without_a_speed_restarts_its_filter():
     out = np.full(4, 3000.0)
     _damp_torsion(state, 250.0, np.array([300.0, math.nan, 300.0, 300.0]), np.full(4, 6000.0), out)
     assert math.isnan(state[1, 2]) and out[1] == 3000.0 and state[0, BP_SCALE] == 250.0 * TAU_M / DT
-    np.testing.assert_array_equal(out, 3000.0)         # a start at a constant speed adds nothing
+    np.testing.assert_array_equal(out, 3000.0)  # a start at a constant speed adds nothing
 
 
 def test_the_limit_cycle_in_very_low_adhesion_is_damped_and_the_slip_loop_settles_as_fast():

@@ -52,12 +52,18 @@ def _text(**changes) -> str:
 
 
 def test_a_case_that_raises_is_a_failed_record_not_an_exception(tmp_path):
-    record = run_case({"id": "bad", "scenario_text": _text(controller={"kind": "seed", "bogus_gain": 1.0}),
-                       "out": str(tmp_path), "keep_bag": False})
+    record = run_case(
+        {
+            "id": "bad",
+            "scenario_text": _text(controller={"kind": "seed", "bogus_gain": 1.0}),
+            "out": str(tmp_path),
+            "keep_bag": False,
+        }
+    )
     assert record["status"] == "failed" and record["metrics"] is None
     assert record["error"].startswith("setup: ConfigError") and "bogus_gain" in record["error"]
     assert "\n" not in record["error"] and "Traceback" in record["traceback"]
-    assert not list((tmp_path / "inflight").iterdir())          # its marker is gone
+    assert not list((tmp_path / "inflight").iterdir())  # its marker is gone
 
 
 @pytest.mark.slow
@@ -76,10 +82,10 @@ def test_a_window_ends_at_an_adhesion_rise_which_opens_none():
 
     t = np.arange(0, 6.0, 0.01)
     lam = np.zeros((t.size, 4))
-    lam[(t >= 0.0) & (t < 0.5)] = 2.0                    # the start's excursion: 0.5 s
-    lam[(t >= 5.0) & (t < 5.03)] = 2.0                   # a few periods just after the rise at 5.0 s
+    lam[(t >= 0.0) & (t < 0.5)] = 2.0  # the start's excursion: 0.5 s
+    lam[(t >= 5.0) & (t < 5.03)] = 2.0  # a few periods just after the rise at 5.0 s
     limit = np.ones_like(lam)
     (window,) = excursion_times(t, lam, limit, [0.0], ends=[5.0])
     assert window["suppression_s"]["22"] == pytest.approx(0.5) and window["recovered"]["22"]
-    (whole,) = excursion_times(t, lam, limit, [0.0])     # without the end: the late crossing counts
+    (whole,) = excursion_times(t, lam, limit, [0.0])  # without the end: the late crossing counts
     assert whole["suppression_s"]["22"] == pytest.approx(5.03)

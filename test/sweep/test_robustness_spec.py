@@ -16,7 +16,7 @@ ONE_DEGREE = math.radians(1.0)
 
 def test_every_case_is_a_scenario_within_its_bounds():
     for case in SPEC.cases:
-        scenario = scenario_from_text(case.text, case.id)            # raises naming the key if out of bounds
+        scenario = scenario_from_text(case.text, case.id)  # raises naming the key if out of bounds
         assert abs(scenario.rail_angle_rad) <= ONE_DEGREE * (1 + 1e-4)
         assert INITIAL_VELOCITY_RANGE_MPS[0] <= scenario.initial_velocity_mps <= 20.0
         assert len(scenario.wheel_radius_error) == 4 and all(abs(e) <= 0.01 for e in scenario.wheel_radius_error)
@@ -26,7 +26,7 @@ def test_the_draws_go_downhill_and_uphill_and_up_to_20_m_s():
     grades = [c.scenario["rail_angle_rad"] for c in SPEC.cases]
     speeds = [c.scenario["initial_velocity_mps"] for c in SPEC.cases]
     assert min(grades) < -0.5 * ONE_DEGREE and max(grades) > 0.5 * ONE_DEGREE
-    assert max(speeds) > 15.0 and min(speeds) < 5.0                  # beyond the 8 m/s of the sweeps before
+    assert max(speeds) > 15.0 and min(speeds) < 5.0  # beyond the 8 m/s of the sweeps before
     wear = [e for c in SPEC.cases for e in c.scenario["wheel_radius_error"]]
     assert min(wear) < -0.005 and max(wear) > 0.005
 
@@ -46,8 +46,8 @@ def test_the_adhesion_draws_named_levels_and_continuous_conditions():
     conditions = [e["condition"] for e in entries if "condition" in e]
     low, high = CONDITION_RANGE
     assert conditions and all(low <= x <= high for x in conditions)
-    assert any(x % 1.0 for x in conditions)                          # between the named levels
-    assert any(x < 0.0 for x in conditions) and any(x > 3.0 for x in conditions)   # and beyond them
-    for case in SPEC.cases:                                          # a start at low or better, as before
+    assert any(x % 1.0 for x in conditions)  # between the named levels
+    assert any(x < 0.0 for x in conditions) and any(x > 3.0 for x in conditions)  # and beyond them
+    for case in SPEC.cases:  # a start at low or better, as before
         start = case.scenario["adhesion"][0]
         assert start.get("level") in ("dry", "wet", "low") or 1.0 <= start.get("condition", -1.0) <= high

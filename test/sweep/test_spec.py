@@ -14,9 +14,18 @@ from loco_core.params import CONFIG_DIR
 from loco_core.scenario import CONTROLLER_KINDS, load_scenario, scenario_from_text
 
 SWEEPS = CONFIG_DIR / "sweeps"
-BASE = {"name": "t", "base": "../scenarios/sec5_6.yaml", "set": {"duration_s": 4.0}, "draws": 3, "seed": 5,
-        "factors": {"controller": ["none", "seed"], "noise_scale": {"uniform": [0.5, 2.0]},
-                    "wheel_radius_error": {"uniform": [-0.01, 0.01]}}}
+BASE = {
+    "name": "t",
+    "base": "../scenarios/sec5_6.yaml",
+    "set": {"duration_s": 4.0},
+    "draws": 3,
+    "seed": 5,
+    "factors": {
+        "controller": ["none", "seed"],
+        "noise_scale": {"uniform": [0.5, 2.0]},
+        "wheel_radius_error": {"uniform": [-0.01, 0.01]},
+    },
+}
 
 
 def spec(**changes):
@@ -68,15 +77,23 @@ def test_the_id_is_a_hash_of_the_scenario_without_its_name():
     renamed = dict(c.scenario, name="other", description="other")
     assert case_id(renamed) == c.id
     assert case_id(dict(c.scenario, seed=c.scenario["seed"] + 1)) != c.id
-    assert [x.id for x in spec().cases] == [x.id for x in s.cases]   # reproducible
+    assert [x.id for x in spec().cases] == [x.id for x in s.cases]  # reproducible
 
 
 def test_factors_land_in_the_scenario():
-    s = factors(model_error=[0.0, 0.02], estimator=["full"], wagon_count=[3], wagon_mass_each_kg=[20000.0],
-                notch=[5], adhesion=["low"], rail_angle_rad=[0.01], initial_velocity_mps=[3.0],
-                wheel_radius_error=[0.004])
+    s = factors(
+        model_error=[0.0, 0.02],
+        estimator=["full"],
+        wagon_count=[3],
+        wagon_mass_each_kg=[20000.0],
+        notch=[5],
+        adhesion=["low"],
+        rail_angle_rad=[0.01],
+        initial_velocity_mps=[3.0],
+        wheel_radius_error=[0.004],
+    )
     base = load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml")
-    c = s.cases[3]   # draw 0, controller seed, model_error 0.02
+    c = s.cases[3]  # draw 0, controller seed, model_error 0.02
     sc = scenario_from_text(c.text, "case")
     assert sc.controller == {"kind": "seed"} and sc.estimator == {"kind": "full", "model_error": 0.02}
     assert sc.wagon_count == 3 and sc.wagon_mass_each_kg == 20000.0
@@ -89,10 +106,21 @@ def test_factors_land_in_the_scenario():
 
 
 def test_random_sequences_respect_their_switches_and_dwell():
-    seq = {"random_sequence": {"values": ["dry", "wet", "low", "very_low"], "first": ["dry"], "switches": [1, 3],
-                               "min_dwell_s": 0.9}}
-    s = spec(draws=40, factors={"adhesion": seq, "notch": {"random_sequence": {
-        "values": [3, 8], "switches": [0, 2], "min_dwell_s": 1.0}}})
+    seq = {
+        "random_sequence": {
+            "values": ["dry", "wet", "low", "very_low"],
+            "first": ["dry"],
+            "switches": [1, 3],
+            "min_dwell_s": 0.9,
+        }
+    }
+    s = spec(
+        draws=40,
+        factors={
+            "adhesion": seq,
+            "notch": {"random_sequence": {"values": [3, 8], "switches": [0, 2], "min_dwell_s": 1.0}},
+        },
+    )
     counts = set()
     for c in s.cases:
         schedule = c.scenario["adhesion"]
@@ -109,8 +137,15 @@ def test_random_sequences_respect_their_switches_and_dwell():
 def test_random_conditions_are_drawn_in_their_range_and_mix_with_named_levels():
     """`conditions: [low, high]`: each switch to a condition drawn in the range (4 digits) or, with `values`, to one
     of the values, each option as likely; never to the value before; `first` may be a range too."""
-    seq = {"random_sequence": {"conditions": [-0.5, 3.5], "values": ["dry", "low"], "switches": [2, 3],
-                               "min_dwell_s": 0.9, "first": [{"uniform": [2.5, 3.0]}]}}
+    seq = {
+        "random_sequence": {
+            "conditions": [-0.5, 3.5],
+            "values": ["dry", "low"],
+            "switches": [2, 3],
+            "min_dwell_s": 0.9,
+            "first": [{"uniform": [2.5, 3.0]}],
+        }
+    }
     s = spec(draws=60, factors={"adhesion": seq})
     kinds = {"level": 0, "condition": 0}
     for c in s.cases:
@@ -128,17 +163,25 @@ def test_random_conditions_are_drawn_in_their_range_and_mix_with_named_levels():
         assert all(a != b for a, b in zip(values, values[1:]))
         scenario = scenario_from_text(c.text, c.id)
         assert scenario.adhesion_at(0.0).name.startswith("condition ")
-    assert min(kinds.values()) > 0.3 * sum(kinds.values())   # 2 of 3 options named, or 1 of 2 after one
-    only = spec(draws=5, factors={"adhesion": {"random_sequence": {"conditions": [0.5, 1.5], "switches": [1, 1],
-                                                                   "min_dwell_s": 1.0}}})
+    assert min(kinds.values()) > 0.3 * sum(kinds.values())  # 2 of 3 options named, or 1 of 2 after one
+    only = spec(
+        draws=5,
+        factors={"adhesion": {"random_sequence": {"conditions": [0.5, 1.5], "switches": [1, 1], "min_dwell_s": 1.0}}},
+    )
     for c in only.cases:
         assert all(0.5 <= e["condition"] <= 1.5 for e in c.scenario["adhesion"]) and len(c.scenario["adhesion"]) == 2
 
 
 def test_named_only_random_sequences_draw_as_before():
     """The same draws (and case ids) as before conditions existed: the shipped sweeps' cases keep their ids."""
-    seq = {"random_sequence": {"values": ["dry", "wet", "low"], "first": ["dry", "wet"], "switches": [1, 2],
-                               "min_dwell_s": 1.0}}
+    seq = {
+        "random_sequence": {
+            "values": ["dry", "wet", "low"],
+            "first": ["dry", "wet"],
+            "switches": [1, 2],
+            "min_dwell_s": 1.0,
+        }
+    }
     s = spec(draws=2, seed=13, factors={"adhesion": seq})
     assert [label(c.factors["adhesion"]) for c in s.cases] == ["dry@0 wet@1.29 dry@2.619", "dry@0 wet@2.424"]
     assert [c.id for c in s.cases] == ["88ea93ebfe0e4b6e", "3ac17f5d71519bf2"]
@@ -146,17 +189,30 @@ def test_named_only_random_sequences_draw_as_before():
 
 def test_adhesion_grid_values_are_levels_conditions_or_polach_parameters():
     polach = {"k_A": 1.0, "k_S": 1.0, "mu_0": 0.65, "B": 0.6}
-    s = spec(draws=1, factors={"adhesion": ["wet", 1.5, 2, {"polach": polach}, {"condition": -0.25},
-                                            [{"t": 0.0, "level": "dry"}, {"t": 1.0, "condition": 0.5},
-                                             {"t": 2.0, "polach": polach}]]})
+    s = spec(
+        draws=1,
+        factors={
+            "adhesion": [
+                "wet",
+                1.5,
+                2,
+                {"polach": polach},
+                {"condition": -0.25},
+                [{"t": 0.0, "level": "dry"}, {"t": 1.0, "condition": 0.5}, {"t": 2.0, "polach": polach}],
+            ]
+        },
+    )
     schedules = [c.scenario["adhesion"] for c in s.cases]
-    assert schedules[:5] == [[{"t": 0.0, "level": "wet"}], [{"t": 0.0, "condition": 1.5}],
-                             [{"t": 0.0, "condition": 2.0}], [{"t": 0.0, "polach": polach}],
-                             [{"t": 0.0, "condition": -0.25}]]
-    assert [label(c.factors["adhesion"]) for c in s.cases][-1] == \
-        "dry@0 0.5@1 polach(k_A=1,k_S=1,mu_0=0.65,B=0.6)@2"
+    assert schedules[:5] == [
+        [{"t": 0.0, "level": "wet"}],
+        [{"t": 0.0, "condition": 1.5}],
+        [{"t": 0.0, "condition": 2.0}],
+        [{"t": 0.0, "polach": polach}],
+        [{"t": 0.0, "condition": -0.25}],
+    ]
+    assert [label(c.factors["adhesion"]) for c in s.cases][-1] == "dry@0 0.5@1 polach(k_A=1,k_S=1,mu_0=0.65,B=0.6)@2"
     scenarios = [scenario_from_text(c.text, c.id) for c in s.cases]
-    assert scenarios[2].adhesion_at(0.0) is scenarios[2].named_levels()[2]          # condition 2 is wet itself
+    assert scenarios[2].adhesion_at(0.0) is scenarios[2].named_levels()[2]  # condition 2 is wet itself
     assert scenarios[5].adhesion_at(2.5).mu_0 == 0.65 and scenarios[5].adhesion_at(1.0).name == "condition 0.5"
 
 
@@ -166,8 +222,12 @@ def test_a_conditions_case_measures_against_its_true_peaks():
     from loco_sweep.case import adhesion_peak_function, true_adhesion
     from loco_core.polach import PolachCurve
 
-    s = spec(draws=1, factors={"adhesion": [[{"t": 0.0, "level": "wet"}, {"t": 1.0, "condition": 1.5},
-                                             {"t": 2.5, "condition": 0.7}]]})
+    s = spec(
+        draws=1,
+        factors={
+            "adhesion": [[{"t": 0.0, "level": "wet"}, {"t": 1.0, "condition": 1.5}, {"t": 2.5, "condition": 0.7}]]
+        },
+    )
     scenario = scenario_from_text(s.cases[0].text, "case")
     params = scenario.parameters()
     index, levels = true_adhesion(scenario, params, scenario.periods)
@@ -188,85 +248,203 @@ def test_a_conditions_case_measures_against_its_true_peaks():
 def test_the_shipped_sweeps_expand():
     smoke = load_spec(SWEEPS / "smoke.yaml")
     robustness = load_spec(SWEEPS / "robustness.yaml")
-    assert len(smoke.cases) <= len(CONTROLLER_KINDS)      # one short case per kind
+    assert len(smoke.cases) <= len(CONTROLLER_KINDS)  # one short case per kind
     assert len(robustness.cases) >= 300
-    kinds = set(CONTROLLER_KINDS)                       # every kind, in both
+    kinds = set(CONTROLLER_KINDS)  # every kind, in both
     assert {c.controller for c in smoke.cases} == kinds and {c.controller for c in robustness.cases} == kinds
     for c in robustness.cases[:10]:
         scenario_from_text(c.text, c.id)
 
 
-@pytest.mark.parametrize("change, key", [
-    ({"factor": {}}, "t.yaml: unknown key 'factor' (expected one of: base, description"),
-    ({"factors": None}, "t.yaml: missing key 'factors' (required: base, factors, name)"),
-    ({"base": None}, "t.yaml: missing key 'base'"),
-    ({"name": None}, "t.yaml: missing key 'name'"),
-    ({"base": 3}, "t.yaml: base: expected a scenario file name"),
-    ({"name": "a b"}, "name: expected letters"),
-    ({"base": "../scenarios/nope.yaml"}, "base: scenario file not found"),
-    ({"set": {"duration_s": -1}}, "duration_s: must be > 0"),
-    ({"set": {"colour": 1}}, "t.yaml: set: unknown scenario key 'colour' (expected one of: adhesion,"),
-    ({"draws": 0}, "draws: must be >= 1"),
-    ({"keep_bags": "yes"}, "keep_bags: expected true or false"),
-    ({"factors": {"controller": ["seed"]}}, "draws: 3 draws but no random factor"),
-    ({"factors": {"noise": [1.0]}}, "factors.noise: unknown factor"),
-    ({"factors": {"controller": ["seed", "pid"]}}, "factors.controller[1]: expected a controller kind"),
-    ({"factors": {"controller": ["pid"]}}, "or a controller mapping with one, got 'pid'"),
-    ({"factors": {"controller": []}}, "factors.controller: expected a non-empty list"),
-    ({"factors": {"controller": "seed"}}, "factors.controller: expected a list (grid) or a one-key mapping"),
-    ({"factors": {"controller": {"uniform": [0, 1]}}}, "factors.controller.uniform: not a distribution for controller"),
-    ({"factors": {"noise_scale": {"uniform": [2.0, 1.0]}}}, "factors.noise_scale.uniform: low must be <= high"),
-    ({"factors": {"noise_scale": {"uniform": [-1.0, 1.0]}}}, "factors.noise_scale.uniform[0]: must be >= 0"),
-    ({"factors": {"noise_scale": {"normal": [0, 1]}}}, "factors.noise_scale.normal: not a distribution"),
-    ({"factors": {"noise_scale": {"uniform": [0, 1], "choice": [1]}}}, "factors.noise_scale: a random factor is one of"),
-    ({"factors": {"wheel_radius_error": {"uniform": [-0.2, 0.01]}}}, "factors.wheel_radius_error.uniform[0][0]: must be >= -0.1"),
-    ({"factors": {"wheel_radius_error": [[0.01, 0.0]]}}, "factors.wheel_radius_error[0]: expected one fraction or 4"),
-    ({"factors": {"adhesion": [[{"t": 0, "level": "dry"}, {"t": 1, "level": "ice"}]]}},
-     "factors.adhesion[0][1].level: unknown adhesion level 'ice'"),
-    ({"factors": {"notch": [9]}}, "factors.notch[0]: must be <= 8"),
-    ({"factors": {"adhesion": {"random_sequence": {"values": ["dry", "low"], "switches": [1, 5],
-                                                   "min_dwell_s": 1.0}}}},
-     "factors.adhesion.random_sequence.min_dwell_s: 5 switches at least 1 s apart do not fit"),
-    ({"factors": {"adhesion": {"random_sequence": {"values": ["dry"], "switches": [1, 1], "min_dwell_s": 1.0}}}},
-     "factors.adhesion.random_sequence.values: expected at least two different values"),
-    ({"factors": {"adhesion": {"random_sequence": {"values": ["dry", "low"], "min_dwell_s": 1.0}}}},
-     "t.yaml: factors.adhesion.random_sequence: missing key 'switches' (required: min_dwell_s, switches)"),
-    ({"factors": {"adhesion": {"random_sequence": {"values": ["dry", "low"], "switches": [1, 1], "min_dwell_s": 1.0,
-                                                   "last": ["dry"]}}}},
-     "t.yaml: factors.adhesion.random_sequence: unknown key 'last' (expected one of: conditions, first, min_dwell_s,"),
-    ({"factors": {"adhesion": [[{"t": 0}]]}},
-     "t.yaml: factors.adhesion[0][0]: expected one of level, condition, polach, got neither"),
-    ({"factors": {"notch": {"choice": [[{"t": 0, "notch": 3, "ramp": 1}]]}}},
-     "t.yaml: factors.notch.choice[0][0]: unknown key 'ramp' (expected one of: notch, t)"),
-    ({"factors": {"adhesion": [4.5]}}, "t.yaml: factors.adhesion[0]: must be within [-0.5, 4] (0, 1, 2, 3 are very_low,"),
-    ({"factors": {"adhesion": [{"polach": {"k_A": 1.0, "k_S": 1.0, "mu_0": 2.0, "B": 0.6}}]}},
-     "t.yaml: factors.adhesion[0].polach.mu_0: must be within [0.005, 1] (a wheel-rail friction coefficient), got 2"),
-    ({"factors": {"adhesion": [{"level": "dry", "condition": 3.0}]}},
-     "t.yaml: factors.adhesion[0]: expected one of level, condition, polach, got 'level' and 'condition'"),
-    ({"factors": {"adhesion": [{"friction": 0.3}]}}, "t.yaml: factors.adhesion[0]: unknown key 'friction' (expected"),
-    ({"factors": {"adhesion": [[{"t": 0, "condition": -1.0}]]}}, "t.yaml: factors.adhesion[0][0].condition: must be within [-0.5, 4]"),
-    ({"factors": {"adhesion": {"random_sequence": {"conditions": [0.0, 5.0], "switches": [1, 1], "min_dwell_s": 1.0}}}},
-     "t.yaml: factors.adhesion.random_sequence.conditions[1]: must be within [-0.5, 4] (0, 1, 2, 3 are very_low,"),
-    ({"factors": {"adhesion": {"random_sequence": {"conditions": [2.0, 1.0], "switches": [1, 1], "min_dwell_s": 1.0}}}},
-     "t.yaml: factors.adhesion.random_sequence.conditions: low must be <= high, got [2.0, 1.0]"),
-    ({"factors": {"adhesion": {"random_sequence": {"conditions": [1.0, 1.0], "switches": [1, 1], "min_dwell_s": 1.0}}}},
-     "t.yaml: factors.adhesion.random_sequence.conditions: expected at least two different values or a range"),
-    ({"factors": {"adhesion": {"random_sequence": {"conditions": 1.5, "switches": [1, 1], "min_dwell_s": 1.0}}}},
-     "t.yaml: factors.adhesion.random_sequence.conditions: expected [low, high], got 1.5"),
-    ({"factors": {"adhesion": {"random_sequence": {"switches": [1, 1], "min_dwell_s": 1.0}}}},
-     "t.yaml: factors.adhesion.random_sequence: missing key 'values' or 'conditions' (at least one)"),
-    ({"factors": {"adhesion": {"random_sequence": {"values": ["dry", {"uniform": [0, 1], "x": 1}], "switches": [1, 1],
-                                                   "min_dwell_s": 1.0}}}},
-     "t.yaml: factors.adhesion.random_sequence.values[1]: unknown key 'x' (expected one of: uniform)"),
-    ({"factors": {"adhesion": {"random_sequence": {"conditions": [0, 1], "first": ["ice"], "switches": [1, 1],
-                                                   "min_dwell_s": 1.0}}}},
-     "t.yaml: factors.adhesion.random_sequence.first[0]: unknown adhesion level 'ice'"),
-    ({"factors": {"notch": {"random_sequence": {"conditions": [0, 1], "values": [3, 8], "switches": [1, 1],
-                                                "min_dwell_s": 1.0}}}},
-     "t.yaml: factors.notch.random_sequence: unknown key 'conditions' (expected one of: first, min_dwell_s"),
-    ({"draws": 1, "factors": {"controller": ["seed", "seed"]}}, "factors: cases 0 and 1 are the same scenario"),
-    ({"draws": 1, "factors": {"adhesion": [[{"t": 1.0, "level": "dry"}]]}}, "case 0 (adhesion=dry@1): adhesion: times must start at 0"),
-])
+@pytest.mark.parametrize(
+    "change, key",
+    [
+        ({"factor": {}}, "t.yaml: unknown key 'factor' (expected one of: base, description"),
+        ({"factors": None}, "t.yaml: missing key 'factors' (required: base, factors, name)"),
+        ({"base": None}, "t.yaml: missing key 'base'"),
+        ({"name": None}, "t.yaml: missing key 'name'"),
+        ({"base": 3}, "t.yaml: base: expected a scenario file name"),
+        ({"name": "a b"}, "name: expected letters"),
+        ({"base": "../scenarios/nope.yaml"}, "base: scenario file not found"),
+        ({"set": {"duration_s": -1}}, "duration_s: must be > 0"),
+        ({"set": {"colour": 1}}, "t.yaml: set: unknown scenario key 'colour' (expected one of: adhesion,"),
+        ({"draws": 0}, "draws: must be >= 1"),
+        ({"keep_bags": "yes"}, "keep_bags: expected true or false"),
+        ({"factors": {"controller": ["seed"]}}, "draws: 3 draws but no random factor"),
+        ({"factors": {"noise": [1.0]}}, "factors.noise: unknown factor"),
+        ({"factors": {"controller": ["seed", "pid"]}}, "factors.controller[1]: expected a controller kind"),
+        ({"factors": {"controller": ["pid"]}}, "or a controller mapping with one, got 'pid'"),
+        ({"factors": {"controller": []}}, "factors.controller: expected a non-empty list"),
+        ({"factors": {"controller": "seed"}}, "factors.controller: expected a list (grid) or a one-key mapping"),
+        (
+            {"factors": {"controller": {"uniform": [0, 1]}}},
+            "factors.controller.uniform: not a distribution for controller",
+        ),
+        ({"factors": {"noise_scale": {"uniform": [2.0, 1.0]}}}, "factors.noise_scale.uniform: low must be <= high"),
+        ({"factors": {"noise_scale": {"uniform": [-1.0, 1.0]}}}, "factors.noise_scale.uniform[0]: must be >= 0"),
+        ({"factors": {"noise_scale": {"normal": [0, 1]}}}, "factors.noise_scale.normal: not a distribution"),
+        (
+            {"factors": {"noise_scale": {"uniform": [0, 1], "choice": [1]}}},
+            "factors.noise_scale: a random factor is one of",
+        ),
+        (
+            {"factors": {"wheel_radius_error": {"uniform": [-0.2, 0.01]}}},
+            "factors.wheel_radius_error.uniform[0][0]: must be >= -0.1",
+        ),
+        (
+            {"factors": {"wheel_radius_error": [[0.01, 0.0]]}},
+            "factors.wheel_radius_error[0]: expected one fraction or 4",
+        ),
+        (
+            {"factors": {"adhesion": [[{"t": 0, "level": "dry"}, {"t": 1, "level": "ice"}]]}},
+            "factors.adhesion[0][1].level: unknown adhesion level 'ice'",
+        ),
+        ({"factors": {"notch": [9]}}, "factors.notch[0]: must be <= 8"),
+        (
+            {
+                "factors": {
+                    "adhesion": {"random_sequence": {"values": ["dry", "low"], "switches": [1, 5], "min_dwell_s": 1.0}}
+                }
+            },
+            "factors.adhesion.random_sequence.min_dwell_s: 5 switches at least 1 s apart do not fit",
+        ),
+        (
+            {"factors": {"adhesion": {"random_sequence": {"values": ["dry"], "switches": [1, 1], "min_dwell_s": 1.0}}}},
+            "factors.adhesion.random_sequence.values: expected at least two different values",
+        ),
+        (
+            {"factors": {"adhesion": {"random_sequence": {"values": ["dry", "low"], "min_dwell_s": 1.0}}}},
+            "t.yaml: factors.adhesion.random_sequence: missing key 'switches' (required: min_dwell_s, switches)",
+        ),
+        (
+            {
+                "factors": {
+                    "adhesion": {
+                        "random_sequence": {
+                            "values": ["dry", "low"],
+                            "switches": [1, 1],
+                            "min_dwell_s": 1.0,
+                            "last": ["dry"],
+                        }
+                    }
+                }
+            },
+            "t.yaml: factors.adhesion.random_sequence: unknown key 'last' (expected one of: conditions, first, "
+            "min_dwell_s,",
+        ),
+        (
+            {"factors": {"adhesion": [[{"t": 0}]]}},
+            "t.yaml: factors.adhesion[0][0]: expected one of level, condition, polach, got neither",
+        ),
+        (
+            {"factors": {"notch": {"choice": [[{"t": 0, "notch": 3, "ramp": 1}]]}}},
+            "t.yaml: factors.notch.choice[0][0]: unknown key 'ramp' (expected one of: notch, t)",
+        ),
+        (
+            {"factors": {"adhesion": [4.5]}},
+            "t.yaml: factors.adhesion[0]: must be within [-0.5, 4] (0, 1, 2, 3 are very_low,",
+        ),
+        (
+            {"factors": {"adhesion": [{"polach": {"k_A": 1.0, "k_S": 1.0, "mu_0": 2.0, "B": 0.6}}]}},
+            "t.yaml: factors.adhesion[0].polach.mu_0: must be within [0.005, 1] (a wheel-rail friction coefficient), "
+            "got 2",
+        ),
+        (
+            {"factors": {"adhesion": [{"level": "dry", "condition": 3.0}]}},
+            "t.yaml: factors.adhesion[0]: expected one of level, condition, polach, got 'level' and 'condition'",
+        ),
+        (
+            {"factors": {"adhesion": [{"friction": 0.3}]}},
+            "t.yaml: factors.adhesion[0]: unknown key 'friction' (expected",
+        ),
+        (
+            {"factors": {"adhesion": [[{"t": 0, "condition": -1.0}]]}},
+            "t.yaml: factors.adhesion[0][0].condition: must be within [-0.5, 4]",
+        ),
+        (
+            {
+                "factors": {
+                    "adhesion": {"random_sequence": {"conditions": [0.0, 5.0], "switches": [1, 1], "min_dwell_s": 1.0}}
+                }
+            },
+            "t.yaml: factors.adhesion.random_sequence.conditions[1]: must be within [-0.5, 4] (0, 1, 2, 3 are "
+            "very_low,",
+        ),
+        (
+            {
+                "factors": {
+                    "adhesion": {"random_sequence": {"conditions": [2.0, 1.0], "switches": [1, 1], "min_dwell_s": 1.0}}
+                }
+            },
+            "t.yaml: factors.adhesion.random_sequence.conditions: low must be <= high, got [2.0, 1.0]",
+        ),
+        (
+            {
+                "factors": {
+                    "adhesion": {"random_sequence": {"conditions": [1.0, 1.0], "switches": [1, 1], "min_dwell_s": 1.0}}
+                }
+            },
+            "t.yaml: factors.adhesion.random_sequence.conditions: expected at least two different values or a range",
+        ),
+        (
+            {"factors": {"adhesion": {"random_sequence": {"conditions": 1.5, "switches": [1, 1], "min_dwell_s": 1.0}}}},
+            "t.yaml: factors.adhesion.random_sequence.conditions: expected [low, high], got 1.5",
+        ),
+        (
+            {"factors": {"adhesion": {"random_sequence": {"switches": [1, 1], "min_dwell_s": 1.0}}}},
+            "t.yaml: factors.adhesion.random_sequence: missing key 'values' or 'conditions' (at least one)",
+        ),
+        (
+            {
+                "factors": {
+                    "adhesion": {
+                        "random_sequence": {
+                            "values": ["dry", {"uniform": [0, 1], "x": 1}],
+                            "switches": [1, 1],
+                            "min_dwell_s": 1.0,
+                        }
+                    }
+                }
+            },
+            "t.yaml: factors.adhesion.random_sequence.values[1]: unknown key 'x' (expected one of: uniform)",
+        ),
+        (
+            {
+                "factors": {
+                    "adhesion": {
+                        "random_sequence": {
+                            "conditions": [0, 1],
+                            "first": ["ice"],
+                            "switches": [1, 1],
+                            "min_dwell_s": 1.0,
+                        }
+                    }
+                }
+            },
+            "t.yaml: factors.adhesion.random_sequence.first[0]: unknown adhesion level 'ice'",
+        ),
+        (
+            {
+                "factors": {
+                    "notch": {
+                        "random_sequence": {
+                            "conditions": [0, 1],
+                            "values": [3, 8],
+                            "switches": [1, 1],
+                            "min_dwell_s": 1.0,
+                        }
+                    }
+                }
+            },
+            "t.yaml: factors.notch.random_sequence: unknown key 'conditions' (expected one of: first, min_dwell_s",
+        ),
+        ({"draws": 1, "factors": {"controller": ["seed", "seed"]}}, "factors: cases 0 and 1 are the same scenario"),
+        (
+            {"draws": 1, "factors": {"adhesion": [[{"t": 1.0, "level": "dry"}]]}},
+            "case 0 (adhesion=dry@1): adhesion: times must start at 0",
+        ),
+    ],
+)
 def test_bad_specs_are_one_line_errors_naming_the_key(change, key):
     with pytest.raises(ConfigError) as error:
         spec(**change)
@@ -283,7 +461,7 @@ def test_a_base_without_a_scenario_key_names_the_key_and_the_base(tmp_path):
     with pytest.raises(ConfigError) as error:
         spec_from_mapping(data, "t.yaml", tmp_path)
     assert str(error.value).startswith("t.yaml: base base.yaml: missing scenario key 'pcc_rate_hz' (required: ")
-    data["set"] = {"pcc_rate_hz": 1000.0, "duration_s": 1.0}             # `set` may supply it
+    data["set"] = {"pcc_rate_hz": 1000.0, "duration_s": 1.0}  # `set` may supply it
     assert len(spec_from_mapping(data, "t.yaml", tmp_path).cases) == 6
 
 

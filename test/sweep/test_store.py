@@ -28,7 +28,7 @@ def test_a_torn_last_line_is_dropped_from_the_file(tmp_path):
     with ResultsStore(path) as store:
         store.append({"id": "a"})
     with open(path, "ab") as handle:
-        handle.write(b'{"id": "b", "metr')          # the driver died mid-line
+        handle.write(b'{"id": "b", "metr')  # the driver died mid-line
     store = ResultsStore(path)
     assert list(store.load()) == ["a"]
     assert path.read_bytes() == b'{"id":"a"}\n'

@@ -33,9 +33,15 @@ def _records(out: Path) -> list[dict]:
 
 
 def _spec_file(tmp: Path, name: str, duration: float, controllers: list, draws: int) -> Path:
-    spec = {"name": name, "base": str(SEC5_6), "set": {"duration_s": duration, "initial_velocity_mps": 4.0},
-            "draws": draws, "seed": 3, "worst": 0,
-            "factors": {"controller": controllers, "seed": {"integers": [0, 10**6]}}}
+    spec = {
+        "name": name,
+        "base": str(SEC5_6),
+        "set": {"duration_s": duration, "initial_velocity_mps": 4.0},
+        "draws": draws,
+        "seed": 3,
+        "worst": 0,
+        "factors": {"controller": controllers, "seed": {"integers": [0, 10**6]}},
+    }
     path = tmp / f"{name}.yaml"
     path.write_text(yaml.safe_dump(spec))
     return path
@@ -44,8 +50,9 @@ def _spec_file(tmp: Path, name: str, duration: float, controllers: list, draws: 
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep") / "smoke"
-    result = subprocess.run(LOCO + ["sweep", str(SMOKE), "--out", str(out)], capture_output=True, text=True,
-                            timeout=600)
+    result = subprocess.run(
+        LOCO + ["sweep", str(SMOKE), "--out", str(out)], capture_output=True, text=True, timeout=600
+    )
     assert result.returncode == 0, result.stderr
     return out, result
 
@@ -57,13 +64,13 @@ def test_the_smoke_sweep_writes_results_report_and_plots(smoke):
     records = _records(out)
     assert sorted(r["id"] for r in records) == sorted(c.id for c in spec.cases)
     assert all(r["status"] == "ok" for r in records), [r["error"] for r in records]
-    kinds = set(CONTROLLER_KINDS)                                      # one case per kind
+    kinds = set(CONTROLLER_KINDS)  # one case per kind
     assert {r["controller"] for r in records} == kinds
     for r in records:
         m = r["metrics"]
         assert m["excursion_events"] and m["excursion_events"][0]["kind"] == "notch_increase"
         assert any(w["kind"] == "adhesion_drop" for w in m["excursion_events"])
-        for w in m["excursion_events"]:            # the time to the last sample above spans every sample above
+        for w in m["excursion_events"]:  # the time to the last sample above spans every sample above
             # (a sum of sample periods against a difference of times: equal up to round-off)
             assert all(w["suppression_s"][a] >= w["time_above_s"][a] - 1e-9 for a in ("11", "12", "21", "22"))
         assert m["max_suppression_s"] == max(max(w["suppression_s"].values()) for w in m["excursion_events"])
@@ -72,18 +79,24 @@ def test_the_smoke_sweep_writes_results_report_and_plots(smoke):
     report = (out / "report.md").read_text()
     for kind in kinds:
         assert f"\n| {kind} | 1 | 0 |" in report
-        assert f"### {kind}" in report                                   # its worst case
+        assert f"### {kind}" in report  # its worst case
     assert report.count("loco offline ") == len(kinds)
     plots = sorted(p.name for p in (out / "plots").glob("*.png"))
-    assert {"max_suppression_s.png", "suppression_per_event_s.png", "max_slip_velocity_mps.png",
-            "adhesion_utilisation.png", "tractive_impulse_kNs.png", "estimator_reconvergence_s.png"} <= set(plots)
-    assert "## Suppression per axle" in report and "## Wear effect" in report     # the smoke sweep wears its wheels
+    assert {
+        "max_suppression_s.png",
+        "suppression_per_event_s.png",
+        "max_slip_velocity_mps.png",
+        "adhesion_utilisation.png",
+        "tractive_impulse_kNs.png",
+        "estimator_reconvergence_s.png",
+    } <= set(plots)
+    assert "## Suppression per axle" in report and "## Wear effect" in report  # the smoke sweep wears its wheels
     assert all((out / "plots" / p).stat().st_size > 5000 for p in plots)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ok"] == len(spec.cases) and set(summary["controllers"]) == kinds
     for worst in summary["worst"].values():
         (w,) = worst
-        assert w["reproduced"] is True                                   # the bag's rerun gave the same metrics
+        assert w["reproduced"] is True  # the bag's rerun gave the same metrics
         assert (out / "cases" / w["id"] / "bag" / "metadata.yaml").exists()
     assert not (out / "dask-tmp").exists() and not (out / "inflight").exists()
     assert "LocalCluster, " in result.stdout and f"{len(spec.cases)} run, 0 already done, 0 failed" in result.stdout
@@ -97,15 +110,19 @@ def test_each_case_equals_loco_offline_of_its_scenario_file(smoke, tmp_path):
     cases = {c.id: c for c in load_spec(SMOKE).cases}
     for record in _records(out):
         case = cases[record["id"]]
-        scenario = out / "cases" / case.id / "scenario.yaml"     # the worst and failed cases' files
+        scenario = out / "cases" / case.id / "scenario.yaml"  # the worst and failed cases' files
         if scenario.exists():
             assert yaml.safe_load(scenario.read_text()) == dict(case.scenario)
         else:
             scenario = tmp_path / f"{case.id}.yaml"
             scenario.write_text(case.text)
         run_dir = tmp_path / record["id"]
-        result = subprocess.run(LOCO + ["offline", str(scenario), "--out", str(run_dir), "--no-plots"],
-                                capture_output=True, text=True, timeout=300)
+        result = subprocess.run(
+            LOCO + ["offline", str(scenario), "--out", str(run_dir), "--no-plots"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert result.returncode == 0, result.stderr
         assert json_safe(metrics_from_bag(run_dir / "bag")) == record["metrics"]
         offline = json.loads((run_dir / "metrics.json").read_text())
@@ -117,13 +134,13 @@ def test_each_case_equals_loco_offline_of_its_scenario_file(smoke, tmp_path):
 def test_a_finished_sweep_resumes_to_nothing_and_is_not_overwritten(smoke):
     out, _ = smoke
     before = (out / "results.jsonl").read_bytes()
-    result = subprocess.run(LOCO + ["sweep", str(SMOKE), "--out", str(out), "--resume"], capture_output=True,
-                            text=True, timeout=300)
+    result = subprocess.run(
+        LOCO + ["sweep", str(SMOKE), "--out", str(out), "--resume"], capture_output=True, text=True, timeout=300
+    )
     assert result.returncode == 0, result.stderr
     assert f"0 run, {len(load_spec(SMOKE).cases)} already done" in result.stdout
     assert (out / "results.jsonl").read_bytes() == before
-    again = subprocess.run(LOCO + ["sweep", str(SMOKE), "--out", str(out)], capture_output=True, text=True,
-                           timeout=300)
+    again = subprocess.run(LOCO + ["sweep", str(SMOKE), "--out", str(out)], capture_output=True, text=True, timeout=300)
     assert again.returncode == 2 and again.stderr.count("\n") == 1
     assert "results.jsonl: already exists (--resume" in again.stderr
 
@@ -144,17 +161,20 @@ def _wait(predicate, timeout: float, what: str, proc: subprocess.Popen):
 def test_a_worker_killed_mid_case_loses_nothing(tmp_path):
     spec = _spec_file(tmp_path, "kill", 3.0, ["none", "rule_based", "seed"], 2)
     out = tmp_path / "out"
-    proc = subprocess.Popen(LOCO + ["sweep", str(spec), "--out", str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        LOCO + ["sweep", str(spec), "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     try:
+
         def running_case():
             for marker in (out / "inflight").glob("*.*") if (out / "inflight").exists() else ():
-                if marker.exists():          # still running: kill its worker now
+                if marker.exists():  # still running: kill its worker now
                     return marker
             return None
+
         marker = _wait(running_case, 240, "a case to start", proc)
         case_id, pid = marker.name.split(".")
-        assert psutil.Process(int(pid)).ppid() == proc.pid          # a worker of this sweep's local cluster
+        assert psutil.Process(int(pid)).ppid() == proc.pid  # a worker of this sweep's local cluster
         os.kill(int(pid), signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=600)
     finally:
@@ -181,13 +201,18 @@ def test_ctrl_c_then_resume_runs_every_case_once(tmp_path):
     results = out / "results.jsonl"
     # SIGINT as a terminal's foreground job has it: a test run started in the background by a
     # non-interactive shell inherits SIGINT ignored, which the sweep would inherit too.
-    proc = subprocess.Popen(LOCO + ["sweep", str(spec), "--out", str(out), "--workers", "1"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        LOCO + ["sweep", str(spec), "--out", str(out), "--workers", "1"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         _wait(lambda: results.exists() and results.stat().st_size > 0, 240, "the first result", proc)
         children = psutil.Process(proc.pid).children(recursive=True)
-        os.killpg(proc.pid, signal.SIGINT)          # a terminal's Ctrl-C: the whole process group
+        os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the whole process group
         stdout, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
@@ -200,7 +225,7 @@ def test_ctrl_c_then_resume_runs_every_case_once(tmp_path):
     total = len(load_spec(spec).cases)
     assert 1 <= done_before < total
 
-    master, slave = pty.openpty()                   # stderr on a terminal: the progress bar shows
+    master, slave = pty.openpty()  # stderr on a terminal: the progress bar shows
     seen = bytearray()
 
     def drain():
@@ -212,18 +237,24 @@ def test_ctrl_c_then_resume_runs_every_case_once(tmp_path):
             if not chunk:
                 return
             seen.extend(chunk)
+
     reader = threading.Thread(target=drain, daemon=True)
     reader.start()
     try:
-        resumed = subprocess.run(LOCO + ["sweep", str(spec), "--out", str(out), "--resume"], stdout=subprocess.PIPE,
-                                 stderr=slave, text=True, timeout=600)
+        resumed = subprocess.run(
+            LOCO + ["sweep", str(spec), "--out", str(out), "--resume"],
+            stdout=subprocess.PIPE,
+            stderr=slave,
+            text=True,
+            timeout=600,
+        )
     finally:
         os.close(slave)
         reader.join(timeout=5)
         os.close(master)
     assert resumed.returncode == 0
     assert f"{total - done_before} run, {done_before} already done, 0 failed" in resumed.stdout
-    assert results.read_bytes().startswith(first)                    # what was on disk stays as it was
+    assert results.read_bytes().startswith(first)  # what was on disk stays as it was
     ids = [r["id"] for r in _records(out)]
     assert len(ids) == total and sorted(set(ids)) == sorted(c.id for c in load_spec(spec).cases)
     assert b"sweep interrupt [" in seen and b"ETA" in seen
@@ -233,8 +264,12 @@ def test_ctrl_c_then_resume_runs_every_case_once(tmp_path):
 def test_a_failing_case_is_recorded_and_the_sweep_goes_on(tmp_path):
     spec = _spec_file(tmp_path, "failing", 0.3, ["seed", {"kind": "seed", "bogus_gain": 1.0}], 1)
     out = tmp_path / "out"
-    result = subprocess.run(LOCO + ["sweep", str(spec), "--out", str(out), "--workers", "1", "--no-plots"],
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        LOCO + ["sweep", str(spec), "--out", str(out), "--workers", "1", "--no-plots"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     assert "2 run, 0 already done, 1 failed" in result.stdout
     ok, failed = sorted(_records(out), key=lambda r: r["status"] != "ok")
@@ -245,14 +280,21 @@ def test_a_failing_case_is_recorded_and_the_sweep_goes_on(tmp_path):
     assert failed["id"] in report.split("## Failed cases")[1]
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"], "--workers sizes the local cluster"),
-    pytest.param(["--scheduler", "tcp://127.0.0.1:9"], "--scheduler tcp://127.0.0.1:9: cannot reach a Dask scheduler",
-                 marks=pytest.mark.slow),                        # the connect timeout, 10 s
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"], "--workers sizes the local cluster"),
+        pytest.param(
+            ["--scheduler", "tcp://127.0.0.1:9"],
+            "--scheduler tcp://127.0.0.1:9: cannot reach a Dask scheduler",
+            marks=pytest.mark.slow,
+        ),  # the connect timeout, 10 s
+    ],
+)
 def test_bad_engine_arguments_are_one_line(tmp_path, args, message):
-    result = subprocess.run(LOCO + ["sweep", str(SMOKE), "--out", str(tmp_path / "out"), *args],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        LOCO + ["sweep", str(SMOKE), "--out", str(tmp_path / "out"), *args], capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and message in result.stderr, result.stderr
 
@@ -260,8 +302,9 @@ def test_bad_engine_arguments_are_one_line(tmp_path, args, message):
 def test_a_bad_spec_is_one_line_on_the_command_line(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({"name": "bad", "base": str(SEC5_6), "factors": {"noise_scale": [-1.0]}}))
-    result = subprocess.run(LOCO + ["sweep", str(bad), "--out", str(tmp_path / "out")], capture_output=True,
-                            text=True, timeout=120)
+    result = subprocess.run(
+        LOCO + ["sweep", str(bad), "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 2 and result.stderr.count("\n") == 1
     assert "bad.yaml: factors.noise_scale[0]: must be >= 0" in result.stderr
     assert not (tmp_path / "out").exists()
@@ -274,21 +317,55 @@ def test_a_running_cluster_given_by_scheduler_address(tmp_path):
     scheduler_file = tmp_path / "scheduler.json"
     started = []
     try:
-        started.append(subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", "0",
-                                         "--no-dashboard", "--scheduler-file", str(scheduler_file)],
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        started.append(
+            subprocess.Popen(
+                [
+                    str(dask),
+                    "scheduler",
+                    "--host",
+                    "127.0.0.1",
+                    "--port",
+                    "0",
+                    "--no-dashboard",
+                    "--scheduler-file",
+                    str(scheduler_file),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         deadline = time.monotonic() + 60
         while not scheduler_file.exists() and time.monotonic() < deadline:
             time.sleep(0.1)
         address = json.loads(scheduler_file.read_text())["address"]
-        started.append(subprocess.Popen([str(dask), "worker", address, "--nworkers", "1", "--nthreads", "1",
-                                         "--no-dashboard", "--local-directory", str(tmp_path / "worker"),
-                                         "--preload", "loco_sweep.worker"],
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        started.append(
+            subprocess.Popen(
+                [
+                    str(dask),
+                    "worker",
+                    address,
+                    "--nworkers",
+                    "1",
+                    "--nthreads",
+                    "1",
+                    "--no-dashboard",
+                    "--local-directory",
+                    str(tmp_path / "worker"),
+                    "--preload",
+                    "loco_sweep.worker",
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         spec = _spec_file(tmp_path, "remote", 0.3, ["none", "seed"], 1)
         out = tmp_path / "out"
-        result = subprocess.run(LOCO + ["sweep", str(spec), "--out", str(out), "--scheduler", address,
-                                        "--no-plots"], capture_output=True, text=True, timeout=300)
+        result = subprocess.run(
+            LOCO + ["sweep", str(spec), "--out", str(out), "--scheduler", address, "--no-plots"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
     finally:
         for proc in reversed(started):
             proc.terminate()

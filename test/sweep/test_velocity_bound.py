@@ -15,7 +15,7 @@ def test_with_a_flat_prior_the_error_at_n_samples_is_the_radar_mean_and_its_spre
     sigma, n = 0.2, 200
     limit = 1.96 * sigma / math.sqrt(n)
     p = within_probabilities(0.0, 1e9, sigma, 0.0, n, 1e-3, limit, 20000, np.random.default_rng(3), starts=(0.2,))
-    assert p[0] == pytest.approx(0.95, abs=0.01)              # binomial spread of 20000 draws: 0.0015
+    assert p[0] == pytest.approx(0.95, abs=0.01)  # binomial spread of 20000 draws: 0.0015
 
 
 def test_a_start_error_the_prior_trusts_is_kept_and_one_it_does_not_is_averaged_away():
@@ -27,10 +27,19 @@ def test_a_start_error_the_prior_trusts_is_kept_and_one_it_does_not_is_averaged_
 
 
 def test_bound_reads_each_cases_own_noise_speed_and_wear():
-    record = {"id": "a", "status": "ok", "factors": {"noise_scale": 0.5},
-              "scenario": {"initial_velocity_mps": 10.0, "wheel_radius_error": [0.01, 0.01, 0.01, 0.01],
-                           "noise": {"radar_speed_mps": 0.05}, "duration_s": 1.0, "pcc_rate_hz": 1000.0,
-                           "estimator": {"kind": "simplified"}}}
+    record = {
+        "id": "a",
+        "status": "ok",
+        "factors": {"noise_scale": 0.5},
+        "scenario": {
+            "initial_velocity_mps": 10.0,
+            "wheel_radius_error": [0.01, 0.01, 0.01, 0.01],
+            "noise": {"radar_speed_mps": 0.05},
+            "duration_s": 1.0,
+            "pcc_rate_hz": 1000.0,
+            "estimator": {"kind": "simplified"},
+        },
+    }
     (case,) = bound([record, {"id": "b", "status": "failed"}], runs=200)
     assert case["start_error_mps"] == pytest.approx(10.0 * (1.0 / 1.01 - 1.0), rel=1e-12)
     assert 0.0 <= case["probabilities"][0.2] <= case["probabilities"][0.5] <= case["probabilities"][1.0] <= 1.0

@@ -35,11 +35,20 @@ from loco_sim.truth_log import TRUTH_BAG
 if TYPE_CHECKING:
     from loco_slip_control.metrics import ControlMetrics
 
-COMMAND_FIELDS = ("torque_setpoint", "reaction_torque", "slip_ratio_reference", "detected_adhesion_level", "mode",
-                  "fault_flags")
+COMMAND_FIELDS = (
+    "torque_setpoint",
+    "reaction_torque",
+    "slip_ratio_reference",
+    "detected_adhesion_level",
+    "mode",
+    "fault_flags",
+)
 EMULATOR_SUMMARY = "pcc_emulator.json"
-NEEDS_TRUTH = {"sim": "the simulated train's state", "estimator": "estimates scored against the truth",
-               "control": "slip and adhesion scored against the truth"}
+NEEDS_TRUTH = {
+    "sim": "the simulated train's state",
+    "estimator": "estimates scored against the truth",
+    "control": "slip and adhesion scored against the truth",
+}
 """Metric sections that need the ground truth: skipped (and listed) without it."""
 CHUNK_PERIODS = 4096
 """Periods analysed at a time (about 3 MB of arrays at sec5_6's topics)."""
@@ -56,11 +65,19 @@ def per_axle(values: Iterable[Any]) -> dict[str, Any]:
 TRUTH_FIELDS = m.TRUTH_SCALARS + m.TRUTH_AXLES + ("adhesion_level",)
 ESTIMATE_FIELDS = m.ESTIMATE_SCALARS + m.ESTIMATE_AXLES + ("status",)
 FEEDBACK_FIELDS = ("velocity", "effort")
-ALIGNED = {"motor_feedback": FEEDBACK_FIELDS, "estimate": ESTIMATE_FIELDS + ("estimator",),
-           "estimate/full": ESTIMATE_FIELDS + ("estimator",), "torque_command": COMMAND_FIELDS}
+ALIGNED = {
+    "motor_feedback": FEEDBACK_FIELDS,
+    "estimate": ESTIMATE_FIELDS + ("estimator",),
+    "estimate/full": ESTIMATE_FIELDS + ("estimator",),
+    "torque_command": COMMAND_FIELDS,
+}
 """The topics aligned on the truth's (or the samples') stamps, with the fields read of each."""
-ALIGN_FIELDS = {"motor_feedback": FEEDBACK_FIELDS, "estimate": ESTIMATE_FIELDS, "estimate/full": ESTIMATE_FIELDS,
-                "torque_command": COMMAND_FIELDS}
+ALIGN_FIELDS = {
+    "motor_feedback": FEEDBACK_FIELDS,
+    "estimate": ESTIMATE_FIELDS,
+    "estimate/full": ESTIMATE_FIELDS,
+    "torque_command": COMMAND_FIELDS,
+}
 """The fields each aligned topic gives the run."""
 WANTED = {"scenario": None, "sim/ground_truth": TRUTH_FIELDS, **ALIGNED}
 """What the analysis reads of a bag: per topic, the fields (loco_bag.bag.read_columns), or None for whole messages."""
@@ -151,7 +168,7 @@ def load_run(bag_path: Path | str, truth_path: Path | str | None = None) -> RunD
             if truth_topic is None or not len(truth_topic):
                 raise BagError(f"{truth_path}: no messages on topic 'sim/ground_truth'")
             source = str(truth_path)
-    feedback = topics.pop("motor_feedback", None)         # each topic's columns go once aligned: one copy at a time
+    feedback = topics.pop("motor_feedback", None)  # each topic's columns go once aligned: one copy at a time
     if feedback is not None and not len(feedback):
         feedback = None
     if truth_topic is None and feedback is None:
@@ -160,8 +177,15 @@ def load_run(bag_path: Path | str, truth_path: Path | str | None = None) -> RunD
         stamps, truth = truth_topic.stamp_ns, _floats(truth_topic, TRUTH_FIELDS)
     else:
         stamps, truth = feedback.stamp_ns, {}
-    run = RunData(scenario=scenario, params=params, stamps_ns=stamps, truth=truth, truth_source=source,
-                  diagnostics=diagnostics_messages(bag_path), pcc=_pcc_summary(bag_path, source))
+    run = RunData(
+        scenario=scenario,
+        params=params,
+        stamps_ns=stamps,
+        truth=truth,
+        truth_source=source,
+        diagnostics=diagnostics_messages(bag_path),
+        pcc=_pcc_summary(bag_path, source),
+    )
     if feedback is not None:
         run.feedback = _aligned(stamps, feedback, FEEDBACK_FIELDS)
         del feedback
@@ -169,7 +193,8 @@ def load_run(bag_path: Path | str, truth_path: Path | str | None = None) -> RunD
         estimates = topics.pop(topic, None)
         if estimates is not None and len(estimates):
             run.estimates[_estimate_kind(topic, estimates.columns["estimator"][0])] = _aligned(
-                stamps, estimates, ESTIMATE_FIELDS)
+                stamps, estimates, ESTIMATE_FIELDS
+            )
     commands = topics.pop("torque_command", None)
     if commands is not None and len(commands):
         run.command = _aligned(stamps, commands, COMMAND_FIELDS)
@@ -290,8 +315,14 @@ class RunStream:
     topic's stamps by more than ALIGN_SLACK_S; a bag that does raises _OutOfOrder (analyse then reads it whole).
     """
 
-    def __init__(self, bag_path: Path | str, truth_path: Path | str | None = None, *,
-                 chunk_periods: int = CHUNK_PERIODS, slack_s: float | None = None):
+    def __init__(
+        self,
+        bag_path: Path | str,
+        truth_path: Path | str | None = None,
+        *,
+        chunk_periods: int = CHUNK_PERIODS,
+        slack_s: float | None = None,
+    ):
         self.bag_path = Path(bag_path)
         self.chunk_periods = chunk_periods
         self.slack_ns = int((ALIGN_SLACK_S if slack_s is None else slack_s) * 1e9)
@@ -334,8 +365,14 @@ class RunStream:
 
     def header(self) -> RunData:
         """The run without its periods (scenario, parameters, where the truth is from)."""
-        return RunData(scenario=self.scenario, params=self.params, stamps_ns=np.empty(0, dtype=np.int64), truth={},
-                       truth_source=self.truth_source, pcc=self.pcc)
+        return RunData(
+            scenario=self.scenario,
+            params=self.params,
+            stamps_ns=np.empty(0, dtype=np.int64),
+            truth={},
+            truth_source=self.truth_source,
+            pcc=self.pcc,
+        )
 
     def chunks(self) -> Iterator[RunData]:
         """The run's periods, chunk_periods at a time (the last chunk may be shorter)."""
@@ -354,6 +391,7 @@ class RunStream:
 
     def _read(self) -> None:
         """One batch from the source that lags (whose unended topics have the oldest newest stamp)."""
+
         def lag(source: _Source) -> float:
             topics = [self._topic(name) for name in source.reader.counts]
             return min([t.newest for t in topics if t is not None and not t.ended] + [np.inf])
@@ -404,11 +442,17 @@ class RunStream:
         upto = int(stamps[-1])
         if self.emitted_upto is None:
             self.start_ns = int(stamps[0])
-        chunk = RunData(scenario=self.scenario, params=self.params, stamps_ns=stamps,
-                        truth=_floats(base, TRUTH_FIELDS) if self.base == "sim/ground_truth" else {},
-                        truth_source=self.truth_source, pcc=self.pcc, start_ns=self.start_ns)
+        chunk = RunData(
+            scenario=self.scenario,
+            params=self.params,
+            stamps_ns=stamps,
+            truth=_floats(base, TRUTH_FIELDS) if self.base == "sim/ground_truth" else {},
+            truth_source=self.truth_source,
+            pcc=self.pcc,
+            start_ns=self.start_ns,
+        )
         for name, topic in self.aligned.items():
-            if topic.pending.empty is None:              # the index counts messages the file lacks
+            if topic.pending.empty is None:  # the index counts messages the file lacks
                 continue
             whole = topic.pending.whole()
             own = topic.pending.stamps[0] if topic.pending.stamps else whole.stamp_ns
@@ -474,21 +518,31 @@ class _SimMetrics:
         self.samples += truth["velocity"].size
         self.final_velocity = float(truth["velocity"][-1])
         self.max_velocity = _max(self.max_velocity, truth["velocity"])
-        self.max_wheel_difference = _max(self.max_wheel_difference,
-                                         np.abs(truth["wheel_left_velocity"] - truth["wheel_right_velocity"]))
+        self.max_wheel_difference = _max(
+            self.max_wheel_difference, np.abs(truth["wheel_left_velocity"] - truth["wheel_right_velocity"])
+        )
 
     def result(self) -> dict[str, Any]:
         assert self.max_slip_velocity is not None and self.normal_sum is not None
         assert self.max_velocity is not None and self.max_wheel_difference is not None
-        return {"max_slip_velocity_mps": per_axle(self.max_slip_velocity),
-                "mean_normal_force_N": per_axle(self.normal_sum / self.samples),
-                "final_velocity_mps": self.final_velocity,
-                "max_velocity_mps": float(self.max_velocity),
-                "max_left_right_wheel_speed_difference_mps": per_axle(self.max_wheel_difference * self.r)}
+        return {
+            "max_slip_velocity_mps": per_axle(self.max_slip_velocity),
+            "mean_normal_force_N": per_axle(self.normal_sum / self.samples),
+            "final_velocity_mps": self.final_velocity,
+            "max_velocity_mps": float(self.max_velocity),
+            "max_left_right_wheel_speed_difference_mps": per_axle(self.max_wheel_difference * self.r),
+        }
 
 
-ESTIMATOR_TRUTH = ("adhesion_force", "adhesion_coefficient", "slip_ratio", "velocity", "acceleration", "rail_angle",
-                   "normal_force")
+ESTIMATOR_TRUTH = (
+    "adhesion_force",
+    "adhesion_coefficient",
+    "slip_ratio",
+    "velocity",
+    "acceleration",
+    "rail_angle",
+    "normal_force",
+)
 """What the estimator metrics read of the truth and an estimate (loco_estimator.metrics)."""
 
 
@@ -504,14 +558,17 @@ class _EstimatorSection:
 
     def update(self, time_s: np.ndarray, truth: dict[str, np.ndarray], estimate: dict[str, np.ndarray]) -> None:
         rows = estimate["present"]
-        every = bool(rows.all())                  # (offline, lock-step): the arrays as they are, not a copy of each
+        every = bool(rows.all())  # (offline, lock-step): the arrays as they are, not a copy of each
 
         def scored(values: np.ndarray) -> np.ndarray:
             return values if every else values[rows]
 
         names = [name for name in ESTIMATOR_TRUTH if name in truth]
-        self.metrics.update(scored(time_s), {k: scored(truth[k]) for k in names},
-                            {k: scored(estimate[k]) for k in names if k in estimate})
+        self.metrics.update(
+            scored(time_s),
+            {k: scored(truth[k]) for k in names},
+            {k: scored(estimate[k]) for k in names if k in estimate},
+        )
         self.present += int(np.sum(rows))
         self.periods += rows.size
 
@@ -589,17 +646,22 @@ class _MeasuredSection:
         present = command["present"]
         self.commands.update(present)
         modes = command["mode"][present].astype(int)
-        for name, code in (("tractive_effort", MODE_TRACTIVE_EFFORT), ("slip_control", MODE_SLIP_CONTROL),
-                           ("fallback", MODE_FALLBACK)):
+        for name, code in (
+            ("tractive_effort", MODE_TRACTIVE_EFFORT),
+            ("slip_control", MODE_SLIP_CONTROL),
+            ("fallback", MODE_FALLBACK),
+        ):
             self.modes[name] += int(np.sum(modes == code))
         self.flagged_commands += int(np.sum(command["fault_flags"][present] != 0))
         if present.any():
             self.max_torque = _fmax(self.max_torque, command["torque_setpoint"])
 
     def result(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"sample_coverage": self.samples and self.samples.result(),
-                               "estimate_coverage": {name: c.result() for name, c in self.estimates.items()},
-                               "command_coverage": self.commands and self.commands.result()}
+        out: dict[str, Any] = {
+            "sample_coverage": self.samples and self.samples.result(),
+            "estimate_coverage": {name: c.result() for name, c in self.estimates.items()},
+            "command_coverage": self.commands and self.commands.result(),
+        }
         if self.commands is not None:
             out["command_modes"] = dict(self.modes)
             out["commands_with_fault_flags"] = self.flagged_commands
@@ -635,9 +697,11 @@ class _LinkHealth:
 
         status_type = wire_types("diagnostic_msgs/msg/DiagnosticStatus")
         names = {getattr(status_type, name): name for name in LINK_STATES}
-        return {"diagnostics": self.count,
-                "states": {names.get(lv, str(lv)): self.levels[lv] for lv in sorted(self.levels)},
-                "last": {kv.key: kv.value for kv in self.last.status[0].values} if self.last.status else {}}
+        return {
+            "diagnostics": self.count,
+            "states": {names.get(lv, str(lv)): self.levels[lv] for lv in sorted(self.levels)},
+            "last": {kv.key: kv.value for kv in self.last.status[0].values} if self.last.status else {},
+        }
 
 
 class RunMetrics:
@@ -697,9 +761,21 @@ class RunMetrics:
             metrics["skipped"] = {name: f"no ground truth ({what})" for name, what in NEEDS_TRUTH.items()}
         metrics["measured"] = self.measured.result()
         if self.header.pcc is not None:
-            metrics["pcc"] = {key: self.header.pcc.get(key) for key in (
-                "periods", "deadline_misses", "invalid_commands", "stale_commands", "fallback_periods",
-                "fallback_entries", "latency_s", "tick_overruns", "skipped_ticks", "mismatched_commands")}
+            metrics["pcc"] = {
+                key: self.header.pcc.get(key)
+                for key in (
+                    "periods",
+                    "deadline_misses",
+                    "invalid_commands",
+                    "stale_commands",
+                    "fallback_periods",
+                    "fallback_entries",
+                    "latency_s",
+                    "tick_overruns",
+                    "skipped_ticks",
+                    "mismatched_commands",
+                )
+            }
         return metrics
 
 
@@ -723,17 +799,30 @@ _Groups = dict[_Group, dict[str, np.ndarray]]
 
 def _each(run: RunData, apply: Callable[[_Group, str, np.ndarray], Any]) -> dict[_Group, dict[str, Any]]:
     """apply(group, field name, array) over the run's truth, feedback, command and estimates."""
-    groups: _Groups = {"truth": run.truth, "feedback": run.feedback, "command": run.command,
-                       **{("estimates", kind): e for kind, e in run.estimates.items()}}
-    return {group: {name: apply(group, name, values) for name, values in arrays.items()}
-            for group, arrays in groups.items()}
+    groups: _Groups = {
+        "truth": run.truth,
+        "feedback": run.feedback,
+        "command": run.command,
+        **{("estimates", kind): e for kind, e in run.estimates.items()},
+    }
+    return {
+        group: {name: apply(group, name, values) for name, values in arrays.items()} for group, arrays in groups.items()
+    }
 
 
 def _with_groups(header: RunData, stamps: np.ndarray, groups: _Groups) -> RunData:
     estimates = {key[1]: arrays for key, arrays in groups.items() if isinstance(key, tuple)}
-    return RunData(scenario=header.scenario, params=header.params, stamps_ns=stamps, truth=groups.get("truth", {}),
-                   estimates=estimates, command=groups.get("command", {}), truth_source=header.truth_source,
-                   feedback=groups.get("feedback", {}), pcc=header.pcc)
+    return RunData(
+        scenario=header.scenario,
+        params=header.params,
+        stamps_ns=stamps,
+        truth=groups.get("truth", {}),
+        estimates=estimates,
+        command=groups.get("command", {}),
+        truth_source=header.truth_source,
+        feedback=groups.get("feedback", {}),
+        pcc=header.pcc,
+    )
 
 
 @dataclass(frozen=True)
@@ -766,11 +855,13 @@ class Envelope:
         if self.rows > self.periods:
             raise _OutOfOrder(f"more than the {self.periods} periods the index counts")
         if self.whole:
-            self.stamps[first:self.rows] = chunk.stamps_ns
+            self.stamps[first : self.rows] = chunk.stamps_ns
             _each(chunk, lambda group, name, values: self._copy(group, name, values, first))
             return
-        bins = np.arange(np.searchsorted(self.starts, first, side="right") - 1,
-                         np.searchsorted(self.starts, self.rows - 1, side="right"))
+        bins = np.arange(
+            np.searchsorted(self.starts, first, side="right") - 1,
+            np.searchsorted(self.starts, self.rows - 1, side="right"),
+        )
         local = np.maximum(self.starts[bins] - first, 0)
         for which, rows in ((0, self.starts), (1, self.ends)):
             hit = (rows >= first) & (rows < self.rows)
@@ -786,7 +877,7 @@ class Envelope:
         return arrays[name]
 
     def _copy(self, group: _Group, name: str, values: np.ndarray, first: int) -> None:
-        self._out(group, name, values, self.periods)[first:first + values.shape[0]] = values
+        self._out(group, name, values, self.periods)[first : first + values.shape[0]] = values
 
     def _reduce(self, group: _Group, name: str, values: np.ndarray, bins: np.ndarray, local: np.ndarray) -> None:
         out = self._out(group, name, values, 2 * self.starts.size)
@@ -821,16 +912,25 @@ class Strided:
         n = chunk.stamps_ns.size
         take = slice((-self.rows) % self.step, n, self.step)
         self.rows += n
-        self.stamps.append(chunk.stamps_ns[take].copy())          # a view would keep the chunk's stamps
-        self.parts.append({group: {name: values[take].copy() for name, values in arrays.items() if name in POINT_FIELDS}
-                           for group, arrays in _each(chunk, lambda g, n, v: v).items()
-                           if group == "truth" or isinstance(group, tuple)})
+        self.stamps.append(chunk.stamps_ns[take].copy())  # a view would keep the chunk's stamps
+        self.parts.append(
+            {
+                group: {name: values[take].copy() for name, values in arrays.items() if name in POINT_FIELDS}
+                for group, arrays in _each(chunk, lambda g, n, v: v).items()
+                if group == "truth" or isinstance(group, tuple)
+            }
+        )
 
     def result(self) -> RunData:
-        groups = {group: {name: np.concatenate([part[group][name] for part in self.parts]) for name in arrays}
-                  for group, arrays in self.parts[0].items()} if self.parts else {}
-        return _with_groups(self.header, np.concatenate(self.stamps) if self.stamps else np.empty(0, np.int64),
-                            groups)
+        groups = (
+            {
+                group: {name: np.concatenate([part[group][name] for part in self.parts]) for name in arrays}
+                for group, arrays in self.parts[0].items()
+            }
+            if self.parts
+            else {}
+        )
+        return _with_groups(self.header, np.concatenate(self.stamps) if self.stamps else np.empty(0, np.int64), groups)
 
 
 @dataclass
@@ -850,8 +950,13 @@ class Analysis:
         return self.run.truth_source is not None
 
 
-def analyse(bag_path: Path | str, truth_path: Path | str | None = None, *, figures: FigureSamples | None = None,
-            chunk_periods: int = CHUNK_PERIODS) -> Analysis:
+def analyse(
+    bag_path: Path | str,
+    truth_path: Path | str | None = None,
+    *,
+    figures: FigureSamples | None = None,
+    chunk_periods: int = CHUNK_PERIODS,
+) -> Analysis:
     """metrics.json of a bag's run, read a chunk at a time; with `figures`, also the figures' samples."""
     try:
         return _analyse(RunStream(bag_path, truth_path, chunk_periods=chunk_periods), figures)
@@ -864,17 +969,25 @@ def analyse(bag_path: Path | str, truth_path: Path | str | None = None, *, figur
         return Analysis(compute_metrics(run), _header_of(run), _result(lines), _result(points))
 
 
-def _figure_samples(header: RunData, periods: int,
-                    figures: FigureSamples | None) -> tuple[Envelope | None, Strided | None]:
+def _figure_samples(
+    header: RunData, periods: int, figures: FigureSamples | None
+) -> tuple[Envelope | None, Strided | None]:
     if figures is None:
         return None, None
-    return Envelope(header, periods, figures), (Strided(header, periods, figures.whole)
-                                                 if periods > figures.whole else None)
+    return Envelope(header, periods, figures), (
+        Strided(header, periods, figures.whole) if periods > figures.whole else None
+    )
 
 
 def _header_of(run: RunData) -> RunData:
-    return RunData(scenario=run.scenario, params=run.params, stamps_ns=np.empty(0, dtype=np.int64), truth={},
-                   truth_source=run.truth_source, pcc=run.pcc)
+    return RunData(
+        scenario=run.scenario,
+        params=run.params,
+        stamps_ns=np.empty(0, dtype=np.int64),
+        truth={},
+        truth_source=run.truth_source,
+        pcc=run.pcc,
+    )
 
 
 def _analyse(stream: RunStream, figures: FigureSamples | None) -> Analysis:

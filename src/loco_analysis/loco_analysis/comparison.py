@@ -12,7 +12,16 @@ from loco_analysis.jsonsafe import json_safe
 from loco_offline.runs import run_offline
 from loco_core.params import read_yaml
 
-ORDER = ("none", "rule_based", "pi_constant", "pi_single_curve", "seed", "robust", "smc", "mpc")   # every CONTROLLER_KINDS
+ORDER = (
+    "none",
+    "rule_based",
+    "pi_constant",
+    "pi_single_curve",
+    "seed",
+    "robust",
+    "smc",
+    "mpc",
+)  # every CONTROLLER_KINDS
 LEVELS = ("wet", "dry", "low", "very_low")
 
 
@@ -23,7 +32,7 @@ def compare_controllers(scenario_path: Path, out: Path, *, plots: bool = False) 
     rows: dict[str, Any] = {}
     for kind in ORDER:
         controller = {**base, "kind": kind}
-        if kind not in ("seed", "robust", "smc", "mpc"):          # the kinds built on Algorithm 1's reference
+        if kind not in ("seed", "robust", "smc", "mpc"):  # the kinds built on Algorithm 1's reference
             controller.pop("reference_scale", None)
         run_dir = out / kind
         bag = run_offline(scenario_path, run_dir, overrides={"controller": controller})
@@ -39,8 +48,9 @@ def compare_controllers(scenario_path: Path, out: Path, *, plots: bool = False) 
 
             plot_run(run, run_dir)
         rows[kind] = _row(metrics)
-    (out / "comparison.json").write_text(json.dumps(json_safe({"scenario": str(scenario_path), "runs": rows}),
-                                                    indent=2) + "\n")
+    (out / "comparison.json").write_text(
+        json.dumps(json_safe({"scenario": str(scenario_path), "runs": rows}), indent=2) + "\n"
+    )
     table = _markdown(rows, Path(scenario_path).stem)
     (out / "comparison.md").write_text(table + "\n")
     return table
@@ -69,15 +79,25 @@ def _fmt(value, digits=3) -> str:
 
 def _markdown(rows: dict[str, Any], name: str) -> str:
     levels = [level for level in LEVELS if any(level in r["adhesion_utilisation"] for r in rows.values())]
-    head = (["controller", "tractive impulse (kN s)"] + [f"utilisation {lv}" for lv in levels]
-            + ["max slip velocity (m/s)", "torsional L-R max / rms (m/s)", "slip suppression (s)", "final v (m/s)"])
-    lines = [f"Controller comparison on {name} (same scenario, seed, noise and model errors)", "",
-             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    head = (
+        ["controller", "tractive impulse (kN s)"]
+        + [f"utilisation {lv}" for lv in levels]
+        + ["max slip velocity (m/s)", "torsional L-R max / rms (m/s)", "slip suppression (s)", "final v (m/s)"]
+    )
+    lines = [
+        f"Controller comparison on {name} (same scenario, seed, noise and model errors)",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
     for kind, r in rows.items():
         cells = [kind, _fmt(r["tractive_impulse_Ns"] / 1e3, 4)]
         cells += [_fmt(r["adhesion_utilisation"].get(lv)) for lv in levels]
-        cells += [_fmt(r["max_slip_velocity_mps"]),
-                  f"{_fmt(r['torsional_amplitude_max_mps'], 2)} / {_fmt(r['torsional_amplitude_rms_mps'], 2)}",
-                  _fmt(r["slip_suppression_time_s"]), _fmt(r["final_velocity_mps"], 4)]
+        cells += [
+            _fmt(r["max_slip_velocity_mps"]),
+            f"{_fmt(r['torsional_amplitude_max_mps'], 2)} / {_fmt(r['torsional_amplitude_rms_mps'], 2)}",
+            _fmt(r["slip_suppression_time_s"]),
+            _fmt(r["final_velocity_mps"], 4),
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -32,9 +32,13 @@ def case_recording(level: str, controller: dict):
     """The offline recording of one case: sec5_6 at notch 8, dry until DROP_S, then `level`, under `controller`."""
     from loco_offline.closed_loop import OfflineLoop
 
-    scenario = dataclasses.replace(load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml"), duration_s=DURATION_S,
-                                   controller=controller, adhesion_schedule=((0.0, "dry"), (DROP_S, level)),
-                                   notch_schedule=((0.0, 8),))
+    scenario = dataclasses.replace(
+        load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml"),
+        duration_s=DURATION_S,
+        controller=controller,
+        adhesion_schedule=((0.0, "dry"), (DROP_S, level)),
+        notch_schedule=((0.0, 8),),
+    )
     return OfflineLoop(scenario).run()
 
 
@@ -67,7 +71,7 @@ def suppression_s(recording, level: str, tables, *, event_s: float = DROP_S) -> 
     truths = recording.truths
     t = np.array([truth.stamp_ns for truth in truths]) * 1e-9
     lam = np.array([truth.slip_ratio for truth in truths])
-    load = np.array([truth.normal_force for truth in truths]) / 2.0          # a wheel's share of its wheelset's
+    load = np.array([truth.normal_force for truth in truths]) / 2.0  # a wheel's share of its wheelset's
     v = np.array([truth.velocity for truth in truths])
     index = np.full(t.size, tables.level_index(level))
     peak = np.column_stack([tables.peak_arrays(index, load[:, j], v)[0] for j in range(4)])
@@ -82,8 +86,13 @@ def measure(recording, level: str, tables) -> dict:
     command = np.array([c.torque_setpoint for c in recording.commands])[steady]
     applied = np.array([truth.motor_torque for truth in recording.truths])[steady]
     out = {"suppression_s": suppression_s(recording, level, tables), "applied_torque_mean_Nm": float(applied.mean())}
-    for name, x in (("lambda_22", lam[:, 3]), ("lambda_11", lam[:, 0]), ("command_11", command[:, 0]),
-                    ("command_22", command[:, 3]), ("applied_22", applied[:, 3])):
+    for name, x in (
+        ("lambda_22", lam[:, 3]),
+        ("lambda_11", lam[:, 0]),
+        ("command_11", command[:, 0]),
+        ("command_22", command[:, 3]),
+        ("applied_22", applied[:, 3]),
+    ):
         out[name] = band_peak(x, dt)
         out[f"{name}_p2p"] = float(np.ptp(x))
     return out
@@ -125,8 +134,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     default = RobustSettings().torsional_damping
     recordings: dict = {level: {} for level in CASES}
-    print("| adhesion after the drop | torsional_damping, N m s/rad | lambda_22 in 40-100 Hz | lambda_11 | "
-          "command 11 | applied torque 22 | lambda_22 peak to peak | suppression, s | mean applied torque, N m |")
+    print(
+        "| adhesion after the drop | torsional_damping, N m s/rad | lambda_22 in 40-100 Hz | lambda_11 | "
+        "command 11 | applied torque 22 | lambda_22 peak to peak | suppression, s | mean applied torque, N m |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for level in CASES:
         for damping in (0.0, default):
@@ -134,10 +145,13 @@ def main(argv=None) -> int:
             recordings[level][f"damping {damping:g}"] = rec
             tables = cached_reference_tables(rec.params)
             m = measure(rec, level, tables)
-            line = " | ".join(f"{m[k][1]:.3g} at {m[k][0]:.0f} Hz" for k in ("lambda_22", "lambda_11", "command_11",
-                                                                             "applied_22"))
-            print(f"| {level} | {damping:g} | {line} | {m['lambda_22_p2p']:.4f} | {m['suppression_s']:.2f} | "
-                  f"{m['applied_torque_mean_Nm']:.0f} |")
+            line = " | ".join(
+                f"{m[k][1]:.3g} at {m[k][0]:.0f} Hz" for k in ("lambda_22", "lambda_11", "command_11", "applied_22")
+            )
+            print(
+                f"| {level} | {damping:g} | {line} | {m['lambda_22_p2p']:.4f} | {m['suppression_s']:.2f} | "
+                f"{m['applied_torque_mean_Nm']:.0f} |"
+            )
     write_plot(recordings, args.out, "damping_study.png")
     return 0
 

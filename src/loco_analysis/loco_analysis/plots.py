@@ -55,28 +55,37 @@ def plot_sim(run: RunData, out: Path) -> list[Path]:
     fig, (ax,) = _figure(1, f"{run.scenario.name}: locomotive and left wheel surface velocities (Fig 3.8)")
     ax.plot(t, tr["velocity"], "k", lw=1.5, label="v_V")
     _per_axle(ax, t, tr["wheel_surface_velocity"], "v_dL")
-    ax.set_ylabel("m/s"); ax.legend(ncol=5, fontsize=8)
-    paths.append(out / "fig3_8_velocities.png"); _save(fig, paths[-1])
+    ax.set_ylabel("m/s")
+    ax.legend(ncol=5, fontsize=8)
+    paths.append(out / "fig3_8_velocities.png")
+    _save(fig, paths[-1])
 
     fig, (ax1, ax2) = _figure(2, "Motor torques (Fig 3.9) and wheelset normal forces (Fig 3.10)")
     _per_axle(ax1, t, tr["motor_torque"], "T_")
-    ax1.set_ylabel("N m"); ax1.legend(ncol=4, fontsize=8)
+    ax1.set_ylabel("N m")
+    ax1.legend(ncol=4, fontsize=8)
     _per_axle(ax2, t, tr["normal_force"] / 1e3, "F_N")
-    ax2.set_ylabel("kN"); ax2.legend(ncol=4, fontsize=8)
-    paths.append(out / "fig3_9_10_torques_normal_forces.png"); _save(fig, paths[-1])
+    ax2.set_ylabel("kN")
+    ax2.legend(ncol=4, fontsize=8)
+    paths.append(out / "fig3_9_10_torques_normal_forces.png")
+    _save(fig, paths[-1])
 
     fig, (ax,) = _figure(1, "Wheelset adhesion forces and coupler force (Fig 3.11)")
     _per_axle(ax, t, tr["adhesion_force"] / 1e3, "F_a")
     ax.plot(t, tr["coupler_force"] / 1e3, "k--", lw=1, label="F_C")
-    ax.set_ylabel("kN"); ax.legend(ncol=5, fontsize=8)
-    paths.append(out / "fig3_11_adhesion_coupler.png"); _save(fig, paths[-1])
+    ax.set_ylabel("kN")
+    ax.legend(ncol=5, fontsize=8)
+    paths.append(out / "fig3_11_adhesion_coupler.png")
+    _save(fig, paths[-1])
 
     fig, (ax,) = _figure(1, "Wheelset 11: left and right wheel surface velocities (Fig 3.12, torsional vibration)")
     ax.plot(t, tr["velocity"], "k", lw=1.2, label="v_V")
     ax.plot(t, tr["wheel_left_velocity"][:, 0] * r, lw=0.8, label="v_dL11")
     ax.plot(t, tr["wheel_right_velocity"][:, 0] * r, lw=0.8, label="v_dR11")
-    ax.set_ylabel("m/s"); ax.legend(fontsize=8)
-    paths.append(out / "fig3_12_wheelset11_left_right.png"); _save(fig, paths[-1])
+    ax.set_ylabel("m/s")
+    ax.legend(fontsize=8)
+    paths.append(out / "fig3_12_wheelset11_left_right.png")
+    _save(fig, paths[-1])
     return paths
 
 
@@ -88,11 +97,14 @@ def plot_estimator(run: RunData, out: Path) -> list[Path]:
     fig, (ax1, ax2) = _figure(2, f"Adhesion forces and estimates ({names[0]}; Fig 4.6) and coupler force (Fig 4.9)")
     _per_axle(ax1, t, tr["adhesion_force"] / 1e3, "F_a", axles=("11", "22"))
     _per_axle(ax1, t, main["adhesion_force"] / 1e3, "est F_a", axles=("11", "22"), style="--")
-    ax1.set_ylabel("kN"); ax1.legend(ncol=4, fontsize=8)
+    ax1.set_ylabel("kN")
+    ax1.legend(ncol=4, fontsize=8)
     ax2.plot(t, tr["coupler_force"] / 1e3, "k", label="F_C")
     ax2.plot(t, main["coupler_force"] / 1e3, "--", label="est F_C")
-    ax2.set_ylabel("kN"); ax2.legend(fontsize=8)
-    paths.append(out / "fig4_6_9_adhesion_coupler_estimates.png"); _save(fig, paths[-1])
+    ax2.set_ylabel("kN")
+    ax2.legend(fontsize=8)
+    paths.append(out / "fig4_6_9_adhesion_coupler_estimates.png")
+    _save(fig, paths[-1])
 
     fig, axes = _figure(2, "Normal forces: truth, full and simplified estimates (Fig 4.7)")
     for ax, axle in zip(axes, ("11", "22")):
@@ -100,27 +112,39 @@ def plot_estimator(run: RunData, out: Path) -> list[Path]:
         ax.plot(t, tr["normal_force"][:, a] / 1e3, "k", lw=1.2, label=f"F_N{axle}")
         for name, est in run.estimates.items():
             ax.plot(t, est["normal_force"][:, a] / 1e3, lw=0.8, label=f"{name}")
-        ax.set_ylabel("kN"); ax.legend(fontsize=8)
-    paths.append(out / "fig4_7_normal_forces.png"); _save(fig, paths[-1])
+        ax.set_ylabel("kN")
+        ax.legend(fontsize=8)
+    paths.append(out / "fig4_7_normal_forces.png")
+    _save(fig, paths[-1])
 
     fig, (ax1, ax2) = _figure(2, "Adhesion coefficients (Fig 4.8) and slip ratios (Fig 4.11) with estimates")
     _per_axle(ax1, t, tr["adhesion_coefficient"], "mu", axles=("11", "22"))
     for name, est in run.estimates.items():
         _per_axle(ax1, t, est["adhesion_coefficient"], f"{name} mu", axles=("11", "22"), style="--")
-    ax1.set_ylim(0, max(0.1, float(np.nanmax(tr["adhesion_coefficient"])) * 1.3)); ax1.legend(ncol=3, fontsize=7)
+    ax1.set_ylim(0, max(0.1, float(np.nanmax(tr["adhesion_coefficient"])) * 1.3))
+    ax1.legend(ncol=3, fontsize=7)
     _per_axle(ax2, t, tr["slip_ratio"], "lambda", axles=("11", "22"))
     _per_axle(ax2, t, main["slip_ratio"], "est lambda", axles=("11", "22"), style="--")
-    ax2.set_ylim(-0.1, min(2.0, float(np.nanmax(tr["slip_ratio"])) * 1.2 + 0.05)); ax2.legend(ncol=4, fontsize=7)
-    paths.append(out / "fig4_8_11_mu_slip_ratio.png"); _save(fig, paths[-1])
+    ax2.set_ylim(-0.1, min(2.0, float(np.nanmax(tr["slip_ratio"])) * 1.2 + 0.05))
+    ax2.legend(ncol=4, fontsize=7)
+    paths.append(out / "fig4_8_11_mu_slip_ratio.png")
+    _save(fig, paths[-1])
 
     fig, (ax1, ax2, ax3) = _figure(3, "Velocity, acceleration and rail angle with estimates (Fig 4.10)")
-    ax1.plot(t, tr["velocity"], "k", label="v_V"); ax1.plot(t, main["velocity"], "--", label="est")
-    ax1.set_ylabel("m/s"); ax1.legend(fontsize=8)
-    ax2.plot(t, tr["acceleration"], "k", label="a_V"); ax2.plot(t, main["acceleration"], "--", label="est")
-    ax2.set_ylabel("m/s^2"); ax2.legend(fontsize=8)
-    ax3.plot(t, tr["rail_angle"], "k", label="beta"); ax3.plot(t, main["rail_angle"], "--", label="est")
-    ax3.set_ylabel("rad"); ax3.legend(fontsize=8)
-    paths.append(out / "fig4_10_velocity_acceleration_rail_angle.png"); _save(fig, paths[-1])
+    ax1.plot(t, tr["velocity"], "k", label="v_V")
+    ax1.plot(t, main["velocity"], "--", label="est")
+    ax1.set_ylabel("m/s")
+    ax1.legend(fontsize=8)
+    ax2.plot(t, tr["acceleration"], "k", label="a_V")
+    ax2.plot(t, main["acceleration"], "--", label="est")
+    ax2.set_ylabel("m/s^2")
+    ax2.legend(fontsize=8)
+    ax3.plot(t, tr["rail_angle"], "k", label="beta")
+    ax3.plot(t, main["rail_angle"], "--", label="est")
+    ax3.set_ylabel("rad")
+    ax3.legend(fontsize=8)
+    paths.append(out / "fig4_10_velocity_acceleration_rail_angle.png")
+    _save(fig, paths[-1])
     return paths
 
 
@@ -131,14 +155,18 @@ def plot_control(run: RunData, out: Path, *, points: RunData | None = None) -> l
     fig, (ax1, ax2, ax3) = _figure(3, f"{run.scenario.name}: closed loop (Figs 5.5-5.7)")
     ax1.plot(t, tr["velocity"], "k", label="v_V")
     _per_axle(ax1, t, tr["wheel_surface_velocity"], "v_dL", axles=("11", "22"))
-    ax1.set_ylabel("m/s"); ax1.legend(fontsize=8)
+    ax1.set_ylabel("m/s")
+    ax1.legend(fontsize=8)
     _per_axle(ax2, t, tr["slip_ratio"], "lambda", axles=("11", "22"))
     ax2.plot(t, cmd["slip_ratio_reference"], "k--", lw=1, label="lambda_R")
-    ax2.set_ylim(-0.02, max(0.1, float(np.nanmax(cmd["slip_ratio_reference"])) * 3)); ax2.legend(fontsize=8)
+    ax2.set_ylim(-0.02, max(0.1, float(np.nanmax(cmd["slip_ratio_reference"])) * 3))
+    ax2.legend(fontsize=8)
     _per_axle(ax3, t, tr["motor_torque"], "T_", axles=("11", "22"))
     ax3.plot(t, cmd["reaction_torque"], "k:", lw=1, label="T_react")
-    ax3.set_ylabel("N m"); ax3.legend(fontsize=8)
-    paths.append(out / "fig5_5_7_closed_loop.png"); _save(fig, paths[-1])
+    ax3.set_ylabel("N m")
+    ax3.legend(fontsize=8)
+    paths.append(out / "fig5_5_7_closed_loop.png")
+    _save(fig, paths[-1])
 
     fig, ax = plt.subplots(figsize=(7, 5))
     fig.subplots_adjust(left=0.11, right=0.97, top=0.93, bottom=0.1)
@@ -148,9 +176,15 @@ def plot_control(run: RunData, out: Path, *, points: RunData | None = None) -> l
     if points.estimates:
         est = next(iter(points.estimates.values()))
         ax.plot(est["slip_ratio"][:, a], est["adhesion_coefficient"][:, a], "b.", ms=1, label="estimated")
-    ax.set_xlim(0, 0.3); ax.set_ylim(0, 0.6); ax.set_xlabel("slip ratio"); ax.set_ylabel("adhesion coefficient")
-    ax.set_title("Wheelset 22 operating points (Fig 5.8)"); ax.legend(); ax.grid(True, alpha=0.3)
-    paths.append(out / "fig5_8_operating_points.png"); fig.savefig(paths[-1], **PNG)
+    ax.set_xlim(0, 0.3)
+    ax.set_ylim(0, 0.6)
+    ax.set_xlabel("slip ratio")
+    ax.set_ylabel("adhesion coefficient")
+    ax.set_title("Wheelset 22 operating points (Fig 5.8)")
+    ax.legend()
+    ax.grid(True, alpha=0.3)
+    paths.append(out / "fig5_8_operating_points.png")
+    fig.savefig(paths[-1], **PNG)
     plt.close(fig)
     return paths
 
@@ -162,6 +196,7 @@ def plot_models(run: RunData, out: Path) -> list[Path]:
     then copied from a cache beside the compiled kernels (`_design_figure`)."""
     paths = []
     if run.estimates:
+
         def bode(path: Path) -> None:
             from loco_estimator.reduction import plot_bode, reduce_wheelset
 
@@ -201,8 +236,8 @@ def _design_figure(path: Path, key: tuple, draw) -> Path:
         cached.parent.mkdir(parents=True, exist_ok=True)
         partial = cached.with_name(f"{cached.stem}.{os.getpid()}.tmp")
         shutil.copyfile(path, partial)
-        partial.replace(cached)                       # atomic: a concurrent run reads a whole file or none
-    except OSError:                                   # a read-only cache: draw each time
+        partial.replace(cached)  # atomic: a concurrent run reads a whole file or none
+    except OSError:  # a read-only cache: draw each time
         pass
     return path
 
@@ -225,17 +260,18 @@ def plot_run(run: RunData, out: Path, *, workers: int | None = None) -> list[Pat
 
 
 def plot_figures(lines: RunData, out: Path, *, points: RunData | None = None, workers: int | None = None) -> list[Path]:
-    """Every figure of a run with a truth, drawn from `lines` (the run, or its envelope: loco_analysis.analysis.Envelope)
+    """Every figure of a run with a truth, drawn from `lines` (the run, or its envelope:
+    loco_analysis.analysis.Envelope)
     and Fig 5.8's cloud from `points` (default: lines); `workers` processes (default: one per core, at most
     one per group)."""
     out.mkdir(parents=True, exist_ok=True)
     names = ["plot_sim"]
     if lines.estimates:
-        names.insert(0, "plot_estimator")                # the costliest group first
+        names.insert(0, "plot_estimator")  # the costliest group first
     if lines.scenario.controller["kind"] != "none" and lines.command:
         names.append("plot_control")
     names.append("plot_models")
-    global _RUNS                                         # forked workers inherit them: nothing is pickled
+    global _RUNS  # forked workers inherit them: nothing is pickled
     _RUNS = (lines, points or lines)
     try:
         workers = min(len(names), workers or len(os.sched_getaffinity(0)))

@@ -33,8 +33,9 @@ def report_run(bag: Path, out: Path, *, plots: bool = True) -> dict[str, Any]:
     return report(bag, out, plots=plots).metrics
 
 
-def report(bag: Path, out: Path, *, plots: bool = True, timing: dict[str, Any] | None = None,
-           source: str = "") -> RunReport:
+def report(
+    bag: Path, out: Path, *, plots: bool = True, timing: dict[str, Any] | None = None, source: str = ""
+) -> RunReport:
     """metrics.json, the plots and report.md of a bag; `timing`: the graph's figures for the summary
     (periods/s, deadline misses, fallback periods, latency), `source`: how the run was made, for its title."""
     samples = None
@@ -63,8 +64,9 @@ def report(bag: Path, out: Path, *, plots: bool = True, timing: dict[str, Any] |
     return RunReport(metrics, summary, path)
 
 
-def report_markdown(summary: Summary, bag: Path, out: Path, figures: list[Path], *, plots: bool,
-                    source: str = "") -> str:
+def report_markdown(
+    summary: Summary, bag: Path, out: Path, figures: list[Path], *, plots: bool, source: str = ""
+) -> str:
     lines = [f"# {summary.title}", ""]
     if source:
         lines += [f"Run: {source}.", ""]

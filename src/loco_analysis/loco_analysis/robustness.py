@@ -83,7 +83,7 @@ def velocity_error_after_s() -> float:
 @dataclass(frozen=True)
 class InputEvent:
     t_s: float
-    kind: str   # "notch_increase", "notch_decrease", "adhesion_drop", "adhesion_rise"
+    kind: str  # "notch_increase", "notch_decrease", "adhesion_drop", "adhesion_rise"
 
     @property
     def excursion(self) -> bool:
@@ -91,8 +91,11 @@ class InputEvent:
         return self.kind in ("notch_increase", "adhesion_drop")
 
 
-def input_events(notch_schedule: Sequence[tuple[float, int]], adhesion_schedule: Sequence[tuple[float, Hashable]],
-                 level_mu_0: Mapping[Hashable, float]) -> list[InputEvent]:
+def input_events(
+    notch_schedule: Sequence[tuple[float, int]],
+    adhesion_schedule: Sequence[tuple[float, Hashable]],
+    level_mu_0: Mapping[Hashable, float],
+) -> list[InputEvent]:
     """Every change of the notch or adhesion, in time order (see module docstring); `level_mu_0` maps each
     adhesion schedule value (a level name, a condition, explicit parameters) to its mu_0."""
     events = []
@@ -124,8 +127,13 @@ def suppression_time(time_s: np.ndarray, periods: np.ndarray, above: np.ndarray,
     return float(time_s[k] + periods[k] - t0)
 
 
-def excursion_times(time_s: np.ndarray, slip_ratio: np.ndarray, threshold: np.ndarray,
-                    starts: Sequence[float], ends: Sequence[float] = ()) -> list[dict]:
+def excursion_times(
+    time_s: np.ndarray,
+    slip_ratio: np.ndarray,
+    threshold: np.ndarray,
+    starts: Sequence[float],
+    ends: Sequence[float] = (),
+) -> list[dict]:
     """Per start time, per axle until the next start or end: suppression_s (to the end of the last sample
     above `threshold`, the whole window if the last sample is above), time_above_s, and whether it ended below.
 
@@ -146,16 +154,20 @@ def excursion_times(time_s: np.ndarray, slip_ratio: np.ndarray, threshold: np.nd
             continue
         inside, t_w, dt_w = above[window], t[window], dt[window]
         time_above = (dt_w[:, None] * inside).sum(axis=0)
-        out.append({"t_s": t0,
-                    "suppression_s": {a: suppression_time(t_w, dt_w, inside[:, j], t0)
-                                      for j, a in enumerate(AXLE_NAMES)},
-                    "time_above_s": {a: float(v) for a, v in zip(AXLE_NAMES, time_above)},
-                    "recovered": {a: bool(not inside[-1, j]) for j, a in enumerate(AXLE_NAMES)}})
+        out.append(
+            {
+                "t_s": t0,
+                "suppression_s": {a: suppression_time(t_w, dt_w, inside[:, j], t0) for j, a in enumerate(AXLE_NAMES)},
+                "time_above_s": {a: float(v) for a, v in zip(AXLE_NAMES, time_above)},
+                "recovered": {a: bool(not inside[-1, j]) for j, a in enumerate(AXLE_NAMES)},
+            }
+        )
     return out
 
 
-def utilisation_where_limited(time_s: np.ndarray, delivered: np.ndarray, available: np.ndarray,
-                              demand: np.ndarray) -> tuple[float | None, float]:
+def utilisation_where_limited(
+    time_s: np.ndarray, delivered: np.ndarray, available: np.ndarray, demand: np.ndarray
+) -> tuple[float | None, float]:
     """(time average of delivered / available where demand > available or None, share of time so limited)."""
     dt = sample_periods(time_s)
     delivered, available, demand = (np.asarray(x, dtype=float) for x in (delivered, available, demand))
@@ -182,19 +194,27 @@ def torsional_amplitude(wheel_left: np.ndarray, wheel_right: np.ndarray, wheel_r
     return {"max_mps": _axles(np.max(np.abs(diff), axis=0)), "rms_mps": _axles(rms)}
 
 
-def estimator_errors(time_s: np.ndarray, truth: Mapping[str, np.ndarray], estimate: Mapping[str, np.ndarray],
-                     steps: Sequence[float]) -> dict:
+def estimator_errors(
+    time_s: np.ndarray, truth: Mapping[str, np.ndarray], estimate: Mapping[str, np.ndarray], steps: Sequence[float]
+) -> dict:
     """The estimator summary of the module docstring (loco_estimator.metrics does the band and windows)."""
     from loco_estimator.metrics import estimator_metrics
 
     t = np.asarray(time_s, dtype=float)
-    m = estimator_metrics(t, truth, estimate, input_steps_s=tuple(steps), slip_after_s=SLIP_ERROR_AFTER_S,
-                          velocity_after_s=velocity_error_after_s())
+    m = estimator_metrics(
+        t,
+        truth,
+        estimate,
+        input_steps_s=tuple(steps),
+        slip_after_s=SLIP_ERROR_AFTER_S,
+        velocity_after_s=velocity_error_after_s(),
+    )
     reconvergence = []
     for step in m["input_steps"]:
         values = list(step["reconvergence_s"].values())
-        reconvergence.append({"t_s": step["t_s"],
-                              "reconvergence_s": None if any(v is None for v in values) else float(max(values))})
+        reconvergence.append(
+            {"t_s": step["t_s"], "reconvergence_s": None if any(v is None for v in values) else float(max(values))}
+        )
     converged = [r["reconvergence_s"] for r in reconvergence if r["reconvergence_s"] is not None]
     initial = list(m["adhesion_force_convergence_s"].values())
     after = t - t[0] >= SLIP_ERROR_AFTER_S
@@ -207,10 +227,12 @@ def estimator_errors(time_s: np.ndarray, truth: Mapping[str, np.ndarray], estima
         "max_reconvergence_s": max(converged) if converged else None,
         "unconverged_steps": sum(r["reconvergence_s"] is None for r in reconvergence),
         "slip_ratio_max_abs_error": _max_of(m["slip_ratio_max_abs_error"].values()),
-        "slip_ratio_rms_error": float(np.sqrt(np.mean(slip_error ** 2))) if slip_error.size else None,
+        "slip_ratio_rms_error": float(np.sqrt(np.mean(slip_error**2))) if slip_error.size else None,
         "velocity_max_abs_error_mps": m["velocity_max_abs_error_mps"],
         "mu_max_abs_error": _max_of(m["mu_max_abs_error"].values()),
-        "adhesion_force_max_abs_error_outside_transients_N": _max_of(outside["adhesion_force_max_abs_error_N"].values()),
+        "adhesion_force_max_abs_error_outside_transients_N": _max_of(
+            outside["adhesion_force_max_abs_error_N"].values()
+        ),
     }
 
 
@@ -221,10 +243,18 @@ DemandFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(notch (n,), velocity (n,)) -> the locomotive's demanded tractive effort (n,), N."""
 
 
-def run_metrics(time_s: np.ndarray, truth: Mapping[str, np.ndarray], notch: np.ndarray,
-                estimates: Mapping[str, Mapping[str, np.ndarray]], events: Sequence[InputEvent],
-                peaks: PeakFunction, demand: DemandFunction, wheel_radius: float, *,
-                adhesion_index: np.ndarray | None = None) -> dict:
+def run_metrics(
+    time_s: np.ndarray,
+    truth: Mapping[str, np.ndarray],
+    notch: np.ndarray,
+    estimates: Mapping[str, Mapping[str, np.ndarray]],
+    events: Sequence[InputEvent],
+    peaks: PeakFunction,
+    demand: DemandFunction,
+    wheel_radius: float,
+    *,
+    adhesion_index: np.ndarray | None = None,
+) -> dict:
     """All the metrics of the module docstring for one run (JSON-ready: floats, None, dicts, lists).
 
     truth: velocity (n,); slip_ratio, slip_velocity, adhesion_force, normal_force,
@@ -246,8 +276,9 @@ def run_metrics(time_s: np.ndarray, truth: Mapping[str, np.ndarray], notch: np.n
     for e in events:
         if e.excursion:
             kinds_at.setdefault(e.t_s, []).append(e.kind)
-    windows = excursion_times(t, truth["slip_ratio"], EXCURSION_FACTOR * lam_peak, list(kinds_at),
-                              ends=[e.t_s for e in events])
+    windows = excursion_times(
+        t, truth["slip_ratio"], EXCURSION_FACTOR * lam_peak, list(kinds_at), ends=[e.t_s for e in events]
+    )
     for w in windows:
         w["kind"] = "+".join(sorted(kinds_at[w["t_s"]]))
     per_event_max = [max(w["time_above_s"].values()) for w in windows]
@@ -273,8 +304,9 @@ def run_metrics(time_s: np.ndarray, truth: Mapping[str, np.ndarray], notch: np.n
         "demand_exceeds_share": limited_share,
         "tractive_impulse_Ns": impulse,
         "impulse_share_of_possible": impulse / possible if possible > 0.0 else None,
-        "torsional_amplitude_mps": torsional_amplitude(truth["wheel_left_velocity"], truth["wheel_right_velocity"],
-                                                       wheel_radius),
+        "torsional_amplitude_mps": torsional_amplitude(
+            truth["wheel_left_velocity"], truth["wheel_right_velocity"], wheel_radius
+        ),
         "final_velocity_mps": float(v[-1]),
     }
     steps = sorted({e.t_s for e in events if e.t_s > 0.0})

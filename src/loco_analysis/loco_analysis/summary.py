@@ -24,8 +24,11 @@ MIN_UTILISATION = 0.90
 """The project's target on sec5_6: adhesion utilisation averaged over the low and the very-low phase."""
 UTILISATION_LEVELS = ("low", "very_low")
 
-SEED_SECTIONS = {"sec3_8": "Section 3.8 (open loop)", "sec4_8": "Section 4.8 (estimators)",
-                 "sec5_6": "Section 5.6 (closed loop)"}
+SEED_SECTIONS = {
+    "sec3_8": "Section 3.8 (open loop)",
+    "sec4_8": "Section 4.8 (estimators)",
+    "sec5_6": "Section 5.6 (closed loop)",
+}
 MU_ERROR = {"simplified": SEED.mu_error_simplified, "full": SEED.mu_error_full}
 
 
@@ -58,13 +61,18 @@ class Summary:
         """For the terminal: aligned plain text."""
         header, body = self._columns()
         widths = [max(len(line[i]) for line in [header, *body]) for i in range(len(header))]
-        lines = [self.title, "  ".join(h.ljust(w) for h, w in zip(header, widths)).rstrip(),
-                 "  ".join("-" * w for w in widths)]
+        lines = [
+            self.title,
+            "  ".join(h.ljust(w) for h, w in zip(header, widths)).rstrip(),
+            "  ".join("-" * w for w in widths),
+        ]
         lines += ["  ".join(c.ljust(w) for c, w in zip(line, widths)).rstrip() for line in body]
         if self.seed:
             judged = [r for r in self.rows if r.passed is not None]
-            lines.append(f"{len(judged) - len(self.failed)} of {len(judged)} pass"
-                         + (f", {len(self.failed)} FAIL" if self.failed else ""))
+            lines.append(
+                f"{len(judged) - len(self.failed)} of {len(judged)} pass"
+                + (f", {len(self.failed)} FAIL" if self.failed else "")
+            )
         return "\n".join(lines + self.notes)
 
     def markdown(self) -> str:
@@ -75,8 +83,7 @@ class Summary:
 
     def _columns(self) -> tuple[list[str], list[list[str]]]:
         if self.seed:
-            return (["figure", "ours", "seed", "check"],
-                    [[r.figure, r.value, r.seed, r.verdict] for r in self.rows])
+            return (["figure", "ours", "seed", "check"], [[r.figure, r.value, r.seed, r.verdict] for r in self.rows])
         return ["figure", "ours"], [[r.figure, r.value] for r in self.rows]
 
 
@@ -88,8 +95,16 @@ def _worst(values: dict[str, Any] | None) -> tuple[str, float] | None:
     return axle, float(values[axle])
 
 
-def _limit_row(figure: str, values: dict[str, Any] | float | None, limit: float, unit: str, fmt: str,
-               seed: bool, *, label: str = "seed") -> Row:
+def _limit_row(
+    figure: str,
+    values: dict[str, Any] | float | None,
+    limit: float,
+    unit: str,
+    fmt: str,
+    seed: bool,
+    *,
+    label: str = "seed",
+) -> Row:
     """A figure (per axle: the worst axle) judged by value <= limit; a missing value fails."""
     prefix = "<= " if label == "seed" else f"{label} <= "
     if isinstance(values, dict):
@@ -98,8 +113,12 @@ def _limit_row(figure: str, values: dict[str, Any] | float | None, limit: float,
     else:
         value, where = values, ""
     text = "none" if value is None else " ".join(x for x in (f"{value:{fmt}}", unit, where.strip()) if x)
-    return Row(figure, text, f"{prefix}{limit:{fmt}} {unit}".strip() if seed else "",
-               (value is not None and value <= limit) if seed else None)
+    return Row(
+        figure,
+        text,
+        f"{prefix}{limit:{fmt}} {unit}".strip() if seed else "",
+        (value is not None and value <= limit) if seed else None,
+    )
 
 
 def _estimator_rows(section: dict[str, Any], seed: bool) -> list[Row]:
@@ -107,20 +126,42 @@ def _estimator_rows(section: dict[str, Any], seed: bool) -> list[Row]:
     for name, e in section.items():
         outside = e.get("outside_transients") or {}
         figures: list[tuple[str, Any, float, str, str]] = [
-            ("adhesion force convergence", e.get("adhesion_force_convergence_s"), SEED.adhesion_force_convergence_s,
-             "s", ".3f"),
-            ("adhesion force error after convergence", outside.get("adhesion_force_max_abs_error_N"),
-             SEED.adhesion_force_error_N, "N", ".0f"),
-            ("adhesion coefficient error after 0.5 s", outside.get("mu_max_abs_error"),
-             MU_ERROR.get(name, SEED.mu_error_simplified), "", ".4f"),
+            (
+                "adhesion force convergence",
+                e.get("adhesion_force_convergence_s"),
+                SEED.adhesion_force_convergence_s,
+                "s",
+                ".3f",
+            ),
+            (
+                "adhesion force error after convergence",
+                outside.get("adhesion_force_max_abs_error_N"),
+                SEED.adhesion_force_error_N,
+                "N",
+                ".0f",
+            ),
+            (
+                "adhesion coefficient error after 0.5 s",
+                outside.get("mu_max_abs_error"),
+                MU_ERROR.get(name, SEED.mu_error_simplified),
+                "",
+                ".4f",
+            ),
             ("velocity error", e.get("velocity_max_abs_error_mps"), SEED.velocity_error_mps, "m/s", ".4f"),
-            ("acceleration error after 0.8 s", outside.get("acceleration_max_abs_error_mps2"),
-             SEED.acceleration_error_mps2, "m/s^2", ".4f"),
+            (
+                "acceleration error after 0.8 s",
+                outside.get("acceleration_max_abs_error_mps2"),
+                SEED.acceleration_error_mps2,
+                "m/s^2",
+                ".4f",
+            ),
             ("rail angle error", e.get("rail_angle_max_abs_error_rad"), SEED.rail_angle_error_rad, "rad", ".4f"),
             ("slip ratio error after 0.35 s", e.get("slip_ratio_max_abs_error"), SEED.slip_error, "", ".4f"),
         ]
-        rows += [_limit_row(f"{name}: {figure}", value, limit, unit, fmt, seed)
-                 for figure, value, limit, unit, fmt in figures]
+        rows += [
+            _limit_row(f"{name}: {figure}", value, limit, unit, fmt, seed)
+            for figure, value, limit, unit, fmt in figures
+        ]
     return rows
 
 
@@ -128,19 +169,36 @@ def _control_rows(control: dict[str, Any], drops: Sequence[float], duration_s: f
     rows = []
     times = control.get("slip_suppression_time_s") or []
     for i, value in enumerate(times):
-        if i < len(drops) and drops[i] >= duration_s:      # a scenario cut short of its schedule
+        if i < len(drops) and drops[i] >= duration_s:  # a scenario cut short of its schedule
             continue
         at = f" at {drops[i]:g} s" if i < len(drops) else f" {i + 1}"
-        rows.append(_limit_row(f"rear-wheelset slip suppression, adhesion drop{at}", value, SUPPRESSION_LIMIT_S,
-                               "s", ".2f", seed))
-    rows.append(_limit_row("max slip velocity", control.get("max_slip_velocity_mps"), MAX_SLIP_VELOCITY_MPS, "m/s",
-                           ".2f", seed, label="target"))
+        rows.append(
+            _limit_row(
+                f"rear-wheelset slip suppression, adhesion drop{at}", value, SUPPRESSION_LIMIT_S, "s", ".2f", seed
+            )
+        )
+    rows.append(
+        _limit_row(
+            "max slip velocity",
+            control.get("max_slip_velocity_mps"),
+            MAX_SLIP_VELOCITY_MPS,
+            "m/s",
+            ".2f",
+            seed,
+            label="target",
+        )
+    )
     utilisation = control.get("adhesion_utilisation") or {}
     for level, value in utilisation.items():
         judged = seed and level in UTILISATION_LEVELS
-        rows.append(Row(f"adhesion utilisation, {level}", f"{value:.3f}",
-                        f"target >= {MIN_UTILISATION:.2f}" if judged else "",
-                        value >= MIN_UTILISATION if judged else None))
+        rows.append(
+            Row(
+                f"adhesion utilisation, {level}",
+                f"{value:.3f}",
+                f"target >= {MIN_UTILISATION:.2f}" if judged else "",
+                value >= MIN_UTILISATION if judged else None,
+            )
+        )
     return rows
 
 
@@ -151,9 +209,15 @@ def _open_loop_rows(sim: dict[str, Any]) -> list[Row]:
     values = [slip[a] for a in axles]
     text = " / ".join(f"{a} {v:.2f}" for a, v in zip(axles, values)) + " m/s"
     falling = all(b < a for a, b in zip(values, values[1:]))
-    return [Row("max slip velocity per axle", text, "falls from front to rear", falling),
-            Row("the rear wheelset slips least", axles[values.index(min(values))], axles[-1],
-                values.index(min(values)) == len(values) - 1)]
+    return [
+        Row("max slip velocity per axle", text, "falls from front to rear", falling),
+        Row(
+            "the rear wheelset slips least",
+            axles[values.index(min(values))],
+            axles[-1],
+            values.index(min(values)) == len(values) - 1,
+        ),
+    ]
 
 
 def _timing_rows(timing: dict[str, Any]) -> list[Row]:
@@ -172,14 +236,17 @@ def _share(value: float | None) -> str:
 
 
 def _measured_rows(measured: dict[str, Any]) -> list[Row]:
-    rows = [Row("periods with a sample", _share(measured.get("sample_coverage"))),
-            Row("periods with a command", _share(measured.get("command_coverage")))]
+    rows = [
+        Row("periods with a sample", _share(measured.get("sample_coverage"))),
+        Row("periods with a command", _share(measured.get("command_coverage"))),
+    ]
     for name, value in (measured.get("estimate_coverage") or {}).items():
         rows.append(Row(f"periods with an estimate ({name})", _share(value)))
     modes = measured.get("command_modes") or {}
     if modes:
-        rows.append(Row("commands in slip control / fallback", f"{modes.get('slip_control', 0)} / "
-                                                                 f"{modes.get('fallback', 0)}"))
+        rows.append(
+            Row("commands in slip control / fallback", f"{modes.get('slip_control', 0)} / {modes.get('fallback', 0)}")
+        )
     if measured.get("final_estimated_velocity_mps") is not None:
         rows.append(Row("final estimated speed", f"{measured['final_estimated_velocity_mps']:.2f} m/s"))
     link = measured.get("link")
@@ -193,8 +260,9 @@ def summarise(metrics: dict[str, Any], *, drops: Sequence[float] = (), timing: d
     suppression times belong to; `timing`: the graph's figures (periods/s, misses, fallback, latency)."""
     name = metrics["scenario"]
     seed = name in SEED_SECTIONS
-    title = (f"{name}: {metrics['duration_s']:g} s, {metrics['periods']} periods, controller {metrics['controller']}"
-             + (f"; against the seed's {SEED_SECTIONS[name]}" if seed else ""))
+    title = f"{name}: {metrics['duration_s']:g} s, {metrics['periods']} periods, controller {metrics['controller']}" + (
+        f"; against the seed's {SEED_SECTIONS[name]}" if seed else ""
+    )
     rows: list[Row] = []
     notes: list[str] = []
     sim = metrics.get("sim")
@@ -218,17 +286,20 @@ def summarise(metrics: dict[str, Any], *, drops: Sequence[float] = (), timing: d
         if metrics.get("estimator"):
             rows += _estimator_rows(metrics["estimator"], False)
     timing_rows = _timing_rows(timing or {})
-    if metrics.get("pcc"):                   # the PCC emulator's own count, in the bag's analysis
-        timing_rows += _timing_rows({key: metrics["pcc"].get(key)
-                                     for key in ("deadline_misses", "fallback_periods", "latency_s")})
+    if metrics.get("pcc"):  # the PCC emulator's own count, in the bag's analysis
+        timing_rows += _timing_rows(
+            {key: metrics["pcc"].get(key) for key in ("deadline_misses", "fallback_periods", "latency_s")}
+        )
     figures = set()
-    for row in timing_rows:                 # the graph's and the emulator's figures name the same periods
+    for row in timing_rows:  # the graph's and the emulator's figures name the same periods
         if row.figure not in figures:
             figures.add(row.figure)
             rows.append(row)
     if not metrics.get("truth"):
         rows += _measured_rows(metrics.get("measured") or {})
         skipped = ", ".join(metrics.get("skipped", {}))
-        notes.append(f"without a ground truth (a real PCC) not measurable: {skipped or 'the truth figures'}"
-                     + ("; the seed's figures need it" if seed else ""))
+        notes.append(
+            f"without a ground truth (a real PCC) not measurable: {skipped or 'the truth figures'}"
+            + ("; the seed's figures need it" if seed else "")
+        )
     return Summary(title, rows, seed and bool(metrics.get("truth")), notes)

@@ -38,15 +38,24 @@ from rosbags.rosbag2.metadata import parse_qos
 
 from loco_core.errors import LocoError
 from loco_core.topics import BY_NAME, QOS_ROLES, TOPIC_TYPES, QosSpec, relative_name
-from loco_bag.mcap import (DEFAULT_CHUNK_BYTES, MESSAGE_HEAD, MESSAGE_HEAD_DTYPE, ChunkSpan, McapWriter,
-                           chunk_message_offsets, chunk_records, read_summary, read_summary_chunks)
+from loco_bag.mcap import (
+    DEFAULT_CHUNK_BYTES,
+    MESSAGE_HEAD,
+    MESSAGE_HEAD_DTYPE,
+    ChunkSpan,
+    McapWriter,
+    chunk_message_offsets,
+    chunk_records,
+    read_summary,
+    read_summary_chunks,
+)
 from loco_bag.typestore import shared_typestore, typestore
 
 if TYPE_CHECKING:
     from loco_bag.cdr_columns import RecordLayout
 
 ROS_DISTRO = "jazzy"
-_UNSET = QosTime(sec=0, nsec=0)    # deadline, lifespan, lease: the rmw default (infinite)
+_UNSET = QosTime(sec=0, nsec=0)  # deadline, lifespan, lease: the rmw default (infinite)
 
 
 class BagError(LocoError):
@@ -55,11 +64,17 @@ class BagError(LocoError):
 
 def bag_qos(spec: QosSpec) -> Qos:
     """A topic role's profile in rosbags' form (what metadata.yaml lists as offered)."""
-    return Qos(history=QosHistory.KEEP_LAST, depth=spec.depth,
-               reliability=QosReliability.RELIABLE if spec.reliable else QosReliability.BEST_EFFORT,
-               durability=QosDurability.TRANSIENT_LOCAL if spec.transient_local else QosDurability.VOLATILE,
-               deadline=_UNSET, lifespan=_UNSET, liveliness=QosLiveliness.AUTOMATIC,
-               liveliness_lease_duration=_UNSET, avoid_ros_namespace_conventions=False)
+    return Qos(
+        history=QosHistory.KEEP_LAST,
+        depth=spec.depth,
+        reliability=QosReliability.RELIABLE if spec.reliable else QosReliability.BEST_EFFORT,
+        durability=QosDurability.TRANSIENT_LOCAL if spec.transient_local else QosDurability.VOLATILE,
+        deadline=_UNSET,
+        lifespan=_UNSET,
+        liveliness=QosLiveliness.AUTOMATIC,
+        liveliness_lease_duration=_UNSET,
+        avoid_ros_namespace_conventions=False,
+    )
 
 
 def absolute_name(topic: str, namespace: str = "/") -> str:
@@ -75,8 +90,14 @@ class BagWriter:
     (rosbag2 version 9, uncompressed chunks), with `ros_distro: jazzy`.
     """
 
-    def __init__(self, path: Path | str, *, namespace: str = "/", chunk_bytes: int | None = None,
-                 flush_interval_s: float | None = None):
+    def __init__(
+        self,
+        path: Path | str,
+        *,
+        namespace: str = "/",
+        chunk_bytes: int | None = None,
+        flush_interval_s: float | None = None,
+    ):
         """`chunk_bytes`: close each MCAP chunk once it holds this much (default 1 MiB, as rosbags).
 
         A chunk's close writes its message index (numpy, a few µs plus about 20 ns a message); small
@@ -108,9 +129,8 @@ class BagWriter:
     def __enter__(self) -> "BagWriter":
         try:
             self.path.mkdir(mode=0o755, parents=True)
-            self._mcap = McapWriter(self.path / f"{self.path.name}.mcap", library=LIBRARY,
-                                    chunk_bytes=self.chunk_bytes)
-            self._mcap.flush()             # the MCAP header: a bag killed before its first chunk is one
+            self._mcap = McapWriter(self.path / f"{self.path.name}.mcap", library=LIBRARY, chunk_bytes=self.chunk_bytes)
+            self._mcap.flush()  # the MCAP header: a bag killed before its first chunk is one
         except FileExistsError:
             raise BagError(f"{self.path}: already exists (choose a new --out directory)") from None
         except OSError as error:
@@ -143,8 +163,7 @@ class BagWriter:
             raise BagError(f"{self.path}: unknown topic '{topic}' (loco_core.topics lists the bag's topics)")
         if offered_qos is None:
             offered_qos = [bag_qos(QOS_ROLES[BY_NAME[topic].qos])]
-        channel_id = self.add_channel(bag_name or absolute_name(topic, self.namespace), TOPIC_TYPES[topic],
-                                      offered_qos)
+        channel_id = self.add_channel(bag_name or absolute_name(topic, self.namespace), TOPIC_TYPES[topic], offered_qos)
         self._by_table[topic] = channel_id
         return channel_id
 
@@ -152,8 +171,9 @@ class BagWriter:
         """The channel of a table topic (declared with the defaults if new), for write_records."""
         return self._by_table.get(topic) or self.add_topic(topic)
 
-    def add_channel(self, name: str, msgtype: str, offered_qos: Sequence[Qos],
-                    serialization_format: str = "cdr") -> int:
+    def add_channel(
+        self, name: str, msgtype: str, offered_qos: Sequence[Qos], serialization_format: str = "cdr"
+    ) -> int:
         """Declare a bag topic by its recorded name and type (reindex); its channel id."""
         mcap = self._open()
         if msgtype not in self.store.types:
@@ -163,11 +183,22 @@ class BagWriter:
             encoding = "ros2idl" if definition.startswith("=" * 80 + "\nIDL: ") else "ros2msg"
             self._schemas[msgtype] = len(self._schemas) + 1
             mcap.add_schema(self._schemas[msgtype], msgtype, encoding, definition)
-        channel = _Channel(len(self._channels) + 1, name, msgtype, serialization_format, tuple(offered_qos),
-                           self.store.hash_rihs01(msgtype))
+        channel = _Channel(
+            len(self._channels) + 1,
+            name,
+            msgtype,
+            serialization_format,
+            tuple(offered_qos),
+            self.store.hash_rihs01(msgtype),
+        )
         self._channels.append(channel)
-        mcap.add_channel(channel.id, self._schemas[msgtype], name, serialization_format,
-                         {"offered_qos_profiles": yaml.safe_dump(_qos_dicts(channel.offered_qos)).strip()})
+        mcap.add_channel(
+            channel.id,
+            self._schemas[msgtype],
+            name,
+            serialization_format,
+            {"offered_qos_profiles": yaml.safe_dump(_qos_dicts(channel.offered_qos)).strip()},
+        )
         return channel.id
 
     # ------------------------------------------------------------------ messages
@@ -188,8 +219,14 @@ class BagWriter:
         self.count += 1
         self._maybe_flush()
 
-    def write_records(self, channel_ids: npt.ArrayLike, log_ns: npt.ArrayLike, payload: Any,
-                      offsets: npt.ArrayLike, sizes: npt.ArrayLike) -> None:
+    def write_records(
+        self,
+        channel_ids: npt.ArrayLike,
+        log_ns: npt.ArrayLike,
+        payload: Any,
+        offsets: npt.ArrayLike,
+        sizes: npt.ArrayLike,
+    ) -> None:
         """Many messages at once, in order: message i on channel `channel_ids[i]` (channel_id()) at `log_ns[i]`,
         its CDR bytes `payload[offsets[i]:offsets[i] + sizes[i]]` (a bytes-like buffer)."""
         ids = np.asarray(channel_ids, dtype=np.int64)
@@ -228,25 +265,43 @@ class BagWriter:
         count = sum(mcap.channel_counts.values())
         name = mcap.path.name
         return {
-            "version": 9, "storage_identifier": "mcap", "relative_file_paths": [name],
-            "duration": {"nanoseconds": duration}, "starting_time": {"nanoseconds_since_epoch": start},
+            "version": 9,
+            "storage_identifier": "mcap",
+            "relative_file_paths": [name],
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
             "message_count": count,
             "topics_with_message_count": [
-                {"topic_metadata": {"name": c.name, "type": c.msgtype, "serialization_format": c.serialization_format,
-                                    "offered_qos_profiles": _qos_dicts(c.offered_qos),
-                                    "type_description_hash": c.type_hash},
-                 "message_count": mcap.channel_counts[c.id]}
-                for c in self._channels],
-            "compression_format": "", "compression_mode": "",
-            "files": [{"path": name, "starting_time": {"nanoseconds_since_epoch": start},
-                       "duration": {"nanoseconds": duration}, "message_count": count}],
-            "custom_data": None, "ros_distro": ROS_DISTRO,
+                {
+                    "topic_metadata": {
+                        "name": c.name,
+                        "type": c.msgtype,
+                        "serialization_format": c.serialization_format,
+                        "offered_qos_profiles": _qos_dicts(c.offered_qos),
+                        "type_description_hash": c.type_hash,
+                    },
+                    "message_count": mcap.channel_counts[c.id],
+                }
+                for c in self._channels
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "files": [
+                {
+                    "path": name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": duration},
+                    "message_count": count,
+                }
+            ],
+            "custom_data": None,
+            "ros_distro": ROS_DISTRO,
         }
 
 
 LIBRARY = "loco_bag"
 """The MCAP header's library field."""
-_NO_TIME = 2**63 - 1        # rosbags' starting time of a bag without messages
+_NO_TIME = 2**63 - 1  # rosbags' starting time of a bag without messages
 
 
 @dataclass(frozen=True)
@@ -261,15 +316,24 @@ class _Channel:
 
 def _qos_dicts(profiles: Sequence[Qos]) -> list[dict[str, Any]]:
     """QoS profiles as rosbag2 (version 9) lists them in metadata.yaml and the MCAP channel metadata."""
+
     def duration(value: QosTime) -> dict[str, int]:
         return {"sec": value.sec, "nsec": value.nsec}
 
-    return [{"history": q.history.name.lower(), "depth": q.depth, "reliability": q.reliability.name.lower(),
-             "durability": q.durability.name.lower(), "deadline": duration(q.deadline),
-             "lifespan": duration(q.lifespan), "liveliness": q.liveliness.name.lower(),
-             "liveliness_lease_duration": duration(q.liveliness_lease_duration),
-             "avoid_ros_namespace_conventions": q.avoid_ros_namespace_conventions}
-            for q in profiles]
+    return [
+        {
+            "history": q.history.name.lower(),
+            "depth": q.depth,
+            "reliability": q.reliability.name.lower(),
+            "durability": q.durability.name.lower(),
+            "deadline": duration(q.deadline),
+            "lifespan": duration(q.lifespan),
+            "liveliness": q.liveliness.name.lower(),
+            "liveliness_lease_duration": duration(q.liveliness_lease_duration),
+            "avoid_ros_namespace_conventions": q.avoid_ros_namespace_conventions,
+        }
+        for q in profiles
+    ]
 
 
 @dataclass
@@ -300,8 +364,9 @@ def read_raw(path: Path | str, topics: Sequence[str] | None = None) -> Iterator[
     try:
         with Reader(path) as reader:
             wanted = {c.id: relative_name(c.topic) for c in reader.connections}
-            wanted = {i: name for i, name in wanted.items()
-                      if name in TOPIC_TYPES and (topics is None or name in topics)}
+            wanted = {
+                i: name for i, name in wanted.items() if name in TOPIC_TYPES and (topics is None or name in topics)
+            }
             connections = [c for c in reader.connections if c.id in wanted]
             for connection, log_ns, raw in reader.messages(connections=connections):
                 yield wanted[connection.id], int(log_ns), bytes(raw)
@@ -335,8 +400,9 @@ class TopicColumns:
     @property
     def stamp_ns(self) -> np.ndarray:
         """Header stamps (int64 ns); read_columns always reads them for a topic with a header."""
-        stamps: np.ndarray = (self.columns["header.stamp.sec"].astype(np.int64) * 1_000_000_000
-                              + self.columns["header.stamp.nanosec"])
+        stamps: np.ndarray = (
+            self.columns["header.stamp.sec"].astype(np.int64) * 1_000_000_000 + self.columns["header.stamp.nanosec"]
+        )
         return stamps
 
     def rows(self, index: slice | np.ndarray) -> "TopicColumns":
@@ -344,8 +410,9 @@ class TopicColumns:
         messages = None
         if self.messages is not None:
             messages = [self.messages[i] for i in np.arange(len(self))[index]]
-        return TopicColumns(self.topic, self.log_ns[index], {name: v[index] for name, v in self.columns.items()},
-                            messages)
+        return TopicColumns(
+            self.topic, self.log_ns[index], {name: v[index] for name, v in self.columns.items()}, messages
+        )
 
     @classmethod
     def concatenate(cls, parts: Sequence["TopicColumns"]) -> "TopicColumns":
@@ -354,8 +421,12 @@ class TopicColumns:
             return parts[0]
         first = parts[0]
         messages = None if first.messages is None else [msg for part in parts for msg in part.messages or ()]
-        return cls(first.topic, np.concatenate([p.log_ns for p in parts]),
-                   {name: np.concatenate([p.columns[name] for p in parts]) for name in first.columns}, messages)
+        return cls(
+            first.topic,
+            np.concatenate([p.log_ns for p in parts]),
+            {name: np.concatenate([p.columns[name] for p in parts]) for name in first.columns},
+            messages,
+        )
 
 
 STAMP_FIELDS = ("header.stamp.sec", "header.stamp.nanosec")
@@ -378,8 +449,13 @@ class _TopicDecoder:
         first, self.decoded = self.decoded, self.decoded + len(messages)
         if self.fields is None:
             store = shared_typestore()
-            return TopicColumns(self.topic, messages.log_ns, messages=[
-                store.deserialize_cdr(bytes(messages.payload(i)), self.type_name) for i in range(len(messages))])
+            return TopicColumns(
+                self.topic,
+                messages.log_ns,
+                messages=[
+                    store.deserialize_cdr(bytes(messages.payload(i)), self.type_name) for i in range(len(messages))
+                ],
+            )
         return TopicColumns(self.topic, messages.log_ns, self._columns(messages, first, self.fields))
 
     def _columns(self, messages: "_Messages", first: int, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -400,7 +476,7 @@ class _TopicDecoder:
         for name in fields:
             sub = layout.dtype[name]
             columns[name] = np.empty((len(messages),) + sub.shape, dtype=sub.base)
-        for row in range(len(messages)):                  # another layout: message by message
+        for row in range(len(messages)):  # another layout: message by message
             self._one(columns, row, messages.payload(row), first + row)
         return columns
 
@@ -409,7 +485,7 @@ class _TopicDecoder:
 
         try:
             msg = from_cdr(bytes(raw), self.type_name)
-        except Exception as error:      # a malformed payload: rosbags and the generated decoder raise various
+        except Exception as error:  # a malformed payload: rosbags and the generated decoder raise various
             raise BagError(f"{self.path}: topic {self.topic}: message {number} does not decode: {error}") from None
         for name in columns:
             value = msg
@@ -443,15 +519,16 @@ class _TopicReader:
             self.columns[name][rows] = values
 
     def result(self) -> TopicColumns:
-        order: np.ndarray | None = np.argsort(self.log_ns[:self.rows], kind="stable")
+        order: np.ndarray | None = np.argsort(self.log_ns[: self.rows], kind="stable")
         if np.all(order == np.arange(self.rows)):
             order = None
-        log_ns = self.log_ns[:self.rows] if order is None else self.log_ns[order]
+        log_ns = self.log_ns[: self.rows] if order is None else self.log_ns[order]
         if self.messages is not None:
             messages = self.messages if order is None else [self.messages[i] for i in order]
             return TopicColumns(self.topic, log_ns, messages=messages)
-        columns = {name: (values[:self.rows] if order is None else values[order])
-                   for name, values in self.columns.items()}
+        columns = {
+            name: (values[: self.rows] if order is None else values[order]) for name, values in self.columns.items()
+        }
         return TopicColumns(self.topic, log_ns, columns)
 
 
@@ -471,12 +548,16 @@ class _Messages:
     @classmethod
     def of(cls, log_ns: Sequence[int] | np.ndarray, payloads: Sequence[bytes | memoryview]) -> "_Messages":
         sizes = np.array([len(p) for p in payloads], dtype=np.int64)
-        return cls(np.asarray(log_ns, dtype=np.int64), np.frombuffer(b"".join(payloads), dtype=np.uint8),
-                   np.cumsum(sizes) - sizes, sizes)
+        return cls(
+            np.asarray(log_ns, dtype=np.int64),
+            np.frombuffer(b"".join(payloads), dtype=np.uint8),
+            np.cumsum(sizes) - sizes,
+            sizes,
+        )
 
     def payload(self, i: int) -> memoryview:
         start = int(self.starts[i])
-        return memoryview(self.data.data)[start:start + int(self.sizes[i])]
+        return memoryview(self.data.data)[start : start + int(self.sizes[i])]
 
     def take(self, index: np.ndarray) -> "_Messages":
         return _Messages(self.log_ns[index], self.data, self.starts[index], self.sizes[index])
@@ -487,10 +568,11 @@ class _Messages:
             return None
         n = len(self)
         steps = np.diff(self.starts)
-        if n == 1 or (bool(np.all(steps == steps[0])) and steps[0] >= 0):   # a steady schedule: a strided view
+        if n == 1 or (bool(np.all(steps == steps[0])) and steps[0] >= 0):  # a steady schedule: a strided view
             step = int(steps[0]) if n > 1 else width
-            view = np.ndarray((n, width), dtype=np.uint8, buffer=self.data, offset=int(self.starts[0]),
-                              strides=(step, 1))
+            view = np.ndarray(
+                (n, width), dtype=np.uint8, buffer=self.data, offset=int(self.starts[0]), strides=(step, 1)
+            )
             return np.ascontiguousarray(view)
         gathered: np.ndarray = self.data[self.starts[:, None] + np.arange(width)]
         return gathered
@@ -509,9 +591,12 @@ class _Messages:
             return parts[0]
         compact = [p.compact() for p in parts]
         offsets = np.cumsum([p.data.size for p in compact]) - [p.data.size for p in compact]
-        return cls(np.concatenate([p.log_ns for p in compact]), np.concatenate([p.data for p in compact]),
-                   np.concatenate([p.starts + at for p, at in zip(compact, offsets)]),
-                   np.concatenate([p.sizes for p in compact]))
+        return cls(
+            np.concatenate([p.log_ns for p in compact]),
+            np.concatenate([p.data for p in compact]),
+            np.concatenate([p.starts + at for p, at in zip(compact, offsets)]),
+            np.concatenate([p.sizes for p in compact]),
+        )
 
 
 _Batch = dict[int, _Messages]
@@ -573,11 +658,16 @@ class ColumnReader:
     def batches(self) -> Iterator[dict[str, TopicColumns]]:
         mcap = sorted(self.path.glob("*.mcap"))
         with self._errors():
-            raw = (_mcap_batches(mcap[0], self._channels, self._channel_counts)
-                   if len(mcap) == 1 and not _compressed(mcap[0]) else self._rosbags_batches())
+            raw = (
+                _mcap_batches(mcap[0], self._channels, self._channel_counts)
+                if len(mcap) == 1 and not _compressed(mcap[0])
+                else self._rosbags_batches()
+            )
             for batch in _merged(raw, self.BATCH_MESSAGES):
-                yield {self._channels[c]: self._decoders[self._channels[c]].decode(messages)
-                       for c, messages in batch.items()}
+                yield {
+                    self._channels[c]: self._decoders[self._channels[c]].decode(messages)
+                    for c, messages in batch.items()
+                }
 
     def _rosbags_batches(self) -> Iterator[_Batch]:
         """Another storage (sqlite3): through rosbags."""
@@ -617,7 +707,7 @@ def read_columns(path: Path | str, wanted: Mapping[str, Sequence[str] | None]) -
     return {name: topic.result() for name, topic in topics.items()}
 
 
-_MESSAGE_HEAD = struct.Struct("<HIQQ")       # channel id, sequence, log time, publish time
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 
 
 def _mcap_batches(mcap: Path, channels: dict[int, str], counts: Mapping[int, int]) -> Iterator[_Batch]:
@@ -657,11 +747,14 @@ def _indexed_batches(f: BinaryIO, mcap: Path, spans: Sequence[ChunkSpan], channe
             continue
         try:
             records = np.frombuffer(chunk_records(f, span), dtype=np.uint8)
-            batch = {channel: _indexed_messages(records, channel, log_ns, offsets)
-                     for channel, (log_ns, offsets) in chunk_message_offsets(f, span, channels).items()}
+            batch = {
+                channel: _indexed_messages(records, channel, log_ns, offsets)
+                for channel, (log_ns, offsets) in chunk_message_offsets(f, span, channels).items()
+            }
         except (ValueError, struct.error):
-            raise BagError(f"{mcap}: a chunk at byte {span.start} does not match its index "
-                           f"(loco bag reindex rebuilds the bag)") from None
+            raise BagError(
+                f"{mcap}: a chunk at byte {span.start} does not match its index (loco bag reindex rebuilds the bag)"
+            ) from None
         if batch:
             yield batch
 
@@ -673,15 +766,21 @@ def _indexed_messages(records: np.ndarray, channel: int, log_ns: np.ndarray, off
     if offsets.size and (offsets[0] < 0 or offsets[-1] + MESSAGE_HEAD.size > records.size):
         raise ValueError("an index entry outside its chunk")
     steps = np.diff(offsets)
-    if steps.size and bool(np.all(steps == steps[0])):          # a steady schedule: the heads as a strided view
-        heads = np.ndarray((offsets.size,), dtype=MESSAGE_HEAD_DTYPE, buffer=records, offset=int(offsets[0]),
-                           strides=(int(steps[0]),))
+    if steps.size and bool(np.all(steps == steps[0])):  # a steady schedule: the heads as a strided view
+        heads = np.ndarray(
+            (offsets.size,), dtype=MESSAGE_HEAD_DTYPE, buffer=records, offset=int(offsets[0]), strides=(int(steps[0]),)
+        )
     else:
         heads = records[offsets[:, None] + np.arange(MESSAGE_HEAD.size)].view(MESSAGE_HEAD_DTYPE).ravel()
     sizes = heads["length"].astype(np.int64) - 22
     starts = offsets + MESSAGE_HEAD.size
-    if (np.any(heads["op"] != _MESSAGE) or np.any(heads["channel"] != channel) or np.any(sizes < 0)
-            or np.any(heads["log_time"].astype(np.int64) != log_ns) or np.any(starts + sizes > records.size)):
+    if (
+        np.any(heads["op"] != _MESSAGE)
+        or np.any(heads["channel"] != channel)
+        or np.any(sizes < 0)
+        or np.any(heads["log_time"].astype(np.int64) != log_ns)
+        or np.any(starts + sizes > records.size)
+    ):
         raise ValueError("an index entry that is not its message")
     return _Messages(log_ns, records, starts, sizes)
 
@@ -713,7 +812,7 @@ def _scanned_batches(f: BinaryIO, mcap: Path, channels: dict[int, str]) -> Itera
 def _chunk_content(content: bytes) -> bytes:
     """The records of a Chunk record's content; _Torn if they do not check out."""
     fields = _Fields(content)
-    fields.take(16)                                   # message start and end time
+    fields.take(16)  # message start and end time
     size, crc = fields.uint("<Q"), fields.uint("<I")
     compression = fields.string()
     records = fields.take(fields.uint("<Q"))
@@ -737,14 +836,14 @@ def _chunk_messages(records: memoryview, channels: dict[int, str]) -> _Batch:
             if channel in channels:
                 logs, data = found.setdefault(channel, ([], []))
                 logs.append(log_ns)
-                data.append(records[start + 22:at])
+                data.append(records[start + 22 : at])
     return {channel: _Messages.of(logs, data) for channel, (logs, data) in found.items()}
 
 
 # ---------------------------------------------------------------- a bag whose writer died
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _DATA_END = 0x02, 0x03, 0x04, 0x05, 0x06, 0x0F
-_RECORD_HEAD = struct.Struct("<BQ")      # MCAP record: opcode, content length, then the content
+_RECORD_HEAD = struct.Struct("<BQ")  # MCAP record: opcode, content length, then the content
 ORIGINAL_SUFFIX = ".orig"
 REINDEX_WORK = ".reindex"
 
@@ -763,7 +862,7 @@ class _Fields:
         if n < 0 or self.at + n > len(self.data):
             raise _Torn
         self.at += n
-        return self.data[self.at - n:self.at]
+        return self.data[self.at - n : self.at]
 
     def uint(self, fmt: str) -> int:
         value: int = struct.unpack(fmt, self.take(struct.calcsize(fmt)))[0]
@@ -797,7 +896,7 @@ def _records(data: bytes) -> Iterator[tuple[int, bytes]]:
         at += _RECORD_HEAD.size
         if at + length > len(data):
             raise _Torn
-        yield op, data[at:at + length]
+        yield op, data[at : at + length]
         at += length
 
 
@@ -846,7 +945,7 @@ class _Scanner:
     def run(self, f: BinaryIO) -> None:
         magic = f.read(len(MCAP_MAGIC))
         if magic != MCAP_MAGIC:
-            if MCAP_MAGIC.startswith(magic):             # empty or cut short: the writer died at once
+            if MCAP_MAGIC.startswith(magic):  # empty or cut short: the writer died at once
                 return
             raise BagError(f"{self.scan.path}: not an MCAP file (no MCAP magic at its start)")
         self.scan.readable_bytes = len(MCAP_MAGIC)
@@ -872,7 +971,7 @@ class _Scanner:
             self.apply([(op, content)])
 
     def chunk(self, content: bytes) -> None:
-        self.apply(list(_records(_chunk_content(content))))   # a chunk counts whole or not at all
+        self.apply(list(_records(_chunk_content(content))))  # a chunk counts whole or not at all
         self.scan.chunks += 1
 
     def apply(self, records: list[tuple[int, bytes]]) -> None:
@@ -896,15 +995,20 @@ class _Scanner:
             topic, encoding, metadata = fields.string(), fields.string(), fields.string_map()
             if schema_id not in self.schemas:
                 raise _Torn
-            return RecoveredTopic(channel_id, topic, self.schemas[schema_id], encoding,
-                                  tuple(parse_qos(metadata.get("offered_qos_profiles", ""))))
+            return RecoveredTopic(
+                channel_id,
+                topic,
+                self.schemas[schema_id],
+                encoding,
+                tuple(parse_qos(metadata.get("offered_qos_profiles", ""))),
+            )
         if op == _MESSAGE:
             channel_id = fields.uint("<H")
-            fields.take(4)                                # sequence
+            fields.take(4)  # sequence
             log_time = fields.uint("<Q")
-            fields.take(8)                                # publish time
+            fields.take(8)  # publish time
             return channel_id, log_time, fields.rest()
-        return None                                       # indexes, statistics, attachments: rebuilt or not needed
+        return None  # indexes, statistics, attachments: rebuilt or not needed
 
 
 def _no_topic(topic: RecoveredTopic) -> None:
@@ -944,8 +1048,10 @@ class Reindexed:
 
     def line(self) -> str:
         torn = f", {self.scan.torn_bytes} bytes of a torn tail dropped" if self.scan.torn_bytes else ""
-        return (f"{self.bag}: reindexed: {self.scan.messages} messages on {len(self.topics)} topics from "
-                f"{self.scan.chunks} chunks{torn}; the original is {self.original.name}")
+        return (
+            f"{self.bag}: reindexed: {self.scan.messages} messages on {len(self.topics)} topics from "
+            f"{self.scan.chunks} chunks{torn}; the original is {self.original.name}"
+        )
 
 
 def mcap_file(path: Path) -> Path:
@@ -982,7 +1088,7 @@ def reindex(path: Path | str) -> Reindexed:
     original = source.with_name(source.name + ORIGINAL_SUFFIX)
     if original.exists():
         raise BagError(f"{original}: already exists (the original of an earlier reindex); move it away first")
-    work = path / REINDEX_WORK                            # a leftover of an interrupted reindex goes
+    work = path / REINDEX_WORK  # a leftover of an interrupted reindex goes
     try:
         shutil.rmtree(work, ignore_errors=True)
         work.mkdir()
@@ -1007,8 +1113,9 @@ def _rewrite(source: Path, target: Path) -> tuple[McapScan, dict[str, int]]:
     topics: dict[str, int] = {}
 
     def on_topic(topic: RecoveredTopic) -> None:
-        channels[topic.channel_id] = writer.add_channel(topic.topic, topic.msgtype, topic.offered_qos,
-                                                        topic.serialization_format)
+        channels[topic.channel_id] = writer.add_channel(
+            topic.topic, topic.msgtype, topic.offered_qos, topic.serialization_format
+        )
         names[topic.channel_id] = topic.topic
         topics.setdefault(topic.topic, 0)
 

@@ -35,10 +35,20 @@ Leaf = tuple[Any, ...]
 BASE, NAME, ARRAY, SEQUENCE = 1, 2, 3, 4
 
 PRIMITIVES = {  # the type's (struct code, size = alignment, numpy dtype)
-    "bool": ("?", 1, "?"), "byte": ("B", 1, "u1"), "char": ("B", 1, "u1"), "octet": ("B", 1, "u1"),
-    "int8": ("b", 1, "i1"), "uint8": ("B", 1, "u1"), "int16": ("h", 2, "<i2"), "uint16": ("H", 2, "<u2"),
-    "int32": ("i", 4, "<i4"), "uint32": ("I", 4, "<u4"), "int64": ("q", 8, "<i8"), "uint64": ("Q", 8, "<u8"),
-    "float32": ("f", 4, "<f4"), "float64": ("d", 8, "<f8"),
+    "bool": ("?", 1, "?"),
+    "byte": ("B", 1, "u1"),
+    "char": ("B", 1, "u1"),
+    "octet": ("B", 1, "u1"),
+    "int8": ("b", 1, "i1"),
+    "uint8": ("B", 1, "u1"),
+    "int16": ("h", 2, "<i2"),
+    "uint16": ("H", 2, "<u2"),
+    "int32": ("i", 4, "<i4"),
+    "uint32": ("I", 4, "<u4"),
+    "int64": ("q", 8, "<i8"),
+    "uint64": ("Q", 8, "<u8"),
+    "float32": ("f", 4, "<f4"),
+    "float64": ("d", 8, "<f8"),
 }
 
 
@@ -71,8 +81,13 @@ def _leaves(store: Typestore, type_name: str, path: str) -> list[Leaf]:
             if node == SEQUENCE and length:
                 raise Unsupported(f"{type_name}.{name}: bounded sequence")
             kind = "array" if node == ARRAY else "sequence"
-            out.append((kind + ("_string" if sub_desc[0] == "string" else ""), field,
-                        (sub_desc[0], length if node == ARRAY else None)))
+            out.append(
+                (
+                    kind + ("_string" if sub_desc[0] == "string" else ""),
+                    field,
+                    (sub_desc[0], length if node == ARRAY else None),
+                )
+            )
         else:
             raise Unsupported(f"{type_name}.{name}: node {node}")
     return out
@@ -225,10 +240,10 @@ def _string_bytes(text: str) -> bytes:
 
 def _read_string(buf: memoryview, pos: int) -> tuple[str, int]:
     """The CDR string at pos (aligned by the caller) and the position after it."""
-    length, = struct.unpack_from("<I", buf, pos)
+    (length,) = struct.unpack_from("<I", buf, pos)
     if length < 1 or buf[pos + 3 + length] != 0:
         raise ValueError("bad CDR string")
-    return bytes(buf[pos + 4:pos + 3 + length]).decode(), pos + 4 + length
+    return bytes(buf[pos + 4 : pos + 3 + length]).decode(), pos + 4 + length
 
 
 def _decoder(store: Typestore, type_name: str) -> Callable[[bytes], Any]:
@@ -240,7 +255,7 @@ def _decoder(store: Typestore, type_name: str) -> Callable[[bytes], Any]:
         src.add("f8 = frombuffer(buf, dtype='<f8', count=len(buf) >> 3)")
     src.add("pos = 0")
     known = 8
-    stack: list[list[tuple[str, str]]] = [[]]        # per open message: (field name, expression)
+    stack: list[list[tuple[str, str]]] = [[]]  # per open message: (field name, expression)
     counter = [0]
 
     def var() -> str:
@@ -294,9 +309,9 @@ def _decoder(store: Typestore, type_name: str) -> Callable[[bytes], Any]:
             else:
                 count = str(length)
             if size > known:
-                guard = f"if {count}: " if kind == "sequence" else ""     # an empty sequence is not aligned
+                guard = f"if {count}: " if kind == "sequence" else ""  # an empty sequence is not aligned
                 src.add(f"{guard}pos = (pos + {size - 1}) & {~(size - 1)}")
-            if dtype == "<f8":      # a slice of one float64 view of the payload: cheaper than a frombuffer each
+            if dtype == "<f8":  # a slice of one float64 view of the payload: cheaper than a frombuffer each
                 src.add(f"{n} = f8[pos >> 3:(pos >> 3) + {count}]")
             else:
                 src.add(f"{n} = frombuffer(buf, dtype={dtype!r}, count={count}, offset=pos)")
@@ -320,12 +335,16 @@ def _decoder(store: Typestore, type_name: str) -> Callable[[bytes], Any]:
             src.add(f"    {n}.append(text)")
             stack[-1].append((item[1].rsplit(".", 1)[1], n))
             known = 1
-    src.add("if pos > len(buf): raise ValueError('truncated CDR message')")   # an array slice past the end
+    src.add("if pos > len(buf): raise ValueError('truncated CDR message')")  # an array slice past the end
     args = ", ".join(f"{f}={e}" for f, e in stack[0])
     src.add(f"return T_root({args})")
     code = "def decode(data):\n" + "\n".join(src.lines) + "\n"
-    namespace: dict[str, Any] = {"unpack_from": struct.unpack_from, "frombuffer": np.frombuffer,
-                                 "read_string": _read_string, "T_root": store.types[type_name]}
+    namespace: dict[str, Any] = {
+        "unpack_from": struct.unpack_from,
+        "frombuffer": np.frombuffer,
+        "read_string": _read_string,
+        "T_root": store.types[type_name],
+    }
     for kind, _, desc in leaves:
         if kind == "begin":
             namespace[f"T_{desc.replace('/', '_')}"] = store.types[desc]

@@ -66,7 +66,7 @@ class RecordLayout:
 
         def add(name: str, fmt: Any, at: int, varying: bool) -> None:
             end = offsets[-1] + np.dtype(formats[-1]).itemsize
-            if 4 + at > end:                  # alignment padding as a field of its own: copies keep its zeros
+            if 4 + at > end:  # alignment padding as a field of its own: copies keep its zeros
                 names.append(f"#pad{len(names)}")
                 formats.append(f"V{4 + at - end}")
                 offsets.append(end)
@@ -105,7 +105,7 @@ class RecordLayout:
                     pos = _align(pos, size)
                     add(name, (dtype, (count,)), pos, True)
                     pos += size * count
-            else:                                       # arrays and sequences of strings
+            else:  # arrays and sequences of strings
                 strings = list(_value(msg, path))
                 pos = _align(pos, 4)
                 if kind == "sequence_string":

@@ -25,15 +25,30 @@ import numpy.typing as npt
 MAGIC = b"\x89MCAP0\r\n"
 HEADER, FOOTER, SCHEMA, CHANNEL, MESSAGE, CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 MESSAGE_INDEX, CHUNK_INDEX, STATISTICS, METADATA, METADATA_INDEX, SUMMARY_OFFSET, DATA_END = (
-    0x07, 0x08, 0x0B, 0x0C, 0x0D, 0x0E, 0x0F)
-RECORD_HEAD = struct.Struct("<BQ")           # every record: opcode, content length, then the content
-MESSAGE_HEAD = struct.Struct("<BQHIQQ")      # a Message record's head: the above, channel, sequence, log, publish time
-MESSAGE_FIELDS = 22                          # a Message's content before its data
-CHUNK_HEAD = struct.Struct("<QQQI")          # a Chunk's start and end time, uncompressed size and CRC
+    0x07,
+    0x08,
+    0x0B,
+    0x0C,
+    0x0D,
+    0x0E,
+    0x0F,
+)
+RECORD_HEAD = struct.Struct("<BQ")  # every record: opcode, content length, then the content
+MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # a Message record's head: the above, channel, sequence, log, publish time
+MESSAGE_FIELDS = 22  # a Message's content before its data
+CHUNK_HEAD = struct.Struct("<QQQI")  # a Chunk's start and end time, uncompressed size and CRC
 DEFAULT_CHUNK_BYTES = 1 << 20
 
-MESSAGE_HEAD_DTYPE = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
-                               ("log_time", "<u8"), ("publish_time", "<u8")])        # packed: 31 bytes
+MESSAGE_HEAD_DTYPE = np.dtype(
+    [
+        ("op", "u1"),
+        ("length", "<u8"),
+        ("channel", "<u2"),
+        ("sequence", "<u4"),
+        ("log_time", "<u8"),
+        ("publish_time", "<u8"),
+    ]
+)  # packed: 31 bytes
 IndexArray = npt.NDArray[np.int64]
 
 
@@ -98,15 +113,25 @@ class McapWriter:
 
     # ------------------------------------------------------------------ declarations
     def add_schema(self, schema_id: int, name: str, encoding: str, data: str) -> None:
-        self._declare(self._summary_schemas, record(
-            SCHEMA, struct.pack("<H", schema_id) + string(name) + string(encoding) + string(data)))
+        self._declare(
+            self._summary_schemas,
+            record(SCHEMA, struct.pack("<H", schema_id) + string(name) + string(encoding) + string(data)),
+        )
 
-    def add_channel(self, channel_id: int, schema_id: int, topic: str, message_encoding: str,
-                    metadata: Mapping[str, str]) -> None:
+    def add_channel(
+        self, channel_id: int, schema_id: int, topic: str, message_encoding: str, metadata: Mapping[str, str]
+    ) -> None:
         self.channel_counts[channel_id] = 0
-        self._declare(self._summary_channels, record(
-            CHANNEL, struct.pack("<HH", channel_id, schema_id) + string(topic) + string(message_encoding)
-            + string_map(metadata)))
+        self._declare(
+            self._summary_channels,
+            record(
+                CHANNEL,
+                struct.pack("<HH", channel_id, schema_id)
+                + string(topic)
+                + string(message_encoding)
+                + string_map(metadata),
+            ),
+        )
 
     def _declare(self, summary: list[bytes], data: bytes) -> None:
         """In the data section at once (a torn file keeps it; its messages come in later chunks) and in the summary."""
@@ -127,8 +152,14 @@ class McapWriter:
         if len(chunk.records) >= self.chunk_bytes:
             self.close_chunk()
 
-    def write_many(self, channels: npt.ArrayLike, log_ns: npt.ArrayLike, payload: bytes | memoryview | np.ndarray,
-                   offsets: npt.ArrayLike, sizes: npt.ArrayLike) -> None:
+    def write_many(
+        self,
+        channels: npt.ArrayLike,
+        log_ns: npt.ArrayLike,
+        payload: bytes | memoryview | np.ndarray,
+        offsets: npt.ArrayLike,
+        sizes: npt.ArrayLike,
+    ) -> None:
         """Messages `i` on channel `channels[i]` at `log_ns[i]` with data `payload[offsets[i]:offsets[i] + sizes[i]]`,
         in that order; the chunks close as `write` would close them (at `chunk_bytes`, after a whole message)."""
         channel = np.asarray(channels, dtype=np.int64)
@@ -141,7 +172,7 @@ class McapWriter:
         ends = np.cumsum(MESSAGE_HEAD.size + size)
         first = 0
         while first < channel.size:
-            room = self.chunk_bytes - len(self._chunk.records)        # the message that reaches it still goes in
+            room = self.chunk_bytes - len(self._chunk.records)  # the message that reaches it still goes in
             base = ends[first - 1] if first else 0
             last = max(int(np.searchsorted(ends, base + room, side="left")) + 1, first + 1)
             last = min(last, int(channel.size))
@@ -151,8 +182,9 @@ class McapWriter:
                 self.close_chunk()
             first = last
 
-    def _append(self, channel: IndexArray, log: IndexArray, data: npt.NDArray[np.uint8],
-                start: IndexArray, size: IndexArray) -> None:
+    def _append(
+        self, channel: IndexArray, log: IndexArray, data: npt.NDArray[np.uint8], start: IndexArray, size: IndexArray
+    ) -> None:
         """The Message records of one run of messages onto the open chunk.
 
         Copied a strided block at a time: per channel, the messages whose places in the records
@@ -168,19 +200,34 @@ class McapWriter:
         chunk.records += out.tobytes()
 
     @staticmethod
-    def _copy_run(out: npt.NDArray[np.uint8], run: IndexArray, channel: IndexArray, log: IndexArray,
-                  at: IndexArray, data: npt.NDArray[np.uint8], start: IndexArray, size: IndexArray) -> None:
+    def _copy_run(
+        out: npt.NDArray[np.uint8],
+        run: IndexArray,
+        channel: IndexArray,
+        log: IndexArray,
+        at: IndexArray,
+        data: npt.NDArray[np.uint8],
+        start: IndexArray,
+        size: IndexArray,
+    ) -> None:
         first, n, width = int(run[0]), run.size, int(size[run[0]])
         out_step = int(at[run[1]] - at[first]) if n > 1 else 0
         data_step = int(start[run[1]] - start[first]) if n > 1 else 0
         heads = np.ndarray((n,), dtype=MESSAGE_HEAD_DTYPE, buffer=out, offset=int(at[first]), strides=(out_step,))
-        heads["op"], heads["length"], heads["channel"], heads["sequence"] = MESSAGE, MESSAGE_FIELDS + width, channel[first], 0
+        heads["op"], heads["length"], heads["channel"], heads["sequence"] = (
+            MESSAGE,
+            MESSAGE_FIELDS + width,
+            channel[first],
+            0,
+        )
         heads["log_time"] = heads["publish_time"] = log[run]
         if width:
-            body = np.ndarray((n, width), dtype=np.uint8, buffer=out, offset=int(at[first]) + MESSAGE_HEAD.size,
-                              strides=(out_step, 1))
-            body[...] = np.ndarray((n, width), dtype=np.uint8, buffer=data, offset=int(start[first]),
-                                   strides=(data_step, 1))
+            body = np.ndarray(
+                (n, width), dtype=np.uint8, buffer=out, offset=int(at[first]) + MESSAGE_HEAD.size, strides=(out_step, 1)
+            )
+            body[...] = np.ndarray(
+                (n, width), dtype=np.uint8, buffer=data, offset=int(start[first]), strides=(data_step, 1)
+            )
 
     # ------------------------------------------------------------------ chunks and the file
     def close_chunk(self) -> None:
@@ -194,8 +241,11 @@ class McapWriter:
         self.start_ns = first if self.start_ns is None else min(self.start_ns, first)
         self.end_ns = last if self.end_ns is None else max(self.end_ns, last)
         records = bytes(chunk.records)
-        content = (CHUNK_HEAD.pack(first, last, len(records), zlib.crc32(records)) + string("")
-                   + struct.pack("<Q", len(records)))
+        content = (
+            CHUNK_HEAD.pack(first, last, len(records), zlib.crc32(records))
+            + string("")
+            + struct.pack("<Q", len(records))
+        )
         chunk_start = self._file.tell()
         self._file.write(RECORD_HEAD.pack(CHUNK, len(content) + len(records)) + content)
         self._file.write(records)
@@ -203,10 +253,17 @@ class McapWriter:
         indexes, index_offsets = _message_indexes(channels, logs, offsets, chunk_start + chunk_length)
         self._file.write(indexes)
         index_map = b"".join(struct.pack("<HQ", c, at) for c, at in index_offsets)
-        self._chunk_indexes.append(record(CHUNK_INDEX, struct.pack("<QQQQ", first, last, chunk_start, chunk_length)
-                                          + struct.pack("<I", len(index_map)) + index_map
-                                          + struct.pack("<Q", len(indexes)) + string("")
-                                          + struct.pack("<QQ", len(records), len(records))))
+        self._chunk_indexes.append(
+            record(
+                CHUNK_INDEX,
+                struct.pack("<QQQQ", first, last, chunk_start, chunk_length)
+                + struct.pack("<I", len(index_map))
+                + index_map
+                + struct.pack("<Q", len(indexes))
+                + string("")
+                + struct.pack("<QQ", len(records), len(records)),
+            )
+        )
         self.chunks += 1
 
     def flush(self) -> None:
@@ -223,10 +280,16 @@ class McapWriter:
         metadata_length = f.tell() - metadata_start
         f.write(record(DATA_END, struct.pack("<I", 0)))
         summary_start = f.tell()
-        groups = [(SCHEMA, self._summary_schemas), (CHANNEL, self._summary_channels), (CHUNK_INDEX, self._chunk_indexes),
-                  (METADATA_INDEX, [record(METADATA_INDEX, struct.pack("<QQ", metadata_start, metadata_length)
-                                           + string("rosbag2"))]),
-                  (STATISTICS, [self._statistics()])]
+        groups = [
+            (SCHEMA, self._summary_schemas),
+            (CHANNEL, self._summary_channels),
+            (CHUNK_INDEX, self._chunk_indexes),
+            (
+                METADATA_INDEX,
+                [record(METADATA_INDEX, struct.pack("<QQ", metadata_start, metadata_length) + string("rosbag2"))],
+            ),
+            (STATISTICS, [self._statistics()]),
+        ]
         offsets = []
         for op, records in groups:
             if records:
@@ -244,10 +307,22 @@ class McapWriter:
 
     def _statistics(self) -> bytes:
         counts = b"".join(struct.pack("<HQ", c, n) for c, n in sorted(self.channel_counts.items()))
-        return record(STATISTICS, struct.pack("<QHIIIIQQ", sum(self.channel_counts.values()), len(self._summary_schemas),
-                                              len(self._summary_channels), 0, 1, self.chunks,
-                                              self.start_ns or 0, self.end_ns or 0)
-                      + struct.pack("<I", len(counts)) + counts)
+        return record(
+            STATISTICS,
+            struct.pack(
+                "<QHIIIIQQ",
+                sum(self.channel_counts.values()),
+                len(self._summary_schemas),
+                len(self._summary_channels),
+                0,
+                1,
+                self.chunks,
+                self.start_ns or 0,
+                self.end_ns or 0,
+            )
+            + struct.pack("<I", len(counts))
+            + counts,
+        )
 
 
 def _strided_runs(channel: IndexArray, at: IndexArray, start: IndexArray, size: IndexArray) -> list[IndexArray]:
@@ -256,7 +331,7 @@ def _strided_runs(channel: IndexArray, at: IndexArray, start: IndexArray, size: 
     order = np.argsort(channel, kind="stable")
     c, a, s, w = channel[order], at[order], start[order], size[order]
     step_a, step_s = np.diff(a), np.diff(s)
-    new = np.ones(order.size, dtype=bool)                    # message k starts a run
+    new = np.ones(order.size, dtype=bool)  # message k starts a run
     if order.size > 1:
         same = (c[1:] == c[:-1]) & (w[1:] == w[:-1]) & (step_s >= 0)
         steady = np.ones(order.size - 1, dtype=bool)
@@ -266,8 +341,9 @@ def _strided_runs(channel: IndexArray, at: IndexArray, start: IndexArray, size: 
     return np.split(order, np.flatnonzero(new[1:]) + 1)
 
 
-def _message_indexes(channels: IndexArray, logs: IndexArray, offsets: IndexArray,
-                     file_at: int) -> tuple[bytes, list[tuple[int, int]]]:
+def _message_indexes(
+    channels: IndexArray, logs: IndexArray, offsets: IndexArray, file_at: int
+) -> tuple[bytes, list[tuple[int, int]]]:
     """The MessageIndex records of a chunk (one per channel, in order of first message, entries in write
     order) written from `file_at` on, and (channel, file offset) of each."""
     order = np.argsort(channels, kind="stable")
@@ -276,7 +352,7 @@ def _message_indexes(channels: IndexArray, logs: IndexArray, offsets: IndexArray
     entries[:, 0], entries[:, 1] = logs[order], offsets[order]
     parts, where = [], []
     for k in np.argsort(order[firsts], kind="stable"):
-        body = entries[firsts[k]:firsts[k] + counts[k]].tobytes()
+        body = entries[firsts[k] : firsts[k] + counts[k]].tobytes()
         where.append((int(ids[k]), file_at))
         data = record(MESSAGE_INDEX, struct.pack("<HI", int(ids[k]), len(body)) + body)
         parts.append(data)
@@ -331,7 +407,7 @@ def read_summary(f: BinaryIO, file_size: int) -> Summary | None:
     at = 0
     while at + RECORD_HEAD.size <= len(content):
         op, length = RECORD_HEAD.unpack_from(content, at)
-        body = content[at + RECORD_HEAD.size:at + RECORD_HEAD.size + length]
+        body = content[at + RECORD_HEAD.size : at + RECORD_HEAD.size + length]
         at += RECORD_HEAD.size + length
         if op == CHUNK_INDEX:
             found.chunks.append(_chunk_span(body))
@@ -342,7 +418,7 @@ def read_summary(f: BinaryIO, file_size: int) -> Summary | None:
             found.channels[channel_id] = (_strings(body, 4, 1)[0], schemas.get(schema_id, ""))
         elif op == STATISTICS:
             (map_length,) = struct.unpack_from("<I", body, 42)
-            found.message_counts = dict(struct.iter_unpack("<HQ", body[46:46 + map_length]))
+            found.message_counts = dict(struct.iter_unpack("<HQ", body[46 : 46 + map_length]))
     return found
 
 
@@ -356,7 +432,7 @@ def _strings(content: bytes, at: int, n: int) -> list[str]:
     found = []
     for _ in range(n):
         (length,) = struct.unpack_from("<I", content, at)
-        found.append(content[at + 4:at + 4 + length].decode())
+        found.append(content[at + 4 : at + 4 + length].decode())
         at += 4 + length
     return found
 
@@ -364,11 +440,11 @@ def _strings(content: bytes, at: int, n: int) -> list[str]:
 def _chunk_span(content: bytes) -> ChunkSpan:
     _, _, start, length, map_length = struct.unpack_from("<QQQQI", content, 0)
     at = 36
-    index_offsets = dict(struct.iter_unpack("<HQ", content[at:at + map_length]))
+    index_offsets = dict(struct.iter_unpack("<HQ", content[at : at + map_length]))
     at += map_length
     (index_length, compression_length) = struct.unpack_from("<QI", content, at)
     at += 12
-    compression = content[at:at + compression_length].decode()
+    compression = content[at : at + compression_length].decode()
     at += compression_length
     _, records_size = struct.unpack_from("<QQ", content, at)
     return ChunkSpan(start, length, index_offsets, index_length, compression, records_size)
@@ -383,7 +459,7 @@ def chunk_records(f: BinaryIO, span: ChunkSpan) -> memoryview:
     (compression_length,) = struct.unpack_from("<I", data, RECORD_HEAD.size + CHUNK_HEAD.size)
     at = RECORD_HEAD.size + CHUNK_HEAD.size + 4 + compression_length
     (records_length,) = struct.unpack_from("<Q", data, at)
-    records = data[at + 8:at + 8 + records_length]
+    records = data[at + 8 : at + 8 + records_length]
     if op != CHUNK or len(records) != size or size != records_length or (crc and zlib.crc32(records) != crc):
         raise ValueError("a chunk does not match its index")
     return records
@@ -403,7 +479,8 @@ def chunk_message_offsets(f: BinaryIO, span: ChunkSpan, channels: set[int]) -> d
         channel_id, entries_length = struct.unpack_from("<HI", indexes, at + RECORD_HEAD.size)
         if op != MESSAGE_INDEX or channel_id != channel or entries_length + 6 != length:
             raise ValueError("a message index does not match its chunk index")
-        entries = np.frombuffer(indexes, dtype="<u8", count=entries_length // 8,
-                                offset=at + RECORD_HEAD.size + 6).reshape(-1, 2)
+        entries = np.frombuffer(
+            indexes, dtype="<u8", count=entries_length // 8, offset=at + RECORD_HEAD.size + 6
+        ).reshape(-1, 2)
         found[channel] = (entries[:, 0].astype(np.int64), entries[:, 1].astype(np.int64))
     return found

@@ -25,9 +25,16 @@ MESSAGES_PER_ROUND = 2000
 def _period_messages() -> dict[str, Any]:
     """One message of each per-period type, with the values a run has (four axles, stamps, covariances)."""
     t = wire_types
-    sample = Measurements(stamp_ns=1_234_567_890, motor_velocity=np.full(4, 300.0), motor_torque=np.full(4, 2500.0),
-                          radar_speed=10.0, radar_stamp_ns=1_234_567_890, pitch=0.01, pitch_rate=0.001,
-                          acceleration=0.2)
+    sample = Measurements(
+        stamp_ns=1_234_567_890,
+        motor_velocity=np.full(4, 300.0),
+        motor_torque=np.full(4, 2500.0),
+        radar_speed=10.0,
+        radar_stamp_ns=1_234_567_890,
+        pitch=0.01,
+        pitch_rate=0.001,
+        acceleration=0.2,
+    )
     estimate = Estimate(stamp_ns=1_234_567_890, velocity=10.0, slip_ratio=np.full(4, 0.01))
     return {
         "motor_feedback (sensor_msgs/JointState)": m.motor_feedback_msg(t, sample),
@@ -69,5 +76,8 @@ def run(args) -> dict[str, Any]:
             row["encode_ratio"] = row["rosbags_encode_us"] / row["generated_encode_us"]
             row["decode_ratio"] = row["rosbags_decode_us"] / row["generated_decode_us"]
         results[label] = row
-    return {"messages": results, "bytes_equal": True,
-            "notes": "ratio = rosbags' cost over the generated codec's, same message, same process"}
+    return {
+        "messages": results,
+        "bytes_equal": True,
+        "notes": "ratio = rosbags' cost over the generated codec's, same message, same process",
+    }

@@ -20,7 +20,11 @@ from loco_core.scenario import load_scenario, scenario_from_mapping
 from loco_bench.controller_step import bench_controller
 
 LOCO = [sys.executable, "-m", "loco_cli.main"]
-IMPORTS = [sys.executable, "-c", "import loco_offline.closed_loop, loco_offline.bag_sink, loco_analysis.report, loco_analysis.plots"]
+IMPORTS = [
+    sys.executable,
+    "-c",
+    "import loco_offline.closed_loop, loco_offline.bag_sink, loco_analysis.report, loco_analysis.plots",
+]
 
 
 def run(args) -> dict:
@@ -42,10 +46,15 @@ def run(args) -> dict:
     t0 = time.perf_counter()
     loop.run()
     wall = time.perf_counter() - t0
-    result["closed_loop"] = {"scenario": scenario.name, "simulated_s": scenario.duration_s, "wall_s": wall,
-                             "construction_s": build, "realtime_factor": scenario.duration_s / wall,
-                             "us_per_period": wall / scenario.periods * 1e6,
-                             "includes": "sim + sensors + truth + simplified estimator + seed controller, per period"}
+    result["closed_loop"] = {
+        "scenario": scenario.name,
+        "simulated_s": scenario.duration_s,
+        "wall_s": wall,
+        "construction_s": build,
+        "realtime_factor": scenario.duration_s / wall,
+        "us_per_period": wall / scenario.periods * 1e6,
+        "includes": "sim + sensors + truth + simplified estimator + seed controller, per period",
+    }
     del loop
     result["end_to_end"] = end_to_end(text, wall)
     return result
@@ -68,8 +77,12 @@ def _timed(command: list[str], scratch: Path) -> dict:
     """Wall time and peak resident memory of a child process (which must succeed)."""
     figures = scratch / "rusage.txt"
     started = time.perf_counter()
-    child = subprocess.run([sys.executable, "-S", "-c", _MEASURE, str(figures), *command],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    child = subprocess.run(
+        [sys.executable, "-S", "-c", _MEASURE, str(figures), *command],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     wall = time.perf_counter() - started
     code, maxrss = (int(x) for x in figures.read_text().split()) if figures.is_file() else (child.returncode, 0)
     if code != 0:
@@ -96,6 +109,10 @@ def end_to_end(scenario_text: str, loop_wall_s: float) -> dict:
     for figures in runs.values():
         figures["over_loop"] = figures["wall_s"] / loop_wall_s
     runs["report"]["minus_loop_s"] = runs["report"]["wall_s"] - loop_wall_s
-    return {"loop_wall_s": loop_wall_s, "bag_MB": bag_bytes / 1e6, **runs,
-            "includes": "each a process of its own: interpreter start, imports (the 'imports' row alone), "
-                        "construction, loop, bag, metrics.json, plots"}
+    return {
+        "loop_wall_s": loop_wall_s,
+        "bag_MB": bag_bytes / 1e6,
+        **runs,
+        "includes": "each a process of its own: interpreter start, imports (the 'imports' row alone), "
+        "construction, loop, bag, metrics.json, plots",
+    }

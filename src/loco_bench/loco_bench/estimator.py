@@ -46,7 +46,11 @@ def run(args) -> dict:
         estimator = cls(params, scenario.dt)
         construction = time.perf_counter() - t0
         costs = _costs(estimator, samples)
-        result[name] = {"step_median_us": float(np.median(costs)), "step_p99_us": float(np.percentile(costs, 99)),
-                        "step_max_us": float(costs.max()), "construction_s": construction,
-                        "max_pcc_rate_hz_at_median": 1e6 / float(np.median(costs))}
+        result[name] = {
+            "step_median_us": float(np.median(costs)),
+            "step_p99_us": float(np.percentile(costs, 99)),
+            "step_max_us": float(costs.max()),
+            "construction_s": construction,
+            "max_pcc_rate_hz_at_median": 1e6 / float(np.median(costs)),
+        }
     return result

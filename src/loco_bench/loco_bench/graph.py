@@ -93,8 +93,9 @@ def ping_pong(executor_kind: str, domain: int, round_trips: int) -> dict[str, An
             if time.monotonic() > deadline:
                 raise RuntimeError("ping-pong: no match in 30 s")
         time.sleep(0.3)
-        msg = m.motor_feedback_msg(rclpy_types, Measurements(stamp_ns=0, motor_velocity=np.ones(4),
-                                                                  motor_torque=np.ones(4)))
+        msg = m.motor_feedback_msg(
+            rclpy_types, Measurements(stamp_ns=0, motor_velocity=np.ones(4), motor_torque=np.ones(4))
+        )
         rtt = []
         for i in range(round_trips + PING_WARMUP):
             expected = len(got) + 1
@@ -107,9 +108,13 @@ def ping_pong(executor_kind: str, domain: int, round_trips: int) -> dict[str, An
         lat = np.array(rtt) * 1e-9
         executor.shutdown()
         node.destroy_node()
-        return {"round_trips": len(rtt), "round_trips_per_s": float(len(lat) / lat.sum()),
-                "latency_p50_s": float(np.percentile(lat, 50)), "latency_p99_s": float(np.percentile(lat, 99)),
-                "message": "sensor_msgs/JointState, 4 motors"}
+        return {
+            "round_trips": len(rtt),
+            "round_trips_per_s": float(len(lat) / lat.sum()),
+            "latency_p50_s": float(np.percentile(lat, 50)),
+            "latency_p99_s": float(np.percentile(lat, 99)),
+            "message": "sensor_msgs/JointState, 4 motors",
+        }
     finally:
         context.try_shutdown()
         child.terminate()
@@ -139,9 +144,12 @@ def cpu_per_period(result: dict[str, Any], periods: int, period_s: float) -> dic
         for line in lines:
             if line.get("event") == "cpu" and periods:
                 per_period = line["cpu_s"] / periods
-                figures[process] = {"cpu_s": line["cpu_s"], "per_period_s": per_period,
-                                    "of_period": per_period / period_s,
-                                    "of_wall": line["cpu_s"] / line["spin_wall_s"] if line["spin_wall_s"] else None}
+                figures[process] = {
+                    "cpu_s": line["cpu_s"],
+                    "per_period_s": per_period,
+                    "of_period": per_period / period_s,
+                    "of_wall": line["cpu_s"] / line["spin_wall_s"] if line["spin_wall_s"] else None,
+                }
     return figures
 
 
@@ -150,12 +158,20 @@ def graph_run(scenario: Path, out: Path, mode: str, compose: str = "none") -> di
 
     result = run_graph(GraphConfig(scenario=scenario, out=out, mode=mode, compose=compose))
     sim = result["sim"]
-    out_dict = {"periods": sim["periods"], "wall_s": sim["wall_s"], "periods_per_s": sim["periods_per_s"],
-                "latency_s": sim["latency_s"], "cpu_per_period": cpu_per_period(result, sim["periods"], 1.0 / sim.get("pcc_rate_hz", 1000.0))}
+    out_dict = {
+        "periods": sim["periods"],
+        "wall_s": sim["wall_s"],
+        "periods_per_s": sim["periods_per_s"],
+        "latency_s": sim["latency_s"],
+        "cpu_per_period": cpu_per_period(result, sim["periods"], 1.0 / sim.get("pcc_rate_hz", 1000.0)),
+    }
     if mode == "realtime":
-        out_dict.update(deadline_misses=sim["deadline_misses"],
-                        deadline_miss_rate=sim["deadline_misses"] / max(1, sim["periods"]),
-                        fallback_periods=sim["fallback_periods"], tick_overruns=sim["tick_overruns"])
+        out_dict.update(
+            deadline_misses=sim["deadline_misses"],
+            deadline_miss_rate=sim["deadline_misses"] / max(1, sim["periods"]),
+            fallback_periods=sim["fallback_periods"],
+            tick_overruns=sim["tick_overruns"],
+        )
     return out_dict
 
 
@@ -179,19 +195,29 @@ def run(args) -> dict[str, Any]:
             lock = graph_run(scenario, tmp_path / f"lockstep_{label.replace('/', '_')}", "lockstep", compose)
             results["lockstep"][label] = lock
             floor_periods = results["floor"][kind]["round_trips_per_s"] * 2.0 / 3.0
-            results["hop_adjusted_ratio"][label] = {"floor_periods_per_s": floor_periods,
-                                                    "ratio": lock["periods_per_s"] / floor_periods}
+            results["hop_adjusted_ratio"][label] = {
+                "floor_periods_per_s": floor_periods,
+                "ratio": lock["periods_per_s"] / floor_periods,
+            }
         rt_scenario = _scenario(tmp_path / "realtime", realtime_s)
         for label, compose in (("process_per_node/events", "none"), ("composed/events", "all")):
-            results["realtime"][label] = {"duration_s": realtime_s, "pcc_rate_hz": 1000.0, **graph_run(
-                rt_scenario, tmp_path / f"realtime_{label.replace('/', '_')}", "realtime", compose)}
+            results["realtime"][label] = {
+                "duration_s": realtime_s,
+                "pcc_rate_hz": 1000.0,
+                **graph_run(rt_scenario, tmp_path / f"realtime_{label.replace('/', '_')}", "realtime", compose),
+            }
         # The same graph, composed, at half the PCC rate: where real time has the most slack
         half_rate = _scenario(tmp_path / "realtime_500hz", realtime_s, pcc_rate_hz=500.0)
-        results["realtime"]["composed/events/500Hz"] = {"duration_s": realtime_s, "pcc_rate_hz": 500.0, **graph_run(
-            half_rate, tmp_path / "realtime_composed_500hz", "realtime", "all")}
-    results["notes"] = ("lock-step includes the recorder (its own process in every variant); the period cost "
-                        "includes the simulator, estimator and controller cores; composed = loco_ros.container "
-                        "with sim, estimator and controller (loco run --compose all)")
+        results["realtime"]["composed/events/500Hz"] = {
+            "duration_s": realtime_s,
+            "pcc_rate_hz": 500.0,
+            **graph_run(half_rate, tmp_path / "realtime_composed_500hz", "realtime", "all"),
+        }
+    results["notes"] = (
+        "lock-step includes the recorder (its own process in every variant); the period cost "
+        "includes the simulator, estimator and controller cores; composed = loco_ros.container "
+        "with sim, estimator and controller (loco run --compose all)"
+    )
     return results
 
 

@@ -55,7 +55,7 @@ def udp_floor(round_trips: int, period_s: float) -> dict[str, Any]:
     sock.settimeout(1.0)
     try:
         ping = bytes(SENSOR_DATAGRAM)
-        for _ in range(100):                                   # until the child listens
+        for _ in range(100):  # until the child listens
             sock.sendto(ping, ("127.0.0.1", port))
             try:
                 sock.recv(2048)
@@ -75,10 +75,15 @@ def udp_floor(round_trips: int, period_s: float) -> dict[str, Any]:
                 continue
             if i >= PING_WARMUP:
                 rtt.append(time.perf_counter_ns() - t0)
-            while time.perf_counter_ns() < next_tick:          # the emulator's pacing: the rest of the period
+            while time.perf_counter_ns() < next_tick:  # the emulator's pacing: the rest of the period
                 pass
-        return {"round_trips": len(rtt), "lost": lost, "period_s": period_s, **_percentiles(rtt),
-                "datagrams_bytes": [SENSOR_DATAGRAM, COMMAND_DATAGRAM]}
+        return {
+            "round_trips": len(rtt),
+            "lost": lost,
+            "period_s": period_s,
+            **_percentiles(rtt),
+            "datagrams_bytes": [SENSOR_DATAGRAM, COMMAND_DATAGRAM],
+        }
     finally:
         sock.sendto(b"", ("127.0.0.1", port))
         sock.close()
@@ -95,37 +100,71 @@ def hil_run(scenario: Path, out: Path, receive_mode: str, compose: str | None = 
     bridge's figures."""
     from loco_launch.graph import BRIDGE, EMULATOR, REALTIME_COMPOSE, GraphConfig, run_graph
 
-    result = run_graph(GraphConfig(scenario=scenario, out=out, mode="realtime", compose=compose or REALTIME_COMPOSE,
-                                   pcc="emulator", bridge_params={"receive_mode": receive_mode}))
+    result = run_graph(
+        GraphConfig(
+            scenario=scenario,
+            out=out,
+            mode="realtime",
+            compose=compose or REALTIME_COMPOSE,
+            pcc="emulator",
+            bridge_params={"receive_mode": receive_mode},
+        )
+    )
     emulator = result["sim"]
     (bridge,) = [line for line in result["nodes"][BRIDGE] if line.get("event") == "stopped"]
     periods = max(1, emulator["periods"])
     period_s = 1.0 / emulator["pcc_rate_hz"]
     cpu = cpu_per_period(result, periods, period_s)
-    cpu[EMULATOR] = {"cpu_s": emulator["cpu_s"], "per_period_s": emulator["cpu_s"] / periods,
-                     "of_period": emulator["cpu_s"] / periods / period_s, "of_wall": emulator["cpu_s"] / emulator["wall_s"]}
+    cpu[EMULATOR] = {
+        "cpu_s": emulator["cpu_s"],
+        "per_period_s": emulator["cpu_s"] / periods,
+        "of_period": emulator["cpu_s"] / periods / period_s,
+        "of_wall": emulator["cpu_s"] / emulator["wall_s"],
+    }
     latency, bridge_latency = emulator["latency_s"], bridge["latency_s"]
-    return {"periods": emulator["periods"], "wall_s": emulator["wall_s"],
-            "deadline_misses": emulator["deadline_misses"], "deadline_miss_rate": emulator["deadline_misses"] / periods,
-            "fallback_periods": emulator["fallback_periods"], "fallback_entries": emulator["fallback_entries"],
-            "tick_overruns": emulator["tick_overruns"], "skipped_ticks": emulator["skipped_ticks"],
-            "latency": {"p50_s": latency["p50"], "p99_s": latency["p99"], "max_s": latency["max"],
-                        "count": latency["count"]},
-            "bridge_latency": {"p50_s": bridge_latency["p50"], "p99_s": bridge_latency["p99"],
-                               "max_s": bridge_latency["max"]},
-            "cpu_per_period": cpu,
-            "bridge": {name: bridge[name] for name in ("published", "superseded", "stale_samples", "stale_commands",
-                                                       "commands_sent")}}
+    return {
+        "periods": emulator["periods"],
+        "wall_s": emulator["wall_s"],
+        "deadline_misses": emulator["deadline_misses"],
+        "deadline_miss_rate": emulator["deadline_misses"] / periods,
+        "fallback_periods": emulator["fallback_periods"],
+        "fallback_entries": emulator["fallback_entries"],
+        "tick_overruns": emulator["tick_overruns"],
+        "skipped_ticks": emulator["skipped_ticks"],
+        "latency": {
+            "p50_s": latency["p50"],
+            "p99_s": latency["p99"],
+            "max_s": latency["max"],
+            "count": latency["count"],
+        },
+        "bridge_latency": {
+            "p50_s": bridge_latency["p50"],
+            "p99_s": bridge_latency["p99"],
+            "max_s": bridge_latency["max"],
+        },
+        "cpu_per_period": cpu,
+        "bridge": {
+            name: bridge[name]
+            for name in ("published", "superseded", "stale_samples", "stale_commands", "commands_sent")
+        },
+    }
 
 
 def run(args) -> dict[str, Any]:
     quick = bool(getattr(args, "quick", False))
     duration = getattr(args, "duration", None) or (3.0 if quick else 60.0)
     round_trips = 500 if quick else PING_ROUND_TRIPS
-    results: dict[str, Any] = {"duration_s": duration, "pcc_rate_hz": 1000.0,
-                               "targets": {"deadline_miss_rate": 0.01, "deadline_miss_rate_goal": 0.001,
-                                           "latency_p99_s": 0.002, "latency_p99_s_goal": 0.001}}
-    from loco_pcc_bridge.node import RECEIVE_MODES
+    results: dict[str, Any] = {
+        "duration_s": duration,
+        "pcc_rate_hz": 1000.0,
+        "targets": {
+            "deadline_miss_rate": 0.01,
+            "deadline_miss_rate_goal": 0.001,
+            "latency_p99_s": 0.002,
+            "latency_p99_s_goal": 0.001,
+        },
+    }
+    from loco_pcc_bridge.node_parameters import RECEIVE_MODES
 
     results["udp_floor"] = udp_floor(round_trips, 1e-3)
     results["hil"] = {}
@@ -138,14 +177,24 @@ def run(args) -> dict[str, Any]:
         from loco_launch.graph import REALTIME_COMPOSE
 
         sil = graph_run(scenario, Path(tmp) / "sil_realtime", "realtime", REALTIME_COMPOSE)
-        results["sil_realtime_composed"] = {**sil, "deadline_miss_rate": sil["deadline_misses"] / max(1, sil["periods"])}
+        results["sil_realtime_composed"] = {
+            **sil,
+            "deadline_miss_rate": sil["deadline_misses"] / max(1, sil["periods"]),
+        }
     floor = results["udp_floor"]
-    results["ratio_to_floor"] = {mode: {"latency_p50": r["latency"]["p50_s"] / floor["p50_s"],
-                                        "latency_p99": r["latency"]["p99_s"] / floor["p99_s"]}
-                                 for mode, r in results["hil"].items() if r["latency"]["p50_s"] is not None}
-    results["notes"] = ("latency: the emulator's, sensor frame sent -> command telegram received (kernel receive "
-                        "time); bridge_latency: frame read -> command sent, inside the graph process; the graph "
-                        "is loco run --pcc emulator (bridge, estimator, controller composed; recorder apart)")
+    results["ratio_to_floor"] = {
+        mode: {
+            "latency_p50": r["latency"]["p50_s"] / floor["p50_s"],
+            "latency_p99": r["latency"]["p99_s"] / floor["p99_s"],
+        }
+        for mode, r in results["hil"].items()
+        if r["latency"]["p50_s"] is not None
+    }
+    results["notes"] = (
+        "latency: the emulator's, sensor frame sent -> command telegram received (kernel receive "
+        "time); bridge_latency: frame read -> command sent, inside the graph process; the graph "
+        "is loco run --pcc emulator (bridge, estimator, controller composed; recorder apart)"
+    )
     return results
 
 

@@ -48,8 +48,7 @@ def cores(periods: int) -> tuple[dict[str, float], list[tuple[str, Any]], Any]:
     """Median µs per period of each core over the closed loop; the last period's messages (for the message costs)."""
     from loco_offline.closed_loop import OfflineLoop
 
-    scenario = dataclasses.replace(load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml"),
-                                   duration_s=periods / 1000.0)
+    scenario = dataclasses.replace(load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml"), duration_s=periods / 1000.0)
     loop = OfflineLoop(scenario)
     sim, estimator, controller, pcc = loop.sim, next(iter(loop.estimators.values())), loop.controller, loop.pcc
     g = loop.params.environment.g
@@ -73,8 +72,14 @@ def cores(periods: int) -> tuple[dict[str, float], list[tuple[str, Any]], Any]:
         costs["estimator"].append(t2 - t1)
         costs["controller"].append(t3 - t2)
         costs["pcc"].append(t4 - t3)
-    samples = [("motor_feedback", meas), ("imu", meas), ("radar/ground_speed", meas), ("sim/ground_truth", truth),
-               ("estimate", estimate), ("torque_command", command)]
+    samples = [
+        ("motor_feedback", meas),
+        ("imu", meas),
+        ("radar/ground_speed", meas),
+        ("sim/ground_truth", truth),
+        ("estimate", estimate),
+        ("torque_command", command),
+    ]
     return {name: _median_us(c) for name, c in costs.items()}, samples, loop.params
 
 
@@ -120,8 +125,9 @@ def messages(samples, g: float, n: int) -> dict[str, dict[str, float]]:
                 decode = _time(lambda: from_cdr(data, type_name), n)
                 pub = rc.publisher(node, type_name, f"bench/{topic}")
                 got: list[int] = []
-                rc.subscription(node, type_name, f"bench/{topic}", lambda raw: got.append(time.perf_counter_ns()),
-                                raw=True)
+                rc.subscription(
+                    node, type_name, f"bench/{topic}", lambda raw: got.append(time.perf_counter_ns()), raw=True
+                )
                 deadline = time.monotonic() + 5.0
                 while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
                     executor.spin_once(timeout_sec=0.01)
@@ -136,8 +142,13 @@ def messages(samples, g: float, n: int) -> dict[str, dict[str, float]]:
                         executor.spin_once(timeout_sec=0.1)
                     publish.append(t1 - t0)
                     dispatch.append(got[-1] - t1)
-                out[topic] = {"build_and_cdr_us": build, "publish_us": _median_us(publish),
-                              "dispatch_us": _median_us(dispatch), "decode_us": decode, "bytes": len(data)}
+                out[topic] = {
+                    "build_and_cdr_us": build,
+                    "publish_us": _median_us(publish),
+                    "dispatch_us": _median_us(dispatch),
+                    "decode_us": decode,
+                    "bytes": len(data),
+                }
             node.destroy_node()
         finally:
             context.try_shutdown()
@@ -173,24 +184,38 @@ def run(args) -> dict[str, Any]:
     msg_us = messages(samples, g, n)
     record_us = recorder_write(samples, g, n)
     sim_out = ("motor_feedback", "imu", "radar/ground_speed", "sim/ground_truth")
-    takes = {"estimator": ("motor_feedback", "imu", "radar/ground_speed"), "controller": ("motor_feedback", "estimate"),
-             "sim": ("torque_command",)}
-    radar_share = 0.1                     # the radar samples at 100 Hz in sec5_6
+    takes = {
+        "estimator": ("motor_feedback", "imu", "radar/ground_speed"),
+        "controller": ("motor_feedback", "estimate"),
+        "sim": ("torque_command",),
+    }
+    radar_share = 0.1  # the radar samples at 100 Hz in sec5_6
     weight = {topic: (radar_share if topic == "radar/ground_speed" else 1.0) for topic in msg_us}
-    publishing = sum(weight[t] * (msg_us[t]["build_and_cdr_us"] + msg_us[t]["publish_us"])
-                     for t in (*sim_out, "estimate", "torque_command"))
-    taking = sum(weight[t] * (msg_us[t]["decode_us"] + msg_us[t]["dispatch_us"]) for side in takes.values()
-                 for t in side)
+    publishing = sum(
+        weight[t] * (msg_us[t]["build_and_cdr_us"] + msg_us[t]["publish_us"])
+        for t in (*sim_out, "estimate", "torque_command")
+    )
+    taking = sum(
+        weight[t] * (msg_us[t]["decode_us"] + msg_us[t]["dispatch_us"]) for side in takes.values() for t in side
+    )
     recording = sum(weight[t] * record_us for t in (*sim_out, "estimate", "torque_command"))
     modelled = sum(core_us.values()) + publishing + taking
     measured = lockstep_composed(periods)
     return {
-        "scenario": "sec5_6", "periods": periods,
-        "cores_us": core_us, "messages_us": msg_us, "recorder_write_us": record_us,
-        "model_us_per_period": {"cores": sum(core_us.values()), "publish": publishing, "take_and_dispatch": taking,
-                                "sum": modelled, "recorder_process": recording},
+        "scenario": "sec5_6",
+        "periods": periods,
+        "cores_us": core_us,
+        "messages_us": msg_us,
+        "recorder_write_us": record_us,
+        "model_us_per_period": {
+            "cores": sum(core_us.values()),
+            "publish": publishing,
+            "take_and_dispatch": taking,
+            "sum": modelled,
+            "recorder_process": recording,
+        },
         "measured_lockstep_composed_us_per_period": measured,
         "unexplained_us_per_period": measured - modelled,
         "notes": "medians; dispatch = publish returned -> raw callback ran in the same process (EventsExecutor); "
-                 "the recorder runs in its own process, so its cost is beside the loop, not in it",
+        "the recorder runs in its own process, so its cost is beside the loop, not in it",
     }

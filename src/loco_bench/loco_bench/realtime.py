@@ -76,19 +76,28 @@ def _meets(target: str, value: float) -> bool:
 def _judge(name: str, target: str, values: list[float]) -> dict[str, Any]:
     """Spread of one figure and whether its worst run meets the target."""
     worst = max(values) if TARGETS[target][0] == "<=" else min(values)
-    return {"what": name, **spread(values), "target": f"{TARGETS[target][0]} {TARGETS[target][1]}",
-            "met_by_every_run": _meets(target, worst)}
+    return {
+        "what": name,
+        **spread(values),
+        "target": f"{TARGETS[target][0]} {TARGETS[target][1]}",
+        "met_by_every_run": _meets(target, worst),
+    }
 
 
 def realtime_runs(label: str, run: Callable[[Path], dict[str, Any]], tmp: Path, repeats: int) -> dict[str, Any]:
     runs = [run(tmp / f"{label}_{i}") for i in range(repeats)]
     latency = [r["latency"]["p99_s"] if "latency" in r else r["latency_s"]["p99"] for r in runs]
-    return {"runs": runs,
-            "deadline_miss_rate": _judge(label, "realtime_deadline_miss_rate", [r["deadline_miss_rate"] for r in runs]),
-            "fallback_periods": _judge(label, "realtime_fallback_periods", [r["fallback_periods"] for r in runs]),
-            "latency_p99_s": _judge(label, "realtime_latency_p99_s", latency),
-            "cpu_of_period_busiest_process": _judge(label, "realtime_cpu_of_period", [
-                max((p["of_period"] for p in r["cpu_per_period"].values()), default=math.nan) for r in runs])}
+    return {
+        "runs": runs,
+        "deadline_miss_rate": _judge(label, "realtime_deadline_miss_rate", [r["deadline_miss_rate"] for r in runs]),
+        "fallback_periods": _judge(label, "realtime_fallback_periods", [r["fallback_periods"] for r in runs]),
+        "latency_p99_s": _judge(label, "realtime_latency_p99_s", latency),
+        "cpu_of_period_busiest_process": _judge(
+            label,
+            "realtime_cpu_of_period",
+            [max((p["of_period"] for p in r["cpu_per_period"].values()), default=math.nan) for r in runs],
+        ),
+    }
 
 
 def scheduling_gaps(duration_s: float) -> dict[str, Any]:
@@ -101,8 +110,12 @@ def scheduling_gaps(duration_s: float) -> dict[str, Any]:
         if now - last > 500_000:
             gaps.append(now - last)
         last = now
-    return {"duration_s": duration_s, "gaps_over_0.5ms": len(gaps),
-            "gaps_over_1ms": sum(g > 1_000_000 for g in gaps), "max_gap_s": max(gaps, default=0) * 1e-9}
+    return {
+        "duration_s": duration_s,
+        "gaps_over_0.5ms": len(gaps),
+        "gaps_over_1ms": sum(g > 1_000_000 for g in gaps),
+        "max_gap_s": max(gaps, default=0) * 1e-9,
+    }
 
 
 @dataclass(slots=True)
@@ -135,10 +148,12 @@ def reference_workload_us(iterations: int = REFERENCE_ITERATIONS, chunks: int = 
 
 def scheduling_gaps_in_pairs(duration_s: float) -> list[dict[str, Any]]:
     """scheduling_gaps in this process and in a second one at the same time (two busy processes)."""
-    code = ("import json, sys; from loco_bench.realtime import scheduling_gaps; print(flush=True); "
-            "print(json.dumps(scheduling_gaps(float(sys.argv[1]))))")
+    code = (
+        "import json, sys; from loco_bench.realtime import scheduling_gaps; print(flush=True); "
+        "print(json.dumps(scheduling_gaps(float(sys.argv[1]))))"
+    )
     with subprocess.Popen([sys.executable, "-c", code, repr(duration_s)], stdout=subprocess.PIPE, text=True) as other:
-        other.stdout.readline()                  # the second process is up: both loops start now
+        other.stdout.readline()  # the second process is up: both loops start now
         here = scheduling_gaps(duration_s)
         out, _ = other.communicate()
     if other.returncode != 0:
@@ -175,7 +190,7 @@ def sleeping_udp_floor(duration_s: float, period_s: float = 1e-3) -> dict[str, A
     (port,) = free_udp_ports(1)
     code = f"import sys; from loco_bench.realtime import _blocking_echo; sys.exit(_blocking_echo({port}))"
     child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
-    child.stdout.readline()                                   # bound: the exchange starts now
+    child.stdout.readline()  # bound: the exchange starts now
     frame = bytes(168)
     periods = int(round(duration_s / period_s))
     misses, late_answers, lost_wakeups = 0, 0, 0
@@ -187,7 +202,7 @@ def sleeping_udp_floor(duration_s: float, period_s: float = 1e-3) -> dict[str, A
             now = time.monotonic_ns()
             if now < deadline:
                 time.sleep((deadline - now) * 1e-9)
-            elif now - deadline >= period_ns:                 # woke a whole period late: that tick is lost
+            elif now - deadline >= period_ns:  # woke a whole period late: that tick is lost
                 lost_wakeups += 1
                 misses += 1
                 deadline += (now - deadline) // period_ns * period_ns
@@ -200,15 +215,21 @@ def sleeping_udp_floor(duration_s: float, period_s: float = 1e-3) -> dict[str, A
                 late_answers += 1
                 misses += 1
                 sock.settimeout(1.0)
-                sock.recv(2048)                               # the answer still comes: keep the exchange in step
+                sock.recv(2048)  # the answer still comes: keep the exchange in step
         cpu_s = time.process_time() - cpu_started
         sock.sendto(b"", ("127.0.0.1", port))
     out, _ = child.communicate(timeout=10)
     echo_cpu = json.loads(out.strip().splitlines()[-1])["cpu_s"]
-    return {"duration_s": duration_s, "period_s": period_s, "periods": periods, "misses": misses,
-            "miss_rate": misses / periods, "late_answers": late_answers, "lost_wakeups": lost_wakeups,
-            "cpu_per_period_of_period": {"sleeper": cpu_s / periods / period_s,
-                                         "echo": echo_cpu / periods / period_s}}
+    return {
+        "duration_s": duration_s,
+        "period_s": period_s,
+        "periods": periods,
+        "misses": misses,
+        "miss_rate": misses / periods,
+        "late_answers": late_answers,
+        "lost_wakeups": lost_wakeups,
+        "cpu_per_period_of_period": {"sleeper": cpu_s / periods / period_s, "echo": echo_cpu / periods / period_s},
+    }
 
 
 def offline_factor(scenario_path: Path) -> float:
@@ -232,15 +253,20 @@ def controller_step_us(steps: int) -> float:
 
 def run(args) -> dict[str, Any]:
     from loco_launch.graph import REALTIME_COMPOSE
-    from loco_pcc_bridge.node import RECEIVE_MODES         # the first is the bridge's default
+    from loco_pcc_bridge.node_parameters import RECEIVE_MODES  # the first is the bridge's default
 
     quick = bool(getattr(args, "quick", False))
     repeats = 1 if quick else REPEATS
     realtime_s = 3.0 if quick else (getattr(args, "duration", None) or REALTIME_S)
     lockstep_s = 2.0 if quick else LOCKSTEP_S
     others = [layout for layout in ("all", "all+recorder", "none") if layout != REALTIME_COMPOSE]
-    results: dict[str, Any] = {"repeats": repeats, "realtime_duration_s": realtime_s, "pcc_rate_hz": 1000.0,
-                               "lockstep_duration_s": lockstep_s, "realtime_default_compose": REALTIME_COMPOSE}
+    results: dict[str, Any] = {
+        "repeats": repeats,
+        "realtime_duration_s": realtime_s,
+        "pcc_rate_hz": 1000.0,
+        "lockstep_duration_s": lockstep_s,
+        "realtime_default_compose": REALTIME_COMPOSE,
+    }
     results["machine_floor"] = scheduling_gaps(2.0 if quick else 20.0)
     results["machine_floor_two_processes"] = scheduling_gaps_in_pairs(2.0 if quick else 20.0)
     results["machine_floor_sleeping_udp"] = sleeping_udp_floor(2.0 if quick else 20.0)
@@ -256,28 +282,38 @@ def run(args) -> dict[str, Any]:
         results["offline_realtime_factor"] = _judge("offline closed loop", "offline_realtime_factor", factors)
         speed["reference_workload_us"]["beside_offline_runs"] = references
         results["seed_controller_step_median_us"] = _judge(
-            "seed controller step", "seed_controller_step_median_us",
-            [controller_step_us(2000 if quick else 20000) for _ in range(repeats)])
+            "seed controller step",
+            "seed_controller_step_median_us",
+            [controller_step_us(2000 if quick else 20000) for _ in range(repeats)],
+        )
         results["lockstep_periods_per_s"] = {}
-        for compose, target in (("all+recorder", "lockstep_composed_periods_per_s"),
-                                ("all", "lockstep_composed_periods_per_s"),
-                                ("none", "lockstep_process_per_node_periods_per_s")):
-            rates = [graph_run(lock_scenario, tmp_path / f"lockstep_{compose}_{i}", "lockstep", compose)
-                     ["periods_per_s"] for i in range(repeats)]
+        for compose, target in (
+            ("all+recorder", "lockstep_composed_periods_per_s"),
+            ("all", "lockstep_composed_periods_per_s"),
+            ("none", "lockstep_process_per_node_periods_per_s"),
+        ):
+            rates = [
+                graph_run(lock_scenario, tmp_path / f"lockstep_{compose}_{i}", "lockstep", compose)["periods_per_s"]
+                for i in range(repeats)
+            ]
             results["lockstep_periods_per_s"][compose] = _judge(f"lock-step, compose {compose}", target, rates)
         rt_scenario = _scenario(tmp_path / "realtime", realtime_s)
+
         def sil(layout: str):
             return lambda out: graph_run(rt_scenario, out, "realtime", layout)
 
         results["realtime"] = {
             f"sil/{REALTIME_COMPOSE} (default)": realtime_runs("sil_default", sil(REALTIME_COMPOSE), tmp_path, repeats),
             f"hil/emulator/{REALTIME_COMPOSE} (default)": realtime_runs(
-                "hil", lambda out: hil_run(rt_scenario, out, RECEIVE_MODES[0]), tmp_path, repeats),
+                "hil", lambda out: hil_run(rt_scenario, out, RECEIVE_MODES[0]), tmp_path, repeats
+            ),
             **{f"sil/{layout}": realtime_runs(f"sil_{layout}", sil(layout), tmp_path, repeats) for layout in others},
         }
     speed["reference_workload_us"]["end"] = reference_workload_us()
-    results["notes"] = ("real time: 1 kHz PCC, deadline misses and fallback periods as the PCC side counts them, "
-                        "latency = sample sent -> its command received; every run records a bag; compose all = sim "
-                        "(or bridge), estimator, controller in one loco_ros.container, all+recorder = with the "
-                        "recorder, none = one process per node")
+    results["notes"] = (
+        "real time: 1 kHz PCC, deadline misses and fallback periods as the PCC side counts them, "
+        "latency = sample sent -> its command received; every run records a bag; compose all = sim "
+        "(or bridge), estimator, controller in one loco_ros.container, all+recorder = with the "
+        "recorder, none = one process per node"
+    )
     return results

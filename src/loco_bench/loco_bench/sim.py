@@ -73,17 +73,26 @@ def _scipy_solver(model: TrainModel, dt: float, method: str, rtol: float, atol: 
 
     def jacobian(env):
         def jac(t, y):
-            slope = integrator.evaluate(y, env).slope           # [dF/ds; dF/dv] of each contact
+            slope = integrator.evaluate(y, env).slope  # [dF/ds; dF/dv] of each contact
             return A + B_F @ (slope[:n_contacts, None] * S + slope[n_contacts:, None] * V)
+
         return jac
 
     def advance(x, command, env):
         gravity = model.gravity_vector(env.rail_angle)
         extra = {} if method == "RK45" else {"jac": jacobian(env)}
-        sol = solve_ivp(lambda t, y: model.derivative(y, command, env, gravity), (0.0, dt), x, method=method,
-                        rtol=rtol, atol=atol, **extra)
+        sol = solve_ivp(
+            lambda t, y: model.derivative(y, command, env, gravity),
+            (0.0, dt),
+            x,
+            method=method,
+            rtol=rtol,
+            atol=atol,
+            **extra,
+        )
         counter[0] += sol.nfev
         return sol.y[:, -1]
+
     return advance
 
 
@@ -96,17 +105,26 @@ def _stiff(scenario, model, periods: int, ours: np.ndarray, reference: np.ndarra
         tried = []
         for rtol in STIFF_RTOLS:
             evaluations = [0]
-            out, wall = _run(scenario, model, periods, _scipy_solver(model, scenario.dt, method, rtol, 1e-2 * rtol,
-                                                                     evaluations))
+            out, wall = _run(
+                scenario, model, periods, _scipy_solver(model, scenario.dt, method, rtol, 1e-2 * rtol, evaluations)
+            )
             deviation = float(np.abs(out[:, 1:] - reference[:periods, 1:]).max())
-            tried.append({"rtol": rtol, "deviation_mps": deviation, "us_per_period": wall / periods * 1e6,
-                          "rhs_evaluations": evaluations[0]})
+            tried.append(
+                {
+                    "rtol": rtol,
+                    "deviation_mps": deviation,
+                    "us_per_period": wall / periods * 1e6,
+                    "rhs_evaluations": evaluations[0],
+                }
+            )
             if deviation <= target:
                 break
         matched = tried[-1] if tried[-1]["deviation_mps"] <= target else None
-        results["methods"][method] = {"tried": tried, "matched": matched,
-                                      "ours_speedup": None if matched is None else
-                                      matched["us_per_period"] * 1e-6 / ours_per_period}
+        results["methods"][method] = {
+            "tried": tried,
+            "matched": matched,
+            "ours_speedup": None if matched is None else matched["us_per_period"] * 1e-6 / ours_per_period,
+        }
     speedups = [r["ours_speedup"] for r in results["methods"].values() if r["ours_speedup"] is not None]
     results["speedup_vs_best_stiff"] = min(speedups) if speedups else None
     return results
@@ -127,20 +145,32 @@ def run(args) -> dict:
     ours, ours_wall = _run(scenario, model, periods, lambda x, c, env: integrator.advance(x, c, env, substeps).x)
 
     counter = [0]
-    reference, rk45_wall = _run(scenario, model, periods,
-                                _scipy_solver(model, scenario.dt, "RK45", RK45_RTOL, RK45_ATOL, counter))
+    reference, rk45_wall = _run(
+        scenario, model, periods, _scipy_solver(model, scenario.dt, "RK45", RK45_RTOL, RK45_ATOL, counter)
+    )
     evaluations = counter[0]
     deviation = np.abs(ours - reference)
     window = min(periods, int(round(STIFF_WINDOW_S / scenario.dt)))
     return {
-        "scenario": scenario.name, "simulated_s": duration, "pcc_rate_hz": scenario.pcc_rate_hz,
-        "ours": {"method": f"exponential linearly implicit Euler, h = {scenario.dt / substeps * 1e3:g} ms",
-                 "wall_s": ours_wall,
-                 "realtime_factor": duration / ours_wall, "us_per_period": ours_wall / periods * 1e6},
-        "rk45": {"method": f"scipy RK45, rtol {RK45_RTOL:g}, atol {RK45_ATOL:g}", "wall_s": rk45_wall,
-                 "realtime_factor": duration / rk45_wall, "rhs_evaluations": evaluations},
+        "scenario": scenario.name,
+        "simulated_s": duration,
+        "pcc_rate_hz": scenario.pcc_rate_hz,
+        "ours": {
+            "method": f"exponential linearly implicit Euler, h = {scenario.dt / substeps * 1e3:g} ms",
+            "wall_s": ours_wall,
+            "realtime_factor": duration / ours_wall,
+            "us_per_period": ours_wall / periods * 1e6,
+        },
+        "rk45": {
+            "method": f"scipy RK45, rtol {RK45_RTOL:g}, atol {RK45_ATOL:g}",
+            "wall_s": rk45_wall,
+            "realtime_factor": duration / rk45_wall,
+            "rhs_evaluations": evaluations,
+        },
         "speedup_vs_rk45": rk45_wall / ours_wall,
         "stiff": _stiff(scenario, model, window, ours, reference, ours_wall),
-        "max_deviation_mps": {"locomotive_velocity": float(deviation[:, 0].max()),
-                              "wheel_surface_velocities": float(deviation[:, 1:].max())},
+        "max_deviation_mps": {
+            "locomotive_velocity": float(deviation[:, 0].max()),
+            "wheel_surface_velocities": float(deviation[:, 1:].max()),
+        },
     }

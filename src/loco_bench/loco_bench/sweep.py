@@ -32,10 +32,14 @@ def _cases(duration: float, count: int, *, tiny: bool = False):
     data = yaml.safe_load(SPEC.read_text())
     data["set"] = dict(data.get("set") or {}, duration_s=duration)
     factors = dict(data["factors"])
-    for name, value in list(factors.items()):   # sequences must fit the shorter duration
+    for name, value in list(factors.items()):  # sequences must fit the shorter duration
         if isinstance(value, dict) and "random_sequence" in value:
-            factors[name] = {"choice": [[{"t": 0.0, ("level" if name == "adhesion" else "notch"): v}]
-                                        for v in value["random_sequence"]["values"]]}
+            factors[name] = {
+                "choice": [
+                    [{"t": 0.0, ("level" if name == "adhesion" else "notch"): v}]
+                    for v in value["random_sequence"]["values"]
+                ]
+            }
     if tiny:
         factors["controller"] = ["none"]
     data["factors"] = factors
@@ -88,7 +92,7 @@ def run(args) -> dict:
     tiny = _cases(0.005, tiny_count, tiny=True)
     workers = os.cpu_count() or 1
     rounds = 1 if args.quick else 2
-    _sequential(warm)                                # imports, peak tables: this process
+    _sequential(warm)  # imports, peak tables: this process
     out = Path(tempfile.mkdtemp(prefix="loco-bench-sweep-"))
     sequential, on_dask = [], []
     try:
@@ -97,9 +101,9 @@ def run(args) -> dict:
         startup = time.perf_counter() - started
         try:
             t0 = time.perf_counter()
-            engine.client.run(warm_worker, {**payload(warm[0], out, False), "out": None})   # every worker
+            engine.client.run(warm_worker, {**payload(warm[0], out, False), "out": None})  # every worker
             warmup = time.perf_counter() - t0
-            for r in range(rounds):                  # alternated: a change of the machine's load hits both
+            for r in range(rounds):  # alternated: a change of the machine's load hits both
                 sequential.append(_sequential(cases))
                 on_dask.append(_on_cluster(engine, cases, out, f"bench{r}")[0])
             tiny_wall, tiny_inside = _on_cluster(engine, tiny, out, "tiny")
@@ -109,18 +113,25 @@ def run(args) -> dict:
         shutil.rmtree(out, ignore_errors=True)
     seq, dask = min(sequential), min(on_dask)
     return {
-        "cases": len(cases), "simulated_s_per_case": duration, "workers": workers,
+        "cases": len(cases),
+        "simulated_s_per_case": duration,
+        "workers": workers,
         "engine": f"dask LocalCluster, {workers} worker process(es) x 1 thread",
         "rounds": [{"sequential_wall_s": a, "dask_wall_s": b, "speedup": a / b} for a, b in zip(sequential, on_dask)],
-        "sequential_wall_s": seq, "dask_wall_s": dask,
-        "sequential_cases_per_min": 60.0 * len(cases) / seq, "dask_cases_per_min": 60.0 * len(cases) / dask,
-        "speedup": seq / dask, "target_speedup": 1.8,
+        "sequential_wall_s": seq,
+        "dask_wall_s": dask,
+        "sequential_cases_per_min": 60.0 * len(cases) / seq,
+        "dask_cases_per_min": 60.0 * len(cases) / dask,
+        "speedup": seq / dask,
+        "target_speedup": 1.8,
         "cold_start": {"cluster_startup_s": startup, "worker_warmup_s": warmup},
         "per_case_overhead": {
-            "tiny_cases": len(tiny), "tiny_case_periods": 5,
+            "tiny_cases": len(tiny),
+            "tiny_case_periods": 5,
             "worker_s_per_case_outside_run_case": (tiny_wall * workers - tiny_inside) / len(tiny),
             "run_case_s_per_tiny_case": tiny_inside / len(tiny),
-            "dask_wall_s_per_tiny_case": tiny_wall / len(tiny)},
+            "dask_wall_s_per_tiny_case": tiny_wall / len(tiny),
+        },
         "note": "best of the alternated rounds; both sides warmed (one case per process first); "
-                "speed varies with the machine's other load",
+        "speed varies with the machine's other load",
     }

@@ -44,8 +44,7 @@ def load_commands(module_names: Sequence[str] = COMMAND_MODULES) -> list[ModuleT
 def build_parser(commands: Sequence[ModuleType]) -> argparse.ArgumentParser:
     """The top-level parser with one subparser per command module."""
     parser = argparse.ArgumentParser(
-        prog=PROG,
-        description="Locomotive wheel-slip estimation and control: simulate, estimate, control, report.",
+        prog=PROG, description="Locomotive wheel-slip estimation and control: simulate, estimate, control, report."
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for command in commands:
@@ -60,7 +59,7 @@ def main(argv: Sequence[str] | None = None, *, commands: Sequence[ModuleType] | 
     if argv is None:
         from loco_launch import runtime
 
-        runtime.ensure()      # the ROS run-time environment, however `loco` was started
+        runtime.ensure()  # the ROS run-time environment, however `loco` was started
     if commands is None:
         commands = load_commands()
     parser = build_parser(commands)

@@ -27,11 +27,20 @@ TypeResolver = Callable[[str], Any]
 MOTOR_NAMES = ["motor_11", "motor_12", "motor_21", "motor_22"]
 RADAR_INVALID_VARIANCE = -1.0
 
-TRUTH_SCALARS = ("position", "velocity", "acceleration", "rail_angle", "body_pitch", "coupler_force",
-                 "wagon_velocity")
-TRUTH_AXLES = ("adhesion_force", "normal_force", "adhesion_coefficient", "slip_ratio", "slip_velocity",
-               "wheel_surface_velocity", "wheel_left_velocity", "wheel_right_velocity", "motor_velocity",
-               "motor_torque", "torque_command")
+TRUTH_SCALARS = ("position", "velocity", "acceleration", "rail_angle", "body_pitch", "coupler_force", "wagon_velocity")
+TRUTH_AXLES = (
+    "adhesion_force",
+    "normal_force",
+    "adhesion_coefficient",
+    "slip_ratio",
+    "slip_velocity",
+    "wheel_surface_velocity",
+    "wheel_left_velocity",
+    "wheel_right_velocity",
+    "motor_velocity",
+    "motor_torque",
+    "torque_command",
+)
 ESTIMATE_SCALARS = ("velocity", "acceleration", "rail_angle", "coupler_force")
 ESTIMATE_AXLES = ("adhesion_force", "normal_force", "adhesion_coefficient", "slip_ratio", "wheel_surface_velocity")
 
@@ -47,8 +56,20 @@ def stamp_of(msg: Any) -> int:
 
 def header(types: TypeResolver, stamp_ns: int, frame_id: str = "base_link") -> Any:
     sec, nanosec = split_stamp(stamp_ns)
-    return types("std_msgs/msg/Header")(stamp=types("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec),
-                                        frame_id=frame_id)
+    return types("std_msgs/msg/Header")(
+        stamp=types("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec), frame_id=frame_id
+    )
+
+
+def clock_msg(types: TypeResolver, stamp_ns: int) -> Any:
+    """rosgraph_msgs/Clock of a stamp (the sim node's /clock)."""
+    sec, nanosec = split_stamp(stamp_ns)
+    return types("rosgraph_msgs/msg/Clock")(clock=types("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec))
+
+
+def sim_status_msg(types: TypeResolver, stamp_ns: int, timing_mode: int, **fields: Any) -> Any:
+    """loco_msgs/SimStatus: `fields` are its counters (period, deadline_misses, last_latency_s, fallback_active)."""
+    return types("loco_msgs/msg/SimStatus")(header=header(types, stamp_ns, ""), timing_mode=timing_mode, **fields)
 
 
 def set_stamp(msg: Any, stamp_ns: int) -> None:
@@ -66,11 +87,20 @@ def _vector3(types: TypeResolver, x: float = 0.0, y: float = 0.0, z: float = 0.0
 # Without it a fresh message is built (rosbags classes, tests). Either way the same lines
 # write the per-sample fields.
 
+
 # ------------------------------------------------------------------ sensors
 def motor_feedback_msg(types: TypeResolver, m: Measurements, reuse: Any = None) -> Any:
-    msg = reuse if reuse is not None else types("sensor_msgs/msg/JointState")(
-        header=header(types, 0), name=list(MOTOR_NAMES), position=np.zeros(0), velocity=np.zeros(4),
-        effort=np.zeros(4))
+    msg = (
+        reuse
+        if reuse is not None
+        else types("sensor_msgs/msg/JointState")(
+            header=header(types, 0),
+            name=list(MOTOR_NAMES),
+            position=np.zeros(0),
+            velocity=np.zeros(4),
+            effort=np.zeros(4),
+        )
+    )
     set_stamp(msg, m.stamp_ns)
     msg.velocity = np.asarray(m.motor_velocity, dtype=float)
     msg.effort = np.asarray(m.motor_torque, dtype=float)
@@ -78,11 +108,17 @@ def motor_feedback_msg(types: TypeResolver, m: Measurements, reuse: Any = None) 
 
 
 def radar_msg(types: TypeResolver, speed: float, stamp_ns: int, variance: float, reuse: Any = None) -> Any:
-    msg = reuse if reuse is not None else types("geometry_msgs/msg/TwistWithCovarianceStamped")(
-        header=header(types, 0, "radar_link"),
-        twist=types("geometry_msgs/msg/TwistWithCovariance")(
-            twist=types("geometry_msgs/msg/Twist")(linear=_vector3(types), angular=_vector3(types)),
-            covariance=np.zeros(36)))
+    msg = (
+        reuse
+        if reuse is not None
+        else types("geometry_msgs/msg/TwistWithCovarianceStamped")(
+            header=header(types, 0, "radar_link"),
+            twist=types("geometry_msgs/msg/TwistWithCovariance")(
+                twist=types("geometry_msgs/msg/Twist")(linear=_vector3(types), angular=_vector3(types)),
+                covariance=np.zeros(36),
+            ),
+        )
+    )
     valid = math.isfinite(speed)
     set_stamp(msg, stamp_ns)
     msg.twist.twist.linear.x = float(speed) if valid else 0.0
@@ -90,22 +126,43 @@ def radar_msg(types: TypeResolver, speed: float, stamp_ns: int, variance: float,
     return msg
 
 
-def imu_msg(types: TypeResolver, m: Measurements, g: float, pitch_variance: float = 0.0,
-            rate_variance: float = 0.0, accel_variance: float = 0.0, reuse: Any = None) -> Any:
+def imu_msg(
+    types: TypeResolver,
+    m: Measurements,
+    g: float,
+    pitch_variance: float = 0.0,
+    rate_variance: float = 0.0,
+    accel_variance: float = 0.0,
+    reuse: Any = None,
+) -> Any:
     """sensor_msgs/Imu from the seed's IMU quantities (pitch nose-up = beta + theta_V)."""
-    msg = reuse if reuse is not None else types("sensor_msgs/msg/Imu")(
-        header=header(types, 0, "imu_link"),
-        orientation=types("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=0.0, w=1.0),
-        orientation_covariance=np.zeros(9), angular_velocity=_vector3(types),
-        angular_velocity_covariance=np.zeros(9), linear_acceleration=_vector3(types),
-        linear_acceleration_covariance=np.zeros(9))
+    msg = (
+        reuse
+        if reuse is not None
+        else types("sensor_msgs/msg/Imu")(
+            header=header(types, 0, "imu_link"),
+            orientation=types("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=np.zeros(9),
+            angular_velocity=_vector3(types),
+            angular_velocity_covariance=np.zeros(9),
+            linear_acceleration=_vector3(types),
+            linear_acceleration_covariance=np.zeros(9),
+        )
+    )
     set_stamp(msg, m.stamp_ns)
-    for covariance, variance in ((msg.orientation_covariance, pitch_variance),
-                                 (msg.angular_velocity_covariance, rate_variance),
-                                 (msg.linear_acceleration_covariance, accel_variance)):
+    for covariance, variance in (
+        (msg.orientation_covariance, pitch_variance),
+        (msg.angular_velocity_covariance, rate_variance),
+        (msg.linear_acceleration_covariance, accel_variance),
+    ):
         covariance[0] = covariance[4] = covariance[8] = variance
-    (msg.orientation.y, msg.orientation.w, msg.angular_velocity.y, msg.linear_acceleration.x,
-     msg.linear_acceleration.z) = imu_wire(m.pitch, m.pitch_rate, m.acceleration, g)
+    (
+        msg.orientation.y,
+        msg.orientation.w,
+        msg.angular_velocity.y,
+        msg.linear_acceleration.x,
+        msg.linear_acceleration.z,
+    ) = imu_wire(m.pitch, m.pitch_rate, m.acceleration, g)
     return msg
 
 
@@ -116,8 +173,13 @@ def imu_wire(pitch: float, pitch_rate: float, acceleration: float, g: float) -> 
     nose-down, and the accelerometer measures specific force (gravity included).
     """
     rep_pitch = -pitch
-    return (math.sin(rep_pitch / 2.0), math.cos(rep_pitch / 2.0), -float(pitch_rate),
-            acceleration + g * math.sin(pitch), g * math.cos(pitch))
+    return (
+        math.sin(rep_pitch / 2.0),
+        math.cos(rep_pitch / 2.0),
+        -float(pitch_rate),
+        acceleration + g * math.sin(pitch),
+        g * math.cos(pitch),
+    )
 
 
 def imu_pitch(msg: Any) -> float:
@@ -129,7 +191,7 @@ def imu_pitch(msg: Any) -> float:
 def _pitch_from_quaternion(x: float, y: float, z: float, w: float) -> float:
     sine = 2.0 * (w * y - z * x)
     if not math.isfinite(sine):
-        return math.nan                      # min/max would turn NaN into a valid-looking angle
+        return math.nan  # min/max would turn NaN into a valid-looking angle
     return -math.asin(max(-1.0, min(1.0, sine)))
 
 
@@ -147,8 +209,9 @@ def as_received(m: Measurements, g: float) -> Measurements:
     """
     y, w, rate_y, accel_x, _ = imu_wire(m.pitch, m.pitch_rate, m.acceleration, g)
     pitch, pitch_rate, acceleration = imu_received(y, w, rate_y, accel_x, g)
-    return Measurements(m.stamp_ns, m.motor_velocity, m.motor_torque, m.radar_speed, m.radar_stamp_ns,
-                        acceleration, pitch, pitch_rate)
+    return Measurements(
+        m.stamp_ns, m.motor_velocity, m.motor_torque, m.radar_speed, m.radar_stamp_ns, acceleration, pitch, pitch_rate
+    )
 
 
 def motor_feedback_arrays(joint_state: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -174,7 +237,7 @@ def measurements_from_msgs(joint_state: Any, radar: Any | None, imu: Any | None,
         m.radar_speed = float(radar.twist.twist.linear.x)
         m.radar_stamp_ns = stamp_of(radar)
     if imu is not None:
-        m.pitch = imu_pitch(imu)            # the arithmetic of imu_received (x = z = 0 gives the same bits)
+        m.pitch = imu_pitch(imu)  # the arithmetic of imu_received (x = z = 0 gives the same bits)
         m.pitch_rate = -float(imu.angular_velocity.y)
         m.acceleration = float(imu.linear_acceleration.x) - g * math.sin(m.pitch)
     else:
@@ -182,17 +245,40 @@ def measurements_from_msgs(joint_state: Any, radar: Any | None, imu: Any | None,
     return m
 
 
-def sensor_msgs(types: TypeResolver, meas: Measurements, g: float, noise: Any, radar_new: bool,
-                last: dict[str, Any]) -> list[tuple[str, Any]]:
+def sensor_msgs(
+    types: TypeResolver, meas: Measurements, g: float, noise: Any, radar_new: bool, last: dict[str, Any]
+) -> list[tuple[str, Any]]:
     """One PCC sample's sensor messages in publish order: the radar (when its sample is new), imu,
     motor_feedback (the tick the estimator and controller fire on). `noise` (loco_core.scenario.Noise)
     gives the covariances; the messages of `last` are updated in place and `last` is updated."""
     out: list[tuple[str, Any]] = []
     if radar_new:
-        out.append(("radar/ground_speed", radar_msg(types, meas.radar_speed, meas.radar_stamp_ns,
-                                                    noise.radar_speed_mps ** 2, reuse=last.get("radar/ground_speed"))))
-    out.append(("imu", imu_msg(types, meas, g, noise.pitch_rad ** 2, noise.pitch_rate_radps ** 2,
-                               noise.acceleration_mps2 ** 2, reuse=last.get("imu"))))
+        out.append(
+            (
+                "radar/ground_speed",
+                radar_msg(
+                    types,
+                    meas.radar_speed,
+                    meas.radar_stamp_ns,
+                    noise.radar_speed_mps**2,
+                    reuse=last.get("radar/ground_speed"),
+                ),
+            )
+        )
+    out.append(
+        (
+            "imu",
+            imu_msg(
+                types,
+                meas,
+                g,
+                noise.pitch_rad**2,
+                noise.pitch_rate_radps**2,
+                noise.acceleration_mps2**2,
+                reuse=last.get("imu"),
+            ),
+        )
+    )
     out.append(("motor_feedback", motor_feedback_msg(types, meas, reuse=last.get("motor_feedback"))))
     last.update(out)
     return out
@@ -204,24 +290,34 @@ def notch_msg(types: TypeResolver, stamp_ns: int, notch: int) -> Any:
 
 # ------------------------------------------------------- estimate, command
 def estimate_msg(types: TypeResolver, e: Estimate, estimator: str = "simplified", reuse: Any = None) -> Any:
-    msg = reuse if reuse is not None else types("loco_msgs/msg/AdhesionEstimate")(
-        header=header(types, 0), estimator=ESTIMATOR_CODES[estimator], status=0,
-        **{name: 0.0 for name in ESTIMATE_SCALARS}, **{name: np.zeros(4) for name in ESTIMATE_AXLES})
+    msg = (
+        reuse
+        if reuse is not None
+        else types("loco_msgs/msg/AdhesionEstimate")(
+            header=header(types, 0),
+            estimator=ESTIMATOR_CODES[estimator],
+            status=0,
+            **{name: 0.0 for name in ESTIMATE_SCALARS},
+            **{name: np.zeros(4) for name in ESTIMATE_AXLES},
+        )
+    )
     set_stamp(msg, e.stamp_ns)
     msg.status = int(e.status)
     return _copy_fields(msg, e, ESTIMATE_SCALARS, ESTIMATE_AXLES, np.asarray)
 
 
 def estimate_from_msg(msg: Any) -> Estimate:
-    return _copy_fields(Estimate(stamp_ns=stamp_of(msg), status=int(msg.status)), msg, ESTIMATE_SCALARS,
-                        ESTIMATE_AXLES, np.array)
+    return _copy_fields(
+        Estimate(stamp_ns=stamp_of(msg), status=int(msg.status)), msg, ESTIMATE_SCALARS, ESTIMATE_AXLES, np.array
+    )
 
 
 _Target = TypeVar("_Target")
 
 
-def _copy_fields(target: _Target, source: Any, scalars: tuple[str, ...], axles: tuple[str, ...],
-                 as_array: Callable[..., np.ndarray]) -> _Target:
+def _copy_fields(
+    target: _Target, source: Any, scalars: tuple[str, ...], axles: tuple[str, ...], as_array: Callable[..., np.ndarray]
+) -> _Target:
     """target.<name> = source.<name> as float (scalars) or float array (per-axle fields); returns target."""
     for name in scalars:
         setattr(target, name, float(getattr(source, name)))
@@ -231,9 +327,19 @@ def _copy_fields(target: _Target, source: Any, scalars: tuple[str, ...], axles: 
 
 
 def torque_command_msg(types: TypeResolver, c: TorqueCommand, reuse: Any = None) -> Any:
-    msg = reuse if reuse is not None else types("loco_msgs/msg/TorqueCommand")(
-        header=header(types, 0), torque_setpoint=np.zeros(4), reaction_torque=0.0, slip_ratio_reference=0.0,
-        detected_adhesion_level=0, mode=0, fault_flags=0)
+    msg = (
+        reuse
+        if reuse is not None
+        else types("loco_msgs/msg/TorqueCommand")(
+            header=header(types, 0),
+            torque_setpoint=np.zeros(4),
+            reaction_torque=0.0,
+            slip_ratio_reference=0.0,
+            detected_adhesion_level=0,
+            mode=0,
+            fault_flags=0,
+        )
+    )
     set_stamp(msg, c.stamp_ns)
     msg.torque_setpoint = np.asarray(c.torque_setpoint, dtype=float)
     msg.reaction_torque = float(c.reaction_torque)
@@ -245,18 +351,31 @@ def torque_command_msg(types: TypeResolver, c: TorqueCommand, reuse: Any = None)
 
 
 def torque_command_from_msg(msg: Any) -> TorqueCommand:
-    return TorqueCommand(stamp_ns=stamp_of(msg), torque_setpoint=np.array(msg.torque_setpoint, dtype=float),
-                         reaction_torque=float(msg.reaction_torque), slip_ratio_reference=float(msg.slip_ratio_reference),
-                         detected_level=int(msg.detected_adhesion_level), mode=int(msg.mode),
-                         fault_flags=int(msg.fault_flags))
+    return TorqueCommand(
+        stamp_ns=stamp_of(msg),
+        torque_setpoint=np.array(msg.torque_setpoint, dtype=float),
+        reaction_torque=float(msg.reaction_torque),
+        slip_ratio_reference=float(msg.slip_ratio_reference),
+        detected_level=int(msg.detected_adhesion_level),
+        mode=int(msg.mode),
+        fault_flags=int(msg.fault_flags),
+    )
 
 
 # ------------------------------------------------------------ ground truth
 def ground_truth_msg(types: TypeResolver, truth: Any, reuse: Any = None) -> Any:
     """SimGroundTruth from an object with the SimGroundTruth field names (loco_sim.simulator.SimTruth)."""
-    msg = reuse if reuse is not None else types("loco_msgs/msg/SimGroundTruth")(
-        header=header(types, 0), adhesion_level=0, sim_flags=0,
-        **{name: 0.0 for name in TRUTH_SCALARS}, **{name: np.zeros(4) for name in TRUTH_AXLES})
+    msg = (
+        reuse
+        if reuse is not None
+        else types("loco_msgs/msg/SimGroundTruth")(
+            header=header(types, 0),
+            adhesion_level=0,
+            sim_flags=0,
+            **{name: 0.0 for name in TRUTH_SCALARS},
+            **{name: np.zeros(4) for name in TRUTH_AXLES},
+        )
+    )
     set_stamp(msg, truth.stamp_ns)
     msg.adhesion_level = int(truth.adhesion_level)
     msg.sim_flags = int(truth.sim_flags)

@@ -77,7 +77,8 @@ CONDITION_RANGE = (-0.5, 4.0)
 halves them, mu_0 = 0.015, and the line reaches zero at -1); above 3 the wet-dry segment ("sand": only mu_0
 differs, 4 gives 0.80, the upper end of clean dry steel on steel)."""
 POLACH_BOUNDS: Mapping[str, tuple[float, float]] = MappingProxyType(
-    {"k_A": (0.01, 1.0), "k_S": (0.01, 1.0), "mu_0": (0.005, 1.0), "B": (0.0, 10.0)})
+    {"k_A": (0.01, 1.0), "k_S": (0.01, 1.0), "mu_0": (0.005, 1.0), "B": (0.0, 10.0)}
+)
 """Physical range of each Polach parameter of an adhesion level: explicit scenario parameters outside are refused,
 extrapolated conditions are clamped into it. k_A, k_S reduce Kalker's creep stiffness (1: no reduction; some
 stiffness is left above 0), mu_0 is a friction coefficient (0.005: a third of the leaves' 0.015; above 1 is no
@@ -345,15 +346,16 @@ def read_text_file(path: Path | str) -> str:
         raise ConfigError(f"{path}: is a directory, not a file") from None
     except OSError as error:
         raise ConfigError(f"{path}: cannot read: {error.strerror or error}") from None
-    except ValueError:                                  # e.g. a NUL byte in the path
+    except ValueError:  # e.g. a NUL byte in the path
         raise ConfigError(f"{_shown(str(path))}: not a usable file name") from None
     if len(data) > MAX_FILE_BYTES:
         raise ConfigError(f"{path}: larger than {MAX_FILE_BYTES >> 20} MiB, not a YAML file of this project")
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as error:
-        raise ConfigError(f"{path}: not a UTF-8 text file (byte 0x{data[error.start]:02x} at offset {error.start}); "
-                          f"a binary file?") from None
+        raise ConfigError(
+            f"{path}: not a UTF-8 text file (byte 0x{data[error.start]:02x} at offset {error.start}); a binary file?"
+        ) from None
 
 
 def parse_yaml(text: str, source: str) -> Mapping[str, Any]:
@@ -361,8 +363,10 @@ def parse_yaml(text: str, source: str) -> Mapping[str, Any]:
     try:
         data = yaml.safe_load(text)
     except yaml.reader.ReaderError as error:
-        raise ConfigError(f"{source}: not valid YAML: character U+{error.character:04X} at offset {error.position} "
-                          f"is not allowed in YAML text (a binary file?)") from None
+        raise ConfigError(
+            f"{source}: not valid YAML: character U+{error.character:04X} at offset {error.position} "
+            f"is not allowed in YAML text (a binary file?)"
+        ) from None
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         where = f" (line {mark.line + 1})" if mark is not None else ""
@@ -379,13 +383,16 @@ def read_yaml(path: Path | str) -> Mapping[str, Any]:
     return parse_yaml(read_text_file(path), str(path))
 
 
-def check_keys(data: Mapping[str, Any], expected: set[str], where: str, *,
-               optional: AbstractSet[str] = frozenset()) -> None:
+def check_keys(
+    data: Mapping[str, Any], expected: set[str], where: str, *, optional: AbstractSet[str] = frozenset()
+) -> None:
     """Reject unknown and missing keys, naming the first of each."""
-    unknown = sorted(set(data) - expected - optional, key=str)     # YAML keys need not be strings
+    unknown = sorted(set(data) - expected - optional, key=str)  # YAML keys need not be strings
     if unknown:
-        raise ConfigError(f"{where}.{_shown(unknown[0], quote=False)}: unknown key "
-                          f"(expected one of: {', '.join(sorted(expected | optional))})")
+        raise ConfigError(
+            f"{where}.{_shown(unknown[0], quote=False)}: unknown key "
+            f"(expected one of: {', '.join(sorted(expected | optional))})"
+        )
     missing = sorted(expected - set(data))
     if missing:
         raise ConfigError(f"{where}: missing key {missing[0]!r} (required: {', '.join(sorted(expected))})")
@@ -402,11 +409,19 @@ def _yaml11_float(text: str) -> float | str:
 def _shown(value: Any, *, quote: bool = True, limit: int = 40) -> str:
     """`value` for a one-line message: its repr (or str), cut to `limit` characters."""
     text = repr(value) if quote else str(value)
-    return text if len(text) <= limit else f"{text[:limit - 3]}..."
+    return text if len(text) <= limit else f"{text[: limit - 3]}..."
 
 
-def number(value: Any, where: str, *, unit: str = "", minimum: float | None = None, strict: bool = False,
-           integer: bool = False, maximum: float | None = None) -> float | int:
+def number(
+    value: Any,
+    where: str,
+    *,
+    unit: str = "",
+    minimum: float | None = None,
+    strict: bool = False,
+    integer: bool = False,
+    maximum: float | None = None,
+) -> float | int:
     """Validate one scalar: type, finiteness and range."""
     if isinstance(value, str):
         value = _yaml11_float(value)
@@ -433,8 +448,9 @@ _LARGEST_INT = int(sys.float_info.max)
 """An integer beyond the largest float is not finite for the checks (math.isfinite overflows on it)."""
 
 
-def within(value: Any, where: str, low: float, high: float, *, unit: str = "", integer: bool = False,
-           why: str = "") -> float | int:
+def within(
+    value: Any, where: str, low: float, high: float, *, unit: str = "", integer: bool = False, why: str = ""
+) -> float | int:
     """One scalar in the closed range [low, high] (a documented physical or computational bound, `why`).
 
     Out of range: `<where>: must be within [low, high] <unit> (<why>), got <value>`.
@@ -444,8 +460,9 @@ def within(value: Any, where: str, low: float, high: float, *, unit: str = "", i
         suffix = f" {unit}" if unit and unit != "-" else ""
         reason = f" ({why})" if why else ""
         shown: Callable[[float], str] = (lambda x: str(int(x))) if integer else (lambda x: f"{x:g}")  # noqa: E731
-        raise ConfigError(f"{where}: must be within [{shown(low)}, {shown(high)}]{suffix}{reason}, "
-                          f"got {shown(checked)}")
+        raise ConfigError(
+            f"{where}: must be within [{shown(low)}, {shown(high)}]{suffix}{reason}, got {shown(checked)}"
+        )
     return checked
 
 
@@ -458,8 +475,14 @@ def _build(cls: type[_Section], data: Any, where: str, **fixed: Any) -> _Section
     fields = [f for f in dataclasses.fields(cls) if f.name not in fixed]
     check_keys(data, {f.name for f in fields}, where)
     values = {
-        f.name: number(data[f.name], f"{where}.{f.name}", unit=f.metadata["unit"], minimum=f.metadata["minimum"],
-                       strict=f.metadata["strict"], integer=f.metadata["integer"])
+        f.name: number(
+            data[f.name],
+            f"{where}.{f.name}",
+            unit=f.metadata["unit"],
+            minimum=f.metadata["minimum"],
+            strict=f.metadata["strict"],
+            integer=f.metadata["integer"],
+        )
         for f in fields
     }
     return cls(**fixed, **values)
@@ -469,26 +492,32 @@ def parameters_from_mapping(data: Mapping[str, Any], source: str) -> LocoParamet
     check_keys(data, set(_SECTIONS) | {"adhesion_levels"}, source, optional={"motor_housing_reaction"})
     reaction = data.get("motor_housing_reaction", "seed")
     if reaction not in HOUSING_REACTIONS:
-        raise ConfigError(f"{source}: motor_housing_reaction: expected one of {', '.join(HOUSING_REACTIONS)}, "
-                          f"got {reaction!r}")
+        raise ConfigError(
+            f"{source}: motor_housing_reaction: expected one of {', '.join(HOUSING_REACTIONS)}, got {reaction!r}"
+        )
     sections: dict[str, Any] = {name: _build(cls, data[name], f"{source}: {name}") for name, cls in _SECTIONS.items()}
     levels_data = data["adhesion_levels"]
     where = f"{source}: adhesion_levels"
     if not isinstance(levels_data, Mapping):
         raise ConfigError(f"{where}: expected a mapping of level names")
     check_keys(levels_data, set(ADHESION_LEVEL_NAMES), where)
-    levels = tuple(_build(AdhesionLevel, levels_data[name], f"{where}.{name}", name=name)
-                   for name in ADHESION_LEVEL_NAMES)
+    levels = tuple(
+        _build(AdhesionLevel, levels_data[name], f"{where}.{name}", name=name) for name in ADHESION_LEVEL_NAMES
+    )
     masses = sections["masses"]
     if not math.isclose(masses.m_MH + masses.m_WW, masses.m_W, rel_tol=1e-9):
-        raise ConfigError(f"{source}: masses.m_MH: m_MH + m_WW must equal m_W ({masses.m_W:g} kg), "
-                          f"got {masses.m_MH + masses.m_WW:g} kg")
+        raise ConfigError(
+            f"{source}: masses.m_MH: m_MH + m_WW must equal m_W ({masses.m_W:g} kg), "
+            f"got {masses.m_MH + masses.m_WW:g} kg"
+        )
     if not sections["polach"].mu_inf_over_mu_0 <= 1.0:
         raise ConfigError(f"{source}: polach.mu_inf_over_mu_0: must be <= 1, got {sections['polach'].mu_inf_over_mu_0}")
     traction = sections["traction"]
     if traction.F_max**2 < 4.0 * traction.k_f * traction.P_max:
-        raise ConfigError(f"{source}: traction.k_f: (2.2) has no crossover velocity unless "
-                          f"F_max^2 >= 4 k_f P_max; got k_f = {traction.k_f:g} N s/m")
+        raise ConfigError(
+            f"{source}: traction.k_f: (2.2) has no crossover velocity unless "
+            f"F_max^2 >= 4 k_f P_max; got k_f = {traction.k_f:g} N s/m"
+        )
     return LocoParameters(adhesion_levels=levels, source=source, motor_housing_reaction=reaction, **sections)
 
 

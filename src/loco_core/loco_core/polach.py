@@ -32,8 +32,9 @@ MIN_WHEEL_LOAD = 1.0
 """N: wheel loads below this (a lifting wheel) are treated as this, giving ~zero force."""
 
 
-def slip_ratio(slip_velocity: NDArray[np.float64] | float,
-               velocity: NDArray[np.float64] | float) -> NDArray[np.float64] | float:
+def slip_ratio(
+    slip_velocity: NDArray[np.float64] | float, velocity: NDArray[np.float64] | float
+) -> NDArray[np.float64] | float:
     """lambda = v_s / v with the standstill regularisation (2.6)."""
     return slip_velocity / np.sqrt(np.square(velocity) + V_REGULARISATION**2)
 
@@ -65,28 +66,29 @@ def friction_kernel(c: NDArray[np.float64], slip_velocity: float) -> float:
 def coefficient_kernel(c: NDArray[np.float64], wheel_load: float, slip_ratio_: float, slip_velocity: float) -> float:
     """mu_actual of (2.14) at wheel load Q (N), slip ratio and slip velocity (m/s)."""
     mu = friction_kernel(c, slip_velocity)
-    eps = c[CONTACT] * slip_ratio_ / (_load(wheel_load) * mu)                       # (2.13)
+    eps = c[CONTACT] * slip_ratio_ / (_load(wheel_load) * mu)  # (2.13)
     ka_eps: float = c[K_A] * eps
     return (2.0 / math.pi) * mu * (ka_eps / (1.0 + ka_eps * ka_eps) + math.atan(c[K_S] * eps))  # (2.14)
 
 
 @kernel
-def coefficient_and_slope_kernel(c: NDArray[np.float64], wheel_load: float, slip_velocity: float,
-                                 velocity_ref: float) -> tuple[float, float, float]:
+def coefficient_and_slope_kernel(
+    c: NDArray[np.float64], wheel_load: float, slip_velocity: float, velocity_ref: float
+) -> tuple[float, float, float]:
     """(mu_actual, d mu_actual / d v_s, d mu_actual / d velocity_ref), lambda = v_s / velocity_ref."""
     decay = math.exp(-c[B_DECAY] * abs(slip_velocity))
-    mu = c[MU_0] * (1.0 - c[RATIO]) * decay + c[MU_0] * c[RATIO]          # (2.11)
+    mu = c[MU_0] * (1.0 - c[RATIO]) * decay + c[MU_0] * c[RATIO]  # (2.11)
     sign = 1.0 if slip_velocity > 0.0 else (-1.0 if slip_velocity < 0.0 else 0.0)
     # (d mu / d v_s) / mu = -mu_0 (1 - A) B sign(v_s) exp(-B |v_s|) / mu
     dmu_over_mu = -c[MU_0] * (1.0 - c[RATIO]) * c[B_DECAY] * decay * sign / mu
     gain = c[CONTACT] / (velocity_ref * _load(wheel_load) * mu)
-    eps = gain * slip_velocity                                              # (2.13)
+    eps = gain * slip_velocity  # (2.13)
     ka_eps = c[K_A] * eps
     ks_eps = c[K_S] * eps
     inv_a = 1.0 / (1.0 + ka_eps * ka_eps)
     inv_s = 1.0 / (1.0 + ks_eps * ks_eps)
     two_mu_pi = (2.0 / math.pi) * mu
-    coefficient = two_mu_pi * (ka_eps * inv_a + math.atan(ks_eps))          # (2.14)
+    coefficient = two_mu_pi * (ka_eps * inv_a + math.atan(ks_eps))  # (2.14)
     # d shape / d eps = k_A (1 - (k_A eps)^2) / (1 + (k_A eps)^2)^2 + k_S / (1 + (k_S eps)^2)
     dcoef_deps = two_mu_pi * (c[K_A] * (2.0 * inv_a - 1.0) * inv_a + c[K_S] * inv_s)
     slope = coefficient * dmu_over_mu + dcoef_deps * (gain - eps * dmu_over_mu)
@@ -94,8 +96,13 @@ def coefficient_and_slope_kernel(c: NDArray[np.float64], wheel_load: float, slip
 
 
 @kernel
-def _coefficient_loop(c: NDArray[np.float64], wheel_load: NDArray[np.float64], slip_ratio_: NDArray[np.float64],
-                      slip_velocity: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+def _coefficient_loop(
+    c: NDArray[np.float64],
+    wheel_load: NDArray[np.float64],
+    slip_ratio_: NDArray[np.float64],
+    slip_velocity: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
     for i in range(out.size):
         out[i] = coefficient_kernel(c, wheel_load[i], slip_ratio_[i], slip_velocity[i])
 
@@ -115,13 +122,18 @@ def _broadcast(loop: Callable[..., None], c: NDArray[np.float64], *arrays: Array
 
 
 @kernel
-def _coefficient_and_slope_arrays(c: NDArray[np.float64], wheel_load: NDArray[np.float64],
-                                  slip_velocity: NDArray[np.float64], velocity_ref: NDArray[np.float64],
-                                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def _coefficient_and_slope_arrays(
+    c: NDArray[np.float64],
+    wheel_load: NDArray[np.float64],
+    slip_velocity: NDArray[np.float64],
+    velocity_ref: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     n = slip_velocity.size
     mu, slope, slope_ref = np.empty(n), np.empty(n), np.empty(n)
     for i in range(n):
-        mu[i], slope[i], slope_ref[i] = coefficient_and_slope_kernel(c, wheel_load[i], slip_velocity[i], velocity_ref[i])
+        mu[i], slope[i], slope_ref[i] = coefficient_and_slope_kernel(
+            c, wheel_load[i], slip_velocity[i], velocity_ref[i]
+        )
     return mu, slope, slope_ref
 
 
@@ -147,30 +159,35 @@ class PolachCurve:
         """mu of (2.11): the friction coefficient at slip velocity v_s."""
         return _broadcast(_friction_loop, self.constants, slip_velocity)
 
-    def adhesion_coefficient(self, wheel_load: ArrayLike, slip_ratio_: ArrayLike,
-                             slip_velocity: ArrayLike) -> NDArray[np.float64] | float:
+    def adhesion_coefficient(
+        self, wheel_load: ArrayLike, slip_ratio_: ArrayLike, slip_velocity: ArrayLike
+    ) -> NDArray[np.float64] | float:
         """mu_actual of (2.14) for wheel load Q (N), slip ratio and slip velocity (m/s)."""
         return _broadcast(_coefficient_loop, self.constants, wheel_load, slip_ratio_, slip_velocity)
 
-    def adhesion_coefficient_at(self, wheel_load: ArrayLike, slip_ratio_: ArrayLike,
-                                velocity: ArrayLike) -> NDArray[np.float64] | float:
+    def adhesion_coefficient_at(
+        self, wheel_load: ArrayLike, slip_ratio_: ArrayLike, velocity: ArrayLike
+    ) -> NDArray[np.float64] | float:
         """(3.45): mu_actual = f_Polach(level, Q, lambda, v), with v_s = lambda v."""
         return self.adhesion_coefficient(wheel_load, slip_ratio_, np.multiply(slip_ratio_, velocity))
 
-    def coefficient_and_slope(self, wheel_load: ArrayLike, slip_velocity: ArrayLike, velocity_ref: ArrayLike,
-                              ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    def coefficient_and_slope(
+        self, wheel_load: ArrayLike, slip_velocity: ArrayLike, velocity_ref: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """mu_actual with its derivatives with respect to v_s and to velocity_ref (lambda = v_s / velocity_ref).
 
         Returns (mu_actual, d mu_actual / d v_s, d mu_actual / d velocity_ref) for 1-D arrays of
         one length: the contact's slip stiffness per unit load, which the simulator's implicit
         integrator puts in its Jacobian.
         """
-        arrays = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float))
-                                       for a in (wheel_load, slip_velocity, velocity_ref)))
+        arrays = np.broadcast_arrays(
+            *(np.atleast_1d(np.asarray(a, dtype=float)) for a in (wheel_load, slip_velocity, velocity_ref))
+        )
         return _coefficient_and_slope_arrays(self.constants, *(np.ascontiguousarray(a.ravel()) for a in arrays))
 
-    def peak(self, wheel_load: float, velocity: float, max_slip_ratio: float = 1.0,
-             samples: int = 2001) -> tuple[float, float]:
+    def peak(
+        self, wheel_load: float, velocity: float, max_slip_ratio: float = 1.0, samples: int = 2001
+    ) -> tuple[float, float]:
         """(lambda_peak, mu_peak): the pseudo-static maximum of (2.14) over 0 < lambda <= max_slip_ratio.
 
         A dense grid brackets the maximum and a golden-section search refines it (`_peak_kernel`).
@@ -181,8 +198,9 @@ class PolachCurve:
 
 
 @kernel
-def _peak_kernel(c: NDArray[np.float64], grid: NDArray[np.float64], wheel_load: float,
-                 velocity: float) -> tuple[float, float]:
+def _peak_kernel(
+    c: NDArray[np.float64], grid: NDArray[np.float64], wheel_load: float, velocity: float
+) -> tuple[float, float]:
     """(lambda, mu_actual) at the maximum of (2.14) along lambda: the grid's best point, its neighbours as the
     bracket, then 60 golden-section steps (the bracket shrinks to 0.618^60 of two grid steps)."""
     best = 0

@@ -11,9 +11,21 @@ from types import MappingProxyType
 from typing import Any, Callable, Mapping, Sequence, TypeVar, Union
 
 from loco_core.errors import ConfigError
-from loco_core.params import (ADHESION_LEVEL_NAMES, CONDITION_RANGE, CONFIG_DIR, POLACH_BOUNDS, AdhesionLevel,
-                              LocoParameters, check_keys, interpolated_level, load_parameters, number, parse_yaml,
-                              read_yaml, within)
+from loco_core.params import (
+    ADHESION_LEVEL_NAMES,
+    CONDITION_RANGE,
+    CONFIG_DIR,
+    POLACH_BOUNDS,
+    AdhesionLevel,
+    LocoParameters,
+    check_keys,
+    interpolated_level,
+    load_parameters,
+    number,
+    parse_yaml,
+    read_yaml,
+    within,
+)
 from loco_core.traction import NOTCH_MAX
 
 CONTROLLER_KINDS = ("none", "seed", "rule_based", "pi_constant", "pi_single_curve", "robust", "smc", "mpc")
@@ -129,9 +141,15 @@ class Scenario:
         params = load_parameters(self._parameters_path())
         wagons = params.wagons
         per_wagon_inertia = wagons.I_W / wagons.n_wagons
-        params = dataclasses.replace(params, wagons=dataclasses.replace(
-            wagons, n_wagons=self.wagon_count, m_W=self.wagon_count * self.wagon_mass_each_kg,
-            I_W=self.wagon_count * per_wagon_inertia))
+        params = dataclasses.replace(
+            params,
+            wagons=dataclasses.replace(
+                wagons,
+                n_wagons=self.wagon_count,
+                m_W=self.wagon_count * self.wagon_mass_each_kg,
+                I_W=self.wagon_count * per_wagon_inertia,
+            ),
+        )
         if any(self.wheel_radius_error):
             params = dataclasses.replace(params, wheel_radius_error=self.wheel_radius_error)
         return params
@@ -148,10 +166,18 @@ def _schedule_value(schedule: Sequence[tuple[float, _Value]], t: float) -> _Valu
     return value
 
 
-_TOP_KEYS = {"name", "duration_s", "pcc_rate_hz", "initial_velocity_mps", "rail_angle_rad", "notch", "adhesion",
-             "seed"}
-_OPTIONAL_KEYS = {"description", "substeps", "noise", "radar_rate_hz", "controller", "estimator", "wagons",
-                  "parameters", "wheel_radius_error"}
+_TOP_KEYS = {"name", "duration_s", "pcc_rate_hz", "initial_velocity_mps", "rail_angle_rad", "notch", "adhesion", "seed"}
+_OPTIONAL_KEYS = {
+    "description",
+    "substeps",
+    "noise",
+    "radar_rate_hz",
+    "controller",
+    "estimator",
+    "wagons",
+    "parameters",
+    "wheel_radius_error",
+}
 MAX_WHEEL_RADIUS_ERROR = 0.1
 """A rolling radius more than 10 % off geometry.r is a different wheel, not wear."""
 
@@ -186,8 +212,9 @@ SEED_RANGE = (0, 2**32 - 1)
 """The noise seed (and the sweep's seed factor): a 32-bit unsigned integer."""
 
 
-def _schedule(data: Any, where: str, key: str,
-              entry: Callable[[Mapping[str, Any], str], _Value]) -> tuple[tuple[float, _Value], ...]:
+def _schedule(
+    data: Any, where: str, key: str, entry: Callable[[Mapping[str, Any], str], _Value]
+) -> tuple[tuple[float, _Value], ...]:
     """(t, entry(item, where)) of each item of a schedule list; `key` names the value in messages."""
     if not isinstance(data, list) or not data:
         raise ConfigError(f"{where}: expected a non-empty list of {{t: seconds, {key}: ...}}")
@@ -206,31 +233,41 @@ def _schedule(data: Any, where: str, key: str,
 
 def _level(value: Any, where: str) -> str:
     if not isinstance(value, str) or value not in ADHESION_LEVEL_NAMES:
-        raise ConfigError(f"{where}: unknown adhesion level {value!r} (expected one of {', '.join(ADHESION_LEVEL_NAMES)})")
+        raise ConfigError(
+            f"{where}: unknown adhesion level {value!r} (expected one of {', '.join(ADHESION_LEVEL_NAMES)})"
+        )
     return value
 
 
 def _condition(value: Any, where: str) -> float:
-    return within(value, where, *CONDITION_RANGE,
-                  why="0, 1, 2, 3 are very_low, low, wet, dry; below: leaves, above: sand")
+    return within(
+        value, where, *CONDITION_RANGE, why="0, 1, 2, 3 are very_low, low, wet, dry; below: leaves, above: sand"
+    )
 
 
 _POLACH_UNITS = {"k_A": "-", "k_S": "-", "mu_0": "-", "B": "s/m"}
-_POLACH_WHY = {"k_A": "a reduction of Kalker's creep stiffness", "k_S": "a reduction of Kalker's creep stiffness",
-               "mu_0": "a wheel-rail friction coefficient", "B": "the decay of mu with slip velocity"}
+_POLACH_WHY = {
+    "k_A": "a reduction of Kalker's creep stiffness",
+    "k_S": "a reduction of Kalker's creep stiffness",
+    "mu_0": "a wheel-rail friction coefficient",
+    "B": "the decay of mu with slip velocity",
+}
 
 
 def _polach(value: Any, where: str) -> AdhesionLevel:
     if not isinstance(value, Mapping):
         raise ConfigError(f"{where}: expected a mapping {{k_A, k_S, mu_0, B}}, got {value!r}")
     check_keys(value, set(POLACH_BOUNDS), where)
-    checked = {k: within(value[k], f"{where}.{k}", *POLACH_BOUNDS[k], unit=_POLACH_UNITS[k], why=_POLACH_WHY[k])
-               for k in POLACH_BOUNDS}
+    checked = {
+        k: within(value[k], f"{where}.{k}", *POLACH_BOUNDS[k], unit=_POLACH_UNITS[k], why=_POLACH_WHY[k])
+        for k in POLACH_BOUNDS
+    }
     return AdhesionLevel(name="polach(" + ", ".join(f"{k}={v!r}" for k, v in checked.items()) + ")", **checked)
 
 
 ADHESION_CHECKS: Mapping[str, Callable[[Any, str], AdhesionValue]] = MappingProxyType(
-    {"level": _level, "condition": _condition, "polach": _polach})
+    {"level": _level, "condition": _condition, "polach": _polach}
+)
 """Per ADHESION_KINDS key, check(value, where) -> AdhesionValue (one-line ConfigError naming `where`)."""
 
 
@@ -256,8 +293,10 @@ def _notch_entry(item: Mapping[str, Any], where: str) -> int:
 def _radius_errors(data: Any, where: str) -> tuple[float, float, float, float]:
     if not isinstance(data, list) or len(data) != 4:
         raise ConfigError(f"{where}: expected 4 fractions, one per wheelset [11, 12, 21, 22], got {data!r}")
-    errors = [number(v, f"{where}[{i}]", minimum=-MAX_WHEEL_RADIUS_ERROR, maximum=MAX_WHEEL_RADIUS_ERROR)
-              for i, v in enumerate(data)]
+    errors = [
+        number(v, f"{where}[{i}]", minimum=-MAX_WHEEL_RADIUS_ERROR, maximum=MAX_WHEEL_RADIUS_ERROR)
+        for i, v in enumerate(data)
+    ]
     return errors[0], errors[1], errors[2], errors[3]
 
 
@@ -272,8 +311,13 @@ def _kind_section(data: Any, where: str, kinds: tuple[str, ...]) -> Mapping[str,
 
 
 def _pcc_rate(data: Mapping[str, Any], where: str) -> float:
-    return within(data["pcc_rate_hz"], f"{where} pcc_rate_hz", *PCC_RATE_RANGE_HZ, unit="Hz",
-                  why="a traction converter's control rate, where the discretisation is verified")
+    return within(
+        data["pcc_rate_hz"],
+        f"{where} pcc_rate_hz",
+        *PCC_RATE_RANGE_HZ,
+        unit="Hz",
+        why="a traction converter's control rate, where the discretisation is verified",
+    )
 
 
 def _duration(data: Mapping[str, Any], where: str, pcc_rate: float) -> float:
@@ -285,16 +329,25 @@ def _duration(data: Mapping[str, Any], where: str, pcc_rate: float) -> float:
         raise ConfigError(
             f"{key}: must be within [{1.0 / pcc_rate:g}, {longest:g}] s at pcc_rate_hz {pcc_rate:g} (at most "
             f"{MAX_PERIODS} PCC periods, a day at 1 kHz: a bag of {BAG_BYTES_PER_PERIOD * MAX_PERIODS / 1e9:.0f} GB), "
-            f"got {duration:g}")
+            f"got {duration:g}"
+        )
     if round(duration * pcc_rate) < 1:
-        raise ConfigError(f"{key}: must be within [{1.0 / pcc_rate:g}, {longest:g}] s at pcc_rate_hz {pcc_rate:g} "
-                          f"(at least one PCC period), got {duration:g}")
+        raise ConfigError(
+            f"{key}: must be within [{1.0 / pcc_rate:g}, {longest:g}] s at pcc_rate_hz {pcc_rate:g} "
+            f"(at least one PCC period), got {duration:g}"
+        )
     return duration
 
 
 def _radar_rate(data: Mapping[str, Any], where: str, pcc_rate: float) -> float:
-    return within(data.get("radar_rate_hz", pcc_rate), f"{where} radar_rate_hz", RADAR_MIN_RATE_HZ, pcc_rate,
-                  unit="Hz", why="at most the PCC rate; a slower radar goes stale between samples")
+    return within(
+        data.get("radar_rate_hz", pcc_rate),
+        f"{where} radar_rate_hz",
+        RADAR_MIN_RATE_HZ,
+        pcc_rate,
+        unit="Hz",
+        why="at most the PCC rate; a slower radar goes stale between samples",
+    )
 
 
 def _wagons(data: Mapping[str, Any], where: str) -> tuple[int, float]:
@@ -303,14 +356,28 @@ def _wagons(data: Mapping[str, Any], where: str) -> tuple[int, float]:
     if not isinstance(wagons, Mapping):
         raise ConfigError(f"{where} wagons: expected a mapping {{count, mass_each_kg}}")
     check_keys(wagons, {"count", "mass_each_kg"}, f"{where} wagons")
-    count = int(within(wagons["count"], f"{where} wagons.count", *WAGON_COUNT_RANGE, integer=True,
-                       why="the longest trains in regular service run ~340 wagons"))
-    mass = within(wagons["mass_each_kg"], f"{where} wagons.mass_each_kg", *WAGON_MASS_RANGE_KG, unit="kg",
-                  why="a four-axle wagon, empty to 40 t axle loads")
+    count = int(
+        within(
+            wagons["count"],
+            f"{where} wagons.count",
+            *WAGON_COUNT_RANGE,
+            integer=True,
+            why="the longest trains in regular service run ~340 wagons",
+        )
+    )
+    mass = within(
+        wagons["mass_each_kg"],
+        f"{where} wagons.mass_each_kg",
+        *WAGON_MASS_RANGE_KG,
+        unit="kg",
+        why="a four-axle wagon, empty to 40 t axle loads",
+    )
     if count * mass > MAX_TRAILING_MASS_KG:
-        raise ConfigError(f"{where} wagons: count x mass_each_kg must be within [{WAGON_MASS_RANGE_KG[0]:g}, "
-                          f"{MAX_TRAILING_MASS_KG:g}] kg (the heaviest trains in regular service weigh ~41 000 t), "
-                          f"got {count} x {mass:g} = {count * mass:g} kg")
+        raise ConfigError(
+            f"{where} wagons: count x mass_each_kg must be within [{WAGON_MASS_RANGE_KG[0]:g}, "
+            f"{MAX_TRAILING_MASS_KG:g}] kg (the heaviest trains in regular service weigh ~41 000 t), "
+            f"got {count} x {mass:g} = {count * mass:g} kg"
+        )
     return count, mass
 
 
@@ -338,15 +405,28 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str) -> Scenario:
         description=str(data.get("description", "")),
         duration_s=_duration(data, where, pcc_rate),
         pcc_rate_hz=pcc_rate,
-        substeps=int(within(data.get("substeps", 1), f"{where} substeps", 1, MAX_SUBSTEPS, integer=True,
-                            why="integrator steps per PCC period; the step's error is first order in h")),
-        initial_velocity_mps=within(data["initial_velocity_mps"], f"{where} initial_velocity_mps",
-                                    *INITIAL_VELOCITY_RANGE_MPS, unit="m/s", why="above any freight service speed"),
-        rail_angle_rad=number(data["rail_angle_rad"], f"{where} rail_angle_rad", unit="rad", minimum=-0.1,
-                              maximum=0.1),
+        substeps=int(
+            within(
+                data.get("substeps", 1),
+                f"{where} substeps",
+                1,
+                MAX_SUBSTEPS,
+                integer=True,
+                why="integrator steps per PCC period; the step's error is first order in h",
+            )
+        ),
+        initial_velocity_mps=within(
+            data["initial_velocity_mps"],
+            f"{where} initial_velocity_mps",
+            *INITIAL_VELOCITY_RANGE_MPS,
+            unit="m/s",
+            why="above any freight service speed",
+        ),
+        rail_angle_rad=number(data["rail_angle_rad"], f"{where} rail_angle_rad", unit="rad", minimum=-0.1, maximum=0.1),
         notch_schedule=_schedule(data["notch"], f"{where} notch", "notch", _notch_entry),
-        adhesion_schedule=_schedule(data["adhesion"], f"{where} adhesion", "level | condition | polach",
-                                    adhesion_value),
+        adhesion_schedule=_schedule(
+            data["adhesion"], f"{where} adhesion", "level | condition | polach", adhesion_value
+        ),
         noise=_noise(data, where),
         radar_rate_hz=_radar_rate(data, where, pcc_rate),
         seed=int(within(data["seed"], f"{where} seed", *SEED_RANGE, integer=True, why="a 32-bit unsigned integer")),

@@ -59,22 +59,45 @@ def suspension_elements(params: LocoParameters) -> list[ForceElement]:
     elements: list[ForceElement] = []
     for i in (1, 2):
         bogie_sign = 1.0 if i == 1 else -1.0  # L_V terms: minus for the front bogie in (3.15)
-        elements.append(ForceElement(
-            f"F_T{i}", k.k_T, c.c_T, {f"x_B{i}": 1.0, "x_V": -1.0},
-            {"x_V": 1.0, f"x_B{i}": -1.0, "theta_V": g.H_VT, f"theta_B{i}": g.H_BT}))
+        elements.append(
+            ForceElement(
+                f"F_T{i}",
+                k.k_T,
+                c.c_T,
+                {f"x_B{i}": 1.0, "x_V": -1.0},
+                {"x_V": 1.0, f"x_B{i}": -1.0, "theta_V": g.H_VT, f"theta_B{i}": g.H_BT},
+            )
+        )
         for j in (1, 2):
             s = _front_sign(j)
             ij = f"{i}{j}"
-            elements.append(ForceElement(
-                f"F_PX{ij}", k.k_PX, 0.0, {f"x_W{ij}": 1.0, f"x_B{i}": -1.0},
-                {f"x_B{i}": 1.0, f"x_W{ij}": -1.0, f"theta_B{i}": g.H_P}))
-            elements.append(ForceElement(
-                f"F_P{ij}", k.k_P, c.c_P, {f"z_B{i}": 1.0, f"theta_B{i}": -s * g.L_P},
-                {f"z_B{i}": -1.0, f"theta_B{i}": s * g.L_P}))
-            elements.append(ForceElement(
-                f"F_S{ij}", k.k_S, c.c_S,
-                {"z_V": 1.0, f"z_B{i}": -1.0, "theta_V": -bogie_sign * l_v[ij], f"theta_B{i}": s * g.L_S},
-                {"z_V": -1.0, f"z_B{i}": 1.0, "theta_V": bogie_sign * l_v[ij], f"theta_B{i}": -s * g.L_S}))
+            elements.append(
+                ForceElement(
+                    f"F_PX{ij}",
+                    k.k_PX,
+                    0.0,
+                    {f"x_W{ij}": 1.0, f"x_B{i}": -1.0},
+                    {f"x_B{i}": 1.0, f"x_W{ij}": -1.0, f"theta_B{i}": g.H_P},
+                )
+            )
+            elements.append(
+                ForceElement(
+                    f"F_P{ij}",
+                    k.k_P,
+                    c.c_P,
+                    {f"z_B{i}": 1.0, f"theta_B{i}": -s * g.L_P},
+                    {f"z_B{i}": -1.0, f"theta_B{i}": s * g.L_P},
+                )
+            )
+            elements.append(
+                ForceElement(
+                    f"F_S{ij}",
+                    k.k_S,
+                    c.c_S,
+                    {"z_V": 1.0, f"z_B{i}": -1.0, "theta_V": -bogie_sign * l_v[ij], f"theta_B{i}": s * g.L_S},
+                    {"z_V": -1.0, f"z_B{i}": 1.0, "theta_V": bogie_sign * l_v[ij], f"theta_B{i}": -s * g.L_S},
+                )
+            )
     return elements
 
 
@@ -123,11 +146,13 @@ def mass_vector(params: LocoParameters) -> np.ndarray:
     """The diagonal of M_q (3.9), (3.18), (3.21), (3.26) over COORDINATES."""
     m, i = params.masses, params.inertias
     rot = np.diag(wheelset_matrices(params).M)
-    return np.concatenate([
-        [m.m_V, m.m_B1, m.m_W, m.m_W, m.m_B2, m.m_W, m.m_W],
-        [m.m_V, m.m_B1, m.m_B2, i.I_V, i.I_B1, i.I_B2],
-        np.tile(rot, 4),
-    ])
+    return np.concatenate(
+        [
+            [m.m_V, m.m_B1, m.m_W, m.m_W, m.m_B2, m.m_W, m.m_W],
+            [m.m_V, m.m_B1, m.m_B2, i.I_V, i.I_B1, i.I_B2],
+            np.tile(rot, 4),
+        ]
+    )
 
 
 def locomotive_matrices(params: LocoParameters) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

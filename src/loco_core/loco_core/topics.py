@@ -37,8 +37,8 @@ QOS_ROLES: dict[str, QosSpec] = {
 
 @dataclass(frozen=True)
 class Topic:
-    name: str              # relative to the node's namespace (absolute only for /clock)
-    type: str              # full type name, e.g. "sensor_msgs/msg/JointState"
+    name: str  # relative to the node's namespace (absolute only for /clock)
+    type: str  # full type name, e.g. "sensor_msgs/msg/JointState"
     qos: QosRole
     recorded: bool = True  # what the recorder and the offline bags write
 
@@ -54,7 +54,7 @@ TOPICS: tuple[Topic, ...] = (
     Topic("torque_command", "loco_msgs/msg/TorqueCommand", "stream"),
     Topic("sim/ground_truth", "loco_msgs/msg/SimGroundTruth", "stream"),
     Topic("sim/status", "loco_msgs/msg/SimStatus", "stream"),
-    Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", "stream"),   # the PCC bridge's link health
+    Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", "stream"),  # the PCC bridge's link health
     Topic("/clock", "rosgraph_msgs/msg/Clock", "clock", recorded=False),
 )
 BY_NAME: dict[str, Topic] = {topic.name: topic for topic in TOPICS}
@@ -73,7 +73,7 @@ def relative_name(name: str) -> str:
     in a namespace); older bags of this project have relative names. A namespace prefix is
     dropped when the rest is a known topic.
     """
-    if name in TOPIC_TYPES:                  # an absolute table name (/diagnostics)
+    if name in TOPIC_TYPES:  # an absolute table name (/diagnostics)
         return name
     bare = name.lstrip("/")
     if bare in TOPIC_TYPES:

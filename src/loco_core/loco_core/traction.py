@@ -23,8 +23,15 @@ F_MAX, K_F, P_MAX, WHEEL_PER_MOTOR, TORQUE_PER_EFFORT = range(5)
 
 def traction_constants(traction: Traction, geometry: Geometry) -> NDArray[np.float64]:
     """[F_max, k_f, P_max, r / R, r / (n_axles R)]: what setpoint_kernel reads."""
-    return np.array([traction.F_max, traction.k_f, traction.P_max, geometry.r / traction.R,
-                     geometry.r / (traction.n_axles * traction.R)])
+    return np.array(
+        [
+            traction.F_max,
+            traction.k_f,
+            traction.P_max,
+            geometry.r / traction.R,
+            geometry.r / (traction.n_axles * traction.R),
+        ]
+    )
 
 
 @kernel
@@ -45,7 +52,7 @@ def _effort(notch: float, wheel_velocity: float, f_max: float, k_f: float, p_max
         return 0.0
     v = 0.0 if wheel_velocity < 0.0 else wheel_velocity
     if v < _crossover(share, f_max, k_f, p_max):
-        effort = share * f_max - k_f * v                      # current limited
+        effort = share * f_max - k_f * v  # current limited
     else:
         effort = share**2 * p_max / (1e-9 if v < 1e-9 else v)  # power limited
     cap = share * f_max
@@ -53,8 +60,9 @@ def _effort(notch: float, wheel_velocity: float, f_max: float, k_f: float, p_max
 
 
 @kernel
-def _effort_array(wheel_velocity: NDArray[np.float64], out: NDArray[np.float64], notch: float, f_max: float, k_f: float,
-                  p_max: float) -> None:
+def _effort_array(
+    wheel_velocity: NDArray[np.float64], out: NDArray[np.float64], notch: float, f_max: float, k_f: float, p_max: float
+) -> None:
     for i in range(wheel_velocity.size):
         out[i] = _effort(notch, wheel_velocity[i], f_max, k_f, p_max)
 
@@ -68,8 +76,9 @@ def setpoint_kernel(notch: float, motor_velocity: float, c: NDArray[np.float64])
 
 
 @kernel
-def _setpoint_array(motor_velocity: NDArray[np.float64], out: NDArray[np.float64], notch: float,
-                    c: NDArray[np.float64]) -> None:
+def _setpoint_array(
+    motor_velocity: NDArray[np.float64], out: NDArray[np.float64], notch: float, c: NDArray[np.float64]
+) -> None:
     for i in range(motor_velocity.size):
         out[i] = setpoint_kernel(notch, motor_velocity[i], c)
 
@@ -79,8 +88,9 @@ def crossover_velocity(notch: float, traction: Traction) -> float:
     return _crossover(notch / NOTCH_MAX, traction.F_max, traction.k_f, traction.P_max)
 
 
-def _map(function: Callable[..., None], values: ArrayLike, *args: float | NDArray[np.float64],
-         ) -> NDArray[np.float64] | np.float64:
+def _map(
+    function: Callable[..., None], values: ArrayLike, *args: float | NDArray[np.float64]
+) -> NDArray[np.float64] | np.float64:
     """function(values, out, *args) over the flattened values: an array of their shape (a 0-d input, a scalar)."""
     flat = np.asarray(values, dtype=float)
     out = np.empty(flat.shape)
@@ -97,8 +107,9 @@ def tractive_effort(notch: float, wheel_velocity: ArrayLike, traction: Traction)
     return _map(_effort_array, wheel_velocity, float(notch), traction.F_max, traction.k_f, traction.P_max)
 
 
-def torque_setpoint(notch: float, motor_velocity: ArrayLike, traction: Traction,
-                    geometry: Geometry) -> NDArray[np.float64] | np.float64:
+def torque_setpoint(
+    notch: float, motor_velocity: ArrayLike, traction: Traction, geometry: Geometry
+) -> NDArray[np.float64] | np.float64:
     """T* of (2.3), N m per motor, from each motor's own angular velocity (3.38)."""
     return _map(_setpoint_array, motor_velocity, float(notch), traction_constants(traction, geometry))
 

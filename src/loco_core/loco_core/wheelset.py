@@ -30,12 +30,14 @@ def wheelset_matrices(params: LocoParameters) -> WheelsetMatrices:
     M = np.diag([i.I_L, i.I_R, i.I_G + R**2 * i.I_P, i.I_M])
 
     def coupling(e1: float, e2: float, e3: float) -> np.ndarray:
-        return np.array([
-            [e1, 0.0, -e1, 0.0],
-            [0.0, e2, -e2, 0.0],
-            [-e1, -e2, e1 + e2 + R**2 * e3, -R * e3],
-            [0.0, 0.0, -R * e3, e3],
-        ])
+        return np.array(
+            [
+                [e1, 0.0, -e1, 0.0],
+                [0.0, e2, -e2, 0.0],
+                [-e1, -e2, e1 + e2 + R**2 * e3, -R * e3],
+                [0.0, 0.0, -R * e3, e3],
+            ]
+        )
 
     return WheelsetMatrices(M=M, C=coupling(c.c_1, c.c_2, c.c_3), K=coupling(k.k_1, k.k_2, k.k_3))
 

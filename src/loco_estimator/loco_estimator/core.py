@@ -46,12 +46,26 @@ from loco_core.params import LocoParameters
 from loco_core.polach import slip_ratio
 from loco_core.scenario import Noise
 from loco_core.traction import max_motor_torque
-from loco_core.signals import (STATUS_IMU_INVALID, STATUS_MEASUREMENT_REJECTED, STATUS_MOTOR_INVALID,
-                               STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE, Estimate, Measurements,
-                               read_only_arrays)
+from loco_core.signals import (
+    STATUS_IMU_INVALID,
+    STATUS_MEASUREMENT_REJECTED,
+    STATUS_MOTOR_INVALID,
+    STATUS_NOT_CONVERGED,
+    STATUS_RADAR_INVALID,
+    STATUS_RADAR_STALE,
+    Estimate,
+    Measurements,
+    read_only_arrays,
+)
 
-from loco_estimator.gate import (STEP_RESPONSE_HORIZON_S, InnovationGate, chi2_threshold, noise_innovation_variance,
-                                 screen_kernel, step_response_peaks)
+from loco_estimator.gate import (
+    STEP_RESPONSE_HORIZON_S,
+    InnovationGate,
+    chi2_threshold,
+    noise_innovation_variance,
+    screen_kernel,
+    step_response_peaks,
+)
 from loco_estimator.kalman import DiscreteKalman, LinearModel, step_product
 from loco_estimator.metrics import SEED
 from loco_estimator.radius import CreepModel, WheelRadiusEstimator
@@ -65,8 +79,22 @@ MIN_NORMAL_FORCE = 1.0
 
 
 # The step's integer constants (SteadyStateEstimator._spec): sizes, row layout (-1: no such row), options.
-(S_N, S_M, S_ACCEL, S_RADAR, S_THETA, S_RATE, S_MOTOR, S_RADAR_TIMEOUT_NS, S_WARM_SAMPLES, S_GATED, S_PERSISTENCE,
- S_CORRECT_RADIUS, S_WORK, S_SENSOR_BIT) = (0, 1, 2, 3, 4, 5, 6, 10, 11, 12, 13, 14, 15, 20)
+(
+    S_N,
+    S_M,
+    S_ACCEL,
+    S_RADAR,
+    S_THETA,
+    S_RATE,
+    S_MOTOR,
+    S_RADAR_TIMEOUT_NS,
+    S_WARM_SAMPLES,
+    S_GATED,
+    S_PERSISTENCE,
+    S_CORRECT_RADIUS,
+    S_WORK,
+    S_SENSOR_BIT,
+) = (0, 1, 2, 3, 4, 5, 6, 10, 11, 12, 13, 14, 15, 20)
 """S_MOTOR: the four motor rows from here; S_WORK: where the workspace's parts after the first start (5 entries,
 SteadyStateEstimator._workspace); S_SENSOR_BIT: each Kalman row's sensor INVALID bit from here."""
 # Its float constants (SteadyStateEstimator._settings).
@@ -94,16 +122,28 @@ def _update_rail_angle(rail: NDArray[np.float64], pitch: float, alpha: float, wa
 
 
 @kernel
-def _read_sample(spec: NDArray[np.int64], settings: NDArray[np.float64], z: NDArray[np.float64],
-                 rail: NDArray[np.float64], table: NDArray[np.float64], counts: NDArray[np.int64], gated: bool,
-                 omega: NDArray[np.float64], torque: NDArray[np.float64], radar: float, radar_age_ns: int, accel: float,
-                 pitch: float, pitch_rate: float) -> tuple[int, int, float, float]:
+def _read_sample(
+    spec: NDArray[np.int64],
+    settings: NDArray[np.float64],
+    z: NDArray[np.float64],
+    rail: NDArray[np.float64],
+    table: NDArray[np.float64],
+    counts: NDArray[np.int64],
+    gated: bool,
+    omega: NDArray[np.float64],
+    torque: NDArray[np.float64],
+    radar: float,
+    radar_age_ns: int,
+    accel: float,
+    pitch: float,
+    pitch_rate: float,
+) -> tuple[int, int, float, float]:
     """Validate one sample (module docstring) into u and y of z = [x_k|k-1; u; y], with the rail-angle filter.
 
     The held torques are u's torque entries. Returns (mask of usable rows, status, the rail state before).
     """
     n, m = spec[S_N], spec[S_M]
-    u, y = z[n:n + m], z[n + m:]
+    u, y = z[n : n + m], z[n + m :]
     p = y.size
     accel_row, radar_row, theta_row, rate_row = spec[S_ACCEL], spec[S_RADAR], spec[S_THETA], spec[S_RATE]
     k, persistence = settings[F_GATE_K], spec[S_PERSISTENCE]
@@ -119,12 +159,12 @@ def _read_sample(spec: NDArray[np.int64], settings: NDArray[np.float64], z: NDAr
             screen_kernel(table, k, persistence, counts, p, False, 0.0)
     else:
         use = True
-        if gated:                               # row p of the gate: the rail-angle filter's input
+        if gated:  # row p of the gate: the rail-angle filter's input
             use, persisted = screen_kernel(table, k, persistence, counts, p, True, pitch - rail[0])
             if not use:
                 status |= STATUS_MEASUREMENT_REJECTED | (STATUS_IMU_INVALID if persisted else 0)
                 if theta_row >= 0:
-                    mask &= ~(1 << theta_row)   # the same angle: theta_V = beta_IMU - beta_hat
+                    mask &= ~(1 << theta_row)  # the same angle: theta_V = beta_IMU - beta_hat
         if use:
             _update_rail_angle(rail, pitch, settings[F_LPF_ALPHA], spec[S_WARM_SAMPLES])
     if not math.isfinite(accel):
@@ -154,21 +194,31 @@ def _read_sample(spec: NDArray[np.int64], settings: NDArray[np.float64], z: NDAr
     y[accel_row] = accel
     y[radar_row] = radar
     if theta_row >= 0:
-        y[theta_row] = pitch - beta + settings[F_LEVEL_BODY_PITCH] if imu_ok else 0.0   # (4.19)
+        y[theta_row] = pitch - beta + settings[F_LEVEL_BODY_PITCH] if imu_ok else 0.0  # (4.19)
         y[rate_row] = pitch_rate if imu_ok else 0.0
     return mask, status, beta_before, samples_before
 
 
 @kernel
-def _screen(spec: NDArray[np.int64], settings: NDArray[np.float64], CD_T: NDArray[np.float64], z: NDArray[np.float64],
-            rail: NDArray[np.float64], table: NDArray[np.float64], counts: NDArray[np.int64], mask: int, status: int,
-            beta_before: float, samples_before: float) -> tuple[int, int]:
+def _screen(
+    spec: NDArray[np.int64],
+    settings: NDArray[np.float64],
+    CD_T: NDArray[np.float64],
+    z: NDArray[np.float64],
+    rail: NDArray[np.float64],
+    table: NDArray[np.float64],
+    counts: NDArray[np.int64],
+    mask: int,
+    status: int,
+    beta_before: float,
+    samples_before: float,
+) -> tuple[int, int]:
     """Gate the valid rows on their innovations y - C x_k|k-1 - D u_k; returns the new (mask, status)."""
     n, m = spec[S_N], spec[S_M]
-    y = z[n + m:]
+    y = z[n + m :]
     k, persistence = settings[F_GATE_K], spec[S_PERSISTENCE]
     predicted = np.empty(y.size)
-    step_product(CD_T, z[:n + m], predicted)
+    step_product(CD_T, z[: n + m], predicted)
     for row in range(y.size):
         valid = (mask >> row) & 1 == 1
         use, persisted = screen_kernel(table, k, persistence, counts, row, valid, y[row] - predicted[row])
@@ -185,13 +235,20 @@ def _screen(spec: NDArray[np.int64], settings: NDArray[np.float64], CD_T: NDArra
 
 
 @kernel
-def _update(spec: NDArray[np.int64], M: NDArray[np.float64], z: NDArray[np.float64], product: NDArray[np.float64],
-            eta: NDArray[np.float64], out: NDArray[np.float64], mask: int) -> tuple[float, float, float]:
+def _update(
+    spec: NDArray[np.int64],
+    M: NDArray[np.float64],
+    z: NDArray[np.float64],
+    product: NDArray[np.float64],
+    eta: NDArray[np.float64],
+    out: NDArray[np.float64],
+    mask: int,
+) -> tuple[float, float, float]:
     """The filter step with mask's matrix, then the outputs (4.59), (4.60) into out's rows
     [F_a, F_N, mu, lambda, v_dL]; returns (v, dv/dt, F_C)."""
     n = spec[S_N]
     step_product(M[mask], z, product)
-    z[:n] = product[P_PRIOR:P_PRIOR + n]
+    z[:n] = product[P_PRIOR : P_PRIOR + n]
     d = P_PRIOR + n
     v = product[P_VELOCITY]
     coupler = product[P_COUPLER]
@@ -209,37 +266,61 @@ def _update(spec: NDArray[np.int64], M: NDArray[np.float64], z: NDArray[np.float
             force = corrected
         out[0, a] = force
         out[1, a] = normal
-        out[2, a] = force / (MIN_NORMAL_FORCE if normal < MIN_NORMAL_FORCE else normal)    # (4.60)
-        out[3, a] = _slip_ratio(wheel - v, v)                                               # (4.59)
+        out[2, a] = force / (MIN_NORMAL_FORCE if normal < MIN_NORMAL_FORCE else normal)  # (4.60)
+        out[3, a] = _slip_ratio(wheel - v, v)  # (4.59)
         out[4, a] = wheel
     return v, product[d], coupler - correction
 
 
 @kernel
-def _workspace_parts(spec: NDArray[np.int64], work: NDArray[np.float64],
-                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
-                                NDArray[np.float64], NDArray[np.float64]]:
+def _workspace_parts(
+    spec: NDArray[np.int64], work: NDArray[np.float64]
+) -> tuple[
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float64],
+]:
     """(settings, gate table, [C D]^T, z, rail, product): views of the workspace (SteadyStateEstimator._workspace)."""
     n, m = spec[S_N], spec[S_M]
-    table, CD_T, z, rail, product = spec[S_WORK:S_WORK + 5]
+    table, CD_T, z, rail, product = spec[S_WORK : S_WORK + 5]
     p = rail - z - n - m
-    return (work[:table], work[table:CD_T].reshape((4, p + 1)), work[CD_T:z].reshape((n + m, p)), work[z:rail],
-            work[rail:product], work[product:])
+    return (
+        work[:table],
+        work[table:CD_T].reshape((4, p + 1)),
+        work[CD_T:z].reshape((n + m, p)),
+        work[z:rail],
+        work[rail:product],
+        work[product:],
+    )
 
 
 @kernel
-def _step_kernel(spec: NDArray[np.int64], work: NDArray[np.float64], M: NDArray[np.float64], counts: NDArray[np.int64],
-                 eta: NDArray[np.float64], out: NDArray[np.float64], omega: NDArray[np.float64],
-                 torque: NDArray[np.float64], radar: float, radar_age_ns: int, accel: float, pitch: float,
-                 pitch_rate: float) -> tuple[int, float, float, float, float]:
+def _step_kernel(
+    spec: NDArray[np.int64],
+    work: NDArray[np.float64],
+    M: NDArray[np.float64],
+    counts: NDArray[np.int64],
+    eta: NDArray[np.float64],
+    out: NDArray[np.float64],
+    omega: NDArray[np.float64],
+    torque: NDArray[np.float64],
+    radar: float,
+    radar_age_ns: int,
+    accel: float,
+    pitch: float,
+    pitch_rate: float,
+) -> tuple[int, float, float, float, float]:
     """One period of an initialised estimator: read, gate, update. Returns (status, v, dv/dt, F_C, beta)."""
     settings, table, CD_T, z, rail, product = _workspace_parts(spec, work)
     gated = spec[S_GATED] == 1
     mask, status, beta_before, samples_before = _read_sample(
-        spec, settings, z, rail, table, counts, gated, omega, torque, radar, radar_age_ns, accel, pitch, pitch_rate)
+        spec, settings, z, rail, table, counts, gated, omega, torque, radar, radar_age_ns, accel, pitch, pitch_rate
+    )
     if gated:
-        mask, status = _screen(spec, settings, CD_T, z, rail, table, counts, mask, status, beta_before,
-                               samples_before)
+        mask, status = _screen(spec, settings, CD_T, z, rail, table, counts, mask, status, beta_before, samples_before)
     v, a, coupler = _update(spec, M, z, product, eta, out, mask)
     return status, v, a, coupler, rail[0]
 
@@ -261,11 +342,13 @@ class EstimatorConfig:
     """Initial velocity under traction: the slowest wheel's r omega_M / R if within this of the radar, else the radar
     (a wheel slipping at the start); rolling (no torque), the wheels' mean whatever the radar (initial_wheel_speed)."""
     coupler_noise_all_axles: bool = True
-    """Coupler-force process noise n_axles^2 x the seed's 1e12 (simplified.coupler_noise_intensity); False: the seed's."""
+    """Coupler-force process noise n_axles^2 x the seed's 1e12 (simplified.coupler_noise_intensity); False: the
+    seed's."""
     innovation_gate: bool = True
     """Skip and flag implausible measurements (loco_estimator.gate); False: every finite, fresh sample is used."""
     sensor_noise: Noise = SEED_SENSOR_NOISE
-    """Standard deviations of the sensors' white noise, the gate's s (radar, accelerometer, IMU angle and rate, encoders)."""
+    """Standard deviations of the sensors' white noise, the gate's s (radar, accelerometer, IMU angle and rate,
+    encoders)."""
     gate_false_alarm_probability: float = 1e-6
     """Per row and sample, under the sensor noise alone: 1e-6 is ~0.14 false rejections in the seed's
     Sections 4.8 and 5.6 runs together (~1.4e5 noise-dominated row samples)."""
@@ -301,7 +384,7 @@ class EstimatorConfig:
     own spread) keeps the radar noise the first samples take below the seed's 2 x 0.008 m/s (docs/estimator.md)."""
 
     def __post_init__(self) -> None:
-        chi2_threshold(self.gate_false_alarm_probability)          # raises on a probability outside (0, 1)
+        chi2_threshold(self.gate_false_alarm_probability)  # raises on a probability outside (0, 1)
         if not self.gate_persistence_s > 0.0:
             raise ValueError(f"gate_persistence_s must be > 0, got {self.gate_persistence_s!r}")
         if not 0.0 < self.radius_max_creep < 1.0:
@@ -329,9 +412,19 @@ class SteadyStateEstimator:
     level_body_pitch = 0.0
     """theta_V at rest on level track, where the IMU reads zero (the full estimator's pitch row, (4.19))."""
 
-    def __init__(self, params: LocoParameters, model: LinearModel, reduced: ReducedWheelset, H: np.ndarray,
-                 gain_subsets: list[np.ndarray], config: EstimatorConfig, *, max_force_step: float,
-                 max_body_pitch: float, static_normal_forces: np.ndarray):
+    def __init__(
+        self,
+        params: LocoParameters,
+        model: LinearModel,
+        reduced: ReducedWheelset,
+        H: np.ndarray,
+        gain_subsets: list[np.ndarray],
+        config: EstimatorConfig,
+        *,
+        max_force_step: float,
+        max_body_pitch: float,
+        static_normal_forces: np.ndarray,
+    ):
         self.params = params
         self.model = model
         self.reduced = reduced
@@ -349,7 +442,7 @@ class SteadyStateEstimator:
         self.radius = _radius_estimator(params, config, static_normal_forces)
         self._learn_radius = config.wheel_radius_estimation
         self._radar_gain = float(self.kalman.K[0, self.ROW_RADAR])
-        self._warm = np.zeros(3)             # velocity warm start: [variance, last radar stamp used, active]
+        self._warm = np.zeros(3)  # velocity warm start: [variance, last radar stamp used, active]
         gate = self.gate if self.gate is not None else _unused_gate(p + 1)
         self._build_workspace(gate)
         self._spec = self._kernel_constants(gate)
@@ -360,13 +453,19 @@ class SteadyStateEstimator:
     def _build_workspace(self, gate: InnovationGate) -> None:
         """The step kernel's float arrays as one (_workspace): constants, then z, the rail state, the product."""
         n, m, p = self.n, self.m, self.p
-        settings = np.array([1.0 - math.exp(-self.dt / self.params.controller.tau_LPF),   # (4.20) exactly (ZOH)
-                             self.level_body_pitch, gate.k])
+        settings = np.array(
+            [
+                1.0 - math.exp(-self.dt / self.params.controller.tau_LPF),  # (4.20) exactly (ZOH)
+                self.level_body_pitch,
+                gate.k,
+            ]
+        )
         C_D = np.hstack([self.model.C, self.model.D])
-        self._work, parts, self._work_starts = _workspace(settings, gate.table, C_D.T, np.zeros(n + m + p),
-                                                          np.zeros(2), np.zeros(self._M.shape[2]))
+        self._work, parts, self._work_starts = _workspace(
+            settings, gate.table, C_D.T, np.zeros(n + m + p), np.zeros(2), np.zeros(self._M.shape[2])
+        )
         self._settings, self._gate_table, _, self._z, self._rail, self._product = parts
-        self._x_prior = self._z[:n]          # view: the prior lives in the input vector
+        self._x_prior = self._z[:n]  # view: the prior lives in the input vector
 
     def _step_matrices(self, H: np.ndarray) -> np.ndarray:
         """M_ext per row mask (module docstring), transposed for step_product; rows as P_VELOCITY..."""
@@ -376,7 +475,7 @@ class SteadyStateEstimator:
         matrices = []
         for M in self.kalman.step_matrices:
             derived = Hx @ M[:n]
-            derived[:, n:n + m] += Hu
+            derived[:, n : n + m] += Hu
             matrices.append(np.vstack([M[reported], M[n:], derived]).T)
         return np.ascontiguousarray(np.stack(matrices))
 
@@ -387,10 +486,24 @@ class SteadyStateEstimator:
         pitch_rows = tuple(self.PITCH_ROWS) + (-1,) * (2 - len(self.PITCH_ROWS))
         warm_samples = int(math.ceil(tau / config.dt)) if config.rail_angle_warm_start else 1
         correct_radius = config.wheel_radius_estimation or any(f != 1.0 for f in config.wheel_radius_factors)
-        spec = np.array([self.n, self.m, self.ROW_ACCEL, self.ROW_RADAR, *pitch_rows, *self.MOTOR_ROWS,
-                         int(round(config.radar_timeout_s * 1e9)), warm_samples, self.gate is not None,
-                         gate.persistence, correct_radius, *self._work_starts, *self._row_status_bits()[:p]],
-                        dtype=np.int64)
+        spec = np.array(
+            [
+                self.n,
+                self.m,
+                self.ROW_ACCEL,
+                self.ROW_RADAR,
+                *pitch_rows,
+                *self.MOTOR_ROWS,
+                int(round(config.radar_timeout_s * 1e9)),
+                warm_samples,
+                self.gate is not None,
+                gate.persistence,
+                correct_radius,
+                *self._work_starts,
+                *self._row_status_bits()[:p],
+            ],
+            dtype=np.int64,
+        )
         return spec
 
     def _compile(self) -> None:
@@ -398,8 +511,8 @@ class SteadyStateEstimator:
         for writable (offline) and read-only (a node's) input arrays."""
         for sample in (Measurements(stamp_ns=0), read_only_arrays(Measurements(stamp_ns=0))):
             self.reset()
-            self.step(sample)                # initialising: _read_sample, _update
-            self.step(sample)                # initialised: _step_kernel
+            self.step(sample)  # initialising: _read_sample, _update
+            self.step(sample)  # initialised: _step_kernel
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -409,7 +522,7 @@ class SteadyStateEstimator:
         The wheel-radius factors go back to config.wheel_radius_factors; nothing else resets them (radius.py).
         """
         self._initialised = False
-        self._z[:] = 0.0                     # the prior and the held torques (u's torque entries)
+        self._z[:] = 0.0  # the prior and the held torques (u's torque entries)
         self._rail[:] = 0.0
         self._t_init_ns = 0
         self._warm[:] = 0.0
@@ -464,8 +577,8 @@ class SteadyStateEstimator:
         accuracy[self.ROW_ACCEL] = SEED.acceleration_error_mps2
         accuracy[self.ROW_RADAR] = SEED.velocity_error_mps
         if self.PITCH_ROWS:
-            accuracy[self.PITCH_ROWS[0]] = SEED.rail_angle_error_rad      # theta_V = beta_IMU - beta_hat (4.19)
-        accuracy[self.p] = SEED.rail_angle_error_rad   # the rail-angle filter's input
+            accuracy[self.PITCH_ROWS[0]] = SEED.rail_angle_error_rad  # theta_V = beta_IMU - beta_hat (4.19)
+        accuracy[self.p] = SEED.rail_angle_error_rad  # the rail-angle filter's input
         return accuracy
 
     def _build_gate(self, max_force_step: float, max_body_pitch: float) -> InnovationGate:
@@ -473,45 +586,64 @@ class SteadyStateEstimator:
         kf = self.kalman
         C = self.model.C
         sigma = self._row_noise()
-        s2 = np.append(noise_innovation_variance(kf.Phi, kf.K, C, np.square(sigma[:self.p])), sigma[-1] ** 2)
+        s2 = np.append(noise_innovation_variance(kf.Phi, kf.K, C, np.square(sigma[: self.p])), sigma[-1] ** 2)
         forces = range(*self.FORCE_SLICE.indices(self.n))
         samples = int(math.ceil(STEP_RESPONSE_HORIZON_S / self.dt))
         peaks = step_response_peaks(kf.Phi, kf.K, C, forces, samples)
         allowance = np.append(max_force_step * peaks, max_body_pitch) + self._row_accuracy()
         inflation = np.append(np.diag(C @ kf.Qd @ C.T), 0.0)
         persistence = int(math.ceil(self.config.gate_persistence_s / self.dt - 1e-9))
-        return InnovationGate(allowance, s2, inflation, chi2_threshold(self.config.gate_false_alarm_probability),
-                              persistence)
+        return InnovationGate(
+            allowance, s2, inflation, chi2_threshold(self.config.gate_false_alarm_probability), persistence
+        )
 
     # ------------------------------------------------------------------- step
     def step(self, meas: Measurements) -> Estimate:
         """Advance one PCC period with sample `meas`; never returns NaN."""
         t = meas.stamp_ns
-        out = np.empty((5, N_AXLES))         # the Estimate's arrays: fresh each period
-        sample = (meas.motor_velocity, meas.motor_torque, meas.radar_speed, t - meas.radar_stamp_ns,
-                  meas.acceleration, meas.pitch, meas.pitch_rate)
+        out = np.empty((5, N_AXLES))  # the Estimate's arrays: fresh each period
+        sample = (
+            meas.motor_velocity,
+            meas.motor_torque,
+            meas.radar_speed,
+            t - meas.radar_stamp_ns,
+            meas.acceleration,
+            meas.pitch,
+            meas.pitch_rate,
+        )
         if self._initialised:
             # numba's Dispatcher.__call__ takes the kernel's ParamSpec, which mypy cannot match to two unpacked tuples
-            status, velocity, accel, coupler, beta = _step_kernel(
-                *self._kernel_arrays, out, *sample)  # type: ignore[arg-type]
+            status, velocity, accel, coupler, beta = _step_kernel(*self._kernel_arrays, out, *sample)  # type: ignore[arg-type]
         else:
-            mask, status, _, _ = _read_sample(self._spec, self._settings, self._z, self._rail, self._gate_table,
-                                              self._gate_counts, False, *sample)
+            mask, status, _, _ = _read_sample(
+                self._spec, self._settings, self._z, self._rail, self._gate_table, self._gate_counts, False, *sample
+            )
             if not self._try_initialise(meas, mask):
                 return Estimate(stamp_ns=t, rail_angle=self.rail_angle, status=status | STATUS_NOT_CONVERGED)
-            velocity, accel, coupler = _update(self._spec, self._M, self._z, self._product, self.radius.factors, out,
-                                               mask)
+            velocity, accel, coupler = _update(
+                self._spec, self._M, self._z, self._product, self.radius.factors, out, mask
+            )
             beta = self.rail_angle
         if self._warm[2]:
             velocity = self._warm_start(meas, status, velocity, out)
         if t - self._t_init_ns < self._settle_ns:
             status |= STATUS_NOT_CONVERGED
         if self._learn_radius:
-            derived = P_PRIOR + self.n           # the product's [dv_V/dt, v_dL (4), F_N (4)]: nominal-radius v_dL
-            self.radius.update(velocity, accel, self._product[derived + 1:derived + 5], out[1], out[2], status)
-        return Estimate(stamp_ns=t, velocity=velocity, acceleration=accel, rail_angle=beta, coupler_force=coupler,
-                        adhesion_force=out[0], normal_force=out[1], adhesion_coefficient=out[2], slip_ratio=out[3],
-                        wheel_surface_velocity=out[4], status=status)
+            derived = P_PRIOR + self.n  # the product's [dv_V/dt, v_dL (4), F_N (4)]: nominal-radius v_dL
+            self.radius.update(velocity, accel, self._product[derived + 1 : derived + 5], out[1], out[2], status)
+        return Estimate(
+            stamp_ns=t,
+            velocity=velocity,
+            acceleration=accel,
+            rail_angle=beta,
+            coupler_force=coupler,
+            adhesion_force=out[0],
+            normal_force=out[1],
+            adhesion_coefficient=out[2],
+            slip_ratio=out[3],
+            wheel_surface_velocity=out[4],
+            status=status,
+        )
 
     FORCE_SLICE = slice(1, 5)
     COUPLER_INDEX = 5
@@ -521,24 +653,33 @@ class SteadyStateEstimator:
         if any(not (mask >> row) & 1 for row in self.MOTOR_ROWS):
             return False
         n, m = self.n, self.m
-        y = self._z[n + m:]                  # as read: a row that is not valid reads 0 or is unused
+        y = self._z[n + m :]  # as read: a row that is not valid reads 0 or is unused
         omega = np.asarray(meas.motor_velocity, dtype=float)
-        wheel_speed, rolling = initial_wheel_speed(self.radius.factors * omega * self._r_over_R,
-                                                   np.asarray(meas.motor_torque, dtype=float), self._rolling_torque)
+        wheel_speed, rolling = initial_wheel_speed(
+            self.radius.factors * omega * self._r_over_R,
+            np.asarray(meas.motor_torque, dtype=float),
+            self._rolling_torque,
+        )
         radar = float(y[self.ROW_RADAR])
-        if (not rolling and (mask >> self.ROW_RADAR) & 1
-                and abs(radar - wheel_speed) > self.config.wheel_speed_init_tolerance_mps):
+        if (
+            not rolling
+            and (mask >> self.ROW_RADAR) & 1
+            and abs(radar - wheel_speed) > self.config.wheel_speed_init_tolerance_mps
+        ):
             velocity = radar
         else:
             velocity = wheel_speed
         accel = float(y[self.ROW_ACCEL]) if (mask >> self.ROW_ACCEL) & 1 else 0.0
-        torque = self._z[n + 2:n + m].copy()  # the held torques
+        torque = self._z[n + 2 : n + m].copy()  # the held torques
         self._x_prior[:] = self._initial_state(velocity, omega, torque, accel)
         self._t_init_ns = meas.stamp_ns
         self._initialised = True
-        if self.config.velocity_init_radius_uncertainty > 0.0:     # the warm start, from either source's variance
-            variance = ((self.config.velocity_init_radius_uncertainty * velocity) ** 2 if velocity == wheel_speed
-                        else self.config.sensor_noise.radar_speed_mps ** 2)    # one radar sample's
+        if self.config.velocity_init_radius_uncertainty > 0.0:  # the warm start, from either source's variance
+            variance = (
+                (self.config.velocity_init_radius_uncertainty * velocity) ** 2
+                if velocity == wheel_speed
+                else self.config.sensor_noise.radar_speed_mps**2
+            )  # one radar sample's
             self._warm[:] = (variance, meas.radar_stamp_ns, 1.0)
         return True
 
@@ -547,9 +688,11 @@ class SteadyStateEstimator:
         filter would give an initial error of variance P (velocity_warm_start_gain) beyond the steady gain;
         ends when that gain falls to the steady one. Returns the corrected velocity."""
         variance, last_stamp, _ = self._warm
-        sigma2 = self.config.sensor_noise.radar_speed_mps ** 2
-        if status & (STATUS_RADAR_INVALID | STATUS_RADAR_STALE | STATUS_MEASUREMENT_REJECTED) or \
-                meas.radar_stamp_ns == last_stamp:
+        sigma2 = self.config.sensor_noise.radar_speed_mps**2
+        if (
+            status & (STATUS_RADAR_INVALID | STATUS_RADAR_STALE | STATUS_MEASUREMENT_REJECTED)
+            or meas.radar_stamp_ns == last_stamp
+        ):
             return velocity
         gain, self._warm[0] = velocity_warm_start_gain(variance, sigma2)
         self._warm[1] = meas.radar_stamp_ns
@@ -560,7 +703,7 @@ class SteadyStateEstimator:
         correction = extra * (float(meas.radar_speed) - velocity)
         self._x_prior[0] += correction
         velocity += correction
-        out[3] = slip_ratio(out[4] - velocity, velocity)       # (4.59) with the corrected velocity
+        out[3] = slip_ratio(out[4] - velocity, velocity)  # (4.59) with the corrected velocity
         return velocity
 
     # ---------------------------------------------------------------- helpers
@@ -610,16 +753,25 @@ def velocity_warm_start_gain(variance: float, sensor_variance: float) -> tuple[f
     return gain, variance * (1.0 - gain)
 
 
-def _radius_estimator(params: LocoParameters, config: EstimatorConfig,
-                      static_normal_forces: np.ndarray) -> WheelRadiusEstimator:
+def _radius_estimator(
+    params: LocoParameters, config: EstimatorConfig, static_normal_forces: np.ndarray
+) -> WheelRadiusEstimator:
     """The wheel-radius calibration of config (loco_estimator.radius); its mu margin is the seed's mu accuracy."""
     return WheelRadiusEstimator(
-        config.wheel_radius_factors, config.dt, CreepModel(params, static_normal_forces, config.radius_min_speed_mps),
-        time_constant_s=config.radius_time_constant_s, min_speed_mps=config.radius_min_speed_mps,
-        max_creep=config.radius_max_creep, bound=config.radius_factor_bound,
-        rate_limit_per_s=config.radius_rate_limit_per_s, sample_period_s=config.radius_sample_period_s,
-        slip_acceleration_mps2=config.radius_slip_acceleration_mps2, slip_hold_s=config.radius_slip_hold_s,
-        mu_margin=SEED.mu_error_simplified, velocity_margin_mps=RADIUS_VELOCITY_MARGIN_MPS)
+        config.wheel_radius_factors,
+        config.dt,
+        CreepModel(params, static_normal_forces, config.radius_min_speed_mps),
+        time_constant_s=config.radius_time_constant_s,
+        min_speed_mps=config.radius_min_speed_mps,
+        max_creep=config.radius_max_creep,
+        bound=config.radius_factor_bound,
+        rate_limit_per_s=config.radius_rate_limit_per_s,
+        sample_period_s=config.radius_sample_period_s,
+        slip_acceleration_mps2=config.radius_slip_acceleration_mps2,
+        slip_hold_s=config.radius_slip_hold_s,
+        mu_margin=SEED.mu_error_simplified,
+        velocity_margin_mps=RADIUS_VELOCITY_MARGIN_MPS,
+    )
 
 
 def _workspace(*parts: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], list[int]]:
@@ -629,7 +781,7 @@ def _workspace(*parts: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], list[i
     """
     ends = np.cumsum([part.size for part in parts])
     work = np.concatenate([part.ravel() for part in parts])
-    views = [work[end - part.size:end].reshape(part.shape) for part, end in zip(parts, ends)]
+    views = [work[end - part.size : end].reshape(part.shape) for part, end in zip(parts, ends)]
     return work, views, [int(end) for end in ends[:-1]]
 
 

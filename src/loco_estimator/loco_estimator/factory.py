@@ -33,8 +33,9 @@ def estimator_parameters(scenario: Scenario, params: LocoParameters) -> LocoPara
     return perturb_parameters(params, np.random.default_rng(scenario.seed + MODEL_ERROR_SEED_OFFSET), fraction)
 
 
-def build_estimators(scenario: Scenario, params: LocoParameters, *, kind: str | None = None,
-                     radar_timeout_s: float | None = None) -> dict[str, Any]:
+def build_estimators(
+    scenario: Scenario, params: LocoParameters, *, kind: str | None = None, radar_timeout_s: float | None = None
+) -> dict[str, Any]:
     """{'simplified': ..., 'full': ...} as `kind` (default: the scenario's estimator.kind) asks.
 
     The first one feeds the controller.
@@ -42,7 +43,9 @@ def build_estimators(scenario: Scenario, params: LocoParameters, *, kind: str | 
     kind = scenario.estimator["kind"] if kind is None else kind
     unknown = set(scenario.estimator) - {"kind", "model_error"}
     if unknown:
-        raise ConfigError(f"{scenario.source}: estimator.{sorted(unknown)[0]}: unknown key (expected kind, model_error)")
+        raise ConfigError(
+            f"{scenario.source}: estimator.{sorted(unknown)[0]}: unknown key (expected kind, model_error)"
+        )
     if kind == "none":
         return {}
     config = EstimatorConfig(dt=scenario.dt)
@@ -56,8 +59,10 @@ def build_estimators(scenario: Scenario, params: LocoParameters, *, kind: str | 
     if kind in ("full", "both"):
         try:
             estimators["full"] = FullEstimator(est_params, scenario.dt, config=config)
-        except np.linalg.LinAlgError:         # scipy's Riccati solvers raise it when no stabilising solution exists
-            raise ConfigError(f"{scenario.source}: estimator.kind full: its discrete Kalman gain does not exist at "
-                              f"pcc_rate_hz {scenario.pcc_rate_hz:g} (the Riccati equation has no stabilising "
-                              f"solution); use the simplified estimator or another rate (1 kHz: the seed's)") from None
+        except np.linalg.LinAlgError:  # scipy's Riccati solvers raise it when no stabilising solution exists
+            raise ConfigError(
+                f"{scenario.source}: estimator.kind full: its discrete Kalman gain does not exist at "
+                f"pcc_rate_hz {scenario.pcc_rate_hz:g} (the Riccati equation has no stabilising "
+                f"solution); use the simplified estimator or another rate (1 kHz: the seed's)"
+            ) from None
     return estimators

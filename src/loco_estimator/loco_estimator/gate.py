@@ -85,8 +85,9 @@ def noise_innovation_variance(Phi: np.ndarray, K: np.ndarray, C: np.ndarray, sen
     return variance
 
 
-def step_response_peaks(Phi: np.ndarray, K: np.ndarray, C: np.ndarray, columns: Sequence[int], samples: int,
-                        ) -> np.ndarray:
+def step_response_peaks(
+    Phi: np.ndarray, K: np.ndarray, C: np.ndarray, columns: Sequence[int], samples: int
+) -> np.ndarray:
     """max over k < samples and over `columns` j of |C (Phi (I - K C))^k e_j|, per row.
 
     The innovation's response to a unit step of state j of the truth (the model itself, noise-free):
@@ -119,8 +120,15 @@ def threshold_kernel(table: NDArray[np.float64], k: float, counts: NDArray[np.in
 
 
 @kernel
-def screen_kernel(table: NDArray[np.float64], k: float, persistence: int, counts: NDArray[np.int64], row: int,
-                  valid: bool, innovation: float) -> tuple[bool, bool]:
+def screen_kernel(
+    table: NDArray[np.float64],
+    k: float,
+    persistence: int,
+    counts: NDArray[np.int64],
+    row: int,
+    valid: bool,
+    innovation: float,
+) -> tuple[bool, bool]:
     """(use the row, its rejection has persisted) for one sample of one row; updates the counts."""
     if not valid:
         counts[UNUSED, row] += 1
@@ -132,7 +140,7 @@ def screen_kernel(table: NDArray[np.float64], k: float, persistence: int, counts
         counts[REJECTED, row] += 1
         return False, counts[REJECTED, row] >= persistence
     if size <= table[BASE, row]:
-        counts[UNUSED, row] = 0            # back inside the normal gate
+        counts[UNUSED, row] = 0  # back inside the normal gate
     counts[REJECTED, row] = 0
     return True, False
 
@@ -143,8 +151,9 @@ class InnovationGate:
     The estimator's compiled step calls screen_kernel on `table` and `counts` directly.
     """
 
-    def __init__(self, allowance: np.ndarray, noise_variance: np.ndarray, inflation: np.ndarray, k2: float,
-                 persistence: int):
+    def __init__(
+        self, allowance: np.ndarray, noise_variance: np.ndarray, inflation: np.ndarray, k2: float, persistence: int
+    ):
         self.allowance = np.asarray(allowance, dtype=float)
         self.noise_variance = np.asarray(noise_variance, dtype=float)
         self.inflation = np.asarray(inflation, dtype=float)
@@ -155,8 +164,8 @@ class InnovationGate:
         """|nu| thresholds with no skipped samples (c = 0)."""
         self.table = np.ascontiguousarray(np.vstack([self.allowance, self.base, self.noise_variance, self.inflation]))
         self.counts = np.zeros((2, self.rows), dtype=np.int64)
-        self.unused, self.rejected = self.counts[UNUSED], self.counts[REJECTED]     # views
-        self.screen(0, True, 0.0)          # compile (or load) the kernels now, not in the first PCC period
+        self.unused, self.rejected = self.counts[UNUSED], self.counts[REJECTED]  # views
+        self.screen(0, True, 0.0)  # compile (or load) the kernels now, not in the first PCC period
         self.threshold(0)
         self.reset()
 

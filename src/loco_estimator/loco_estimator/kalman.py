@@ -58,8 +58,11 @@ class LinearModel:
         for name, shape in expected.items():
             if getattr(self, name).shape != shape:
                 raise ValueError(f"{name}: expected shape {shape} instead of {getattr(self, name).shape}")
-        for names, size, what in ((self.state_names, n, "state"), (self.input_names, m, "input"),
-                                  (self.output_names, p, "output")):
+        for names, size, what in (
+            (self.state_names, n, "state"),
+            (self.input_names, m, "input"),
+            (self.output_names, p, "output"),
+        ):
             if len(names) != size:
                 raise ValueError(f"expected {size} {what} names instead of {len(names)}")
 
@@ -178,7 +181,7 @@ class DiscreteKalman:
             K[:, rows] = K_rows
             self.gains[tuple(bool(b) for b in rows)] = K
         self.K = self.gains[tuple([True] * p)]
-        self.step_matrices = [self._step_matrix(self._gain_for_mask(mask)) for mask in range(2 ** p)]
+        self.step_matrices = [self._step_matrix(self._gain_for_mask(mask)) for mask in range(2**p)]
 
     def mask_rows(self, mask: int) -> np.ndarray:
         """Boolean rows of an integer mask (bit i = output row i valid)."""
@@ -203,4 +206,4 @@ class DiscreteKalman:
     def error_dynamics(self, mask: int) -> np.ndarray:
         """Prior-error transition (I - K C) ... of the prediction: Phi (I - K_mask C)."""
         M = self.step_matrices[mask]
-        return M[self.n:, :self.n]
+        return M[self.n :, : self.n]

@@ -8,7 +8,8 @@ the order 11, 12, 21, 22. Times are seconds from the start of the run.
 Definitions (windows as the seed's Section 4.8.2-4.8.3 statements):
 
 * adhesion_force_convergence_s (per axle): the earliest time t_c such that
-  for every t >= t_c up to the first input step (see input_steps_s), |F_hat(t) - F(t)| <= 1.5 % of max(|F(t)|, 0.1 max|F|).
+  for every t >= t_c up to the first input step (see input_steps_s), |F_hat(t) - F(t)| <= 1.5 % of max(|F(t)|, 0.1
+  max|F|).
   The band follows the then-current adhesion force (the seed's "250 N (1.5 %)"
   phrasing); the floor at 10 % of the run's peak force keeps it meaningful
   when the force passes near zero. None if never converged.
@@ -121,8 +122,9 @@ class LastExit:
     def __post_init__(self) -> None:
         self.total = np.full(self.width, -np.inf)
 
-    def update(self, t: np.ndarray, candidate: np.ndarray, error: np.ndarray, tracked: np.ndarray,
-               floor: float = -np.inf) -> None:
+    def update(
+        self, t: np.ndarray, candidate: np.ndarray, error: np.ndarray, tracked: np.ndarray, floor: float = -np.inf
+    ) -> None:
         """Samples of the window in time order: times, outside their own limit, error (+inf: outside
         whatever the floor), tracked values (n, width); `floor`: the floor so far (it only grows)."""
         n = t.size
@@ -142,10 +144,16 @@ class LastExit:
             self._pop()
         bounds = np.append(keep, n)
         if self.stack:
-            self.stack[-1].after = np.maximum(self.stack[-1].after, _max(tracked[:bounds[0]]))
+            self.stack[-1].after = np.maximum(self.stack[-1].after, _max(tracked[: bounds[0]]))
         for k, end in zip(keep, bounds[1:]):
-            self.stack.append(_Exit(float(error[k]), tracked[k].copy(), _max(tracked[k + 1:end]),
-                                    float(t[k + 1]) if k + 1 < n else None))
+            self.stack.append(
+                _Exit(
+                    float(error[k]),
+                    tracked[k].copy(),
+                    _max(tracked[k + 1 : end]),
+                    float(t[k + 1]) if k + 1 < n else None,
+                )
+            )
 
     def _pop(self) -> None:
         gone = self.stack.pop()
@@ -164,7 +172,7 @@ class LastExit:
                 if exit.next_t is None:
                     return True, None, np.full(self.width, -np.inf)
                 after = exit.after
-                for later in self.stack[j + 1:]:
+                for later in self.stack[j + 1 :]:
                     after = np.maximum(after, np.maximum(later.own, later.after))
                 return True, exit.next_t, after
         return False, self.first_t, self.total
@@ -183,8 +191,14 @@ class Convergence:
     def __post_init__(self) -> None:
         self.exits = LastExit(self.width)
 
-    def update(self, t: np.ndarray, truth: np.ndarray, estimate: np.ndarray | None = None,
-               error: np.ndarray | None = None, tracked: np.ndarray | None = None) -> None:
+    def update(
+        self,
+        t: np.ndarray,
+        truth: np.ndarray,
+        estimate: np.ndarray | None = None,
+        error: np.ndarray | None = None,
+        tracked: np.ndarray | None = None,
+    ) -> None:
         """Samples of the window in time order; `error` |estimate - truth| if already at hand."""
         if t.size == 0:
             return
@@ -203,14 +217,19 @@ class Convergence:
 
     def result(self) -> tuple[float | None, np.ndarray]:
         """(t_c or None, the tracked maxima from t_c on)."""
-        if np.isnan(self.peak):                     # a NaN truth: the band is NaN, every sample outside
+        if np.isnan(self.peak):  # a NaN truth: the band is NaN, every sample outside
             return None, np.full(self.width, -np.inf)
         _, t_c, after = self.exits.exit(self._band_floor())
         return t_c, after
 
 
-def convergence_time(time_s: np.ndarray, truth: np.ndarray, estimate: np.ndarray,
-                     fraction: float = CONVERGENCE_FRACTION, floor: float = CONVERGENCE_FLOOR) -> float | None:
+def convergence_time(
+    time_s: np.ndarray,
+    truth: np.ndarray,
+    estimate: np.ndarray,
+    fraction: float = CONVERGENCE_FRACTION,
+    floor: float = CONVERGENCE_FLOOR,
+) -> float | None:
     """Earliest t_c after which |estimate - truth| <= fraction * max(|truth|, floor * max|truth|) throughout."""
     convergence = Convergence(fraction=fraction, floor=floor)
     convergence.update(np.asarray(time_s, dtype=float), truth, estimate)
@@ -277,15 +296,19 @@ class _StepWindow:
     def report(self) -> tuple[dict[str, Any], np.ndarray | None]:
         """(the step's entry of "input_steps", the tracked maxima after its slowest axle re-converged or None)."""
         results = [c.result() for c in self.convergence]
-        report = {"t_s": self.t_step,
-                  "reconvergence_s": {key: None if t_c is None else t_c - self.t_step
-                                      for key, (t_c, _) in zip(AXLE_KEYS, results)},
-                  "peak_adhesion_force_error_N": {key: float(c.exits.total[a])
-                                                  for a, (key, c) in enumerate(zip(AXLE_KEYS, self.convergence))},
-                  "settling_s": {name: settling.result() for name, settling in self.settling.items()}}
+        report = {
+            "t_s": self.t_step,
+            "reconvergence_s": {
+                key: None if t_c is None else t_c - self.t_step for key, (t_c, _) in zip(AXLE_KEYS, results)
+            },
+            "peak_adhesion_force_error_N": {
+                key: float(c.exits.total[a]) for a, (key, c) in enumerate(zip(AXLE_KEYS, self.convergence))
+            },
+            "settling_s": {name: settling.result() for name, settling in self.settling.items()},
+        }
         times = [t_c for t_c, _ in results if t_c is not None]
         if len(times) < len(results):
-            return report, None                       # not re-converged by the window's end: all of it left out
+            return report, None  # not re-converged by the window's end: all of it left out
         slowest = times.index(max(times))
         return report, results[slowest][1]
 
@@ -306,9 +329,17 @@ class _Errors:
 
     def rows(self, rows: np.ndarray) -> "_Errors":
         normal = None if self.normal is None else self.normal[rows]
-        return _Errors(self.force_truth[rows], self.force[rows], self.mu[rows], self.slip[rows], self.velocity[rows],
-                       self.acceleration[rows], self.rail_angle[rows], normal,
-                       {name: values[rows] for name, values in self.settling.items()})
+        return _Errors(
+            self.force_truth[rows],
+            self.force[rows],
+            self.mu[rows],
+            self.slip[rows],
+            self.velocity[rows],
+            self.acceleration[rows],
+            self.rail_angle[rows],
+            normal,
+            {name: values[rows] for name, values in self.settling.items()},
+        )
 
 
 USED = ("adhesion_force", "adhesion_coefficient", "slip_ratio", "velocity", "acceleration", "rail_angle")
@@ -325,15 +356,31 @@ class EstimatorMetrics:
     Keeps the last sample of each chunk back until the next (or result()): whether a step at
     exactly the last sample's time counts ("after t = 0 and before the end") is known only then."""
 
-    def __init__(self, *, mu_after_s: float = SEED.mu_convergence_s, slip_after_s: float = SEED.slip_convergence_s,
-                 acceleration_after_s: float = SEED.acceleration_convergence_s, velocity_after_s: float = 0.0,
-                 rail_angle_after_s: float = 0.8, input_steps_s: tuple[float, ...] = (),
-                 mu_accuracy: float = SEED.mu_error_simplified, slip_accuracy: float = SEED.slip_error,
-                 acceleration_accuracy: float = SEED.acceleration_error_mps2):
-        self.after = {"mu": mu_after_s, "slip": slip_after_s, "acceleration": acceleration_after_s,
-                      "velocity": velocity_after_s, "rail_angle": rail_angle_after_s}
-        self.accuracy = {"adhesion_coefficient": mu_accuracy, "slip_ratio": slip_accuracy,
-                         "acceleration": acceleration_accuracy}
+    def __init__(
+        self,
+        *,
+        mu_after_s: float = SEED.mu_convergence_s,
+        slip_after_s: float = SEED.slip_convergence_s,
+        acceleration_after_s: float = SEED.acceleration_convergence_s,
+        velocity_after_s: float = 0.0,
+        rail_angle_after_s: float = 0.8,
+        input_steps_s: tuple[float, ...] = (),
+        mu_accuracy: float = SEED.mu_error_simplified,
+        slip_accuracy: float = SEED.slip_error,
+        acceleration_accuracy: float = SEED.acceleration_error_mps2,
+    ):
+        self.after = {
+            "mu": mu_after_s,
+            "slip": slip_after_s,
+            "acceleration": acceleration_after_s,
+            "velocity": velocity_after_s,
+            "rail_angle": rail_angle_after_s,
+        }
+        self.accuracy = {
+            "adhesion_coefficient": mu_accuracy,
+            "slip_ratio": slip_accuracy,
+            "acceleration": acceleration_accuracy,
+        }
         self.step_values = sorted(s for s in input_steps_s if s > 0.0)
         self.steps = np.array(self.step_values, dtype=float)
         self.t0: float | None = None
@@ -343,10 +390,21 @@ class EstimatorMetrics:
         self.windows: dict[float, _StepWindow] = {}
         self.later_force = _RunningMax(4)
         """Force errors after the first step (all of them count after the first convergence)."""
-        self.maxima = {name: _RunningMax(width) for name, width in (
-            ("mu", 4), ("slip", 4), ("velocity", 1), ("acceleration", 1), ("rail_angle", 1), ("normal", 4))}
-        self.outside = {name: _RunningMax(width) for name, width in (
-            ("mu", 4), ("slip", 4), ("acceleration", 1), ("velocity", 1), ("rail_angle", 1))}
+        self.maxima = {
+            name: _RunningMax(width)
+            for name, width in (
+                ("mu", 4),
+                ("slip", 4),
+                ("velocity", 1),
+                ("acceleration", 1),
+                ("rail_angle", 1),
+                ("normal", 4),
+            )
+        }
+        self.outside = {
+            name: _RunningMax(width)
+            for name, width in (("mu", 4), ("slip", 4), ("acceleration", 1), ("velocity", 1), ("rail_angle", 1))
+        }
         """Outside each estimate's own windows after the steps (mu, slip, acceleration) or before the first step."""
         self.has_normal: bool | None = None
 
@@ -383,17 +441,25 @@ class EstimatorMetrics:
         if t.size == 0:
             return
         errors = self._errors(truth, estimate)
-        window = np.searchsorted(steps, t, side="right")     # 0: before the first step, i: after steps[i - 1]
+        window = np.searchsorted(steps, t, side="right")  # 0: before the first step, i: after steps[i - 1]
         self._maxima(t, errors, steps, window)
         initial = window == 0
         if initial.any():
             for a, convergence in enumerate(self.initial):
-                convergence.update(t[initial], errors.force_truth[initial, a], error=errors.force[initial, a],
-                                   tracked=errors.force[initial, a:a + 1])
+                convergence.update(
+                    t[initial],
+                    errors.force_truth[initial, a],
+                    error=errors.force[initial, a],
+                    tracked=errors.force[initial, a : a + 1],
+                )
         self.later_force.update(errors.force, ~initial)
-        tracked = np.column_stack([errors.force,
-                                   np.where(t >= self.after["velocity"], errors.velocity, -np.inf),
-                                   np.where(t >= self.after["rail_angle"], errors.rail_angle, -np.inf)])
+        tracked = np.column_stack(
+            [
+                errors.force,
+                np.where(t >= self.after["velocity"], errors.velocity, -np.inf),
+                np.where(t >= self.after["rail_angle"], errors.rail_angle, -np.inf),
+            ]
+        )
         for w in np.unique(window[~initial]):
             rows = window == w
             t_step = float(steps[w - 1])
@@ -408,19 +474,32 @@ class EstimatorMetrics:
         mu = _abs_error(truth["adhesion_coefficient"], estimate["adhesion_coefficient"])
         slip = _abs_error(truth["slip_ratio"], estimate["slip_ratio"])
         acceleration = _abs_error(truth["acceleration"], estimate["acceleration"])
-        return _Errors(force_truth=truth["adhesion_force"],
-                       force=_abs_error(truth["adhesion_force"], estimate["adhesion_force"]), mu=mu, slip=slip,
-                       velocity=_abs_error(truth["velocity"], estimate["velocity"]), acceleration=acceleration,
-                       rail_angle=_abs_error(truth["rail_angle"], estimate["rail_angle"]),
-                       normal=(_abs_error(truth["normal_force"], estimate["normal_force"]) if self.has_normal
-                               else None),
-                       settling={"adhesion_coefficient": mu.max(axis=1), "slip_ratio": slip.max(axis=1),
-                                 "acceleration": acceleration})
+        return _Errors(
+            force_truth=truth["adhesion_force"],
+            force=_abs_error(truth["adhesion_force"], estimate["adhesion_force"]),
+            mu=mu,
+            slip=slip,
+            velocity=_abs_error(truth["velocity"], estimate["velocity"]),
+            acceleration=acceleration,
+            rail_angle=_abs_error(truth["rail_angle"], estimate["rail_angle"]),
+            normal=(_abs_error(truth["normal_force"], estimate["normal_force"]) if self.has_normal else None),
+            settling={
+                "adhesion_coefficient": mu.max(axis=1),
+                "slip_ratio": slip.max(axis=1),
+                "acceleration": acceleration,
+            },
+        )
 
     def _maxima(self, t: np.ndarray, errors: _Errors, steps: np.ndarray, window: np.ndarray) -> None:
         lengths = {"mu": self.after["mu"], "slip": self.after["slip"], "acceleration": self.after["acceleration"]}
-        series = {"mu": errors.mu, "slip": errors.slip, "velocity": errors.velocity,
-                  "acceleration": errors.acceleration, "rail_angle": errors.rail_angle, "normal": errors.normal}
+        series = {
+            "mu": errors.mu,
+            "slip": errors.slip,
+            "velocity": errors.velocity,
+            "acceleration": errors.acceleration,
+            "rail_angle": errors.rail_angle,
+            "normal": errors.normal,
+        }
         for name, values in series.items():
             if values is None:
                 continue
@@ -444,29 +523,40 @@ class EstimatorMetrics:
             reports.append(report)
             if after is not None:
                 kept = np.maximum(kept, after)
-        result: dict[str, Any] = {"adhesion_force_convergence_s": {}, "adhesion_force_max_abs_error_N": {},
-                                  "mu_max_abs_error": {}, "slip_ratio_max_abs_error": {}}
-        outside: dict[str, Any] = {"adhesion_force_max_abs_error_N": {}, "mu_max_abs_error": {},
-                                   "slip_ratio_max_abs_error": {}}
+        result: dict[str, Any] = {
+            "adhesion_force_convergence_s": {},
+            "adhesion_force_max_abs_error_N": {},
+            "mu_max_abs_error": {},
+            "slip_ratio_max_abs_error": {},
+        }
+        outside: dict[str, Any] = {
+            "adhesion_force_max_abs_error_N": {},
+            "mu_max_abs_error": {},
+            "slip_ratio_max_abs_error": {},
+        }
         for a, key in enumerate(AXLE_KEYS):
             t_c, after = self.initial[a].result()
             result["adhesion_force_convergence_s"][key] = t_c
             converged = t_c is not None
             result["adhesion_force_max_abs_error_N"][key] = (
-                _value(max(after[0], self.later_force.value[a])) if converged else None)
+                _value(max(after[0], self.later_force.value[a])) if converged else None
+            )
             outside["adhesion_force_max_abs_error_N"][key] = _value(max(after[0], kept[a])) if converged else None
             for name, metric in (("mu", "mu_max_abs_error"), ("slip", "slip_ratio_max_abs_error")):
                 result[metric][key] = _value(self.maxima[name].value[a])
                 outside[metric][key] = _value(self.outside[name].value[a])
-        for name, metric, column in (("velocity", "velocity_max_abs_error_mps", 4),
-                                     ("acceleration", "acceleration_max_abs_error_mps2", None),
-                                     ("rail_angle", "rail_angle_max_abs_error_rad", 5)):
+        for name, metric, column in (
+            ("velocity", "velocity_max_abs_error_mps", 4),
+            ("acceleration", "acceleration_max_abs_error_mps2", None),
+            ("rail_angle", "rail_angle_max_abs_error_rad", 5),
+        ):
             result[metric] = _value(self.maxima[name].value[0])
             value = self.outside[name].value[0]
             outside[metric] = _value(value if column is None else max(value, kept[column]))
         if self.has_normal:
-            result["normal_force_max_abs_error_N"] = {key: _value(self.maxima["normal"].value[a])
-                                                      for a, key in enumerate(AXLE_KEYS)}
+            result["normal_force_max_abs_error_N"] = {
+                key: _value(self.maxima["normal"].value[a]) for a, key in enumerate(AXLE_KEYS)
+            }
         result["input_steps"] = reports
         result["outside_transients"] = outside
         return result
@@ -481,8 +571,9 @@ def _rows(chunk: _Chunk, rows: slice) -> _Chunk:
     return t[rows], {k: v[rows] for k, v in truth.items()}, {k: v[rows] for k, v in estimate.items()}
 
 
-def estimator_metrics(time_s: np.ndarray, truth: Mapping[str, np.ndarray], estimate: Mapping[str, np.ndarray],
-                      **windows: Any) -> dict[str, Any]:
+def estimator_metrics(
+    time_s: np.ndarray, truth: Mapping[str, np.ndarray], estimate: Mapping[str, np.ndarray], **windows: Any
+) -> dict[str, Any]:
     """The metrics dict of the module docstring (JSON-ready: floats, None, per-axle dicts).
 
     Keyword arguments as EstimatorMetrics: the windows (mu_after_s, slip_after_s,

@@ -32,13 +32,24 @@ class EstimatorNode(rc.Node):
     def __init__(self, **node_options: Any) -> None:
         super().__init__(NODE_NAME, **node_options)
         self.scenario_file, self.wait_for, self.start_timeout = rc.declare_startup(self, "`estimate`")
-        self.kind = rc.declare(self, "estimator_kind", "scenario", "which estimator runs: the scenario's "
-                               "estimator.kind, or simplified/full/both", choices=KINDS)
-        self.radar_timeout_s = rc.declare(self, "radar_timeout_s", 0.1, "radar older than this is stale "
-                                          "(RADAR_STALE), s", minimum=0.0, maximum=60.0)
-        self.sync_mode = rc.declare(self, "sync", "stamp", "stamp: wait for the IMU/radar samples of each "
-                                    "frame (lock-step, deterministic); latest: use what has arrived (real time)",
-                                    choices=SYNC_MODES)
+        self.kind = rc.declare(
+            self,
+            "estimator_kind",
+            "scenario",
+            "which estimator runs: the scenario's estimator.kind, or simplified/full/both",
+            choices=KINDS,
+        )
+        self.radar_timeout_s = rc.declare(
+            self, "radar_timeout_s", 0.1, "radar older than this is stale (RADAR_STALE), s", minimum=0.0, maximum=60.0
+        )
+        self.sync_mode = rc.declare(
+            self,
+            "sync",
+            "stamp",
+            "stamp: wait for the IMU/radar samples of each "
+            "frame (lock-step, deterministic); latest: use what has arrived (real time)",
+            choices=SYNC_MODES,
+        )
         self.counter = rc.Counter()
         self.cores: dict[str, Any] = {}
         self.processed = 0
@@ -50,13 +61,18 @@ class EstimatorNode(rc.Node):
     def _configure(self, scenario) -> None:
         kind = scenario.estimator["kind"] if self.kind == "scenario" else self.kind
         if kind == "none":
-            raise rc.NodeError(f"{scenario.source}: estimator.kind is 'none': nothing to run "
-                               "(set estimator_kind or choose a scenario with an estimator)")
+            raise rc.NodeError(
+                f"{scenario.source}: estimator.kind is 'none': nothing to run "
+                "(set estimator_kind or choose a scenario with an estimator)"
+            )
         self.cores = build_estimators(scenario, scenario.parameters(), kind=kind, radar_timeout_s=self.radar_timeout_s)
         self.g = scenario.parameters().environment.g
-        self.sync = InputSync(self.sync_mode, period_ns=int(round(1e9 / scenario.pcc_rate_hz)),
-                              radar_every=max(1, int(round(scenario.pcc_rate_hz / scenario.radar_rate_hz))),
-                              keep=KEEP_SAMPLES)
+        self.sync = InputSync(
+            self.sync_mode,
+            period_ns=int(round(1e9 / scenario.pcc_rate_hz)),
+            radar_every=max(1, int(round(scenario.pcc_rate_hz / scenario.radar_rate_hz))),
+            keep=KEEP_SAMPLES,
+        )
         self.pubs = []
         for i, name in enumerate(self.cores):
             topic = "estimate" if i == 0 else f"estimate/{name}"
@@ -66,21 +82,36 @@ class EstimatorNode(rc.Node):
         primary, *others = [p for _, p, _ in self.pubs]
 
         def ready() -> bool:
-            return (primary.get_subscription_count() >= self.wait_for
-                    and all(p.get_subscription_count() >= self.wait_for - 1 for p in others))
+            return primary.get_subscription_count() >= self.wait_for and all(
+                p.get_subscription_count() >= self.wait_for - 1 for p in others
+            )
 
-        rc.wait_then(self, ready, self._subscribe, self.start_timeout,
-                     f"{self.wait_for} `estimate` subscribers ({self.wait_for - 1} on the others)")
+        rc.wait_then(
+            self,
+            ready,
+            self._subscribe,
+            self.start_timeout,
+            f"{self.wait_for} `estimate` subscribers ({self.wait_for - 1} on the others)",
+        )
 
     def _subscribe(self) -> None:
         freeze_startup_heap()
         sync = self.sync
-        rc.stream_subscription(self, "geometry_msgs/msg/TwistWithCovarianceStamped", "radar/ground_speed",
-                               lambda msg: self._estimate(sync.add_radar(m.stamp_of(msg), msg)))
-        rc.stream_subscription(self, "sensor_msgs/msg/Imu", "imu",
-                               lambda msg: self._estimate(sync.add_imu(m.stamp_of(msg), msg)))
-        rc.stream_subscription(self, "sensor_msgs/msg/JointState", "motor_feedback",
-                               lambda msg: self._estimate(sync.add_frame(m.stamp_of(msg), msg)))
+        rc.stream_subscription(
+            self,
+            "geometry_msgs/msg/TwistWithCovarianceStamped",
+            "radar/ground_speed",
+            lambda msg: self._estimate(sync.add_radar(m.stamp_of(msg), msg)),
+        )
+        rc.stream_subscription(
+            self, "sensor_msgs/msg/Imu", "imu", lambda msg: self._estimate(sync.add_imu(m.stamp_of(msg), msg))
+        )
+        rc.stream_subscription(
+            self,
+            "sensor_msgs/msg/JointState",
+            "motor_feedback",
+            lambda msg: self._estimate(sync.add_frame(m.stamp_of(msg), msg)),
+        )
         self.get_logger().info(f"running {', '.join(self.cores)} estimator(s), sync={self.sync_mode}")
 
     def _estimate(self, ready) -> None:
@@ -94,9 +125,16 @@ class EstimatorNode(rc.Node):
 
     def finish(self) -> None:
         sync = getattr(self, "sync", None)
-        rc.report_line({"node": NODE_NAME, "event": "stopped", "processed": self.processed,
-                        "waiting_frames": sync.waiting if sync else 0,
-                        "dropped_frames": sync.dropped_frames if sync else 0, "published": dict(self.counter.counts)})
+        rc.report_line(
+            {
+                "node": NODE_NAME,
+                "event": "stopped",
+                "processed": self.processed,
+                "waiting_frames": sync.waiting if sync else 0,
+                "dropped_frames": sync.dropped_frames if sync else 0,
+                "published": dict(self.counter.counts),
+            }
+        )
 
 
 def main() -> int:

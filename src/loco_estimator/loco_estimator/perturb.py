@@ -26,7 +26,7 @@ import numpy as np
 from loco_core.params import LocoParameters
 
 PERTURBED_SECTIONS: dict[str, tuple[str, ...] | None] = {
-    "inertias": None,               # None: every field of the section
+    "inertias": None,  # None: every field of the section
     "stiffness": None,
     "damping": None,
     "geometry": None,
@@ -56,5 +56,7 @@ def perturb_parameters(params: LocoParameters, rng: np.random.Generator, fractio
     for (section, name), s in zip(pairs, signs):
         value = getattr(getattr(params, section), name)
         changes.setdefault(section, {})[name] = float(value) * (1.0 + fraction * float(s))
-    return dataclasses.replace(params, **{
-        section: dataclasses.replace(getattr(params, section), **values) for section, values in changes.items()})
+    return dataclasses.replace(
+        params,
+        **{section: dataclasses.replace(getattr(params, section), **values) for section, values in changes.items()},
+    )

@@ -34,8 +34,9 @@ from numpy.typing import NDArray
 from loco_core.params import LocoParameters
 from loco_core.suspension import VERTICAL_PITCH, assemble, suspension_elements
 
-VerticalPitch = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
-                      NDArray[np.float64]]
+VerticalPitch = tuple[
+    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
+]
 """(M, K, C, G_F, G_u) of vertical_pitch_matrices."""
 
 N_VP = 6
@@ -62,22 +63,22 @@ def vertical_pitch_matrices(params: LocoParameters) -> VerticalPitch:
     G_F[3, 4] = (geo.H_VT - geo.H_C) - psi_V
     for i in range(2):
         G_F[4 + i, :4] = -psi[i]
-        G_F[4 + i, 2 * i:2 * i + 2] += geo.H_P + geo.H_BT
+        G_F[4 + i, 2 * i : 2 * i + 2] += geo.H_P + geo.H_BT
         G_F[4 + i, 4] = psi[i]
     L_M = geo.L_MP + geo.L_MW
     G_u = np.zeros((N_VP, 6))
     # F_MBij = T_Mij / L_M - (L_MW / L_M) F_gMH cos(beta) (3.40)
     mb_torque = 1.0 / L_M
     mb_cos = -(geo.L_MW / L_M) * m.m_MH * g
-    G_u[0, 1] = m.m_V * g                                              # F_gV cos(beta)
+    G_u[0, 1] = m.m_V * g  # F_gV cos(beta)
     for i, m_B in enumerate((m.m_B1, m.m_B2)):
-        G_u[1 + i, 1] = m_B * g - 2.0 * mb_cos                         # F_gBi cos - F_MBi1 - F_MBi2
-        G_u[1 + i, 2 + 2 * i:4 + 2 * i] = -mb_torque
+        G_u[1 + i, 1] = m_B * g - 2.0 * mb_cos  # F_gBi cos - F_MBi1 - F_MBi2
+        G_u[1 + i, 2 + 2 * i : 4 + 2 * i] = -mb_torque
         sin_coefficient = psi[i] * m_L * g - geo.H_BT * m_B * g - (geo.H_P + geo.H_BT) * 2.0 * m.m_W * g
-        G_u[4 + i, 0] = sin_coefficient                                # (4.34): zero by construction
-        G_u[4 + i, 2 + 2 * i] = geo.L_MB * mb_torque                   # L_MB (F_MBi1 - F_MBi2)
+        G_u[4 + i, 0] = sin_coefficient  # (4.34): zero by construction
+        G_u[4 + i, 2 + 2 * i] = geo.L_MB * mb_torque  # L_MB (F_MBi1 - F_MBi2)
         G_u[4 + i, 3 + 2 * i] = -geo.L_MB * mb_torque
-    G_u[3, 0] = psi_V * m_L * g - geo.H_VT * m.m_V * g                 # body row: zero by construction
+    G_u[3, 0] = psi_V * m_L * g - geo.H_VT * m.m_V * g  # body row: zero by construction
     return M, K, C, G_F, G_u
 
 
@@ -85,7 +86,7 @@ def static_body_pitch(vp: VerticalPitch) -> float:
     """theta_V of the vertical/pitch model at rest on level track with zero torque: K q = G_u u0."""
     _, K, _, _, G_u = vp
     u0 = np.zeros(G_u.shape[1])
-    u0[1] = 1.0                       # cos(beta) = 1, sin(beta) = 0, no torque
+    u0[1] = 1.0  # cos(beta) = 1, sin(beta) = 0, no torque
     return float(np.linalg.solve(K, G_u @ u0)[3])
 
 

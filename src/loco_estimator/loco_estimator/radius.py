@@ -75,9 +75,11 @@ NEWTON_ITERATIONS = 8
 def calibration_adhesion_limit(params: LocoParameters, static_normal_forces: np.ndarray, max_creep: float) -> float:
     """The lowest level's adhesion coefficient at slip ratio max_creep (heaviest wheel, 40 m/s): below it every
     level creeps less than max_creep (light load)."""
-    wheel_load = 0.5 * float(np.max(static_normal_forces))           # (3.46a): Q = F_N / 2 per wheel
-    return min(float(curve.adhesion_coefficient_at(wheel_load, max_creep, CALIBRATION_SPEED_MPS))
-               for curve in curves(params).values())
+    wheel_load = 0.5 * float(np.max(static_normal_forces))  # (3.46a): Q = F_N / 2 per wheel
+    return min(
+        float(curve.adhesion_coefficient_at(wheel_load, max_creep, CALIBRATION_SPEED_MPS))
+        for curve in curves(params).values()
+    )
 
 
 class CreepModel:
@@ -131,8 +133,14 @@ def _creep_on_level(c: NDArray[np.float64], wheel_load: float, mu: float, veloci
 
 
 @kernel
-def creep_interval(constants: NDArray[np.float64], peak_mu: NDArray[np.float64], cap: float, wheel_load: float,
-                   mu: float, velocity: float) -> tuple[float, float]:
+def creep_interval(
+    constants: NDArray[np.float64],
+    peak_mu: NDArray[np.float64],
+    cap: float,
+    wheel_load: float,
+    mu: float,
+    velocity: float,
+) -> tuple[float, float]:
     """(lambda_lo, lambda_hi) over the levels that can carry |mu| (peak_mu >= |mu|: peaks with their margins),
     signed as mu; (nan, nan) if none can, (., inf) if one of them would need more than cap."""
     target = abs(mu)
@@ -152,16 +160,22 @@ def creep_interval(constants: NDArray[np.float64], peak_mu: NDArray[np.float64],
 
 
 # The calibration kernel's settings (WheelRadiusEstimator.settings) and state (.state).
-(C_MIN_SPEED, C_MAX_CREEP, C_BOUND, C_RATE_STEP, C_ALPHA, C_SLIP_ACCEL, C_HOLD, C_PERIOD,
- C_VELOCITY_MARGIN) = range(9)
+(C_MIN_SPEED, C_MAX_CREEP, C_BOUND, C_RATE_STEP, C_ALPHA, C_SLIP_ACCEL, C_HOLD, C_PERIOD, C_VELOCITY_MARGIN) = range(9)
 ST_HOLD, ST_PREVIOUS = 0, 1
 """state: [samples left in the slip hold-off, 1 if `previous` holds the last sample's surface velocities]."""
 
 
 @kernel
-def _slipping(settings: NDArray[np.float64], state: NDArray[np.float64], factors: NDArray[np.float64],
-              previous: NDArray[np.float64], velocity: float, acceleration: float, wheel: NDArray[np.float64],
-              cap: float) -> bool:
+def _slipping(
+    settings: NDArray[np.float64],
+    state: NDArray[np.float64],
+    factors: NDArray[np.float64],
+    previous: NDArray[np.float64],
+    velocity: float,
+    acceleration: float,
+    wheel: NDArray[np.float64],
+    cap: float,
+) -> bool:
     """The slip test of the module docstring on this sample; stores the surface velocities for the next one."""
     slip = False
     limit = (settings[C_BOUND] + cap) * velocity + settings[C_VELOCITY_MARGIN]
@@ -169,8 +183,10 @@ def _slipping(settings: NDArray[np.float64], state: NDArray[np.float64], factors
         surface = factors[a] * wheel[a]
         if abs(surface - velocity) > limit:
             slip = True
-        if state[ST_PREVIOUS] == 1.0 and \
-                abs((surface - previous[a]) / settings[C_PERIOD] - acceleration) > settings[C_SLIP_ACCEL]:
+        if (
+            state[ST_PREVIOUS] == 1.0
+            and abs((surface - previous[a]) / settings[C_PERIOD] - acceleration) > settings[C_SLIP_ACCEL]
+        ):
             slip = True
         previous[a] = surface
     state[ST_PREVIOUS] = 1.0
@@ -178,11 +194,24 @@ def _slipping(settings: NDArray[np.float64], state: NDArray[np.float64], factors
 
 
 @kernel
-def calibrate_kernel(constants: NDArray[np.float64], feasible_peak: NDArray[np.float64], speeds: NDArray[np.float64],
-                     caps: NDArray[np.float64], settings: NDArray[np.float64], state: NDArray[np.float64],
-                     factors: NDArray[np.float64], means: NDArray[np.float64], counts: NDArray[np.float64],
-                     previous: NDArray[np.float64], velocity: float, acceleration: float, wheel: NDArray[np.float64],
-                     normal: NDArray[np.float64], mu: NDArray[np.float64], status: int) -> int:
+def calibrate_kernel(
+    constants: NDArray[np.float64],
+    feasible_peak: NDArray[np.float64],
+    speeds: NDArray[np.float64],
+    caps: NDArray[np.float64],
+    settings: NDArray[np.float64],
+    state: NDArray[np.float64],
+    factors: NDArray[np.float64],
+    means: NDArray[np.float64],
+    counts: NDArray[np.float64],
+    previous: NDArray[np.float64],
+    velocity: float,
+    acceleration: float,
+    wheel: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    mu: NDArray[np.float64],
+    status: int,
+) -> int:
     """One calibration sample (module docstring). Returns a bit per axle that learned from it."""
     if status != 0 or velocity < settings[C_MIN_SPEED]:
         state[ST_PREVIOUS] = 0.0
@@ -201,9 +230,9 @@ def calibrate_kernel(constants: NDArray[np.float64], feasible_peak: NDArray[np.f
         if not wheel[a] > 0.0:
             continue
         lo, hi = creep_interval(constants, feasible_peak, cap, 0.5 * normal[a], mu[a], velocity)
-        if not hi - lo <= settings[C_MAX_CREEP]:              # also nan and inf
+        if not hi - lo <= settings[C_MAX_CREEP]:  # also nan and inf
             continue
-        rho = velocity * (1.0 + 0.5 * (lo + hi)) / wheel[a]   # (4.59) with the interval's midpoint
+        rho = velocity * (1.0 + 0.5 * (lo + hi)) / wheel[a]  # (4.59) with the interval's midpoint
         if abs(rho - 1.0) > bound:
             continue
         counts[a] += 1.0
@@ -220,10 +249,23 @@ class WheelRadiusEstimator:
     `factors` is updated in place (the estimator's step kernel reads it).
     """
 
-    def __init__(self, initial: tuple[float, ...], dt: float, creep: CreepModel, *, time_constant_s: float,
-                 min_speed_mps: float, max_creep: float, bound: float, rate_limit_per_s: float,
-                 sample_period_s: float, slip_acceleration_mps2: float, slip_hold_s: float, mu_margin: float,
-                 velocity_margin_mps: float):
+    def __init__(
+        self,
+        initial: tuple[float, ...],
+        dt: float,
+        creep: CreepModel,
+        *,
+        time_constant_s: float,
+        min_speed_mps: float,
+        max_creep: float,
+        bound: float,
+        rate_limit_per_s: float,
+        sample_period_s: float,
+        slip_acceleration_mps2: float,
+        slip_hold_s: float,
+        mu_margin: float,
+        velocity_margin_mps: float,
+    ):
         if len(initial) != 4 or not all(math.isfinite(x) and x > 0.0 for x in initial):
             raise ValueError(f"wheel radius factors: expected 4 finite numbers > 0, got {initial!r}")
         if not time_constant_s > 0.0:
@@ -233,10 +275,19 @@ class WheelRadiusEstimator:
         self.creep = creep
         self.feasible_peak = creep.peak_mu * (1.0 + bound) + mu_margin
         """A level can carry |mu_hat| if its peak is above it, allowing the factor bound's and mu_margin's errors."""
-        self.settings = np.array([min_speed_mps, max_creep, bound,
-                                  rate_limit_per_s * period, 1.0 - math.exp(-period / time_constant_s),
-                                  slip_acceleration_mps2, math.ceil(slip_hold_s / period - 1e-9), period,
-                                  velocity_margin_mps])
+        self.settings = np.array(
+            [
+                min_speed_mps,
+                max_creep,
+                bound,
+                rate_limit_per_s * period,
+                1.0 - math.exp(-period / time_constant_s),
+                slip_acceleration_mps2,
+                math.ceil(slip_hold_s / period - 1e-9),
+                period,
+                velocity_margin_mps,
+            ]
+        )
         self.initial = np.asarray(initial, dtype=float)
         self.prior_samples = 0.0 if np.all(self.initial == 1.0) else time_constant_s / period
         self.factors = self.initial.copy()
@@ -245,7 +296,7 @@ class WheelRadiusEstimator:
         self.state = np.zeros(2)
         self.previous = np.zeros(4)
         self._countdown = self.every
-        self.update(0.0, 0.0, np.ones(4), np.ones(4), np.zeros(4), 1)    # compile (or load) the kernel
+        self.update(0.0, 0.0, np.ones(4), np.ones(4), np.zeros(4), 1)  # compile (or load) the kernel
         self.reset()
 
     @property
@@ -260,15 +311,36 @@ class WheelRadiusEstimator:
         self.state[:] = 0.0
         self._countdown = self.every
 
-    def update(self, velocity: float, acceleration: float, wheel_velocity: np.ndarray, normal_force: np.ndarray,
-               mu: np.ndarray, status: int) -> int:
+    def update(
+        self,
+        velocity: float,
+        acceleration: float,
+        wheel_velocity: np.ndarray,
+        normal_force: np.ndarray,
+        mu: np.ndarray,
+        status: int,
+    ) -> int:
         """One PCC period: nominal-radius wheel surface velocities, normal forces and the (corrected) adhesion
         coefficients. Every `every`-th call is a calibration sample; returns its bit per axle that learned."""
         self._countdown -= 1
         if self._countdown > 0:
             return 0
         self._countdown = self.every
-        return calibrate_kernel(self.creep.constants, self.feasible_peak, self.creep.speeds, self.creep.creep_cap,
-                                self.settings, self.state, self.factors,
-                                self.means, self.samples, self.previous, velocity, acceleration, wheel_velocity,
-                                normal_force, mu, status)
+        return calibrate_kernel(
+            self.creep.constants,
+            self.feasible_peak,
+            self.creep.speeds,
+            self.creep.creep_cap,
+            self.settings,
+            self.state,
+            self.factors,
+            self.means,
+            self.samples,
+            self.previous,
+            velocity,
+            acceleration,
+            wheel_velocity,
+            normal_force,
+            mu,
+            status,
+        )

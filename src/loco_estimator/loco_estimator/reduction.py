@@ -89,8 +89,9 @@ def minimal_realisation(params: LocoParameters) -> tuple[np.ndarray, np.ndarray,
     return A[:order, :order].copy(), B[:order, :m].copy(), C[:p, :order].copy()
 
 
-def separate_integrator(A: np.ndarray, B: np.ndarray, C: np.ndarray,
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def separate_integrator(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(4.6)-(4.9): block-diagonalise A into the stable part and the integrator.
 
     Returns (A11, A22, B1, B2, C1, C2) of Abar = V Q A Q^T V^-1, Bbar = V Q B, Cbar = C Q^T V^-1.
@@ -108,8 +109,14 @@ def separate_integrator(A: np.ndarray, B: np.ndarray, C: np.ndarray,
     A_bar = V @ T @ V_inv
     B_bar = V @ Q @ B
     C_bar = C @ Q.T @ V_inv
-    return (A_bar[:n_stable, :n_stable], A_bar[n_stable:, n_stable:], B_bar[:n_stable], B_bar[n_stable:],
-            C_bar[:, :n_stable], C_bar[:, n_stable:])
+    return (
+        A_bar[:n_stable, :n_stable],
+        A_bar[n_stable:, n_stable:],
+        B_bar[:n_stable],
+        B_bar[n_stable:],
+        C_bar[:, :n_stable],
+        C_bar[:, n_stable:],
+    )
 
 
 def gramians(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -125,16 +132,17 @@ def hankel_singular_values(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.nd
     return np.sort(np.sqrt(np.abs(np.linalg.eigvals(Wc @ Wo))))[::-1]
 
 
-def balanced_truncation(A: np.ndarray, B: np.ndarray, C: np.ndarray, order: int,
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def balanced_truncation(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, order: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Square-root balanced truncation (4.11); returns (A_r, B_r, C_r, hsv)."""
     Wc, Wo = gramians(A, B, C)
     Lc = _psd_factor(Wc)
     Lo = _psd_factor(Wo)
     U, s, Vt = np.linalg.svd(Lo.T @ Lc)
     S = np.diag(s[:order] ** -0.5)
-    T_left = S @ U[:, :order].T @ Lo.T     # z = T_left x
-    T_right = Lc @ Vt[:order].T @ S        # x ~ T_right z
+    T_left = S @ U[:, :order].T @ Lo.T  # z = T_left x
+    T_right = Lc @ Vt[:order].T @ S  # x ~ T_right z
     return T_left @ A @ T_right, T_left @ B, C @ T_right, s
 
 
@@ -159,15 +167,31 @@ def reduce_wheelset(params: LocoParameters) -> ReducedWheelset:
     B_red = np.vstack([B_int, B2])
     C_red = np.hstack([C_int, C2])
     r = params.geometry.r  # r_L = r_R = r
-    A_estFa = 0.5 * (-r * B_red[:, 0] - r * B_red[:, 1])          # (4.15a)
+    A_estFa = 0.5 * (-r * B_red[:, 0] - r * B_red[:, 1])  # (4.15a)
     A_est = np.zeros((n + 1, n + 1))
     A_est[:n, :n] = A_red
     A_est[:n, n] = A_estFa
-    B_est = np.concatenate([B_red[:, 3], [0.0]])[:, None]           # (4.15b)
-    C_est = np.concatenate([C_red[0], [0.0]])[None, :]              # (4.15c)
-    return ReducedWheelset(A_min=A_min, B_min=B_min, C_min=C_min, A11=A11, B1=B1, C1=C1,
-                           A_int=A_int, B_int=B_int, C_int=C_int, A_red=A_red, B_red=B_red, C_red=C_red,
-                           A_est=A_est, B_est=B_est, C_est=C_est, A_estFa=A_estFa, hsv=hsv)
+    B_est = np.concatenate([B_red[:, 3], [0.0]])[:, None]  # (4.15b)
+    C_est = np.concatenate([C_red[0], [0.0]])[None, :]  # (4.15c)
+    return ReducedWheelset(
+        A_min=A_min,
+        B_min=B_min,
+        C_min=C_min,
+        A11=A11,
+        B1=B1,
+        C1=C1,
+        A_int=A_int,
+        B_int=B_int,
+        C_int=C_int,
+        A_red=A_red,
+        B_red=B_red,
+        C_red=C_red,
+        A_est=A_est,
+        B_est=B_est,
+        C_est=C_est,
+        A_estFa=A_estFa,
+        hsv=hsv,
+    )
 
 
 def frequency_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, omega: np.ndarray) -> np.ndarray:
@@ -186,8 +210,7 @@ def hinf_norm(A: np.ndarray, B: np.ndarray, C: np.ndarray, *, n_grid: int = 4000
     """
     eig = np.linalg.eigvals(A)
     w_max = 100.0 * float(np.max(np.abs(eig)))
-    grid = np.concatenate([np.logspace(np.log10(w_max) - 5.0, np.log10(w_max), n_grid),
-                           np.abs(eig.imag), [0.0]])
+    grid = np.concatenate([np.logspace(np.log10(w_max) - 5.0, np.log10(w_max), n_grid), np.abs(eig.imag), [0.0]])
     grid = np.unique(grid)
 
     def gain(w: float) -> float:
@@ -235,11 +258,13 @@ def bode_data(model: ReducedWheelset, frequency_hz: np.ndarray | None = None) ->
     w = 2.0 * np.pi * np.asarray(frequency_hz, dtype=float)
     g_min = frequency_response(model.A_min, model.B_min[:, 3:4], model.C_min[0:1], w)[:, 0, 0]
     g_red = frequency_response(model.A_red, model.B_red[:, 3:4], model.C_red[0:1], w)[:, 0, 0]
-    return BodeData(frequency_hz=np.asarray(frequency_hz, dtype=float),
-                    magnitude_db_min=20.0 * np.log10(np.abs(g_min)),
-                    phase_deg_min=np.degrees(np.unwrap(np.angle(g_min))),
-                    magnitude_db_red=20.0 * np.log10(np.abs(g_red)),
-                    phase_deg_red=np.degrees(np.unwrap(np.angle(g_red))))
+    return BodeData(
+        frequency_hz=np.asarray(frequency_hz, dtype=float),
+        magnitude_db_min=20.0 * np.log10(np.abs(g_min)),
+        phase_deg_min=np.degrees(np.unwrap(np.angle(g_min))),
+        magnitude_db_red=20.0 * np.log10(np.abs(g_red)),
+        phase_deg_red=np.degrees(np.unwrap(np.angle(g_red))),
+    )
 
 
 def plot_bode(model: ReducedWheelset, path: Path | str) -> Path:

@@ -67,7 +67,7 @@ class InputSync:
         return (stamp_ns // self.period_ns) % self.radar_every == 0
 
     def _radar_for(self, stamp_ns: int) -> Any:
-        for stamp, sample in reversed(self._radar):      # newest sample not after the frame
+        for stamp, sample in reversed(self._radar):  # newest sample not after the frame
             if stamp <= stamp_ns:
                 return sample
         return None

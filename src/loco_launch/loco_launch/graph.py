@@ -59,9 +59,9 @@ PCC_SIDE = "pcc side"
 """The node that stands in for the PCC in a composition: loco_sim (SIL) or loco_pcc_bridge (HIL)."""
 RECORDER = "loco_recorder"
 COMPOSITIONS = {
-    "none": (),                                             # one process per node
+    "none": (),  # one process per node
     "all": ("loco_slip_control", "loco_estimator", PCC_SIDE),
-    "all+recorder": (RECORDER, "loco_slip_control", "loco_estimator", PCC_SIDE),   # one process for the graph
+    "all+recorder": (RECORDER, "loco_slip_control", "loco_estimator", PCC_SIDE),  # one process for the graph
 }
 REALTIME_COMPOSE = "all+recorder"
 """The layout of `--mode realtime` without --compose: the whole graph in one process (sim or bridge,
@@ -78,8 +78,13 @@ STOP_ORDER = ("loco_recorder", "loco_slip_control", "loco_estimator", CONTAINER,
 HIL_STOP_ORDER = (BRIDGE, CONTAINER, "loco_recorder", "loco_slip_control", "loco_estimator", EMULATOR)
 """HIL: the bridge (or the container that holds it) first, so it answers the PCC at once, and the recorder
 after it, so the bag holds the bridge's last frames, commands and /diagnostics."""
-EMULATOR_OPTIONS = {"fallback_periods": "--fallback-periods", "fallback_ramp_s": "--fallback-ramp-s",
-                    "fault": "--fault", "fault_start_s": "--fault-start-s", "fault_end_s": "--fault-end-s"}
+EMULATOR_OPTIONS = {
+    "fallback_periods": "--fallback-periods",
+    "fallback_ramp_s": "--fallback-ramp-s",
+    "fault": "--fault",
+    "fault_start_s": "--fault-start-s",
+    "fault_end_s": "--fault-end-s",
+}
 """sim_params the emulator takes too (as its command-line options): the PCC policy and the fault switch."""
 SIGINT_TIMEOUT_S = 10.0
 SIGTERM_TIMEOUT_S = 5.0
@@ -109,8 +114,9 @@ class NodeProcess:
 
     def start(self, env: dict[str, str]) -> None:
         with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:
-            self.process = subprocess.Popen(self.argv, stdout=out, stderr=err, env=env, cwd=ROOT,
-                                            start_new_session=True)
+            self.process = subprocess.Popen(
+                self.argv, stdout=out, stderr=err, env=env, cwd=ROOT, start_new_session=True
+            )
 
     def poll(self) -> int | None:
         if self.process is not None and self.returncode is None:
@@ -123,7 +129,7 @@ class NodeProcess:
             for line in self.out_path.read_text(errors="replace").splitlines():
                 if line.startswith(GRAPH_LINE_PREFIX):
                     try:
-                        lines.append(json.loads(line[len(GRAPH_LINE_PREFIX):]))
+                        lines.append(json.loads(line[len(GRAPH_LINE_PREFIX) :]))
                     except json.JSONDecodeError:
                         pass
         return lines
@@ -132,7 +138,7 @@ class NodeProcess:
         if not self.err_path.exists():
             return ""
         lines = [ln.strip() for ln in self.err_path.read_text(errors="replace").splitlines() if ln.strip()]
-        errors = [ln for ln in lines if ": error: " in ln]     # `<node>: error: <reason>` (loco_ros.node_helpers.fatal)
+        errors = [ln for ln in lines if ": error: " in ln]  # `<node>: error: <reason>` (loco_ros.node_helpers.fatal)
         return (errors or lines or [""])[-1]
 
     def stop(self) -> int | None:
@@ -140,8 +146,11 @@ class NodeProcess:
         if self.process is None or self.poll() is not None:
             return self.returncode
         self.stopped_by_us = True
-        for sig, timeout in ((signal.SIGINT, SIGINT_TIMEOUT_S), (signal.SIGTERM, SIGTERM_TIMEOUT_S),
-                             (signal.SIGKILL, SIGTERM_TIMEOUT_S)):
+        for sig, timeout in (
+            (signal.SIGINT, SIGINT_TIMEOUT_S),
+            (signal.SIGTERM, SIGTERM_TIMEOUT_S),
+            (signal.SIGKILL, SIGTERM_TIMEOUT_S),
+        ):
             try:
                 self.process.send_signal(sig)
             except ProcessLookupError:
@@ -225,37 +234,52 @@ class Graph:
         c = self.config
         py = sys.executable
         sync = "stamp" if c.mode == "lockstep" and not c.hil else "latest"
-        sim_time = {"use_sim_time": False} if c.hil else {}       # against a PCC there is no /clock
+        sim_time = {"use_sim_time": False} if c.hil else {}  # against a PCC there is no /clock
         est = {"sync": sync, "wait_for_subscribers": 2 if c.record else 1, **sim_time, **c.estimator_params}
         ctl = {"wait_for_subscribers": 2 if c.record else 1, **sim_time, **c.controller_params}
         nodes = {
-            "loco_slip_control": ("loco_slip_control.node", "ControllerNode", ["--params-file",
-                                  str(CONFIG_DIR / "loco_slip_control.yaml"), *_param_args(ctl)]),
+            "loco_slip_control": (
+                "loco_slip_control.node",
+                "ControllerNode",
+                ["--params-file", str(CONFIG_DIR / "loco_slip_control.yaml"), *_param_args(ctl)],
+            )
         }
         if self.estimating:
-            nodes["loco_estimator"] = ("loco_estimator.node", "EstimatorNode", ["--params-file",
-                                       str(CONFIG_DIR / "loco_estimator.yaml"), *_param_args(est)])
+            nodes["loco_estimator"] = (
+                "loco_estimator.node",
+                "EstimatorNode",
+                ["--params-file", str(CONFIG_DIR / "loco_estimator.yaml"), *_param_args(est)],
+            )
         if c.hil:
-            nodes[BRIDGE] = ("loco_pcc_bridge.node", "BridgeNode", ["--params-file",
-                             str(CONFIG_DIR / "loco_pcc_bridge.yaml"), *_param_args(self._bridge_params())])
+            nodes[BRIDGE] = (
+                "loco_pcc_bridge.node",
+                "BridgeNode",
+                ["--params-file", str(CONFIG_DIR / "loco_pcc_bridge.yaml"), *_param_args(self._bridge_params())],
+            )
         else:
             sim = {"timing_mode": c.mode, "wait_for_subscribers": self._feedback_readers()}
             if c.replay is not None:
                 sim["replay_bag"] = str(c.replay.resolve())
             elif c.scenario is not None:
                 sim["scenario"] = str(c.scenario.resolve())
-                sim["truth_bag"] = str((c.out / TRUTH_BAG).resolve())     # off the DDS path (loco_sim.truth_log)
+                sim["truth_bag"] = str((c.out / TRUTH_BAG).resolve())  # off the DDS path (loco_sim.truth_log)
             sim.update(c.sim_params)
-            nodes["loco_sim"] = ("loco_sim.node", "SimNode", ["--params-file", str(CONFIG_DIR / "loco_sim.yaml"),
-                                 *_param_args(sim)])
+            nodes["loco_sim"] = (
+                "loco_sim.node",
+                "SimNode",
+                ["--params-file", str(CONFIG_DIR / "loco_sim.yaml"), *_param_args(sim)],
+            )
         argv: dict[str, list[str]] = {}
         recorder_args = ["-p", f"use_sim_time:={'false' if c.hil else 'true'}"]
         if c.record:
             nodes[RECORDER] = ("loco_ros.recorder", "RecorderNode", ["-p", f"out:={self.bag}", *recorder_args])
         pcc_side = BRIDGE if c.hil else "loco_sim"
-        composed = [pcc_side if name == PCC_SIDE else name for name in COMPOSITIONS[c.compose]
-                    if name in nodes or name == PCC_SIDE]
-        if c.record and RECORDER not in composed:        # first: it subscribes before anything is published
+        composed = [
+            pcc_side if name == PCC_SIDE else name
+            for name in COMPOSITIONS[c.compose]
+            if name in nodes or name == PCC_SIDE
+        ]
+        if c.record and RECORDER not in composed:  # first: it subscribes before anything is published
             argv[RECORDER] = [py, "-m", "loco_ros.recorder", "--out", str(self.bag), "--ros-args", *recorder_args]
         if composed:
             container = [py, "-m", "loco_ros.container"]
@@ -288,7 +312,7 @@ class Graph:
             if c.replay is not None:
                 from loco_bag.bag import read_bag
 
-                return scenario_from_text(read_bag(c.replay, ("scenario",)).scenario_text(), f"{c.replay} (scenario)")
+                return scenario_from_text(read_bag(c.replay, ("scenario",)).scenario_text, f"{c.replay} (scenario)")
             return load_scenario(c.scenario) if c.scenario is not None else None
         except LocoError:
             return None
@@ -299,12 +323,20 @@ class Graph:
 
     def _bridge_params(self) -> dict[str, Any]:
         c = self.config
-        params: dict[str, Any] = {"autostart": True, "wait_for_subscribers": self._feedback_readers(),
-                                  "scenario_file": str(c.scenario.resolve())}
+        params: dict[str, Any] = {
+            "autostart": True,
+            "wait_for_subscribers": self._feedback_readers(),
+            "scenario_file": str(c.scenario.resolve()),
+        }
         if c.pcc == "emulator":
             self.bridge_port, self.emulator_port = free_udp_ports(2)
-            params.update(local_address="127.0.0.1", local_port=self.bridge_port, pcc_address="127.0.0.1",
-                          pcc_port=self.emulator_port, pcc_source_port=self.emulator_port)
+            params.update(
+                local_address="127.0.0.1",
+                local_port=self.bridge_port,
+                pcc_address="127.0.0.1",
+                pcc_port=self.emulator_port,
+                pcc_source_port=self.emulator_port,
+            )
         else:
             params["pcc_address"], params["pcc_port"] = pcc_endpoint(c.pcc)
         return {**params, **c.bridge_params}
@@ -319,9 +351,19 @@ class Graph:
 
     def _emulator_argv(self) -> list[str]:
         c = self.config
-        return [sys.executable, "-m", "loco_sim.pcc_emulator", str(c.scenario.resolve()),
-                "--bridge", f"127.0.0.1:{self.bridge_port}", "--listen", f"127.0.0.1:{self.emulator_port}",
-                "--out", str(c.out), *self._emulator_options()]
+        return [
+            sys.executable,
+            "-m",
+            "loco_sim.pcc_emulator",
+            str(c.scenario.resolve()),
+            "--bridge",
+            f"127.0.0.1:{self.bridge_port}",
+            "--listen",
+            f"127.0.0.1:{self.emulator_port}",
+            "--out",
+            str(c.out),
+            *self._emulator_options(),
+        ]
 
     def __enter__(self) -> "Graph":
         from domain_coordinator import domain_id
@@ -330,18 +372,21 @@ class Graph:
         if c.hil and (c.scenario is None or c.replay is not None):
             raise GraphError("--pcc needs a SCENARIO file (the train/run configuration) and no --replay")
         if c.pcc == "emulator":
-            self._emulator_options()               # bad options fail before any process starts
+            self._emulator_options()  # bad options fail before any process starts
         elif c.hil:
             pcc_endpoint(c.pcc)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.domain_id = self._stack.enter_context(domain_id(selector=_PidSelector()))
         from loco_launch.live import write_graph_info
 
-        write_graph_info(self.log_dir, self.domain_id)       # for `loco topic ... --run DIR`
+        write_graph_info(self.log_dir, self.domain_id)  # for `loco topic ... --run DIR`
         env = dict(os.environ)
-        env.update(ROS_DOMAIN_ID=str(self.domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                   RMW_IMPLEMENTATION=env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
-                   PYTHONUNBUFFERED="1")
+        env.update(
+            ROS_DOMAIN_ID=str(self.domain_id),
+            ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+            RMW_IMPLEMENTATION=env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
+            PYTHONUNBUFFERED="1",
+        )
         env.pop("ROS_LOCALHOST_ONLY", None)
         self.env = env
         self._stack.callback(self.stop)
@@ -401,8 +446,7 @@ class Graph:
         return None
 
     def failed(self, *, ignore: tuple[str, ...] = ()) -> list[NodeProcess]:
-        return [n for n in self.nodes.values()
-                if n.name not in ignore and n.poll() is not None and not n.stopped_by_us]
+        return [n for n in self.nodes.values() if n.name not in ignore and n.poll() is not None and not n.stopped_by_us]
 
     def wait_finished(self, timeout_s: float, *, ignore: tuple[str, ...] = ()) -> dict[str, Any]:
         """Wait until the sim reports the end of the run (HIL: the emulator has exited, or the scenario's
@@ -420,9 +464,13 @@ class Graph:
         duration = load_scenario(c.scenario).duration_s
         start = time.monotonic()
         try:
-            self._wait(lambda: True if time.monotonic() >= start + duration else None, duration + 1.0,
-                       "the run did not end", ignore)
-        except KeyboardInterrupt:               # Ctrl-C ends a run against a real PCC early; the bag is kept
+            self._wait(
+                lambda: True if time.monotonic() >= start + duration else None,
+                duration + 1.0,
+                "the run did not end",
+                ignore,
+            )
+        except KeyboardInterrupt:  # Ctrl-C ends a run against a real PCC early; the bag is kept
             duration = time.monotonic() - start
         return {"pcc": c.pcc, "duration_s": duration}
 
@@ -430,8 +478,11 @@ class Graph:
         code = node.poll()
         line = node.last_stderr_line() or "(no stderr)"
         records = node.name == RECORDER or any(arg.startswith("loco_ros.recorder:") for arg in node.argv)
-        hint = (f"; the bag up to the recorder's last flush: `loco bag reindex {self.bag}` (or `loco report`)"
-                if records and self.bag.exists() else "")
+        hint = (
+            f"; the bag up to the recorder's last flush: `loco bag reindex {self.bag}` (or `loco report`)"
+            if records and self.bag.exists()
+            else ""
+        )
         return f"{node.name} exited with code {code}: {line}{hint}"
 
     def stop(self) -> dict[str, int | None]:
@@ -486,8 +537,15 @@ def run_graph(config: GraphConfig, *, timeout_s: float | None = None, status: bo
         bad = [n for n in graph.nodes.values() if codes.get(n.name) not in (0,)]
         if bad:
             raise GraphError(graph.describe_failure(bad[0]))
-    return {"domain_id": graph.domain_id, "compose": config.compose, "pcc": config.pcc,
-            "wall_s": time.perf_counter() - started, "sim": finished, "nodes": summaries, "exit_codes": codes}
+    return {
+        "domain_id": graph.domain_id,
+        "compose": config.compose,
+        "pcc": config.pcc,
+        "wall_s": time.perf_counter() - started,
+        "sim": finished,
+        "nodes": summaries,
+        "exit_codes": codes,
+    }
 
 
 def _status_line(config: GraphConfig, graph: Graph):
@@ -510,4 +568,4 @@ def _default_timeout(config: GraphConfig) -> float:
         from loco_core.scenario import load_scenario
 
         periods = load_scenario(config.scenario).periods
-    return 60.0 + periods / 100.0      # start-up (core builds) + at least 100 periods/s (HIL: real time)
+    return 60.0 + periods / 100.0  # start-up (core builds) + at least 100 periods/s (HIL: real time)

@@ -51,8 +51,10 @@ def run_domain(run_dir: Path) -> int:
     except (ValueError, KeyError, TypeError) as error:
         raise LiveError(f"{path}: unreadable ({error})") from None
     if not _alive(pid):
-        raise LiveError(f"{run_dir}: its `loco run` (pid {pid}, ROS domain {domain_id}) has finished; "
-                        f"its recording is in {Path(run_dir) / 'bag'} (`loco bag info`)")
+        raise LiveError(
+            f"{run_dir}: its `loco run` (pid {pid}, ROS domain {domain_id}) has finished; "
+            f"its recording is in {Path(run_dir) / 'bag'} (`loco bag info`)"
+        )
     return domain_id
 
 
@@ -87,15 +89,18 @@ def wait_until_running(live: "LiveGraph", timeout_s: float) -> None:
         if values.get("published", "0") not in ("", "0"):
             seen.append(True)
 
-    subscriptions = [live.subscribe("/sim/status", "loco_msgs/msg/SimStatus", on_status, qos=stream_qos(1)),
-                     live.subscribe("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", on_diagnostics,
-                                    qos=stream_qos(1))]
+    subscriptions = [
+        live.subscribe("/sim/status", "loco_msgs/msg/SimStatus", on_status, qos=stream_qos(1)),
+        live.subscribe("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", on_diagnostics, qos=stream_qos(1)),
+    ]
     deadline = time.monotonic() + timeout_s
     try:
         while not seen:
             if time.monotonic() >= deadline:
-                raise LiveError(f"the graph on ROS domain {live.domain_id} has not begun its run within "
-                                f"{timeout_s:g} s (no sim/status, no /diagnostics with samples)")
+                raise LiveError(
+                    f"the graph on ROS domain {live.domain_id} has not begun its run within "
+                    f"{timeout_s:g} s (no sim/status, no /diagnostics with samples)"
+                )
             live.spin_for(0.1)
     finally:
         for subscription in subscriptions:
@@ -105,8 +110,12 @@ def wait_until_running(live: "LiveGraph", timeout_s: float) -> None:
 def stream_qos(depth: int):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.VOLATILE)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
 
 
 def reader_qos(topic: str, depth: int):
@@ -133,8 +142,9 @@ class LiveGraph:
         self.domain_id = check_domain(domain_id)
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(f"{name}_{os.getpid()}", context=self.context, enable_rosout=False,
-                                      start_parameter_services=False)
+        self.node = rclpy.create_node(
+            f"{name}_{os.getpid()}", context=self.context, enable_rosout=False, start_parameter_services=False
+        )
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
@@ -246,8 +256,9 @@ class GraphStatus:
         try:
             with LiveGraph(domain_id, "loco_status") as live:
                 if self.hil:
-                    first = live.subscribe("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", _taken_by_hand,
-                                           qos=stream_qos(10))
+                    first = live.subscribe(
+                        "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", _taken_by_hand, qos=stream_qos(10)
+                    )
                     readers = [(first, self._on_diagnostics)]
                 else:
                     first = live.subscribe("sim/status", "loco_msgs/msg/SimStatus", _taken_by_hand, qos=stream_qos(100))
@@ -259,14 +270,15 @@ class GraphStatus:
                     for reader, handle in readers:
                         live.take_all(reader, handle)
                     if self.read_estimate and estimate is None and self._last_period is not None:
-                        estimate = live.subscribe("estimate", "loco_msgs/msg/AdhesionEstimate", _taken_by_hand,
-                                                  qos=stream_qos(1))
+                        estimate = live.subscribe(
+                            "estimate", "loco_msgs/msg/AdhesionEstimate", _taken_by_hand, qos=stream_qos(1)
+                        )
                         readers.append((estimate, self._on_estimate))
                     self._draw()
-                for reader, handle in readers:          # the end of the run, for the line's final state
+                for reader, handle in readers:  # the end of the run, for the line's final state
                     live.take_all(reader, handle)
                 self._draw()
-        except Exception as error:              # the status line is a view: the run goes on without it
+        except Exception as error:  # the status line is a view: the run goes on without it
             self.error = f"status line stopped: {error}"
 
     def _on_status(self, data: bytes, info: dict) -> None:
@@ -296,7 +308,7 @@ class GraphStatus:
             published = int(self.link.get("published", "0"))
         except ValueError:
             return
-        if published:                        # the PCC's time, from the newest sample, since the first one
+        if published:  # the PCC's time, from the newest sample, since the first one
             stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             self._first_stamp_ns = self._first_stamp_ns or stamp
             self.sim_time_s = (stamp - self._first_stamp_ns) * 1e-9

@@ -37,10 +37,13 @@ def _entries(venv: Path) -> tuple[list[tuple[str, str]], dict[str, str]]:
     # One BLAS thread: the cores are single-threaded by design, and a multi-threaded BLAS splits
     # the integrator's start-up products (expm) by thread count, which moves results in the last
     # bits: a sweep's Dask workers (one thread each) would then not reproduce `loco offline`.
-    values = {"VIRTUAL_ENV": str(venv), "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
-              "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-              "FASTRTPS_DEFAULT_PROFILES_FILE": str(ROOT / "config" / "fastdds.xml"),
-              **{name: "1" for name in BLAS_THREAD_VARIABLES}}
+    values = {
+        "VIRTUAL_ENV": str(venv),
+        "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "FASTRTPS_DEFAULT_PROFILES_FILE": str(ROOT / "config" / "fastdds.xml"),
+        **{name: "1" for name in BLAS_THREAD_VARIABLES},
+    }
     return prepend, values
 
 
@@ -68,7 +71,7 @@ def ensure() -> None:
     if env == dict(os.environ) or os.environ.get(GUARD):
         return
     if not (INSTALL / "lib").is_dir():
-        return     # loco_msgs not built: the commands that need it say so themselves
+        return  # loco_msgs not built: the commands that need it say so themselves
     env[GUARD] = "1"
     os.execve(sys.executable, [sys.executable, "-m", "loco_cli.main", *sys.argv[1:]], env)
 

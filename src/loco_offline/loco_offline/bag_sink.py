@@ -28,7 +28,8 @@ from loco_bag.cdr import wire_types
 from loco_bag.cdr_columns import RecordLayout, stamp_columns
 
 CHUNK_PERIODS = 1000
-"""Periods serialised together: large enough that the per-topic work is vectorised, small enough to be nothing in memory."""
+"""Periods serialised together: large enough that the per-topic work is vectorised, small enough to be nothing in
+memory."""
 
 _TRUTH_INTS = ("adhesion_level", "sim_flags")
 _COMMAND_INTS = (("detected_adhesion_level", "detected_level"), ("mode", "mode"), ("fault_flags", "fault_flags"))
@@ -45,16 +46,20 @@ def _ints(objects: Sequence[Any], name: str) -> list[int]:
 class BagSink:
     """Streams an OfflineLoop's periods into the bag at `path`; use as a context manager around the run."""
 
-    def __init__(self, path: Path | str, scenario_text: str, *, chunk_periods: int = CHUNK_PERIODS,
-                 background: bool = True):
+    def __init__(
+        self, path: Path | str, scenario_text: str, *, chunk_periods: int = CHUNK_PERIODS, background: bool = True
+    ):
         """`background`: write in a forked process (where the platform forks); else in this one."""
         self.path = Path(path)
         if self.path.exists():
             raise BagError(f"{self.path}: already exists (choose a new --out directory)")
         self.scenario_text = scenario_text
         self.chunk_periods = chunk_periods
-        self.background = (background and "fork" in multiprocessing.get_all_start_methods()
-                           and not multiprocessing.current_process().daemon)      # a daemon may not fork
+        self.background = (
+            background
+            and "fork" in multiprocessing.get_all_start_methods()
+            and not multiprocessing.current_process().daemon
+        )  # a daemon may not fork
         self._pending: list[tuple[Measurements, Any, Sequence[Estimate], TorqueCommand]] = []
         self._notches: list[tuple[int, int]] = []
         self._started = False
@@ -66,7 +71,8 @@ class BagSink:
         if self.background:
             here, there = multiprocessing.Pipe()
             self._writer = multiprocessing.get_context("fork").Process(
-                target=_writer_process, args=(self.path, there), name="loco-bag-writer", daemon=True)
+                target=_writer_process, args=(self.path, there), name="loco-bag-writer", daemon=True
+            )
             self._writer.start()
             there.close()
             self._pipe = here
@@ -106,14 +112,15 @@ class BagSink:
         t = wire_types
         noise, g = scenario.noise, params.environment.g
         self.g = g
-        self.radar_variance = noise.radar_speed_mps ** 2
+        self.radar_variance = noise.radar_speed_mps**2
         self.topics = [("estimate" if i == 0 else f"estimate/{name}", name) for i, name in enumerate(estimator_names)]
         sample = Measurements(stamp_ns=0, motor_velocity=np.zeros(4), motor_torque=np.zeros(4))
         self.layouts = {
             "motor_feedback": RecordLayout.of(m.motor_feedback_msg(t, sample)),
             "radar/ground_speed": RecordLayout.of(m.radar_msg(t, 0.0, 0, 0.0)),
-            "imu": RecordLayout.of(m.imu_msg(t, sample, g, noise.pitch_rad ** 2, noise.pitch_rate_radps ** 2,
-                                             noise.acceleration_mps2 ** 2)),
+            "imu": RecordLayout.of(
+                m.imu_msg(t, sample, g, noise.pitch_rad**2, noise.pitch_rate_radps**2, noise.acceleration_mps2**2)
+            ),
             "torque_command": RecordLayout.of(m.torque_command_msg(t, TorqueCommand(stamp_ns=0))),
             "sim/ground_truth": RecordLayout.of(m.ground_truth_msg(t, _Zero())),
         }
@@ -123,8 +130,9 @@ class BagSink:
     def on_notch(self, stamp_ns: int, notch: int) -> None:
         self._notches.append((stamp_ns, notch))
 
-    def on_period(self, measurement: Measurements, truth: Any, estimates: Sequence[Estimate],
-                  command: TorqueCommand) -> None:
+    def on_period(
+        self, measurement: Measurements, truth: Any, estimates: Sequence[Estimate], command: TorqueCommand
+    ) -> None:
         self._pending.append((measurement, truth, estimates, command))
         if len(self._pending) >= self.chunk_periods:
             self._write_pending()
@@ -156,36 +164,72 @@ class BagSink:
         bytes the message builders of loco_core.messages and one serialisation each would give."""
         n, L = len(pending), self.layouts
         columns: dict[str, tuple[int, dict[str, Any]]] = {}
-        columns["motor_feedback"] = (n, {**stamp_columns(stamps), "velocity": _floats(meas, "motor_velocity"),
-                                         "effort": _floats(meas, "motor_torque")})
+        columns["motor_feedback"] = (
+            n,
+            {
+                **stamp_columns(stamps),
+                "velocity": _floats(meas, "motor_velocity"),
+                "effort": _floats(meas, "motor_torque"),
+            },
+        )
         radar = [x for x in meas if x.radar_stamp_ns == x.stamp_ns]
         valid = [math.isfinite(x.radar_speed) for x in radar]
         covariance = np.zeros((len(radar), 36))
         covariance[:, 0] = [self.radar_variance if v else m.RADAR_INVALID_VARIANCE for v in valid]
-        columns["radar/ground_speed"] = (len(radar), {
-            **stamp_columns([x.stamp_ns for x in radar]),
-            "twist.twist.linear.x": [float(x.radar_speed) if v else 0.0 for x, v in zip(radar, valid)],
-            "twist.covariance": covariance})
+        columns["radar/ground_speed"] = (
+            len(radar),
+            {
+                **stamp_columns([x.stamp_ns for x in radar]),
+                "twist.twist.linear.x": [float(x.radar_speed) if v else 0.0 for x, v in zip(radar, valid)],
+                "twist.covariance": covariance,
+            },
+        )
         wire = np.array([m.imu_wire(x.pitch, x.pitch_rate, x.acceleration, self.g) for x in meas], dtype=float)
-        columns["imu"] = (n, {**stamp_columns(stamps), "orientation.y": wire[:, 0], "orientation.w": wire[:, 1],
-                              "angular_velocity.y": wire[:, 2], "linear_acceleration.x": wire[:, 3],
-                              "linear_acceleration.z": wire[:, 4]})
+        columns["imu"] = (
+            n,
+            {
+                **stamp_columns(stamps),
+                "orientation.y": wire[:, 0],
+                "orientation.w": wire[:, 1],
+                "angular_velocity.y": wire[:, 2],
+                "linear_acceleration.x": wire[:, 3],
+                "linear_acceleration.z": wire[:, 4],
+            },
+        )
         for i, (topic, _) in enumerate(self.topics):
             est = [p[2][i] for p in pending]
-            columns[topic] = (n, {**stamp_columns([e.stamp_ns for e in est]), "status": _ints(est, "status"),
-                                  **{name: _floats(est, name) for name in m.ESTIMATE_SCALARS + m.ESTIMATE_AXLES}})
+            columns[topic] = (
+                n,
+                {
+                    **stamp_columns([e.stamp_ns for e in est]),
+                    "status": _ints(est, "status"),
+                    **{name: _floats(est, name) for name in m.ESTIMATE_SCALARS + m.ESTIMATE_AXLES},
+                },
+            )
         cmd = [p[3] for p in pending]
-        columns["torque_command"] = (n, {**stamp_columns([c.stamp_ns for c in cmd]),
-                                         "torque_setpoint": _floats(cmd, "torque_setpoint"),
-                                         "reaction_torque": _floats(cmd, "reaction_torque"),
-                                         "slip_ratio_reference": _floats(cmd, "slip_ratio_reference"),
-                                         **{field: _ints(cmd, attr) for field, attr in _COMMAND_INTS}})
+        columns["torque_command"] = (
+            n,
+            {
+                **stamp_columns([c.stamp_ns for c in cmd]),
+                "torque_setpoint": _floats(cmd, "torque_setpoint"),
+                "reaction_torque": _floats(cmd, "reaction_torque"),
+                "slip_ratio_reference": _floats(cmd, "slip_ratio_reference"),
+                **{field: _ints(cmd, attr) for field, attr in _COMMAND_INTS},
+            },
+        )
         truth = [p[1] for p in pending]
-        columns["sim/ground_truth"] = (n, {**stamp_columns([x.stamp_ns for x in truth]),
-                                           **{name: _ints(truth, name) for name in _TRUTH_INTS},
-                                           **{name: _floats(truth, name) for name in m.TRUTH_SCALARS + m.TRUTH_AXLES}})
-        return {topic: (L[topic].encode(count, values).tobytes(), L[topic].size)
-                for topic, (count, values) in columns.items()}
+        columns["sim/ground_truth"] = (
+            n,
+            {
+                **stamp_columns([x.stamp_ns for x in truth]),
+                **{name: _ints(truth, name) for name in _TRUTH_INTS},
+                **{name: _floats(truth, name) for name in m.TRUTH_SCALARS + m.TRUTH_AXLES},
+            },
+        )
+        return {
+            topic: (L[topic].encode(count, values).tobytes(), L[topic].size)
+            for topic, (count, values) in columns.items()
+        }
 
 
 def _write_payload(bag: BagWriter, payload: dict[str, Any]) -> None:
@@ -203,7 +247,7 @@ def _write_payload(bag: BagWriter, payload: dict[str, Any]) -> None:
     notch_data = [bag.serialize("notch", m.notch_msg(wire_types, stamp, notch)) for stamp, notch in notches]
     notch_sizes = np.array([len(d) for d in notch_data], dtype=np.int64)
     notch_offsets = sum(periods.payload_bytes) + np.cumsum(notch_sizes) - notch_sizes
-    due = np.searchsorted(stamps, [stamp for stamp, _ in notches], side="left")    # the first period at/after each
+    due = np.searchsorted(stamps, [stamp for stamp, _ in notches], side="left")  # the first period at/after each
     at = np.append(periods.first_message, periods.topics.size)[due]
     topics = np.insert(periods.topics, at, len(periods.names))
     channels = _channel_ids(bag, [*periods.names, "notch"], topics)
@@ -236,7 +280,7 @@ class _PeriodMessages:
             radar = np.zeros(n, dtype=bool)
             radar[np.asarray(payload["radar"], dtype=np.int64)] = True
             present[:, 1] = radar
-            row[:, 1] = np.cumsum(radar) - 1              # the radar blob holds only the new samples
+            row[:, 1] = np.cumsum(radar) - 1  # the radar blob holds only the new samples
         self.blobs = [blobs[name][0] for name in self.names]
         self.payload_bytes = [len(blob) for blob in self.blobs]
         size = np.array([blobs[name][1] for name in self.names], dtype=np.int64)
@@ -274,7 +318,7 @@ class _Zero:
 
 def write_recording(recording, path: Path | str, scenario_text: str) -> int:
     """Write an in-memory Recording (loco_offline.closed_loop) as a bag; returns the message count."""
-    with BagSink(path, scenario_text, background=False) as sink:      # nothing to overlap with
+    with BagSink(path, scenario_text, background=False) as sink:  # nothing to overlap with
         sink.on_start(recording.scenario, recording.params, list(recording.estimates))
         notches = iter(recording.notches)
         pending = next(notches, None)
@@ -283,8 +327,9 @@ def write_recording(recording, path: Path | str, scenario_text: str) -> int:
             while pending is not None and pending[0] <= meas.stamp_ns:
                 sink.on_notch(*pending)
                 pending = next(notches, None)
-            sink.on_period(meas, recording.truths[k], [recording.estimates[name][k] for name in names],
-                           recording.commands[k])
+            sink.on_period(
+                meas, recording.truths[k], [recording.estimates[name][k] for name in names], recording.commands[k]
+            )
         while pending is not None:
             sink.on_notch(*pending)
             pending = next(notches, None)

@@ -54,8 +54,9 @@ class Recording:
     def on_notch(self, stamp_ns: int, notch: int) -> None:
         self.notches.append((stamp_ns, notch))
 
-    def on_period(self, measurement: Measurements, truth: SimTruth, estimates: Sequence[Estimate],
-                  command: TorqueCommand) -> None:
+    def on_period(
+        self, measurement: Measurements, truth: SimTruth, estimates: Sequence[Estimate], command: TorqueCommand
+    ) -> None:
         self.measurements.append(measurement)
         self.truths.append(truth)
         for values, estimate in zip(self._estimate_lists, estimates):
@@ -71,8 +72,9 @@ class Sink(Protocol):
 
     def on_start(self, scenario: Scenario, params: LocoParameters, estimator_names: Sequence[str]) -> None: ...
     def on_notch(self, stamp_ns: int, notch: int) -> None: ...
-    def on_period(self, measurement: Measurements, truth: SimTruth, estimates: Sequence[Estimate],
-                  command: TorqueCommand) -> None: ...
+    def on_period(
+        self, measurement: Measurements, truth: SimTruth, estimates: Sequence[Estimate], command: TorqueCommand
+    ) -> None: ...
     def on_finish(self, pcc: dict[str, Any]) -> None: ...
 
 
@@ -98,7 +100,7 @@ class OfflineLoop:
         The sink sees each period's measurement as sampled (faults applied, before the IMU's
         message encoding), the truth, the estimates (in estimator order) and the command.
         """
-        with collector_paused():           # the loop makes no reference cycles (test_closed_loop)
+        with collector_paused():  # the loop makes no reference cycles (test_closed_loop)
             return self._run(progress, sink if sink is not None else Recording(self.scenario, self.params))
 
     def _run(self, progress: Callable[[int, int], None] | None, sink):
@@ -123,7 +125,7 @@ class OfflineLoop:
             command = controller_step(estimate, measurement.motor_velocity, measurement.motor_torque, notch)
             sink.on_period(sampled, sample.truth, estimates, command)
             if progress is not None:
-                progress(self.sim.period + 1, total)     # the period is done once its command is in
+                progress(self.sim.period + 1, total)  # the period is done once its command is in
             return command
 
         PccLoop(self.port).run(answer)

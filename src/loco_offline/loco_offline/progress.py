@@ -40,7 +40,7 @@ class StatusLine:
         if not self.enabled:
             return
         self._last = time.monotonic()
-        self.stream.write("\r" + text[:max(self._width() - 1, 10)] + ERASE_TO_END)
+        self.stream.write("\r" + text[: max(self._width() - 1, 10)] + ERASE_TO_END)
         self.stream.flush()
         self.drawn = True
 
@@ -93,7 +93,7 @@ class OfflineStatus:
         if period % self.CHECK_EVERY and period != total:
             return
         if period == total and self.line.drawn:
-            self.line.show(self.text(period, total))           # the final state, whatever the interval
+            self.line.show(self.text(period, total))  # the final state, whatever the interval
         elif self.line.due():
             self.line.show(self.text(period, total))
 
@@ -102,10 +102,12 @@ class OfflineStatus:
         dt = loop.scenario.dt
         counters = loop.pcc.counters
         truth = loop.sim.truth()
-        return (f"{self.label} {period * dt:.1f}/{total * dt:.1f} s | "
-                f"{rate_text(period, time.monotonic() - self.line.start, 'periods')} | "
-                f"misses {counters.deadline_misses} | fallback {counters.fallback_periods} | "
-                f"{truth.velocity:.2f} m/s | {slip_text(truth.slip_ratio)}")
+        return (
+            f"{self.label} {period * dt:.1f}/{total * dt:.1f} s | "
+            f"{rate_text(period, time.monotonic() - self.line.start, 'periods')} | "
+            f"misses {counters.deadline_misses} | fallback {counters.fallback_periods} | "
+            f"{truth.velocity:.2f} m/s | {slip_text(truth.slip_ratio)}"
+        )
 
     def close(self) -> None:
         self.line.close()
@@ -135,7 +137,7 @@ class SweepStatus:
         with open(self.results, "rb") as handle:
             handle.seek(self._offset)
             data = handle.read()
-        whole = data[:data.rfind(b"\n") + 1]           # a line still being written is read next time
+        whole = data[: data.rfind(b"\n") + 1]  # a line still being written is read next time
         self._offset += len(whole)
         for raw in whole.splitlines():
             try:
@@ -149,8 +151,10 @@ class SweepStatus:
             self.failed += 1
             return
         metrics = record.get("metrics") or {}
-        for name, attr in (("max_suppression_s", "worst_suppression_s"), ("max_slip_velocity_all_mps",
-                                                                          "worst_slip_mps")):
+        for name, attr in (
+            ("max_suppression_s", "worst_suppression_s"),
+            ("max_slip_velocity_all_mps", "worst_slip_mps"),
+        ):
             value = metrics.get(name)
             if isinstance(value, (int, float)):
                 current = getattr(self, attr)
@@ -167,9 +171,11 @@ class SweepStatus:
             worst.append(f"suppression {self.worst_suppression_s:.2f} s")
         if self.worst_slip_mps is not None:
             worst.append(f"slip velocity {self.worst_slip_mps:.2f} m/s")
-        self._text = (f"{self.label} [{'#' * filled}{'.' * (self.BAR - filled)}] {done}/{total} cases, "
-                      f"{60.0 * rate:.1f} cases/min, {self.failed} failed, ETA {eta:.0f} s"
-                      + (f"; worst so far: {', '.join(worst)}" if worst else ""))
+        self._text = (
+            f"{self.label} [{'#' * filled}{'.' * (self.BAR - filled)}] {done}/{total} cases, "
+            f"{60.0 * rate:.1f} cases/min, {self.failed} failed, ETA {eta:.0f} s"
+            + (f"; worst so far: {', '.join(worst)}" if worst else "")
+        )
         if self.line.due() or done == total:
             self.line.show(self._text)
 

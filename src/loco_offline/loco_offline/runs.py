@@ -48,6 +48,6 @@ def run_offline(scenario_path: Path, out: Path, overrides: dict | None = None) -
 
         scenario = scenario_from_mapping(data, str(scenario_path))
     bag = prepare_out_dir(out)
-    with BagSink(bag, text) as sink:          # streamed: memory does not grow with the run's length
+    with BagSink(bag, text) as sink:  # streamed: memory does not grow with the run's length
         simulate(scenario, sink=sink)
     return bag

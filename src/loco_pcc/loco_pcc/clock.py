@@ -20,10 +20,10 @@ class TickSchedule:
         if period_ns <= 0:
             raise ValueError(f"period_ns must be positive, got {period_ns}")
         self.period_ns = period_ns
-        self.next_ns = start_ns      # when the next tick is due
-        self.ticks = 0               # ticks taken
-        self.overruns = 0            # stalls that skipped deadlines
-        self.skipped = 0             # deadlines those stalls skipped
+        self.next_ns = start_ns  # when the next tick is due
+        self.ticks = 0  # ticks taken
+        self.overruns = 0  # stalls that skipped deadlines
+        self.skipped = 0  # deadlines those stalls skipped
 
     def tick(self, now_ns: int) -> int:
         """Take the tick that is due; returns its deadline (the closing time of the period it ends)."""
@@ -76,5 +76,8 @@ class LinkStart:
     def summary(self) -> dict[str, Any]:
         """Lock-step samples before the clock started, how long that took, and whether the link came up."""
         end = self.up_ns
-        return {"lockstep_samples": self.samples, "link_up": end is not None,
-                "duration_s": None if end is None or self.began_ns is None else (end - self.began_ns) * 1e-9}
+        return {
+            "lockstep_samples": self.samples,
+            "link_up": end is not None,
+            "duration_s": None if end is None or self.began_ns is None else (end - self.began_ns) * 1e-9,
+        }

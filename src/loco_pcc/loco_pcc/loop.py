@@ -46,17 +46,24 @@ class PccPort(Protocol[S_co]):
         arrived after `deadline_ns` are late; None: no deadline) and has none at the end of the run; a link
         returns the newest fresh sample that arrived, waiting for one until `deadline_ns` at most."""
 
-    def write_command(self, stamp_ns: int, torque: Sequence[float], mode: int, fault_flags: int,
-                      now_ns: int) -> bool:
+    def write_command(self, stamp_ns: int, torque: Sequence[float], mode: int, fault_flags: int, now_ns: int) -> bool:
         """A command, arrived at `now_ns`; True when it answers the open sample (a link: and was sent)."""
 
 
 class PccLoop(Generic[S]):
-    def __init__(self, port: PccPort[S], send: Callable[[Any, bool], None] | None = None, *,
-                 realtime: bool = False, period_ns: int = 0,
-                 link_timeout_ns: int = int(LINK_START_TIMEOUT_S * 1e9),
-                 prepare: Callable[[S], Any] | None = None, end: Callable[[], None] | None = None,
-                 clock_started: Callable[[], None] | None = None, clock: Callable[[], int] = time.perf_counter_ns):
+    def __init__(
+        self,
+        port: PccPort[S],
+        send: Callable[[Any, bool], None] | None = None,
+        *,
+        realtime: bool = False,
+        period_ns: int = 0,
+        link_timeout_ns: int = int(LINK_START_TIMEOUT_S * 1e9),
+        prepare: Callable[[S], Any] | None = None,
+        end: Callable[[], None] | None = None,
+        clock_started: Callable[[], None] | None = None,
+        clock: Callable[[], int] = time.perf_counter_ns,
+    ):
         """`send(sample, timed)` (timed: its latency counts; not before the clock starts), after `prepare(sample)`
         made it ready when it was read; `end()` once a simulated PCC has no more samples; `clock_started()`
         right after the first tick on the loop's own clock."""
@@ -100,8 +107,9 @@ class PccLoop(Generic[S]):
             sample = read(None)
         self._finish()
 
-    def command(self, stamp_ns: int, torque: Sequence[float], mode: int = 0, fault_flags: int = 0,
-                arrival_ns: int | None = None) -> bool:
+    def command(
+        self, stamp_ns: int, torque: Sequence[float], mode: int = 0, fault_flags: int = 0, arrival_ns: int | None = None
+    ) -> bool:
         """A command from the controller side (arrived now, or at `arrival_ns`); True when the port took it
         as the answer to the open sample. Lock-step then moves on at once; real time closes the period."""
         if not self.running:
@@ -125,7 +133,7 @@ class PccLoop(Generic[S]):
         """The driver's clock: own clock, the due tick (starting the clock if the link start timed out);
         the PCC's clock, the newest sample that arrived."""
         if self.paced:
-            with self._reading:                   # stop() from another thread waits for a read under way
+            with self._reading:  # stop() from another thread waits for a read under way
                 if self.running:
                     sample = self.port.read_sample(None)
                     if sample is not None:
@@ -141,7 +149,7 @@ class PccLoop(Generic[S]):
         own clock, each at due_ns; PCC's clock, the first now and then every_ns after the last."""
         started = self._starts
 
-        def again() -> None:            # a chain of an earlier start() ends, even if the loop runs again
+        def again() -> None:  # a chain of an earlier start() ends, even if the loop runs again
             if self._starts == started:
                 self.tick()
                 if self.running:
@@ -151,8 +159,9 @@ class PccLoop(Generic[S]):
 
     def run_thread(self, wait_ns: int, on_error: Callable[[Exception], None]) -> None:
         """The PCC's clock: a thread blocks on the port (at most wait_ns a read) and sends each sample, to stop()."""
-        self._thread = threading.Thread(target=self._receive, args=(wait_ns, on_error), name="pcc-port-read",
-                                        daemon=True)
+        self._thread = threading.Thread(
+            target=self._receive, args=(wait_ns, on_error), name="pcc-port-read", daemon=True
+        )
         self._thread.start()
 
     def stop(self) -> None:
@@ -167,8 +176,11 @@ class PccLoop(Generic[S]):
     def summary(self) -> dict[str, Any]:
         """Ticks taken, stalls that skipped ticks and the ticks skipped; real time on its own clock, the link start."""
         schedule = self.schedule
-        ticks = {"ticks": schedule.ticks, "tick_overruns": schedule.overruns, "skipped_ticks": schedule.skipped} \
-            if schedule is not None else {"ticks": 0, "tick_overruns": 0, "skipped_ticks": 0}
+        ticks = (
+            {"ticks": schedule.ticks, "tick_overruns": schedule.overruns, "skipped_ticks": schedule.skipped}
+            if schedule is not None
+            else {"ticks": 0, "tick_overruns": 0, "skipped_ticks": 0}
+        )
         return {**ticks, **({"link_start": self.link.summary()} if self.link is not None else {})}
 
     # ------------------------------------------------------------ inside
@@ -185,7 +197,7 @@ class PccLoop(Generic[S]):
             self.clock_started()
 
     def _tick(self, schedule: TickSchedule, now: int) -> None:
-        deadline = schedule.tick(now)             # lost ticks skipped, not run in a burst
+        deadline = schedule.tick(now)  # lost ticks skipped, not run in a burst
         out, self._prepared = self._prepared, None
         if out is None and not self.finished:
             out = self._read(deadline)
@@ -220,7 +232,7 @@ class PccLoop(Generic[S]):
                 sample = port.read_sample(clock() + wait_ns)
                 if sample is not None and self.running:
                     send(sample, True)
-            except Exception as error:            # the thread must not die silently
+            except Exception as error:  # the thread must not die silently
                 if self.running:
                     on_error(error)
                 return

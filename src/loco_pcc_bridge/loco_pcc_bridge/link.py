@@ -44,8 +44,16 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from loco_core.signals import MODE_FALLBACK, Measurements
-from loco_trdp.datasets import (PCC_COMMAND_MISSED, PCC_FALLBACK_ACTIVE, SENSOR_FRAME_COM_ID, TORQUE_COMMAND_COM_ID,
-                                SensorFrame, TorqueCommandFrame, checked_measurements, encode_torque_command)
+from loco_trdp.datasets import (
+    PCC_COMMAND_MISSED,
+    PCC_FALLBACK_ACTIVE,
+    SENSOR_FRAME_COM_ID,
+    TORQUE_COMMAND_COM_ID,
+    SensorFrame,
+    TorqueCommandFrame,
+    checked_measurements,
+    encode_torque_command,
+)
 from loco_trdp.sequence import ReceiverCounters, TelegramReceiver, TelegramSender
 from loco_trdp.telegram import DEFAULT_TIMEOUT_NS, PD_UDP_PORT
 from loco_trdp.udp import MAX_DATAGRAM, Endpoint, LinkError, open_udp, route_address
@@ -65,11 +73,11 @@ class Sample:
 
     measurements: Measurements
     sample_index: int
-    notch: int | None          # the frame's notch when VALID_NOTCH is set
-    notch_changed: bool        # a valid notch different from the last published one
-    radar_new: bool            # the frame carries a radar sample not published before
+    notch: int | None  # the frame's notch when VALID_NOTCH is set
+    notch_changed: bool  # a valid notch different from the last published one
+    radar_new: bool  # the frame carries a radar sample not published before
     pcc_flags: int
-    received_ns: int           # local clock (perf_counter_ns) when the datagram was read
+    received_ns: int  # local clock (perf_counter_ns) when the datagram was read
 
     @property
     def stamp_ns(self) -> int:
@@ -108,7 +116,7 @@ class SampleFreshness:
     def restart(self) -> None:
         self.last_stamp: int | None = None
         self.last_index: int | None = None
-        self._buckets: list[int] = []            # [previous min, current min] offsets
+        self._buckets: list[int] = []  # [previous min, current min] offsets
         self._bucket_start: int | None = None
         self._stale_since: int | None = None
 
@@ -129,12 +137,12 @@ class SampleFreshness:
                 self._stale_since = received_ns
             if received_ns - self._stale_since <= self.timeout_ns:
                 return verdict
-            self.restart()                        # not fresh for longer than the timeout: start afresh
+            self.restart()  # not fresh for longer than the timeout: start afresh
         self._stale_since = None
         self.last_stamp = stamp_ns
         self.last_index = sample_index
         if self._bucket_start is None or received_ns - self._bucket_start >= self.timeout_ns:
-            self._buckets = (self._buckets[-1:] + [offset])
+            self._buckets = self._buckets[-1:] + [offset]
             self._bucket_start = received_ns
         else:
             self._buckets[-1] = min(self._buckets[-1], offset)
@@ -165,7 +173,7 @@ class Latencies:
         if not len(values):
             return {"p50": None, "p99": None, "max": None, "count": 0}
         lat = np.asarray(values, dtype=float) * 1e-9
-        p50, p99 = np.percentile(lat, (50, 99))       # one sort for both: status() runs in the PCC loop
+        p50, p99 = np.percentile(lat, (50, 99))  # one sort for both: status() runs in the PCC loop
         return {"p50": float(p50), "p99": float(p99), "max": float(lat.max()), "count": int(lat.size)}
 
     def take_window(self) -> dict[str, float | None]:
@@ -210,30 +218,44 @@ class LoopGaps:
 
 
 # ------------------------------------------------------------------ the link
-LINK_PARAMETERS: dict[str, tuple[Any, str, dict[str, Any]]] = {      # the bridge node's: LinkConfig.from_parameters
+LINK_PARAMETERS: dict[str, tuple[Any, str, dict[str, Any]]] = {  # the bridge node's: LinkConfig.from_parameters
     "pcc_address": ("127.0.0.1", "IPv4 address of the PCC (torque commands go there)", {}),
     "pcc_port": (PD_UDP_PORT, "UDP port of the PCC's command subscriber", {"minimum": 1, "maximum": 65535}),
-    "pcc_source_port": (0, "UDP port the PCC sends its sensor frames from: a frame from another port is dropped "
-                        "(0: any port of pcc_address)", {"minimum": 0, "maximum": 65535}),
-    "local_address": ("", "IPv4 address the bridge binds (sensor frames arrive there; empty: the address that "
-                      "routes to pcc_address; 0.0.0.0: every interface)", {}),
+    "pcc_source_port": (
+        0,
+        "UDP port the PCC sends its sensor frames from: a frame from another port is dropped "
+        "(0: any port of pcc_address)",
+        {"minimum": 0, "maximum": 65535},
+    ),
+    "local_address": (
+        "",
+        "IPv4 address the bridge binds (sensor frames arrive there; empty: the address that "
+        "routes to pcc_address; 0.0.0.0: every interface)",
+        {},
+    ),
     "local_port": (PD_UDP_PORT, "UDP port the bridge binds (0: any free port)", {"minimum": 0, "maximum": 65535}),
-    "timeout_s": (DEFAULT_TIMEOUT_NS * 1e-9, "no fresh sensor frame for this long: link STALE; a frame delayed by "
-                  "more is not published, s", {"minimum": 0.001, "maximum": 10.0}),
-    "zero_torque_s": (0.01, "on deactivate, shutdown or error: the newest frame gets a zero-torque command; when "
-                      "it has its answer already, wait this long for the next one (at least a PCC period), s",
-                      {"minimum": 0.0, "maximum": 1.0}),
+    "timeout_s": (
+        DEFAULT_TIMEOUT_NS * 1e-9,
+        "no fresh sensor frame for this long: link STALE; a frame delayed by more is not published, s",
+        {"minimum": 0.001, "maximum": 10.0},
+    ),
+    "zero_torque_s": (
+        0.01,
+        "on deactivate, shutdown or error: the newest frame gets a zero-torque command; when "
+        "it has its answer already, wait this long for the next one (at least a PCC period), s",
+        {"minimum": 0.0, "maximum": 1.0},
+    ),
 }
 
 
 @dataclass(frozen=True)
 class LinkConfig:
-    local: Endpoint                  # where the bridge receives sensor frames (and sends from)
-    pcc: Endpoint                    # where the PCC receives torque commands
-    period_ns: int                   # the PCC period (latency above it: WARN)
+    local: Endpoint  # where the bridge receives sensor frames (and sends from)
+    pcc: Endpoint  # where the PCC receives torque commands
+    period_ns: int  # the PCC period (latency above it: WARN)
     timeout_ns: int = DEFAULT_TIMEOUT_NS
     zero_torque_ns: int = 10_000_000  # stop(): longest wait for a frame to answer with zero torque
-    pcc_source_port: int = 0         # sensor frames only from this port of the PCC's address (0: any port)
+    pcc_source_port: int = 0  # sensor frames only from this port of the PCC's address (0: any port)
 
     def __post_init__(self) -> None:
         if self.period_ns <= 0:
@@ -249,10 +271,19 @@ class LinkConfig:
     def from_parameters(cls, p: Mapping[str, Any], pcc_rate_hz: float) -> "LinkConfig":
         """The bridge node's parameters (config/loco_pcc_bridge.yaml); a bad one is a LinkError naming it."""
         pcc = Endpoint.make(p["pcc_address"], p["pcc_port"], "parameter pcc_address/pcc_port")
-        return cls(local=Endpoint.make(p["local_address"] or route_address(pcc), p["local_port"],
-                                       "parameter local_address/local_port", any_port=True),
-                   pcc=pcc, period_ns=int(round(1e9 / pcc_rate_hz)), timeout_ns=int(round(p["timeout_s"] * 1e9)),
-                   zero_torque_ns=int(round(p["zero_torque_s"] * 1e9)), pcc_source_port=p["pcc_source_port"])
+        return cls(
+            local=Endpoint.make(
+                p["local_address"] or route_address(pcc),
+                p["local_port"],
+                "parameter local_address/local_port",
+                any_port=True,
+            ),
+            pcc=pcc,
+            period_ns=int(round(1e9 / pcc_rate_hz)),
+            timeout_ns=int(round(p["timeout_s"] * 1e9)),
+            zero_torque_ns=int(round(p["zero_torque_s"] * 1e9)),
+            pcc_source_port=p["pcc_source_port"],
+        )
 
     def hears(self, source: tuple[str, int]) -> str | None:
         """None if a datagram from `source` is the PCC's; else the counter of the cause."""
@@ -267,23 +298,23 @@ class LinkConfig:
 class LinkCounters:
     """The bridge's own counts (the receiver's are in ReceiverCounters)."""
 
-    foreign_address: int = 0         # datagrams from another address than the PCC's: dropped unread
-    foreign_port: int = 0            # datagrams from the PCC's address but not its pcc_source_port: dropped
-    published: int = 0               # samples the graph got
-    stale_samples: int = 0           # accepted frames not published: sample time not after the last one, or too late
-    repeated_sample_index: int = 0   # accepted frames not published: the last published sample_index again
+    foreign_address: int = 0  # datagrams from another address than the PCC's: dropped unread
+    foreign_port: int = 0  # datagrams from the PCC's address but not its pcc_source_port: dropped
+    published: int = 0  # samples the graph got
+    stale_samples: int = 0  # accepted frames not published: sample time not after the last one, or too late
+    repeated_sample_index: int = 0  # accepted frames not published: the last published sample_index again
     backwards_sample_index: int = 0  # accepted frames not published: a sample_index before the last published one
-    non_finite_values: int = 0       # values sent as valid that were NaN or +-inf: published as NaN
-    out_of_range_notch: int = 0      # frames with a valid notch outside 0..8: published without a notch
-    superseded: int = 0              # fresh frames not published because a newer one was waiting
-    unanswered_samples: int = 0      # published samples replaced by the next before their command came
-    restarts: int = 0                # publisher restarts seen (sequence counter back to 0)
-    pcc_command_missed: int = 0      # frames whose PCC_COMMAND_MISSED flag was set
-    pcc_fallback: int = 0            # frames whose PCC_FALLBACK_ACTIVE flag was set
+    non_finite_values: int = 0  # values sent as valid that were NaN or +-inf: published as NaN
+    out_of_range_notch: int = 0  # frames with a valid notch outside 0..8: published without a notch
+    superseded: int = 0  # fresh frames not published because a newer one was waiting
+    unanswered_samples: int = 0  # published samples replaced by the next before their command came
+    restarts: int = 0  # publisher restarts seen (sequence counter back to 0)
+    pcc_command_missed: int = 0  # frames whose PCC_COMMAND_MISSED flag was set
+    pcc_fallback: int = 0  # frames whose PCC_FALLBACK_ACTIVE flag was set
     commands_sent: int = 0
-    stale_commands: int = 0          # commands not sent: not for the newest sample, or already answered
-    zero_commands: int = 0           # zero-torque commands sent while stopping
-    dropped_at_stop: int = 0         # frames read while stopping and not answered (an older one than the newest)
+    stale_commands: int = 0  # commands not sent: not for the newest sample, or already answered
+    zero_commands: int = 0  # zero-torque commands sent while stopping
+    dropped_at_stop: int = 0  # frames read while stopping and not answered (an older one than the newest)
     send_errors: int = 0
 
 
@@ -307,7 +338,7 @@ class LinkStatus:
     state: str
     message: str
     values: dict[str, str] = field(default_factory=dict)
-    pcc_time_ns: int = 0             # the PCC's clock now, estimated from the newest sample (0 before one)
+    pcc_time_ns: int = 0  # the PCC's clock now, estimated from the newest sample (0 before one)
 
 
 class TrdpPort:
@@ -319,8 +350,9 @@ class TrdpPort:
     def __init__(self, config: LinkConfig, *, clock: Callable[[], int] = time.perf_counter_ns):
         self.config = config
         self.clock = clock
-        self.receiver: TelegramReceiver[SensorFrame] = TelegramReceiver(SENSOR_FRAME_COM_ID,
-                                                                         timeout_ns=config.timeout_ns)
+        self.receiver: TelegramReceiver[SensorFrame] = TelegramReceiver(
+            SENSOR_FRAME_COM_ID, timeout_ns=config.timeout_ns
+        )
         self.sender = TelegramSender(TORQUE_COMMAND_COM_ID)
         self.freshness = SampleFreshness(config.timeout_ns)
         self.counters = LinkCounters()
@@ -328,8 +360,8 @@ class TrdpPort:
         self.gaps = LoopGaps(config.period_ns, clock)
         self.sock: socket.socket | None = None
         self._lock = threading.Lock()
-        self._newest: Sample | None = None       # the newest published sample
-        self._answered = False                   # a command for it has been sent
+        self._newest: Sample | None = None  # the newest published sample
+        self._answered = False  # a command for it has been sent
         self._last_notch: int | None = None
         self._last_radar_ns: int | None = None
         self._window_start = (ReceiverCounters(), LinkCounters())
@@ -337,7 +369,7 @@ class TrdpPort:
         self._last_published_at: int | None = None
         self._first_received_at: int | None = None
         self.last_send_error: str | None = None
-        self.status_waiting = False              # status_due() deferred the status to the next command
+        self.status_waiting = False  # status_due() deferred the status to the next command
         self._sent_at_status = 0
 
     # ------------------------------------------------------------ socket
@@ -395,7 +427,7 @@ class TrdpPort:
                 datagrams.append((*sock.recvfrom(MAX_DATAGRAM), self.clock()))
         except (BlockingIOError, TimeoutError):
             pass
-        except ConnectionRefusedError:           # ICMP port unreachable after an earlier send: not ours to stop on
+        except ConnectionRefusedError:  # ICMP port unreachable after an earlier send: not ours to stop on
             pass
         except OSError:
             if sock.fileno() != -1:
@@ -445,7 +477,6 @@ class TrdpPort:
         if sample.notch_changed:
             self._last_notch = sample.notch
 
-
     def handle(self, datagram: bytes, received_ns: int, source: tuple[str, int]) -> Sample | None:
         """One datagram from `source` through the source filter, the receiver, the freshness rules and
         the content check: a Sample to publish, or None."""
@@ -479,13 +510,20 @@ class TrdpPort:
                 self.counters.non_finite_values += cleared.non_finite_values
                 self.counters.out_of_range_notch += cleared.notch_out_of_range
             radar_new = self._last_radar_ns is None or frame.radar_time_ns > self._last_radar_ns
-            return Sample(measurements=measurements, sample_index=frame.sample_index, notch=notch,
-                          notch_changed=notch is not None and notch != self._last_notch, radar_new=radar_new,
-                          pcc_flags=frame.pcc_flags, received_ns=received_ns)
+            return Sample(
+                measurements=measurements,
+                sample_index=frame.sample_index,
+                notch=notch,
+                notch_changed=notch is not None and notch != self._last_notch,
+                radar_new=radar_new,
+                pcc_flags=frame.pcc_flags,
+                received_ns=received_ns,
+            )
 
     # ------------------------------------------------------------ commands
-    def write_command(self, stamp_ns: int, torque: Sequence[float], mode: int, fault_flags: int,
-                      now_ns: int = 0) -> bool:
+    def write_command(
+        self, stamp_ns: int, torque: Sequence[float], mode: int, fault_flags: int, now_ns: int = 0
+    ) -> bool:
         """Send the command if it answers the newest published sample (first answer only); else count it stale.
         (Its latency is measured on the link's clock, from the sample's receipt to the send.)"""
         with self._lock:
@@ -494,8 +532,13 @@ class TrdpPort:
                 self.counters.stale_commands += 1
                 return False
             self._answered = True
-        frame = TorqueCommandFrame(sample_time_ns=stamp_ns, sample_index=newest.sample_index,
-                                   torque_setpoint=tuple(torque), mode=int(mode), fault_flags=int(fault_flags))
+        frame = TorqueCommandFrame(
+            sample_time_ns=stamp_ns,
+            sample_index=newest.sample_index,
+            torque_setpoint=tuple(torque),
+            mode=int(mode),
+            fault_flags=int(fault_flags),
+        )
         if not self._send(frame):
             return False
         with self._lock:
@@ -518,8 +561,12 @@ class TrdpPort:
             return False
 
     def _send_zero(self, sample: Sample) -> None:
-        frame = TorqueCommandFrame(sample_time_ns=sample.stamp_ns, sample_index=sample.sample_index,
-                                   torque_setpoint=(0.0, 0.0, 0.0, 0.0), mode=MODE_FALLBACK)
+        frame = TorqueCommandFrame(
+            sample_time_ns=sample.stamp_ns,
+            sample_index=sample.sample_index,
+            torque_setpoint=(0.0, 0.0, 0.0, 0.0),
+            mode=MODE_FALLBACK,
+        )
         if self._send(frame):
             with self._lock:
                 self.counters.zero_commands += 1
@@ -539,13 +586,13 @@ class TrdpPort:
         with self._lock:
             newest, answered = self._newest, self._answered
             self._answered = True
-        self.gaps.forget()                      # the stop itself is no stall
+        self.gaps.forget()  # the stop itself is no stall
         final, older = self._newest_of(self._read(None))
         if final is None and (newest is None or answered):
             final, older = self._next_fresh(self.config.zero_torque_ns)
         if final is not None:
             with self._lock:
-                self._answered = answered       # so that an unanswered `newest` is counted as such
+                self._answered = answered  # so that an unanswered `newest` is counted as such
                 self._published(final, answered=True)
             publish(final)
         elif newest is not None and not answered:
@@ -605,29 +652,44 @@ class TrdpPort:
         window_error = last_error if rejected + d["duplicates"] + d["out_of_order"] else None
         if d["received"] and not o["published"] and not fresh and waited:
             state = "ERROR"
-            message = (f"{d['received']} telegrams, none usable for {timeout * 1e-9:g} s"
-                       + (f": {last_error}" if last_error and rejected else ": samples stale"))
+            message = f"{d['received']} telegrams, none usable for {timeout * 1e-9:g} s" + (
+                f": {last_error}" if last_error and rejected else ": samples stale"
+            )
         elif o["send_errors"]:
             state, message = "ERROR", self.last_send_error or "command send failed"
         elif o["pcc_fallback"]:
             state, message = "ERROR", f"PCC on its fallback torque in {o['pcc_fallback']} frames (watchdog tripped)"
         elif not fresh:
             state = "STALE"
-            message = ("no sensor telegram yet" if published_at is None
-                       else f"no sensor telegram for {(now - published_at) * 1e-9:.3f} s")
+            message = (
+                "no sensor telegram yet"
+                if published_at is None
+                else f"no sensor telegram for {(now - published_at) * 1e-9:.3f} s"
+            )
         else:
-            problems = [f"{n} {label}" for n, label in (
-                (d["lost"], "lost"), (d["duplicates"], "duplicated"), (d["out_of_order"], "reordered"),
-                (d["bad_fcs"], "FCS errors"), (d["format_errors"], "format errors"),
-                (d["wrong_com_id"], "wrong comId"), (o["foreign_address"], "datagrams from another address"),
-                (o["foreign_port"], "datagrams from another port"), (o["stale_samples"], "stale samples"),
-                (o["repeated_sample_index"], "repeated sample indices"),
-                (o["backwards_sample_index"], "backwards sample indices"),
-                (o["non_finite_values"], "non-finite values cleared"),
-                (o["out_of_range_notch"], "out-of-range notches cleared"),
-                (o["superseded"], "superseded samples"), (o["unanswered_samples"], "unanswered samples"),
-                (o["stale_commands"], "stale commands"),
-                (o["pcc_command_missed"], "periods the PCC missed a command")) if n]
+            problems = [
+                f"{n} {label}"
+                for n, label in (
+                    (d["lost"], "lost"),
+                    (d["duplicates"], "duplicated"),
+                    (d["out_of_order"], "reordered"),
+                    (d["bad_fcs"], "FCS errors"),
+                    (d["format_errors"], "format errors"),
+                    (d["wrong_com_id"], "wrong comId"),
+                    (o["foreign_address"], "datagrams from another address"),
+                    (o["foreign_port"], "datagrams from another port"),
+                    (o["stale_samples"], "stale samples"),
+                    (o["repeated_sample_index"], "repeated sample indices"),
+                    (o["backwards_sample_index"], "backwards sample indices"),
+                    (o["non_finite_values"], "non-finite values cleared"),
+                    (o["out_of_range_notch"], "out-of-range notches cleared"),
+                    (o["superseded"], "superseded samples"),
+                    (o["unanswered_samples"], "unanswered samples"),
+                    (o["stale_commands"], "stale commands"),
+                    (o["pcc_command_missed"], "periods the PCC missed a command"),
+                )
+                if n
+            ]
             p99 = latency["p99"]
             if p99 is not None and p99 * 1e9 > self.config.period_ns:
                 problems.append(f"latency p99 {p99 * 1e3:.2f} ms above the PCC period")
@@ -635,27 +697,43 @@ class TrdpPort:
                 problems.append(f"{stalled} loop stalls ({descheduled} descheduled by the OS)")
             state = "WARN" if problems else "OK"
             message = ", ".join(problems) if problems else f"{o['published']} samples, none unanswered"
-        values = {"pcc": self.config.pcc.url, "bridge": (self.bound if self.sock else self.config.local).url,
-                  "state": state}
+        values = {
+            "pcc": self.config.pcc.url,
+            "bridge": (self.bound if self.sock else self.config.local).url,
+            "state": state,
+        }
         values.update({name: str(value) for name, value in (rx_now | own_now).items()})
-        values.update({"latency_p50_s": _fmt(latency["p50"]), "latency_p99_s": _fmt(latency["p99"]),
-                       "latency_count": str(latency["count"]),
-                       "sample_age_s": _fmt(None if published_at is None else (now - published_at) * 1e-9),
-                       "last_error": window_error or ""})
+        values.update(
+            {
+                "latency_p50_s": _fmt(latency["p50"]),
+                "latency_p99_s": _fmt(latency["p99"]),
+                "latency_count": str(latency["count"]),
+                "sample_age_s": _fmt(None if published_at is None else (now - published_at) * 1e-9),
+                "last_error": window_error or "",
+            }
+        )
         values.update({name: str(value) for name, value in self.gaps_summary().items()})
         pcc_time = 0 if newest is None else newest.stamp_ns + (now - newest.received_ns)
         return LinkStatus(state=state, message=message, values=values, pcc_time_ns=pcc_time)
 
     def summary(self) -> dict:
         with self._lock:
-            return {"receiver": asdict(self.receiver.counters), **asdict(self.counters),
-                    "latency_s": Latencies.percentiles(self.latency.total), **self.gaps_summary()}
+            return {
+                "receiver": asdict(self.receiver.counters),
+                **asdict(self.counters),
+                "latency_s": Latencies.percentiles(self.latency.total),
+                **self.gaps_summary(),
+            }
 
     def gaps_summary(self) -> dict[str, int | float]:
         """The reading loop's stalls since start (LoopGaps)."""
         gaps = self.gaps
-        return {"loop_stalls": gaps.stalls, "loop_stalls_descheduled": gaps.descheduled,
-                "loop_stall_max_s": gaps.max_ns * 1e-9, "loop_stall_max_cpu_s": gaps.max_cpu_ns * 1e-9}
+        return {
+            "loop_stalls": gaps.stalls,
+            "loop_stalls_descheduled": gaps.descheduled,
+            "loop_stall_max_s": gaps.max_ns * 1e-9,
+            "loop_stall_max_cpu_s": gaps.max_cpu_ns * 1e-9,
+        }
 
 
 def _counts(counters) -> dict[str, int]:
@@ -663,8 +741,11 @@ def _counts(counters) -> dict[str, int]:
     return {f.name: getattr(counters, f.name) for f in fields(counters)}
 
 
-_NOT_FRESH_COUNTERS = {STALE: "stale_samples", REPEATED_INDEX: "repeated_sample_index",
-                       BACKWARDS_INDEX: "backwards_sample_index"}
+_NOT_FRESH_COUNTERS = {
+    STALE: "stale_samples",
+    REPEATED_INDEX: "repeated_sample_index",
+    BACKWARDS_INDEX: "backwards_sample_index",
+}
 Datagram = tuple[bytes, tuple[str, int], int]
 """(datagram, source address, receive time on the link's clock)."""
 

@@ -31,8 +31,17 @@ class SampleMessages:
         """Build every message once, decode a torque command once, and forget them: rosbags generates a
         type's (de)serialiser on its first use (some 100 ms for these), which must not fall on the first
         sample of a real-time run."""
-        self.build(Sample(measurements=Measurements(stamp_ns=0), sample_index=0, notch=0, notch_changed=True,
-                          radar_new=True, pcc_flags=0, received_ns=0))
+        self.build(
+            Sample(
+                measurements=Measurements(stamp_ns=0),
+                sample_index=0,
+                notch=0,
+                notch_changed=True,
+                radar_new=True,
+                pcc_flags=0,
+                received_ns=0,
+            )
+        )
         self._last.clear()
         from_cdr(to_cdr(m.torque_command_msg(wire_types, TorqueCommand(stamp_ns=0))), "loco_msgs/msg/TorqueCommand")
 
@@ -55,6 +64,10 @@ def diagnostics_cdr(status: LinkStatus, hardware_id: str) -> bytes:
     t = wire_types
     level = getattr(t("diagnostic_msgs/msg/DiagnosticStatus"), status.state)
     entry = t("diagnostic_msgs/msg/DiagnosticStatus")(
-        level=level, name=DIAGNOSTIC_NAME, message=status.message, hardware_id=hardware_id,
-        values=[t("diagnostic_msgs/msg/KeyValue")(key=key, value=value) for key, value in status.values.items()])
+        level=level,
+        name=DIAGNOSTIC_NAME,
+        message=status.message,
+        hardware_id=hardware_id,
+        values=[t("diagnostic_msgs/msg/KeyValue")(key=key, value=value) for key, value in status.values.items()],
+    )
     return to_cdr(t("diagnostic_msgs/msg/DiagnosticArray")(header=m.header(t, status.pcc_time_ns, ""), status=[entry]))

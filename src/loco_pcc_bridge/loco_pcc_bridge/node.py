@@ -16,7 +16,6 @@ from functools import partial
 from typing import Any
 
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 from loco_core import messages as m
@@ -24,47 +23,31 @@ from loco_core.errors import LocoError
 from loco_core.params import read_text_file
 from loco_core.realtime import freeze_startup_heap
 from loco_core.scenario import scenario_from_text
-from loco_core.topics import BY_NAME
 from loco_pcc.loop import PccLoop
-from loco_pcc_bridge.link import LINK_PARAMETERS, LinkConfig, TrdpPort
+from loco_pcc_bridge.link import LinkConfig, TrdpPort
 from loco_pcc_bridge.messages import SampleMessages, diagnostics_cdr
+from loco_pcc_bridge.node_parameters import BRIDGE_PARAMETERS
 from loco_ros import intra, node_helpers as rc
 from loco_ros.node_helpers import rclpy_types
 from loco_ros.process import main as process_main
-from loco_ros.qos import topic_qos
 
 NODE_NAME = "loco_pcc_bridge"
-RECEIVE_MODES = ("spin", "thread")      # spin: the lowest latency (docs/benchmarks.md); thread: any executor
-SPIN_POLL_NS = 20_000                   # spin: the socket is polled this often between the thread's other work
-RECEIVE_WAIT_NS = 2_000_000             # thread: the longest blocking read (a stop waits no longer to answer)
+SPIN_POLL_NS = 20_000  # spin: the socket is polled this often between the thread's other work
+RECEIVE_WAIT_NS = 2_000_000  # thread: the longest blocking read (a stop waits no longer to answer)
 OUTPUTS = ("scenario", "notch", "radar/ground_speed", "imu", "motor_feedback", "/diagnostics")
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
-PARAMETERS: dict[str, tuple[Any, str, dict[str, Any]]] = {    # name: default, description, range or choices
-    "scenario_file": ("", "train/run configuration (a scenario file): published latched on `scenario`; its noise "
-                      "gives the covariances, its PCC rate the period", {}),
-    **LINK_PARAMETERS,
-    "receive_mode": ("spin", "spin: the executor's thread polls the socket between its other work, spin-waiting "
-                     "(no wake-up; costs a core; lowest latency, docs/benchmarks.md; needs loco_ros.process's "
-                     "loop); thread: a thread blocks on the socket and publishes (any executor)",
-                     {"choices": RECEIVE_MODES}),
-    "diagnostics_period_s": (1.0, "/diagnostics period, s", {"minimum": 0.01, "maximum": 60.0}),
-    "autostart": (False, "configure and activate at start-up (no lifecycle manager)", {}),
-    "wait_for_subscribers": (0, "matched motor_feedback subscribers (and >= 1 torque_command publisher) before "
-                             "the bridge reports the graph connected, count", {"minimum": 0, "maximum": 100}),
-    "start_timeout_s": (60.0, "give up when the graph is not connected after this long, s",
-                        {"minimum": 0.1, "maximum": 3600.0}),
-}
 
 
 class BridgeNode(LifecycleNode):
     def __init__(self, **node_options: Any) -> None:
         super().__init__(NODE_NAME, **node_options)
-        self.params = {name: rc.declare(self, name, default, text, **limits)
-                       for name, (default, text, limits) in PARAMETERS.items()}
+        self.params = rc.declare_all(self, BRIDGE_PARAMETERS)
         if self.get_parameter("use_sim_time").value:
-            raise rc.NodeError("parameter use_sim_time: must be false on loco_pcc_bridge (no /clock: stamps are "
-                               "the PCC's sample times)")
-        self.port: TrdpPort | None = None                 # configured: the link, and the loop on its clock
+            raise rc.NodeError(
+                "parameter use_sim_time: must be false on loco_pcc_bridge (no /clock: stamps are "
+                "the PCC's sample times)"
+            )
+        self.port: TrdpPort | None = None  # configured: the link, and the loop on its clock
         self.loop: PccLoop | None = None
         self.transition_error: str | None = None
         self.counter = rc.Counter()
@@ -78,8 +61,10 @@ class BridgeNode(LifecycleNode):
     def on_configure(self, state) -> TransitionCallbackReturn:
         p = self.params
         if p["receive_mode"] == "spin" and not rc.has_bus(self):
-            return self._refuse("parameter receive_mode: spin needs the loop of loco_ros.process (its bus: "
-                                "loco_ros.intra); with another executor use thread")
+            return self._refuse(
+                "parameter receive_mode: spin needs the loop of loco_ros.process (its bus: "
+                "loco_ros.intra); with another executor use thread"
+            )
         try:
             path = rc.existing_file(p["scenario_file"], "scenario_file")
             self.scenario_text = read_text_file(path)
@@ -88,23 +73,23 @@ class BridgeNode(LifecycleNode):
             self.port.open()
         except LocoError as error:
             return self._refuse(str(error))
-        self.loop = PccLoop(self.port, self._publish_sample)      # on the PCC's clock
+        self.loop = PccLoop(self.port, self._publish_sample)  # on the PCC's clock
         self.builder = SampleMessages(scenario)
         self.builder.warm_up()
-        callbacks = PublisherEventCallbacks(use_default_callbacks=False)
-        self.raw_pub = {topic: rc.local_publisher(self, self.create_lifecycle_publisher(
-                            rclpy_types(BY_NAME[topic].type), topic, topic_qos(topic), event_callbacks=callbacks))
-                        for topic in OUTPUTS}
+        self.raw_pub = {topic: rc.lifecycle_publisher(self, topic) for topic in OUTPUTS}
         self.pub = {topic: self.counter.wrap(pub, topic) for topic, pub in self.raw_pub.items()}
-        self.command_sub = rc.stream_subscription(self, "loco_msgs/msg/TorqueCommand", "torque_command",
-                                                  self._on_command)
-        self.get_logger().info(f"configured: sensor frames on udp://{self.port.bound} from {p['pcc_address']}:"
-                               f"{p['pcc_source_port'] or '*'}, commands to {self.port.config.pcc.url}")
+        self.command_sub = rc.stream_subscription(
+            self, "loco_msgs/msg/TorqueCommand", "torque_command", self._on_command
+        )
+        self.get_logger().info(
+            f"configured: sensor frames on udp://{self.port.bound} from {p['pcc_address']}:"
+            f"{p['pcc_source_port'] or '*'}, commands to {self.port.config.pcc.url}"
+        )
         return SUCCESS
 
     def _refuse(self, message: str) -> TransitionCallbackReturn:
         self.transition_error = message
-        if not self.params["autostart"]:         # with autostart, main() prints it as the one error line
+        if not self.params["autostart"]:  # with autostart, main() prints it as the one error line
             self.get_logger().error(message)
         self._close()
         self.port = None
@@ -115,17 +100,24 @@ class BridgeNode(LifecycleNode):
         self.pub["scenario"](rclpy_types("std_msgs/msg/String")(data=self.scenario_text))
         self.port.restart_exchange()
         self.loop.start()
-        if self.params["receive_mode"] == "spin":        # the process's loop reads the socket between its work
+        if self.params["receive_mode"] == "spin":  # the process's loop reads the socket between its work
             self.loop.tick_with(partial(rc.call_at, self), SPIN_POLL_NS)
         else:
             self.loop.run_thread(RECEIVE_WAIT_NS, self._read_failed)
-        self._diagnostics_timer = self.create_timer(self.params["diagnostics_period_s"], self._diagnostics_due,
-                                                    clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._diagnostics_timer = self.create_timer(
+            self.params["diagnostics_period_s"], self._diagnostics_due, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
         wait_for = self.params["wait_for_subscribers"]
-        rc.wait_then(self, lambda: (self.raw_pub["motor_feedback"].get_subscription_count() >= wait_for
-                                    and self.command_sub.get_publisher_count() >= (1 if wait_for else 0)),
-                     self._connected, self.params["start_timeout_s"],
-                     f"{wait_for} motor_feedback subscribers and a torque_command publisher")
+        rc.wait_then(
+            self,
+            lambda: (
+                self.raw_pub["motor_feedback"].get_subscription_count() >= wait_for
+                and self.command_sub.get_publisher_count() >= (1 if wait_for else 0)
+            ),
+            self._connected,
+            self.params["start_timeout_s"],
+            f"{wait_for} motor_feedback subscribers and a torque_command publisher",
+        )
         return SUCCESS
 
     def _connected(self) -> None:
@@ -166,7 +158,7 @@ class BridgeNode(LifecycleNode):
             self.port.close()
 
     def _read_failed(self, error: Exception) -> None:
-        if self.context.ok():                  # not while the process is shutting down
+        if self.context.ok():  # not while the process is shutting down
             rc.fail(self, f"receive thread: {error}")
 
     def _publish_sample(self, sample, timed: bool = True) -> None:
@@ -179,7 +171,7 @@ class BridgeNode(LifecycleNode):
             self._publish_diagnostics()
 
     def _diagnostics_due(self) -> None:
-        if self.port.status_due():             # else right after the next command (TrdpPort.status_due)
+        if self.port.status_due():  # else right after the next command (TrdpPort.status_due)
             self._publish_diagnostics()
 
     def _publish_diagnostics(self) -> None:
@@ -188,8 +180,10 @@ class BridgeNode(LifecycleNode):
     def finish(self) -> None:
         """Process shutdown (SIGINT/SIGTERM): zero torque and stop, then the summary line."""
         self.on_shutdown(None)
-        rc.report_line({"node": NODE_NAME, "event": "stopped", "published_by_topic": dict(self.counter.counts),
-                        **(self.port.summary() if self.port is not None else {})})
+        summary = self.port.summary() if self.port is not None else {}
+        rc.report_line(
+            {"node": NODE_NAME, "event": "stopped", "published_by_topic": dict(self.counter.counts), **summary}
+        )
 
 
 def main() -> int:

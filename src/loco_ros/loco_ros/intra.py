@@ -100,7 +100,7 @@ class LocalPublisher:
     def publish(self, msg: Any) -> None:
         self.bus.publish(self, msg)
 
-    def __getattr__(self, name: str) -> Any:     # qos_profile, handle, ...: the DDS publisher's
+    def __getattr__(self, name: str) -> Any:  # qos_profile, handle, ...: the DDS publisher's
         return getattr(self.dds, name)
 
     def get_subscription_count(self) -> int:
@@ -116,8 +116,16 @@ class LocalPublisher:
 class LocalSubscription:
     """A subscription fed by the bus (and by DDS while its topic has no publisher in this process)."""
 
-    def __init__(self, bus: "Bus", node, topic_name: str, deliver: Callable[[bytes], None], depth: int,
-                 background: bool, make_reader: Callable[[], Any]):
+    def __init__(
+        self,
+        bus: "Bus",
+        node,
+        topic_name: str,
+        deliver: Callable[[bytes], None],
+        depth: int,
+        background: bool,
+        make_reader: Callable[[], Any],
+    ):
         self.bus, self.node, self.topic_name = bus, node, topic_name
         self.deliver = deliver
         self.buffer: deque[bytes] = deque(maxlen=max(1, depth))
@@ -151,7 +159,7 @@ class Bus:
         self._order = itertools.count()
         self.thread = threading.get_ident()
         self.executor = None
-        self.stop_requested = False      # set by a signal (loco_ros.process): the loop ends after this callback
+        self.stop_requested = False  # set by a signal (loco_ros.process): the loop ends after this callback
 
     # ------------------------------------------------------------ endpoints
     def _add_publisher(self, pub: LocalPublisher, latched_depth: int | None) -> None:
@@ -165,7 +173,7 @@ class Bus:
     def _remove_publisher(self, pub: LocalPublisher) -> None:
         topic = pub.topic_name
         self.publishers[topic] -= 1
-        if not self.publishers[topic]:           # no local publisher left: other processes' are heard again
+        if not self.publishers[topic]:  # no local publisher left: other processes' are heard again
             for sub in self.subscriptions.get(topic, ()):
                 if sub.dds is None:
                     sub.dds = sub.make_reader()
@@ -184,7 +192,7 @@ class Bus:
 
     # ------------------------------------------------------------ publishing
     def publish(self, pub: LocalPublisher, msg: Any) -> None:
-        if pub.lifecycle and not pub.dds.is_activated:     # a lifecycle publisher drops while inactive
+        if pub.lifecycle and not pub.dds.is_activated:  # a lifecycle publisher drops while inactive
             return
         subs = self.subscriptions.get(pub.topic_name)
         if subs or pub.latched:
@@ -194,15 +202,15 @@ class Bus:
             for sub in subs or ():
                 self._queue(sub, data)
         if pub.latched or pub.outside_subscribers():
-            if self.foreground or self.outbound:     # after the local work (and in order with earlier writes)
+            if self.foreground or self.outbound:  # after the local work (and in order with earlier writes)
                 self.outbound.append((pub.dds, msg))
             else:
                 pub.dds.publish(msg)
         if threading.get_ident() != self.thread and self.executor is not None:
-            self.executor.create_task(_noop)        # wake the spinning thread
+            self.executor.create_task(_noop)  # wake the spinning thread
 
     def _queue(self, sub: LocalSubscription, data: bytes) -> None:
-        sub.buffer.append(data)                      # keep last depth: the oldest falls out
+        sub.buffer.append(data)  # keep last depth: the oldest falls out
         (self.background if sub.background else self.foreground).append(sub)
 
     def call_at(self, due_ns: int, fn: Callable[[], None]) -> None:
@@ -222,7 +230,7 @@ class Bus:
                 self._low_priority()
             if fg:
                 _dispatch(fg.popleft())
-            elif self.timed and self.timed[0][0] <= clock():    # a due tick goes before the background
+            elif self.timed and self.timed[0][0] <= clock():  # a due tick goes before the background
                 heapq.heappop(self.timed)[2]()
             elif out or bg:
                 self._low_priority()
@@ -231,7 +239,7 @@ class Bus:
                 wait = due - clock()
                 if wait > SPIN_AHEAD_NS:
                     return (wait - SPIN_AHEAD_NS) * 1e-9
-                while clock() < due and not fg and not self.stop_requested:   # fg: from another thread
+                while clock() < due and not fg and not self.stop_requested:  # fg: from another thread
                     pass
                 if self.stop_requested:
                     return 0.0
@@ -261,10 +269,10 @@ class Bus:
             dds, msg = self.outbound.popleft()
             try:
                 dds.publish(msg)
-            except Exception:            # the context is already shut down (a node's fatal error)
+            except Exception:  # the context is already shut down (a node's fatal error)
                 self.outbound.clear()
 
 
 def _dispatch(sub: LocalSubscription) -> None:
-    if sub.buffer:              # empty: the sample was replaced by a newer one (keep last) before its turn
+    if sub.buffer:  # empty: the sample was replaced by a newer one (keep last) before its turn
         sub.deliver(sub.buffer.popleft())

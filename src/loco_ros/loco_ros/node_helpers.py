@@ -13,7 +13,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
@@ -23,6 +23,7 @@ from rclpy.serialization import deserialize_message
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from loco_core.errors import LocoError
+from loco_core.topics import BY_NAME
 from loco_ros import intra
 from loco_bag.cdr import from_cdr
 from loco_ros.qos import LATEST, topic_qos
@@ -52,9 +53,24 @@ def publisher(node: Node, type_name: str, topic: str):
     happen; leaving the event handlers out also avoids the EventsExecutor/QoS-event lock
     ordering issue of rmw_fastrtps (ros2/rmw_fastrtps#890).
     """
-    return local_publisher(node, node.create_publisher(
-        rclpy_types(type_name), topic, topic_qos(topic),
-        event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)))
+    return local_publisher(
+        node,
+        node.create_publisher(
+            rclpy_types(type_name),
+            topic,
+            topic_qos(topic),
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False),
+        ),
+    )
+
+
+def lifecycle_publisher(node: Any, topic: str) -> Any:
+    """`publisher` for a LifecycleNode: the topic's type (loco_core.topics) and profile, active with the node."""
+    callbacks = PublisherEventCallbacks(use_default_callbacks=False)
+    type_ = rclpy_types(BY_NAME[topic].type)
+    return local_publisher(
+        node, node.create_lifecycle_publisher(type_, topic, topic_qos(topic), event_callbacks=callbacks)
+    )
 
 
 def local_publisher(node: Node, dds_publisher):
@@ -89,8 +105,16 @@ def guarded(node: Node, callback: Callable[..., None]) -> Callable[..., None]:
     return run
 
 
-def subscription(node: Node, type_name: str, topic: str, callback: Callable[[Any], None], *, raw: bool = False,
-                 qos: QoSProfile | None = None, background: bool = False):
+def subscription(
+    node: Node,
+    type_name: str,
+    topic: str,
+    callback: Callable[[Any], None],
+    *,
+    raw: bool = False,
+    qos: QoSProfile | None = None,
+    background: bool = False,
+):
     """A subscription with the topic's profile (or `qos`) and no default QoS-event callbacks (through the bus).
 
     `background`: with the process's bus (loco_ros.intra), its samples wait until the
@@ -99,8 +123,14 @@ def subscription(node: Node, type_name: str, topic: str, callback: Callable[[Any
     msg_type, qos, on_message = rclpy_types(type_name), qos or topic_qos(topic), guarded(node, callback)
 
     def reader():
-        return node.create_subscription(msg_type, topic, on_message, qos, raw=raw,
-                                        event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        return node.create_subscription(
+            msg_type,
+            topic,
+            on_message,
+            qos,
+            raw=raw,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False),
+        )
 
     bus = intra.bus_of(node)
     if bus is None:
@@ -132,12 +162,13 @@ def stream_subscription(node: Node, type_name: str, topic: str, callback: Callab
     payload that does not decode is dropped like a lost sample, with a warning and a count
     in `node.undecodable`.
     """
+
     def on_raw(data: bytes | None) -> None:
-        if data is None:                # a sample replaced by a newer one before it was taken (LATEST)
+        if data is None:  # a sample replaced by a newer one before it was taken (LATEST)
             return
         try:
             msg = _decoded(data, type_name)
-        except Exception as error:     # a foreign publisher's malformed CDR: not ours to crash on
+        except Exception as error:  # a foreign publisher's malformed CDR: not ours to crash on
             count = getattr(node, "undecodable", 0) + 1
             node.undecodable = count
             if count == 1 or count % 1000 == 0:
@@ -169,8 +200,16 @@ def _decoded(data: bytes, type_name: str) -> Any:
 
 
 # -------------------------------------------------------------- parameters
-def declare(node: Node, name: str, default: Any, description: str, *, minimum: float | None = None,
-            maximum: float | None = None, choices: Sequence[str] | None = None) -> Any:
+def declare(
+    node: Node,
+    name: str,
+    default: Any,
+    description: str,
+    *,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    choices: Sequence[str] | None = None,
+) -> Any:
     """Declare a read-only parameter with a descriptor (units in the description) and return its value.
 
     Ranges become FloatingPointRange/IntegerRange (rclpy rejects values outside with a
@@ -181,12 +220,21 @@ def declare(node: Node, name: str, default: Any, description: str, *, minimum: f
         if isinstance(default, bool) or not isinstance(default, (int, float)):
             raise TypeError(f"{name}: a range needs a numeric default")
         if isinstance(default, int):
-            descriptor.integer_range = [IntegerRange(from_value=int(minimum if minimum is not None else -2**62),
-                                                     to_value=int(maximum if maximum is not None else 2**62), step=1)]
+            descriptor.integer_range = [
+                IntegerRange(
+                    from_value=int(minimum if minimum is not None else -(2**62)),
+                    to_value=int(maximum if maximum is not None else 2**62),
+                    step=1,
+                )
+            ]
         else:
-            descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(minimum if minimum is not None else -math.inf),
-                to_value=float(maximum if maximum is not None else math.inf), step=0.0)]
+            descriptor.floating_point_range = [
+                FloatingPointRange(
+                    from_value=float(minimum if minimum is not None else -math.inf),
+                    to_value=float(maximum if maximum is not None else math.inf),
+                    step=0.0,
+                )
+            ]
     try:
         value = node.declare_parameter(name, default, descriptor).value
     except rclpy.exceptions.ParameterException as error:
@@ -233,8 +281,9 @@ class Counter:
         return publish
 
 
-def wait_then(node: Node, ready: Callable[[], bool], then: Callable[[], None], timeout_s: float,
-              what: str, period_s: float = 0.01) -> None:
+def wait_then(
+    node: Node, ready: Callable[[], bool], then: Callable[[], None], timeout_s: float, what: str, period_s: float = 0.01
+) -> None:
     """Poll `ready()` on a wall-clock timer; call `then()` once it holds, or fail with a NodeError."""
     from rclpy.clock import Clock, ClockType
 
@@ -253,14 +302,36 @@ def wait_then(node: Node, ready: Callable[[], bool], then: Callable[[], None], t
 
 
 # ------------------------------------------------------------- start-up
+ParameterTable = Mapping[str, tuple[Any, str, Mapping[str, Any]]]
+"""A node's parameters, ROS-free: name -> (default, description with units, range or choices for `declare`)."""
+
+
+def declare_all(node: Node, table: ParameterTable) -> dict[str, Any]:
+    """Declare every parameter of `table` (as `declare`); their values by name."""
+    return {name: declare(node, name, default, text, **limits) for name, (default, text, limits) in table.items()}
+
+
 def declare_startup(node: Node, outputs: str) -> tuple[str, int, float]:
     """The start-up parameters of a node that builds its cores from the scenario: (file, subscribers, timeout)."""
-    scenario_file = declare(node, "scenario_file", "", "scenario file; empty = take the scenario text from "
-                            "the latched `scenario` topic")
-    wait_for = declare(node, "wait_for_subscribers", 0, f"matched {outputs} subscribers required before "
-                       "subscribing to the inputs, count", minimum=0, maximum=100)
-    timeout = declare(node, "start_timeout_s", 60.0, "give up waiting for the scenario or the subscribers "
-                      "after this long, s", minimum=0.1, maximum=3600.0)
+    scenario_file = declare(
+        node, "scenario_file", "", "scenario file; empty = take the scenario text from the latched `scenario` topic"
+    )
+    wait_for = declare(
+        node,
+        "wait_for_subscribers",
+        0,
+        f"matched {outputs} subscribers required before subscribing to the inputs, count",
+        minimum=0,
+        maximum=100,
+    )
+    timeout = declare(
+        node,
+        "start_timeout_s",
+        60.0,
+        "give up waiting for the scenario or the subscribers after this long, s",
+        minimum=0.1,
+        maximum=3600.0,
+    )
     return scenario_file, wait_for, timeout
 
 
@@ -288,8 +359,14 @@ def with_scenario(node: Node, scenario_file: str, timeout_s: float, configure: C
     wait_then(node, lambda: state["configured"], lambda: None, timeout_s, "the latched `scenario` topic")
 
 
-def when_subscribed(node: Node, publishers: list[Any], count: int, then: Callable[[], None], timeout_s: float,
-                    what: str) -> None:
+def when_subscribed(
+    node: Node, publishers: list[Any], count: int, then: Callable[[], None], timeout_s: float, what: str
+) -> None:
     """Call `then()` once every publisher has `count` matched subscribers (or fail after `timeout_s`)."""
-    wait_then(node, lambda: all(p.get_subscription_count() >= count for p in publishers), then, timeout_s,
-              f"{count} {what} subscribers")
+    wait_then(
+        node,
+        lambda: all(p.get_subscription_count() >= count for p in publishers),
+        then,
+        timeout_s,
+        f"{count} {what} subscribers",
+    )

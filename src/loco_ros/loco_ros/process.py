@@ -1,7 +1,7 @@
 """One process of the graph: the executor, the spin loop and the Jazzy main() for one node or several.
 
-    return process.main(NODE_NAME, SimNode)         # a node's own process
-    process.run_nodes([(name, cls, ros_args), ...])  # a container (loco_ros.container)
+return process.main(NODE_NAME, SimNode)         # a node's own process
+process.run_nodes([(name, cls, ros_args), ...])  # a container (loco_ros.container)
 """
 
 from __future__ import annotations
@@ -83,8 +83,9 @@ def main(node_name: str, factory: Callable[..., Node], argv: Sequence[str] | Non
     return run_nodes([(node_name, factory, None)], argv)
 
 
-def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str] | None]],
-              argv: Sequence[str] | None = None) -> int:
+def run_nodes(
+    components: Sequence[tuple[str, Callable[..., Node], Sequence[str] | None]], argv: Sequence[str] | None = None
+) -> int:
     """Create the nodes, spin them in one executor until shutdown; the process's exit code.
 
     `components`: (node name, factory, cli_args). cli_args None = the node takes the process's
@@ -110,7 +111,7 @@ def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str]
     except NodeError as error:
         fatal(current, str(error))
         return EXIT_FATAL
-    except Exception as error:   # rcl's argument / params-file parser
+    except Exception as error:  # rcl's argument / params-file parser
         fatal(current, rcl_message(error, argv))
         return EXIT_FATAL
     nodes: list[Node] = []
@@ -119,8 +120,9 @@ def run_nodes(components: Sequence[tuple[str, Callable[..., Node], Sequence[str]
     try:
         for current, factory, cli_args in components:  # noqa: B007 (`current` names the failing node below)
             try:
-                nodes.append(factory() if cli_args is None
-                             else factory(cli_args=list(cli_args), use_global_arguments=False))
+                nodes.append(
+                    factory() if cli_args is None else factory(cli_args=list(cli_args), use_global_arguments=False)
+                )
             except ROS_ARGS_ERRORS as error:
                 raise NodeError(rcl_message(error, cli_args or argv)) from None
         executor = make_executor()
@@ -158,9 +160,15 @@ def report_cpu(node_names: Sequence[str], cpu_started: float, wall_started: floa
     """The orchestrator's line of this process's CPU time (all threads) since `cpu_started` (time.process_time)
     and the wall time since `wall_started` (time.monotonic): the spin's cost, for `loco bench`. Its "node" is the
     process's nodes joined by "+" (one name for a process of one node)."""
-    report_line({"node": "+".join(node_names), "event": "cpu", "nodes": list(node_names),
-                 "cpu_s": time.process_time() - cpu_started,
-                 "spin_wall_s": time.monotonic() - wall_started})
+    report_line(
+        {
+            "node": "+".join(node_names),
+            "event": "cpu",
+            "nodes": list(node_names),
+            "cpu_s": time.process_time() - cpu_started,
+            "spin_wall_s": time.monotonic() - wall_started,
+        }
+    )
 
 
 ACK_WAIT_S = 1.0
@@ -181,7 +189,7 @@ def finish_nodes(nodes: Sequence[Node], bus: intra.Bus) -> None:
         if finish is not None:
             try:
                 finish()
-            except Exception as error:   # a summary must not hide the exit status
+            except Exception as error:  # a summary must not hide the exit status
                 fatal(node.get_name(), f"while finishing: {error}")
         bus.finish_queued()
     wait_for_acknowledgements(nodes, ACK_WAIT_S)
@@ -198,7 +206,7 @@ def wait_for_acknowledgements(nodes: Sequence[Node], timeout_s: float) -> None:
                 return
             try:
                 publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9)))
-            except Exception:            # the context is already shut down (a node's fatal error)
+            except Exception:  # the context is already shut down (a node's fatal error)
                 return
 
 
@@ -234,5 +242,3 @@ def rcl_message(error: Exception, argv: Sequence[str]) -> str:
             return f"--params-file {argv[i + 1]}: no such file"
     # rcl's messages end with ", at ./src/rcl/arguments.c:..." — keep the reason only
     return text.split(", at ")[0]
-
-

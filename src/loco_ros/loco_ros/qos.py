@@ -26,9 +26,11 @@ from loco_core.topics import BY_NAME, QOS_ROLES, QosSpec
 
 def profile(spec: QosSpec) -> QoSProfile:
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
+        history=HistoryPolicy.KEEP_LAST,
+        depth=spec.depth,
         reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local else DurabilityPolicy.VOLATILE)
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local else DurabilityPolicy.VOLATILE,
+    )
 
 
 STREAM = profile(QOS_ROLES["stream"])

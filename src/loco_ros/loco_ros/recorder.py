@@ -51,7 +51,7 @@ FLUSH_INTERVAL_S = 1.0
 
 def header_stamp_ns(data: bytes) -> int:
     """builtin_interfaces/Time at the start of a CDR message that begins with a std_msgs/Header."""
-    fmt = "<iI" if data[1] == 1 else ">iI"      # encapsulation: 0x0001 = CDR little endian
+    fmt = "<iI" if data[1] == 1 else ">iI"  # encapsulation: 0x0001 = CDR little endian
     sec, nanosec = struct.unpack_from(fmt, data, 4)
     return sec * 1_000_000_000 + nanosec
 
@@ -67,12 +67,19 @@ def offered_qos(node, topic_name: str) -> list:
     profiles = []
     for info in node.get_publishers_info_by_topic(topic_name):
         q = info.qos_profile
-        profiles.append(Qos(history=QosHistory(int(q.history)), depth=int(q.depth),
-                            reliability=QosReliability(int(q.reliability)),
-                            durability=QosDurability(int(q.durability)), deadline=duration(q.deadline),
-                            lifespan=duration(q.lifespan), liveliness=QosLiveliness(int(q.liveliness)),
-                            liveliness_lease_duration=duration(q.liveliness_lease_duration),
-                            avoid_ros_namespace_conventions=bool(q.avoid_ros_namespace_conventions)))
+        profiles.append(
+            Qos(
+                history=QosHistory(int(q.history)),
+                depth=int(q.depth),
+                reliability=QosReliability(int(q.reliability)),
+                durability=QosDurability(int(q.durability)),
+                deadline=duration(q.deadline),
+                lifespan=duration(q.lifespan),
+                liveliness=QosLiveliness(int(q.liveliness)),
+                liveliness_lease_duration=duration(q.liveliness_lease_duration),
+                avoid_ros_namespace_conventions=bool(q.avoid_ros_namespace_conventions),
+            )
+        )
     return profiles
 
 
@@ -90,15 +97,18 @@ class RecorderNode(rc.Node):
         out = rc.declare(self, "out", "", "bag directory to create (rosbag2, MCAP)")
         if not out:
             raise rc.NodeError("parameter out: the bag directory to create is required")
-        self.bag: BagWriter | None = BagWriter(Path(out), chunk_bytes=CHUNK_BYTES,
-                                               flush_interval_s=FLUSH_INTERVAL_S).__enter__()
+        self.bag: BagWriter | None = BagWriter(
+            Path(out), chunk_bytes=CHUNK_BYTES, flush_interval_s=FLUSH_INTERVAL_S
+        ).__enter__()
         self.counts = {topic: 0 for topic in TOPIC_TYPES}
         self.last_message = time.monotonic()
-        self._recorded = {topic: rc.subscription(self, type_name, topic, self._writer(topic), raw=True,
-                                                  background=True)
-                               for topic, type_name in TOPIC_TYPES.items()}
-        self._flush_timer = self.create_timer(FLUSH_INTERVAL_S, self._flush,
-                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._recorded = {
+            topic: rc.subscription(self, type_name, topic, self._writer(topic), raw=True, background=True)
+            for topic, type_name in TOPIC_TYPES.items()
+        }
+        self._flush_timer = self.create_timer(
+            FLUSH_INTERVAL_S, self._flush, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
 
     def _flush(self) -> None:
         """Every FLUSH_INTERVAL_S: what arrived since the last flush goes to the file, however few samples come."""
@@ -109,7 +119,7 @@ class RecorderNode(rc.Node):
         headerless = topic in HEADERLESS
 
         def on_message(data: bytes) -> None:
-            if self.counts[topic] == 0:        # the first sample: its publishers are matched now
+            if self.counts[topic] == 0:  # the first sample: its publishers are matched now
                 name = self._recorded[topic].topic_name
                 self.bag.add_topic(topic, bag_name=name, offered_qos=offered_qos(self, name) or None)
             self.bag.write_raw(topic, 0 if headerless else header_stamp_ns(data), data)

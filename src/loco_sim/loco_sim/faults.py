@@ -51,9 +51,9 @@ class FaultInjector:
             meas = dataclasses.replace(meas, motor_velocity=velocity, motor_torque=torque)
         elif kind == "imu_nan":
             meas = dataclasses.replace(meas, acceleration=math.nan, pitch=math.nan, pitch_rate=math.nan)
-        if meas.radar_stamp_ns == meas.stamp_ns and kind != "radar_silent":     # a new radar reading
+        if meas.radar_stamp_ns == meas.stamp_ns and kind != "radar_silent":  # a new radar reading
             speed = OUT_OF_RANGE_SPEED_MPS if kind == "radar_out_of_range" else meas.radar_speed
             self._radar = (speed, meas.radar_stamp_ns)
-        if (meas.radar_speed, meas.radar_stamp_ns) != self._radar:   # the last reading as the radar reported it
+        if (meas.radar_speed, meas.radar_stamp_ns) != self._radar:  # the last reading as the radar reported it
             meas = dataclasses.replace(meas, radar_speed=self._radar[0], radar_stamp_ns=self._radar[1])
         return meas

@@ -54,8 +54,16 @@ from numpy.typing import NDArray
 import scipy.linalg
 
 from loco_core.jit import kernel
-from loco_sim.model import (COUPLER, N_CONTACTS, REFERENCE, SLIP, Environment, TrainModel, contacts_kernel,
-                            nonlinear_kernel)
+from loco_sim.model import (
+    COUPLER,
+    N_CONTACTS,
+    REFERENCE,
+    SLIP,
+    Environment,
+    TrainModel,
+    contacts_kernel,
+    nonlinear_kernel,
+)
 
 
 @dataclass(slots=True)
@@ -122,20 +130,36 @@ def _solve(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
 # ExponentialIntegrator._operators stacks, as row blocks, the transposed matrices that map into the state
 # space (see _matvec_add), so that a kernel takes them as one argument.
 @kernel
-def _blocks(operators: NDArray[np.float64], n: int, m: int,
-            ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
-                       NDArray[np.float64]]:
+def _blocks(
+    operators: NDArray[np.float64], n: int, m: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """The row blocks of `operators`: [Phi - I, Psi]^T (2n rows), A^T (n), P^T = (Psi B_F)^T (m), B_F^T (m), B_u^T."""
-    return (operators[:2 * n], operators[2 * n:3 * n], operators[3 * n:3 * n + m],
-            operators[3 * n + m:3 * n + 2 * m], operators[3 * n + 2 * m:])
+    return (
+        operators[: 2 * n],
+        operators[2 * n : 3 * n],
+        operators[3 * n : 3 * n + m],
+        operators[3 * n + m : 3 * n + 2 * m],
+        operators[3 * n + 2 * m :],
+    )
 
 
 @kernel
-def _evaluate(x: NDArray[np.float64], operators: NDArray[np.float64], observe_t: NDArray[np.float64],
-              gravity: NDArray[np.float64], cos_b: float, wagon_load: float, constants: NDArray[np.float64],
-              rows: NDArray[np.int64], curve: NDArray[np.float64], linear: NDArray[np.float64],
-              observed: NDArray[np.float64], forces: NDArray[np.float64], slope: NDArray[np.float64],
-              f: NDArray[np.float64]) -> None:
+def _evaluate(
+    x: NDArray[np.float64],
+    operators: NDArray[np.float64],
+    observe_t: NDArray[np.float64],
+    gravity: NDArray[np.float64],
+    cos_b: float,
+    wagon_load: float,
+    constants: NDArray[np.float64],
+    rows: NDArray[np.int64],
+    curve: NDArray[np.float64],
+    linear: NDArray[np.float64],
+    observed: NDArray[np.float64],
+    forces: NDArray[np.float64],
+    slope: NDArray[np.float64],
+    f: NDArray[np.float64],
+) -> None:
     """linear = A x, observed, the contact forces and slopes, f = dx/dt without B_u T*."""
     _, a_t, _, b_f_t, _ = _blocks(operators, x.size, forces.size)
     linear[:] = 0.0
@@ -149,20 +173,28 @@ def _evaluate(x: NDArray[np.float64], operators: NDArray[np.float64], observe_t:
 
 
 @kernel
-def _step(x: NDArray[np.float64], derivative: NDArray[np.float64], linear: NDArray[np.float64],
-          slope: NDArray[np.float64], torque: NDArray[np.float64], operators: NDArray[np.float64],
-          observe_t: NDArray[np.float64], x_sv: NDArray[np.float64], x_next: NDArray[np.float64]) -> bool:
+def _step(
+    x: NDArray[np.float64],
+    derivative: NDArray[np.float64],
+    linear: NDArray[np.float64],
+    slope: NDArray[np.float64],
+    torque: NDArray[np.float64],
+    operators: NDArray[np.float64],
+    observe_t: NDArray[np.float64],
+    x_sv: NDArray[np.float64],
+    x_next: NDArray[np.float64],
+) -> bool:
     """x_next = x + r + P u with (I - D_s X_s - D_v X_v) u = D_s S r + D_v V r (module docstring); False if singular."""
     n, m = x.size, x_sv.shape[1]
     propagate_t, _, p_t, _, b_u_t = _blocks(operators, n, m)
-    xg = np.empty(2 * n)                          # [x_n; g_n]
+    xg = np.empty(2 * n)  # [x_n; g_n]
     xg[:n] = x
-    np.subtract(derivative, linear, xg[n:])       # g_n without the command
+    np.subtract(derivative, linear, xg[n:])  # g_n without the command
     _matvec_add(b_u_t, torque, xg[n:])
-    r = x_next                                    # r is built in place of the result
+    r = x_next  # r is built in place of the result
     r[:] = 0.0
     _matvec_add(propagate_t, xg, r)
-    observed_r = np.zeros(observe_t.shape[1])     # starts with S r, V r
+    observed_r = np.zeros(observe_t.shape[1])  # starts with S r, V r
     _matvec_add(observe_t, r, observed_r)
     u = np.empty(m)
     system = np.empty((m, m))
@@ -179,20 +211,51 @@ def _step(x: NDArray[np.float64], derivative: NDArray[np.float64], linear: NDArr
 
 
 @kernel
-def _advance(steps: int, x: NDArray[np.float64], derivative: NDArray[np.float64], linear: NDArray[np.float64],
-             slope: NDArray[np.float64], torque: NDArray[np.float64], operators: NDArray[np.float64],
-             observe_t: NDArray[np.float64], x_sv: NDArray[np.float64], gravity: NDArray[np.float64], cos_b: float,
-             wagon_load: float, constants: NDArray[np.float64], rows: NDArray[np.int64], curve: NDArray[np.float64],
-             x_end: NDArray[np.float64], linear_end: NDArray[np.float64], observed_end: NDArray[np.float64],
-             forces_end: NDArray[np.float64], slope_end: NDArray[np.float64], f_end: NDArray[np.float64]) -> bool:
+def _advance(
+    steps: int,
+    x: NDArray[np.float64],
+    derivative: NDArray[np.float64],
+    linear: NDArray[np.float64],
+    slope: NDArray[np.float64],
+    torque: NDArray[np.float64],
+    operators: NDArray[np.float64],
+    observe_t: NDArray[np.float64],
+    x_sv: NDArray[np.float64],
+    gravity: NDArray[np.float64],
+    cos_b: float,
+    wagon_load: float,
+    constants: NDArray[np.float64],
+    rows: NDArray[np.int64],
+    curve: NDArray[np.float64],
+    x_end: NDArray[np.float64],
+    linear_end: NDArray[np.float64],
+    observed_end: NDArray[np.float64],
+    forces_end: NDArray[np.float64],
+    slope_end: NDArray[np.float64],
+    f_end: NDArray[np.float64],
+) -> bool:
     """`steps` (>= 1) steps from the evaluation at x; the evaluation at the end state into the *_end arrays."""
     for k in range(steps):
         if k > 0:
             x, derivative, linear, slope = x_end.copy(), f_end.copy(), linear_end.copy(), slope_end.copy()
         if not _step(x, derivative, linear, slope, torque, operators, observe_t, x_sv, x_end):
             return False
-        _evaluate(x_end, operators, observe_t, gravity, cos_b, wagon_load, constants, rows, curve,
-                  linear_end, observed_end, forces_end, slope_end, f_end)
+        _evaluate(
+            x_end,
+            operators,
+            observe_t,
+            gravity,
+            cos_b,
+            wagon_load,
+            constants,
+            rows,
+            curve,
+            linear_end,
+            observed_end,
+            forces_end,
+            slope_end,
+            f_end,
+        )
     return True
 
 
@@ -217,13 +280,14 @@ class ExponentialIntegrator:
         augmented[:n, n:] = np.eye(n) * h
         E = scipy.linalg.expm(augmented)
         phi, psi = E[:n, :n], E[:n, n:]
-        P = psi @ model.B_F                                          # n x 9
-        self._x_sv = np.vstack([model.S, model.V]) @ P               # [X_s; X_v], 18 x 9
-        self._operators = np.ascontiguousarray(np.vstack([(phi - np.eye(n)).T, psi.T, model.A.T, P.T, model.B_F.T,
-                                                          model.B_u.T]))   # the blocks of _blocks
+        P = psi @ model.B_F  # n x 9
+        self._x_sv = np.vstack([model.S, model.V]) @ P  # [X_s; X_v], 18 x 9
+        self._operators = np.ascontiguousarray(
+            np.vstack([(phi - np.eye(n)).T, psi.T, model.A.T, P.T, model.B_F.T, model.B_u.T])
+        )  # the blocks of _blocks
         self._observe_t = np.ascontiguousarray(model.observe.T)
         self._env: Environment | None = None
-        self._env_args = cast(_EnvArgs, ())      # set by the first _context (no env yet)
+        self._env_args = cast(_EnvArgs, ())  # set by the first _context (no env yet)
 
     def _context(self, env: Environment) -> _EnvArgs:
         """The kernels' arguments that depend on env or the model: b(beta), cos(beta), Q_W (3.48a), the model's
@@ -231,32 +295,69 @@ class ExponentialIntegrator:
         if env is not self._env and env != self._env:
             model, beta = self.model, env.rail_angle
             self._env = env
-            self._env_args = (model.gravity_vector(beta), math.cos(beta), model.wagon_wheel_load(beta), model.constants,
-                              model.nonlinear_rows, model.curve(env.level).constants)
+            self._env_args = (
+                model.gravity_vector(beta),
+                math.cos(beta),
+                model.wagon_wheel_load(beta),
+                model.constants,
+                model.nonlinear_rows,
+                model.curve(env.level).constants,
+            )
         return self._env_args
 
     def _new_evaluation(self, x: np.ndarray) -> Evaluation:
         n = self._n
-        return Evaluation(x, np.empty(self._observe_t.shape[1]), np.empty(N_CONTACTS), np.empty(2 * N_CONTACTS),
-                          np.empty(n), np.empty(n))
+        return Evaluation(
+            x,
+            np.empty(self._observe_t.shape[1]),
+            np.empty(N_CONTACTS),
+            np.empty(2 * N_CONTACTS),
+            np.empty(n),
+            np.empty(n),
+        )
 
     def evaluate(self, x: np.ndarray, env: Environment) -> Evaluation:
         """dx/dt at x without B_u T*, with the contact forces and their slopes."""
         e = self._new_evaluation(np.ascontiguousarray(x, dtype=float))
-        _evaluate(e.x, self._operators, self._observe_t, *self._context(env), e.linear, e.observed, e.forces,
-                  e.slope, e.derivative)
+        _evaluate(
+            e.x,
+            self._operators,
+            self._observe_t,
+            *self._context(env),
+            e.linear,
+            e.observed,
+            e.forces,
+            e.slope,
+            e.derivative,
+        )
         return e
 
     def step(self, evaluation: Evaluation, torque_command: np.ndarray) -> np.ndarray:
         """One step of length h from evaluation.x; returns the new state."""
         e, x_next = evaluation, np.empty(self._n)
-        if not _step(e.x, e.derivative, e.linear, e.slope, np.asarray(torque_command, dtype=float), self._operators,
-                     self._observe_t, self._x_sv, x_next):
+        if not _step(
+            e.x,
+            e.derivative,
+            e.linear,
+            e.slope,
+            np.asarray(torque_command, dtype=float),
+            self._operators,
+            self._observe_t,
+            self._x_sv,
+            x_next,
+        ):
             raise FloatingPointError(_SINGULAR)
         return x_next
 
-    def advance(self, x: np.ndarray, torque_command: np.ndarray, env: Environment, steps: int,
-                evaluation: Evaluation | None = None, into: Evaluation | None = None) -> Evaluation:
+    def advance(
+        self,
+        x: np.ndarray,
+        torque_command: np.ndarray,
+        env: Environment,
+        steps: int,
+        evaluation: Evaluation | None = None,
+        into: Evaluation | None = None,
+    ) -> Evaluation:
         """`steps` steps with the command and environment held; returns the evaluation at the end state.
 
         The same as `steps` times evaluate(step(...)), in one kernel call. The end is written
@@ -271,8 +372,23 @@ class ExponentialIntegrator:
         end = into if into is not None else self._new_evaluation(np.empty(self._n))
         if end.x is e.x:
             raise ValueError("advance: `into` must not be the evaluation it starts from")
-        if not _advance(steps, e.x, e.derivative, e.linear, e.slope, np.asarray(torque_command, dtype=float),
-                        self._operators, self._observe_t, self._x_sv, *self._context(env), end.x, end.linear,
-                        end.observed, end.forces, end.slope, end.derivative):
+        if not _advance(
+            steps,
+            e.x,
+            e.derivative,
+            e.linear,
+            e.slope,
+            np.asarray(torque_command, dtype=float),
+            self._operators,
+            self._observe_t,
+            self._x_sv,
+            *self._context(env),
+            end.x,
+            end.linear,
+            end.observed,
+            end.forces,
+            end.slope,
+            end.derivative,
+        ):
             raise FloatingPointError(_SINGULAR)
         return end

@@ -1,4 +1,5 @@
-"""The train simulation model of Chapter 3: locomotive (3.2)-(3.30), wagons (3.31)-(3.37), external forces (3.38)-(3.50).
+"""The train simulation model of Chapter 3: locomotive (3.2)-(3.30), wagons (3.31)-(3.37), external forces
+(3.38)-(3.50).
 
 State x (65):
     x[0:29]   q of (3.28): x_V, x_B1, x_W11, x_W12, x_B2, x_W21, x_W22, z_V, z_B1, z_B2,
@@ -50,11 +51,11 @@ from loco_core.polach import PolachCurve, coefficient_and_slope_kernel, curves, 
 from loco_core.scenario import AdhesionValue, adhesion_level
 from loco_core.suspension import COORDINATES, INDEX, VERTICAL_PITCH, locomotive_matrices, primary_vertical_elements
 
-N_Q = len(COORDINATES)            # 29
-N_STATES = 2 * N_Q + 3 + 4        # 65
+N_Q = len(COORDINATES)  # 29
+N_STATES = 2 * N_Q + 3 + 4  # 65
 V_WAG, X_WAG, W_WAG = 2 * N_Q, 2 * N_Q + 1, 2 * N_Q + 2
 TORQUE = slice(2 * N_Q + 3, 2 * N_Q + 7)
-N_CONTACTS = 9                    # L11, R11, L12, R12, L21, R21, L22, R22, wagons
+N_CONTACTS = 9  # L11, R11, L12, R12, L21, R21, L22, R22, wagons
 
 DAVIS_V_SIGN = 0.01
 """m/s: the Davis resistance opposes motion through tanh(v / DAVIS_V_SIGN), so a train at rest feels none."""
@@ -80,50 +81,63 @@ def davis_kernel(v_wagons: float, constants: NDArray[np.float64]) -> float:
 
 
 @kernel
-def normal_force_kernel(observed: NDArray[np.float64], axle: int, cos_b: float, constants: NDArray[np.float64],
-                        ) -> float:
+def normal_force_kernel(
+    observed: NDArray[np.float64], axle: int, cos_b: float, constants: NDArray[np.float64]
+) -> float:
     """F_N of wheelset `axle` (3.44), N, from observed = TrainModel.observe @ x."""
     normal: float = observed[NORMAL + axle] + constants[UNSPRUNG_WEIGHT] * cos_b
     return normal
 
 
 @kernel
-def contacts_kernel(observed: NDArray[np.float64], cos_b: float, wagon_load: float, constants: NDArray[np.float64],
-                    curve: NDArray[np.float64], forces: NDArray[np.float64], slope: NDArray[np.float64]) -> None:
+def contacts_kernel(
+    observed: NDArray[np.float64],
+    cos_b: float,
+    wagon_load: float,
+    constants: NDArray[np.float64],
+    curve: NDArray[np.float64],
+    forces: NDArray[np.float64],
+    slope: NDArray[np.float64],
+) -> None:
     """The nine contact forces (N) into `forces`, their slopes d F / d s, d F / d v (N s/m) into `slope` (18).
 
     observed = TrainModel.observe @ x; wagon_load is Q_W (3.48a); curve the level's PolachCurve.constants.
     """
     for k in range(N_CONTACTS):
         if k < N_CONTACTS - 1:
-            load = 0.5 * normal_force_kernel(observed, k // 2, cos_b, constants)   # (3.46a) Q = F_N / 2 per wheel
-            scale = load                                             # (3.47) F = mu Q per wheel
+            load = 0.5 * normal_force_kernel(observed, k // 2, cos_b, constants)  # (3.46a) Q = F_N / 2 per wheel
+            scale = load  # (3.47) F = mu Q per wheel
         else:
             load = wagon_load
-            scale = load * constants[WAGON_WHEELS]                   # (3.49) F_aW = n_W Q_W mu_W
+            scale = load * constants[WAGON_WHEELS]  # (3.49) F_aW = n_W Q_W mu_W
         if scale < 0.0:
-            scale = 0.0                                              # a lifted wheel carries no force
+            scale = 0.0  # a lifted wheel carries no force
         v = observed[REFERENCE + k]
         v_ref = reference_velocity_kernel(v)
         mu, d_slip, d_ref = coefficient_and_slope_kernel(curve, load, observed[SLIP + k], v_ref)
         forces[k] = mu * scale
         slope[k] = d_slip * scale
-        slope[N_CONTACTS + k] = d_ref * (v / v_ref) * scale          # through v_ref = sqrt(v^2 + V_REG^2)
+        slope[N_CONTACTS + k] = d_ref * (v / v_ref) * scale  # through v_ref = sqrt(v^2 + V_REG^2)
 
 
 @kernel
-def nonlinear_kernel(f: NDArray[np.float64], x: NDArray[np.float64], coupler_force: float,
-                     constants: NDArray[np.float64], rows: NDArray[np.int64]) -> None:
+def nonlinear_kernel(
+    f: NDArray[np.float64],
+    x: NDArray[np.float64],
+    coupler_force: float,
+    constants: NDArray[np.float64],
+    rows: NDArray[np.int64],
+) -> None:
     """f += n(x): the coupler's cos/sin(theta_V) remainders and the Davis resistance, as accelerations."""
     theta = x[rows[ROW_THETA_V]]
     cos_m1 = math.cos(theta) - 1.0
     sin_t = math.sin(theta)
-    f[rows[ROW_VX_V]] -= coupler_force * cos_m1 * constants[INV_M_V]                                   # (3.6a)
-    f[rows[ROW_VZ_V]] -= coupler_force * sin_t * constants[INV_M_V]                                    # (3.13a)
+    f[rows[ROW_VX_V]] -= coupler_force * cos_m1 * constants[INV_M_V]  # (3.6a)
+    f[rows[ROW_VZ_V]] -= coupler_force * sin_t * constants[INV_M_V]  # (3.13a)
     pitch_arm = constants[H_C] * cos_m1 + constants[L_C] * sin_t
-    f[rows[ROW_VTHETA_V]] -= pitch_arm * coupler_force * constants[INV_I_V]                           # (3.19a)
+    f[rows[ROW_VTHETA_V]] -= pitch_arm * coupler_force * constants[INV_I_V]  # (3.19a)
     v_wag = rows[ROW_V_WAG]
-    f[v_wag] -= davis_kernel(x[v_wag], constants) * constants[INV_M_WAG]                              # (3.31a)
+    f[v_wag] -= davis_kernel(x[v_wag], constants) * constants[INV_M_WAG]  # (3.31a)
 
 
 def q_index(name: str) -> int:
@@ -148,22 +162,34 @@ class TrainModel:
 
     def __init__(self, params: LocoParameters):
         self.params = params
-        self.radius_scale = 1.0 + np.asarray(params.wheel_radius_error, dtype=float)   # r_j / r
+        self.radius_scale = 1.0 + np.asarray(params.wheel_radius_error, dtype=float)  # r_j / r
         self.curves: dict[str, PolachCurve] = curves(params)
         self._curves: dict[AdhesionValue, PolachCurve] = {name: curve for name, curve in self.curves.items()}
         self._build_linear()
         self._build_contacts()
         w, rr = params.wagons, params.rolling_resistance
-        self.constants = np.array([self.unsprung_weight, w.n_wheels, 1.0 / params.masses.m_V, 1.0 / params.inertias.I_V,
-                                   1.0 / w.m_W, params.geometry.H_C, params.geometry.L_C, w.m_W, w.n_axles, rr.K_a,
-                                   rr.k_ad])
+        self.constants = np.array(
+            [
+                self.unsprung_weight,
+                w.n_wheels,
+                1.0 / params.masses.m_V,
+                1.0 / params.inertias.I_V,
+                1.0 / w.m_W,
+                params.geometry.H_C,
+                params.geometry.L_C,
+                w.m_W,
+                w.n_axles,
+                rr.K_a,
+                rr.k_ad,
+            ]
+        )
         self.nonlinear_rows = np.array([q_index("theta_V"), v_index("x_V"), v_index("z_V"), v_index("theta_V"), V_WAG])
 
     # ----------------------------------------------------------------- linear part
     def _build_linear(self) -> None:
         p = self.params
         M, C, K = locomotive_matrices(p)
-        if np.any(self.radius_scale != 1.0):   # worn wheels: the scaled coordinates of the docstring
+        if np.any(self.radius_scale != 1.0):  # worn wheels: the scaled coordinates of the docstring
             t = np.ones(N_Q)
             for a, axle in enumerate(AXLES):
                 for angle in ("theta_L", "theta_R", "theta_G"):
@@ -172,9 +198,9 @@ class TrainModel:
         m_inv = 1.0 / np.diag(M)
         self.mass_vector = np.diag(M).copy()
         A = np.zeros((N_STATES, N_STATES))
-        A[:N_Q, N_Q:2 * N_Q] = np.eye(N_Q)
-        A[N_Q:2 * N_Q, :N_Q] = -m_inv[:, None] * K
-        A[N_Q:2 * N_Q, N_Q:2 * N_Q] = -m_inv[:, None] * C
+        A[:N_Q, N_Q : 2 * N_Q] = np.eye(N_Q)
+        A[N_Q : 2 * N_Q, :N_Q] = -m_inv[:, None] * K
+        A[N_Q : 2 * N_Q, N_Q : 2 * N_Q] = -m_inv[:, None] * C
 
         w, g = p.wagons, p.geometry
         # Coupler (3.32) F_C = k_C (x_V - x_Wag) + c_C (v_V - v_Wag): linear part with cos(theta_V) = 1
@@ -183,9 +209,9 @@ class TrainModel:
         self.coupler_row[X_WAG] = -w.k_C
         self.coupler_row[v_index("x_V")] = w.c_C
         self.coupler_row[V_WAG] = -w.c_C
-        A[v_index("x_V")] -= self.coupler_row / p.masses.m_V                    # (3.6a)
-        A[v_index("theta_V")] -= g.H_C * self.coupler_row / p.inertias.I_V      # (3.19a)
-        A[V_WAG] += self.coupler_row / w.m_W                                    # (3.31a)
+        A[v_index("x_V")] -= self.coupler_row / p.masses.m_V  # (3.6a)
+        A[v_index("theta_V")] -= g.H_C * self.coupler_row / p.inertias.I_V  # (3.19a)
+        A[V_WAG] += self.coupler_row / w.m_W  # (3.31a)
         A[X_WAG, V_WAG] = 1.0
 
         # Motor housing to bogie force (3.40): F_MB = T_M / (L_MP + L_MW) - L_MW/(L_MP + L_MW) F_gMH cos(beta);
@@ -197,10 +223,10 @@ class TrainModel:
             front = 1.0 if axle[1] == "1" else -1.0
             T = TORQUE.start + a
             m_B, I_B = (p.masses.m_B1, p.inertias.I_B1) if bogie == "1" else (p.masses.m_B2, p.inertias.I_B2)
-            A[v_index(f"z_B{bogie}"), T] -= k / lever / m_B                       # (3.13b)
+            A[v_index(f"z_B{bogie}"), T] -= k / lever / m_B  # (3.13b)
             A[v_index(f"theta_B{bogie}"), T] += front * k * g.L_MB / lever / I_B  # (3.19b)
-            A[v_index(f"theta_M{axle}"), T] += 1.0 / p.inertias.I_M               # (3.23c)
-            A[T, T] = -1.0 / p.traction.tau_M                                     # (3.39)
+            A[v_index(f"theta_M{axle}"), T] += 1.0 / p.inertias.I_M  # (3.23c)
+            A[T, T] = -1.0 / p.traction.tau_M  # (3.39)
         self.A = A
         self.B_u = np.zeros((N_STATES, 4))
         self.B_u[TORQUE, :] = np.eye(4) / p.traction.tau_M
@@ -227,23 +253,23 @@ class TrainModel:
     def _build_contacts(self) -> None:
         p = self.params
         r = p.geometry.r
-        S = np.zeros((N_CONTACTS, N_STATES))       # slip velocity s = S x
-        V = np.zeros((N_CONTACTS, N_STATES))       # reference velocity (the wheelset's, (3.46c))
-        B_F = np.zeros((N_STATES, N_CONTACTS))     # where each contact force acts
+        S = np.zeros((N_CONTACTS, N_STATES))  # slip velocity s = S x
+        V = np.zeros((N_CONTACTS, N_STATES))  # reference velocity (the wheelset's, (3.46c))
+        B_F = np.zeros((N_STATES, N_CONTACTS))  # where each contact force acts
         for a, axle in enumerate(AXLES):
             for side, angle in ((0, "theta_L"), (1, "theta_R")):
                 c = 2 * a + side
                 S[c, v_index(f"{angle}{axle}")] = r
                 S[c, v_index(f"x_W{axle}")] = -1.0
                 V[c, v_index(f"x_W{axle}")] = 1.0
-                B_F[v_index(f"x_W{axle}"), c] = 1.0 / p.masses.m_W              # (3.6c)
+                B_F[v_index(f"x_W{axle}"), c] = 1.0 / p.masses.m_W  # (3.6c)
                 B_F[v_index(f"{angle}{axle}"), c] = -r / self.mass_vector[q_index(f"{angle}{axle}")]  # (3.23a,b)
         w = p.wagons
         S[8, W_WAG] = w.r_W
         S[8, V_WAG] = -1.0
         V[8, V_WAG] = 1.0
-        B_F[V_WAG, 8] = 1.0 / w.m_W                                               # (3.31a)
-        B_F[W_WAG, 8] = -w.r_W / w.I_W                                            # (3.31b)
+        B_F[V_WAG, 8] = 1.0 / w.m_W  # (3.31a)
+        B_F[W_WAG, 8] = -w.r_W / w.I_W  # (3.31b)
         self.S, self.V, self.B_F = S, V, B_F
 
         # Normal forces (3.44): F_N = F_P + k T_M / (L_MP + L_MW) + (L_MP/(L_MP+L_MW) m_MH g + m_WW g) cos(beta)
@@ -253,7 +279,7 @@ class TrainModel:
             for name, coefficient in e.deflection.items():
                 N[a, q_index(name)] += e.k * coefficient
                 N[a, v_index(name)] += e.c * coefficient
-            N[a, TORQUE.start + a] = p.housing_reaction_factor / lever      # k T_M / (L_MP + L_MW), k of (3.40)
+            N[a, TORQUE.start + a] = p.housing_reaction_factor / lever  # k T_M / (L_MP + L_MW), k of (3.40)
         self.normal_rows = N
         self.unsprung_weight = (p.geometry.L_MP / lever * p.masses.m_MH + p.masses.m_WW) * p.environment.g
         # One stacked matrix gives every linear quantity the forces need in one product.
@@ -306,31 +332,41 @@ class TrainModel:
         parameters (loco_core.scenario.adhesion_level against params.adhesion_levels)."""
         curve = self._curves.get(level)
         if curve is None:
-            curve = self._curves[level] = PolachCurve(self.params.polach,
-                                                      adhesion_level(level, self.params.adhesion_levels))
+            curve = self._curves[level] = PolachCurve(
+                self.params.polach, adhesion_level(level, self.params.adhesion_levels)
+            )
         return curve
 
     # ------------------------------------------------------------------ dynamics
-    def contact_forces(self, observed: np.ndarray, env: Environment, with_slope: bool,
-                       ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    def contact_forces(
+        self, observed: np.ndarray, env: Environment, with_slope: bool
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
         """The nine contact forces (N) and, optionally, their slopes, from `observed` = self.observe @ x.
 
         The slopes (18) are d F / d s (N s/m) and d F / d v (N s/m): with s = S x and
         v = V x, the forces' Jacobian is B_F [diag(first 9) S + diag(last 9) V].
         """
         forces, slope = np.empty(N_CONTACTS), np.empty(2 * N_CONTACTS)
-        contacts_kernel(np.ascontiguousarray(observed, dtype=float), math.cos(env.rail_angle),
-                        self.wagon_wheel_load(env.rail_angle), self.constants, self.curve(env.level).constants,
-                        forces, slope)
+        contacts_kernel(
+            np.ascontiguousarray(observed, dtype=float),
+            math.cos(env.rail_angle),
+            self.wagon_wheel_load(env.rail_angle),
+            self.constants,
+            self.curve(env.level).constants,
+            forces,
+            slope,
+        )
         return forces, (slope if with_slope else None)
 
     def add_nonlinear_terms(self, f: np.ndarray, x: np.ndarray, coupler_force: float) -> None:
         """f += n(x): the coupler's cos/sin(theta_V) remainders and the Davis resistance, as accelerations."""
-        nonlinear_kernel(f, np.ascontiguousarray(x, dtype=float), float(coupler_force), self.constants,
-                         self.nonlinear_rows)
+        nonlinear_kernel(
+            f, np.ascontiguousarray(x, dtype=float), float(coupler_force), self.constants, self.nonlinear_rows
+        )
 
-    def derivative(self, x: np.ndarray, torque_command: np.ndarray, env: Environment,
-                   gravity: np.ndarray | None = None) -> np.ndarray:
+    def derivative(
+        self, x: np.ndarray, torque_command: np.ndarray, env: Environment, gravity: np.ndarray | None = None
+    ) -> np.ndarray:
         """dx/dt, for reference solvers and tests (the integrator uses the split form)."""
         if gravity is None:
             gravity = self.gravity_vector(env.rail_angle)

@@ -30,62 +30,58 @@ from loco_ros.node_helpers import rclpy_types
 from loco_ros.process import main as process_main
 from loco_pcc.clock import LINK_START_TIMEOUT_S
 from loco_pcc.loop import PccLoop
-from loco_sim.faults import FAULT_KINDS, SensorFault
-from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS
+from loco_sim.faults import SensorFault
+from loco_sim.node_parameters import SIM_PARAMETERS
 from loco_sim.sources import Frame, StandIn
 
 NODE_NAME = "loco_sim"
-TIMING_MODES = ("lockstep", "realtime")
-OUTPUTS = ("scenario", "notch", "/clock", "radar/ground_speed", "imu", "motor_feedback", "sim/ground_truth",
-           "sim/status")
+OUTPUTS = (
+    "scenario",
+    "notch",
+    "/clock",
+    "radar/ground_speed",
+    "imu",
+    "motor_feedback",
+    "sim/ground_truth",
+    "sim/status",
+)
 STEADY = partial(Clock, clock_type=ClockType.STEADY_TIME)
 
 
 class SimNode(rc.Node):
     def __init__(self, **node_options: Any) -> None:
         super().__init__(NODE_NAME, **node_options)
-        d = rc.declare
-        scenario_path = d(self, "scenario", "", "scenario file (YAML, config/scenarios/); the single source of "
-                          "scenario facts: rates, duration, seed, noise, notch and adhesion schedules")
-        self.mode = d(self, "timing_mode", "lockstep", "lockstep: advance when the command stamped k arrived; "
-                      "realtime: advance on a wall-clock PCC timer with the latest command", choices=TIMING_MODES)
-        replay = d(self, "replay_bag", "", "rosbag2 directory to republish instead of simulating (empty: simulate)")
-        self.wait_for = d(self, "wait_for_subscribers", 2, "matched motor_feedback subscribers (and >= 1 "
-                          "torque_command publisher) required before period 0 is published, count",
-                          minimum=0, maximum=100)
-        self.start_timeout = d(self, "start_timeout_s", 60.0, "give up when the graph is not connected "
-                               "after this long, s", minimum=0.1, maximum=3600.0)
-        watchdog = d(self, "fallback_periods", DEFAULT_WATCHDOG_PERIODS, "consecutive periods without a valid "
-                     "command before the fallback torque applies, periods", minimum=1, maximum=100000)
-        ramp = d(self, "fallback_ramp_s", DEFAULT_FALLBACK_RAMP_S, "fallback: time to ramp the torque from the "
-                 "last applied value to zero, s", minimum=0.0, maximum=60.0)
-        clock_rate_hz = d(self, "clock_rate_hz", 100.0, "/clock publish rate, Hz (at most the PCC rate; every "
-                          "node stamps from its inputs, so /clock only drives node time)", minimum=0.1, maximum=1.0e6)
-        self.spin_wait = d(self, "spin_wait", True, "realtime: spin-wait for each tick in the process's loop "
-                           "(loco_ros.intra) instead of sleeping until a timer (no wake-up latency; costs a core)")
-        self.status_every = d(self, "status_every", 10, "publish sim/status every this many periods, periods",
-                              minimum=1, maximum=1000000)
-        fault = SensorFault(d(self, "fault", "none", "sensor fault switch for tests (mock hardware, "
-                              "loco_sim.faults)", choices=FAULT_KINDS),
-                            d(self, "fault_start_s", 0.0, "fault window start, s (simulation time)", minimum=0.0),
-                            d(self, "fault_end_s", 0.0, "fault window end, s (simulation time)", minimum=0.0))
-        truth_bag = d(self, "truth_bag", "", "rosbag2 directory (new) to write the ground truth into at the end "
-                      "of the run instead of publishing sim/ground_truth (empty: publish)")
+        p = rc.declare_all(self, SIM_PARAMETERS)
+        self.mode, self.wait_for, self.start_timeout = p["timing_mode"], p["wait_for_subscribers"], p["start_timeout_s"]
+        self.spin_wait, self.status_every, replay = p["spin_wait"], p["status_every"], p["replay_bag"]
         if self.get_parameter("use_sim_time").value:
             raise rc.NodeError("parameter use_sim_time: must be false on loco_sim (it is the /clock source)")
-
-        self.stand_in = StandIn(None if replay else rc.existing_file(scenario_path, "scenario"), replay, fault,
-                                truth_bag, watchdog_periods=watchdog, fallback_ramp_s=ramp)
+        fault = SensorFault(p["fault"], p["fault_start_s"], p["fault_end_s"])
+        self.stand_in = StandIn(
+            None if replay else rc.existing_file(p["scenario"], "scenario"),
+            replay,
+            fault,
+            p["truth_bag"],
+            watchdog_periods=p["fallback_periods"],
+            fallback_ramp_s=p["fallback_ramp_s"],
+        )
         self.pcc, self.timing_code = self.stand_in.pcc, TIMING_CODES["replay" if replay else self.mode]
-        self.loop = PccLoop(self.stand_in.port, self._publish_period, realtime=self.mode == "realtime",
-                            period_ns=self.pcc.config.period_ns, prepare=self.stand_in.frames, end=self._finish_run,
-                            clock_started=self._clock_started)
-        self.clock_every = max(1, int(round(self.stand_in.scenario.pcc_rate_hz / clock_rate_hz)))
+        self.loop = PccLoop(
+            self.stand_in.port,
+            self._publish_period,
+            realtime=self.mode == "realtime",
+            period_ns=self.pcc.config.period_ns,
+            prepare=self.stand_in.frames,
+            end=self._finish_run,
+            clock_started=self._clock_started,
+        )
+        self.clock_every = max(1, int(round(self.stand_in.scenario.pcc_rate_hz / p["clock_rate_hz"])))
         self.counter = rc.Counter()
         self.raw_pub = {topic: rc.publisher(self, BY_NAME[topic].type, topic) for topic in OUTPUTS}
         self.pub = {topic: self.counter.wrap(pub, topic) for topic, pub in self.raw_pub.items()}
-        self.command_sub = rc.stream_subscription(self, "loco_msgs/msg/TorqueCommand", "torque_command",
-                                                  self._on_command)
+        self.command_sub = rc.stream_subscription(
+            self, "loco_msgs/msg/TorqueCommand", "torque_command", self._on_command
+        )
         self.current_stamp: int | None = None
         self.started = self.done = False
         self.wall_started_ns = self.wall_finished_ns = 0
@@ -96,19 +92,26 @@ class SimNode(rc.Node):
         # from it, and only then subscribe to the sensors the sim waits for.
         self.pub["scenario"](rclpy_types("std_msgs/msg/String")(data=self.stand_in.text))
 
-        connected = lambda: (self.command_sub.get_publisher_count() >= min(self.wait_for, 1)  # noqa: E731
-                             and self.raw_pub["motor_feedback"].get_subscription_count() >= self.wait_for)
-        rc.wait_then(self, connected, self._begin, self.start_timeout,
-                     f"{self.wait_for} motor_feedback subscribers and a torque_command publisher")
+        rc.wait_then(
+            self,
+            lambda: (
+                self.command_sub.get_publisher_count() >= min(self.wait_for, 1)
+                and self.raw_pub["motor_feedback"].get_subscription_count() >= self.wait_for
+            ),
+            self._begin,
+            self.start_timeout,
+            f"{self.wait_for} motor_feedback subscribers and a torque_command publisher",
+        )
 
     def _begin(self) -> None:
         freeze_startup_heap()
         self.started = True
         self.wall_started_ns = time.perf_counter_ns()
-        self.get_logger().info(f"graph connected; {self.mode} run of {self.stand_in.scenario.name}, "
-                               f"{self.stand_in.periods} periods")
+        self.get_logger().info(
+            f"graph connected; {self.mode} run of {self.stand_in.scenario.name}, {self.stand_in.periods} periods"
+        )
         self.loop.start()
-        if self.mode == "realtime":    # lock-step until the link is up, or LINK_START_TIMEOUT_S (loco_pcc.loop)
+        if self.mode == "realtime":  # lock-step until the link is up, or LINK_START_TIMEOUT_S (loco_pcc.loop)
             self.link_timer = self.create_timer(LINK_START_TIMEOUT_S, self.loop.tick, clock=STEADY())
 
     # ------------------------------------------------------------ commands and ticks
@@ -129,32 +132,27 @@ class SimNode(rc.Node):
         """A period's samples; `timed`: its latency counts (not before the realtime clock starts: no deadline)."""
         if frame.notch is not None:
             self.pub["notch"](frame.notch)
-        for topic, data in frame.messages:      # the estimator's inputs first, ground truth last
+        for topic, data in frame.messages:  # the estimator's inputs first, ground truth last
             if topic == "motor_feedback" and timed:
                 self.pcc.sample_sent(frame.stamp_ns, time.perf_counter_ns())
             self.pub[topic](data)
         k = self.pcc.counters.periods
         if k % self.clock_every == 0:
-            t = rclpy_types
-            sec, nanosec = m.split_stamp(frame.stamp_ns)
-            self.pub["/clock"](t("rosgraph_msgs/msg/Clock")(clock=t("builtin_interfaces/msg/Time")(
-                sec=sec, nanosec=nanosec)))
+            self.pub["/clock"](m.clock_msg(rclpy_types, frame.stamp_ns))
         self.current_stamp = frame.stamp_ns
         if k % self.status_every == 0:
             self._publish_status(frame.stamp_ns)
-        outcome = self.stand_in.port.outcome           # of the period this frame follows
+        outcome = self.stand_in.port.outcome  # of the period this frame follows
         if outcome is not None and outcome.entered_fallback:
-            self.get_logger().warn(f"period {k - 1}: no valid torque command for {self.pcc.misses_in_row} "
-                                   "periods: fallback torque (ramp to zero)")
+            self.get_logger().warn(
+                f"period {k - 1}: no valid torque command for {self.pcc.misses_in_row} "
+                "periods: fallback torque (ramp to zero)"
+            )
         elif outcome is not None and outcome.resumed:
             self.get_logger().info(f"period {k - 1}: valid commands resumed: fallback ends")
 
     def _publish_status(self, stamp_ns: int) -> None:
-        t = rclpy_types
-        self.pub["sim/status"](t("loco_msgs/msg/SimStatus")(
-            header=m.header(t, stamp_ns), period=self.pcc.counters.periods,
-            deadline_misses=self.pcc.counters.deadline_misses, last_latency_s=self.pcc.last_latency_s,
-            timing_mode=self.timing_code, fallback_active=self.pcc.fallback))
+        self.pub["sim/status"](m.sim_status_msg(rclpy_types, stamp_ns, self.timing_code, **self.pcc.status_fields()))
 
     # ------------------------------------------------------------ the end
     def _finish_run(self) -> None:
@@ -177,9 +175,15 @@ class SimNode(rc.Node):
         end = self.wall_finished_ns or time.perf_counter_ns()
         wall = (end - self.wall_started_ns) * 1e-9 if self.started else 0.0
         periods = self.pcc.counters.periods
-        return {**self.pcc.summary(), "mode": self.mode, "replay": self.timing_code == TIMING_CODES["replay"],
-                "wall_s": wall, "periods_per_s": periods / wall if wall > 0 else None, **self.loop.summary(),
-                "published": dict(self.counter.counts)}
+        return {
+            **self.pcc.summary(),
+            "mode": self.mode,
+            "replay": self.timing_code == TIMING_CODES["replay"],
+            "wall_s": wall,
+            "periods_per_s": periods / wall if wall > 0 else None,
+            **self.loop.summary(),
+            "published": dict(self.counter.counts),
+        }
 
     def finish(self) -> None:
         self._write_truth()

@@ -64,8 +64,11 @@ class PccConfig:
 
     @classmethod
     def for_train(cls, params: LocoParameters, pcc_rate_hz: float, **policy: Any) -> "PccConfig":
-        return cls(period_ns=int(round(1e9 / pcc_rate_hz)),
-                   torque_ceiling_Nm=max_motor_torque(params.traction, params.geometry), **policy)
+        return cls(
+            period_ns=int(round(1e9 / pcc_rate_hz)),
+            torque_ceiling_Nm=max_motor_torque(params.traction, params.geometry),
+            **policy,
+        )
 
 
 @dataclass(slots=True)
@@ -74,7 +77,7 @@ class PeriodOutcome:
 
     torque: np.ndarray
     fallback: bool
-    valid_command: bool          # this period's command was valid and on time
+    valid_command: bool  # this period's command was valid and on time
     entered_fallback: bool = False
     resumed: bool = False
 
@@ -82,12 +85,12 @@ class PeriodOutcome:
 @dataclass
 class PccCounters:
     periods: int = 0
-    deadline_misses: int = 0     # periods whose command was missing or late
-    invalid_commands: int = 0    # periods whose command was on time but not fit to apply
-    stale_commands: int = 0      # commands that answered an older sample than the newest received
+    deadline_misses: int = 0  # periods whose command was missing or late
+    invalid_commands: int = 0  # periods whose command was on time but not fit to apply
+    stale_commands: int = 0  # commands that answered an older sample than the newest received
     fallback_periods: int = 0
     fallback_entries: int = 0
-    latencies_ns: array[int] = field(default_factory=lambda: array("q"))   # compact: 8 bytes a period
+    latencies_ns: array[int] = field(default_factory=lambda: array("q"))  # compact: 8 bytes a period
 
 
 def command_problem(torque: Any, ceiling_Nm: float) -> str | None:
@@ -97,7 +100,7 @@ def command_problem(torque: Any, ceiling_Nm: float) -> str | None:
     """
     try:
         if isinstance(torque, np.ndarray) and torque.ndim == 1 and torque.dtype == np.float64:
-            values = torque.tolist()        # floats at once, rather than one numpy scalar at a time
+            values = torque.tolist()  # floats at once, rather than one numpy scalar at a time
         else:
             values = [float(v) for v in torque]
     except (TypeError, ValueError):
@@ -106,7 +109,7 @@ def command_problem(torque: Any, ceiling_Nm: float) -> str | None:
         return f"expected 4 setpoints, got shape ({len(values)},)"
     limit = ceiling_Nm * (1.0 + CEILING_TOLERANCE)
     for v in values:
-        if not 0.0 <= v <= limit:           # False for NaN too
+        if not 0.0 <= v <= limit:  # False for NaN too
             if not math.isfinite(v):
                 return "non-finite setpoint"
             if v < 0.0:
@@ -125,7 +128,7 @@ class PccSupervisor:
         self.last_applied = np.zeros(4)
         self._fallback_from = np.zeros(4)
         self._fallback_started = 0
-        self._command: tuple[int, np.ndarray, int] | None = None      # (stamp, torque, arrival)
+        self._command: tuple[int, np.ndarray, int] | None = None  # (stamp, torque, arrival)
         self._sent: OrderedDict[int, int] = OrderedDict()
 
     # ------------------------------------------------------------ inputs
@@ -151,8 +154,7 @@ class PccSupervisor:
         counters = self.counters
         counters.periods += 1
         command = self._command
-        on_time = (command is not None and command[0] == stamp_ns
-                   and (deadline_ns is None or command[2] <= deadline_ns))
+        on_time = command is not None and command[0] == stamp_ns and (deadline_ns is None or command[2] <= deadline_ns)
         valid = on_time and command is not None and command_problem(command[1], self.config.torque_ceiling_Nm) is None
         if not on_time:
             counters.deadline_misses += 1
@@ -160,7 +162,7 @@ class PccSupervisor:
             counters.invalid_commands += 1
         was_fallback = self.fallback
         if valid:
-            assert command is not None          # valid: on time, so there is a command
+            assert command is not None  # valid: on time, so there is a command
             self.misses_in_row = 0
             self.fallback = False
             torque = command[1].copy()
@@ -176,9 +178,13 @@ class PccSupervisor:
         if self.fallback:
             counters.fallback_periods += 1
         self.last_applied = torque
-        return PeriodOutcome(torque=torque, fallback=self.fallback, valid_command=valid,
-                             entered_fallback=self.fallback and not was_fallback,
-                             resumed=was_fallback and not self.fallback)
+        return PeriodOutcome(
+            torque=torque,
+            fallback=self.fallback,
+            valid_command=valid,
+            entered_fallback=self.fallback and not was_fallback,
+            resumed=was_fallback and not self.fallback,
+        )
 
     def _ramp(self) -> np.ndarray:
         elapsed_s = (self.counters.periods - self._fallback_started + 1) * self.config.period_ns * 1e-9
@@ -187,6 +193,15 @@ class PccSupervisor:
         return self._fallback_from * scale
 
     # ------------------------------------------------------------ reporting
+    def status_fields(self) -> dict[str, Any]:
+        """The fields of a sim/status message (loco_core.messages.sim_status_msg) now."""
+        return {
+            "period": self.counters.periods,
+            "deadline_misses": self.counters.deadline_misses,
+            "last_latency_s": self.last_latency_s,
+            "fallback_active": self.fallback,
+        }
+
     def summary(self) -> dict[str, Any]:
         c = self.counters
         lat = np.array(c.latencies_ns, dtype=float) * 1e-9
@@ -194,11 +209,20 @@ class PccSupervisor:
         def pct(q: float) -> float | None:
             return float(np.percentile(lat, q)) if lat.size else None
 
-        return {"periods": c.periods, "deadline_misses": c.deadline_misses, "invalid_commands": c.invalid_commands,
-                "stale_commands": c.stale_commands, "fallback_periods": c.fallback_periods,
-                "fallback_entries": c.fallback_entries,
-                "latency_s": {"p50": pct(50), "p99": pct(99), "max": float(lat.max()) if lat.size else None,
-                              "count": int(lat.size)}}
+        return {
+            "periods": c.periods,
+            "deadline_misses": c.deadline_misses,
+            "invalid_commands": c.invalid_commands,
+            "stale_commands": c.stale_commands,
+            "fallback_periods": c.fallback_periods,
+            "fallback_entries": c.fallback_entries,
+            "latency_s": {
+                "p50": pct(50),
+                "p99": pct(99),
+                "max": float(lat.max()) if lat.size else None,
+                "count": int(lat.size),
+            },
+        }
 
     @property
     def last_latency_s(self) -> float:

@@ -53,8 +53,15 @@ from loco_sim.faults import FAULT_KINDS, SensorFault
 from loco_sim.pcc import DEFAULT_FALLBACK_RAMP_S, DEFAULT_WATCHDOG_PERIODS, PccConfig, PccSupervisor, PeriodOutcome
 from loco_sim.port import SimPlant, SimPort, SimSample
 from loco_sim.truth_log import TRUTH_BAG, TruthLog
-from loco_trdp.datasets import (PCC_COMMAND_MISSED, PCC_FALLBACK_ACTIVE, SENSOR_FRAME_COM_ID, TORQUE_COMMAND_COM_ID,
-                                TorqueCommandFrame, encode_sensor_frame, sensor_frame_from_measurements)
+from loco_trdp.datasets import (
+    PCC_COMMAND_MISSED,
+    PCC_FALLBACK_ACTIVE,
+    SENSOR_FRAME_COM_ID,
+    TORQUE_COMMAND_COM_ID,
+    TorqueCommandFrame,
+    encode_sensor_frame,
+    sensor_frame_from_measurements,
+)
 from loco_trdp.sequence import TelegramReceiver, TelegramSender
 from loco_trdp.telegram import PD_UDP_PORT
 from loco_trdp.udp import MAX_DATAGRAM, Endpoint, open_udp
@@ -90,8 +97,8 @@ def _kernel_receive_stamps(sock: socket.socket) -> bool:
 
 @dataclass(frozen=True)
 class EmulatorConfig:
-    bridge: Endpoint                          # where the sensor frames go
-    listen: Endpoint                          # where the torque commands arrive
+    bridge: Endpoint  # where the sensor frames go
+    listen: Endpoint  # where the torque commands arrive
     watchdog_periods: int = DEFAULT_WATCHDOG_PERIODS
     fallback_ramp_s: float = DEFAULT_FALLBACK_RAMP_S
     fault: SensorFault = SensorFault()
@@ -101,9 +108,9 @@ class EmulatorConfig:
 
 @dataclass
 class EmulatorCounters:
-    mismatched_commands: int = 0              # accepted telegrams echoing no sent (sample_time, sample_index)
-    foreign_commands: int = 0                 # datagrams from another address or port than the bridge's: dropped
-    degraded_commands: int = 0                # mode fallback or a fault flag: the controller says it is degraded
+    mismatched_commands: int = 0  # accepted telegrams echoing no sent (sample_time, sample_index)
+    foreign_commands: int = 0  # datagrams from another address or port than the bridge's: dropped
+    degraded_commands: int = 0  # mode fallback or a fault flag: the controller says it is degraded
     send_errors: int = 0
     fallback_events: list[dict[str, Any]] = field(default_factory=list)
 
@@ -116,20 +123,33 @@ class PccEmulator:
         self.clock: Callable[[], int] = time.perf_counter_ns
         plant = SimPlant(scenario, config.fault)
         self.sim = plant.sim
-        self.pcc = PccSupervisor(PccConfig.for_train(self.sim.params, scenario.pcc_rate_hz,
-                                                     watchdog_periods=config.watchdog_periods,
-                                                     fallback_ramp_s=config.fallback_ramp_s))
+        self.pcc = PccSupervisor(
+            PccConfig.for_train(
+                self.sim.params,
+                scenario.pcc_rate_hz,
+                watchdog_periods=config.watchdog_periods,
+                fallback_ramp_s=config.fallback_ramp_s,
+            )
+        )
         self.port = SimPort(plant, self.pcc)
-        self.loop = PccLoop(self.port, self._send, realtime=True, period_ns=self.pcc.config.period_ns,
-                            link_timeout_ns=int(config.start_timeout_s * 1e9), prepare=self._prepare,
-                            end=self._ended, clock_started=self._clock_started, clock=self.clock)
+        self.loop = PccLoop(
+            self.port,
+            self._send,
+            realtime=True,
+            period_ns=self.pcc.config.period_ns,
+            link_timeout_ns=int(config.start_timeout_s * 1e9),
+            prepare=self._prepare,
+            end=self._ended,
+            clock_started=self._clock_started,
+            clock=self.clock,
+        )
         self.sender = TelegramSender(SENSOR_FRAME_COM_ID)
         self.receiver: TelegramReceiver[TorqueCommandFrame] = TelegramReceiver(TORQUE_COMMAND_COM_ID)
         self.counters = EmulatorCounters()
         self.sock = open_udp(config.listen, "--listen")
         self.sock.setblocking(False)
         self._kernel_stamps = _kernel_receive_stamps(self.sock)
-        self._sent: OrderedDict[int, int] = OrderedDict()     # stamp -> sample index of recent samples
+        self._sent: OrderedDict[int, int] = OrderedDict()  # stamp -> sample index of recent samples
         self.stop_requested = False
         self.wall_s = self.cpu_s = 0.0
         self._cpu_started: float | None = None
@@ -148,7 +168,7 @@ class PccEmulator:
             loop.start()
             while not self.stop_requested and loop.running:
                 self._wait_until_due()
-                self._take_commands()      # those that came in the last moment before the tick
+                self._take_commands()  # those that came in the last moment before the tick
                 loop.tick()
             if self._cpu_started is not None:
                 self.cpu_s = time.process_time() - self._cpu_started
@@ -179,8 +199,9 @@ class PccEmulator:
         """Sample k's telegram (with the PCC flags of period k-1), ready for its tick."""
         k = self.pcc.counters.periods
         self._closed(k - 1)
-        frame = sensor_frame_from_measurements(sample.measurements, sample_index=k, notch=sample.notch,
-                                               pcc_flags=self._flags)
+        frame = sensor_frame_from_measurements(
+            sample.measurements, sample_index=k, notch=sample.notch, pcc_flags=self._flags
+        )
         self._remember(sample.stamp_ns, k)
         return sample.stamp_ns, self.sender.encode(encode_sensor_frame(frame)), sample.truth
 
@@ -194,14 +215,15 @@ class PccEmulator:
             return
         self._last_valid = period if outcome.valid_command else self._last_valid
         self._note_fallback(outcome, period, self._last_valid)
-        self._flags = ((PCC_FALLBACK_ACTIVE if outcome.fallback else 0)
-                       | (0 if outcome.valid_command else PCC_COMMAND_MISSED))
+        self._flags = (PCC_FALLBACK_ACTIVE if outcome.fallback else 0) | (
+            0 if outcome.valid_command else PCC_COMMAND_MISSED
+        )
 
     def _send(self, prepared: tuple[int, bytes, Any], timed: bool) -> None:
         """Send the prepared frame; `timed`: its latency counts (not before the clock starts: no deadline)."""
         stamp, telegram, truth = prepared
         if timed:
-            self.pcc.sample_sent(stamp, self.clock())   # before the send: the answer may come before it returns
+            self.pcc.sample_sent(stamp, self.clock())  # before the send: the answer may come before it returns
         try:
             self.sock.sendto(telegram, (self.config.bridge.host, self.config.bridge.port))
         except OSError:
@@ -218,7 +240,7 @@ class PccEmulator:
                 data, ancillary, _, source = sock.recvmsg(MAX_DATAGRAM, _ANCILLARY_SPACE)
             except (BlockingIOError, ConnectionRefusedError):
                 return
-            if source != (self.config.bridge.host, self.config.bridge.port):   # a PCC hears its controller only
+            if source != (self.config.bridge.host, self.config.bridge.port):  # a PCC hears its controller only
                 self.counters.foreign_commands += 1
                 continue
             now = self.clock()
@@ -235,8 +257,9 @@ class PccEmulator:
                 continue
             if command.mode == MODE_FALLBACK or command.fault_flags != FAULT_NONE:
                 self.counters.degraded_commands += 1
-            self.loop.command(command.sample_time_ns, command.torque_setpoint, command.mode, command.fault_flags,
-                              arrival_ns=arrival)
+            self.loop.command(
+                command.sample_time_ns, command.torque_setpoint, command.mode, command.fault_flags, arrival_ns=arrival
+            )
 
     def _remember(self, stamp_ns: int, index: int) -> None:
         self._sent[stamp_ns] = index
@@ -246,8 +269,9 @@ class PccEmulator:
     def _note_fallback(self, outcome: PeriodOutcome, period: int, last_valid: int | None) -> None:
         events = self.counters.fallback_events
         if outcome.entered_fallback and len(events) < MAX_EVENTS:
-            events.append({"entered_period": period, "last_valid_period": last_valid, "zero_period": None,
-                           "resumed_period": None})
+            events.append(
+                {"entered_period": period, "last_valid_period": last_valid, "zero_period": None, "resumed_period": None}
+            )
         elif events and events[-1]["resumed_period"] is None and events[-1]["entered_period"] <= period:
             if outcome.resumed:
                 events[-1]["resumed_period"] = period
@@ -258,22 +282,34 @@ class PccEmulator:
     def summary(self) -> dict[str, Any]:
         c = self.counters
         periods = self.pcc.counters.periods
-        return {"node": NAME, "scenario": self.scenario.name, "pcc_rate_hz": self.scenario.pcc_rate_hz,
-                "bridge": self.config.bridge.url, "listen": self.config.listen.url,
-                "finished": self.sim.finished, **self.pcc.summary(), "wall_s": self.wall_s,
-                "periods_per_s": periods / self.wall_s if self.wall_s > 0 else None,
-                **self.loop.summary(), "start_timeout_s": self.config.start_timeout_s,
-                "watchdog_periods": self.config.watchdog_periods, "fallback_ramp_s": self.config.fallback_ramp_s,
-                "cpu_s": self.cpu_s, "cpu_per_period_s": self.cpu_s / periods if periods else None,
-                "mismatched_commands": c.mismatched_commands, "foreign_commands": c.foreign_commands,
-                "degraded_commands": c.degraded_commands,
-                "send_errors": c.send_errors, "receiver": asdict(self.receiver.counters),
-                "fallback_events": c.fallback_events}
+        return {
+            "node": NAME,
+            "scenario": self.scenario.name,
+            "pcc_rate_hz": self.scenario.pcc_rate_hz,
+            "bridge": self.config.bridge.url,
+            "listen": self.config.listen.url,
+            "finished": self.sim.finished,
+            **self.pcc.summary(),
+            "wall_s": self.wall_s,
+            "periods_per_s": periods / self.wall_s if self.wall_s > 0 else None,
+            **self.loop.summary(),
+            "start_timeout_s": self.config.start_timeout_s,
+            "watchdog_periods": self.config.watchdog_periods,
+            "fallback_ramp_s": self.config.fallback_ramp_s,
+            "cpu_s": self.cpu_s,
+            "cpu_per_period_s": self.cpu_s / periods if periods else None,
+            "mismatched_commands": c.mismatched_commands,
+            "foreign_commands": c.foreign_commands,
+            "degraded_commands": c.degraded_commands,
+            "send_errors": c.send_errors,
+            "receiver": asdict(self.receiver.counters),
+            "fallback_events": c.fallback_events,
+        }
 
 
 # ---------------------------------------------------------------- command line
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:     # one line, no usage block
+    def error(self, message: str) -> NoReturn:  # one line, no usage block
         print(f"{NAME}: error: {message}", file=sys.stderr)
         raise SystemExit(2)
 
@@ -282,21 +318,40 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser = _Parser(prog="python -m loco_sim.pcc_emulator", description=__doc__.splitlines()[0])
     parser.add_argument("scenario", type=Path, help="scenario file (config/scenarios/)")
     parser.add_argument("--bridge", required=True, help="HOST:PORT of the bridge (sensor frames go there)")
-    parser.add_argument("--listen", default=f"0.0.0.0:{PD_UDP_PORT}",
-                        help=f"HOST:PORT to receive the torque commands on (default 0.0.0.0:{PD_UDP_PORT})")
+    parser.add_argument(
+        "--listen",
+        default=f"0.0.0.0:{PD_UDP_PORT}",
+        help=f"HOST:PORT to receive the torque commands on (default 0.0.0.0:{PD_UDP_PORT})",
+    )
     parser.add_argument("--out", type=Path, required=True, help=f"run directory: {TRUTH_BAG}/ and {SUMMARY_FILE}")
-    parser.add_argument("--fallback-periods", type=int, default=DEFAULT_WATCHDOG_PERIODS,
-                        help=f"periods without a valid command before the fallback (default {DEFAULT_WATCHDOG_PERIODS})")
-    parser.add_argument("--fallback-ramp-s", type=float, default=DEFAULT_FALLBACK_RAMP_S,
-                        help=f"fallback ramp to zero torque, s (default {DEFAULT_FALLBACK_RAMP_S})")
+    parser.add_argument(
+        "--fallback-periods",
+        type=int,
+        default=DEFAULT_WATCHDOG_PERIODS,
+        help=f"periods without a valid command before the fallback (default {DEFAULT_WATCHDOG_PERIODS})",
+    )
+    parser.add_argument(
+        "--fallback-ramp-s",
+        type=float,
+        default=DEFAULT_FALLBACK_RAMP_S,
+        help=f"fallback ramp to zero torque, s (default {DEFAULT_FALLBACK_RAMP_S})",
+    )
     parser.add_argument("--fault", choices=FAULT_KINDS, default="none", help="sensor fault switch (loco_sim.faults)")
     parser.add_argument("--fault-start-s", type=float, default=0.0, help="fault window start, s (simulation time)")
     parser.add_argument("--fault-end-s", type=float, default=0.0, help="fault window end, s (simulation time)")
-    parser.add_argument("--start-timeout-s", type=float, default=LINK_START_TIMEOUT_S,
-                        help="start the clock this long after the first frame even if the link is not up, s "
-                             f"(default {LINK_START_TIMEOUT_S:g})")
-    parser.add_argument("--spin-us", type=float, default=SPIN_NS / 1000,
-                        help=f"spin this long before each tick instead of sleeping, µs (default {SPIN_NS // 1000})")
+    parser.add_argument(
+        "--start-timeout-s",
+        type=float,
+        default=LINK_START_TIMEOUT_S,
+        help="start the clock this long after the first frame even if the link is not up, s "
+        f"(default {LINK_START_TIMEOUT_S:g})",
+    )
+    parser.add_argument(
+        "--spin-us",
+        type=float,
+        default=SPIN_NS / 1000,
+        help=f"spin this long before each tick instead of sleeping, µs (default {SPIN_NS // 1000})",
+    )
     return parser.parse_args(argv)
 
 
@@ -308,14 +363,18 @@ def build(args: argparse.Namespace) -> PccEmulator:
         raise LocoError(f"--start-timeout-s: must be > 0, got {args.start_timeout_s:g}")
     if (Path(args.out) / TRUTH_BAG).exists():
         raise LocoError(f"{Path(args.out) / TRUTH_BAG}: already exists (choose a new --out directory)")
-    config = EmulatorConfig(bridge=Endpoint.parse(args.bridge, "--bridge"),
-                            listen=Endpoint.parse(args.listen, "--listen"),
-                            watchdog_periods=args.fallback_periods, fallback_ramp_s=args.fallback_ramp_s,
-                            fault=SensorFault(args.fault, args.fault_start_s, args.fault_end_s),
-                            spin_ns=int(args.spin_us * 1000), start_timeout_s=args.start_timeout_s)
+    config = EmulatorConfig(
+        bridge=Endpoint.parse(args.bridge, "--bridge"),
+        listen=Endpoint.parse(args.listen, "--listen"),
+        watchdog_periods=args.fallback_periods,
+        fallback_ramp_s=args.fallback_ramp_s,
+        fault=SensorFault(args.fault, args.fault_start_s, args.fault_end_s),
+        spin_ns=int(args.spin_us * 1000),
+        start_timeout_s=args.start_timeout_s,
+    )
     try:
         return PccEmulator(scenario, Path(args.scenario).read_text(), config)
-    except ValueError as error:             # the supervisor's policy checks (PccConfig)
+    except ValueError as error:  # the supervisor's policy checks (PccConfig)
         raise LocoError(f"--fallback-periods/--fallback-ramp-s: {error}") from None
 
 
@@ -327,21 +386,27 @@ def main(argv: list[str] | None = None) -> int:
     except LocoError as error:
         print(f"{NAME}: error: {' '.join(str(error).split())}", file=sys.stderr)
         return 1
-    freeze_startup_heap()               # a process setting, so here and not in run(), which tests call in-process
+    freeze_startup_heap()  # a process setting, so here and not in run(), which tests call in-process
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         emulator.stop_requested = True
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    print(f"{NAME}: {emulator.scenario.name}, {emulator.scenario.periods} periods at "
-          f"{emulator.scenario.pcc_rate_hz:g} Hz: frames to {emulator.config.bridge.url}, commands on "
-          f"{emulator.config.listen.url}", flush=True)
+    print(
+        f"{NAME}: {emulator.scenario.name}, {emulator.scenario.periods} periods at "
+        f"{emulator.scenario.pcc_rate_hz:g} Hz: frames to {emulator.config.bridge.url}, commands on "
+        f"{emulator.config.listen.url}",
+        flush=True,
+    )
     summary = emulator.run(args.out)
     latency = summary["latency_s"]
-    print(f"{NAME}: {summary['periods']} periods in {summary['wall_s']:.2f} s; deadline misses "
-          f"{summary['deadline_misses']}, fallback periods {summary['fallback_periods']}, latency p50/p99 "
-          f"{1e3 * (latency['p50'] or 0):.3f}/{1e3 * (latency['p99'] or 0):.3f} ms", flush=True)
+    print(
+        f"{NAME}: {summary['periods']} periods in {summary['wall_s']:.2f} s; deadline misses "
+        f"{summary['deadline_misses']}, fallback periods {summary['fallback_periods']}, latency p50/p99 "
+        f"{1e3 * (latency['p50'] or 0):.3f}/{1e3 * (latency['p99'] or 0):.3f} ms",
+        flush=True,
+    )
     return 0
 
 

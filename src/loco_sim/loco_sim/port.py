@@ -27,7 +27,7 @@ class SimSample:
     """One period's sample from the simulator."""
 
     stamp_ns: int
-    measurements: Measurements       # as sampled: faults applied, before any message encoding
+    measurements: Measurements  # as sampled: faults applied, before any message encoding
     truth: SimTruth
     notch: int
 
@@ -66,8 +66,8 @@ class SimPort:
 
     def __init__(self, plant: Plant, supervisor: PccSupervisor):
         self.plant, self.supervisor = plant, supervisor
-        self.open_stamp: int | None = None          # the sample out, whose period is open
-        self.outcome: PeriodOutcome | None = None   # what the last closed period applied
+        self.open_stamp: int | None = None  # the sample out, whose period is open
+        self.outcome: PeriodOutcome | None = None  # what the last closed period applied
 
     def read_sample(self, deadline_ns: int | None) -> Any:
         if self.open_stamp is not None:
@@ -80,7 +80,6 @@ class SimPort:
         self.open_stamp = sample.stamp_ns
         return sample
 
-    def write_command(self, stamp_ns: int, torque: Sequence[float], mode: int, fault_flags: int,
-                      now_ns: int) -> bool:
+    def write_command(self, stamp_ns: int, torque: Sequence[float], mode: int, fault_flags: int, now_ns: int) -> bool:
         self.supervisor.receive(stamp_ns, torque, now_ns)
         return stamp_ns == self.open_stamp

@@ -21,8 +21,18 @@ from loco_core.polach import reference_velocity_kernel
 from loco_core.signals import LEVEL_CODES, SIM_FALLBACK_TORQUE, SIM_OK, Measurements, per_axle_zeros
 from loco_sim.integrator import ExponentialIntegrator
 from loco_sim.pcc import command_problem
-from loco_sim.model import (COUPLER, REFERENCE, SLIP, TORQUE, V_WAG, Environment, TrainModel, normal_force_kernel,
-                            q_index, v_index)
+from loco_sim.model import (
+    COUPLER,
+    REFERENCE,
+    SLIP,
+    TORQUE,
+    V_WAG,
+    Environment,
+    TrainModel,
+    normal_force_kernel,
+    q_index,
+    v_index,
+)
 from loco_core.scenario import AdhesionValue, Scenario, nearest_level_name
 
 
@@ -64,12 +74,25 @@ POSITION, VELOCITY, PITCH, PITCH_RATE, WAGON_VELOCITY = range(5)
 LEFT, RIGHT, MOTOR, MOTOR_TORQUE = 5, 9, 13, 17
 # Layout of the sensor sample: Measurements' arrays and scalars.
 SENSED_MOTOR_VELOCITY, SENSED_MOTOR_TORQUE, SENSED_RADAR, SENSED_ACCELERATION, SENSED_PITCH, SENSED_PITCH_RATE = (
-    0, 4, 8, 9, 10, 11)
+    0,
+    4,
+    8,
+    9,
+    10,
+    11,
+)
 
 
 @kernel
-def _sense(x: NDArray[np.float64], derivative: NDArray[np.float64], rows: NDArray[np.int64], draws: NDArray[np.float64],
-           sigma: NDArray[np.float64], pitch_offset: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+def _sense(
+    x: NDArray[np.float64],
+    derivative: NDArray[np.float64],
+    rows: NDArray[np.int64],
+    draws: NDArray[np.float64],
+    sigma: NDArray[np.float64],
+    pitch_offset: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
     """The noisy sensor sample (layout SENSED_*) from the state and one standard normal draw per noise
     sample, in the order radar (when len(draws) is 12), motor velocities, motor torques, accelerometer,
     pitch, pitch rate; sigma holds the Noise deviations in that order."""
@@ -86,18 +109,26 @@ def _sense(x: NDArray[np.float64], derivative: NDArray[np.float64], rows: NDArra
 
 
 @kernel
-def _gather_truth(x: NDArray[np.float64], observed: NDArray[np.float64], forces: NDArray[np.float64], cos_b: float,
-                  constants: NDArray[np.float64], rows: NDArray[np.int64], r: float, out: NDArray[np.float64]) -> None:
+def _gather_truth(
+    x: NDArray[np.float64],
+    observed: NDArray[np.float64],
+    forces: NDArray[np.float64],
+    cos_b: float,
+    constants: NDArray[np.float64],
+    rows: NDArray[np.int64],
+    r: float,
+    out: NDArray[np.float64],
+) -> None:
     """SimTruth's per-axle arrays into out[0:10] (its field order, adhesion_force to motor_torque) and
     position, velocity, body_pitch, wagon_velocity into out[10]."""
     for a in range(4):
         adhesion = forces[2 * a] + forces[2 * a + 1]
         normal = normal_force_kernel(observed, a, cos_b, constants)
-        slip = observed[SLIP + 2 * a]                  # the left wheel's r phi' - v_W
+        slip = observed[SLIP + 2 * a]  # the left wheel's r phi' - v_W
         out[0, a] = adhesion
         out[1, a] = normal
         out[2, a] = adhesion / (1.0 if normal < 1.0 else normal)
-        out[3, a] = slip / reference_velocity_kernel(observed[REFERENCE + 2 * a])     # (3.46b)
+        out[3, a] = slip / reference_velocity_kernel(observed[REFERENCE + 2 * a])  # (3.46b)
         out[4, a] = slip
         out[5, a] = r * x[rows[LEFT + a]]
         out[6, a] = x[rows[LEFT + a]]
@@ -122,17 +153,29 @@ class Simulator:
         self._environment_period = 0
         initial = self.model.initial_state(scenario.initial_velocity_mps, self.environment())
         self._evaluation = self.integrator.evaluate(initial, self.environment())
-        self._spare = self.integrator.evaluate(initial.copy(), self.environment())   # step() writes the next one here
+        self._spare = self.integrator.evaluate(initial.copy(), self.environment())  # step() writes the next one here
         self.last_command = np.zeros(4)
         self.fallback = False
         self._radar_every = max(1, int(round(scenario.pcc_rate_hz / scenario.radar_rate_hz)))
         self._radar = (float("nan"), 0)
-        self._rows = np.array([q_index("x_V"), v_index("x_V"), q_index("theta_V"), v_index("theta_V"), V_WAG]
-                              + _velocity_rows("theta_L") + _velocity_rows("theta_R") + _velocity_rows("theta_M")
-                              + list(range(TORQUE.start, TORQUE.stop)))
+        self._rows = np.array(
+            [q_index("x_V"), v_index("x_V"), q_index("theta_V"), v_index("theta_V"), V_WAG]
+            + _velocity_rows("theta_L")
+            + _velocity_rows("theta_R")
+            + _velocity_rows("theta_M")
+            + list(range(TORQUE.start, TORQUE.stop))
+        )
         noise = scenario.noise
-        self._sigma = np.array([noise.radar_speed_mps, noise.motor_velocity_radps, noise.motor_torque_Nm,
-                                noise.acceleration_mps2, noise.pitch_rad, noise.pitch_rate_radps])
+        self._sigma = np.array(
+            [
+                noise.radar_speed_mps,
+                noise.motor_velocity_radps,
+                noise.motor_torque_Nm,
+                noise.acceleration_mps2,
+                noise.pitch_rad,
+                noise.pitch_rate_radps,
+            ]
+        )
         # The IMU is aligned at installation to read zero at rest on level track: it reports
         # beta + (theta_V - level_body_pitch). With Table B.5's soft primary springs the body
         # sits 7 mrad nose-up at rest (the rear bogie carries more), which an unaligned IMU
@@ -161,7 +204,7 @@ class Simulator:
         return self.period >= self.scenario.periods
 
     def environment(self) -> Environment:
-        if self._environment_period != self.period:       # the schedule is looked up once a period
+        if self._environment_period != self.period:  # the schedule is looked up once a period
             self._environment_period = self.period
             level = self.scenario.level_at(self.time_s)
             if level != self._environment.level:
@@ -189,10 +232,11 @@ class Simulator:
         self.last_command = command.copy()
         self.fallback = fallback
         env = self.environment()
-        end = self.integrator.advance(self.state, command, env, self.scenario.substeps, self._evaluation,
-                                      into=self._spare)
+        end = self.integrator.advance(
+            self.state, command, env, self.scenario.substeps, self._evaluation, into=self._spare
+        )
         self.period += 1
-        if self.environment() is not env:   # the adhesion level changes at this period boundary
+        if self.environment() is not env:  # the adhesion level changes at this period boundary
             end = self.integrator.evaluate(end.x, self.environment())
         self._evaluation, self._spare = end, self._evaluation
 
@@ -222,8 +266,8 @@ class Simulator:
         acceleration, pitch, pitch_rate = sample[SENSED_ACCELERATION:].tolist()
         return Measurements(
             stamp_ns=stamp_ns,
-            motor_velocity=sample[SENSED_MOTOR_VELOCITY:SENSED_MOTOR_VELOCITY + 4],
-            motor_torque=sample[SENSED_MOTOR_TORQUE:SENSED_MOTOR_TORQUE + 4],
+            motor_velocity=sample[SENSED_MOTOR_VELOCITY : SENSED_MOTOR_VELOCITY + 4],
+            motor_torque=sample[SENSED_MOTOR_TORQUE : SENSED_MOTOR_TORQUE + 4],
             radar_speed=self._radar[0],
             radar_stamp_ns=self._radar[1],
             acceleration=acceleration,
@@ -235,8 +279,16 @@ class Simulator:
         """Ground truth at t_k (no noise)."""
         x, env, evaluation = self.state, self.environment(), self._evaluation
         gathered = np.empty((11, 4))
-        _gather_truth(x, evaluation.observed, evaluation.forces, self._cos_rail_angle, self.model.constants, self._rows,
-                      self.params.geometry.r, gathered)
+        _gather_truth(
+            x,
+            evaluation.observed,
+            evaluation.forces,
+            self._cos_rail_angle,
+            self.model.constants,
+            self._rows,
+            self.params.geometry.r,
+            gathered,
+        )
         adhesion, normal, coefficient, slip_ratio, slip_velocity, surface, left, right, motor, torque, rest = gathered
         position, velocity, body_pitch, wagon_velocity = rest.tolist()
         return SimTruth(
@@ -246,7 +298,7 @@ class Simulator:
             acceleration=self._acceleration(),
             rail_angle=env.rail_angle,
             body_pitch=body_pitch,
-            coupler_force=float(evaluation.observed[COUPLER]),                       # (3.32)
+            coupler_force=float(evaluation.observed[COUPLER]),  # (3.32)
             wagon_velocity=wagon_velocity,
             adhesion_force=adhesion,
             normal_force=normal,

@@ -27,7 +27,7 @@ from loco_sim.truth_log import TRUTH_BAG, TruthLog
 class Frame:
     stamp_ns: int
     messages: list[tuple[str, bytes]]
-    notch: bytes | None = None     # the NotchCommand's CDR bytes when the notch changes
+    notch: bytes | None = None  # the NotchCommand's CDR bytes when the notch changes
 
 
 class StandIn:
@@ -35,11 +35,10 @@ class StandIn:
     port (loco_sim.port.SimPort), what turns its samples into frames, and the truth log when the truth is
     kept off the graph (`truth_bag`)."""
 
-    def __init__(self, scenario_path: Path | None, replay_bag: str, fault: SensorFault, truth_bag: str,
-                 **policy: Any):
+    def __init__(self, scenario_path: Path | None, replay_bag: str, fault: SensorFault, truth_bag: str, **policy: Any):
         self.truth_bag: Path | None = None
         self.truth_log: TruthLog | None = None
-        self.frames = None                          # a replay's samples are frames already
+        self.frames = None  # a replay's samples are frames already
         plant: Any
         if replay_bag:
             if truth_bag:
@@ -154,4 +153,4 @@ class ReplaySource:
         return Frame(stamp, [(topic, topics[topic]) for topic in self.TOPICS if topic in topics], change)
 
     def advance(self, torque: np.ndarray, fallback: bool) -> None:
-        self.k += 1                          # open loop: the recorded plant does not see the commands
+        self.k += 1  # open loop: the recorded plant does not see the commands

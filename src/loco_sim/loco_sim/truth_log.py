@@ -32,7 +32,7 @@ class TruthLog:
     def __init__(self, capacity: int):
         capacity = max(1, int(capacity))
         self.stamps = np.zeros(capacity, dtype=np.int64)
-        self.codes = np.zeros((capacity, 2), dtype=np.int64)            # adhesion_level, sim_flags
+        self.codes = np.zeros((capacity, 2), dtype=np.int64)  # adhesion_level, sim_flags
         self.scalars = np.zeros((capacity, len(m.TRUTH_SCALARS)))
         self.axles = np.zeros((capacity, len(m.TRUTH_AXLES), 4))
         self.count = 0
@@ -59,7 +59,7 @@ class TruthLog:
         for name in ("stamps", "codes", "scalars", "axles"):
             old = getattr(self, name)
             new = np.zeros((2 * old.shape[0],) + old.shape[1:], dtype=old.dtype)
-            new[:old.shape[0]] = old
+            new[: old.shape[0]] = old
             setattr(self, name, new)
 
     def row(self, i: int) -> dict[str, Any]:
@@ -78,4 +78,3 @@ class TruthLog:
                 msg = m.ground_truth_msg(bag.types, SimpleNamespace(**self.row(i)), reuse=msg)
                 bag.write("sim/ground_truth", int(self.stamps[i]), msg)
         return self.count
-

@@ -72,10 +72,26 @@ from numpy.typing import ArrayLike, NDArray
 from loco_core.errors import ConfigError
 from loco_core.params import LocoParameters
 from loco_core.scenario import Scenario
-from loco_core.signals import (FAULT_ESTIMATE_INVALID, FAULT_ESTIMATE_STALE, FAULT_INPUT_NAN, FAULT_INPUT_OUT_OF_RANGE,
-                               FAULT_NONE, LEVEL_CODES, NOTCH_MIN, MODE_FALLBACK, MODE_SLIP_CONTROL, MODE_TRACTIVE_EFFORT, STATUS_IMU_INVALID,
-                               STATUS_MOTOR_INVALID, STATUS_NOT_CONVERGED, STATUS_RADAR_INVALID, STATUS_RADAR_STALE,
-                               Estimate, TorqueCommand, read_only_arrays)
+from loco_core.signals import (
+    FAULT_ESTIMATE_INVALID,
+    FAULT_ESTIMATE_STALE,
+    FAULT_INPUT_NAN,
+    FAULT_INPUT_OUT_OF_RANGE,
+    FAULT_NONE,
+    LEVEL_CODES,
+    NOTCH_MIN,
+    MODE_FALLBACK,
+    MODE_SLIP_CONTROL,
+    MODE_TRACTIVE_EFFORT,
+    STATUS_IMU_INVALID,
+    STATUS_MOTOR_INVALID,
+    STATUS_NOT_CONVERGED,
+    STATUS_RADAR_INVALID,
+    STATUS_RADAR_STALE,
+    Estimate,
+    TorqueCommand,
+    read_only_arrays,
+)
 from loco_core.jit import kernel
 from loco_core.traction import NOTCH_MAX, max_motor_torque, setpoint_kernel, traction_constants
 from loco_slip_control.pi_slip import FAST_ACTIVE as PI_FAST_ACTIVE
@@ -83,8 +99,15 @@ from loco_slip_control.pi_slip import REACTION as PI_REACTION
 from loco_slip_control.pi_slip import PIGains, PISlipController, pi_hold, pi_shift, pi_step
 from loco_slip_control.reference import LEVEL as REF_LEVEL
 from loco_slip_control.reference import REFERENCE as REF_REFERENCE
-from loco_slip_control.reference import (ReferenceMode, ReferenceTables, SlipRatioReference, cached_reference_tables,
-                                         expected_mu, reference_at_load, reference_update)
+from loco_slip_control.reference import (
+    ReferenceMode,
+    ReferenceTables,
+    SlipRatioReference,
+    cached_reference_tables,
+    expected_mu,
+    reference_at_load,
+    reference_update,
+)
 from loco_slip_control.speed_differential import SpeedDifferentialPD, pd_axle, pd_reset
 from loco_slip_control.mpc import mpc_hold, mpc_model, mpc_parameters, mpc_state, mpc_step
 from loco_slip_control.plant import rigid_body_gain
@@ -185,14 +208,20 @@ class RobustSettings:
     guard_own_load: bool = True
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.reference_margin, (int, float)) and math.isfinite(self.reference_margin)
-                and 0.0 < self.reference_margin <= 2.0):
+        if not (
+            isinstance(self.reference_margin, (int, float))
+            and math.isfinite(self.reference_margin)
+            and 0.0 < self.reference_margin <= 2.0
+        ):
             raise ValueError(f"robust.reference_margin: must be in (0, 2], got {self.reference_margin!r}")
         if self.ceiling_rise_time_s is not None and not (
-                isinstance(self.ceiling_rise_time_s, (int, float)) and math.isfinite(self.ceiling_rise_time_s)
-                and self.ceiling_rise_time_s > 0.0):
-            raise ValueError(f"robust.ceiling_rise_time_s: must be a finite number > 0 or null, "
-                             f"got {self.ceiling_rise_time_s!r}")
+            isinstance(self.ceiling_rise_time_s, (int, float))
+            and math.isfinite(self.ceiling_rise_time_s)
+            and self.ceiling_rise_time_s > 0.0
+        ):
+            raise ValueError(
+                f"robust.ceiling_rise_time_s: must be a finite number > 0 or null, got {self.ceiling_rise_time_s!r}"
+            )
         if not isinstance(self.hold_on_ceiling_rise, bool):
             raise ValueError(f"robust.hold_on_ceiling_rise: must be true or false, got {self.hold_on_ceiling_rise!r}")
         if not isinstance(self.guard_own_load, bool):
@@ -201,15 +230,27 @@ class RobustSettings:
             raise ValueError(f"robust.axle_guard: must be true or false, got {self.axle_guard!r}")
         if self.reference not in ("levels", "continuous"):
             raise ValueError(f"robust.reference: expected levels or continuous, got {self.reference!r}")
-        if not (isinstance(self.torsional_damping, (int, float)) and math.isfinite(self.torsional_damping)
-                and 0.0 <= self.torsional_damping <= 5000.0):
-            raise ValueError(f"robust.torsional_damping: must be in [0, 5000] N m s/rad, got {self.torsional_damping!r}")
+        if not (
+            isinstance(self.torsional_damping, (int, float))
+            and math.isfinite(self.torsional_damping)
+            and 0.0 <= self.torsional_damping <= 5000.0
+        ):
+            raise ValueError(
+                f"robust.torsional_damping: must be in [0, 5000] N m s/rad, got {self.torsional_damping!r}"
+            )
         if self.readhesion_cut is not None and (
-                isinstance(self.readhesion_cut, bool) or not isinstance(self.readhesion_cut, (int, float))
-                or not math.isfinite(self.readhesion_cut) or not 0.0 <= self.readhesion_cut < 1.0):
+            isinstance(self.readhesion_cut, bool)
+            or not isinstance(self.readhesion_cut, (int, float))
+            or not math.isfinite(self.readhesion_cut)
+            or not 0.0 <= self.readhesion_cut < 1.0
+        ):
             raise ValueError(f"robust.readhesion_cut: must be in [0, 1) or null, got {self.readhesion_cut!r}")
-        if (isinstance(self.readhesion_gate, bool) or not isinstance(self.readhesion_gate, (int, float))
-                or not math.isfinite(self.readhesion_gate) or not 0.0 <= self.readhesion_gate <= 1.0):
+        if (
+            isinstance(self.readhesion_gate, bool)
+            or not isinstance(self.readhesion_gate, (int, float))
+            or not math.isfinite(self.readhesion_gate)
+            or not 0.0 <= self.readhesion_gate <= 1.0
+        ):
             raise ValueError(f"robust.readhesion_gate: must be in [0, 1], got {self.readhesion_gate!r}")
 
 
@@ -236,12 +277,20 @@ class SMCSettings:
     def __post_init__(self) -> None:
         if not isinstance(self.integral, bool):
             raise ValueError(f"smc.integral: must be true or false, got {self.integral!r}")
-        for name, low, high, closed in (("reaching_time_s", 0.0, 60.0, False), ("damping_ratio", 0.0, 2.0, False),
-                                        ("adhesion_force_error_N", 0.0, 1e5, True),
-                                        ("slip_resolution_mps", 0.0, 1.0, True)):
+        for name, low, high, closed in (
+            ("reaching_time_s", 0.0, 60.0, False),
+            ("damping_ratio", 0.0, 2.0, False),
+            ("adhesion_force_error_N", 0.0, 1e5, True),
+            ("slip_resolution_mps", 0.0, 1.0, True),
+        ):
             value = getattr(self, name)
-            if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
-                    or not (low <= value if closed else low < value) or value > high):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or not (low <= value if closed else low < value)
+                or value > high
+            ):
                 raise ValueError(f"smc.{name}: must be in {'[' if closed else '('}{low:g}, {high:g}], got {value!r}")
 
 
@@ -266,11 +315,19 @@ class MPCSettings:
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or not 1 <= self.horizon <= 200:
             raise ValueError(f"mpc.horizon: must be a whole number in 1..200, got {self.horizon!r}")
         if self.rate_limit_Nm_per_s is not None and (
-                isinstance(self.rate_limit_Nm_per_s, bool) or not isinstance(self.rate_limit_Nm_per_s, (int, float))
-                or not math.isfinite(self.rate_limit_Nm_per_s) or self.rate_limit_Nm_per_s <= 0.0):
-            raise ValueError(f"mpc.rate_limit_Nm_per_s: must be a finite number > 0 or null, "
-                             f"got {self.rate_limit_Nm_per_s!r}")
-        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or not 1 <= self.iterations <= 1000:
+            isinstance(self.rate_limit_Nm_per_s, bool)
+            or not isinstance(self.rate_limit_Nm_per_s, (int, float))
+            or not math.isfinite(self.rate_limit_Nm_per_s)
+            or self.rate_limit_Nm_per_s <= 0.0
+        ):
+            raise ValueError(
+                f"mpc.rate_limit_Nm_per_s: must be a finite number > 0 or null, got {self.rate_limit_Nm_per_s!r}"
+            )
+        if (
+            isinstance(self.iterations, bool)
+            or not isinstance(self.iterations, int)
+            or not 1 <= self.iterations <= 1000
+        ):
             raise ValueError(f"mpc.iterations: must be a whole number in 1..1000, got {self.iterations!r}")
         if not (isinstance(self.tolerance, (int, float)) and math.isfinite(self.tolerance) and self.tolerance > 0.0):
             raise ValueError(f"mpc.tolerance: must be a finite number > 0, got {self.tolerance!r}")
@@ -330,8 +387,13 @@ HELD_NOTCH = 4  # _Base._held: the last finite motor speeds [0:4] and the last v
 
 
 @kernel
-def _condition(held: NDArray[np.float64], traction: NDArray[np.float64], omega: NDArray[np.float64], notch: float,
-               t_star: NDArray[np.float64]) -> int:
+def _condition(
+    held: NDArray[np.float64],
+    traction: NDArray[np.float64],
+    omega: NDArray[np.float64],
+    notch: float,
+    t_star: NDArray[np.float64],
+) -> int:
     """T* per axle into t_star from NaN-safe motor speeds and notch (module docstring); returns the fault bits."""
     faults = FAULT_NONE
     for j in range(4):
@@ -369,16 +431,36 @@ def _finite_or_zero(x: float) -> float:
 
 # Layout of RuleBasedController.state (rows, one column per axle) and .settings.
 FRACTION, ACCEL, PREV_SURFACE, SINCE_SLIP, SINCE_STEP, SLIPPING = range(6)
-(R_OVER_R, DT, ALPHA, SLIP_VELOCITY, ACCELERATION, CUT_FRACTION, CUT_RATE, MIN_FRACTION, HOLD, STEP_FRACTION,
- STEP_PERIOD) = range(11)
+(
+    R_OVER_R,
+    DT,
+    ALPHA,
+    SLIP_VELOCITY,
+    ACCELERATION,
+    CUT_FRACTION,
+    CUT_RATE,
+    MIN_FRACTION,
+    HOLD,
+    STEP_FRACTION,
+    STEP_PERIOD,
+) = range(11)
 
 
 @kernel
-def _rule_based_step(state: NDArray[np.float64], settings: NDArray[np.float64], held: NDArray[np.float64],
-                     traction: NDArray[np.float64], omega: NDArray[np.float64], notch: float, v_ref: float,
-                     a_ref: float, usable: bool, out: NDArray[np.float64]) -> tuple[int, int, float]:
+def _rule_based_step(
+    state: NDArray[np.float64],
+    settings: NDArray[np.float64],
+    held: NDArray[np.float64],
+    traction: NDArray[np.float64],
+    omega: NDArray[np.float64],
+    notch: float,
+    v_ref: float,
+    a_ref: float,
+    usable: bool,
+    out: NDArray[np.float64],
+) -> tuple[int, int, float]:
     """RuleBasedController.step into out; returns (faults, mode, reaction)."""
-    faults = _condition(held, traction, omega, notch, out)     # out: T* until the end
+    faults = _condition(held, traction, omega, notch, out)  # out: T* until the end
     dt = settings[DT]
     for j in range(4):
         surface = settings[R_OVER_R] * held[j]
@@ -396,8 +478,9 @@ def _rule_based_step(state: NDArray[np.float64], settings: NDArray[np.float64], 
                 slowest = j
         v_ref, a_ref = state[PREV_SURFACE, slowest], state[ACCEL, slowest]
     for j in range(4):
-        detected = math.isfinite(omega[j]) and (state[PREV_SURFACE, j] - v_ref > settings[SLIP_VELOCITY]
-                                                or state[ACCEL, j] - a_ref > settings[ACCELERATION])
+        detected = math.isfinite(omega[j]) and (
+            state[PREV_SURFACE, j] - v_ref > settings[SLIP_VELOCITY] or state[ACCEL, j] - a_ref > settings[ACCELERATION]
+        )
         onset = detected and state[SLIPPING, j] == 0.0
         f = state[FRACTION, j]
         if onset:
@@ -414,23 +497,56 @@ def _rule_based_step(state: NDArray[np.float64], settings: NDArray[np.float64], 
         state[SLIPPING, j] = 1.0 if detected else 0.0
     reaction = out[REAR] * (1.0 - state[FRACTION, REAR])
     for j in range(4):
-        out[j] = state[FRACTION, j] * out[j]   # T_ij = f_ij T*_ij: within [0, T*], nothing to clip
+        out[j] = state[FRACTION, j] * out[j]  # T_ij = f_ij T*_ij: within [0, T*], nothing to clip
     return faults, mode, reaction
 
 
 @kernel
-def _slip_step(omega: NDArray[np.float64], notch: float, velocity: float, slip_ratio: float, mu_hat: float,
-               normal_force: float, status: int, measured_torque: float, slip_ratios: NDArray[np.float64],
-               adhesion_forces: NDArray[np.float64], acceleration: float, applied: NDArray[np.float64],
-               normal_forces: NDArray[np.float64], out: NDArray[np.float64], held: NDArray[np.float64],
-               traction: NDArray[np.float64], ceiling: NDArray[np.float64], ceiling_step: float, hold_on_rise: bool,
-               invalid_mask: int, reference: NDArray[np.float64], ref_mode: int, ref_constant: float,
-               ref_scale: NDArray[np.float64], ref_curves: NDArray[np.float64], ref_table: NDArray[np.float64],
-               ref_grid: NDArray[np.float64], ref_rates: NDArray[np.float64], pi: NDArray[np.float64],
-               pi_gains: NDArray[np.float64], dt: float, pd: NDArray[np.float64], pd_gains: NDArray[np.float64],
-               guard_on: bool, guard: NDArray[np.float64], damping_gain: float, damping: NDArray[np.float64],
-               rises: NDArray[np.float64], law: int, law_work: NDArray[np.float64], cut: NDArray[np.float64],
-               own_load: bool, guard_refs: NDArray[np.float64]) -> tuple[int, int, int, float, float]:
+def _slip_step(
+    omega: NDArray[np.float64],
+    notch: float,
+    velocity: float,
+    slip_ratio: float,
+    mu_hat: float,
+    normal_force: float,
+    status: int,
+    measured_torque: float,
+    slip_ratios: NDArray[np.float64],
+    adhesion_forces: NDArray[np.float64],
+    acceleration: float,
+    applied: NDArray[np.float64],
+    normal_forces: NDArray[np.float64],
+    out: NDArray[np.float64],
+    held: NDArray[np.float64],
+    traction: NDArray[np.float64],
+    ceiling: NDArray[np.float64],
+    ceiling_step: float,
+    hold_on_rise: bool,
+    invalid_mask: int,
+    reference: NDArray[np.float64],
+    ref_mode: int,
+    ref_constant: float,
+    ref_scale: NDArray[np.float64],
+    ref_curves: NDArray[np.float64],
+    ref_table: NDArray[np.float64],
+    ref_grid: NDArray[np.float64],
+    ref_rates: NDArray[np.float64],
+    pi: NDArray[np.float64],
+    pi_gains: NDArray[np.float64],
+    dt: float,
+    pd: NDArray[np.float64],
+    pd_gains: NDArray[np.float64],
+    guard_on: bool,
+    guard: NDArray[np.float64],
+    damping_gain: float,
+    damping: NDArray[np.float64],
+    rises: NDArray[np.float64],
+    law: int,
+    law_work: NDArray[np.float64],
+    cut: NDArray[np.float64],
+    own_load: bool,
+    guard_refs: NDArray[np.float64],
+) -> tuple[int, int, int, float, float]:
     """Steps 1-4 of SlipController (module docstring) into out; returns (faults, mode, level, T_react, lambda_R).
 
     The period's inputs come first (measured_torque: the rear drive's applied torque for
@@ -442,29 +558,67 @@ def _slip_step(omega: NDArray[np.float64], notch: float, velocity: float, slip_r
     law: the slip law on the rear axle and in the guard; pi, pi_gains, guard are its state and parameters
     (for LAW_PI the PI's). rises, law_work: scratch, this period's rise of each axle's ceiling and the law's.
     """
-    faults = _condition(held, traction, omega, notch, out)     # out: T* until step 3
+    faults = _condition(held, traction, omega, notch, out)  # out: T* until step 3
     for j in range(4):
         raised = ceiling[j] + ceiling_step
         previous = ceiling[j]
         ceiling[j] = out[j] if out[j] < raised else raised
         rises[j] = ceiling[j] - previous
     rise = rises[REAR]
-    finite = (math.isfinite(velocity) and math.isfinite(slip_ratio) and math.isfinite(mu_hat)
-              and math.isfinite(normal_force))
-    if law != LAW_PI:     # the equivalent control of smc / mpc needs the rear adhesion force and the acceleration
+    finite = (
+        math.isfinite(velocity) and math.isfinite(slip_ratio) and math.isfinite(mu_hat) and math.isfinite(normal_force)
+    )
+    if law != LAW_PI:  # the equivalent control of smc / mpc needs the rear adhesion force and the acceleration
         finite = finite and math.isfinite(adhesion_forces[REAR]) and math.isfinite(acceleration)
     if status & STATUS_RADAR_STALE:
         faults |= FAULT_ESTIMATE_STALE
     mode = MODE_SLIP_CONTROL
     if finite and not status & invalid_mask:
-        lam_r = reference_update(reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table, ref_grid,
-                                 ref_rates, mu_hat, normal_force, slip_ratio, velocity)
+        lam_r = reference_update(
+            reference,
+            ref_mode,
+            ref_constant,
+            ref_scale,
+            ref_curves,
+            ref_table,
+            ref_grid,
+            ref_rates,
+            mu_hat,
+            normal_force,
+            slip_ratio,
+            velocity,
+        )
         if law == LAW_PI and rise > 0.0 and hold_on_rise and pi[PI_REACTION] > 0.0:
-            pi_shift(pi, rise)   # anti-windup against the notch ceiling: T_22 stays put (smc, mpc: T ignores T_c)
-        t_react = _law_step(law, pi, pi_gains, dt, slip_ratio, lam_r, velocity, ceiling[REAR], adhesion_forces[REAR],
-                            acceleration, applied[REAR], law_work)
-        t_react = _readhesion_cut(cut, pi, t_react, slip_ratio, lam_r, ceiling[REAR], adhesion_forces[REAR],
-                                  acceleration, normal_force, velocity, reference, ref_mode, ref_curves)
+            pi_shift(pi, rise)  # anti-windup against the notch ceiling: T_22 stays put (smc, mpc: T ignores T_c)
+        t_react = _law_step(
+            law,
+            pi,
+            pi_gains,
+            dt,
+            slip_ratio,
+            lam_r,
+            velocity,
+            ceiling[REAR],
+            adhesion_forces[REAR],
+            acceleration,
+            applied[REAR],
+            law_work,
+        )
+        t_react = _readhesion_cut(
+            cut,
+            pi,
+            t_react,
+            slip_ratio,
+            lam_r,
+            ceiling[REAR],
+            adhesion_forces[REAR],
+            acceleration,
+            normal_force,
+            velocity,
+            reference,
+            ref_mode,
+            ref_curves,
+        )
     else:
         faults |= FAULT_INPUT_NAN if not finite else FAULT_ESTIMATE_INVALID
         mode = MODE_FALLBACK
@@ -478,20 +632,50 @@ def _slip_step(omega: NDArray[np.float64], notch: float, velocity: float, slip_r
         pd_ok = rear_ok and math.isfinite(omega[j])
         if not pd_ok:
             pd_reset(pd, j)
-        if rear_ok:   # an axle without a speed still steps on its held speed (restarting its derivative)
+        if rear_ok:  # an axle without a speed still steps on its held speed (restarting its derivative)
             out[j] = pd_axle(pd_gains, pd, j, held[REAR], held[j], feedforward, ceiling[j])
         if not pd_ok:
             out[j] = feedforward_only if feedforward_only < ceiling[j] else ceiling[j]
     if guard_on:
-        for j in range(3):     # each front axle's reference at its own estimated load (own_load), else the rear's
+        for j in range(3):  # each front axle's reference at its own estimated load (own_load), else the rear's
             guard_refs[j] = lam_r
             if own_load and mode == MODE_SLIP_CONTROL and math.isfinite(normal_forces[j]):
-                lam_j = reference_at_load(reference, ref_mode, ref_constant, ref_scale, ref_curves, ref_table,
-                                          ref_grid, ref_rates, normal_forces[j], velocity)
+                lam_j = reference_at_load(
+                    reference,
+                    ref_mode,
+                    ref_constant,
+                    ref_scale,
+                    ref_curves,
+                    ref_table,
+                    ref_grid,
+                    ref_rates,
+                    normal_forces[j],
+                    velocity,
+                )
                 guard_refs[j] = lam_j if math.isfinite(lam_j) else lam_r
-        _guard_front_axles(guard, pi_gains, dt, slip_ratios, guard_refs, velocity, ceiling, rises, hold_on_rise,
-                           mode == MODE_SLIP_CONTROL, out, law, adhesion_forces, acceleration, applied, law_work, cut,
-                           normal_forces, reference, ref_mode, ref_curves)
+        _guard_front_axles(
+            guard,
+            pi_gains,
+            dt,
+            slip_ratios,
+            guard_refs,
+            velocity,
+            ceiling,
+            rises,
+            hold_on_rise,
+            mode == MODE_SLIP_CONTROL,
+            out,
+            law,
+            adhesion_forces,
+            acceleration,
+            applied,
+            law_work,
+            cut,
+            normal_forces,
+            reference,
+            ref_mode,
+            ref_curves,
+        )
     if damping_gain > 0.0:
         _damp_torsion(damping, damping_gain, omega, ceiling, out)
     faults = _finish(out, ceiling, faults)
@@ -499,13 +683,29 @@ def _slip_step(omega: NDArray[np.float64], notch: float, velocity: float, slip_r
 
 
 @kernel
-def _guard_front_axles(guard: NDArray[np.float64], pi_gains: NDArray[np.float64], dt: float,
-                       slip_ratios: NDArray[np.float64], references: NDArray[np.float64], velocity: float,
-                       ceiling: NDArray[np.float64], rises: NDArray[np.float64], hold_on_rise: bool, usable: bool,
-                       out: NDArray[np.float64], law: int, adhesion_forces: NDArray[np.float64], acceleration: float,
-                       applied: NDArray[np.float64], law_work: NDArray[np.float64], cut: NDArray[np.float64],
-                       normal_forces: NDArray[np.float64], reference: NDArray[np.float64], ref_mode: int,
-                       ref_curves: NDArray[np.float64]) -> None:
+def _guard_front_axles(
+    guard: NDArray[np.float64],
+    pi_gains: NDArray[np.float64],
+    dt: float,
+    slip_ratios: NDArray[np.float64],
+    references: NDArray[np.float64],
+    velocity: float,
+    ceiling: NDArray[np.float64],
+    rises: NDArray[np.float64],
+    hold_on_rise: bool,
+    usable: bool,
+    out: NDArray[np.float64],
+    law: int,
+    adhesion_forces: NDArray[np.float64],
+    acceleration: float,
+    applied: NDArray[np.float64],
+    law_work: NDArray[np.float64],
+    cut: NDArray[np.float64],
+    normal_forces: NDArray[np.float64],
+    reference: NDArray[np.float64],
+    ref_mode: int,
+    ref_curves: NDArray[np.float64],
+) -> None:
     """Kind robust's axle guard (RobustSettings.axle_guard): T_ij <= T_c,ij - T_guard,ij for ij = 11, 12, 21.
 
     Each guard is the rear's law (the PI of Fig 5.3 with its gains; for smc and mpc their law) on its
@@ -517,11 +717,35 @@ def _guard_front_axles(guard: NDArray[np.float64], pi_gains: NDArray[np.float64]
         if usable and math.isfinite(slip_ratios[j]):
             if law == LAW_PI and rises[j] > 0.0 and hold_on_rise and state[PI_REACTION] > 0.0:
                 pi_shift(state, rises[j])
-            t_guard = _law_step(law, state, pi_gains, dt, slip_ratios[j], references[j], velocity, ceiling[j],
-                                adhesion_forces[j], acceleration, applied[j], law_work)
-            t_guard = _readhesion_cut(cut, state, t_guard, slip_ratios[j], references[j], ceiling[j],
-                                      adhesion_forces[j], acceleration, normal_forces[j], velocity, reference,
-                                      ref_mode, ref_curves)
+            t_guard = _law_step(
+                law,
+                state,
+                pi_gains,
+                dt,
+                slip_ratios[j],
+                references[j],
+                velocity,
+                ceiling[j],
+                adhesion_forces[j],
+                acceleration,
+                applied[j],
+                law_work,
+            )
+            t_guard = _readhesion_cut(
+                cut,
+                state,
+                t_guard,
+                slip_ratios[j],
+                references[j],
+                ceiling[j],
+                adhesion_forces[j],
+                acceleration,
+                normal_forces[j],
+                velocity,
+                reference,
+                ref_mode,
+                ref_curves,
+            )
         else:
             t_guard = _law_hold(law, state, ceiling[j])
         limit = ceiling[j] - t_guard
@@ -538,9 +762,16 @@ peak, on the curve's falling side, where the slip runs away unless the torque fa
 
 
 @kernel
-def _cut_plausible(cut: NDArray[np.float64], reference: NDArray[np.float64], ref_mode: int,
-                   ref_curves: NDArray[np.float64], adhesion_force: float, normal_force: float, slip_ratio: float,
-                   velocity: float) -> bool:
+def _cut_plausible(
+    cut: NDArray[np.float64],
+    reference: NDArray[np.float64],
+    ref_mode: int,
+    ref_curves: NDArray[np.float64],
+    adhesion_force: float,
+    normal_force: float,
+    slip_ratio: float,
+    velocity: float,
+) -> bool:
     """Whether an axle's estimated slip past the line is a slip (RobustSettings.readhesion_gate): its mu_hat =
     F_a_hat / F_N_hat at least gate x the mu the detected curve carries at that slip. A wheel read high by its
     wear carries far less than the curve at its reading; one slipping past the peak carries about the peak."""
@@ -554,10 +785,21 @@ def _cut_plausible(cut: NDArray[np.float64], reference: NDArray[np.float64], ref
 
 
 @kernel
-def _readhesion_cut(cut: NDArray[np.float64], state: NDArray[np.float64], t_react: float, slip_ratio: float,
-                    lam_r: float, upper: float, adhesion_force: float, acceleration: float, normal_force: float,
-                    velocity: float, reference: NDArray[np.float64], ref_mode: int, ref_curves: NDArray[np.float64],
-                    ) -> float:
+def _readhesion_cut(
+    cut: NDArray[np.float64],
+    state: NDArray[np.float64],
+    t_react: float,
+    slip_ratio: float,
+    lam_r: float,
+    upper: float,
+    adhesion_force: float,
+    acceleration: float,
+    normal_force: float,
+    velocity: float,
+    reference: NDArray[np.float64],
+    ref_mode: int,
+    ref_curves: NDArray[np.float64],
+) -> float:
     """RobustSettings.readhesion_cut on one axle's PI (state) after its step: while lambda_hat > cut[READHESION_AT] x
     lambda_R (READHESION_LINE x the estimated peak) and the axle carries what the detected curve carries there
     (_cut_plausible), T_react >= T_c - f T_L_hat, T_L_hat = (r/R) F_a_hat + a_hat / k the estimated load torque
@@ -580,16 +822,27 @@ def _readhesion_cut(cut: NDArray[np.float64], state: NDArray[np.float64], t_reac
 
 
 @kernel
-def _law_step(law: int, state: NDArray[np.float64], parameters: NDArray[np.float64], dt: float, slip_ratio: float,
-              reference: float, velocity: float, upper: float, adhesion_force: float, acceleration: float,
-              applied: float, work: NDArray[np.float64]) -> float:
+def _law_step(
+    law: int,
+    state: NDArray[np.float64],
+    parameters: NDArray[np.float64],
+    dt: float,
+    slip_ratio: float,
+    reference: float,
+    velocity: float,
+    upper: float,
+    adhesion_force: float,
+    acceleration: float,
+    applied: float,
+    work: NDArray[np.float64],
+) -> float:
     """One axle's reaction torque in [0, upper] by the slip law `law` (LAW_PI, LAW_SMC, LAW_MPC); slip inputs finite."""
     if law == LAW_SMC:
-        return smc_step(state, parameters, dt, slip_ratio, reference, velocity, upper, adhesion_force,
-                                acceleration)
+        return smc_step(state, parameters, dt, slip_ratio, reference, velocity, upper, adhesion_force, acceleration)
     if law == LAW_MPC:
-        return mpc_step(state, parameters, dt, slip_ratio, reference, velocity, upper, adhesion_force,
-                                acceleration, applied, work)
+        return mpc_step(
+            state, parameters, dt, slip_ratio, reference, velocity, upper, adhesion_force, acceleration, applied, work
+        )
     return pi_step(state, parameters, dt, slip_ratio, reference, velocity, upper)
 
 
@@ -610,12 +863,13 @@ TORSIONAL_Q = 2.0
 BP_Z1, BP_Z2, BP_PREVIOUS, BP_B0, BP_B2, BP_A1, BP_A2, BP_SCALE = range(8)
 
 
-def peak_biquad(f0_hz: float, quality: float, dt: float,
-                ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+def peak_biquad(
+    f0_hz: float, quality: float, dt: float
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """(b, a) of the second-order peaking (band-pass) filter at f0 with -3 dB bandwidth f0 / Q, bilinear
     (Orfanidis, Introduction to Signal Processing, (11.3.6), (11.3.21)); the coefficients of scipy's
     `iirpeak(f0, Q, fs=1/dt)`, without importing scipy.signal (half a second of start-up)."""
-    w0 = 2.0 * f0_hz * dt                  # as a fraction of the Nyquist frequency
+    w0 = 2.0 * f0_hz * dt  # as a fraction of the Nyquist frequency
     beta = math.tan(w0 / quality * math.pi / 2.0)
     gain = 1.0 / (1.0 + beta)
     return (1.0 - gain, 0.0, -(1.0 - gain)), (1.0, -2.0 * gain * math.cos(w0 * math.pi), 2.0 * gain - 1.0)
@@ -627,14 +881,19 @@ def torsional_damping_state(gain: float, tau_m: float, dt: float) -> NDArray[np.
     b, a = peak_biquad(f0, TORSIONAL_Q, dt)
     state = np.zeros((4, 8))
     state[:, BP_B0], state[:, BP_B2], state[:, BP_A1], state[:, BP_A2] = b[0], b[2], a[1], a[2]
-    state[:, BP_SCALE] = gain * tau_m / dt         # c tau_M times the difference quotient's 1/dt
-    state[:, BP_PREVIOUS] = math.nan               # no band-passed speed yet
+    state[:, BP_SCALE] = gain * tau_m / dt  # c tau_M times the difference quotient's 1/dt
+    state[:, BP_PREVIOUS] = math.nan  # no band-passed speed yet
     return state
 
 
 @kernel
-def _damp_torsion(damping: NDArray[np.float64], gain: float, omega: NDArray[np.float64], ceiling: NDArray[np.float64],
-                  out: NDArray[np.float64]) -> None:
+def _damp_torsion(
+    damping: NDArray[np.float64],
+    gain: float,
+    omega: NDArray[np.float64],
+    ceiling: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
     """RobustSettings.torsional_damping: T_ij -= c tau_M d/dt BP(omega_Mij) (a band-pass biquad, transposed
     direct form II, then a difference quotient); an axle without a finite speed restarts its filter, and a
     (re)start is in the steady state of the speed it starts at (no start-up transient).
@@ -649,7 +908,7 @@ def _damp_torsion(damping: NDArray[np.float64], gain: float, omega: NDArray[np.f
             row[BP_Z1] = row[BP_Z2] = 0.0
             row[BP_PREVIOUS] = math.nan
             continue
-        if not math.isfinite(row[BP_PREVIOUS]):     # (re)start in the steady state of a constant speed: BP = 0
+        if not math.isfinite(row[BP_PREVIOUS]):  # (re)start in the steady state of a constant speed: BP = 0
             row[BP_Z1] = row[BP_Z2] = -row[BP_B0] * omega[j]
         bp = row[BP_B0] * omega[j] + row[BP_Z1]
         row[BP_Z1] = -row[BP_A1] * bp + row[BP_Z2]
@@ -663,6 +922,7 @@ def _damp_torsion(damping: NDArray[np.float64], gain: float, omega: NDArray[np.f
 
 
 # --- the controllers ---------------------------------------------------------------------------
+
 
 class _Base:
     """Shared input conditioning: T* per axle with NaN-safe motor speeds and notch (kernel _condition)."""
@@ -680,8 +940,9 @@ class _Base:
         """Every array a step updates."""
         return (self._held,)
 
-    def step(self, estimate: Estimate, motor_velocity: ArrayLike, motor_torque: ArrayLike, notch: float,
-             ) -> TorqueCommand:
+    def step(
+        self, estimate: Estimate, motor_velocity: ArrayLike, motor_torque: ArrayLike, notch: float
+    ) -> TorqueCommand:
         """The period's torque command (each controller's own)."""
         raise NotImplementedError
 
@@ -690,7 +951,7 @@ class _Base:
         (a node's) input arrays: a step with each, then the state as it was."""
         saved = [a.copy() for a in self._states()]
         for estimate in (Estimate(stamp_ns=0), read_only_arrays(Estimate(stamp_ns=0))):
-            motor = estimate.wheel_surface_velocity          # zeros, writable or read-only as the estimate's
+            motor = estimate.wheel_surface_velocity  # zeros, writable or read-only as the estimate's
             self.step(estimate, motor, motor, 0.0)
         for state, value in zip(self._states(), saved):
             state[...] = value
@@ -722,13 +983,20 @@ class TractiveEffortController(_Base):
     def reset(self) -> None:
         self._held[:] = 0.0
 
-    def step(self, estimate: Estimate, motor_velocity: ArrayLike, motor_torque: ArrayLike, notch: float,
-             ) -> TorqueCommand:
+    def step(
+        self, estimate: Estimate, motor_velocity: ArrayLike, motor_torque: ArrayLike, notch: float
+    ) -> TorqueCommand:
         t_star = np.empty(4)  # finite and within [0, T*]: nothing to clip
-        faults = _condition(self._held, self._traction, self._motor_velocity(motor_velocity), self._notch(notch),
-                            t_star)
-        return TorqueCommand(stamp_ns=int(estimate.stamp_ns), torque_setpoint=t_star, detected_level=LEVEL_UNKNOWN,
-                             mode=MODE_TRACTIVE_EFFORT, fault_flags=faults)
+        faults = _condition(
+            self._held, self._traction, self._motor_velocity(motor_velocity), self._notch(notch), t_star
+        )
+        return TorqueCommand(
+            stamp_ns=int(estimate.stamp_ns),
+            torque_setpoint=t_star,
+            detected_level=LEVEL_UNKNOWN,
+            mode=MODE_TRACTIVE_EFFORT,
+            fault_flags=faults,
+        )
 
 
 class RuleBasedController(_Base):
@@ -752,9 +1020,21 @@ class RuleBasedController(_Base):
         self.th = th = (config or ControllerConfig(kind="rule_based")).rule_based
         self.invalid_mask = (config or ControllerConfig()).invalid_status_mask
         self.alpha = dt / (th.accel_filter_s + dt)
-        self.settings = np.array([self.r_over_R, self.dt, self.alpha, th.slip_velocity_mps, th.acceleration_mps2,
-                                  th.cut_fraction, th.cut_rate_per_s, th.min_fraction, th.hold_s, th.step_fraction,
-                                  th.step_period_s])
+        self.settings = np.array(
+            [
+                self.r_over_R,
+                self.dt,
+                self.alpha,
+                th.slip_velocity_mps,
+                th.acceleration_mps2,
+                th.cut_fraction,
+                th.cut_rate_per_s,
+                th.min_fraction,
+                th.hold_s,
+                th.step_fraction,
+                th.step_period_s,
+            ]
+        )
         self.state = np.empty((6, 4))
         self.reset()
         self._warm_up()
@@ -769,16 +1049,32 @@ class RuleBasedController(_Base):
         self.state[PREV_SURFACE] = math.nan
         self.state[SINCE_SLIP] = math.inf
 
-    def step(self, estimate: Estimate, motor_velocity: ArrayLike, motor_torque: ArrayLike, notch: float,
-             ) -> TorqueCommand:
+    def step(
+        self, estimate: Estimate, motor_velocity: ArrayLike, motor_torque: ArrayLike, notch: float
+    ) -> TorqueCommand:
         v_ref, a_ref = float(estimate.velocity), float(estimate.acceleration)
         usable = math.isfinite(v_ref) and math.isfinite(a_ref) and not (estimate.status & self.invalid_mask)
         torque = np.empty(4)
-        faults, mode, reaction = _rule_based_step(self.state, self.settings, self._held, self._traction,
-                                                  self._motor_velocity(motor_velocity), self._notch(notch),
-                                                  v_ref, a_ref, usable, torque)
-        return TorqueCommand(stamp_ns=int(estimate.stamp_ns), torque_setpoint=torque, reaction_torque=reaction,
-                             detected_level=LEVEL_UNKNOWN, mode=mode, fault_flags=faults)
+        faults, mode, reaction = _rule_based_step(
+            self.state,
+            self.settings,
+            self._held,
+            self._traction,
+            self._motor_velocity(motor_velocity),
+            self._notch(notch),
+            v_ref,
+            a_ref,
+            usable,
+            torque,
+        )
+        return TorqueCommand(
+            stamp_ns=int(estimate.stamp_ns),
+            torque_setpoint=torque,
+            reaction_torque=reaction,
+            detected_level=LEVEL_UNKNOWN,
+            mode=mode,
+            fault_flags=faults,
+        )
 
 
 class SlipController(_Base):
@@ -788,8 +1084,13 @@ class SlipController(_Base):
     and the PD, through the same kernels their own `update` / `step` methods call.
     """
 
-    def __init__(self, params: LocoParameters, dt: float, config: ControllerConfig | None = None,
-                 tables: ReferenceTables | None = None):
+    def __init__(
+        self,
+        params: LocoParameters,
+        dt: float,
+        config: ControllerConfig | None = None,
+        tables: ReferenceTables | None = None,
+    ):
         super().__init__(params, dt)
         config = config or ControllerConfig()
         if config.kind not in SLIP_KINDS:
@@ -797,59 +1098,106 @@ class SlipController(_Base):
         self.kind = config.kind
         self.config = config
         c = params.controller
-        self.tables = tables or cached_reference_tables(params, v_max=config.table_v_max, dv=config.table_dv,
-                                                        n_loads=config.table_n_loads)
-        modes: dict[str, ReferenceMode] = {"seed": "adaptive", "pi_constant": "constant",
-                                           "pi_single_curve": "single_curve", "robust": "adaptive", "smc": "adaptive",
-                                           "mpc": "adaptive"}
+        self.tables = tables or cached_reference_tables(
+            params, v_max=config.table_v_max, dv=config.table_dv, n_loads=config.table_n_loads
+        )
+        modes: dict[str, ReferenceMode] = {
+            "seed": "adaptive",
+            "pi_constant": "constant",
+            "pi_single_curve": "single_curve",
+            "robust": "adaptive",
+            "smc": "adaptive",
+            "mpc": "adaptive",
+        }
         mode = modes[config.kind]
         scale = dict(config.reference_scale) if mode == "adaptive" else None
         robust = config.robust if config.kind in ROBUST_BASED else None
         if robust is not None:
-            base = cast(dict[str, float], scale)   # the ROBUST_BASED kinds' mode is 'adaptive': a dict
+            base = cast(dict[str, float], scale)  # the ROBUST_BASED kinds' mode is 'adaptive': a dict
             scale = {name: robust.reference_margin * base.get(name, 1.0) for name in self.tables.level_names}
         self.robust = robust
         if robust is not None and robust.reference == "continuous":
             mode = "continuous"
         t_max = max_motor_torque(params.traction, params.geometry)
-        ceiling_rate = (t_max / robust.ceiling_rise_time_s
-                        if robust is not None and robust.ceiling_rise_time_s is not None else math.inf)
-        self._ceiling = np.zeros(4)   # T_c; with an infinite rate, T*
+        ceiling_rate = (
+            t_max / robust.ceiling_rise_time_s
+            if robust is not None and robust.ceiling_rise_time_s is not None
+            else math.inf
+        )
+        self._ceiling = np.zeros(4)  # T_c; with an infinite rate, T*
         self._damping_gain = robust.torsional_damping if robust is not None else 0.0
         self._damping = torsional_damping_state(self._damping_gain, params.traction.tau_M, dt)
         self._damping_initial = self._damping.copy()
-        self.reference = SlipRatioReference(params, self.tables, mode=mode, scale=scale,
-                                            constant=config.constant_slip_ratio,
-                                            single_level=config.single_curve_level, dt=dt)
+        self.reference = SlipRatioReference(
+            params,
+            self.tables,
+            mode=mode,
+            scale=scale,
+            constant=config.constant_slip_ratio,
+            single_level=config.single_curve_level,
+            dt=dt,
+        )
         self._level_codes = [LEVEL_CODES[name] for name in self.tables.level_names]
         self.pi = PISlipController(PIGains.slow(c), PIGains.fast(c), dt)
-        self.law, self._law_state, self._law_parameters, self._guard, self._law_work = _slip_law(params, dt, config,
-                                                                                                  self.pi)
+        self.law, self._law_state, self._law_parameters, self._guard, self._law_work = _slip_law(
+            params, dt, config, self.pi
+        )
         self._law_initial = self._law_state.copy()
-        self._forces, self._applied = np.zeros(4), np.zeros(4)     # the laws' per-axle inputs, copied in (writable)
-        self._normal_forces = np.zeros(4)                          # the axle guard's (RobustSettings.guard_own_load)
+        self._forces, self._applied = np.zeros(4), np.zeros(4)  # the laws' per-axle inputs, copied in (writable)
+        self._normal_forces = np.zeros(4)  # the axle guard's (RobustSettings.guard_own_load)
         self._guard_initial = self._guard.copy()
         cut_on = robust is not None and robust.readhesion_cut is not None and self.law == LAW_PI
-        self._cut = np.array([robust.readhesion_cut if cut_on and robust is not None else -1.0,
-                              READHESION_LINE / robust.reference_margin if robust is not None else math.inf,
-                              params.geometry.r / params.traction.R, 1.0 / rigid_body_gain(params),
-                              robust.readhesion_gate if robust is not None else 0.0])
-        self._law_inputs = self.law != LAW_PI or cut_on   # the estimated adhesion forces and acceleration are read
+        self._cut = np.array(
+            [
+                robust.readhesion_cut if cut_on and robust is not None else -1.0,
+                READHESION_LINE / robust.reference_margin if robust is not None else math.inf,
+                params.geometry.r / params.traction.R,
+                1.0 / rigid_body_gain(params),
+                robust.readhesion_gate if robust is not None else 0.0,
+            ]
+        )
+        self._law_inputs = self.law != LAW_PI or cut_on  # the estimated adhesion forces and acceleration are read
         self._per_axle_loads = robust is not None and (robust.axle_guard and (robust.guard_own_load or cut_on))
         self.pd = SpeedDifferentialPD(c.K_P, c.K_D, c.tau_D, dt, n_axles=3)
         self._measured_feedforward = config.feedforward == "measured"
         # _slip_step's arguments after the period's inputs (the arrays are only ever updated in place)
-        self._fixed = (self._held, self._traction, self._ceiling, ceiling_rate * self.dt,
-                       robust is not None and robust.hold_on_ceiling_rise, config.invalid_status_mask,
-                       self.reference.state, *self.reference.kernel_args(), self._law_state, self._law_parameters,
-                       self.dt, self.pd.state, self.pd.gains, robust is not None and robust.axle_guard, self._guard,
-                       self._damping_gain, self._damping, np.zeros(4), self.law, self._law_work, self._cut,
-                       robust is not None and robust.guard_own_load, np.zeros(3))
+        self._fixed = (
+            self._held,
+            self._traction,
+            self._ceiling,
+            ceiling_rate * self.dt,
+            robust is not None and robust.hold_on_ceiling_rise,
+            config.invalid_status_mask,
+            self.reference.state,
+            *self.reference.kernel_args(),
+            self._law_state,
+            self._law_parameters,
+            self.dt,
+            self.pd.state,
+            self.pd.gains,
+            robust is not None and robust.axle_guard,
+            self._guard,
+            self._damping_gain,
+            self._damping,
+            np.zeros(4),
+            self.law,
+            self._law_work,
+            self._cut,
+            robust is not None and robust.guard_own_load,
+            np.zeros(3),
+        )
         self._warm_up()
 
     def _states(self) -> tuple[np.ndarray, ...]:
-        return (self._held, self._ceiling, self.reference.state, self._law_state, self.pd.state, self._guard,
-                self._damping)
+        return (
+            self._held,
+            self._ceiling,
+            self.reference.state,
+            self._law_state,
+            self.pd.state,
+            self._guard,
+            self._damping,
+        )
 
     def reset(self) -> None:
         self._held[:] = 0.0
@@ -861,8 +1209,9 @@ class SlipController(_Base):
         self._guard[...] = self._guard_initial
         self._damping[...] = self._damping_initial
 
-    def step(self, estimate: Estimate, motor_velocity: ArrayLike, motor_torque: ArrayLike, notch: float,
-             ) -> TorqueCommand:
+    def step(
+        self, estimate: Estimate, motor_velocity: ArrayLike, motor_torque: ArrayLike, notch: float
+    ) -> TorqueCommand:
         try:
             lam = float(estimate.slip_ratio[REAR])
             mu = float(estimate.adhesion_coefficient[REAR])
@@ -878,16 +1227,35 @@ class SlipController(_Base):
             forces, acceleration, applied = _NO_SLIP_RATIOS, math.nan, _NO_SLIP_RATIOS
         else:
             forces, acceleration = _per_axle(self._forces, estimate.adhesion_force), _float(estimate.acceleration)
-            applied = _per_axle(self._applied, motor_torque) if self.law == LAW_MPC else _NO_SLIP_RATIOS   # mpc's only
+            applied = _per_axle(self._applied, motor_torque) if self.law == LAW_MPC else _NO_SLIP_RATIOS  # mpc's only
         torque = np.empty(4)
         faults, mode, level, reaction, reference = _slip_step(
-            self._motor_velocity(motor_velocity), self._notch(notch), float(estimate.velocity), lam, mu, f_n,
-            estimate.status, measured, slip_ratios, forces, acceleration, applied,
-            _per_axle(self._normal_forces, estimate.normal_force) if self._per_axle_loads else _NO_SLIP_RATIOS, torque,
-            *self._fixed)
+            self._motor_velocity(motor_velocity),
+            self._notch(notch),
+            float(estimate.velocity),
+            lam,
+            mu,
+            f_n,
+            estimate.status,
+            measured,
+            slip_ratios,
+            forces,
+            acceleration,
+            applied,
+            _per_axle(self._normal_forces, estimate.normal_force) if self._per_axle_loads else _NO_SLIP_RATIOS,
+            torque,
+            *self._fixed,
+        )
         level = self._level_codes[level] if self.reference.mode in ("adaptive", "continuous") else LEVEL_UNKNOWN
-        return TorqueCommand(stamp_ns=int(estimate.stamp_ns), torque_setpoint=torque, reaction_torque=reaction,
-                             slip_ratio_reference=reference, detected_level=level, mode=mode, fault_flags=faults)
+        return TorqueCommand(
+            stamp_ns=int(estimate.stamp_ns),
+            torque_setpoint=torque,
+            reaction_torque=reaction,
+            slip_ratio_reference=reference,
+            detected_level=level,
+            mode=mode,
+            fault_flags=faults,
+        )
 
 
 _NO_SLIP_RATIOS = np.full(4, math.nan)
@@ -914,30 +1282,43 @@ def _float(value: float) -> float:
         return math.nan
 
 
-def _slip_law(params: LocoParameters, dt: float, config: ControllerConfig, pi: PISlipController,
-              ) -> tuple[int, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def _slip_law(
+    params: LocoParameters, dt: float, config: ControllerConfig, pi: PISlipController
+) -> tuple[int, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """(law, rear state, parameters, guard states (3 rows), scratch) of config.kind's slip law (LAW_PI ... LAW_MPC)."""
     if config.kind == "smc":
         s = config.smc
-        design = smc_design(params, integral=s.integral, reaching_time_s=s.reaching_time_s,
-                            damping_ratio=s.damping_ratio, adhesion_force_error_N=s.adhesion_force_error_N,
-                            slip_resolution_mps=s.slip_resolution_mps)
-        return (LAW_SMC, np.zeros(SMC_STATE_SIZE), smc_parameters(params, design), np.zeros((3, SMC_STATE_SIZE)),
-                np.zeros(1))
+        design = smc_design(
+            params,
+            integral=s.integral,
+            reaching_time_s=s.reaching_time_s,
+            damping_ratio=s.damping_ratio,
+            adhesion_force_error_N=s.adhesion_force_error_N,
+            slip_resolution_mps=s.slip_resolution_mps,
+        )
+        return (
+            LAW_SMC,
+            np.zeros(SMC_STATE_SIZE),
+            smc_parameters(params, design),
+            np.zeros((3, SMC_STATE_SIZE)),
+            np.zeros(1),
+        )
     if config.kind == "mpc":
         m = config.mpc
         model = mpc_model(params, dt, m.horizon)
-        parameters = mpc_parameters(params, model, rate_limit=m.rate_limit_Nm_per_s, iterations=m.iterations,
-                                    tolerance=m.tolerance)
+        parameters = mpc_parameters(
+            params, model, rate_limit=m.rate_limit_Nm_per_s, iterations=m.iterations, tolerance=m.tolerance
+        )
         state = mpc_state(m.horizon)
         return LAW_MPC, state, parameters, np.tile(state, (3, 1)), np.zeros(5 * m.horizon)
-    guard = np.zeros((3, pi.state.size))    # the axle guard's PI states (pi_slip's layout), one row per front axle
+    guard = np.zeros((3, pi.state.size))  # the axle guard's PI states (pi_slip's layout), one row per front axle
     guard[:, PI_FAST_ACTIVE] = 1.0
     return LAW_PI, pi.state, pi.gains, guard, np.zeros(1)
 
 
-def make_controller(params: LocoParameters, dt: float, config: ControllerConfig | None = None,
-                    tables: ReferenceTables | None = None) -> Controller:
+def make_controller(
+    params: LocoParameters, dt: float, config: ControllerConfig | None = None, tables: ReferenceTables | None = None
+) -> Controller:
     """The controller of config.kind; all have step(estimate, motor_velocity, motor_torque, notch) -> TorqueCommand."""
     config = config or ControllerConfig()
     if config.kind == "none":
@@ -953,8 +1334,8 @@ def controller_config(section: Mapping[str, object], source: str) -> ControllerC
     for key in section:
         if key not in names:
             raise ConfigError(f"{source}: controller.{key}: unknown key (expected one of: {', '.join(sorted(names))})")
-    values: dict[str, Any] = dict(section)   # checked by the settings' and ControllerConfig's own validation
-    for name, settings in SETTINGS_SECTIONS.items():     # robust, smc, mpc
+    values: dict[str, Any] = dict(section)  # checked by the settings' and ControllerConfig's own validation
+    for name, settings in SETTINGS_SECTIONS.items():  # robust, smc, mpc
         if name not in values:
             continue
         given = values[name]
@@ -963,8 +1344,9 @@ def controller_config(section: Mapping[str, object], source: str) -> ControllerC
             raise ConfigError(f"{source}: controller.{name}: expected a mapping, got {given!r}")
         for key in given:
             if key not in fields:
-                raise ConfigError(f"{source}: controller.{name}.{key}: unknown key "
-                                  f"(expected one of: {', '.join(sorted(fields))})")
+                raise ConfigError(
+                    f"{source}: controller.{name}.{key}: unknown key (expected one of: {', '.join(sorted(fields))})"
+                )
         try:
             values[name] = settings(**given)
         except ValueError as error:

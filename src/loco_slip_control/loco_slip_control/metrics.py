@@ -73,8 +73,9 @@ def _require(data: Mapping[str, np.ndarray], keys: Sequence[str], where: str, n:
     return out
 
 
-def _true_peaks(reference: ReferenceTables, level_codes: np.ndarray, wheel_load: np.ndarray,
-                velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _true_peaks(
+    reference: ReferenceTables, level_codes: np.ndarray, wheel_load: np.ndarray, velocity: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """(lambda_peak, mu_peak) of the true level per sample (NaN where the level is unknown)."""
     index = np.full(level_codes.shape, -1, dtype=int)
     for n, name in enumerate(reference.level_names):
@@ -138,8 +139,9 @@ class Suppression:
         self.drops = sorted(float(d) for d in self.drops)
         self.windows = [_Excursions() for _ in self.drops]
 
-    def update(self, t: np.ndarray, slip_ratio: np.ndarray, reference: np.ndarray,
-               codes: np.ndarray | None = None) -> None:
+    def update(
+        self, t: np.ndarray, slip_ratio: np.ndarray, reference: np.ndarray, codes: np.ndarray | None = None
+    ) -> None:
         if t.size == 0:
             return
         if self.mu_0 is not None:
@@ -164,12 +166,18 @@ class Suppression:
         return [window.time(t_drop) for t_drop, window in zip(self.drops, self.windows)]
 
 
-def suppression_times(time_s: np.ndarray, slip_ratio: np.ndarray, reference: np.ndarray,
-                      drops: Sequence[float], band: float = SUPPRESSION_BAND) -> list[float | None]:
+def suppression_times(
+    time_s: np.ndarray,
+    slip_ratio: np.ndarray,
+    reference: np.ndarray,
+    drops: Sequence[float],
+    band: float = SUPPRESSION_BAND,
+) -> list[float | None]:
     """Per drop: time until slip_ratio <= (1 + band) reference for good within the drop's window."""
     suppression = Suppression(list(drops), band=band)
-    suppression.update(np.asarray(time_s, dtype=float), np.asarray(slip_ratio, dtype=float),
-                       np.asarray(reference, dtype=float))
+    suppression.update(
+        np.asarray(time_s, dtype=float), np.asarray(slip_ratio, dtype=float), np.asarray(reference, dtype=float)
+    )
     return suppression.result()
 
 
@@ -247,8 +255,11 @@ class _Moments:
             delta = mean - self.mean
             first = self.count == 0
             self.mean = np.where(first, mean, np.where(count > 0, self.mean + delta * count / total, self.mean))
-            self.squares = np.where(first, squares, np.where(
-                count > 0, self.squares + squares + delta ** 2 * self.count * count / total, self.squares))
+            self.squares = np.where(
+                first,
+                squares,
+                np.where(count > 0, self.squares + squares + delta**2 * self.count * count / total, self.squares),
+            )
         self.count = total
 
     def rms(self) -> NDArray[np.float64]:
@@ -266,8 +277,14 @@ def _fmax(current: np.ndarray | None, values: np.ndarray) -> np.ndarray:
 class ControlMetrics:
     """control_metrics, fed a chunk of samples at a time in time order (`update`), then `result()`."""
 
-    def __init__(self, drops: Sequence[float] | None, reference: ReferenceTables, *, wheel_radius: float = 0.61,
-                 level_mu_0: Mapping[str, float] | None = None):
+    def __init__(
+        self,
+        drops: Sequence[float] | None,
+        reference: ReferenceTables,
+        *,
+        wheel_radius: float = 0.61,
+        level_mu_0: Mapping[str, float] | None = None,
+    ):
         if drops is None and level_mu_0 is None:
             raise ValueError("drops is None: pass level_mu_0 (level name -> mu_0) to find the drops")
         self.reference, self.wheel_radius = reference, wheel_radius
@@ -285,8 +302,14 @@ class ControlMetrics:
         self.max_torsion: np.ndarray | None = None
         self.torsion = _Moments()
 
-    def update(self, time_s: np.ndarray, truth: Mapping[str, np.ndarray], command: Mapping[str, np.ndarray], *,
-               last: bool = False) -> None:
+    def update(
+        self,
+        time_s: np.ndarray,
+        truth: Mapping[str, np.ndarray],
+        command: Mapping[str, np.ndarray],
+        *,
+        last: bool = False,
+    ) -> None:
         """One chunk; `last`: no samples follow (else the chunk's last sample's weight waits for the next)."""
         t = np.asarray(time_s, dtype=float)
         n = t.size
@@ -299,8 +322,14 @@ class ControlMetrics:
         elif last:
             self.utilisation.update(np.empty(0), np.empty(0), np.empty(0, dtype=int), True)
 
-    def _update(self, t: np.ndarray, tr: dict[str, np.ndarray], cm: dict[str, np.ndarray],
-                truth: Mapping[str, np.ndarray], last: bool) -> None:
+    def _update(
+        self,
+        t: np.ndarray,
+        tr: dict[str, np.ndarray],
+        cm: dict[str, np.ndarray],
+        truth: Mapping[str, np.ndarray],
+        last: bool,
+    ) -> None:
         codes = tr["adhesion_level"].astype(int)
         v, f_a, f_n = tr["velocity"], tr["adhesion_force"], tr["normal_force"]
         # pseudo-static limits of the true level at the true loads and speed, all axles
@@ -351,8 +380,10 @@ class ControlMetrics:
             "level_detection_accuracy": self.detected / self.beyond if self.beyond else None,
         }
         if self.wheels:
-            result["torsional_oscillation_amplitude"] = {"max_mps": _axles(self._or_nan(self.max_torsion)),
-                                                         "rms_mps": _axles(self.torsion.rms())}
+            result["torsional_oscillation_amplitude"] = {
+                "max_mps": _axles(self._or_nan(self.max_torsion)),
+                "rms_mps": _axles(self.torsion.rms()),
+            }
         return result
 
     @staticmethod
@@ -360,9 +391,16 @@ class ControlMetrics:
         return np.full(4, np.nan) if values is None else values
 
 
-def control_metrics(time_s: np.ndarray, truth: Mapping[str, np.ndarray], command: Mapping[str, np.ndarray],
-                    drops: Sequence[float] | None, reference: ReferenceTables, *,
-                    wheel_radius: float = 0.61, level_mu_0: Mapping[str, float] | None = None) -> dict[str, Any]:
+def control_metrics(
+    time_s: np.ndarray,
+    truth: Mapping[str, np.ndarray],
+    command: Mapping[str, np.ndarray],
+    drops: Sequence[float] | None,
+    reference: ReferenceTables,
+    *,
+    wheel_radius: float = 0.61,
+    level_mu_0: Mapping[str, float] | None = None,
+) -> dict[str, Any]:
     """The "control" section of metrics.json (see module docstring).
 
     level_mu_0 (name -> mu_0) is only needed to find the drops when drops is None.

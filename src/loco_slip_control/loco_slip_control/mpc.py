@@ -57,10 +57,21 @@ from loco_slip_control.smc import load_torque, sliding_variable, smc_hold
 # Layout of a state row: the reaction, the last command T_{-1}, the predicted applied torque, then the
 # last solution z (N entries, the warm start).
 REACTION, LAST_COMMAND, PREDICTED_TORQUE, SOLUTION = range(4)
-assert REACTION == SMC_REACTION        # mpc_hold holds the reaction with smc_hold
+assert REACTION == SMC_REACTION  # mpc_hold holds the reaction with smc_hold
 # Layout of the parameter array (mpc_parameters): scalars, then H (N x N) and F (N x 2) row by row.
-(HORIZON, WHEEL_PER_MOTOR, INV_K, RATE_STEP, GRADIENT_STEP, ITERATIONS, TOLERANCE, LAG_DECAY, TORQUE_SCALE,
- SLIP_SCALE, MATRICES) = range(11)
+(
+    HORIZON,
+    WHEEL_PER_MOTOR,
+    INV_K,
+    RATE_STEP,
+    GRADIENT_STEP,
+    ITERATIONS,
+    TOLERANCE,
+    LAG_DECAY,
+    TORQUE_SCALE,
+    SLIP_SCALE,
+    MATRICES,
+) = range(11)
 
 
 @dataclass(frozen=True)
@@ -98,7 +109,7 @@ def mpc_model(params: LocoParameters, dt: float, horizon: int, *, v_smax: float 
     t_max = max_motor_torque(params.traction, params.geometry)
     a_c = np.array([[0.0, k * t_max / v_smax], [0.0, -1.0 / tau_m]])
     b_c = np.array([[0.0], [1.0 / tau_m]])
-    block = scipy.linalg.expm(np.block([[a_c, b_c], [np.zeros((1, 3))]]) * dt)      # exact ZOH
+    block = scipy.linalg.expm(np.block([[a_c, b_c], [np.zeros((1, 3))]]) * dt)  # exact ZOH
     A, B = block[:2, :2], block[:2, 2:]
     Q = np.diag([1.0, 0.0])
     R = 1.0
@@ -114,21 +125,37 @@ def mpc_model(params: LocoParameters, dt: float, horizon: int, *, v_smax: float 
         impulse.append(A @ impulse[-1])
     for i in range(n):
         power = A @ power
-        S_x[2 * i:2 * i + 2] = power
+        S_x[2 * i : 2 * i + 2] = power
         for j in range(i + 1):
-            S_u[2 * i:2 * i + 2, j:j + 1] = impulse[i - j]
+            S_u[2 * i : 2 * i + 2, j : j + 1] = impulse[i - j]
     weights = np.kron(np.eye(n), Q)
     weights[-2:, -2:] = P
     H = S_u.T @ weights @ S_u + R * np.eye(n)
     F = S_u.T @ weights @ S_x
     H = 0.5 * (H + H.T)
     lipschitz = float(np.linalg.eigvalsh(H)[-1])
-    return MPCModel(A=A, B=B, Q=Q, R=R, P=P, K_lq=K_lq, H=H, F=F, lipschitz=lipschitz, horizon=n, dt=float(dt), k=k,
-                    torque_scale=t_max, slip_scale=v_smax, tau_M=tau_m)
+    return MPCModel(
+        A=A,
+        B=B,
+        Q=Q,
+        R=R,
+        P=P,
+        K_lq=K_lq,
+        H=H,
+        F=F,
+        lipschitz=lipschitz,
+        horizon=n,
+        dt=float(dt),
+        k=k,
+        torque_scale=t_max,
+        slip_scale=v_smax,
+        tau_M=tau_m,
+    )
 
 
-def mpc_parameters(params: LocoParameters, model: MPCModel, *, rate_limit: float | None, iterations: int,
-                   tolerance: float) -> np.ndarray:
+def mpc_parameters(
+    params: LocoParameters, model: MPCModel, *, rate_limit: float | None, iterations: int, tolerance: float
+) -> np.ndarray:
     """The parameter array mpc_step reads (layout HORIZON ... MATRICES, then H and F)."""
     n = model.horizon
     rate = model.torque_scale / model.tau_M if rate_limit is None else float(rate_limit)
@@ -140,8 +167,8 @@ def mpc_parameters(params: LocoParameters, model: MPCModel, *, rate_limit: float
     out[ITERATIONS], out[TOLERANCE] = iterations, tolerance
     out[LAG_DECAY] = math.exp(-model.dt / model.tau_M)
     out[TORQUE_SCALE], out[SLIP_SCALE] = model.torque_scale, model.slip_scale
-    out[MATRICES:MATRICES + n * n] = model.H.ravel()
-    out[MATRICES + n * n:] = model.F.ravel()
+    out[MATRICES : MATRICES + n * n] = model.H.ravel()
+    out[MATRICES + n * n :] = model.F.ravel()
     return out
 
 
@@ -154,8 +181,15 @@ def mpc_state(horizon: int) -> NDArray[np.float64]:
 
 
 @kernel
-def solve_box_qp(p: NDArray[np.float64], x0: float, x1: float, lower: NDArray[np.float64], upper: NDArray[np.float64],
-                 z: NDArray[np.float64], work: NDArray[np.float64]) -> int:
+def solve_box_qp(
+    p: NDArray[np.float64],
+    x0: float,
+    x1: float,
+    lower: NDArray[np.float64],
+    upper: NDArray[np.float64],
+    z: NDArray[np.float64],
+    work: NDArray[np.float64],
+) -> int:
     """min 1/2 z' H z + z' F x within lower <= z <= upper (H, F in p), from z (warm start) in place: FISTA.
 
     work: scratch of 3 N. Returns the iterations used.
@@ -165,8 +199,8 @@ def solve_box_qp(p: NDArray[np.float64], x0: float, x1: float, lower: NDArray[np
     f0 = MATRICES + n * n
     step = p[GRADIENT_STEP]
     linear = work[0:n]
-    y = work[n:2 * n]
-    previous = work[2 * n:3 * n]
+    y = work[n : 2 * n]
+    previous = work[2 * n : 3 * n]
     for i in range(n):
         linear[i] = p[f0 + 2 * i] * x0 + p[f0 + 2 * i + 1] * x1
         z[i] = lower[i] if z[i] < lower[i] else (upper[i] if z[i] > upper[i] else z[i])
@@ -199,9 +233,19 @@ def solve_box_qp(p: NDArray[np.float64], x0: float, x1: float, lower: NDArray[np
 
 
 @kernel
-def mpc_step(state: NDArray[np.float64], p: NDArray[np.float64], dt: float, slip_ratio: float, reference: float,
-             velocity: float, upper: float, adhesion_force: float, acceleration: float, applied: float,
-             work: NDArray[np.float64]) -> float:
+def mpc_step(
+    state: NDArray[np.float64],
+    p: NDArray[np.float64],
+    dt: float,
+    slip_ratio: float,
+    reference: float,
+    velocity: float,
+    upper: float,
+    adhesion_force: float,
+    acceleration: float,
+    applied: float,
+    work: NDArray[np.float64],
+) -> float:
     """One period of the MPC on one axle: T_react = T_c - T_0 in [0, upper]; updates state in place.
 
     The slip inputs are finite (the caller checks); without a finite adhesion force or acceleration
@@ -220,22 +264,22 @@ def mpc_step(state: NDArray[np.float64], p: NDArray[np.float64], dt: float, slip
     last = state[LAST_COMMAND] if math.isfinite(state[LAST_COMMAND]) else torque
     x0 = sliding_variable(slip_ratio, reference, velocity) / p[SLIP_SCALE]
     x1 = (torque - load) / scale
-    lower = work[3 * n:4 * n]
-    upper_z = work[4 * n:5 * n]
+    lower = work[3 * n : 4 * n]
+    upper_z = work[4 * n : 5 * n]
     for i in range(n):
         reach = (i + 1) * p[RATE_STEP]
         hi = last + reach
         hi = upper if hi > upper else hi
         lo = last - reach
         lo = 0.0 if lo < 0.0 else lo
-        lo = hi if lo > hi else lo          # a falling ceiling below the reachable box: the ceiling wins
+        lo = hi if lo > hi else lo  # a falling ceiling below the reachable box: the ceiling wins
         lower[i] = (lo - load) / scale
         upper_z[i] = (hi - load) / scale
-    z = state[SOLUTION:SOLUTION + n]
-    for i in range(n - 1):                  # warm start: the last solution, one period on
+    z = state[SOLUTION : SOLUTION + n]
+    for i in range(n - 1):  # warm start: the last solution, one period on
         z[i] = z[i + 1]
     solve_box_qp(p, x0, x1, lower, upper_z, z, work)
-    t = upper - (load + scale * z[0])      # z[0] within its box: the command meets bounds and rate
+    t = upper - (load + scale * z[0])  # z[0] within its box: the command meets bounds and rate
     t = 0.0 if t < 0.0 else (upper if t > upper else t)
     state[REACTION] = t
     state[LAST_COMMAND] = upper - t

@@ -58,18 +58,30 @@ class ControllerNode(rc.Node):
         pairing = self.pairing
         rc.subscription(self, "loco_msgs/msg/NotchCommand", "notch", self._on_notch)
         if not self.estimated:
-            rc.stream_subscription(self, "sensor_msgs/msg/JointState", "motor_feedback",
-                                   lambda msg: self._step(Estimate(stamp_ns=m.stamp_of(msg)), msg))
+            rc.stream_subscription(
+                self,
+                "sensor_msgs/msg/JointState",
+                "motor_feedback",
+                lambda msg: self._step(Estimate(stamp_ns=m.stamp_of(msg)), msg),
+            )
             self.get_logger().info("running the controller on motor feedback alone (the scenario has no estimator)")
             return
-        rc.stream_subscription(self, "sensor_msgs/msg/JointState", "motor_feedback",
-                               lambda msg: self._command(pairing.add_frame(m.stamp_of(msg), msg)))
-        rc.stream_subscription(self, "loco_msgs/msg/AdhesionEstimate", "estimate",
-                               lambda msg: self._command(pairing.add_estimate(m.stamp_of(msg), msg)))
+        rc.stream_subscription(
+            self,
+            "sensor_msgs/msg/JointState",
+            "motor_feedback",
+            lambda msg: self._command(pairing.add_frame(m.stamp_of(msg), msg)),
+        )
+        rc.stream_subscription(
+            self,
+            "loco_msgs/msg/AdhesionEstimate",
+            "estimate",
+            lambda msg: self._command(pairing.add_estimate(m.stamp_of(msg), msg)),
+        )
         self.get_logger().info("running the slip controller")
 
     def _on_notch(self, msg: Any) -> None:
-        self.notch = int(msg.notch)        # an out-of-range one is refused by the core (the last valid holds)
+        self.notch = int(msg.notch)  # an out-of-range one is refused by the core (the last valid holds)
 
     def _command(self, pair: tuple[Any, Any] | None) -> None:
         if pair is None:
@@ -85,8 +97,15 @@ class ControllerNode(rc.Node):
         self.processed += 1
 
     def finish(self) -> None:
-        rc.report_line({"node": NODE_NAME, "event": "stopped", "processed": self.processed,
-                        "dropped": self.pairing.dropped, "published": dict(self.counter.counts)})
+        rc.report_line(
+            {
+                "node": NODE_NAME,
+                "event": "stopped",
+                "processed": self.processed,
+                "dropped": self.pairing.dropped,
+                "published": dict(self.counter.counts),
+            }
+        )
 
 
 def main() -> int:

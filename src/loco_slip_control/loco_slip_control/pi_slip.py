@@ -71,8 +71,15 @@ class PIGains:
 
 
 @kernel
-def pi_step(state: NDArray[np.float64], gains: NDArray[np.float64], dt: float, slip_ratio: float, reference: float,
-            velocity: float, upper: float) -> float:
+def pi_step(
+    state: NDArray[np.float64],
+    gains: NDArray[np.float64],
+    dt: float,
+    slip_ratio: float,
+    reference: float,
+    velocity: float,
+    upper: float,
+) -> float:
     """One period of Fig 5.3: T_react in [0, upper]; updates state in place (inputs finite)."""
     e = velocity * (slip_ratio - reference)  # (5.15): slip-velocity error, m/s
     fast = e < 0.0  # fast set while lambda_hat < lambda_R
@@ -148,8 +155,9 @@ class PISlipController:
 
     def step(self, slip_ratio: float, reference: float, velocity: float, upper: float) -> float:
         """T_react (N m) in [0, upper] for estimated slip ratio, reference, velocity (m/s); inputs finite."""
-        return pi_step(self.state, self.gains, self.dt, float(slip_ratio), float(reference), float(velocity),
-                       float(upper))
+        return pi_step(
+            self.state, self.gains, self.dt, float(slip_ratio), float(reference), float(velocity), float(upper)
+        )
 
     def shift(self, delta: float) -> None:
         """Move the reaction and the integrator by delta (N m) together: u and T_react jump by delta, e unchanged.

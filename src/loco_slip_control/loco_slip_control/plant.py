@@ -34,7 +34,7 @@ from loco_core.params import LocoParameters
 from loco_core.traction import max_motor_torque
 from loco_core.wheelset import wheelset_state_space
 
-if TYPE_CHECKING:   # python-control (and the matplotlib it imports) only where a model is built
+if TYPE_CHECKING:  # python-control (and the matplotlib it imports) only where a model is built
     import control as ct
 
 V_SMAX = 1.0
@@ -159,8 +159,9 @@ def rigid_body_gain(params: LocoParameters) -> float:
     return params.geometry.r * R / J
 
 
-def slip_loop_poles(params: LocoParameters, dt: float, slip_gain: float, torque_gain: float = 0.0,
-                    delay_periods: int = 1) -> np.ndarray:
+def slip_loop_poles(
+    params: LocoParameters, dt: float, slip_gain: float, torque_gain: float = 0.0, delay_periods: int = 1
+) -> np.ndarray:
     """Eigenvalues of the discrete slip loop on the full wheelset: G_M then G_new (5.19), ZOH at dt.
 
     The law T = -slip_gain v_dL - torque_gain T_M (N m per m/s and per N m: the linear part of a slip
@@ -176,22 +177,22 @@ def slip_loop_poles(params: LocoParameters, dt: float, slip_gain: float, torque_
     a_g, b_g, c_g = (np.asarray(m) for m in (g.A, g.B, g.C))
     n = a_g.shape[0]
     tau_m = params.traction.tau_M
-    a = np.zeros((n + 1, n + 1))            # states [T_M, G_new's]
+    a = np.zeros((n + 1, n + 1))  # states [T_M, G_new's]
     a[0, 0] = -1.0 / tau_m
     a[1:, :1] = b_g
     a[1:, 1:] = a_g
     b = np.zeros((n + 1, 1))
     b[0, 0] = 1.0 / tau_m
     block = scipy.linalg.expm(np.block([[a, b], [np.zeros((1, n + 2))]]) * dt)
-    a_d, b_d = block[:n + 1, :n + 1], block[:n + 1, n + 1:]
+    a_d, b_d = block[: n + 1, : n + 1], block[: n + 1, n + 1 :]
     gain = np.concatenate([[torque_gain], slip_gain * c_g[0]])[None, :]
     if delay_periods == 0:
         closed = a_d - b_d @ gain
-    else:                                   # u_k = -gain x_{k-1}: the command as a state
+    else:  # u_k = -gain x_{k-1}: the command as a state
         closed = np.zeros((n + 2, n + 2))
-        closed[:n + 1, :n + 1] = a_d
-        closed[:n + 1, n + 1:] = b_d
-        closed[n + 1, :n + 1] = -gain[0]
+        closed[: n + 1, : n + 1] = a_d
+        closed[: n + 1, n + 1 :] = b_d
+        closed[n + 1, : n + 1] = -gain[0]
     return np.linalg.eigvals(closed)
 
 

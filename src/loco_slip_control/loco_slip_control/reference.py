@@ -64,8 +64,14 @@ def static_wheel_load(params: LocoParameters) -> float:
     return params.masses.locomotive * params.environment.g / (2 * params.traction.n_axles)
 
 
-def _vector_peak(curve: PolachCurve, Q: NDArray[np.float64], v: NDArray[np.float64], max_slip_ratio: float = 1.0,
-                 samples: int = 600, iterations: int = 60) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _vector_peak(
+    curve: PolachCurve,
+    Q: NDArray[np.float64],
+    v: NDArray[np.float64],
+    max_slip_ratio: float = 1.0,
+    samples: int = 600,
+    iterations: int = 60,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """PolachCurve.peak for arrays Q, v of one shape: geometric-grid bracket, then golden section.
 
     The characteristic is unimodal in lambda, so any bracket of the grid maximum
@@ -107,8 +113,17 @@ class ReferenceTables:
         self.lambda_peak.setflags(write=False)
         self.mu_peak.setflags(write=False)
         dq = float(self.wheel_load[1] - self.wheel_load[0]) if self.wheel_load.size > 1 else 1.0
-        grid = np.array([self.velocity[0], self.velocity[1] - self.velocity[0], self.velocity.size,
-                         self.wheel_load[0], dq, self.wheel_load.size], dtype=float)
+        grid = np.array(
+            [
+                self.velocity[0],
+                self.velocity[1] - self.velocity[0],
+                self.velocity.size,
+                self.wheel_load[0],
+                dq,
+                self.wheel_load.size,
+            ],
+            dtype=float,
+        )
         grid.setflags(write=False)
         object.__setattr__(self, "grid", grid)
         table_lookup(self.lambda_peak, grid, 0, 0.0, 0.0)  # compile (or load) the kernel
@@ -122,14 +137,18 @@ class ReferenceTables:
     def peak(self, level: int, wheel_load: float, velocity: float) -> tuple[float, float]:
         """(lambda_peak, mu_peak) at one point, bilinear, clamped at the grid edges."""
         level, wheel_load, velocity = int(level), float(wheel_load), float(velocity)
-        return (table_lookup(self.lambda_peak, self.grid, level, wheel_load, velocity),
-                table_lookup(self.mu_peak, self.grid, level, wheel_load, velocity))
+        return (
+            table_lookup(self.lambda_peak, self.grid, level, wheel_load, velocity),
+            table_lookup(self.mu_peak, self.grid, level, wheel_load, velocity),
+        )
 
-    def peak_arrays(self, level: ArrayLike, wheel_load: ArrayLike, velocity: ArrayLike,
-                    ) -> tuple[NDArray[np.float64] | float, NDArray[np.float64] | float]:
+    def peak_arrays(
+        self, level: ArrayLike, wheel_load: ArrayLike, velocity: ArrayLike
+    ) -> tuple[NDArray[np.float64] | float, NDArray[np.float64] | float]:
         """Vectorised `peak` for arrays of level index, wheel load and velocity (broadcast; floats for scalars)."""
-        levels, loads, velocities = np.broadcast_arrays(np.asarray(level, dtype=np.int64),
-                                                        np.asarray(wheel_load, float), np.asarray(velocity, float))
+        levels, loads, velocities = np.broadcast_arrays(
+            np.asarray(level, dtype=np.int64), np.asarray(wheel_load, float), np.asarray(velocity, float)
+        )
         flat = [np.ascontiguousarray(a).reshape(-1) for a in (levels, loads, velocities)]
         out: list[NDArray[np.float64] | float] = []
         for table in (self.lambda_peak, self.mu_peak):
@@ -140,8 +159,9 @@ class ReferenceTables:
 
 
 @kernel
-def table_lookup(table: NDArray[np.float64], grid: NDArray[np.float64], level: int, wheel_load: float, velocity: float,
-                 ) -> float:
+def table_lookup(
+    table: NDArray[np.float64], grid: NDArray[np.float64], level: int, wheel_load: float, velocity: float
+) -> float:
     """table[level] (one of ReferenceTables' arrays) at (Q, v): bilinear, clamped at the edges; NaN in, NaN out."""
     if math.isnan(wheel_load) or math.isnan(velocity):
         return math.nan
@@ -165,14 +185,26 @@ def table_lookup(table: NDArray[np.float64], grid: NDArray[np.float64], level: i
 
 
 @kernel
-def _lookup_array(table: NDArray[np.float64], grid: NDArray[np.float64], level: NDArray[np.int64],
-                  wheel_load: NDArray[np.float64], velocity: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+def _lookup_array(
+    table: NDArray[np.float64],
+    grid: NDArray[np.float64],
+    level: NDArray[np.int64],
+    wheel_load: NDArray[np.float64],
+    velocity: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
     for k in range(out.size):
         out[k] = table_lookup(table, grid, level[k], wheel_load[k], velocity[k])
 
 
-def build_reference_tables(params: LocoParameters, *, v_max: float = 40.0, dv: float = 0.1,
-                           load_range: tuple[float, float] = (0.5, 1.5), n_loads: int = 21) -> ReferenceTables:
+def build_reference_tables(
+    params: LocoParameters,
+    *,
+    v_max: float = 40.0,
+    dv: float = 0.1,
+    load_range: tuple[float, float] = (0.5, 1.5),
+    n_loads: int = 21,
+) -> ReferenceTables:
     """Pseudo-static peak tables of Fig 5.4 for every adhesion level (start-up cost well under 1 s)."""
     if not (v_max > 0.0 and dv > 0.0 and n_loads >= 1):
         raise ValueError(f"need v_max > 0, dv > 0, n_loads >= 1; got {v_max}, {dv}, {n_loads}")
@@ -186,27 +218,49 @@ def build_reference_tables(params: LocoParameters, *, v_max: float = 40.0, dv: f
     for n, name in enumerate(params.level_names):
         for i in range(loads.size):
             lam[n, i], mu[n, i] = _vector_peak(by_level[name], Q[i], V[i])
-    return ReferenceTables(level_names=params.level_names, velocity=velocity, wheel_load=loads,
-                           lambda_peak=lam, mu_peak=mu)
+    return ReferenceTables(
+        level_names=params.level_names, velocity=velocity, wheel_load=loads, lambda_peak=lam, mu_peak=mu
+    )
 
 
 _TABLE_CACHE: dict[tuple[Any, ...], ReferenceTables] = {}
 
 
-def table_key(params: LocoParameters, *, v_max: float = 40.0, dv: float = 0.1,
-              load_range: tuple[float, float] = (0.5, 1.5), n_loads: int = 21) -> tuple[Any, ...]:
+def table_key(
+    params: LocoParameters,
+    *,
+    v_max: float = 40.0,
+    dv: float = 0.1,
+    load_range: tuple[float, float] = (0.5, 1.5),
+    n_loads: int = 21,
+) -> tuple[Any, ...]:
     """What `build_reference_tables` reads: the frozen parameter groups it uses, and the grid settings.
 
     Polach constants and levels (the curves), masses, traction (n_axles) and environment (g)
     for the static wheel load; not the rest (e.g. a scenario's wheel_radius_error), so the
     cases of a sweep that differ only in those share one build.
     """
-    return (params.polach, params.adhesion_levels, params.masses, params.traction, params.environment,
-            float(v_max), float(dv), (float(load_range[0]), float(load_range[1])), int(n_loads))
+    return (
+        params.polach,
+        params.adhesion_levels,
+        params.masses,
+        params.traction,
+        params.environment,
+        float(v_max),
+        float(dv),
+        (float(load_range[0]), float(load_range[1])),
+        int(n_loads),
+    )
 
 
-def cached_reference_tables(params: LocoParameters, *, v_max: float = 40.0, dv: float = 0.1,
-                            load_range: tuple[float, float] = (0.5, 1.5), n_loads: int = 21) -> ReferenceTables:
+def cached_reference_tables(
+    params: LocoParameters,
+    *,
+    v_max: float = 40.0,
+    dv: float = 0.1,
+    load_range: tuple[float, float] = (0.5, 1.5),
+    n_loads: int = 21,
+) -> ReferenceTables:
     """`build_reference_tables`, built once per process for each `table_key` (the tables are read-only), and
     kept on disk beside the compiled kernels (`table_file`): a build of the continuous-condition grid takes
     seconds, which every run's start-up would otherwise pay."""
@@ -236,10 +290,14 @@ def table_file(key: tuple[Any, ...]) -> Path:
 def _load_tables(path: Path) -> ReferenceTables | None:
     try:
         with np.load(path, allow_pickle=False) as data:
-            return ReferenceTables(level_names=tuple(str(n) for n in data["level_names"]),
-                                   velocity=data["velocity"], wheel_load=data["wheel_load"],
-                                   lambda_peak=data["lambda_peak"], mu_peak=data["mu_peak"])
-    except (OSError, KeyError, ValueError):      # none yet, or unreadable: build it
+            return ReferenceTables(
+                level_names=tuple(str(n) for n in data["level_names"]),
+                velocity=data["velocity"],
+                wheel_load=data["wheel_load"],
+                lambda_peak=data["lambda_peak"],
+                mu_peak=data["mu_peak"],
+            )
+    except (OSError, KeyError, ValueError):  # none yet, or unreadable: build it
         return None
 
 
@@ -251,8 +309,14 @@ def _save_tables(tables: ReferenceTables, path: Path) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as handle:
-            np.savez(handle, level_names=np.array(tables.level_names), velocity=tables.velocity,
-                     wheel_load=tables.wheel_load, lambda_peak=tables.lambda_peak, mu_peak=tables.mu_peak)
+            np.savez(
+                handle,
+                level_names=np.array(tables.level_names),
+                velocity=tables.velocity,
+                wheel_load=tables.wheel_load,
+                lambda_peak=tables.lambda_peak,
+                mu_peak=tables.mu_peak,
+            )
         os.replace(handle.name, path)
     except OSError:
         pass
@@ -271,15 +335,17 @@ def _expected(curves: NDArray[np.float64], n: int, normal_force: float, slip_rat
 
 
 @kernel
-def _expected_all(curves: NDArray[np.float64], normal_force: float, slip_ratio: float, velocity: float,
-                  out: NDArray[np.float64]) -> None:
+def _expected_all(
+    curves: NDArray[np.float64], normal_force: float, slip_ratio: float, velocity: float, out: NDArray[np.float64]
+) -> None:
     for n in range(out.size):
         out[n] = _expected(curves, n, normal_force, slip_ratio, velocity)
 
 
 @kernel
-def detect_level(curves: NDArray[np.float64], level: int, mu_hat: float, normal_force: float, slip_ratio: float,
-                 velocity: float) -> int:
+def detect_level(
+    curves: NDArray[np.float64], level: int, mu_hat: float, normal_force: float, slip_ratio: float, velocity: float
+) -> int:
     """One period of Algorithm 1 from level index `level` (inputs finite); returns the new level index."""
     top = curves.shape[0] - 1
     n = level
@@ -314,8 +380,9 @@ class AdhesionLevelDetector:
 
     def update(self, mu_hat: float, normal_force: float, slip_ratio: float, velocity: float) -> int:
         """One period of Algorithm 1 (inputs finite); returns the level index."""
-        self.level = detect_level(self.curves, self.level, float(mu_hat), float(normal_force), float(slip_ratio),
-                                  float(velocity))
+        self.level = detect_level(
+            self.curves, self.level, float(mu_hat), float(normal_force), float(slip_ratio), float(velocity)
+        )
         return self.level
 
 
@@ -349,8 +416,16 @@ def condition_parameters(params: LocoParameters) -> LocoParameters:
 
 
 @kernel
-def detect_condition(curves: NDArray[np.float64], position: float, mu_hat: float, normal_force: float,
-                     slip_ratio: float, velocity: float, fall: float, rise: float) -> float:
+def detect_condition(
+    curves: NDArray[np.float64],
+    position: float,
+    mu_hat: float,
+    normal_force: float,
+    slip_ratio: float,
+    velocity: float,
+    fall: float,
+    rise: float,
+) -> float:
     """The condition's grid position (fractional row of `curves`) that explains mu_hat at lambda_hat, filtered.
 
     mu_k = f_Polach(condition k, Q, lambda_hat, v_hat) (5.21) for every grid condition; mu_hat is placed
@@ -360,12 +435,12 @@ def detect_condition(curves: NDArray[np.float64], position: float, mu_hat: float
     """
     n = curves.shape[0]
     lowest, highest = math.inf, -math.inf
-    found, target, previous = False, float(n - 1), 0.0   # none brackets it: the highest
+    found, target, previous = False, float(n - 1), 0.0  # none brackets it: the highest
     for k in range(n):
         mu_k = _expected(curves, k, normal_force, slip_ratio, velocity)
         lowest = mu_k if mu_k < lowest else lowest
         highest = mu_k if mu_k > highest else highest
-        if not found and mu_k >= mu_hat:                  # the first bracket from below (k = 0: below all)
+        if not found and mu_k >= mu_hat:  # the first bracket from below (k = 0: below all)
             found = True
             target = 0.0 if k == 0 else k - 1 + (mu_hat - previous) / (mu_k - previous)
         previous = mu_k
@@ -390,10 +465,20 @@ LEVEL, REFERENCE, PEAK, POSITION = range(4)  # layout of SlipRatioReference.stat
 
 
 @kernel
-def reference_update(state: NDArray[np.float64], mode: int, constant: float, scale: NDArray[np.float64],
-                     curves: NDArray[np.float64], table: NDArray[np.float64], grid: NDArray[np.float64],
-                     rates: NDArray[np.float64], mu_hat: float, normal_force: float, slip_ratio: float, velocity: float,
-                     ) -> float:
+def reference_update(
+    state: NDArray[np.float64],
+    mode: int,
+    constant: float,
+    scale: NDArray[np.float64],
+    curves: NDArray[np.float64],
+    table: NDArray[np.float64],
+    grid: NDArray[np.float64],
+    rates: NDArray[np.float64],
+    mu_hat: float,
+    normal_force: float,
+    slip_ratio: float,
+    velocity: float,
+) -> float:
     """New lambda_R from the rear wheelset's estimates (inputs finite); updates state in place.
 
     CONTINUOUS: curves, table and scale are the condition grid's (condition_parameters), rates the filter's
@@ -403,15 +488,17 @@ def reference_update(state: NDArray[np.float64], mode: int, constant: float, sca
         state[REFERENCE] = constant
         return constant
     if mode == CONTINUOUS:
-        position = detect_condition(curves, state[POSITION], mu_hat, normal_force, slip_ratio, velocity,
-                                    rates[0], rates[1])
+        position = detect_condition(
+            curves, state[POSITION], mu_hat, normal_force, slip_ratio, velocity, rates[0], rates[1]
+        )
         state[POSITION] = position
-        condition = position * rates[2] + rates[3]              # named-level units: very_low 0 ... dry 3
+        condition = position * rates[2] + rates[3]  # named-level units: very_low 0 ... dry 3
         nearest = math.floor(condition + 0.5)
-        state[LEVEL] = min(max(nearest, 0.0), rates[4])           # the nearest named level, for the command
+        state[LEVEL] = min(max(nearest, 0.0), rates[4])  # the nearest named level, for the command
         k, f = _grid_point(position, table.shape[0] - 1)
-        peak = ((1.0 - f) * table_lookup(table, grid, k, 0.5 * normal_force, velocity)
-                + f * table_lookup(table, grid, k + 1, 0.5 * normal_force, velocity))
+        peak = (1.0 - f) * table_lookup(table, grid, k, 0.5 * normal_force, velocity) + f * table_lookup(
+            table, grid, k + 1, 0.5 * normal_force, velocity
+        )
         state[PEAK] = peak
         state[REFERENCE] = ((1.0 - f) * scale[k] + f * scale[k + 1]) * peak
         reference: float = state[REFERENCE]
@@ -428,17 +515,27 @@ def reference_update(state: NDArray[np.float64], mode: int, constant: float, sca
 
 
 @kernel
-def reference_at_load(state: NDArray[np.float64], mode: int, constant: float, scale: NDArray[np.float64],
-                      curves: NDArray[np.float64], table: NDArray[np.float64], grid: NDArray[np.float64],
-                      rates: NDArray[np.float64], normal_force: float, velocity: float) -> float:
+def reference_at_load(
+    state: NDArray[np.float64],
+    mode: int,
+    constant: float,
+    scale: NDArray[np.float64],
+    curves: NDArray[np.float64],
+    table: NDArray[np.float64],
+    grid: NDArray[np.float64],
+    rates: NDArray[np.float64],
+    normal_force: float,
+    velocity: float,
+) -> float:
     """lambda_R at another wheelset's load: the level or condition of the last reference_update (state, not
     updated), the peak at Q = normal_force / 2 (the axle guard's reference for a front axle; NaN in, NaN out)."""
     if mode == CONSTANT:
         return constant
     if mode == CONTINUOUS:
         k, f = _grid_point(state[POSITION], table.shape[0] - 1)
-        peak = ((1.0 - f) * table_lookup(table, grid, k, 0.5 * normal_force, velocity)
-                + f * table_lookup(table, grid, k + 1, 0.5 * normal_force, velocity))
+        peak = (1.0 - f) * table_lookup(table, grid, k, 0.5 * normal_force, velocity) + f * table_lookup(
+            table, grid, k + 1, 0.5 * normal_force, velocity
+        )
         at_load: float = ((1.0 - f) * scale[k] + f * scale[k + 1]) * peak
         return at_load
     level = int(state[LEVEL])
@@ -447,14 +544,21 @@ def reference_at_load(state: NDArray[np.float64], mode: int, constant: float, sc
 
 
 @kernel
-def expected_mu(state: NDArray[np.float64], mode: int, curves: NDArray[np.float64], normal_force: float,
-                slip_ratio: float, velocity: float) -> float:
+def expected_mu(
+    state: NDArray[np.float64],
+    mode: int,
+    curves: NDArray[np.float64],
+    normal_force: float,
+    slip_ratio: float,
+    velocity: float,
+) -> float:
     """mu_actual (5.21) at (Q = normal_force / 2, lambda, v) on the curve of the last reference_update's level or
     condition (state, not updated): what an axle at that slip on that rail carries. NaN in modes without curves."""
     if mode == CONTINUOUS:
         k, f = _grid_point(state[POSITION], curves.shape[0] - 1)
-        return ((1.0 - f) * _expected(curves, k, normal_force, slip_ratio, velocity)
-                + f * _expected(curves, k + 1, normal_force, slip_ratio, velocity))
+        return (1.0 - f) * _expected(curves, k, normal_force, slip_ratio, velocity) + f * _expected(
+            curves, k + 1, normal_force, slip_ratio, velocity
+        )
     if mode == ADAPTIVE or mode == SINGLE_CURVE:
         return _expected(curves, int(state[LEVEL]), normal_force, slip_ratio, velocity)
     return math.nan
@@ -463,9 +567,17 @@ def expected_mu(state: NDArray[np.float64], mode: int, curves: NDArray[np.float6
 class SlipRatioReference:
     """lambda_R for the PI: adaptive (seed), one pseudo-static curve, or a constant (reference_update on `state`)."""
 
-    def __init__(self, params: LocoParameters, tables: ReferenceTables, *, mode: ReferenceMode = "adaptive",
-                 scale: Mapping[str, float] | None = None, constant: float = 0.02, single_level: str = "low",
-                 dt: float = 1e-3):
+    def __init__(
+        self,
+        params: LocoParameters,
+        tables: ReferenceTables,
+        *,
+        mode: ReferenceMode = "adaptive",
+        scale: Mapping[str, float] | None = None,
+        constant: float = 0.02,
+        single_level: str = "low",
+        dt: float = 1e-3,
+    ):
         self.tables = tables
         self.mode = mode
         self.mode_code = MODES.index(mode)
@@ -482,8 +594,15 @@ class SlipRatioReference:
         self._start_position = 0.0
         if mode == "continuous":
             self._use_condition_grid(params, dt)
-        self.state = np.array([self.N if mode in ("adaptive", "continuous") else self.single_index,
-                               constant if mode == "constant" else 0.0, 0.0, self._start_position], dtype=float)
+        self.state = np.array(
+            [
+                self.N if mode in ("adaptive", "continuous") else self.single_index,
+                constant if mode == "constant" else 0.0,
+                0.0,
+                self._start_position,
+            ],
+            dtype=float,
+        )
         reference_update(self.state.copy(), *self.kernel_args(), 0.0, 1.0, 0.0, 0.0)  # compile (or load) the kernel
 
     def _use_condition_grid(self, params: LocoParameters, dt: float) -> None:
@@ -493,16 +612,21 @@ class SlipRatioReference:
         t = self.tables
         grid_params = condition_parameters(params)
         self.curves = level_constants(grid_params)
-        self.tables = cached_reference_tables(grid_params, v_max=float(t.velocity[-1]),
-                                              dv=float(t.velocity[1] - t.velocity[0]),
-                                              load_range=(float(t.wheel_load[0] / static_wheel_load(params)),
-                                                          float(t.wheel_load[-1] / static_wheel_load(params))),
-                                              n_loads=int(t.wheel_load.size))
+        self.tables = cached_reference_tables(
+            grid_params,
+            v_max=float(t.velocity[-1]),
+            dv=float(t.velocity[1] - t.velocity[0]),
+            load_range=(
+                float(t.wheel_load[0] / static_wheel_load(params)),
+                float(t.wheel_load[-1] / static_wheel_load(params)),
+            ),
+            n_loads=int(t.wheel_load.size),
+        )
         low = CONDITION_RANGE[0]
         conditions = low + CONDITION_STEP * np.arange(self.curves.shape[0])
-        self.scale = np.interp(conditions, np.arange(self.N + 1), self.scale)   # the named levels' scale, held beyond
+        self.scale = np.interp(conditions, np.arange(self.N + 1), self.scale)  # the named levels' scale, held beyond
         self.rates[:] = (min(1.0, dt / FALL_TIME_S), min(1.0, dt / RISE_TIME_S), CONDITION_STEP, low, self.N)
-        self._start_position = (self.N - low) / CONDITION_STEP                     # the highest named level, as Algorithm 1
+        self._start_position = (self.N - low) / CONDITION_STEP  # the highest named level, as Algorithm 1
 
     @property
     def condition(self) -> float:
@@ -529,20 +653,43 @@ class SlipRatioReference:
             self.state[LEVEL] = self.N
             self.state[POSITION] = self._start_position
 
-    def kernel_args(self) -> tuple[int, float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
-                                   NDArray[np.float64], NDArray[np.float64]]:
+    def kernel_args(
+        self,
+    ) -> tuple[
+        int,
+        float,
+        NDArray[np.float64],
+        NDArray[np.float64],
+        NDArray[np.float64],
+        NDArray[np.float64],
+        NDArray[np.float64],
+    ]:
         """reference_update's arguments after `state`: the settings and tables it reads."""
-        return (self.mode_code, self.constant, self.scale, self.curves, self.tables.lambda_peak, self.tables.grid,
-                self.rates)
+        return (
+            self.mode_code,
+            self.constant,
+            self.scale,
+            self.curves,
+            self.tables.lambda_peak,
+            self.tables.grid,
+            self.rates,
+        )
 
     def update(self, mu_hat: float, normal_force: float, slip_ratio: float, velocity: float) -> float:
         """New lambda_R from the rear wheelset's estimates (inputs finite)."""
-        return reference_update(self.state, *self.kernel_args(), float(mu_hat), float(normal_force), float(slip_ratio),
-                                float(velocity))
+        return reference_update(
+            self.state, *self.kernel_args(), float(mu_hat), float(normal_force), float(slip_ratio), float(velocity)
+        )
 
 
-def plot_reference_curves(tables: ReferenceTables, path: str | Path, *, wheel_load: float | None = None,
-                          scale: Mapping[str, float] | None = None, v_min: float = 1.39) -> Path:
+def plot_reference_curves(
+    tables: ReferenceTables,
+    path: str | Path,
+    *,
+    wheel_load: float | None = None,
+    scale: Mapping[str, float] | None = None,
+    v_min: float = 1.39,
+) -> Path:
     """Fig 5.4: peak slip ratio against velocity per level (at wheel_load, default the middle row), PNG."""
     import matplotlib
 

@@ -78,9 +78,16 @@ class SMCDesign:
     integral: bool
 
 
-def smc_design(params: LocoParameters, *, integral: bool = False, reaching_time_s: float = 0.5,
-               damping_ratio: float = 1.0 / math.sqrt(2.0), adhesion_force_error_N: float = 500.0,
-               slip_resolution_mps: float = 0.0, v_smax: float = V_SMAX) -> SMCDesign:
+def smc_design(
+    params: LocoParameters,
+    *,
+    integral: bool = False,
+    reaching_time_s: float = 0.5,
+    damping_ratio: float = 1.0 / math.sqrt(2.0),
+    adhesion_force_error_N: float = 500.0,
+    slip_resolution_mps: float = 0.0,
+    v_smax: float = V_SMAX,
+) -> SMCDesign:
     """K, delta and tau_I of the sliding-mode law from the wheelset and motor parameters.
 
     1. Boundary-layer gain. Inside |sigma| < delta the law is T = T_L_hat - (K/delta) sigma, and with
@@ -110,20 +117,30 @@ def smc_design(params: LocoParameters, *, integral: bool = False, reaching_time_
     k = rigid_body_gain(params)
     tau_m = params.traction.tau_M
     wheel_per_motor = params.geometry.r / params.traction.R
-    boundary_gain = 1.0 / (4.0 * damping_ratio**2 * k * tau_m)                                  # 1.
+    boundary_gain = 1.0 / (4.0 * damping_ratio**2 * k * tau_m)  # 1.
     torque_error = wheel_per_motor * adhesion_force_error_N
-    demand = torque_error + v_smax / (k * reaching_time_s)                                       # 2.
+    demand = torque_error + v_smax / (k * reaching_time_s)  # 2.
     if demand >= boundary_gain * v_smax:
-        raise ValueError(f"smc: no boundary layer reaches v_smax = {v_smax} m/s within {reaching_time_s} s "
-                         f"at damping ratio {damping_ratio}: lengthen reaching_time_s")
+        raise ValueError(
+            f"smc: no boundary layer reaches v_smax = {v_smax} m/s within {reaching_time_s} s "
+            f"at damping ratio {damping_ratio}: lengthen reaching_time_s"
+        )
     K = demand / (1.0 - demand / (boundary_gain * v_smax))
-    delta = max(K / boundary_gain, 3.0 * slip_resolution_mps)                                    # 3.
+    delta = max(K / boundary_gain, 3.0 * slip_resolution_mps)  # 3.
     omega_n = math.sqrt(k * K / delta / tau_m)
-    tau_i = 5.0 / omega_n                                                                        # 4.
+    tau_i = 5.0 / omega_n  # 4.
     if K > max_motor_torque(params.traction, params.geometry):
         raise ValueError(f"smc: switching gain {K:.0f} N m above the motor's maximum torque")
-    return SMCDesign(K=K, delta=delta, boundary_gain=K / delta, tau_I=tau_i, natural_frequency=omega_n,
-                     adhesion_torque_error=torque_error, k=k, integral=bool(integral))
+    return SMCDesign(
+        K=K,
+        delta=delta,
+        boundary_gain=K / delta,
+        tau_I=tau_i,
+        natural_frequency=omega_n,
+        adhesion_torque_error=torque_error,
+        k=k,
+        integral=bool(integral),
+    )
 
 
 def smc_parameters(params: LocoParameters, design: SMCDesign) -> NDArray[np.float64]:
@@ -156,8 +173,17 @@ def load_torque(wheel_per_motor: float, inv_k: float, adhesion_force: float, acc
 
 
 @kernel
-def smc_step(state: NDArray[np.float64], parameters: NDArray[np.float64], dt: float, slip_ratio: float,
-             reference: float, velocity: float, upper: float, adhesion_force: float, acceleration: float) -> float:
+def smc_step(
+    state: NDArray[np.float64],
+    parameters: NDArray[np.float64],
+    dt: float,
+    slip_ratio: float,
+    reference: float,
+    velocity: float,
+    upper: float,
+    adhesion_force: float,
+    acceleration: float,
+) -> float:
     """One period of the law (module docstring): T_react in [0, upper]; updates state in place.
 
     The slip inputs are finite (the caller checks); a non-finite adhesion force or acceleration
@@ -167,13 +193,13 @@ def smc_step(state: NDArray[np.float64], parameters: NDArray[np.float64], dt: fl
     load = load_torque(parameters[WHEEL_PER_MOTOR], parameters[INV_K], adhesion_force, acceleration)
     if not math.isfinite(load):
         return smc_hold(state, upper)
-    f = switching(sliding_variable(slip_ratio, reference, velocity), parameters[DELTA])   # (2.16), (2.17)
-    u = upper - load + parameters[K_SWITCH] * f + state[INTEGRAL]                          # T_c - T
+    f = switching(sliding_variable(slip_ratio, reference, velocity), parameters[DELTA])  # (2.16), (2.17)
+    u = upper - load + parameters[K_SWITCH] * f + state[INTEGRAL]  # T_c - T
     t = u if u < upper else upper
     t = t if t > 0.0 else 0.0
     if parameters[INTEGRAL_ON] != 0.0:
         step = dt * parameters[K_INTEGRAL] * f
-        if not ((u <= 0.0 and step < 0.0) or (u >= upper and step > 0.0)):   # conditional integration
+        if not ((u <= 0.0 and step < 0.0) or (u >= upper and step > 0.0)):  # conditional integration
             limit = parameters[INTEGRAL_LIMIT]
             value = state[INTEGRAL] + step
             state[INTEGRAL] = limit if value > limit else (-limit if value < -limit else value)

@@ -61,8 +61,15 @@ Y_PREV, DERIVATIVE, STARTED = range(3)
 
 
 @kernel
-def pd_axle(gains: NDArray[np.float64], state: NDArray[np.float64], j: int, omega_ref: float, omega: float,
-            feedforward: float, upper: float) -> float:
+def pd_axle(
+    gains: NDArray[np.float64],
+    state: NDArray[np.float64],
+    j: int,
+    omega_ref: float,
+    omega: float,
+    feedforward: float,
+    upper: float,
+) -> float:
     """Torque command (N m) of front axle j within [0, upper]; omega (rad/s) finite; updates state[:, j]."""
     if state[STARTED, j] == 0.0:  # first sample after reset: no derivative kick
         state[Y_PREV, j] = omega
@@ -82,8 +89,15 @@ def pd_reset(state: NDArray[np.float64], j: int) -> None:
 
 
 @kernel
-def _pd_step(gains: NDArray[np.float64], state: NDArray[np.float64], omega_ref: float, omega: NDArray[np.float64],
-             feedforward: float, upper: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+def _pd_step(
+    gains: NDArray[np.float64],
+    state: NDArray[np.float64],
+    omega_ref: float,
+    omega: NDArray[np.float64],
+    feedforward: float,
+    upper: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
     for j in range(out.size):
         out[j] = pd_axle(gains, state, j, omega_ref, omega[j], feedforward, upper[j])
 
@@ -113,8 +127,9 @@ class SpeedDifferentialPD:
         """Torque command (N m) per front axle, within [0, upper]; omega (rad/s) must be finite."""
         out = np.empty(self.state.shape[1])
         upper_ = np.broadcast_to(np.asarray(upper, dtype=float), out.shape)
-        _pd_step(self.gains, self.state, float(omega_ref), np.asarray(omega, dtype=float), float(feedforward), upper_,
-                 out)
+        _pd_step(
+            self.gains, self.state, float(omega_ref), np.asarray(omega, dtype=float), float(feedforward), upper_, out
+        )
         return out
 
     @property
@@ -126,6 +141,7 @@ class SpeedDifferentialPD:
 
 # --- frequency-domain analysis of Fig 5.2 ------------------------------------------------------
 
+
 def derivative_filter_response(tau_D: float, omega: ArrayLike) -> NDArray[np.complex128]:
     """D(j w) = j w / (tau_D j w + 1)."""
     s = 1j * np.asarray(omega, dtype=float)
@@ -133,8 +149,14 @@ def derivative_filter_response(tau_D: float, omega: ArrayLike) -> NDArray[np.com
     return response
 
 
-def loop_responses(G_tilde: ct.StateSpace, K_P: float, K_D: float, tau_D: float, omega: NDArray[np.float64],
-                   motor_lag: ct.StateSpace | None = None) -> dict[str, NDArray[np.complex128]]:
+def loop_responses(
+    G_tilde: ct.StateSpace,
+    K_P: float,
+    K_D: float,
+    tau_D: float,
+    omega: NDArray[np.float64],
+    motor_lag: ct.StateSpace | None = None,
+) -> dict[str, NDArray[np.complex128]]:
     """Frequency responses of the Fig 5.1 loop on the physical plant G~ (N m -> rad/s).
 
     Returns L_P = K_P G, L_PD of (5.13), and the complementary loop gains
@@ -154,8 +176,15 @@ def loop_responses(G_tilde: ct.StateSpace, K_P: float, K_D: float, tau_D: float,
     }
 
 
-def disturbance_gain(plant: WheelsetPlant, K_P: float, K_D: float, tau_D: float, omega: NDArray[np.float64], *,
-                     with_motor_lag: bool = False) -> NDArray[np.float64]:
+def disturbance_gain(
+    plant: WheelsetPlant,
+    K_P: float,
+    K_D: float,
+    tau_D: float,
+    omega: NDArray[np.float64],
+    *,
+    with_motor_lag: bool = False,
+) -> NDArray[np.float64]:
     """|y/d| = |S G_d| in the scaled units of (5.9): (5.12) holds where this is < 1."""
     lag = plant.motor_lag if with_motor_lag else None
     loops = loop_responses(plant.G_tilde, K_P, K_D, tau_D, omega, motor_lag=lag)
@@ -168,4 +197,3 @@ def disturbance_gain(plant: WheelsetPlant, K_P: float, K_D: float, tau_D: float,
 def discrete_derivative_coefficients(tau_D: float, dt: float) -> tuple[float, float]:
     """(a, b) of the Tustin derivative above (exposed for tests)."""
     return (2.0 * tau_D - dt) / (2.0 * tau_D + dt), 2.0 / (2.0 * tau_D + dt)
-

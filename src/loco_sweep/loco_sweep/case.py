@@ -27,7 +27,7 @@ from loco_core.signals import LEVEL_CODES
 
 PEAK_LOAD_RANGE = (0.3, 1.7)
 """Wheel loads of the peak tables, as fractions of the static wheel load (clamped beyond)."""
-PEAK_LOADS = 29   # 5 % steps
+PEAK_LOADS = 29  # 5 % steps
 
 
 _TABLES: dict[tuple, Any] = {}
@@ -67,8 +67,12 @@ def adhesion_peak_function(params: LocoParameters, levels: Sequence[AdhesionLeve
     extra = tuple(dict.fromkeys(level for level in levels if level not in params.adhesion_levels))
     named = _peak_tables(params)
     others = _peak_tables(dataclasses.replace(params, adhesion_levels=extra), cache=False) if extra else None
-    rows = [(named, params.adhesion_levels.index(level)) if level in params.adhesion_levels
-            else (others, extra.index(level)) for level in levels]
+    rows = [
+        (named, params.adhesion_levels.index(level))
+        if level in params.adhesion_levels
+        else (others, extra.index(level))
+        for level in levels
+    ]
 
     def peaks(index: np.ndarray, wheel_load: np.ndarray, velocity: np.ndarray):
         index, wheel_load, velocity = (np.asarray(a) for a in (index, wheel_load, velocity))
@@ -76,14 +80,17 @@ def adhesion_peak_function(params: LocoParameters, levels: Sequence[AdhesionLeve
         for i, (tables, row) in enumerate(rows):
             mask = index == i
             if mask.any():
-                lam[mask], mu[mask] = tables.peak_arrays(np.full(int(mask.sum()), row), wheel_load[mask],
-                                                         velocity[mask])
+                lam[mask], mu[mask] = tables.peak_arrays(
+                    np.full(int(mask.sum()), row), wheel_load[mask], velocity[mask]
+                )
         return lam, mu
 
     return peaks
 
 
-def true_adhesion(scenario: Scenario, params: LocoParameters, periods: int) -> tuple[np.ndarray, tuple[AdhesionLevel, ...]]:
+def true_adhesion(
+    scenario: Scenario, params: LocoParameters, periods: int
+) -> tuple[np.ndarray, tuple[AdhesionLevel, ...]]:
     """(index (periods,), levels): the true Polach parameters of PCC period k are levels[index[k]], from the
     scenario's adhesion schedule at t_k (the truth's level code names only the nearest named level)."""
     values = [scenario.level_at(k * scenario.dt) for k in range(periods)]
@@ -125,13 +132,20 @@ def velocity_windows(time_s: np.ndarray, truth_velocity: np.ndarray, estimate: M
     flagged = np.flatnonzero(np.asarray(estimate["status"]).astype(np.int64) & STATUS_NOT_CONVERGED)
     first = int(flagged[-1]) + 1 if flagged.size else 0
     converged = first < t.size
-    return {"declared_convergence_s": float(t[first] - t[0]) if converged else None,
-            "velocity_max_abs_error_from_convergence_mps": float(error[first:].max()) if converged else None,
-            "velocity_max_abs_error_whole_run_mps": float(error.max()) if error.size else None}
+    return {
+        "declared_convergence_s": float(t[first] - t[0]) if converged else None,
+        "velocity_max_abs_error_from_convergence_mps": float(error[first:].max()) if converged else None,
+        "velocity_max_abs_error_whole_run_mps": float(error.max()) if error.size else None,
+    }
 
 
-def case_metrics(scenario: Scenario, params: LocoParameters, stamps_ns: np.ndarray, truth: Mapping[str, np.ndarray],
-                 estimates: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, Any]:
+def case_metrics(
+    scenario: Scenario,
+    params: LocoParameters,
+    stamps_ns: np.ndarray,
+    truth: Mapping[str, np.ndarray],
+    estimates: Mapping[str, Mapping[str, np.ndarray]],
+) -> dict[str, Any]:
     """The robustness metrics of one run, given as arrays (one row per PCC period): loco_analysis.robustness's, and per
     estimator the velocity error from its declared convergence and over the whole run (velocity_windows)."""
     time_s = (np.asarray(stamps_ns, dtype=np.int64) - int(stamps_ns[0])) * 1e-9
@@ -139,8 +153,17 @@ def case_metrics(scenario: Scenario, params: LocoParameters, stamps_ns: np.ndarr
     mu_0 = {value: adhesion_level(value, params.adhesion_levels).mu_0 for _, value in scenario.adhesion_schedule}
     events = robustness.input_events(scenario.notch_schedule, scenario.adhesion_schedule, mu_0)
     index, levels = true_adhesion(scenario, params, time_s.size)
-    metrics = robustness.run_metrics(time_s, truth, notch, estimates, events, adhesion_peak_function(params, levels),
-                                     demand_function(params), params.geometry.r, adhesion_index=index)
+    metrics = robustness.run_metrics(
+        time_s,
+        truth,
+        notch,
+        estimates,
+        events,
+        adhesion_peak_function(params, levels),
+        demand_function(params),
+        params.geometry.r,
+        adhesion_index=index,
+    )
     for name, estimate in estimates.items():
         metrics["estimators"][name].update(velocity_windows(time_s, truth["velocity"], estimate))
     return metrics
@@ -154,8 +177,10 @@ def recording_arrays(recording) -> tuple[np.ndarray, dict[str, np.ndarray], dict
     """(stamps_ns, truth, estimates) of an offline Recording, named as the bag's fields."""
     stamps = np.array([t.stamp_ns for t in recording.truths], dtype=np.int64)
     truth = {name: np.array([getattr(t, name) for t in recording.truths], dtype=float) for name in _TRUTH_FIELDS}
-    estimates = {kind: {name: np.array([getattr(e, name) for e in values], dtype=float) for name in _ESTIMATE_FIELDS}
-                 for kind, values in recording.estimates.items()}
+    estimates = {
+        kind: {name: np.array([getattr(e, name) for e in values], dtype=float) for name in _ESTIMATE_FIELDS}
+        for kind, values in recording.estimates.items()
+    }
     return stamps, truth, estimates
 
 
@@ -176,7 +201,7 @@ def _marker(out: str | None, case_id: str) -> Path | None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.touch()
-    except OSError:     # a remote worker that does not see DIR: no markers
+    except OSError:  # a remote worker that does not see DIR: no markers
         return None
     return path
 
@@ -190,8 +215,14 @@ def run_case(payload: Mapping[str, Any]) -> dict[str, Any]:
     from loco_offline.closed_loop import OfflineLoop
 
     started = time.perf_counter()
-    record: dict[str, Any] = {"id": payload["id"], "status": "failed", "metrics": None, "error": None, "bag": None,
-                              "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
+    record: dict[str, Any] = {
+        "id": payload["id"],
+        "status": "failed",
+        "metrics": None,
+        "error": None,
+        "bag": None,
+        "worker": {"host": socket.gethostname(), "pid": os.getpid()},
+    }
     timing: dict[str, float] = {}
     marker = _marker(payload.get("out"), payload["id"])
     recording = None
@@ -210,14 +241,14 @@ def run_case(payload: Mapping[str, Any]) -> dict[str, Any]:
         record["metrics"] = case_metrics(scenario, loop.params, *recording_arrays(recording))
         timing["metrics_s"] = time.perf_counter() - t0
         record["status"] = "ok"
-    except Exception as error:   # the case failed: record it, the sweep goes on
+    except Exception as error:  # the case failed: record it, the sweep goes on
         record["error"] = f"{stage}: {type(error).__name__}: {' '.join(str(error).split())}"
         record["traceback"] = traceback.format_exc(limit=20)
     if recording is not None and payload.get("out") and (payload.get("keep_bag") or record["status"] != "ok"):
         record["bag"] = _write_bag(recording, payload, record)
     timing["total_s"] = time.perf_counter() - started
     record["timing"] = timing
-    record["numeric_env"] = numeric_environment()     # after the run: with every BLAS library it loaded
+    record["numeric_env"] = numeric_environment()  # after the run: with every BLAS library it loaded
     if marker is not None:
         try:
             marker.unlink()
@@ -238,7 +269,7 @@ def _write_bag(recording, payload: Mapping[str, Any], record: dict) -> str | Non
         if not bag.exists():
             bag.parent.mkdir(parents=True, exist_ok=True)
             write_recording(recording, bag, payload["scenario_text"])
-    except Exception as error:   # a bag that cannot be written must not lose the case's metrics
+    except Exception as error:  # a bag that cannot be written must not lose the case's metrics
         record["bag_error"] = f"{type(error).__name__}: {' '.join(str(error).split())}"
         return None
     return str(bag)

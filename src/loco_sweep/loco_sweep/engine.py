@@ -50,8 +50,10 @@ RERUN = "rerun.json"
 WORKER_WAIT_S = 60.0
 CONNECT_TIMEOUT_S = 10
 SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss")
-_ADDRESS = re.compile(r"^(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?(?P<host>\[[0-9A-Fa-f:.]+\]|[^\s:/\[\]]+)"
-                      r":(?P<port>[^/]*)$")
+_ADDRESS = re.compile(
+    r"^(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?(?P<host>\[[0-9A-Fa-f:.]+\]|[^\s:/\[\]]+)"
+    r":(?P<port>[^/]*)$"
+)
 
 
 class SweepError(LocoError):
@@ -70,8 +72,10 @@ class CasesCancelled(SweepError):
     """Cases cancelled on the cluster (not by this driver): not run, resumable."""
 
     def __init__(self, ids: list[str]):
-        super().__init__(f"{len(ids)} case(s) cancelled on the cluster, not by this sweep (not run: "
-                         f"--resume runs them): {', '.join(ids[:5])}{' ...' if len(ids) > 5 else ''}")
+        super().__init__(
+            f"{len(ids)} case(s) cancelled on the cluster, not by this sweep (not run: "
+            f"--resume runs them): {', '.join(ids[:5])}{' ...' if len(ids) > 5 else ''}"
+        )
         self.ids = ids
 
 
@@ -83,11 +87,15 @@ def scheduler_address(text: str) -> str:
         raise SweepError(f"--scheduler {text!r}: not a Dask scheduler address ({hint})")
     scheme = (match["scheme"] or "tcp").lower()
     if scheme in ("http", "https"):
-        raise SweepError(f"--scheduler {text}: {scheme}:// is the dashboard's address, not the scheduler's "
-                         f"({hint}; the scheduler's port is 8786 by default)")
+        raise SweepError(
+            f"--scheduler {text}: {scheme}:// is the dashboard's address, not the scheduler's "
+            f"({hint}; the scheduler's port is 8786 by default)"
+        )
     if scheme not in SCHEDULER_SCHEMES:
-        raise SweepError(f"--scheduler {text}: unknown scheme {scheme}:// ({hint}; the schemes: "
-                         f"{', '.join(s + '://' for s in SCHEDULER_SCHEMES)})")
+        raise SweepError(
+            f"--scheduler {text}: unknown scheme {scheme}:// ({hint}; the schemes: "
+            f"{', '.join(s + '://' for s in SCHEDULER_SCHEMES)})"
+        )
     port = match["port"]
     if not port.isdigit() or not 1 <= int(port) <= 65535:
         raise SweepError(f"--scheduler {text}: the port must be a number in 1..65535, got {port!r} ({hint})")
@@ -100,7 +108,9 @@ _LOGGERS = ("distributed", "dask", "tornado")
 def _engine_loggers() -> list[logging.Logger]:
     """The loggers of distributed, dask and tornado, with those dask's logging config gave handlers of their own
     (distributed.client, say, which does not propagate)."""
-    names = set(_LOGGERS) | {n for n in logging.root.manager.loggerDict if n.startswith(tuple(f"{p}." for p in _LOGGERS))}
+    names = set(_LOGGERS) | {
+        n for n in logging.root.manager.loggerDict if n.startswith(tuple(f"{p}." for p in _LOGGERS))
+    }
     return [logging.getLogger(n) for n in sorted(names)]
 
 
@@ -173,12 +183,18 @@ class Engine:
         n = workers or os.cpu_count() or 1
         # The scheduler serves HTTP even without a dashboard: on a free port (":0"), so that a
         # second sweep (or test) at once neither clashes on 8787 nor warns about it.
-        self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                    local_directory=str(self.tmp), silence_logs=logging.ERROR,
-                                    preload=["loco_sweep.worker"])
+        self.cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            local_directory=str(self.tmp),
+            silence_logs=logging.ERROR,
+            preload=["loco_sweep.worker"],
+        )
         self.client = Client(self.cluster)
         self.description = f"dask LocalCluster, {n} worker process(es) x 1 thread"
-        self._log = _quiet_dask_logs(self.out / "engine.log")   # after LocalCluster's silence_logs
+        self._log = _quiet_dask_logs(self.out / "engine.log")  # after LocalCluster's silence_logs
 
     def _connect(self, scheduler: str) -> None:
         import dask
@@ -189,22 +205,27 @@ class Engine:
         try:
             self.client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
         except (OSError, TimeoutError, ValueError) as error:
-            raise SweepError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there "
-                             f"({' '.join(str(error).split())})") from None
+            raise SweepError(
+                f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({' '.join(str(error).split())})"
+            ) from None
         try:
             self.client.wait_for_workers(1, timeout=WORKER_WAIT_S)
         except TimeoutError:
-            raise SweepError(f"--scheduler {scheduler}: no worker joined within {WORKER_WAIT_S:g} s "
-                             f"(start some: dask worker {scheduler})") from None
-        lock = self.out / ".lock"          # the driver's (run_sweep): its text is the token a worker that sees DIR reads
+            raise SweepError(
+                f"--scheduler {scheduler}: no worker joined within {WORKER_WAIT_S:g} s "
+                f"(start some: dask worker {scheduler})"
+            ) from None
+        lock = self.out / ".lock"  # the driver's (run_sweep): its text is the token a worker that sees DIR reads
         token = lock.read_text().strip() if lock.is_file() else None
         try:
             checks = self.client.run(worker_check, str(lock.resolve()), token)
         except Exception as error:
             if self.client.status != "running":
                 raise SchedulerLost(scheduler) from None
-            raise SweepError(f"--scheduler {scheduler}: a worker cannot run sweep cases ({_one_line(error)}); "
-                             f"install this project in the workers' environment") from None
+            raise SweepError(
+                f"--scheduler {scheduler}: a worker cannot run sweep cases ({_one_line(error)}); "
+                f"install this project in the workers' environment"
+            ) from None
         self.markers_visible = all(c["sees_out"] for c in checks.values())
         self.description = f"dask scheduler {scheduler}, {len(checks)} worker(s) at start"
 
@@ -243,7 +264,7 @@ class Engine:
                         cancelled.append(payload["id"])
                         future.release()
                         continue
-                    record = lost_record(payload["id"], error)     # the task could not be sent or returned
+                    record = lost_record(payload["id"], error)  # the task could not be sent or returned
                 future.release()
                 yield record
         finally:
@@ -280,7 +301,7 @@ class Engine:
             for logger in _engine_loggers():
                 if self._log in logger.handlers:
                     logger.removeHandler(self._log)
-                    if not logger.handlers:   # late messages of a closing client: not the terminal's (lastResort)
+                    if not logger.handlers:  # late messages of a closing client: not the terminal's (lastResort)
                         logger.addHandler(logging.NullHandler())
             self._log.close()
             self._log = None
@@ -304,8 +325,15 @@ def lost_record(case_id: str, error: BaseException, running: int | None = None) 
         message = killed_worker_message(error.allowed_failures, running)
     else:
         message = f"task: {_one_line(error)}"
-    return {"id": case_id, "status": "failed", "metrics": None, "error": message, "bag": None, "worker": None,
-            "timing": {}}
+    return {
+        "id": case_id,
+        "status": "failed",
+        "metrics": None,
+        "error": message,
+        "bag": None,
+        "worker": None,
+        "timing": {},
+    }
 
 
 def killed_worker_message(allowed_failures: int, running: int | None) -> str:
@@ -315,18 +343,27 @@ def killed_worker_message(allowed_failures: int, running: int | None) -> str:
     setting = f"(KilledWorker; distributed.scheduler.allowed-failures = {allowed_failures})"
     workers = "1 worker" if deaths == 1 else f"{deaths} workers"
     if running is None:
-        return (f"worker lost: {workers} died holding the case, running it or with it queued (which is unknown: "
-                f"the workers do not see DIR for their in-flight markers) {setting}")
+        return (
+            f"worker lost: {workers} died holding the case, running it or with it queued (which is unknown: "
+            f"the workers do not see DIR for their in-flight markers) {setting}"
+        )
     running = min(running, deaths)
     if running == deaths:
-        return (f"worker lost: the worker running the case died {setting}" if deaths == 1 else
-                f"worker lost: {deaths} workers died while running the case {setting}")
+        return (
+            f"worker lost: the worker running the case died {setting}"
+            if deaths == 1
+            else f"worker lost: {deaths} workers died while running the case {setting}"
+        )
     if running == 0:
         it = "it" if deaths == 1 else "them"
-        return (f"worker lost: {workers} died with the case queued on {it}, before it started (the case never "
-                f"ran; the scheduler gives up on every task a dead worker held) {setting}")
-    return (f"worker lost: {workers} died holding the case: {running} while running it, {deaths - running} with it "
-            f"only queued {setting}")
+        return (
+            f"worker lost: {workers} died with the case queued on {it}, before it started (the case never "
+            f"ran; the scheduler gives up on every task a dead worker held) {setting}"
+        )
+    return (
+        f"worker lost: {workers} died holding the case: {running} while running it, {deaths - running} with it "
+        f"only queued {setting}"
+    )
 
 
 def payload(case: Case, out: Path, keep_bag: bool) -> dict[str, Any]:
@@ -335,13 +372,26 @@ def payload(case: Case, out: Path, keep_bag: bool) -> dict[str, Any]:
 
 def full_record(case: Case, record: Mapping[str, Any]) -> dict[str, Any]:
     """A worker's record with what the driver knows of the case (index, kinds, factors, scenario)."""
-    return {"id": case.id, "index": case.index, "controller": case.controller, "estimator": case.estimator,
-            **{k: v for k, v in record.items() if k != "id"}, "factors": dict(case.factors),
-            "scenario": dict(case.scenario), "finished_unix": time.time()}
+    return {
+        "id": case.id,
+        "index": case.index,
+        "controller": case.controller,
+        "estimator": case.estimator,
+        **{k: v for k, v in record.items() if k != "id"},
+        "factors": dict(case.factors),
+        "scenario": dict(case.scenario),
+        "finished_unix": time.time(),
+    }
 
 
-def stream_cases(engine: Engine, cases: Iterable[Case], out: Path, store: ResultsStore,
-                 keep_bags: bool = False, key_prefix: str = "case") -> Iterator[dict[str, Any]]:
+def stream_cases(
+    engine: Engine,
+    cases: Iterable[Case],
+    out: Path,
+    store: ResultsStore,
+    keep_bags: bool = False,
+    key_prefix: str = "case",
+) -> Iterator[dict[str, Any]]:
     """Run the cases on the engine; append each full record to the store as it finishes, and yield it."""
     by_id = {c.id: c for c in cases}
     for record in engine.map((payload(c, out, keep_bags) for c in by_id.values()), key_prefix=key_prefix):
@@ -403,9 +453,16 @@ def prepare(out: Path, resume: bool) -> None:
         raise SweepError(f"{out}: cannot create the output directory: {error.strerror}") from None
 
 
-def run_sweep(spec: SweepSpec, out: Path, *, scheduler: str | None = None, workers: int | None = None,
-              resume: bool = False, keep_bags: bool | None = None,
-              progress: Callable[[int, int], None] | None = None) -> SweepOutcome:
+def run_sweep(
+    spec: SweepSpec,
+    out: Path,
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    resume: bool = False,
+    keep_bags: bool | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SweepOutcome:
     """Run the spec's cases not yet in DIR/results.jsonl, then the worst cases' bags; returns the outcome.
 
     One driver per DIR (DIR/.lock, held until this returns or raises). A lost scheduler raises
@@ -416,7 +473,7 @@ def run_sweep(spec: SweepSpec, out: Path, *, scheduler: str | None = None, worke
         scheduler = scheduler_address(scheduler)
     prepare(out, resume)
     with DirectoryLock(out):
-        prepare(out, resume)      # again, under the lock: a driver that finished meanwhile wrote results
+        prepare(out, resume)  # again, under the lock: a driver that finished meanwhile wrote results
         try:
             return _run_locked(spec, out, scheduler, workers, keep_bags, progress)
         except SchedulerLost as lost:
@@ -426,22 +483,36 @@ def run_sweep(spec: SweepSpec, out: Path, *, scheduler: str | None = None, worke
 def _lost_scheduler_message(lost: SchedulerLost, spec: SweepSpec, out: Path) -> str:
     ids = {c.id for c in spec.cases}
     done = sum(cid in ids and not _never_ran(r) for cid, r in ResultsStore(out / RESULTS).load().items())
-    return (f"lost the Dask scheduler {lost.scheduler} mid-sweep: {done} of {len(spec.cases)} cases on disk, "
-            f"the other {len(spec.cases) - done} not run (none failed by it): restart the cluster and go on with "
-            f"--resume")
+    return (
+        f"lost the Dask scheduler {lost.scheduler} mid-sweep: {done} of {len(spec.cases)} cases on disk, "
+        f"the other {len(spec.cases) - done} not run (none failed by it): restart the cluster and go on with "
+        f"--resume"
+    )
 
 
-def _run_locked(spec: SweepSpec, out: Path, scheduler: str | None, workers: int | None, keep_bags: bool | None,
-                progress: Callable[[int, int], None] | None) -> SweepOutcome:
+def _run_locked(
+    spec: SweepSpec,
+    out: Path,
+    scheduler: str | None,
+    workers: int | None,
+    keep_bags: bool | None,
+    progress: Callable[[int, int], None] | None,
+) -> SweepOutcome:
     keep = spec.keep_bags if keep_bags is None else keep_bags
     by_id = {c.id: c for c in spec.cases}
     store = ResultsStore(out / RESULTS)
     records = {cid: r for cid, r in store.load().items() if cid in by_id and not _never_ran(r)}
     todo = [c for c in spec.cases if c.id not in records]
-    shutil.rmtree(out / "inflight", ignore_errors=True)   # markers of an earlier, interrupted run
+    shutil.rmtree(out / "inflight", ignore_errors=True)  # markers of an earlier, interrupted run
     started_unix, started = time.time(), time.perf_counter()
-    run_info = {"started_unix": started_unix, "host": socket.gethostname(), "pid": os.getpid(), "todo": len(todo),
-                "skipped": len(records), "finished": False}
+    run_info = {
+        "started_unix": started_unix,
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "todo": len(todo),
+        "skipped": len(records),
+        "finished": False,
+    }
     _write_manifest(out, spec, run_info)
     outcome = SweepOutcome(spec=spec, out=out, records=records, skipped=len(records), ran=0, wall_s=0.0)
     engine = None
@@ -457,8 +528,9 @@ def _run_locked(spec: SweepSpec, out: Path, scheduler: str | None, workers: int 
                 if progress is not None:
                     progress(done, len(todo))
             lost = _lost_markers(out)
-            outcome.rerun_after_lost_worker = sorted(cid for cid in lost if cid in records
-                                                     and records[cid]["status"] == "ok")
+            outcome.rerun_after_lost_worker = sorted(
+                cid for cid in lost if cid in records and records[cid]["status"] == "ok"
+            )
         outcome.worst_reruns = _ensure_worst_bags(spec, records, out, engine)
     except SchedulerLost as error:
         run_info["error"] = str(error)
@@ -502,13 +574,15 @@ def worst_cases(spec: SweepSpec, records: Mapping[str, Mapping[str, Any]]) -> di
     for cid, record in records.items():
         if cid in ids and record["status"] == "ok":
             by_kind.setdefault(record["controller"], []).append(record)
-    return {kind: [r["id"] for r in sorted(ok, key=_rank_key, reverse=True)[:spec.worst]]
-            for kind, ok in by_kind.items()}
+    return {
+        kind: [r["id"] for r in sorted(ok, key=_rank_key, reverse=True)[: spec.worst]] for kind, ok in by_kind.items()
+    }
 
 
 def _worst_without_bags(spec: SweepSpec, records, out: Path) -> list[str]:
-    return [cid for ids in worst_cases(spec, records).values() for cid in ids
-            if not (case_dir(out, cid) / "bag").exists()]
+    return [
+        cid for ids in worst_cases(spec, records).values() for cid in ids if not (case_dir(out, cid) / "bag").exists()
+    ]
 
 
 def _ensure_worst_bags(spec: SweepSpec, records: dict, out: Path, engine: Engine | None) -> dict[str, bool]:
@@ -531,9 +605,20 @@ def _ensure_worst_bags(spec: SweepSpec, records: dict, out: Path, engine: Engine
             checked[record["id"]] = same
         path = case_dir(out, record["id"]) / RERUN
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(json_safe({
-            "reproduced": same if ok else None, "status": record["status"], "error": record["error"],
-            "numeric_env": record.get("numeric_env"), "recorded_numeric_env": stored.get("numeric_env")})) + "\n")
+        path.write_text(
+            json.dumps(
+                json_safe(
+                    {
+                        "reproduced": same if ok else None,
+                        "status": record["status"],
+                        "error": record["error"],
+                        "numeric_env": record.get("numeric_env"),
+                        "recorded_numeric_env": stored.get("numeric_env"),
+                    }
+                )
+            )
+            + "\n"
+        )
         if record.get("bag"):
             stored["bag"] = record["bag"]
     return checked
@@ -554,8 +639,11 @@ def rerun_details(out: Path, case_id: str) -> dict[str, Any]:
         return {}
     reproduced = data.get("reproduced")
     data["reproduced"] = None if reproduced is None else bool(reproduced)
-    data["environments_differ"] = (fingerprint(data.get("numeric_env")) != fingerprint(data.get("recorded_numeric_env"))
-                                   if data.get("numeric_env") and data.get("recorded_numeric_env") else None)
+    data["environments_differ"] = (
+        fingerprint(data.get("numeric_env")) != fingerprint(data.get("recorded_numeric_env"))
+        if data.get("numeric_env") and data.get("recorded_numeric_env")
+        else None
+    )
     return data
 
 

@@ -37,8 +37,10 @@ class DirectoryLock:
         except BlockingIOError:
             holder = _read_holder(fd)
             os.close(fd)
-            raise DirectoryLocked(f"{self.directory}: another loco sweep is running in this directory{holder}; "
-                                  f"wait for it to end, or choose another --out") from None
+            raise DirectoryLocked(
+                f"{self.directory}: another loco sweep is running in this directory{holder}; "
+                f"wait for it to end, or choose another --out"
+            ) from None
         except OSError as error:
             os.close(fd)
             raise DirectoryLocked(f"{self.path}: cannot lock the sweep directory: {error.strerror}") from None
@@ -52,7 +54,7 @@ class DirectoryLock:
                 os.ftruncate(self._fd, 0)
             except OSError:
                 pass
-            os.close(self._fd)      # closing the descriptor releases the flock
+            os.close(self._fd)  # closing the descriptor releases the flock
             self._fd = None
 
     @property

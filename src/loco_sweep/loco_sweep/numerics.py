@@ -62,7 +62,7 @@ def _openblas_names(stem: str) -> list[str]:
 def blas_library(path: str) -> dict[str, Any]:
     """One loaded BLAS library as it reports itself: name, version, CPU kernel, threads."""
     name = os.path.basename(path)
-    package = os.path.basename(os.path.dirname(path))          # e.g. numpy.libs, scipy.libs, slycot.libs
+    package = os.path.basename(os.path.dirname(path))  # e.g. numpy.libs, scipy.libs, slycot.libs
     entry: dict[str, Any] = {"library": f"{package}/{re.sub(r'-[0-9a-f]{8}(?=[.]so)', '', name)}"}
     try:
         library = ctypes.CDLL(path)
@@ -72,8 +72,12 @@ def blas_library(path: str) -> dict[str, Any]:
         config = _call(library, _openblas_names("get_config"), ctypes.c_char_p)
         core = _call(library, _openblas_names("get_corename"), ctypes.c_char_p)
         version = re.match(r"OpenBLAS (\S+)", config.decode()) if config else None
-        entry.update(name="OpenBLAS", version=version.group(1) if version else None,
-                     core=core.decode() if core else None, threads=_call(library, _openblas_names("get_num_threads")))
+        entry.update(
+            name="OpenBLAS",
+            version=version.group(1) if version else None,
+            core=core.decode() if core else None,
+            threads=_call(library, _openblas_names("get_num_threads")),
+        )
     elif "mkl" in name:
         entry.update(name="MKL", threads=_call(library, ["MKL_Get_Max_Threads"]))
     elif "blis" in name:
@@ -87,7 +91,7 @@ def _numpy_blas() -> dict[str, Any]:
 
     try:
         blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
-    except Exception:       # an old numpy, or one built without the config
+    except Exception:  # an old numpy, or one built without the config
         return {}
     return {"name": blas.get("name"), "version": blas.get("version")}
 
@@ -97,10 +101,16 @@ def _environment(libraries: tuple[str, ...]) -> str:
     import numpy as np
     import scipy
 
-    env = {"numpy": np.__version__, "scipy": scipy.__version__, "numpy_blas": _numpy_blas(),
-           "blas": [blas_library(p) for p in libraries],
-           "thread_variables": {name: os.environ.get(name) for name in THREAD_VARIABLES},
-           "cpu": cpu_model(), "machine": platform.machine(), "python": platform.python_version()}
+    env = {
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "numpy_blas": _numpy_blas(),
+        "blas": [blas_library(p) for p in libraries],
+        "thread_variables": {name: os.environ.get(name) for name in THREAD_VARIABLES},
+        "cpu": cpu_model(),
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+    }
     return json.dumps(env, sort_keys=True)
 
 
@@ -120,8 +130,13 @@ def fingerprint(env: Mapping[str, Any] | None) -> str | None:
 
 
 def _flat(env: Mapping[str, Any]) -> dict[str, Any]:
-    flat: dict[str, Any] = {"numpy": env.get("numpy"), "scipy": env.get("scipy"), "cpu": env.get("cpu"),
-                            "python": env.get("python"), "machine": env.get("machine")}
+    flat: dict[str, Any] = {
+        "numpy": env.get("numpy"),
+        "scipy": env.get("scipy"),
+        "cpu": env.get("cpu"),
+        "python": env.get("python"),
+        "machine": env.get("machine"),
+    }
     for key, value in (env.get("numpy_blas") or {}).items():
         flat[f"numpy BLAS {key}"] = value
     for entry in env.get("blas") or []:
@@ -137,12 +152,17 @@ def describe(env: Mapping[str, Any] | None) -> str:
     """One line: numpy, the BLAS libraries (version, kernel, threads), the thread variables, the CPU."""
     if not env:
         return "not recorded"
-    blas = "; ".join(f"{b.get('name', b.get('library'))} {b.get('version') or '?'} ({b.get('library')}, "
-                     f"core {b.get('core') or '?'}, {b.get('threads') if b.get('threads') is not None else '?'} "
-                     f"thread(s))" for b in env.get("blas") or [])
+    blas = "; ".join(
+        f"{b.get('name', b.get('library'))} {b.get('version') or '?'} ({b.get('library')}, "
+        f"core {b.get('core') or '?'}, {b.get('threads') if b.get('threads') is not None else '?'} "
+        f"thread(s))"
+        for b in env.get("blas") or []
+    )
     variables = ", ".join(f"{k}={'unset' if v is None else v}" for k, v in (env.get("thread_variables") or {}).items())
-    return f"numpy {env.get('numpy')}, scipy {env.get('scipy')}; {blas or 'no BLAS found'}; {variables}; " \
-           f"CPU {env.get('cpu')}"
+    return (
+        f"numpy {env.get('numpy')}, scipy {env.get('scipy')}; {blas or 'no BLAS found'}; {variables}; "
+        f"CPU {env.get('cpu')}"
+    )
 
 
 def difference(a: Mapping[str, Any] | None, b: Mapping[str, Any] | None) -> str:
@@ -150,7 +170,9 @@ def difference(a: Mapping[str, Any] | None, b: Mapping[str, Any] | None) -> str:
     if not a or not b:
         return "" if a == b else "one environment not recorded"
     fa, fb = _flat(a), _flat(b)
-    parts = [f"{key} {'unset' if fa.get(key) is None else fa.get(key)} vs "
-             f"{'unset' if fb.get(key) is None else fb.get(key)}"
-             for key in sorted(set(fa) | set(fb)) if fa.get(key) != fb.get(key)]
+    parts = [
+        f"{key} {'unset' if fa.get(key) is None else fa.get(key)} vs {'unset' if fb.get(key) is None else fb.get(key)}"
+        for key in sorted(set(fa) | set(fb))
+        if fa.get(key) != fb.get(key)
+    ]
     return "; ".join(parts)

@@ -52,8 +52,14 @@ import yaml
 
 from loco_core.errors import ConfigError
 from loco_core.params import POLACH_BOUNDS, AdhesionLevel, number, read_yaml
-from loco_core.scenario import (ADHESION_CHECKS, ADHESION_KINDS, CONTROLLER_KINDS, ESTIMATOR_KINDS,
-                                MAX_WHEEL_RADIUS_ERROR, scenario_from_mapping)
+from loco_core.scenario import (
+    ADHESION_CHECKS,
+    ADHESION_KINDS,
+    CONTROLLER_KINDS,
+    ESTIMATOR_KINDS,
+    MAX_WHEEL_RADIUS_ERROR,
+    scenario_from_mapping,
+)
 from loco_core.scenario import _OPTIONAL_KEYS as _SCENARIO_OPTIONAL, _TOP_KEYS as _SCENARIO_REQUIRED
 from loco_core.traction import NOTCH_MAX
 
@@ -109,14 +115,16 @@ def _kind(section: Any) -> str:
     return section if isinstance(section, str) else str(section.get("kind", "none"))
 
 
-def check_keys(data: Mapping[str, Any], required: set[str], where: str, *, optional: set[str] = frozenset(),
-               what: str = "key") -> None:
+def check_keys(
+    data: Mapping[str, Any], required: set[str], where: str, *, optional: set[str] = frozenset(), what: str = "key"
+) -> None:
     """Reject the first unknown and the first missing key, naming it after `where` (the mapping it is
     missing from): `x.yaml: missing key 'base'`, never `x.yaml.base: ...` as if it were there."""
     unknown = sorted(map(str, set(data) - required - optional))
     if unknown:
-        raise ConfigError(f"{where}: unknown {what} {unknown[0]!r} (expected one of: "
-                          f"{', '.join(sorted(required | optional))})")
+        raise ConfigError(
+            f"{where}: unknown {what} {unknown[0]!r} (expected one of: {', '.join(sorted(required | optional))})"
+        )
     missing = sorted(required - set(data))
     if missing:
         raise ConfigError(f"{where}: missing {what} {missing[0]!r} (required: {', '.join(sorted(required))})")
@@ -126,20 +134,24 @@ def check_keys(data: Mapping[str, Any], required: set[str], where: str, *, optio
 def _float(minimum=None, maximum=None, strict=False, unit=""):
     def check(value, where):
         return number(value, where, unit=unit, minimum=minimum, maximum=maximum, strict=strict)
+
     return check
 
 
 def _int(minimum=None, maximum=None):
     def check(value, where):
         return int(number(value, where, minimum=minimum, maximum=maximum, integer=True))
+
     return check
 
 
 def _controller(value, where):
     section = {"kind": value} if isinstance(value, str) else value
     if not isinstance(section, Mapping) or section.get("kind") not in CONTROLLER_KINDS:
-        raise ConfigError(f"{where}: expected a controller kind ({', '.join(CONTROLLER_KINDS)}) "
-                          f"or a controller mapping with one, got {value!r}")
+        raise ConfigError(
+            f"{where}: expected a controller kind ({', '.join(CONTROLLER_KINDS)}) "
+            f"or a controller mapping with one, got {value!r}"
+        )
     return dict(section)
 
 
@@ -159,10 +171,15 @@ def _schedule_value(key: str, check_item: Callable[[Any, str], Any]):
                 if not isinstance(item, Mapping):
                     raise ConfigError(f"{where}[{i}]: expected a mapping {{t: seconds, {key}: ...}}")
                 check_keys(item, {"t", key}, f"{where}[{i}]")
-                out.append({"t": number(item["t"], f"{where}[{i}].t", unit="s", minimum=0.0),
-                            key: check_item(item[key], f"{where}[{i}].{key}")})
+                out.append(
+                    {
+                        "t": number(item["t"], f"{where}[{i}].t", unit="s", minimum=0.0),
+                        key: check_item(item[key], f"{where}[{i}].{key}"),
+                    }
+                )
             return out
         return check_item(value, where)
+
     return check
 
 
@@ -189,8 +206,10 @@ def _adhesion_item(item: Any, where: str) -> dict:
         raise ConfigError(f"{where}: expected a mapping {{t: seconds, level | condition | polach: ...}}")
     check_keys(item, {"t"}, where, optional=set(ADHESION_KINDS))
     kind = _adhesion_kind(item, where)
-    return {"t": number(item["t"], f"{where}.t", unit="s", minimum=0.0),
-            kind: _adhesion_plain(kind, item[kind], f"{where}.{kind}")}
+    return {
+        "t": number(item["t"], f"{where}.t", unit="s", minimum=0.0),
+        kind: _adhesion_plain(kind, item[kind], f"{where}.{kind}"),
+    }
 
 
 def _adhesion(value, where):
@@ -219,8 +238,10 @@ def _radius(value, where):
     if isinstance(value, list):
         if len(value) != 4:
             raise ConfigError(f"{where}: expected one fraction or 4, one per wheelset [11, 12, 21, 22], got {value!r}")
-        return [number(v, f"{where}[{i}]", minimum=-MAX_WHEEL_RADIUS_ERROR, maximum=MAX_WHEEL_RADIUS_ERROR)
-                for i, v in enumerate(value)]
+        return [
+            number(v, f"{where}[{i}]", minimum=-MAX_WHEEL_RADIUS_ERROR, maximum=MAX_WHEEL_RADIUS_ERROR)
+            for i, v in enumerate(value)
+        ]
     return number(value, where, minimum=-MAX_WHEEL_RADIUS_ERROR, maximum=MAX_WHEEL_RADIUS_ERROR)
 
 
@@ -234,23 +255,35 @@ class Factor:
 FACTORS: dict[str, Factor] = {
     "controller": Factor(_controller, frozenset({"choice"}), "controller kind (or mapping); replaces the base's"),
     "estimator": Factor(_estimator, frozenset({"choice"}), "estimator kind; keeps the base's model_error"),
-    "model_error": Factor(_float(0.0, 0.5), frozenset({"choice", "uniform"}),
-                          "estimator parameter error fraction (the seed's 0.02)"),
-    "adhesion": Factor(_adhesion, frozenset({"choice", "random_sequence"}),
-                       "adhesion schedule, or one level, condition or Polach parameter set throughout"),
-    "notch": Factor(_schedule_value("notch", _int(0, NOTCH_MAX)), frozenset({"choice", "integers", "random_sequence"}),
-                    "notch schedule, or one notch throughout"),
+    "model_error": Factor(
+        _float(0.0, 0.5), frozenset({"choice", "uniform"}), "estimator parameter error fraction (the seed's 0.02)"
+    ),
+    "adhesion": Factor(
+        _adhesion,
+        frozenset({"choice", "random_sequence"}),
+        "adhesion schedule, or one level, condition or Polach parameter set throughout",
+    ),
+    "notch": Factor(
+        _schedule_value("notch", _int(0, NOTCH_MAX)),
+        frozenset({"choice", "integers", "random_sequence"}),
+        "notch schedule, or one notch throughout",
+    ),
     "wagon_count": Factor(_int(1, 200), frozenset({"choice", "integers"}), "number of wagons"),
-    "wagon_mass_each_kg": Factor(_float(0.0, 200e3, strict=True, unit="kg"), frozenset({"choice", "uniform"}),
-                                 "mass of each wagon, kg"),
-    "rail_angle_rad": Factor(_float(-0.1, 0.1, unit="rad"), frozenset({"choice", "uniform"}),
-                             "grade, rad (uphill positive)"),
-    "initial_velocity_mps": Factor(_float(0.0, 40.0, unit="m/s"), frozenset({"choice", "uniform"}),
-                                   "initial speed, m/s"),
-    "noise_scale": Factor(_float(0.0, 100.0), frozenset({"choice", "uniform"}),
-                          "factor on every sensor noise sigma of the base"),
-    "wheel_radius_error": Factor(_radius, frozenset({"choice", "uniform"}),
-                                 "rolling radius error (wear): one fraction for all wheelsets or 4"),
+    "wagon_mass_each_kg": Factor(
+        _float(0.0, 200e3, strict=True, unit="kg"), frozenset({"choice", "uniform"}), "mass of each wagon, kg"
+    ),
+    "rail_angle_rad": Factor(
+        _float(-0.1, 0.1, unit="rad"), frozenset({"choice", "uniform"}), "grade, rad (uphill positive)"
+    ),
+    "initial_velocity_mps": Factor(
+        _float(0.0, 40.0, unit="m/s"), frozenset({"choice", "uniform"}), "initial speed, m/s"
+    ),
+    "noise_scale": Factor(
+        _float(0.0, 100.0), frozenset({"choice", "uniform"}), "factor on every sensor noise sigma of the base"
+    ),
+    "wheel_radius_error": Factor(
+        _radius, frozenset({"choice", "uniform"}), "rolling radius error (wear): one fraction for all wheelsets or 4"
+    ),
     "seed": Factor(_int(0, 2**32 - 1), frozenset({"choice", "integers"}), "noise and model-error seed"),
 }
 APPLY_ORDER = tuple(FACTORS)
@@ -270,12 +303,16 @@ def _pair(value, where, integer=False):
 def _check_distribution(name: str, data: Mapping[str, Any], where: str, duration_s: float) -> dict:
     factor = FACTORS[name]
     if len(data) != 1:
-        raise ConfigError(f"{where}: a random factor is one of {{{', '.join(sorted(factor.distributions))}: ...}}, "
-                          f"got keys {sorted(data)}")
-    (kind, arg), = data.items()
+        raise ConfigError(
+            f"{where}: a random factor is one of {{{', '.join(sorted(factor.distributions))}: ...}}, "
+            f"got keys {sorted(data)}"
+        )
+    ((kind, arg),) = data.items()
     w = f"{where}.{kind}"
     if kind not in factor.distributions:
-        raise ConfigError(f"{w}: not a distribution for {name} (expected one of {', '.join(sorted(factor.distributions))})")
+        raise ConfigError(
+            f"{w}: not a distribution for {name} (expected one of {', '.join(sorted(factor.distributions))})"
+        )
     if kind == "uniform":
         low, high = _pair(arg, w)
         probe = [low] * 4 if name == "wheel_radius_error" else low
@@ -336,16 +373,19 @@ def _check_sequence(name: str, arg: Any, w: str, duration_s: float) -> dict:
         values.append({"uniform": _condition_range(arg["conditions"], f"{w}.conditions")})
     distinct = {json.dumps(v, sort_keys=True) for v in values}
     if len(distinct) < 2 and not any(_is_range(v) and v["uniform"][0] < v["uniform"][1] for v in values):
-        raise ConfigError(f"{w}.{'values' if 'values' in arg else 'conditions'}: expected at least two different "
-                          f"values{' or a range of conditions' if adhesion else ''}")
+        raise ConfigError(
+            f"{w}.{'values' if 'values' in arg else 'conditions'}: expected at least two different "
+            f"values{' or a range of conditions' if adhesion else ''}"
+        )
     first = _sequence_items(name, arg["first"], f"{w}.first") if "first" in arg else values
     low, high = _pair(arg["switches"], f"{w}.switches", integer=True)
     if low < 0:
         raise ConfigError(f"{w}.switches: must be >= 0, got {arg['switches']!r}")
     dwell = number(arg["min_dwell_s"], f"{w}.min_dwell_s", unit="s", minimum=0.0)
     if (high + 1) * dwell > duration_s:
-        raise ConfigError(f"{w}.min_dwell_s: {high} switches at least {dwell:g} s apart do not fit in "
-                          f"duration_s = {duration_s:g} s")
+        raise ConfigError(
+            f"{w}.min_dwell_s: {high} switches at least {dwell:g} s apart do not fit in duration_s = {duration_s:g} s"
+        )
     return {"values": values, "first": first, "switches": (low, high), "min_dwell_s": dwell}
 
 
@@ -354,7 +394,7 @@ def _round(x: float) -> float:
 
 
 def _draw(name: str, dist: Mapping[str, Any], rng: np.random.Generator, duration_s: float) -> Any:
-    (kind, arg), = dist.items()
+    ((kind, arg),) = dist.items()
     if kind == "uniform":
         low, high = arg
         if name == "wheel_radius_error":
@@ -367,7 +407,10 @@ def _draw(name: str, dist: Mapping[str, Any], rng: np.random.Generator, duration
     k = int(rng.integers(arg["switches"][0], arg["switches"][1] + 1))
     dwell = arg["min_dwell_s"]
     free = duration_s - (k + 1) * dwell
-    times = [0.0] + [round(float(u) + (i + 1) * dwell, SWITCH_TIME_DECIMALS) for i, u in enumerate(np.sort(rng.uniform(0.0, free, k)))]
+    times = [0.0] + [
+        round(float(u) + (i + 1) * dwell, SWITCH_TIME_DECIMALS)
+        for i, u in enumerate(np.sort(rng.uniform(0.0, free, k)))
+    ]
     entry = _adhesion_entry if name == "adhesion" else (lambda t, v: {"t": t, "notch": v})  # noqa: E731
     value = _sequence_value(arg["first"][int(rng.integers(len(arg["first"])))], None, rng)
     schedule = [entry(0.0, value)]
@@ -385,7 +428,7 @@ def _sequence_value(item: Any, previous: Any, rng: np.random.Generator) -> Any:
         return copy.deepcopy(item)
     low, high = item["uniform"]
     value = _round(rng.uniform(low, high))
-    for _ in range(100):               # a 4-digit draw equal to the value before: draw again
+    for _ in range(100):  # a 4-digit draw equal to the value before: draw again
         if value != previous or low == high:
             break
         value = _round(rng.uniform(low, high))
@@ -421,7 +464,7 @@ def apply_factor(scenario: dict, name: str, value: Any) -> None:
         scenario["noise"] = {k: float(f"{float(v) * value:.6g}") for k, v in noise.items()}
     elif name == "wheel_radius_error":
         scenario["wheel_radius_error"] = list(value) if isinstance(value, list) else [value] * 4
-    else:   # rail_angle_rad, initial_velocity_mps, seed
+    else:  # rail_angle_rad, initial_velocity_mps, seed
         scenario[name] = value
 
 
@@ -481,10 +524,14 @@ def spec_from_mapping(data: Mapping[str, Any], source: str, base_dir: Path) -> S
     overrides = data.get("set", {}) or {}
     if not isinstance(overrides, Mapping):
         raise ConfigError(f"{where} set: expected a mapping of scenario keys")
-    check_keys(overrides, set(), f"{where} set", optional=_SCENARIO_REQUIRED | _SCENARIO_OPTIONAL,
-               what="scenario key")
-    check_keys(base, _SCENARIO_REQUIRED - set(overrides), f"{where} base {base_ref}",
-               optional=_SCENARIO_OPTIONAL | set(overrides), what="scenario key")
+    check_keys(overrides, set(), f"{where} set", optional=_SCENARIO_REQUIRED | _SCENARIO_OPTIONAL, what="scenario key")
+    check_keys(
+        base,
+        _SCENARIO_REQUIRED - set(overrides),
+        f"{where} base {base_ref}",
+        optional=_SCENARIO_OPTIONAL | set(overrides),
+        what="scenario key",
+    )
     base.update(copy.deepcopy(dict(overrides)))
     checked = scenario_from_mapping(base, f"{source}: base {base_ref} with set")
     duration = checked.duration_s
@@ -517,9 +564,19 @@ def spec_from_mapping(data: Mapping[str, Any], source: str, base_dir: Path) -> S
     count = draws * math.prod(len(v) for v in grid.values())
     if count > MAX_CASES:
         raise ConfigError(f"{where} factors: {count} cases, more than {MAX_CASES}")
-    spec = SweepSpec(name=name, description=str(data.get("description", "")), source=source, base=base, grid=grid,
-                     random=random, factor_order=tuple(factors), draws=draws, seed=seed, worst=worst,
-                     keep_bags=keep_bags)
+    spec = SweepSpec(
+        name=name,
+        description=str(data.get("description", "")),
+        source=source,
+        base=base,
+        grid=grid,
+        random=random,
+        factor_order=tuple(factors),
+        draws=draws,
+        seed=seed,
+        worst=worst,
+        keep_bags=keep_bags,
+    )
     return _with_cases(spec, duration)
 
 
@@ -542,13 +599,17 @@ def _with_cases(spec: SweepSpec, duration_s: float) -> SweepSpec:
             scenario_from_mapping(scenario, where)
             cid = case_id(scenario)
             if cid in seen:
-                raise ConfigError(f"{spec.source}: factors: cases {seen[cid]} and {index} are the same scenario "
-                                  f"(id {cid}): a grid value repeats or a draw came out the same")
+                raise ConfigError(
+                    f"{spec.source}: factors: cases {seen[cid]} and {index} are the same scenario "
+                    f"(id {cid}): a grid value repeats or a draw came out the same"
+                )
             seen[cid] = index
-            scenario = {"name": f"{spec.name}-{cid}",
-                        "description": f"case {index} of sweep {spec.name}: "
-                                       + "; ".join(f"{k}={label(v)}" for k, v in factors.items()),
-                        **{k: v for k, v in scenario.items() if k not in ("name", "description")}}
+            scenario = {
+                "name": f"{spec.name}-{cid}",
+                "description": f"case {index} of sweep {spec.name}: "
+                + "; ".join(f"{k}={label(v)}" for k, v in factors.items()),
+                **{k: v for k, v in scenario.items() if k not in ("name", "description")},
+            }
             cases.append(Case(id=cid, index=index, factors=factors, scenario=scenario))
     return SweepSpec(**{**spec.__dict__, "cases": tuple(cases)})
 

@@ -36,7 +36,7 @@ class ResultsStore:
         except OSError as error:
             raise StoreError(f"{self.path}: cannot read: {error.strerror}") from None
         end = data.rfind(b"\n") + 1
-        if end < len(data):     # a line cut by a killed driver: drop it, its case runs again
+        if end < len(data):  # a line cut by a killed driver: drop it, its case runs again
             with open(self.path, "r+b") as handle:
                 handle.truncate(end)
         records: dict[str, dict[str, Any]] = {}

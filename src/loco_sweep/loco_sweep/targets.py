@@ -23,15 +23,30 @@ import numpy as np
 
 from loco_sweep.report import event_suppressions, has_suppression, schedule_level
 
-TWICE_SEED = {"slip_ratio_max_abs_error": 2 * 0.026, "velocity_max_abs_error_mps": 2 * 0.008,
-              "adhesion_force_max_abs_error_outside_transients_N": 2 * 250.0}
-COLUMNS = ("controller", "cases", "events", "suppression per event (worst axle): median / p90 / max, s",
-           "events <= 1.0 s", "events <= 1.4 s", "events still above at the window's end (counted as the window)",
-           "max slip velocity: median / max, m/s", "cases >= 3 m/s",
-           "utilisation where demand > adhesion: median / median with low or very low / min",
-           "impulse / possible: median", "torsional max: median / max, m/s", "slip-ratio error <= 0.052",
-           "velocity error <= 0.016 m/s: from declared convergence / whole run",
-           "declared convergence: median / max, s", "force error outside transients <= 500 N", "failed")
+TWICE_SEED = {
+    "slip_ratio_max_abs_error": 2 * 0.026,
+    "velocity_max_abs_error_mps": 2 * 0.008,
+    "adhesion_force_max_abs_error_outside_transients_N": 2 * 250.0,
+}
+COLUMNS = (
+    "controller",
+    "cases",
+    "events",
+    "suppression per event (worst axle): median / p90 / max, s",
+    "events <= 1.0 s",
+    "events <= 1.4 s",
+    "events still above at the window's end (counted as the window)",
+    "max slip velocity: median / max, m/s",
+    "cases >= 3 m/s",
+    "utilisation where demand > adhesion: median / median with low or very low / min",
+    "impulse / possible: median",
+    "torsional max: median / max, m/s",
+    "slip-ratio error <= 0.052",
+    "velocity error <= 0.016 m/s: from declared convergence / whole run",
+    "declared convergence: median / max, s",
+    "force error outside transients <= 500 N",
+    "failed",
+)
 VELOCITY_FROM_CONVERGENCE = "velocity_max_abs_error_from_convergence_mps"
 """The velocity target's figure (loco_sweep.case.velocity_windows): from the first sample the estimator no
 longer flags STATUS_NOT_CONVERGED, the first the controller uses. Records without it (written before it) give
@@ -105,16 +120,36 @@ def _percent(x: float) -> str:
 
 
 TARGETS = (
-    Target("every axle's suppression <= 1.0 s, share of events (>= 99 %)", lambda ms: _share_within(ms, 1.0),
-           lambda x: x >= 0.99, _percent),
-    Target("every axle's suppression <= 1.4 s, share of events (100 %)", lambda ms: _share_within(ms, 1.4),
-           lambda x: x >= 1.0, _percent),
-    Target("max slip velocity (< 3 m/s in every case)",
-           lambda ms: max(m["max_slip_velocity_all_mps"] for m in ms), lambda x: x < 3.0, lambda x: f"{x:.2f} m/s"),
-    Target("median utilisation where demand > adhesion (>= 0.97)", _median_utilisation, lambda x: x >= 0.97,
-           lambda x: f"{x:.3f}"),
-    Target("velocity error <= 0.016 m/s from the estimator's declared convergence, share of cases (>= 90 %)",
-           _velocity_share, lambda x: x >= 0.90, _percent),
+    Target(
+        "every axle's suppression <= 1.0 s, share of events (>= 99 %)",
+        lambda ms: _share_within(ms, 1.0),
+        lambda x: x >= 0.99,
+        _percent,
+    ),
+    Target(
+        "every axle's suppression <= 1.4 s, share of events (100 %)",
+        lambda ms: _share_within(ms, 1.4),
+        lambda x: x >= 1.0,
+        _percent,
+    ),
+    Target(
+        "max slip velocity (< 3 m/s in every case)",
+        lambda ms: max(m["max_slip_velocity_all_mps"] for m in ms),
+        lambda x: x < 3.0,
+        lambda x: f"{x:.2f} m/s",
+    ),
+    Target(
+        "median utilisation where demand > adhesion (>= 0.97)",
+        _median_utilisation,
+        lambda x: x >= 0.97,
+        lambda x: f"{x:.3f}",
+    ),
+    Target(
+        "velocity error <= 0.016 m/s from the estimator's declared convergence, share of cases (>= 90 %)",
+        _velocity_share,
+        lambda x: x >= 0.90,
+        _percent,
+    ),
 )
 
 
@@ -132,8 +167,11 @@ def row(name: str, records: list[dict[str, Any]]) -> list[str]:
     events = worst_axle_events(metrics)
     slip = np.array([m["max_slip_velocity_all_mps"] for m in metrics])
     used = [m["adhesion_utilisation"] for m in metrics if m["adhesion_utilisation"] is not None]
-    low = [r["metrics"]["adhesion_utilisation"] for r in ok if r["metrics"]["adhesion_utilisation"] is not None
-           and _levels(r) & {"low", "very_low"}]
+    low = [
+        r["metrics"]["adhesion_utilisation"]
+        for r in ok
+        if r["metrics"]["adhesion_utilisation"] is not None and _levels(r) & {"low", "very_low"}
+    ]
     impulse = [m["impulse_share_of_possible"] for m in metrics if m["impulse_share_of_possible"] is not None]
     torsion = np.array([max(m["torsional_amplitude_mps"]["max_mps"].values()) for m in metrics])
     estimates = [e for m in metrics for e in m["estimators"].values()]
@@ -145,27 +183,45 @@ def row(name: str, records: list[dict[str, Any]]) -> list[str]:
     velocity_limit = "velocity_max_abs_error_mps"
     whole = [e.get("velocity_max_abs_error_whole_run_mps") for e in estimates]
     converged = [e.get("declared_convergence_s") for e in estimates]
-    velocity = within(velocity_limit, _velocity_error) + " / " + (
-        f"{sum(v is not None and v <= TWICE_SEED[velocity_limit] for v in whole)}/{len(estimates)}"
-        if all(v is not None for v in whole) and whole else "-")
+    velocity = (
+        within(velocity_limit, _velocity_error)
+        + " / "
+        + (
+            f"{sum(v is not None and v <= TWICE_SEED[velocity_limit] for v in whole)}/{len(estimates)}"
+            if all(v is not None for v in whole) and whole
+            else "-"
+        )
+    )
 
     def q(values, fmt: str, *quantiles: Callable) -> str:
         return " / ".join(format(f(values), fmt) for f in quantiles) if len(values) else "-"
 
-    convergence = (q([c if c is not None else np.inf for c in converged], ".2f", np.median, np.max)
-                   if converged and all("declared_convergence_s" in e for e in estimates) else "-")
+    convergence = (
+        q([c if c is not None else np.inf for c in converged], ".2f", np.median, np.max)
+        if converged and all("declared_convergence_s" in e for e in estimates)
+        else "-"
+    )
 
-    return [name, str(len(records)), str(events.size),
-            q(events, ".2f", np.median, lambda v: np.percentile(v, 90), np.max),
-            _percent(np.mean(events <= 1.0)) if events.size else "-",
-            _percent(np.mean(events <= 1.4)) if events.size else "-",
-            str(sum(not all(e["recovered"].values()) for m in metrics for e in m["excursion_events"])),
-            q(slip, ".2f", np.median, np.max), str(int((slip >= 3.0).sum())),
-            " / ".join(format(float(np.median(v)), ".3f") if v else "-" for v in (used, low))
-            + (f" / {min(used):.3f}" if used else " / -"),
-            q(impulse, ".3f", np.median), q(torsion, ".2f", np.median, np.max),
-            within("slip_ratio_max_abs_error"), velocity, convergence,
-            within("adhesion_force_max_abs_error_outside_transients_N"), str(len(records) - len(ok))]
+    return [
+        name,
+        str(len(records)),
+        str(events.size),
+        q(events, ".2f", np.median, lambda v: np.percentile(v, 90), np.max),
+        _percent(np.mean(events <= 1.0)) if events.size else "-",
+        _percent(np.mean(events <= 1.4)) if events.size else "-",
+        str(sum(not all(e["recovered"].values()) for m in metrics for e in m["excursion_events"])),
+        q(slip, ".2f", np.median, np.max),
+        str(int((slip >= 3.0).sum())),
+        " / ".join(format(float(np.median(v)), ".3f") if v else "-" for v in (used, low))
+        + (f" / {min(used):.3f}" if used else " / -"),
+        q(impulse, ".3f", np.median),
+        q(torsion, ".2f", np.median, np.max),
+        within("slip_ratio_max_abs_error"),
+        velocity,
+        convergence,
+        within("adhesion_force_max_abs_error_outside_transients_N"),
+        str(len(records) - len(ok)),
+    ]
 
 
 def load_groups(results: Path) -> dict[str, list[dict[str, Any]]]:
@@ -177,8 +233,10 @@ def load_groups(results: Path) -> dict[str, list[dict[str, Any]]]:
             groups.setdefault(variant(record), []).append(record)
     stale = sum(r["status"] == "ok" and not has_suppression(r["metrics"]) for rs in groups.values() for r in rs)
     if stale:
-        raise TargetsError(f"{results}: {stale} ok case(s) have no suppression_s (recorded by an older version): "
-                           "rerun the sweep into a new --out")
+        raise TargetsError(
+            f"{results}: {stale} ok case(s) have no suppression_s (recorded by an older version): "
+            "rerun the sweep into a new --out"
+        )
     return groups
 
 

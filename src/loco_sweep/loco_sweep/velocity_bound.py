@@ -6,7 +6,8 @@ The absolute velocity is observable through the radar only (the encoders carry t
 accelerometer and the model give its changes). An ideal estimator starts from the four rolling wheels' mean,
 off by e_0 = v_0 (mean_j 1 / (1 + e_j) - 1) for the case's own wears e_j, believes that start with the prior
 sigma_0 of four wears' mean (the sweep draws each uniform in +-`wear`), and takes the radar's white noise of
-the case's own radar noise sigma_r (the seed's 0.1 m/s x noise_scale), one sample a PCC period: the Bayesian running mean
+the case's own radar noise sigma_r (the seed's 0.1 m/s x noise_scale), one sample a PCC period: the Bayesian running
+mean
 (error (r e_0 + S_n) / (r + n), r = sigma_r^2 / sigma_0^2), until its gain falls to the steady filter's radar
 gain K, then the steady filter e <- (1 - K) e + K noise. No model error, no process noise, the noise known
 exactly: a lower bound on any estimator's error, so an upper bound on the share within the limit. Printed:
@@ -41,11 +42,20 @@ def steady_radar_gain(kind: str) -> float:
     return float(estimator.kalman.K[0, estimator.ROW_RADAR])
 
 
-def within_probabilities(e0: float, sigma_0: float, sigma_r: float, gain: float, periods: int, dt: float,
-                         limit: float, runs: int, rng: np.random.Generator,
-                         starts: Sequence[float] = STARTS_S) -> list[float]:
+def within_probabilities(
+    e0: float,
+    sigma_0: float,
+    sigma_r: float,
+    gain: float,
+    periods: int,
+    dt: float,
+    limit: float,
+    runs: int,
+    rng: np.random.Generator,
+    starts: Sequence[float] = STARTS_S,
+) -> list[float]:
     """P(|error| <= limit from each start time to the end) of the ideal estimator (module docstring)."""
-    r = sigma_r ** 2 / sigma_0 ** 2
+    r = sigma_r**2 / sigma_0**2
     total = np.zeros(runs)
     error = np.full(runs, e0)
     ok = {s: np.ones(runs, bool) for s in starts}
@@ -66,8 +76,14 @@ def within_probabilities(e0: float, sigma_0: float, sigma_r: float, gain: float,
     return [float(ok[s].mean()) for s in starts]
 
 
-def bound(records: Sequence[dict[str, Any]], *, wear: float = 0.01, runs: int = 2000, seed: int = 1,
-          limit: float = TWICE_SEED["velocity_max_abs_error_mps"]) -> list[dict[str, Any]]:
+def bound(
+    records: Sequence[dict[str, Any]],
+    *,
+    wear: float = 0.01,
+    runs: int = 2000,
+    seed: int = 1,
+    limit: float = TWICE_SEED["velocity_max_abs_error_mps"],
+) -> list[dict[str, Any]]:
     """Per ok record: its factors and the ideal estimator's probabilities of staying within `limit` from STARTS_S."""
     from loco_estimator.core import SEED_SENSOR_NOISE
 
@@ -88,8 +104,15 @@ def bound(records: Sequence[dict[str, Any]], *, wear: float = 0.01, runs: int = 
         dt = 1.0 / float(scenario.get("pcc_rate_hz", 1000.0))
         periods = int(round(float(scenario["duration_s"]) / dt))
         p = within_probabilities(e0, sigma_0, sigma_r, gain, periods, dt, limit, runs, rng)
-        out.append({"id": record["id"], "noise_scale": factors.get("noise_scale"), "initial_velocity_mps": v0,
-                    "start_error_mps": e0, "probabilities": dict(zip(STARTS_S, p))})
+        out.append(
+            {
+                "id": record["id"],
+                "noise_scale": factors.get("noise_scale"),
+                "initial_velocity_mps": v0,
+                "start_error_mps": e0,
+                "probabilities": dict(zip(STARTS_S, p)),
+            }
+        )
     return out
 
 
@@ -104,15 +127,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not records:
         parser.error(f"no case of variant {args.variant!r} in {args.results}")
     cases = bound(records, runs=args.runs)
-    print("| case | noise_scale | v0, m/s | start error, m/s | " + " | ".join(f"P from {s:g} s" for s in STARTS_S) + " |")
+    print(
+        "| case | noise_scale | v0, m/s | start error, m/s | " + " | ".join(f"P from {s:g} s" for s in STARTS_S) + " |"
+    )
     print("|" + "---|" * (4 + len(STARTS_S)))
     for c in cases:
-        print(f"| {c['id']} | {c['noise_scale']:.2f} | {c['initial_velocity_mps']:.2f} | {c['start_error_mps']:+.4f} | "
-              + " | ".join(f"{c['probabilities'][s]:.3f}" for s in STARTS_S) + " |")
+        print(
+            f"| {c['id']} | {c['noise_scale']:.2f} | {c['initial_velocity_mps']:.2f} | {c['start_error_mps']:+.4f} | "
+            + " | ".join(f"{c['probabilities'][s]:.3f}" for s in STARTS_S)
+            + " |"
+        )
     for s in STARTS_S:
         expected = sum(c["probabilities"][s] for c in cases)
-        print(f"from {s:g} s: an ideal estimator keeps {expected:.1f} of {len(cases)} cases expected "
-              f"({100.0 * expected / len(cases):.1f} %)")
+        print(
+            f"from {s:g} s: an ideal estimator keeps {expected:.1f} of {len(cases)} cases expected "
+            f"({100.0 * expected / len(cases):.1f} %)"
+        )
     return 0
 
 

@@ -15,5 +15,5 @@ import signal
 def dask_setup(worker) -> None:
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:   # not the process's main thread: leave it
+    except ValueError:  # not the process's main thread: leave it
         pass

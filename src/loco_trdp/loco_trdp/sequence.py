@@ -6,8 +6,18 @@ from dataclasses import dataclass
 from typing import Callable, Generic, Iterable, TypeVar
 
 from loco_trdp.datasets import DATASET_DECODERS
-from loco_trdp.telegram import (DEFAULT_TIMEOUT_NS, MSG_PD, SEQUENCE_MODULUS, CodecError, ComIdError, FcsError,
-                                PdHeader, decode_telegram, encode_telegram)
+from loco_trdp.telegram import (
+    DEFAULT_TIMEOUT_NS,
+    MSG_PD,
+    SEQUENCE_MODULUS,
+    CodecError,
+    ComIdError,
+    FcsError,
+    PdHeader,
+    decode_telegram,
+    encode_telegram,
+)
+
 
 class TelegramSender:
     """Telegrams of one comId with the publisher's sequence counter: start, +1 each, wraps at 2**32."""
@@ -32,15 +42,15 @@ class ReceiverCounters:
     lost counts skipped sequence counters (a late telegram that arrives after its gap was
     counted stays counted in lost and adds to out_of_order)."""
 
-    received: int = 0         # datagrams handed to receive()
-    accepted: int = 0         # datasets returned
-    bad_fcs: int = 0          # header FCS mismatch
-    format_errors: int = 0    # too short, protocolVersion, msgType, lengths, dataset size
-    wrong_com_id: int = 0     # well-formed, another comId
-    duplicates: int = 0       # same sequence counter as the last accepted one
-    out_of_order: int = 0     # sequence counter older than the last accepted one
-    lost: int = 0             # sequence counters skipped between accepted telegrams
-    resyncs: int = 0          # accepted out of sequence: publisher restart (counter 0) or after a timeout
+    received: int = 0  # datagrams handed to receive()
+    accepted: int = 0  # datasets returned
+    bad_fcs: int = 0  # header FCS mismatch
+    format_errors: int = 0  # too short, protocolVersion, msgType, lengths, dataset size
+    wrong_com_id: int = 0  # well-formed, another comId
+    duplicates: int = 0  # same sequence counter as the last accepted one
+    out_of_order: int = 0  # sequence counter older than the last accepted one
+    lost: int = 0  # sequence counters skipped between accepted telegrams
+    resyncs: int = 0  # accepted out of sequence: publisher restart (counter 0) or after a timeout
 
 
 T = TypeVar("T")
@@ -58,8 +68,14 @@ class TelegramReceiver(Generic[T]):
     counter it is accepted once no telegram was accepted for timeout_ns (this needs now_ns).
     """
 
-    def __init__(self, com_id: int, *, decode: Callable[[bytes], T] | None = None,
-                 timeout_ns: int = DEFAULT_TIMEOUT_NS, msg_types: Iterable[int] = (MSG_PD,)) -> None:
+    def __init__(
+        self,
+        com_id: int,
+        *,
+        decode: Callable[[bytes], T] | None = None,
+        timeout_ns: int = DEFAULT_TIMEOUT_NS,
+        msg_types: Iterable[int] = (MSG_PD,),
+    ) -> None:
         if decode is None:
             if com_id not in DATASET_DECODERS:
                 raise ValueError(f"no dataset layout for comId 0x{com_id:08x}: pass decode=")
@@ -96,16 +112,24 @@ class TelegramReceiver(Generic[T]):
             header, dataset = decode_telegram(datagram, com_id=self.com_id, msg_types=self._msg_types)
             value = self._decode(dataset)
         except CodecError as error:
-            key = ("bad_fcs" if isinstance(error, FcsError) else
-                   "wrong_com_id" if isinstance(error, ComIdError) else "format_errors")
+            key = (
+                "bad_fcs"
+                if isinstance(error, FcsError)
+                else "wrong_com_id"
+                if isinstance(error, ComIdError)
+                else "format_errors"
+            )
             self._reject(key, str(error))
             return None
         verdict = self._sequence(header.sequence_counter, now_ns)
         if verdict is not None:
-            assert self.last_header is not None         # _sequence drops only after an accepted telegram
+            assert self.last_header is not None  # _sequence drops only after an accepted telegram
             what = "duplicate of" if verdict == "duplicates" else "older than"
-            self._reject(verdict, f"sequence counter {header.sequence_counter}: {what} the last accepted "
-                                  f"{self.last_header.sequence_counter}")
+            self._reject(
+                verdict,
+                f"sequence counter {header.sequence_counter}: {what} the last accepted "
+                f"{self.last_header.sequence_counter}",
+            )
             return None
         self._counts["accepted"] += 1
         self.last_header = header
@@ -131,8 +155,11 @@ class TelegramReceiver(Generic[T]):
         if 0 < d < _HALF:
             self._counts["lost"] += d - 1
             return None
-        if now_ns is not None and self._last_accepted_ns is not None \
-                and now_ns - self._last_accepted_ns > self.timeout_ns:
+        if (
+            now_ns is not None
+            and self._last_accepted_ns is not None
+            and now_ns - self._last_accepted_ns > self.timeout_ns
+        ):
             self._counts["resyncs"] += 1
             return None
         return "duplicates" if d == 0 else "out_of_order"

@@ -18,19 +18,19 @@ from typing import Iterable
 # ------------------------------------------------------------------ header
 PD_UDP_PORT = 17224
 PROTOCOL_VERSION = 0x0100
-PROTOCOL_VERSION_MAJOR_MASK = 0xFF00     # as TCNopen: only the major byte must match
-MSG_PD = 0x5064                          # 'Pd' process data
-MSG_PR = 0x5072                          # 'Pr' pull request
-MSG_PP = 0x5070                          # 'Pp' pull reply
-MSG_PE = 0x5065                          # 'Pe' error
+PROTOCOL_VERSION_MAJOR_MASK = 0xFF00  # as TCNopen: only the major byte must match
+MSG_PD = 0x5064  # 'Pd' process data
+MSG_PR = 0x5072  # 'Pr' pull request
+MSG_PP = 0x5070  # 'Pp' pull reply
+MSG_PE = 0x5065  # 'Pe' error
 MSG_TYPES = (MSG_PD, MSG_PR, MSG_PP, MSG_PE)
 HEADER_SIZE = 40
-MAX_DATASET_LENGTH = 1432                # 1500-byte Ethernet MTU - 20 IP - 8 UDP - 40 header
+MAX_DATASET_LENGTH = 1432  # 1500-byte Ethernet MTU - 20 IP - 8 UDP - 40 header
 SEQUENCE_MODULUS = 1 << 32
-DEFAULT_TIMEOUT_NS = 100_000_000         # TRDP's default PD subscriber timeout, 100 ms
+DEFAULT_TIMEOUT_NS = 100_000_000  # TRDP's default PD subscriber timeout, 100 ms
 
-_HEADER = struct.Struct(">IHHIIIIIII")   # bytes 0-35, covered by the FCS
-_FCS = struct.Struct("<I")               # bytes 36-39
+_HEADER = struct.Struct(">IHHIIIIIII")  # bytes 0-35, covered by the FCS
+_FCS = struct.Struct("<I")  # bytes 36-39
 
 
 class CodecError(ValueError):
@@ -76,25 +76,44 @@ def header_fcs(header_bytes: bytes) -> int:
     return zlib.crc32(header_bytes[:36])
 
 
-def encode_telegram(dataset: bytes, *, sequence_counter: int, com_id: int, msg_type: int = MSG_PD,
-                    etb_topo_cnt: int = 0, op_trn_topo_cnt: int = 0, reply_com_id: int = 0,
-                    reply_ip_address: int = 0) -> bytes:
+def encode_telegram(
+    dataset: bytes,
+    *,
+    sequence_counter: int,
+    com_id: int,
+    msg_type: int = MSG_PD,
+    etb_topo_cnt: int = 0,
+    op_trn_topo_cnt: int = 0,
+    reply_com_id: int = 0,
+    reply_ip_address: int = 0,
+) -> bytes:
     """One PD datagram: header (datasetLength = len(dataset)), dataset, zero padding."""
     if len(dataset) > MAX_DATASET_LENGTH:
         raise CodecError(f"dataset of {len(dataset)} bytes exceeds {MAX_DATASET_LENGTH}")
     if msg_type not in MSG_TYPES:
         raise CodecError(f"unknown msgType 0x{msg_type:04x}")
     try:
-        head = _HEADER.pack(sequence_counter, PROTOCOL_VERSION, msg_type, com_id, etb_topo_cnt,
-                            op_trn_topo_cnt, len(dataset), 0, reply_com_id, reply_ip_address)
+        head = _HEADER.pack(
+            sequence_counter,
+            PROTOCOL_VERSION,
+            msg_type,
+            com_id,
+            etb_topo_cnt,
+            op_trn_topo_cnt,
+            len(dataset),
+            0,
+            reply_com_id,
+            reply_ip_address,
+        )
     except struct.error as error:
         raise CodecError(f"header field out of range: {error}") from None
     padding = bytes(padded_length(len(dataset)) - len(dataset))
     return head + _FCS.pack(zlib.crc32(head)) + bytes(dataset) + padding
 
 
-def decode_telegram(datagram: bytes, *, com_id: int | None = None,
-                    msg_types: Iterable[int] = (MSG_PD,)) -> tuple[PdHeader, bytes]:
+def decode_telegram(
+    datagram: bytes, *, com_id: int | None = None, msg_types: Iterable[int] = (MSG_PD,)
+) -> tuple[PdHeader, bytes]:
     """(header, dataset without padding) of one PD datagram, or a CodecError.
 
     The datagram must be exactly 40 + padded datasetLength bytes: trailing bytes are a
@@ -117,9 +136,9 @@ def decode_telegram(datagram: bytes, *, com_id: int | None = None,
         raise FormatError(f"datasetLength {header.dataset_length} exceeds {MAX_DATASET_LENGTH}")
     expected = HEADER_SIZE + padded_length(header.dataset_length)
     if len(datagram) != expected:
-        raise FormatError(f"datagram of {len(datagram)} bytes, datasetLength {header.dataset_length} "
-                          f"needs exactly {expected}")
+        raise FormatError(
+            f"datagram of {len(datagram)} bytes, datasetLength {header.dataset_length} needs exactly {expected}"
+        )
     if com_id is not None and header.com_id != com_id:
         raise ComIdError(f"comId 0x{header.com_id:08x}, expected 0x{com_id:08x}")
-    return header, datagram[HEADER_SIZE:HEADER_SIZE + header.dataset_length]
-
+    return header, datagram[HEADER_SIZE : HEADER_SIZE + header.dataset_length]

@@ -46,7 +46,7 @@ class Endpoint:
     @classmethod
     def parse(cls, text: str, what: str) -> "Endpoint":
         """`udp://HOST:PORT` or `HOST:PORT` (port defaults to TRDP's PD port 17224 when left out)."""
-        rest = text[len("udp://"):] if text.startswith("udp://") else text
+        rest = text[len("udp://") :] if text.startswith("udp://") else text
         if "://" in rest or not rest:
             raise LinkError(f"{what}: {text!r} is not udp://HOST:PORT")
         host, _, port = rest.partition(":")
@@ -62,7 +62,7 @@ def route_address(remote: Endpoint) -> str:
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         probe.connect((remote.host, remote.port))
-        host: str = probe.getsockname()[0]      # AF_INET: (host, port)
+        host: str = probe.getsockname()[0]  # AF_INET: (host, port)
         return host
     except OSError as error:
         raise LinkError(f"no route to the PCC udp://{remote}: {error.strerror or error}") from None

@@ -18,13 +18,18 @@ HELP = "bag tools: reindex (rebuild a bag whose recorder died), info (what a bag
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     actions = parser.add_subparsers(dest="bag_action", metavar="ACTION", required=True)
     reindex = actions.add_parser(
-        "reindex", help="rebuild metadata.yaml and a complete MCAP of a bag whose writer died",
+        "reindex",
+        help="rebuild metadata.yaml and a complete MCAP of a bag whose writer died",
         description="Rebuild a bag whose writer died (no metadata.yaml, an MCAP without its footer) from "
-                    "every whole chunk of its MCAP; the original is kept as <name>.mcap.orig.")
+        "every whole chunk of its MCAP; the original is kept as <name>.mcap.orig.",
+    )
     reindex.add_argument("bag", type=Path, help="bag directory (e.g. out/run/bag)")
-    info = actions.add_parser("info", help="topics, types, counts, QoS and time span of a bag",
-                              description="What a bag holds, as `ros2 bag info` prints it; for a bag whose "
-                                          "writer died, what `loco bag reindex` would recover.")
+    info = actions.add_parser(
+        "info",
+        help="topics, types, counts, QoS and time span of a bag",
+        description="What a bag holds, as `ros2 bag info` prints it; for a bag whose "
+        "writer died, what `loco bag reindex` would recover.",
+    )
     info.add_argument("bag", type=Path, help="bag directory (e.g. out/run/bag)")
 
 
@@ -66,19 +71,23 @@ def _indexed_info(bag: Path) -> list[str]:
         start = meta["starting_time"]["nanoseconds_since_epoch"]
         duration = meta["duration"]["nanoseconds"]
         size = sum(p.stat().st_size for p in bag.iterdir() if p.is_file())
-        lines = [f"Bag:         {bag}",
-                 f"Files:       {', '.join(meta['relative_file_paths'])}",
-                 f"Bag size:    {_size(size)} (all files)",
-                 f"Storage id:  {meta['storage_identifier']}",
-                 f"ROS distro:  {meta.get('ros_distro')}",
-                 f"Duration:    {duration * 1e-9:.9f} s",
-                 f"Start:       {_when(start)}",
-                 f"End:         {_when(start + duration)}",
-                 f"Messages:    {reader.message_count}",
-                 f"Topics:      {len(reader.connections)} (streams with their mean rate over the bag's duration)"]
-        lines += [_topic_line(c.topic, c.msgtype, c.msgcount, c.ext.serialization_format,
-                              c.ext.offered_qos_profiles) + _rate(c.topic, c.msgcount, duration)
-                  for c in reader.connections]
+        lines = [
+            f"Bag:         {bag}",
+            f"Files:       {', '.join(meta['relative_file_paths'])}",
+            f"Bag size:    {_size(size)} (all files)",
+            f"Storage id:  {meta['storage_identifier']}",
+            f"ROS distro:  {meta.get('ros_distro')}",
+            f"Duration:    {duration * 1e-9:.9f} s",
+            f"Start:       {_when(start)}",
+            f"End:         {_when(start + duration)}",
+            f"Messages:    {reader.message_count}",
+            f"Topics:      {len(reader.connections)} (streams with their mean rate over the bag's duration)",
+        ]
+        lines += [
+            _topic_line(c.topic, c.msgtype, c.msgcount, c.ext.serialization_format, c.ext.offered_qos_profiles)
+            + _rate(c.topic, c.msgcount, duration)
+            for c in reader.connections
+        ]
     return lines
 
 
@@ -110,18 +119,25 @@ def _unindexed_info(bag: Path) -> list[str]:
 
     scan = scan_mcap(mcap_file(bag), lambda topic: topics.setdefault(topic.channel_id, [topic, 0]), on_message)
     torn = f"; {scan.torn_bytes} bytes of a torn tail" if scan.torn_bytes else ""
-    lines = [f"Bag:         {bag}",
-             f"Not indexed: no metadata.yaml or MCAP summary (its writer died); `loco bag reindex {bag}` "
-             f"recovers {scan.messages} messages from {scan.chunks} chunks{torn}",
-             f"File:        {scan.path.name}, {_size(scan.size)}",
-             "Topics (recoverable):"]
+    lines = [
+        f"Bag:         {bag}",
+        f"Not indexed: no metadata.yaml or MCAP summary (its writer died); `loco bag reindex {bag}` "
+        f"recovers {scan.messages} messages from {scan.chunks} chunks{torn}",
+        f"File:        {scan.path.name}, {_size(scan.size)}",
+        "Topics (recoverable):",
+    ]
     lines += [_topic_line(t.topic, t.msgtype, n, t.serialization_format, t.offered_qos) for t, n in topics.values()]
     return lines
 
 
 def _topic_line(topic: str, msgtype: str, count: int, serialization: str, qos) -> str:
-    profiles = "; ".join(f"{q.reliability.name.lower()}, {q.durability.name.lower()}, "
-                         f"{q.history.name.lower()} {q.depth}" for q in qos) or "none offered"
+    profiles = (
+        "; ".join(
+            f"{q.reliability.name.lower()}, {q.durability.name.lower()}, {q.history.name.lower()} {q.depth}"
+            for q in qos
+        )
+        or "none offered"
+    )
     return f"  {topic} | {msgtype} | {count} messages | {serialization} | QoS: {profiles}"
 
 

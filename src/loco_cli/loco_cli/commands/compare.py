@@ -8,12 +8,16 @@ from pathlib import Path
 from loco_cli.commands.paths import output_directory
 
 NAME = "compare"
-HELP = "run every controller (none, rule_based, pi_constant, pi_single_curve, seed, robust) on one scenario; table in DIR"
+HELP = (
+    "run every controller (none, rule_based, pi_constant, pi_single_curve, seed, robust) on one scenario; table in DIR"
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", type=Path, help="scenario file, e.g. config/scenarios/sec5_6.yaml")
-    parser.add_argument("--out", type=output_directory, required=True, help="output directory: one run per controller + table")
+    parser.add_argument(
+        "--out", type=output_directory, required=True, help="output directory: one run per controller + table"
+    )
     parser.add_argument("--plots", action="store_true", help="also write each run's plots")
 
 

@@ -21,19 +21,12 @@ _PACKAGES = (
     ("rosbags", "rosbags", "rosbags"),
 )
 
-_ENV_VARS = (
-    "RMW_IMPLEMENTATION",
-    "ROS_DOMAIN_ID",
-    "ROS_AUTOMATIC_DISCOVERY_RANGE",
-    "AMENT_PREFIX_PATH",
-)
+_ENV_VARS = ("RMW_IMPLEMENTATION", "ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "AMENT_PREFIX_PATH")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--no-import",
-        action="store_true",
-        help="only read installed versions, do not import the packages",
+        "--no-import", action="store_true", help="only read installed versions, do not import the packages"
     )
 
 

@@ -15,9 +15,15 @@ HELP = "run a scenario in one process (sim + estimator + controller) and write D
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", type=Path, help="scenario file, e.g. config/scenarios/sec3_8.yaml")
-    parser.add_argument("--out", type=output_directory, required=True, help="output directory (must not hold a bag already)")
-    parser.add_argument("--plots", action=argparse.BooleanOptionalAction, default=False,
-                        help="also draw the PNG plots (default: not; `loco report DIR/bag --out DIR` draws them later)")
+    parser.add_argument(
+        "--out", type=output_directory, required=True, help="output directory (must not hold a bag already)"
+    )
+    parser.add_argument(
+        "--plots",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="also draw the PNG plots (default: not; `loco report DIR/bag --out DIR` draws them later)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -28,7 +34,9 @@ def run(args: argparse.Namespace) -> int:
     bag = run_offline(args.scenario, args.out)
     result = report(bag, args.out, plots=args.plots, source="loco offline")
     metrics = result.metrics
-    print(result.summary.table(), file=sys.stderr)        # stdout keeps the one-line result scripts read
-    print(f"{metrics['scenario']}: {metrics['duration_s']:.1f} s simulated in {time.perf_counter() - started:.1f} s; "
-          f"wrote {args.out / 'bag'}, {args.out / 'metrics.json'}, {result.path}")
+    print(result.summary.table(), file=sys.stderr)  # stdout keeps the one-line result scripts read
+    print(
+        f"{metrics['scenario']}: {metrics['duration_s']:.1f} s simulated in {time.perf_counter() - started:.1f} s; "
+        f"wrote {args.out / 'bag'}, {args.out / 'metrics.json'}, {result.path}"
+    )
     return 0

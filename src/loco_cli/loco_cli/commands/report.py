@@ -18,9 +18,15 @@ HELP = "compute metrics.json and the plots from a recorded bag"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", type=Path, help="bag directory (e.g. out/sec5_6/bag)")
-    parser.add_argument("--out", type=output_directory, required=True, help="directory for metrics.json and the PNG plots")
-    parser.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
-                        help="draw the PNG plots (default; --no-plots: metrics.json and report.md only)")
+    parser.add_argument(
+        "--out", type=output_directory, required=True, help="directory for metrics.json and the PNG plots"
+    )
+    parser.add_argument(
+        "--plots",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="draw the PNG plots (default; --no-plots: metrics.json and report.md only)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,7 +37,9 @@ def run(args: argparse.Namespace) -> int:
     if reindexed is not None:
         print(f"{reindexed.line()} (its writer died before closing it)")
     result = report(args.bag, args.out, plots=args.plots, source=f"loco report {args.bag}")
-    print(result.summary.table(), file=sys.stderr)        # stdout keeps the one-line result scripts read
-    print(f"{result.metrics['scenario']}: {result.metrics['periods']} periods; wrote {args.out / 'metrics.json'}, "
-          f"{result.path}")
+    print(result.summary.table(), file=sys.stderr)  # stdout keeps the one-line result scripts read
+    print(
+        f"{result.metrics['scenario']}: {result.metrics['periods']} periods; wrote {args.out / 'metrics.json'}, "
+        f"{result.path}"
+    )
     return 0

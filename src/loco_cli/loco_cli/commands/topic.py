@@ -33,28 +33,47 @@ def _graph_arguments(parser: argparse.ArgumentParser) -> None:
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--run", type=Path, metavar="DIR", help="the --out directory of a running `loco run`")
     where.add_argument("--domain", type=int, metavar="N", help="a ROS domain id (default: $ROS_DOMAIN_ID)")
-    parser.add_argument("--timeout", type=float, default=10.0, metavar="S",
-                        help="give up when no publisher or message has come within S seconds (default 10)")
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="give up when no publisher or message has come within S seconds (default 10)",
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     actions = parser.add_subparsers(dest="topic_action", metavar="ACTION", required=True)
-    listing = actions.add_parser("list", help="the topics on the graph's domain, with types and publishers",
-                                 description="The topics on the graph's domain, once its run has begun (at most "
-                                             "--timeout), with their types, publishers and subscribers.")
+    listing = actions.add_parser(
+        "list",
+        help="the topics on the graph's domain, with types and publishers",
+        description="The topics on the graph's domain, once its run has begun (at most "
+        "--timeout), with their types, publishers and subscribers.",
+    )
     _graph_arguments(listing)
-    echo = actions.add_parser("echo", help="print a topic's messages (YAML-like, `---` between them)",
-                              description="Print a topic's messages as `ros2 topic echo` does.")
+    echo = actions.add_parser(
+        "echo",
+        help="print a topic's messages (YAML-like, `---` between them)",
+        description="Print a topic's messages as `ros2 topic echo` does.",
+    )
     echo.add_argument("topic", help="e.g. estimate, /torque_command, sim/status")
     count = echo.add_mutually_exclusive_group()
     count.add_argument("--once", action="store_true", help="print one message and exit")
     count.add_argument("-n", type=positive_count, metavar="N", help="print N messages and exit")
     _graph_arguments(echo)
-    hz = actions.add_parser("hz", help="a topic's rate: average, min/max period, std dev, over a window",
-                            description="The rate a topic arrives at, as `ros2 topic hz` prints it (once a second).")
+    hz = actions.add_parser(
+        "hz",
+        help="a topic's rate: average, min/max period, std dev, over a window",
+        description="The rate a topic arrives at, as `ros2 topic hz` prints it (once a second).",
+    )
     hz.add_argument("topic", help="e.g. motor_feedback")
-    hz.add_argument("--window", type=positive_count, default=10_000, metavar="N",
-                    help="messages the statistics are taken over (default 10000)")
+    hz.add_argument(
+        "--window",
+        type=positive_count,
+        default=10_000,
+        metavar="N",
+        help="messages the statistics are taken over (default 10000)",
+    )
     hz.add_argument("-n", type=positive_count, metavar="N", help="print N reports and exit (default: until Ctrl-C)")
     _graph_arguments(hz)
 
@@ -83,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     with LiveGraph(domain, "loco_topic") as live:
         try:
             action(live, args)
-        except KeyboardInterrupt:          # the usual way to end an echo or hz
+        except KeyboardInterrupt:  # the usual way to end an echo or hz
             pass
     return 0
 
@@ -107,9 +126,12 @@ def _list(live, args: argparse.Namespace) -> None:
 
 def _settled_topics(live) -> dict[str, tuple[list[str], int, int]]:
     """{topic: (types, publishers, subscribers)} once it stopped changing (SETTLE_S), or at DISCOVERY_LIMIT_S."""
+
     def snapshot():
-        return {name: (types, live.node.count_publishers(name), live.node.count_subscribers(name))
-                for name, types in _graph_topics(live).items()}
+        return {
+            name: (types, live.node.count_publishers(name), live.node.count_subscribers(name))
+            for name, types in _graph_topics(live).items()
+        }
 
     now = time.monotonic()
     give_up, last, since = now + DISCOVERY_LIMIT_S, snapshot(), now
@@ -123,8 +145,7 @@ def _settled_topics(live) -> dict[str, tuple[list[str], int, int]]:
 
 def _graph_topics(live) -> dict[str, list[str]]:
     """The domain's topics less ROS's own (rosout, parameter events)."""
-    return {name: types for name, types in live.topic_types().items()
-            if name not in ("/rosout", "/parameter_events")}
+    return {name: types for name, types in live.topic_types().items() if name not in ("/rosout", "/parameter_events")}
 
 
 def _resolve(live, topic: str, timeout_s: float, run_dir: Path | None) -> tuple[str, str]:
@@ -147,8 +168,10 @@ def _resolve(live, topic: str, timeout_s: float, run_dir: Path | None) -> tuple[
     if known is None and not types:
         others = ", ".join(sorted(_graph_topics(live))) or "none"
         raise LiveError(f"unknown topic {topic} on {where} (topics there: {others})")
-    raise LiveError(f"no publisher of {name} on {where} within {timeout_s:g} s (is the graph running? "
-                    f"`loco topic list --domain {live.domain_id}`)")
+    raise LiveError(
+        f"no publisher of {name} on {where} within {timeout_s:g} s (is the graph running? "
+        f"`loco topic list --domain {live.domain_id}`)"
+    )
 
 
 def _check_run(run_dir: Path | None) -> None:
@@ -201,7 +224,7 @@ def _echo(live, args: argparse.Namespace) -> None:
     watch, printed = _Watch(name, args), 0
     while wanted is None or printed < wanted:
         live.spin_for(0.05)
-        for data in received[:None if wanted is None else wanted - printed]:
+        for data in received[: None if wanted is None else wanted - printed]:
             print(yaml_text(decode(data, type_name)) + "\n---", flush=True)
             printed += 1
         watch(bool(received))
@@ -229,8 +252,8 @@ def _hz(live, args: argparse.Namespace) -> None:
         if time.monotonic() - last_report < 1.0:
             continue
         last_report = time.monotonic()
-        del stamps[:-args.window - 1]
-        if len(stamps) < 2:                 # as `ros2 topic hz`: nothing until there is a rate
+        del stamps[: -args.window - 1]
+        if len(stamps) < 2:  # as `ros2 topic hz`: nothing until there is a rate
             continue
         if stamps[-1] == counted:
             print("no new messages", flush=True)
@@ -247,8 +270,10 @@ def hz_text(periods_s) -> str:
     periods = np.asarray(periods_s, dtype=float)
     mean = float(periods.mean())
     rate = 1.0 / mean if mean > 0 else math.inf
-    return (f"average rate: {rate:.3f} Hz\n\tmin: {periods.min():.6f} s max: {periods.max():.6f} s "
-            f"std dev: {periods.std():.6f} s window: {periods.size + 1}")
+    return (
+        f"average rate: {rate:.3f} Hz\n\tmin: {periods.min():.6f} s max: {periods.max():.6f} s "
+        f"std dev: {periods.std():.6f} s window: {periods.size + 1}"
+    )
 
 
 def yaml_text(msg) -> str:
@@ -289,7 +314,7 @@ def _scalar(value) -> str:
         except yaml.YAMLError:
             plain = False
         return value if plain and value else "'" + value.replace("'", "''") + "'"
-    if isinstance(value, bytes):            # `byte` fields (a DiagnosticStatus level)
+    if isinstance(value, bytes):  # `byte` fields (a DiagnosticStatus level)
         return str(value[0]) if len(value) == 1 else "[" + ", ".join(str(b) for b in value) + "]"
     if isinstance(value, bool):
         return "true" if value else "false"
