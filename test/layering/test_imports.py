@@ -248,3 +248,15 @@ def test_the_upper_packages_import_only_downwards(layer):
     above = {package for upper in LAYERS[: layer + 1] for package in upper}
     uses = {package: package_graph()[package] & above for package in LAYERS[layer]}
     assert uses == {package: set() for package in LAYERS[layer]}
+
+
+def test_every_node_is_at_most_200_lines():
+    """A node only converts messages, parameters and timers to calls of its core."""
+    lengths = {str(path.relative_to(SRC)): len(path.read_text().splitlines()) for path in SRC.glob("*/*/node.py")}
+    assert len(lengths) == 4 and max(lengths.values()) <= 200, lengths
+
+
+def test_the_command_package_is_only_the_command():
+    """loco_cli is the `loco` command; analysis, sweeps, benchmarks and the launcher are packages of their own."""
+    lines = sum(len(path.read_text().splitlines()) for path in (SRC / "loco_cli" / "loco_cli").rglob("*.py"))
+    assert lines <= 2500, lines
