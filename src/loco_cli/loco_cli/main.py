@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import sys
 from collections.abc import Sequence
@@ -73,6 +74,9 @@ def main(argv: Sequence[str] | None = None, *, commands: Sequence[ModuleType] | 
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        if argv is None:  # the process ends with the command: spare its exit a cyclic collection of the whole
+            gc.freeze()  # heap (numba's and matplotlib's objects: about 0.5 s; docs/benchmarks.md)
 
 
 if __name__ == "__main__":
