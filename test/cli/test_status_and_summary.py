@@ -248,7 +248,7 @@ def test_report_md_without_plots_holds_the_table_and_says_how_to_draw_them(offli
     result, out = offline_metrics["sec4_8"]
     text = (out / "report.md").read_text()
     assert text.startswith(f"# {result.summary.title}\n") and result.summary.markdown() in text
-    assert f"Not drawn (a run draws them with `--plots`): `loco report {out / 'bag'} --out DIR`" in text
+    assert f"Not drawn (drawn on request): `loco report {out / 'bag'} --out DIR --plots` draws them." in text
     assert not list(out.glob("*.png"))
 
 
@@ -258,7 +258,7 @@ def test_report_md_links_every_plot_inline(offline_metrics, tmp_path):
     from loco_cli.main import main
 
     out = tmp_path / "report"
-    assert main(["report", str(offline_metrics["sec5_6"][1] / "bag"), "--out", str(out)]) == 0
+    assert main(["report", str(offline_metrics["sec5_6"][1] / "bag"), "--out", str(out), "--plots"]) == 0
     text = (out / "report.md").read_text()
     assert text.startswith("# sec5_6: 0.5 s, 500 periods, controller seed; against the seed's Section 5.6")
     assert "| figure | ours | seed | check |" in text

@@ -72,7 +72,7 @@ def report_markdown(
         lines += [f"Run: {source}.", ""]
     lines += [f"Bag: `{bag}`; metrics: [metrics.json](metrics.json).", "", summary.markdown(), "", "## Plots", ""]
     if not plots:
-        lines.append(f"Not drawn (a run draws them with `--plots`): `loco report {bag} --out DIR` draws them.")
+        lines.append(f"Not drawn (drawn on request): `loco report {bag} --out DIR --plots` draws them.")
     for figure in figures:
         name = _relative(Path(figure), out)
         lines += [f"![{Path(figure).stem}]({name})", ""]

@@ -91,7 +91,7 @@ def _timed(command: list[str], scratch: Path) -> dict:
 
 
 def end_to_end(scenario_text: str, loop_wall_s: float) -> dict:
-    """`loco offline` (no plots, its default) and with `--plots`, and `loco report` with and without plots on its
+    """`loco offline` and `loco report` as a user runs them (no plots, their default) and with `--plots`, on its
     bag, against the loop."""
     with tempfile.TemporaryDirectory(prefix="loco-bench-control-") as tmp:
         tmp = Path(tmp)
@@ -103,7 +103,7 @@ def end_to_end(scenario_text: str, loop_wall_s: float) -> dict:
             "offline": _timed(LOCO + ["offline", str(scenario), "--out", str(tmp / "np")], tmp),
             "offline_plots": _timed(LOCO + ["offline", str(scenario), "--out", str(tmp / "plots"), "--plots"], tmp),
             "report": _timed(LOCO + ["report", bag, "--out", str(tmp / "report")], tmp),
-            "report_no_plots": _timed(LOCO + ["report", bag, "--out", str(tmp / "report_np"), "--no-plots"], tmp),
+            "report_plots": _timed(LOCO + ["report", bag, "--out", str(tmp / "report_plots"), "--plots"], tmp),
         }
         bag_bytes = sum(f.stat().st_size for f in (tmp / "plots" / "bag").iterdir())
     for figures in runs.values():

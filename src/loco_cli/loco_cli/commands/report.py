@@ -13,7 +13,7 @@ from pathlib import Path
 from loco_cli.commands.paths import output_directory
 
 NAME = "report"
-HELP = "compute metrics.json and the plots from a recorded bag"
+HELP = "compute metrics.json, report.md and (with --plots) the plots from a recorded bag"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,8 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--plots",
         action=argparse.BooleanOptionalAction,
-        default=True,
-        help="draw the PNG plots (default; --no-plots: metrics.json and report.md only)",
+        default=False,
+        help="also draw the PNG plots (default: not, as `loco offline` and `loco run`: metrics.json and report.md)",
     )
 
 

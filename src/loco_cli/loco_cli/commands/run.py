@@ -50,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--plots",
         action=argparse.BooleanOptionalAction,
         default=False,
-        help="also draw the PNG plots (default: not; `loco report DIR/bag --out DIR` draws them later)",
+        help="also draw the PNG plots (default: not; `loco report DIR/bag --out DIR --plots` draws them later)",
     )
 
 
