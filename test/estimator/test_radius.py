@@ -10,16 +10,10 @@ from loco_core.params import CONFIG_DIR, load_parameters
 from loco_core.polach import curves
 from loco_core.scenario import scenario_from_mapping
 from loco_core.signals import STATUS_NOT_CONVERGED, Measurements
-from loco_estimator.core import EstimatorConfig
+from loco_estimator.core import EstimatorConfig, radius_estimator
 from loco_estimator.factory import estimator_parameters
 from loco_estimator.metrics import SEED
-from loco_estimator.radius import (
-    CreepModel,
-    WheelRadiusEstimator,
-    calibration_adhesion_limit,
-    creep_cap_at,
-    creep_interval,
-)
+from loco_estimator.radius import CreepModel, calibration_adhesion_limit, creep_cap_at, creep_interval
 from loco_estimator.simplified import SimplifiedEstimator, static_normal_forces
 
 DT = 1e-3
@@ -87,24 +81,10 @@ def test_under_traction_only_wet_and_dry_loads_calibrate(params):
 
 
 def _radius(initial=(1.0,) * 4, **overrides):
+    """The calibration as the estimator builds it (loco_estimator.core.radius_estimator), from `initial` factors."""
     params = load_parameters()
-    config = dataclasses.replace(EstimatorConfig(dt=DT), **overrides)
-    model, _ = _creep(params)
-    return WheelRadiusEstimator(
-        initial,
-        DT,
-        model,
-        time_constant_s=config.radius_time_constant_s,
-        min_speed_mps=config.radius_min_speed_mps,
-        max_creep=config.radius_max_creep,
-        bound=config.radius_factor_bound,
-        rate_limit_per_s=config.radius_rate_limit_per_s,
-        sample_period_s=config.radius_sample_period_s,
-        slip_acceleration_mps2=config.radius_slip_acceleration_mps2,
-        slip_hold_s=config.radius_slip_hold_s,
-        mu_margin=SEED.mu_error_simplified,
-        velocity_margin_mps=0.04,
-    )
+    config = dataclasses.replace(EstimatorConfig(dt=DT), wheel_radius_factors=tuple(initial), **overrides)
+    return radius_estimator(params, config, static_normal_forces(params))
 
 
 def _feed(est, seconds, v, wheel, mu=np.zeros(4), accel=0.0, status=0, normal=np.full(4, 240e3), dv=0.0):

@@ -55,12 +55,29 @@ def build_parser(commands: Sequence[ModuleType]) -> argparse.ArgumentParser:
     return parser
 
 
+RUNTIME_GUARD = "LOCO_RUNTIME_ENV"
+"""Set in a re-executed `loco`, so that a broken environment cannot make it re-execute forever."""
+
+
+def _ensure_runtime() -> None:
+    """Re-execute this `loco` with the run-time environment (loco_launch.runtime) when the caller's shell lacks it."""
+    import os
+
+    from loco_launch.runtime import INSTALL, runtime_environment
+
+    env = runtime_environment(os.environ)
+    if env == dict(os.environ) or os.environ.get(RUNTIME_GUARD):
+        return
+    if not (INSTALL / "lib").is_dir():
+        return  # loco_msgs not built: the commands that need it say so themselves
+    env[RUNTIME_GUARD] = "1"
+    os.execve(sys.executable, [sys.executable, "-m", "loco_cli.main", *sys.argv[1:]], env)
+
+
 def main(argv: Sequence[str] | None = None, *, commands: Sequence[ModuleType] | None = None) -> int:
     """Parse ``argv`` (default: ``sys.argv[1:]``), run the subcommand, return its exit code."""
     if argv is None:
-        from loco_launch import runtime
-
-        runtime.ensure()  # the ROS run-time environment, however `loco` was started
+        _ensure_runtime()  # the ROS run-time environment, however `loco` was started
     if commands is None:
         commands = load_commands()
     parser = build_parser(commands)

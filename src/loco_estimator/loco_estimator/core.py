@@ -439,7 +439,7 @@ class SteadyStateEstimator:
         self._r_over_R = params.geometry.r / params.traction.R
         self._rolling_torque = ROLLING_TORQUE_FRACTION * max_motor_torque(params.traction, params.geometry)
         self.gate = self._build_gate(max_force_step, max_body_pitch) if config.innovation_gate else None
-        self.radius = _radius_estimator(params, config, static_normal_forces)
+        self.radius = radius_estimator(params, config, static_normal_forces)
         self._learn_radius = config.wheel_radius_estimation
         self._radar_gain = float(self.kalman.K[0, self.ROW_RADAR])
         self._warm = np.zeros(3)  # velocity warm start: [variance, last radar stamp used, active]
@@ -753,7 +753,7 @@ def velocity_warm_start_gain(variance: float, sensor_variance: float) -> tuple[f
     return gain, variance * (1.0 - gain)
 
 
-def _radius_estimator(
+def radius_estimator(
     params: LocoParameters, config: EstimatorConfig, static_normal_forces: np.ndarray
 ) -> WheelRadiusEstimator:
     """The wheel-radius calibration of config (loco_estimator.radius); its mu margin is the seed's mu accuracy."""

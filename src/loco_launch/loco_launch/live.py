@@ -132,7 +132,7 @@ def reader_qos(topic: str, depth: int):
 class LiveGraph:
     """An rclpy node on `domain_id`; use as a context manager."""
 
-    def __init__(self, domain_id: int, name: str = "loco_cli"):
+    def __init__(self, domain_id: int, name: str = "loco_topic"):
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor

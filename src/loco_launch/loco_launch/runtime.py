@@ -1,8 +1,7 @@
 """The project's run-time environment, written once: what the ROS libraries and loco_msgs need.
 
-`loco` sets it up for itself and its children however it is started (`./scripts/loco`,
-`.venv/bin/loco`, or `loco` in an activated venv): `ensure()` re-executes the command with
-it when it is missing, because the dynamic loader reads LD_LIBRARY_PATH only at process start.
+The launcher gives it to the graph's processes; `loco` re-executes itself with it when it is
+missing (loco_cli.main), because the dynamic loader reads LD_LIBRARY_PATH only at process start.
 scripts/setup writes the same environment as `.venv/bin/activate-loco` (`python -m
 loco_launch.runtime`) for shells that run the nodes by hand.
 """
@@ -14,10 +13,10 @@ import sys
 from pathlib import Path
 from typing import Mapping
 
+from loco_core.params import CONFIG_DIR
+
 ROOT = Path(__file__).resolve().parents[3]
 INSTALL = ROOT / "install"
-GUARD = "LOCO_RUNTIME_ENV"
-"""Set in a re-executed `loco`, so that a broken environment cannot make it re-execute forever."""
 
 
 def _entries(venv: Path) -> tuple[list[tuple[str, str]], dict[str, str]]:
@@ -41,7 +40,7 @@ def _entries(venv: Path) -> tuple[list[tuple[str, str]], dict[str, str]]:
         "VIRTUAL_ENV": str(venv),
         "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-        "FASTRTPS_DEFAULT_PROFILES_FILE": str(ROOT / "config" / "fastdds.xml"),
+        "FASTRTPS_DEFAULT_PROFILES_FILE": str(CONFIG_DIR / "fastdds.xml"),
         **{name: "1" for name in BLAS_THREAD_VARIABLES},
     }
     return prepend, values
@@ -63,17 +62,6 @@ def runtime_environment(base: Mapping[str, str], venv: Path | None = None) -> di
     for name in UNSET:
         env.pop(name, None)
     return env
-
-
-def ensure() -> None:
-    """Re-execute this `loco` with the run-time environment when the caller's shell lacks it."""
-    env = runtime_environment(os.environ)
-    if env == dict(os.environ) or os.environ.get(GUARD):
-        return
-    if not (INSTALL / "lib").is_dir():
-        return  # loco_msgs not built: the commands that need it say so themselves
-    env[GUARD] = "1"
-    os.execve(sys.executable, [sys.executable, "-m", "loco_cli.main", *sys.argv[1:]], env)
 
 
 def activate_script(venv: Path | None = None) -> str:

@@ -23,6 +23,7 @@ from loco_core.errors import LocoError
 from loco_core.params import read_text_file
 from loco_core.realtime import freeze_startup_heap
 from loco_core.scenario import scenario_from_text
+from loco_core.topics import BY_NAME
 from loco_pcc.loop import PccLoop
 from loco_pcc_bridge.link import LinkConfig, TrdpPort
 from loco_pcc_bridge.messages import SampleMessages, diagnostics_cdr
@@ -76,7 +77,7 @@ class BridgeNode(LifecycleNode):
         self.loop = PccLoop(self.port, self._publish_sample)  # on the PCC's clock
         self.builder = SampleMessages(scenario)
         self.builder.warm_up()
-        self.raw_pub = {topic: rc.lifecycle_publisher(self, topic) for topic in OUTPUTS}
+        self.raw_pub = {topic: rc.publisher(self, BY_NAME[topic].type, topic, lifecycle=True) for topic in OUTPUTS}
         self.pub = {topic: self.counter.wrap(pub, topic) for topic, pub in self.raw_pub.items()}
         self.command_sub = rc.stream_subscription(
             self, "loco_msgs/msg/TorqueCommand", "torque_command", self._on_command

@@ -23,7 +23,6 @@ from rclpy.serialization import deserialize_message
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from loco_core.errors import LocoError
-from loco_core.topics import BY_NAME
 from loco_ros import intra
 from loco_bag.cdr import from_cdr
 from loco_ros.qos import LATEST, topic_qos
@@ -46,31 +45,17 @@ class NodeError(LocoError):
     """A fatal, user-facing problem of a node: printed as one line, exit code EXIT_FATAL."""
 
 
-def publisher(node: Node, type_name: str, topic: str):
-    """A publisher with the topic's profile and no default QoS-event callbacks (through the process's bus).
+def publisher(node: Node, type_name: str, topic: str, *, lifecycle: bool = False):
+    """A publisher with the topic's profile and no default QoS-event callbacks (through the process's bus);
+    `lifecycle`: a LifecycleNode's, active with the node.
 
     Every endpoint of a topic uses the same profile, so an incompatible-QoS event cannot
     happen; leaving the event handlers out also avoids the EventsExecutor/QoS-event lock
     ordering issue of rmw_fastrtps (ros2/rmw_fastrtps#890).
     """
-    return local_publisher(
-        node,
-        node.create_publisher(
-            rclpy_types(type_name),
-            topic,
-            topic_qos(topic),
-            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False),
-        ),
-    )
-
-
-def lifecycle_publisher(node: Any, topic: str) -> Any:
-    """`publisher` for a LifecycleNode: the topic's type (loco_core.topics) and profile, active with the node."""
+    create = node.create_lifecycle_publisher if lifecycle else node.create_publisher
     callbacks = PublisherEventCallbacks(use_default_callbacks=False)
-    type_ = rclpy_types(BY_NAME[topic].type)
-    return local_publisher(
-        node, node.create_lifecycle_publisher(type_, topic, topic_qos(topic), event_callbacks=callbacks)
-    )
+    return local_publisher(node, create(rclpy_types(type_name), topic, topic_qos(topic), event_callbacks=callbacks))
 
 
 def local_publisher(node: Node, dds_publisher):
