@@ -244,11 +244,21 @@ def test_the_recording_sink_is_what_run_returns_by_default():
 
 
 def test_a_dead_writer_process_is_one_error(tmp_path):
-    sink = BagSink(tmp_path / "bag", "scenario text")
-    with pytest.raises(BagError, match="bag writer process failed"):
-        with sink:
+    scenario = dataclasses.replace(load_scenario(SCENARIO), duration_s=0.05)
+
+    def kill_the_writer(period: int, total: int) -> None:
+        if period == 1:
             sink._writer.kill()
             sink._writer.join()
+
+    sink = BagSink(tmp_path / "mid-run", "scenario text", chunk_periods=5)
+    with pytest.raises(BagError, match="bag writer process died"):
+        with sink:
+            OfflineLoop(scenario).run(kill_the_writer, sink=sink)  # the next chunk's hand-over finds it dead
+    sink = BagSink(tmp_path / "at-the-end", "scenario text")
+    with pytest.raises(BagError, match="bag writer process died"):
+        with sink:
+            OfflineLoop(scenario).run(kill_the_writer, sink=sink)  # one chunk: its hand-over at the end
     (tmp_path / "taken").mkdir()
     with pytest.raises(BagError, match="already exists"):
         BagSink(tmp_path / "taken", "scenario text")

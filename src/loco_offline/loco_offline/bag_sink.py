@@ -1,19 +1,24 @@
 """The offline loop's periods as a rosbag2, with the topics a graph run records, streamed as the loop runs.
 
-`BagSink` is an OfflineLoop sink (loco_offline.closed_loop): it keeps the last CHUNK_PERIODS
-periods' objects, then serialises each topic's messages of those periods at once
-(loco_bag.cdr_columns: one structured array per topic, the same bytes as one serialisation
-per message). A forked writer process puts them into the bag, in the order a graph's recorder
-gets them, with one BagWriter.write_records per chunk, while the loop runs the next chunk: the
-writing then does not add to the loop's time on a machine with a second core. So a run of any
-length holds at most a chunk or two of periods in memory.
+`BagSink` is an OfflineLoop sink (loco_offline.closed_loop). Each period's values go straight
+into the columns of the current chunk (`_ChunkColumns`: a few numpy arrays per topic, rows of
+CHUNK_PERIODS periods), so the loop keeps no objects and gathers nothing. A full chunk goes to
+a writer process, forked when the loop starts: the two chunks' columns sit in memory the two
+processes share, so handing one over is a short pipe message, and the loop fills the other
+while the writer serialises the first (loco_bag.cdr_columns: one structured array per topic,
+the same bytes as one serialisation per message) and puts it into the bag with one
+BagWriter.write_records, in the order a graph's recorder gets the messages. On a machine with a
+second core the bag then costs the loop almost nothing, and a run of any length holds two
+chunks of periods in memory.
 `write_recording` writes an in-memory Recording (the sweep's failed cases) through the same sink.
 """
 
 from __future__ import annotations
 
 import math
+import mmap
 import multiprocessing
+import operator
 import signal
 from pathlib import Path
 from typing import Any, Sequence
@@ -28,19 +33,203 @@ from loco_bag.cdr import wire_types
 from loco_bag.cdr_columns import RecordLayout, stamp_columns
 
 CHUNK_PERIODS = 1000
-"""Periods serialised together: large enough that the per-topic work is vectorised, small enough to be nothing in
-memory."""
+"""Periods per chunk: large enough that the per-topic work is vectorised, small enough to be nothing in memory."""
 
-_TRUTH_INTS = ("adhesion_level", "sim_flags")
-_COMMAND_INTS = (("detected_adhesion_level", "detected_level"), ("mode", "mode"), ("fault_flags", "fault_flags"))
+_MEASURED_AXLES = operator.attrgetter("motor_velocity", "motor_torque")
+_MEASURED_SCALARS = operator.attrgetter("radar_speed", "acceleration", "pitch", "pitch_rate")
+_MEASURED_INTS = operator.attrgetter("stamp_ns", "radar_stamp_ns")
+_ESTIMATE_AXLES = operator.attrgetter(*m.ESTIMATE_AXLES)
+_ESTIMATE_SCALARS = operator.attrgetter(*m.ESTIMATE_SCALARS)
+_ESTIMATE_INTS = operator.attrgetter("stamp_ns", "status")
+_COMMAND_SCALARS = operator.attrgetter("reaction_torque", "slip_ratio_reference")
+_COMMAND_INT_FIELDS = ("detected_adhesion_level", "mode", "fault_flags")
+_COMMAND_INTS = operator.attrgetter("stamp_ns", "detected_level", "mode", "fault_flags")
+_TRUTH_AXLES = operator.attrgetter(*m.TRUTH_AXLES)
+_TRUTH_SCALARS = operator.attrgetter(*m.TRUTH_SCALARS)
+_TRUTH_INT_FIELDS = ("adhesion_level", "sim_flags")
+_TRUTH_INTS = operator.attrgetter("stamp_ns", *_TRUTH_INT_FIELDS)
 
 
-def _floats(objects: Sequence[Any], name: str) -> np.ndarray:
-    return np.array([getattr(o, name) for o in objects], dtype=float)
+class _ChunkColumns:
+    """One chunk of periods, column-wise: per topic an array of per-axle values, one of scalars and one of
+    integers (the stamp first), a row per period; estimates per estimator. `memory`: a buffer to lay them
+    in (shared with the writer process), else their own."""
+
+    measured_axles: np.ndarray
+    measured_scalars: np.ndarray
+    measured_ints: np.ndarray
+    estimate_axles: np.ndarray
+    estimate_scalars: np.ndarray
+    estimate_ints: np.ndarray
+    command_axles: np.ndarray
+    command_scalars: np.ndarray
+    command_ints: np.ndarray
+    truth_axles: np.ndarray
+    truth_scalars: np.ndarray
+    truth_ints: np.ndarray
+    SHAPES: dict[str, tuple[tuple[int, ...], Any]] = {
+        "measured_axles": ((2, 4), np.float64),
+        "measured_scalars": ((4,), np.float64),
+        "measured_ints": ((2,), np.int64),
+        "estimate_axles": ((len(m.ESTIMATE_AXLES), 4), np.float64),
+        "estimate_scalars": ((len(m.ESTIMATE_SCALARS),), np.float64),
+        "estimate_ints": ((2,), np.int64),
+        "command_axles": ((4,), np.float64),
+        "command_scalars": ((2,), np.float64),
+        "command_ints": ((4,), np.int64),
+        "truth_axles": ((len(m.TRUTH_AXLES), 4), np.float64),
+        "truth_scalars": ((len(m.TRUTH_SCALARS),), np.float64),
+        "truth_ints": ((3,), np.int64),
+    }
+
+    def __init__(self, periods: int, estimators: int, memory: Any = None):
+        self.periods = periods
+        offset = 0
+        for name, (shape, dtype) in self.SHAPES.items():
+            lead = (estimators, periods) if name.startswith("estimate") else (periods,)
+            count = math.prod(lead + shape)
+            if memory is None:
+                array = np.zeros(lead + shape, dtype=dtype)
+            else:
+                array = np.frombuffer(memory, dtype=dtype, count=count, offset=offset).reshape(lead + shape)
+            offset += count * 8
+            setattr(self, name, array)
+
+    @classmethod
+    def nbytes(cls, periods: int, estimators: int) -> int:
+        rows = {name: estimators * periods if name.startswith("estimate") else periods for name in cls.SHAPES}
+        return sum(rows[name] * math.prod(shape) * 8 for name, (shape, _) in cls.SHAPES.items())
+
+    def put(
+        self, k: int, measurement: Measurements, truth: Any, estimates: Sequence[Estimate], command: TorqueCommand
+    ) -> None:
+        """Period `k`'s values into row k."""
+        self.measured_axles[k] = _MEASURED_AXLES(measurement)
+        self.measured_scalars[k] = _MEASURED_SCALARS(measurement)
+        self.measured_ints[k] = _MEASURED_INTS(measurement)
+        for i, estimate in enumerate(estimates):
+            self.estimate_axles[i, k] = _ESTIMATE_AXLES(estimate)
+            self.estimate_scalars[i, k] = _ESTIMATE_SCALARS(estimate)
+            self.estimate_ints[i, k] = _ESTIMATE_INTS(estimate)
+        self.command_axles[k] = command.torque_setpoint
+        self.command_scalars[k] = _COMMAND_SCALARS(command)
+        self.command_ints[k] = _COMMAND_INTS(command)
+        self.truth_axles[k] = _TRUTH_AXLES(truth)
+        self.truth_scalars[k] = _TRUTH_SCALARS(truth)
+        self.truth_ints[k] = _TRUTH_INTS(truth)
 
 
-def _ints(objects: Sequence[Any], name: str) -> list[int]:
-    return [int(getattr(o, name)) for o in objects]
+class _Topics:
+    """What the writer needs besides the columns: the topics' constant fields (noise variances, g) and the
+    estimate topics, and from them each topic's record layout."""
+
+    def __init__(self, scenario: Any, params: Any, estimator_names: Sequence[str]):
+        noise = scenario.noise
+        self.g = params.environment.g
+        self.radar_variance = noise.radar_speed_mps**2
+        self.imu_variances = (noise.pitch_rad**2, noise.pitch_rate_radps**2, noise.acceleration_mps2**2)
+        names = list(estimator_names)
+        self.estimates = [("estimate" if i == 0 else f"estimate/{name}", name) for i, name in enumerate(names)]
+
+    def layouts(self) -> dict[str, RecordLayout]:
+        t = wire_types
+        sample = Measurements(stamp_ns=0, motor_velocity=np.zeros(4), motor_torque=np.zeros(4))
+        layouts = {
+            "motor_feedback": RecordLayout.of(m.motor_feedback_msg(t, sample)),
+            "radar/ground_speed": RecordLayout.of(m.radar_msg(t, 0.0, 0, 0.0)),
+            "imu": RecordLayout.of(m.imu_msg(t, sample, self.g, *self.imu_variances)),
+            "torque_command": RecordLayout.of(m.torque_command_msg(t, TorqueCommand(stamp_ns=0))),
+            "sim/ground_truth": RecordLayout.of(m.ground_truth_msg(t, _Zero())),
+        }
+        for topic, name in self.estimates:
+            layouts[topic] = RecordLayout.of(m.estimate_msg(t, Estimate(stamp_ns=0), name))
+        return layouts
+
+    def blobs(self, layouts: dict[str, RecordLayout], c: _ChunkColumns, n: int) -> dict[str, tuple[bytes, int]]:
+        """Per topic, (the CDR bytes of the chunk's first n periods' messages back to back, one message's size):
+        the bytes the message builders of loco_core.messages and one serialisation each would give."""
+        stamps = c.measured_ints[:n, 0]
+        scalars = c.measured_scalars[:n]
+        columns: dict[str, tuple[int, dict[str, Any]]] = {
+            "motor_feedback": (
+                n,
+                {**stamp_columns(stamps), "velocity": c.measured_axles[:n, 0], "effort": c.measured_axles[:n, 1]},
+            )
+        }
+        radar = c.measured_ints[:n, 1] == stamps
+        speed = scalars[radar, 0]
+        valid = np.isfinite(speed)
+        covariance = np.zeros((speed.size, 36))
+        covariance[:, 0] = np.where(valid, self.radar_variance, m.RADAR_INVALID_VARIANCE)
+        columns["radar/ground_speed"] = (
+            speed.size,
+            {
+                **stamp_columns(stamps[radar]),
+                "twist.twist.linear.x": np.where(valid, speed, 0.0),
+                "twist.covariance": covariance,
+            },
+        )
+        g = self.g
+        wire = np.array([m.imu_wire(pitch, rate, acceleration, g) for _, acceleration, pitch, rate in scalars.tolist()])
+        columns["imu"] = (
+            n,
+            {
+                **stamp_columns(stamps),
+                **{
+                    name: wire[:, i] if n else []
+                    for i, name in enumerate(
+                        ("orientation.y", "orientation.w", "angular_velocity.y")
+                        + ("linear_acceleration.x", "linear_acceleration.z")
+                    )
+                },
+            },
+        )
+        for i, (topic, _) in enumerate(self.estimates):
+            columns[topic] = (
+                n,
+                {
+                    **stamp_columns(c.estimate_ints[i, :n, 0]),
+                    "status": c.estimate_ints[i, :n, 1],
+                    **{name: c.estimate_scalars[i, :n, j] for j, name in enumerate(m.ESTIMATE_SCALARS)},
+                    **{name: c.estimate_axles[i, :n, j] for j, name in enumerate(m.ESTIMATE_AXLES)},
+                },
+            )
+        columns["torque_command"] = (
+            n,
+            {
+                **stamp_columns(c.command_ints[:n, 0]),
+                "torque_setpoint": c.command_axles[:n],
+                "reaction_torque": c.command_scalars[:n, 0],
+                "slip_ratio_reference": c.command_scalars[:n, 1],
+                **{name: c.command_ints[:n, 1 + j] for j, name in enumerate(_COMMAND_INT_FIELDS)},
+            },
+        )
+        columns["sim/ground_truth"] = (
+            n,
+            {
+                **stamp_columns(c.truth_ints[:n, 0]),
+                **{name: c.truth_ints[:n, 1 + j] for j, name in enumerate(_TRUTH_INT_FIELDS)},
+                **{name: c.truth_scalars[:n, j] for j, name in enumerate(m.TRUTH_SCALARS)},
+                **{name: c.truth_axles[:n, j] for j, name in enumerate(m.TRUTH_AXLES)},
+            },
+        )
+        return {
+            topic: (layouts[topic].encode(count, values).tobytes(), layouts[topic].size)
+            for topic, (count, values) in columns.items()
+        }
+
+    def payload(self, layouts, c: _ChunkColumns, n: int, notches, head) -> dict[str, Any]:
+        """The chunk as _write_payload takes it."""
+        payload: dict[str, Any] = {"notches": notches, "stamps": [], "blobs": {}, "radar": ()}
+        if head is not None:
+            payload["scenario"] = head
+        if n:
+            stamps = c.measured_ints[:n, 0]
+            payload["stamps"] = stamps.tolist()
+            payload["radar"] = np.flatnonzero(c.measured_ints[:n, 1] == stamps).tolist()
+            payload["blobs"] = self.blobs(layouts, c, n)
+            payload["order"] = [topic for topic, _ in self.estimates] + ["torque_command", "sim/ground_truth"]
+        return payload
 
 
 class BagSink:
@@ -60,36 +249,34 @@ class BagSink:
             and "fork" in multiprocessing.get_all_start_methods()
             and not multiprocessing.current_process().daemon
         )  # a daemon may not fork
-        self._pending: list[tuple[Measurements, Any, Sequence[Estimate], TorqueCommand]] = []
+        self._chunks: list[_ChunkColumns] = []
+        self._filling = 0
+        self._k = 0
+        self._busy = [False, False]
         self._notches: list[tuple[int, int]] = []
         self._started = False
         self._bag: BagWriter | None = None
-        self._writer = None
-        self.count = 0
+        self._writer: Any = None
+        self.count: int | None = 0
 
     def __enter__(self) -> "BagSink":
-        if self.background:
-            here, there = multiprocessing.Pipe()
-            self._writer = multiprocessing.get_context("fork").Process(
-                target=_writer_process, args=(self.path, there), name="loco-bag-writer", daemon=True
-            )
-            self._writer.start()
-            there.close()
-            self._pipe = here
-        else:
-            self._bag = BagWriter(self.path).__enter__()
-        return self
+        return self  # the writer starts with the loop (on_start), when the columns' sizes are known
 
     def __exit__(self, *exc) -> None:
         if exc[0] is None:
-            self._write_pending()
+            if not self._chunks:  # the loop never started: an empty bag
+                self._bag = BagWriter(self.path).__enter__()
+            self._hand_over()
         if self._writer is None:
-            self._bag.__exit__(*exc)
-            self.count = self._bag.count
+            if self._bag is not None:
+                self._bag.__exit__(*exc)
+                self.count = self._bag.count
             return
         try:
             self._pipe.send(None)
-            self.count = self._pipe.recv()
+            while isinstance(reply := self._pipe.recv(), int):  # the chunks' acknowledgements, then the count
+                pass
+            self.count = reply[1]
         except (EOFError, OSError):
             self.count = None
         finally:
@@ -98,34 +285,25 @@ class BagSink:
         if (self._writer.exitcode != 0 or self.count is None) and exc[0] is None:
             raise BagError(f"{self.path}: the bag writer process failed (exit {self._writer.exitcode})")
 
-    def _put(self, payload: dict) -> None:
-        if self._writer is None:
-            _write_payload(self._bag, payload)
-            return
-        try:
-            self._pipe.send(payload)
-        except OSError:
-            raise BagError(f"{self.path}: the bag writer process died (exit {self._writer.exitcode})") from None
-
     # ------------------------------------------------------------------ the loop's sink protocol
     def on_start(self, scenario, params, estimator_names: Sequence[str]) -> None:
-        t = wire_types
-        noise, g = scenario.noise, params.environment.g
-        self.g = g
-        self.radar_variance = noise.radar_speed_mps**2
-        self.topics = [("estimate" if i == 0 else f"estimate/{name}", name) for i, name in enumerate(estimator_names)]
-        sample = Measurements(stamp_ns=0, motor_velocity=np.zeros(4), motor_torque=np.zeros(4))
-        self.layouts = {
-            "motor_feedback": RecordLayout.of(m.motor_feedback_msg(t, sample)),
-            "radar/ground_speed": RecordLayout.of(m.radar_msg(t, 0.0, 0, 0.0)),
-            "imu": RecordLayout.of(
-                m.imu_msg(t, sample, g, noise.pitch_rad**2, noise.pitch_rate_radps**2, noise.acceleration_mps2**2)
-            ),
-            "torque_command": RecordLayout.of(m.torque_command_msg(t, TorqueCommand(stamp_ns=0))),
-            "sim/ground_truth": RecordLayout.of(m.ground_truth_msg(t, _Zero())),
-        }
-        for topic, name in self.topics:
-            self.layouts[topic] = RecordLayout.of(m.estimate_msg(t, Estimate(stamp_ns=0), name))
+        self.topics = _Topics(scenario, params, estimator_names)
+        n, estimators = self.chunk_periods, len(estimator_names)
+        if not self.background:
+            self._chunks = [_ChunkColumns(n, estimators)]
+            self._layouts = self.topics.layouts()
+            self._bag = BagWriter(self.path).__enter__()
+            return
+        memory = [mmap.mmap(-1, _ChunkColumns.nbytes(n, estimators)) for _ in range(2)]  # shared across the fork
+        self._chunks = [_ChunkColumns(n, estimators, buffer) for buffer in memory]
+        here, there = multiprocessing.Pipe()
+        self._writer = multiprocessing.get_context("fork").Process(
+            target=_writer_process, args=(self.path, there, self._chunks, self.topics), name="loco-bag-writer"
+        )
+        self._writer.daemon = True
+        self._writer.start()
+        there.close()
+        self._pipe = here
 
     def on_notch(self, stamp_ns: int, notch: int) -> None:
         self._notches.append((stamp_ns, notch))
@@ -133,103 +311,35 @@ class BagSink:
     def on_period(
         self, measurement: Measurements, truth: Any, estimates: Sequence[Estimate], command: TorqueCommand
     ) -> None:
-        self._pending.append((measurement, truth, estimates, command))
-        if len(self._pending) >= self.chunk_periods:
-            self._write_pending()
+        self._chunks[self._filling].put(self._k, measurement, truth, estimates, command)
+        self._k += 1
+        if self._k >= self.chunk_periods:
+            self._hand_over()
 
     def on_finish(self, pcc: dict[str, Any]) -> None:
-        self._write_pending()
+        self._hand_over()
 
-    # ------------------------------------------------------------------ serialisation
-    def _write_pending(self) -> None:
-        pending, self._pending = self._pending, []
-        notches, self._notches = self._notches, []
-        if not pending and not notches:
+    def _hand_over(self) -> None:
+        """The filled rows and the notches since the last chunk to the writer; then fill the other chunk."""
+        n, notches, chunk = self._k, self._notches, self._chunks[self._filling]
+        if not n and not notches:
             return
-        payload: dict[str, Any] = {"notches": notches, "stamps": [], "blobs": {}, "radar": ()}
+        self._k, self._notches = 0, []
+        head = None
         if not self._started:
-            payload["scenario"] = (pending[0][0].stamp_ns if pending else notches[0][0], self.scenario_text)
+            head = (int(chunk.measured_ints[0, 0]) if n else notches[0][0], self.scenario_text)
             self._started = True
-        if pending:
-            meas = [p[0] for p in pending]
-            stamps = np.array([x.stamp_ns for x in meas], dtype=np.int64)
-            payload["stamps"] = stamps.tolist()
-            payload["radar"] = [k for k, x in enumerate(meas) if x.radar_stamp_ns == x.stamp_ns]
-            payload["blobs"] = self._blobs(pending, meas, stamps)
-            payload["order"] = [topic for topic, _ in self.topics] + ["torque_command", "sim/ground_truth"]
-        self._put(payload)
-
-    def _blobs(self, pending, meas: list[Measurements], stamps: np.ndarray) -> dict[str, tuple[bytes, int]]:
-        """Per topic, (the CDR bytes of its messages in these periods back to back, one message's size), the
-        bytes the message builders of loco_core.messages and one serialisation each would give."""
-        n, L = len(pending), self.layouts
-        columns: dict[str, tuple[int, dict[str, Any]]] = {}
-        columns["motor_feedback"] = (
-            n,
-            {
-                **stamp_columns(stamps),
-                "velocity": _floats(meas, "motor_velocity"),
-                "effort": _floats(meas, "motor_torque"),
-            },
-        )
-        radar = [x for x in meas if x.radar_stamp_ns == x.stamp_ns]
-        valid = [math.isfinite(x.radar_speed) for x in radar]
-        covariance = np.zeros((len(radar), 36))
-        covariance[:, 0] = [self.radar_variance if v else m.RADAR_INVALID_VARIANCE for v in valid]
-        columns["radar/ground_speed"] = (
-            len(radar),
-            {
-                **stamp_columns([x.stamp_ns for x in radar]),
-                "twist.twist.linear.x": [float(x.radar_speed) if v else 0.0 for x, v in zip(radar, valid)],
-                "twist.covariance": covariance,
-            },
-        )
-        wire = np.array([m.imu_wire(x.pitch, x.pitch_rate, x.acceleration, self.g) for x in meas], dtype=float)
-        columns["imu"] = (
-            n,
-            {
-                **stamp_columns(stamps),
-                "orientation.y": wire[:, 0],
-                "orientation.w": wire[:, 1],
-                "angular_velocity.y": wire[:, 2],
-                "linear_acceleration.x": wire[:, 3],
-                "linear_acceleration.z": wire[:, 4],
-            },
-        )
-        for i, (topic, _) in enumerate(self.topics):
-            est = [p[2][i] for p in pending]
-            columns[topic] = (
-                n,
-                {
-                    **stamp_columns([e.stamp_ns for e in est]),
-                    "status": _ints(est, "status"),
-                    **{name: _floats(est, name) for name in m.ESTIMATE_SCALARS + m.ESTIMATE_AXLES},
-                },
-            )
-        cmd = [p[3] for p in pending]
-        columns["torque_command"] = (
-            n,
-            {
-                **stamp_columns([c.stamp_ns for c in cmd]),
-                "torque_setpoint": _floats(cmd, "torque_setpoint"),
-                "reaction_torque": _floats(cmd, "reaction_torque"),
-                "slip_ratio_reference": _floats(cmd, "slip_ratio_reference"),
-                **{field: _ints(cmd, attr) for field, attr in _COMMAND_INTS},
-            },
-        )
-        truth = [p[1] for p in pending]
-        columns["sim/ground_truth"] = (
-            n,
-            {
-                **stamp_columns([x.stamp_ns for x in truth]),
-                **{name: _ints(truth, name) for name in _TRUTH_INTS},
-                **{name: _floats(truth, name) for name in m.TRUTH_SCALARS + m.TRUTH_AXLES},
-            },
-        )
-        return {
-            topic: (L[topic].encode(count, values).tobytes(), L[topic].size)
-            for topic, (count, values) in columns.items()
-        }
+        if self._writer is None:
+            _write_payload(self._bag, self.topics.payload(self._layouts, chunk, n, notches, head))
+            return
+        try:
+            self._pipe.send((self._filling, n, notches, head))
+            self._busy[self._filling] = True
+            self._filling ^= 1
+            while self._busy[self._filling]:  # the writer is still on the other chunk
+                self._busy[self._pipe.recv()] = False
+        except (EOFError, OSError):
+            raise BagError(f"{self.path}: the bag writer process died (exit {self._writer.exitcode})") from None
 
 
 def _write_payload(bag: BagWriter, payload: dict[str, Any]) -> None:
@@ -292,16 +402,20 @@ class _PeriodMessages:
         self.first_message = np.cumsum(present.sum(axis=1)) - present.sum(axis=1)
 
 
-def _writer_process(path: Path, pipe) -> None:
-    """The forked writer: payloads from the pipe into the bag until None, then the message count back.
+def _writer_process(path: Path, pipe, chunks: list[_ChunkColumns], topics: _Topics) -> None:
+    """The forked writer: each chunk named on the pipe into the bag, acknowledged with its index, until None;
+    then ("count", the message count).
 
     It ignores SIGINT: on Ctrl-C the loop's process stops the run and closes the pipe, and the bag is closed.
     It makes no reference cycles, so the cyclic collector stays off (it would only rescan the fork's heap)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     with collector_paused(), BagWriter(path) as bag:
-        while (payload := pipe.recv()) is not None:
-            _write_payload(bag, payload)
-    pipe.send(bag.count)
+        layouts = topics.layouts()
+        while (message := pipe.recv()) is not None:
+            index, n, notches, head = message
+            _write_payload(bag, topics.payload(layouts, chunks[index], n, notches, head))
+            pipe.send(index)
+    pipe.send(("count", bag.count))
     pipe.close()
 
 
