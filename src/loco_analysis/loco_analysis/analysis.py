@@ -330,6 +330,7 @@ class RunStream:
         if not main.counts.get("scenario"):
             raise BagError(f"{self.bag_path}: no messages on topic 'scenario'")
         self.sources = [_Source(main)]
+        self.has_diagnostics = any(topic.endswith("/diagnostics") for topic in main.topics)
         self.truth_source: str | None = "bag"
         if main.counts.get("sim/ground_truth"):
             self.base = "sim/ground_truth"
@@ -999,7 +1000,8 @@ def _analyse(stream: RunStream, figures: FigureSamples | None) -> Analysis:
         for builder in (lines, points):
             if builder is not None:
                 builder.update(chunk)
-    metrics.add_diagnostics(diagnostics(stream.bag_path))
+    if stream.has_diagnostics:  # a bridge's link health (rosbags reads them; most bags have none)
+        metrics.add_diagnostics(diagnostics(stream.bag_path))
     return Analysis(metrics.result(), header, _result(lines), _result(points))
 
 

@@ -32,9 +32,6 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import Reader
-from rosbags.rosbag2.errors import ReaderError
-from rosbags.rosbag2.metadata import parse_qos
 
 from loco_core.errors import LocoError
 from loco_core.topics import BY_NAME, QOS_ROLES, TOPIC_TYPES, QosSpec, relative_name
@@ -356,13 +353,34 @@ class BagContents:
         return str(msgs[0].data)
 
 
+def _rosbags_reader() -> Any:
+    """rosbags' Reader, imported when a bag needs it: a finished MCAP of ours is read without it, and its import
+    and YAML parsing would cost `loco offline` and `loco report` 0.1-0.2 s."""
+    from rosbags.rosbag2 import Reader
+
+    return Reader
+
+
+def _reader_errors() -> tuple[type[Exception], ...]:
+    """What a failing rosbags Reader raises (evaluated only when an exception is being matched)."""
+    from rosbags.rosbag2.errors import ReaderError
+
+    return (ReaderError, OSError)
+
+
+def _parse_qos(text: str) -> Any:
+    from rosbags.rosbag2.metadata import parse_qos
+
+    return parse_qos(text)
+
+
 def read_raw(path: Path | str, topics: Sequence[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
     """(table topic name, log time ns, CDR bytes) of the named topics (default: all known), in log order."""
     path = Path(path)
     if not path.exists():
         raise BagError(f"{path}: no such bag")
     try:
-        with Reader(path) as reader:
+        with _rosbags_reader()(path) as reader:
             wanted = {c.id: relative_name(c.topic) for c in reader.connections}
             wanted = {
                 i: name for i, name in wanted.items() if name in TOPIC_TYPES and (topics is None or name in topics)
@@ -370,7 +388,7 @@ def read_raw(path: Path | str, topics: Sequence[str] | None = None) -> Iterator[
             connections = [c for c in reader.connections if c.id in wanted]
             for connection, log_ns, raw in reader.messages(connections=connections):
                 yield wanted[connection.id], int(log_ns), bytes(raw)
-    except (ReaderError, OSError) as error:
+    except _reader_errors() as error:
         raise BagError(f"{path}: not a readable rosbag2: {error}") from None
 
 
@@ -626,7 +644,10 @@ class ColumnReader:
         self._channels: dict[int, str] = {}
         self._channel_counts: dict[int, int] = {}
         types: dict[str, str] = {}
-        for channel_id, topic, msgtype, count in self._topics():
+        channels = self._topics()
+        self.topics = sorted({topic for _, topic, _, _ in channels})
+        """Every topic of the bag as it names it (wanted or not)."""
+        for channel_id, topic, msgtype, count in channels:
             name = relative_name(topic)
             if name in wanted and name in TOPIC_TYPES:
                 self._channels[channel_id], types[name] = name, msgtype
@@ -645,14 +666,14 @@ class ColumnReader:
             counts = None if summary is None else summary.message_counts
             if summary is not None and counts is not None and not any(span.compression for span in summary.chunks):
                 return [(i, topic, msgtype, counts.get(i, 0)) for i, (topic, msgtype) in summary.channels.items()]
-        with self._errors(), Reader(self.path) as reader:
+        with self._errors(), _rosbags_reader()(self.path) as reader:
             return [(c.id, c.topic, c.msgtype, c.msgcount) for c in reader.connections]
 
     @contextmanager
     def _errors(self) -> Iterator[None]:
         try:
             yield
-        except (ReaderError, OSError) as error:
+        except _reader_errors() as error:
             raise BagError(f"{self.path}: not a readable rosbag2: {error}") from None
 
     def batches(self) -> Iterator[dict[str, TopicColumns]]:
@@ -671,7 +692,7 @@ class ColumnReader:
 
     def _rosbags_batches(self) -> Iterator[_Batch]:
         """Another storage (sqlite3): through rosbags."""
-        with Reader(self.path) as reader:
+        with _rosbags_reader()(self.path) as reader:
             connections = [c for c in reader.connections if c.id in self._channels]
             for connection, log_ns, raw in reader.messages(connections=connections):
                 yield {connection.id: _Messages.of([log_ns], [raw])}
@@ -1000,7 +1021,7 @@ class _Scanner:
                 topic,
                 self.schemas[schema_id],
                 encoding,
-                tuple(parse_qos(metadata.get("offered_qos_profiles", ""))),
+                tuple(_parse_qos(metadata.get("offered_qos_profiles", ""))),
             )
         if op == _MESSAGE:
             channel_id = fields.uint("<H")
@@ -1068,10 +1089,12 @@ def needs_reindex(path: Path | str) -> bool:
     if not path.is_dir() or not any(path.glob("*.mcap")):
         return False
     try:
-        with Reader(path):
+        with _rosbags_reader()(path):
             return False
-    except (ReaderError, OSError, KeyError, ValueError):
-        return True
+    except Exception as error:
+        if isinstance(error, (*_reader_errors(), KeyError, ValueError)):
+            return True
+        raise
 
 
 def reindex(path: Path | str) -> Reindexed:

@@ -1,7 +1,8 @@
 """Controller step cost, the whole offline closed loop (sec5_6) as simulated time over wall time, and, side by
 side with that loop, `loco offline` and `loco report` end to end (each a process of its own, as a user runs it).
 
-The end-to-end figures are also given as ratios to the loop measured in the same run. On a loaded machine
+The end-to-end figures are also given as ratios to the loop measured in the same run; the loop and `loco
+offline` run REPEATS times each, and the fastest of each is compared. On a loaded machine
 they overstate: the bag writer and the figures run beside the loop and each other on the other core, which a
 load takes away. Each child's peak resident memory comes from wait4 (through a small process, `_MEASURE`).
 """
@@ -20,6 +21,9 @@ from loco_core.scenario import load_scenario, scenario_from_mapping
 from loco_bench.controller_step import bench_controller
 
 LOCO = [sys.executable, "-m", "loco_cli.main"]
+REPEATS = 3
+"""The closed loop and `loco offline` each run this often, and their fastest run counts (a busy machine's
+stalls only ever add time); the other commands run once."""
 IMPORTS = [
     sys.executable,
     "-c",
@@ -40,13 +44,18 @@ def run(args) -> dict:
         text = yaml.safe_dump(data, sort_keys=False)
     steps = 2000 if args.quick else 20000
     result = {"controller_step": bench_controller(scenario.parameters(), steps, dt=scenario.dt)}
-    t0 = time.perf_counter()
-    loop = OfflineLoop(scenario)
-    build = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    loop.run()
-    wall = time.perf_counter() - t0
+    walls, builds = [], []
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        loop = OfflineLoop(scenario)
+        builds.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        loop.run()
+        walls.append(time.perf_counter() - t0)
+        del loop
+    wall, build = min(walls), builds[0]
     result["closed_loop"] = {
+        "walls_s": walls,
         "scenario": scenario.name,
         "simulated_s": scenario.duration_s,
         "wall_s": wall,
@@ -55,7 +64,6 @@ def run(args) -> dict:
         "us_per_period": wall / scenario.periods * 1e6,
         "includes": "sim + sensors + truth + simplified estimator + seed controller, per period",
     }
-    del loop
     result["end_to_end"] = end_to_end(text, wall)
     return result
 
@@ -71,6 +79,12 @@ with open(sys.argv[1], "w") as f:
 """
 """Runs a command and writes its exit code and peak RSS (KiB). A small process of its own starts it: a child
 inherits the RSS high-water mark of the process it was forked and exec'd from (Linux), here the benchmark's."""
+
+
+def _best_of(commands: list[list[str]], scratch: Path) -> dict:
+    """_timed of each command; the fastest run's figures, with every run's wall time."""
+    runs = [_timed(command, scratch) for command in commands]
+    return {**min(runs, key=lambda run: run["wall_s"]), "walls_s": [run["wall_s"] for run in runs]}
 
 
 def _timed(command: list[str], scratch: Path) -> dict:
@@ -100,7 +114,9 @@ def end_to_end(scenario_text: str, loop_wall_s: float) -> dict:
         bag = str(tmp / "plots" / "bag")
         runs = {
             "imports": _timed(IMPORTS, tmp),
-            "offline": _timed(LOCO + ["offline", str(scenario), "--out", str(tmp / "np")], tmp),
+            "offline": _best_of(
+                [LOCO + ["offline", str(scenario), "--out", str(tmp / f"np{i}")] for i in range(REPEATS)], tmp
+            ),
             "offline_plots": _timed(LOCO + ["offline", str(scenario), "--out", str(tmp / "plots"), "--plots"], tmp),
             "report": _timed(LOCO + ["report", bag, "--out", str(tmp / "report")], tmp),
             "report_plots": _timed(LOCO + ["report", bag, "--out", str(tmp / "report_plots"), "--plots"], tmp),
