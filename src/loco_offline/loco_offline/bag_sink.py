@@ -21,7 +21,7 @@ import multiprocessing
 import operator
 import signal
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence, cast
 
 import numpy as np
 
@@ -31,6 +31,15 @@ from loco_core.signals import Estimate, Measurements, TorqueCommand
 from loco_bag.bag import BagError, BagWriter
 from loco_bag.cdr import wire_types
 from loco_bag.cdr_columns import RecordLayout, stamp_columns
+
+if TYPE_CHECKING:
+    from multiprocessing.connection import Connection
+
+    from numpy.typing import NDArray
+
+    from loco_core.params import LocoParameters
+    from loco_core.scenario import Scenario
+    from loco_offline.closed_loop import Recording
 
 CHUNK_PERIODS = 1000
 """Periods per chunk: large enough that the per-topic work is vectorised, small enough to be nothing in memory."""
@@ -218,7 +227,14 @@ class _Topics:
             for topic, (count, values) in columns.items()
         }
 
-    def payload(self, layouts, c: _ChunkColumns, n: int, notches, head) -> dict[str, Any]:
+    def payload(
+        self,
+        layouts: dict[str, RecordLayout],
+        c: _ChunkColumns,
+        n: int,
+        notches: list[tuple[int, int]],
+        head: tuple[int, str] | None,
+    ) -> dict[str, Any]:
         """The chunk as _write_payload takes it."""
         payload: dict[str, Any] = {"notches": notches, "stamps": [], "blobs": {}, "radar": ()}
         if head is not None:
@@ -262,7 +278,7 @@ class BagSink:
     def __enter__(self) -> "BagSink":
         return self  # the writer starts with the loop (on_start), when the columns' sizes are known
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         if exc[0] is None:
             if not self._chunks:  # the loop never started: an empty bag
                 self._bag = BagWriter(self.path).__enter__()
@@ -286,7 +302,7 @@ class BagSink:
             raise BagError(f"{self.path}: the bag writer process failed (exit {self._writer.exitcode})")
 
     # ------------------------------------------------------------------ the loop's sink protocol
-    def on_start(self, scenario, params, estimator_names: Sequence[str]) -> None:
+    def on_start(self, scenario: Scenario, params: LocoParameters, estimator_names: Sequence[str]) -> None:
         self.topics = _Topics(scenario, params, estimator_names)
         n, estimators = self.chunk_periods, len(estimator_names)
         if not self.background:
@@ -330,7 +346,7 @@ class BagSink:
             head = (int(chunk.measured_ints[0, 0]) if n else notches[0][0], self.scenario_text)
             self._started = True
         if self._writer is None:
-            _write_payload(self._bag, self.topics.payload(self._layouts, chunk, n, notches, head))
+            _write_payload(cast(BagWriter, self._bag), self.topics.payload(self._layouts, chunk, n, notches, head))
             return
         try:
             self._pipe.send((self._filling, n, notches, head))
@@ -367,7 +383,7 @@ def _write_payload(bag: BagWriter, payload: dict[str, Any]) -> None:
     bag.write_records(channels, log_ns, b"".join(periods.blobs + notch_data), offsets, sizes)
 
 
-def _channel_ids(bag: BagWriter, names: list[str], topics: np.ndarray) -> np.ndarray:
+def _channel_ids(bag: BagWriter, names: list[str], topics: NDArray[np.intp]) -> np.ndarray:
     """The bag's channel of each message (`topics`: indices into `names`), a new topic declared at its first message."""
     present, first = np.unique(topics, return_index=True)
     ids = np.zeros(len(names), dtype=np.int64)
@@ -402,7 +418,7 @@ class _PeriodMessages:
         self.first_message = np.cumsum(present.sum(axis=1)) - present.sum(axis=1)
 
 
-def _writer_process(path: Path, pipe, chunks: list[_ChunkColumns], topics: _Topics) -> None:
+def _writer_process(path: Path, pipe: Connection, chunks: list[_ChunkColumns], topics: _Topics) -> None:
     """The forked writer: each chunk named on the pipe into the bag, acknowledged with its index, until None;
     then ("count", the message count).
 
@@ -426,11 +442,11 @@ class _Zero:
     adhesion_level = 0
     sim_flags = 0
 
-    def __getattr__(self, name: str):
+    def __getattr__(self, name: str) -> np.ndarray | float:
         return np.zeros(4) if name in m.TRUTH_AXLES else 0.0
 
 
-def write_recording(recording, path: Path | str, scenario_text: str) -> int:
+def write_recording(recording: Recording, path: Path | str, scenario_text: str) -> int:
     """Write an in-memory Recording (loco_offline.closed_loop) as a bag; returns the message count."""
     with BagSink(path, scenario_text, background=False) as sink:  # nothing to overlap with
         sink.on_start(recording.scenario, recording.params, list(recording.estimates))
@@ -448,4 +464,4 @@ def write_recording(recording, path: Path | str, scenario_text: str) -> int:
             sink.on_notch(*pending)
             pending = next(notches, None)
         sink.on_finish(recording.pcc)
-    return sink.count
+    return cast(int, sink.count)  # set by __exit__ (never None when writing in this process)

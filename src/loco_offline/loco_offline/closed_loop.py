@@ -103,7 +103,7 @@ class OfflineLoop:
         with collector_paused():  # the loop makes no reference cycles (test_closed_loop)
             return self._run(progress, sink if sink is not None else Recording(self.scenario, self.params))
 
-    def _run(self, progress: Callable[[int, int], None] | None, sink):
+    def _run(self, progress: Callable[[int, int], None] | None, sink: S) -> S:
         estimators = list(self.estimators.values())
         controller_step = self.controller.step
         sink.on_start(self.scenario, self.params, list(self.estimators))

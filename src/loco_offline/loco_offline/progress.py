@@ -15,13 +15,16 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Iterable, TextIO
+
+if TYPE_CHECKING:
+    from loco_offline.closed_loop import OfflineLoop
 
 ERASE_TO_END = "\x1b[K"
 
 
 class StatusLine:
-    def __init__(self, *, stream=None, delay_s: float = 0.5, interval_s: float = 0.1):
+    def __init__(self, *, stream: TextIO | None = None, delay_s: float = 0.5, interval_s: float = 0.1):
         self.stream = stream or sys.stderr
         self.enabled = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.delay_s, self.interval_s = delay_s, interval_s
@@ -62,7 +65,7 @@ class StatusLine:
         self.drawn = False
 
 
-def slip_text(slip_ratio) -> str:
+def slip_text(slip_ratio: Iterable[float]) -> str:
     """The worst axle's slip ratio, in per cent, and the axle."""
     from loco_core import AXLES
 
@@ -85,7 +88,7 @@ class OfflineStatus:
 
     CHECK_EVERY = 64
 
-    def __init__(self, loop, label: str, *, line: StatusLine | None = None):
+    def __init__(self, loop: OfflineLoop, label: str, *, line: StatusLine | None = None):
         self.loop, self.label = loop, label
         self.line = line or StatusLine()
 

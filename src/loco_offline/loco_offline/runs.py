@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from loco_offline.bag_sink import BagSink
 from loco_bag.bag import BagError
-from loco_offline.closed_loop import OfflineLoop, Recording
+from loco_offline.closed_loop import OfflineLoop, Recording, S
 from loco_offline.progress import OfflineStatus
 from loco_core.errors import ConfigError
 from loco_core.scenario import Scenario, load_scenario
@@ -24,7 +25,7 @@ def prepare_out_dir(out: Path) -> Path:
     return bag
 
 
-def simulate(scenario: Scenario, *, label: str | None = None, sink=None) -> Recording:
+def simulate(scenario: Scenario, *, label: str | None = None, sink: S | None = None) -> Recording | S:
     """The offline loop with its status line; each period into `sink` (returned) if given, else a Recording."""
     loop = OfflineLoop(scenario)
     status = OfflineStatus(loop, label or scenario.name)
@@ -34,7 +35,7 @@ def simulate(scenario: Scenario, *, label: str | None = None, sink=None) -> Reco
         status.close()
 
 
-def run_offline(scenario_path: Path, out: Path, overrides: dict | None = None) -> Path:
+def run_offline(scenario_path: Path, out: Path, overrides: dict[str, Any] | None = None) -> Path:
     """Run a scenario file offline and write out/bag; returns the bag path."""
     scenario = load_scenario(scenario_path)
     text = Path(scenario_path).read_text()
