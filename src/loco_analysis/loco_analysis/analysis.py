@@ -20,7 +20,7 @@ import functools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterable, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Iterator, cast
 
 import numpy as np
 from loco_bag.bag import BagError, ColumnReader, TopicColumns, read_columns
@@ -28,12 +28,13 @@ from loco_core import AXLES
 from loco_core import messages as m
 from loco_core.params import LocoParameters
 from loco_core.scenario import Scenario, scenario_from_text
-from loco_core.signals import MODE_FALLBACK, MODE_SLIP_CONTROL, MODE_TRACTIVE_EFFORT
+from loco_core.signals import ESTIMATOR_CODES, MODE_FALLBACK, MODE_SLIP_CONTROL, MODE_TRACTIVE_EFFORT
 from loco_analysis.jsonsafe import json_safe
 from loco_sim.truth_log import TRUTH_BAG
 
 if TYPE_CHECKING:
     from loco_slip_control.metrics import ControlMetrics
+    from loco_slip_control.reference import ReferenceTables
 
 COMMAND_FIELDS = (
     "torque_setpoint",
@@ -105,7 +106,8 @@ class RunData:
     @property
     def time_s(self) -> np.ndarray:
         start = self.stamps_ns[0] if self.start_ns is None else self.start_ns
-        return (self.stamps_ns - start) * 1e-9
+        seconds: np.ndarray = (self.stamps_ns - start) * 1e-9
+        return seconds
 
 
 def _floats(topic: TopicColumns, names: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -135,7 +137,7 @@ def _aligned(stamps: np.ndarray, topic: TopicColumns, names: tuple[str, ...]) ->
 def _estimate_kind(topic: str, estimator_code: Any) -> str:
     if topic == "estimate/full":
         return "full"
-    return "full" if estimator_code == m.ESTIMATOR_CODES["full"] else "simplified"
+    return "full" if estimator_code == ESTIMATOR_CODES["full"] else "simplified"
 
 
 def _scenario(bag_path: Path, message: Any) -> tuple[Scenario, LocoParameters]:
@@ -176,7 +178,7 @@ def load_run(bag_path: Path | str, truth_path: Path | str | None = None) -> RunD
     if truth_topic is not None:
         stamps, truth = truth_topic.stamp_ns, _floats(truth_topic, TRUTH_FIELDS)
     else:
-        stamps, truth = feedback.stamp_ns, {}
+        stamps, truth = cast(TopicColumns, feedback).stamp_ns, {}  # not None: checked above
     run = RunData(
         scenario=scenario,
         params=params,
@@ -480,7 +482,7 @@ def input_steps(scenario: Scenario) -> tuple[float, ...]:
 
 
 @functools.lru_cache(maxsize=4)
-def reference_tables(params: LocoParameters):
+def reference_tables(params: LocoParameters) -> ReferenceTables:
     """The pseudo-static peak tables (Fig 5.4) of a parameter set: built once, then read from the controller's
     disk cache (loco_slip_control.reference.cached_reference_tables, the same arrays)."""
     from loco_slip_control.reference import cached_reference_tables
@@ -490,13 +492,13 @@ def reference_tables(params: LocoParameters):
 
 def _fmax(current: np.ndarray | None, values: np.ndarray) -> np.ndarray:
     """np.nanmax over all chunks (NaN where a column has no number), without its warning."""
-    chunk = np.fmax.reduce(values, axis=0)
+    chunk: np.ndarray = np.fmax.reduce(values, axis=0)
     return chunk if current is None else np.fmax(current, chunk)
 
 
 def _max(current: np.ndarray | None, values: np.ndarray) -> np.ndarray:
     """np.max over all chunks (NaN propagates)."""
-    chunk = np.max(values, axis=0)
+    chunk: np.ndarray = np.max(values, axis=0)
     return chunk if current is None else np.maximum(current, chunk)
 
 
@@ -693,7 +695,10 @@ class _LinkHealth:
                 self.levels[level] = self.levels.get(level, 0) + 1
 
     def result(self) -> dict[str, Any]:
-        from loco_pcc_bridge.link import LINK_STATES
+        if TYPE_CHECKING:  # loco_pcc_bridge is not typed throughout: mypy does not follow it from here
+            LINK_STATES: tuple[str, ...]
+        else:
+            from loco_pcc_bridge.link import LINK_STATES
         from loco_bag.cdr import wire_types
 
         status_type = wire_types("diagnostic_msgs/msg/DiagnosticStatus")

@@ -15,12 +15,16 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
 from loco_analysis.damping_study import CASES, STEADY_FROM_S, band_peak, case_recording, measure, write_plot
 
-CONTROLLERS = {
+if TYPE_CHECKING:
+    from loco_offline.closed_loop import Recording
+
+CONTROLLERS: dict[str, dict[str, Any]] = {
     "robust": {"kind": "robust"},
     "smc": {"kind": "smc"},
     "smc integral": {"kind": "smc", "smc": {"integral": True}},
@@ -29,7 +33,7 @@ CONTROLLERS = {
 LOW_BAND_HZ = (2.0, 40.0)
 
 
-def torsional_amplitude(recording) -> float:
+def torsional_amplitude(recording: Recording) -> float:
     """The torsional oscillation amplitude of loco_slip_control.metrics (r (omega_L - omega_R), its RMS about
     the mean), worst axle, over the steady part (from STEADY_FROM_S), m/s."""
     from loco_slip_control.metrics import control_metrics
@@ -63,10 +67,11 @@ def torsional_amplitude(recording) -> float:
         cached_reference_tables(recording.params),
         wheel_radius=recording.params.geometry.r,
     )
-    return max(metrics["torsional_oscillation_amplitude"]["rms_mps"].values())
+    worst: float = max(metrics["torsional_oscillation_amplitude"]["rms_mps"].values())
+    return worst
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     from loco_slip_control.reference import cached_reference_tables
 
     parser = argparse.ArgumentParser(
@@ -74,7 +79,7 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--out", type=Path, default=None, help="directory for chattering_study.png")
     args = parser.parse_args(argv)
-    recordings: dict = {level: {} for level in CASES}
+    recordings: dict[str, dict[str, Recording]] = {level: {} for level in CASES}
     print(
         "| adhesion after the drop | controller | lambda_22 in 40-100 Hz | command 22 in 40-100 Hz | "
         "command 11 in 40-100 Hz | command 22 in 2-40 Hz | lambda_22 peak to peak | torsional RMS, m/s | "

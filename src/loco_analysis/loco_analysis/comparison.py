@@ -69,7 +69,7 @@ def _row(metrics: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _fmt(value, digits=3) -> str:
+def _fmt(value: object, digits: int = 3) -> str:
     if value is None:
         return "never"
     if isinstance(value, list):

@@ -15,11 +15,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import load_scenario
+
+if TYPE_CHECKING:
+    from loco_offline.closed_loop import Recording
+    from loco_slip_control.reference import ReferenceTables
 
 DROP_S = 2.0
 DURATION_S = 6.0
@@ -28,7 +33,7 @@ BAND_HZ = (40.0, 100.0)
 CASES = ("low", "very_low")
 
 
-def case_recording(level: str, controller: dict):
+def case_recording(level: str, controller: dict[str, Any]) -> Recording:
     """The offline recording of one case: sec5_6 at notch 8, dry until DROP_S, then `level`, under `controller`."""
     from loco_offline.closed_loop import OfflineLoop
 
@@ -42,7 +47,7 @@ def case_recording(level: str, controller: dict):
     return OfflineLoop(scenario).run()
 
 
-def run_case(level: str, damping: float | None):
+def run_case(level: str, damping: float | None) -> Recording:
     """The case under kind robust with torsional damping `damping` (None: the default)."""
     robust = {} if damping is None else {"torsional_damping": damping}
     return case_recording(level, {"kind": "robust", "robust": robust})
@@ -63,7 +68,7 @@ def band_peak(x: np.ndarray, dt: float, band_hz: tuple[float, float] = BAND_HZ) 
     return float(f[k]), float(a[k])
 
 
-def suppression_s(recording, level: str, tables, *, event_s: float = DROP_S) -> float:
+def suppression_s(recording: Recording, level: str, tables: ReferenceTables, *, event_s: float = DROP_S) -> float:
     """From the event (the drop) to the end of the last sample with any axle above 1.25 x its true peak under
     `level`: the sweep's suppression_s (loco_analysis.robustness), worst axle."""
     from loco_analysis.robustness import EXCURSION_FACTOR, excursion_times
@@ -76,16 +81,20 @@ def suppression_s(recording, level: str, tables, *, event_s: float = DROP_S) -> 
     index = np.full(t.size, tables.level_index(level))
     peak = np.column_stack([tables.peak_arrays(index, load[:, j], v)[0] for j in range(4)])
     (window,) = excursion_times(t, lam, EXCURSION_FACTOR * peak, [event_s])
-    return max(window["suppression_s"].values())
+    worst: float = max(window["suppression_s"].values())
+    return worst
 
 
-def measure(recording, level: str, tables) -> dict:
+def measure(recording: Recording, level: str, tables: ReferenceTables) -> dict[str, Any]:
     dt = recording.scenario.dt
     steady = np.array([truth.stamp_ns for truth in recording.truths]) * 1e-9 >= STEADY_FROM_S
     lam = np.array([truth.slip_ratio for truth in recording.truths])[steady]
     command = np.array([c.torque_setpoint for c in recording.commands])[steady]
     applied = np.array([truth.motor_torque for truth in recording.truths])[steady]
-    out = {"suppression_s": suppression_s(recording, level, tables), "applied_torque_mean_Nm": float(applied.mean())}
+    out: dict[str, Any] = {
+        "suppression_s": suppression_s(recording, level, tables),
+        "applied_torque_mean_Nm": float(applied.mean()),
+    }
     for name, x in (
         ("lambda_22", lam[:, 3]),
         ("lambda_11", lam[:, 0]),
@@ -98,7 +107,7 @@ def measure(recording, level: str, tables) -> dict:
     return out
 
 
-def plot(recordings: dict, path: Path) -> None:
+def plot(recordings: Mapping[str, Mapping[str, Recording]], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -125,7 +134,7 @@ def plot(recordings: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     from loco_slip_control.controller import RobustSettings
     from loco_slip_control.reference import cached_reference_tables
 
@@ -133,7 +142,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="directory for damping_study.png")
     args = parser.parse_args(argv)
     default = RobustSettings().torsional_damping
-    recordings: dict = {level: {} for level in CASES}
+    recordings: dict[str, dict[str, Recording]] = {level: {} for level in CASES}
     print(
         "| adhesion after the drop | torsional_damping, N m s/rad | lambda_22 in 40-100 Hz | lambda_11 | "
         "command 11 | applied torque 22 | lambda_22 peak to peak | suppression, s | mean applied torque, N m |"
@@ -156,7 +165,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def write_plot(recordings: dict, out: Path | None, name: str) -> None:
+def write_plot(recordings: Mapping[str, Mapping[str, Recording]], out: Path | None, name: str) -> None:
     """plot(recordings) as out/name, when an --out directory was given."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

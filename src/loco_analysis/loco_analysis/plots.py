@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Sequence, TypedDict, cast
 
 import matplotlib
 
@@ -20,14 +21,23 @@ import numpy as np  # noqa: E402
 from loco_analysis.analysis import Envelope, FigureSamples, RunData, Strided  # noqa: E402
 from loco_core import AXLES  # noqa: E402
 
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
 COLOURS = {"11": "tab:blue", "12": "tab:orange", "21": "tab:green", "22": "tab:red"}
 
 
-PNG = {"dpi": 110, "pil_kwargs": {"compress_level": 1}}
+class _SaveOptions(TypedDict):
+    dpi: int
+    pil_kwargs: dict[str, int]
+
+
+PNG: _SaveOptions = {"dpi": 110, "pil_kwargs": {"compress_level": 1}}
 """savefig options: zlib level 1 writes these line plots faster than the default 6, for somewhat larger files."""
 
 
-def _figure(rows: int, title: str):
+def _figure(rows: int, title: str) -> tuple[Figure, np.ndarray]:
     height = 2.6 * rows + 0.6
     fig, axes = plt.subplots(rows, 1, figsize=(9, height), sharex=True, squeeze=False)
     fig.subplots_adjust(left=0.09, right=0.985, top=1 - 0.42 / height, bottom=0.5 / height, hspace=0.12)
@@ -35,7 +45,7 @@ def _figure(rows: int, title: str):
     return fig, axes[:, 0]
 
 
-def _save(fig, path: Path) -> None:
+def _save(fig: Figure, path: Path) -> None:
     for ax in fig.axes:
         ax.grid(True, alpha=0.3)
     fig.axes[-1].set_xlabel("time (s)")
@@ -43,7 +53,9 @@ def _save(fig, path: Path) -> None:
     plt.close(fig)
 
 
-def _per_axle(ax, t, values, label: str, axles=AXLES, style="-") -> None:
+def _per_axle(
+    ax: Axes, t: np.ndarray, values: np.ndarray, label: str, axles: Sequence[str] = AXLES, style: str = "-"
+) -> None:
     for a, axle in enumerate(AXLES):
         if axle in axles:
             ax.plot(t, values[:, a], style, color=COLOURS[axle], lw=1, label=f"{label}{axle}")
@@ -216,7 +228,7 @@ def plot_models(run: RunData, out: Path) -> list[Path]:
     return paths
 
 
-def _design_figure(path: Path, key: tuple, draw) -> Path:
+def _design_figure(path: Path, key: tuple[object, ...], draw: Callable[[Path], None]) -> Path:
     """`draw(path)`, or a copy of the file it drew for the same `key` before.
 
     The cache is under loco_core.jit's cache directory, which a change to the kernel packages' sources
@@ -296,12 +308,13 @@ _RUNS: tuple[RunData, RunData] | None = None
 
 def _plot_group(task: tuple[str, Path]) -> list[Path]:
     name, out = task
-    lines, points = _RUNS
+    lines, points = cast(tuple[RunData, RunData], _RUNS)  # set while plot_figures draws
     if name == "plot_models":
         return plot_models(lines, out)
     if name == "plot_control":
         return plot_control(lines, out, points=points)
-    return globals()[name](lines, out)
+    paths: list[Path] = globals()[name](lines, out)
+    return paths
 
 
 def _start_methods() -> list[str]:

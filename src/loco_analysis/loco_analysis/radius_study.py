@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from typing import Any, Sequence, cast
 
 import numpy as np
 import yaml
@@ -20,6 +21,8 @@ from loco_core import messages
 from loco_core.params import CONFIG_DIR
 from loco_core.scenario import scenario_from_mapping
 from loco_estimator.metrics import SEED, estimator_metrics
+
+_AxleValues = tuple[float, float, float, float]
 
 SCENARIO = CONFIG_DIR / "scenarios" / "sec4_8.yaml"
 NOTCH_STEP_S = 5.0
@@ -32,7 +35,7 @@ CASES = {
 }
 
 
-def run_case(errors, *, give_factors: bool = False, uncalibrated: bool = False) -> dict:
+def run_case(errors: Sequence[float], *, give_factors: bool = False, uncalibrated: bool = False) -> dict[str, Any]:
     """Metrics of both estimators on sec4_8 with the wheels worn by `errors`."""
     from loco_offline.closed_loop import OfflineLoop
     from loco_estimator.core import EstimatorConfig
@@ -47,7 +50,7 @@ def run_case(errors, *, give_factors: bool = False, uncalibrated: bool = False) 
     if give_factors or uncalibrated:
         config = EstimatorConfig(dt=scenario.dt)
         config = (
-            dataclasses.replace(config, wheel_radius_factors=tuple(1.0 + e for e in errors))
+            dataclasses.replace(config, wheel_radius_factors=cast(_AxleValues, tuple(1.0 + e for e in errors)))
             if give_factors
             else dataclasses.replace(config, wheel_radius_estimation=False)
         )
@@ -85,7 +88,7 @@ def run_case(errors, *, give_factors: bool = False, uncalibrated: bool = False) 
     return out
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--factors", action="store_true", help="give the estimators the true radius factors")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from loco_analysis.analysis import RunData, analyse, write_metrics
 from loco_analysis.summary import Summary, summarise
@@ -53,10 +53,11 @@ def report(
     if plots:
         from loco_analysis.plots import plot_figures, plot_models
 
+        lines = cast(RunData, analysis.lines)  # not None: analysed with figure samples
         if analysis.has_truth:
-            figures = list(plot_figures(analysis.lines, out, points=analysis.points) or [])
+            figures = list(plot_figures(lines, out, points=analysis.points) or [])
         else:
-            figures = list(plot_models(analysis.lines, out) or []) + [plot_measured(analysis.lines, out)]
+            figures = list(plot_models(lines, out) or []) + [plot_measured(lines, out)]
     drops = run.scenario.adhesion_drops(run.params.adhesion_levels)
     summary = summarise(metrics, drops=drops, timing=timing)
     path = out / REPORT

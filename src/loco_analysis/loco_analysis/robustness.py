@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Hashable, Mapping, Sequence
+from typing import Any, Callable, Hashable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -104,9 +104,11 @@ def input_events(
     for (_, a), (t, b) in zip(notch_schedule, notch_schedule[1:]):
         if b != a:
             events.append(InputEvent(float(t), "notch_increase" if b > a else "notch_decrease"))
-    for (_, a), (t, b) in zip(adhesion_schedule, adhesion_schedule[1:]):
-        if b != a and level_mu_0[b] != level_mu_0[a]:
-            events.append(InputEvent(float(t), "adhesion_drop" if level_mu_0[b] < level_mu_0[a] else "adhesion_rise"))
+    for (_, before), (t, after) in zip(adhesion_schedule, adhesion_schedule[1:]):
+        if after != before and level_mu_0[after] != level_mu_0[before]:
+            events.append(
+                InputEvent(float(t), "adhesion_drop" if level_mu_0[after] < level_mu_0[before] else "adhesion_rise")
+            )
     return sorted(events, key=lambda e: (e.t_s, e.kind))
 
 
@@ -133,7 +135,7 @@ def excursion_times(
     threshold: np.ndarray,
     starts: Sequence[float],
     ends: Sequence[float] = (),
-) -> list[dict]:
+) -> list[dict[str, Any]]:
     """Per start time, per axle until the next start or end: suppression_s (to the end of the last sample
     above `threshold`, the whole window if the last sample is above), time_above_s, and whether it ended below.
 
@@ -187,7 +189,7 @@ def tractive_impulse(time_s: np.ndarray, force: np.ndarray) -> float:
     return float(np.trapezoid(f, t)) if t.size > 1 else 0.0
 
 
-def torsional_amplitude(wheel_left: np.ndarray, wheel_right: np.ndarray, wheel_radius: float) -> dict:
+def torsional_amplitude(wheel_left: np.ndarray, wheel_right: np.ndarray, wheel_radius: float) -> dict[str, Any]:
     """Per axle: max |r (omega_L - omega_R)| and its RMS about the mean, m/s."""
     diff = wheel_radius * (np.asarray(wheel_left, dtype=float) - np.asarray(wheel_right, dtype=float))
     rms = np.sqrt(np.mean((diff - diff.mean(axis=0)) ** 2, axis=0))
@@ -196,7 +198,7 @@ def torsional_amplitude(wheel_left: np.ndarray, wheel_right: np.ndarray, wheel_r
 
 def estimator_errors(
     time_s: np.ndarray, truth: Mapping[str, np.ndarray], estimate: Mapping[str, np.ndarray], steps: Sequence[float]
-) -> dict:
+) -> dict[str, Any]:
     """The estimator summary of the module docstring (loco_estimator.metrics does the band and windows)."""
     from loco_estimator.metrics import estimator_metrics
 
@@ -254,7 +256,7 @@ def run_metrics(
     wheel_radius: float,
     *,
     adhesion_index: np.ndarray | None = None,
-) -> dict:
+) -> dict[str, Any]:
     """All the metrics of the module docstring for one run (JSON-ready: floats, None, dicts, lists).
 
     truth: velocity (n,); slip_ratio, slip_velocity, adhesion_force, normal_force,
@@ -314,10 +316,10 @@ def run_metrics(
     return result
 
 
-def _axles(values) -> dict[str, float]:
+def _axles(values: Iterable[float]) -> dict[str, float]:
     return {a: float(v) for a, v in zip(AXLE_NAMES, values)}
 
 
-def _max_of(values) -> float | None:
-    values = [v for v in values if v is not None]
-    return float(max(values)) if values else None
+def _max_of(values: Iterable[float | None]) -> float | None:
+    present = [v for v in values if v is not None]
+    return float(max(present)) if present else None
