@@ -14,7 +14,7 @@ import socket
 import time
 import traceback
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Hashable, Mapping, Sequence, cast
 
 import numpy as np
 
@@ -25,15 +25,19 @@ from loco_core.params import AdhesionLevel, LocoParameters
 from loco_core.scenario import Scenario, adhesion_level, scenario_from_text
 from loco_core.signals import LEVEL_CODES
 
+if TYPE_CHECKING:
+    from loco_offline.closed_loop import Recording
+    from loco_slip_control.reference import ReferenceTables
+
 PEAK_LOAD_RANGE = (0.3, 1.7)
 """Wheel loads of the peak tables, as fractions of the static wheel load (clamped beyond)."""
 PEAK_LOADS = 29  # 5 % steps
 
 
-_TABLES: dict[tuple, Any] = {}
+_TABLES: dict[tuple[object, ...], ReferenceTables] = {}
 
 
-def _peak_tables(params: LocoParameters, cache: bool = True):
+def _peak_tables(params: LocoParameters, cache: bool = True) -> ReferenceTables:
     """The peak tables of params.adhesion_levels on the metrics' grid (cached per process unless `cache` is False)."""
     from loco_slip_control.reference import build_reference_tables
 
@@ -51,7 +55,7 @@ def peak_function(params: LocoParameters) -> robustness.PeakFunction:
     tables = _peak_tables(params)
     index_of_code = {LEVEL_CODES[name]: n for n, name in enumerate(tables.level_names)}
 
-    def peaks(codes: np.ndarray, wheel_load: np.ndarray, velocity: np.ndarray):
+    def peaks(codes: np.ndarray, wheel_load: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         index = np.array([index_of_code.get(int(c), -1) for c in codes])
         known = index >= 0
         lam, mu = tables.peak_arrays(np.where(known, index, 0), wheel_load, velocity)
@@ -70,11 +74,11 @@ def adhesion_peak_function(params: LocoParameters, levels: Sequence[AdhesionLeve
     rows = [
         (named, params.adhesion_levels.index(level))
         if level in params.adhesion_levels
-        else (others, extra.index(level))
+        else (cast("ReferenceTables", others), extra.index(level))  # not None: the level is among `extra`
         for level in levels
     ]
 
-    def peaks(index: np.ndarray, wheel_load: np.ndarray, velocity: np.ndarray):
+    def peaks(index: np.ndarray, wheel_load: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         index, wheel_load, velocity = (np.asarray(a) for a in (index, wheel_load, velocity))
         lam, mu = np.full(wheel_load.shape, np.nan), np.full(wheel_load.shape, np.nan)
         for i, (tables, row) in enumerate(rows):
@@ -113,7 +117,9 @@ def demand_function(params: LocoParameters) -> robustness.DemandFunction:
     return demand
 
 
-def velocity_windows(time_s: np.ndarray, truth_velocity: np.ndarray, estimate: Mapping[str, np.ndarray]) -> dict:
+def velocity_windows(
+    time_s: np.ndarray, truth_velocity: np.ndarray, estimate: Mapping[str, np.ndarray]
+) -> dict[str, float | None]:
     """The estimated velocity's largest error over two windows, and the time that separates them.
 
     declared_convergence_s: from the run's start to the first sample after the last one the estimator flagged
@@ -150,7 +156,9 @@ def case_metrics(
     estimator the velocity error from its declared convergence and over the whole run (velocity_windows)."""
     time_s = (np.asarray(stamps_ns, dtype=np.int64) - int(stamps_ns[0])) * 1e-9
     notch = np.array([scenario.notch_at(k * scenario.dt) for k in range(time_s.size)], dtype=float)
-    mu_0 = {value: adhesion_level(value, params.adhesion_levels).mu_0 for _, value in scenario.adhesion_schedule}
+    mu_0: dict[Hashable, float] = {
+        value: adhesion_level(value, params.adhesion_levels).mu_0 for _, value in scenario.adhesion_schedule
+    }
     events = robustness.input_events(scenario.notch_schedule, scenario.adhesion_schedule, mu_0)
     index, levels = true_adhesion(scenario, params, time_s.size)
     metrics = robustness.run_metrics(
@@ -173,7 +181,9 @@ _TRUTH_FIELDS = m.TRUTH_SCALARS + m.TRUTH_AXLES + ("adhesion_level",)
 _ESTIMATE_FIELDS = m.ESTIMATE_SCALARS + m.ESTIMATE_AXLES + ("status",)
 
 
-def recording_arrays(recording) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, dict[str, np.ndarray]]]:
+def recording_arrays(
+    recording: Recording,
+) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, dict[str, np.ndarray]]]:
     """(stamps_ns, truth, estimates) of an offline Recording, named as the bag's fields."""
     stamps = np.array([t.stamp_ns for t in recording.truths], dtype=np.int64)
     truth = {name: np.array([getattr(t, name) for t in recording.truths], dtype=float) for name in _TRUTH_FIELDS}
@@ -261,7 +271,7 @@ def case_dir(out: Path | str, case_id: str) -> Path:
     return Path(out) / "cases" / case_id
 
 
-def _write_bag(recording, payload: Mapping[str, Any], record: dict) -> str | None:
+def _write_bag(recording: Recording, payload: Mapping[str, Any], record: dict[str, Any]) -> str | None:
     from loco_offline.bag_sink import write_recording
 
     bag = case_dir(payload["out"], payload["id"]) / "bag"

@@ -34,7 +34,7 @@ from collections.abc import Iterable, Iterator
 from concurrent.futures import CancelledError
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Mapping, cast
 
 from loco_sweep.case import case_dir, run_case
 from loco_sweep.lock import DirectoryLock
@@ -43,6 +43,9 @@ from loco_sweep.spec import Case, SweepSpec
 from loco_analysis.jsonsafe import json_safe
 from loco_sweep.store import ResultsStore
 from loco_core.errors import LocoError
+
+if TYPE_CHECKING:
+    from dask.distributed import Client, LocalCluster
 
 RESULTS = "results.jsonl"
 MANIFEST = "sweep.json"
@@ -157,8 +160,8 @@ class Engine:
 
     def __init__(self, out: Path, *, scheduler: str | None = None, workers: int | None = None):
         self.out = out
-        self.cluster = None
-        self.client = None
+        self.cluster: LocalCluster | None = None
+        self.client: Client | None = None
         self.tmp = out / "dask-tmp"
         self._log: logging.Handler | None = None
         self.scheduler = "of the local cluster" if scheduler is None else scheduler
@@ -183,7 +186,7 @@ class Engine:
         n = workers or os.cpu_count() or 1
         # The scheduler serves HTTP even without a dashboard: on a free port (":0"), so that a
         # second sweep (or test) at once neither clashes on 8787 nor warns about it.
-        self.cluster = LocalCluster(
+        self.cluster = LocalCluster(  # type: ignore[no-untyped-call]  # distributed: LocalCluster() is not annotated
             n_workers=n,
             threads_per_worker=1,
             processes=True,
@@ -192,7 +195,7 @@ class Engine:
             silence_logs=logging.ERROR,
             preload=["loco_sweep.worker"],
         )
-        self.client = Client(self.cluster)
+        self.client = Client(self.cluster)  # type: ignore[no-untyped-call]  # distributed: Client() is not annotated
         self.description = f"dask LocalCluster, {n} worker process(es) x 1 thread"
         self._log = _quiet_dask_logs(self.out / "engine.log")  # after LocalCluster's silence_logs
 
@@ -203,7 +206,8 @@ class Engine:
         dask.config.set({"temporary-directory": str(self.tmp)})
         self._log = _quiet_dask_logs(self.out / "engine.log")
         try:
-            self.client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
+            # distributed: Client() is not annotated
+            self.client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")  # type: ignore[no-untyped-call]
         except (OSError, TimeoutError, ValueError) as error:
             raise SweepError(
                 f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({' '.join(str(error).split())})"
@@ -231,7 +235,7 @@ class Engine:
 
     @property
     def workers(self) -> int:
-        return len(self.client.scheduler_info().get("workers", {}))
+        return len(cast("Client", self.client).scheduler_info().get("workers", {}))  # a started engine's
 
     def _lost(self) -> bool:
         return self.client is None or self.client.status != "running"
@@ -248,10 +252,12 @@ class Engine:
         futures = {}
         cancelled: list[str] = []
         for payload in payloads:
-            future = self.client.submit(run_case, dict(payload), key=f"{key_prefix}-{payload['id']}", pure=False)
+            future = cast("Client", self.client).submit(
+                run_case, dict(payload), key=f"{key_prefix}-{payload['id']}", pure=False
+            )
             futures[future] = payload
         try:
-            for future in as_completed(futures):
+            for future in as_completed(futures):  # type: ignore[no-untyped-call]  # distributed: not annotated
                 payload = futures.pop(future)
                 try:
                     record = future.result()
@@ -270,7 +276,8 @@ class Engine:
         finally:
             if futures and not self._lost():
                 try:
-                    self.client.cancel(list(futures), force=True)
+                    client = cast("Client", self.client)  # not lost: not None
+                    client.cancel(list(futures), force=True)  # type: ignore[no-untyped-call]  # distributed
                 except Exception:
                     pass
         if cancelled:
@@ -285,7 +292,7 @@ class Engine:
     def close(self) -> None:
         if self.client is not None:
             try:
-                self.client.close(timeout=10)
+                self.client.close(timeout=10)  # type: ignore[no-untyped-call]  # distributed: not annotated
             except Exception:
                 pass
         if self.cluster is not None:
@@ -309,7 +316,7 @@ class Engine:
     def __enter__(self) -> "Engine":
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 
@@ -429,7 +436,7 @@ def _lost_markers(out: Path) -> dict[str, list[int]]:
 
 def _write_manifest(out: Path, spec: SweepSpec, run: dict[str, Any]) -> None:
     path = out / MANIFEST
-    manifest = {"spec": spec.source, "name": spec.name, "cases": len(spec.cases), "runs": []}
+    manifest: dict[str, Any] = {"spec": spec.source, "name": spec.name, "cases": len(spec.cases), "runs": []}
     if path.exists():
         try:
             old = json.loads(path.read_text())
@@ -522,7 +529,8 @@ def _run_locked(
             outcome.engine, outcome.engine_startup_s = engine.description, engine.startup_s
             run_info["engine"] = engine.description
         if todo:
-            for done, full in enumerate(stream_cases(engine, todo, out, store, keep), start=1):
+            # the engine: started above, as there are cases to run
+            for done, full in enumerate(stream_cases(cast(Engine, engine), todo, out, store, keep), start=1):
                 records[full["id"]] = full
                 outcome.ran = done
                 if progress is not None:
@@ -579,13 +587,15 @@ def worst_cases(spec: SweepSpec, records: Mapping[str, Mapping[str, Any]]) -> di
     }
 
 
-def _worst_without_bags(spec: SweepSpec, records, out: Path) -> list[str]:
+def _worst_without_bags(spec: SweepSpec, records: Mapping[str, Mapping[str, Any]], out: Path) -> list[str]:
     return [
         cid for ids in worst_cases(spec, records).values() for cid in ids if not (case_dir(out, cid) / "bag").exists()
     ]
 
 
-def _ensure_worst_bags(spec: SweepSpec, records: dict, out: Path, engine: Engine | None) -> dict[str, bool]:
+def _ensure_worst_bags(
+    spec: SweepSpec, records: dict[str, dict[str, Any]], out: Path, engine: Engine | None
+) -> dict[str, bool]:
     """Rerun each worst case that has no bag yet, keeping its bag; {id: rerun's metrics equal the record's}.
 
     The answer is also kept in DIR/cases/<id>/rerun.json for the reports of later runs, with the

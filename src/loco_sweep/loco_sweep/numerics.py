@@ -45,7 +45,11 @@ def _loaded_blas() -> list[str]:
     return sorted(p for p in paths if p.startswith("/") and _BLAS_LIBRARY.match(os.path.basename(p)))
 
 
-def _call(library: ctypes.CDLL, names: list[str], restype=ctypes.c_int):
+def _call(
+    library: ctypes.CDLL, names: list[str], restype: type[ctypes.c_int] | type[ctypes.c_char_p] = ctypes.c_int
+) -> Any:
+    """The first of `names` the library has, called with no arguments (an int, bytes, None: ctypes' conversion
+    of `restype`); None if it has none."""
     for name in names:
         function = getattr(library, name, None)
         if function is not None:
@@ -119,7 +123,8 @@ def numeric_environment() -> dict[str, Any]:
     a library loaded later, e.g. slycot's, is not in it). Asked once per set of libraries."""
     import scipy.linalg  # noqa: F401  (loads scipy's BLAS, which the integrator's expm uses)
 
-    return json.loads(_environment(tuple(_loaded_blas())))
+    environment: dict[str, Any] = json.loads(_environment(tuple(_loaded_blas())))
+    return environment
 
 
 def fingerprint(env: Mapping[str, Any] | None) -> str | None:

@@ -20,7 +20,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence, cast
 
 import numpy as np
 
@@ -31,6 +31,9 @@ from loco_sweep.spec import label
 from loco_analysis.jsonsafe import json_safe
 from loco_analysis.robustness import SUPPRESSION_LIMITS_S
 from loco_core.params import ADHESION_LEVEL_NAMES
+
+if TYPE_CHECKING:
+    from loco_sweep.engine import SweepOutcome
 
 CONTROLLER_ORDER = ("none", "rule_based", "pi_constant", "pi_single_curve", "seed")
 AXLES = ("11", "12", "21", "22")
@@ -142,9 +145,10 @@ def _estimator(metrics: Mapping[str, Any]) -> Mapping[str, Any] | None:
 
 
 def _est(key: str) -> Callable[[Mapping[str, Any]], float | None]:
-    def get(metrics):
+    def get(metrics: Mapping[str, Any]) -> float | None:
         e = _estimator(metrics)
-        return None if e is None else e.get(key)
+        value: float | None = None if e is None else e.get(key)
+        return value
 
     return get
 
@@ -157,9 +161,10 @@ def _has_input_steps(metrics: Mapping[str, Any]) -> bool:
 def _reconvergence(metrics: Mapping[str, Any]) -> float | None:
     """The max re-convergence time of a case whose estimator re-converged after every input step (else None)."""
     e = _estimator(metrics)
-    if not _has_input_steps(metrics) or e.get("unconverged_steps", 0) > 0:
+    if e is None or not _has_input_steps(metrics) or e.get("unconverged_steps", 0) > 0:
         return None
-    return e.get("max_reconvergence_s")
+    worst: float | None = e.get("max_reconvergence_s")
+    return worst
 
 
 @dataclass(frozen=True)
@@ -315,7 +320,8 @@ def schedule_level(entry: Mapping[str, Any]) -> str | None:
     very_low..dry) its nearest integer's (a half rounds up; the end levels beyond the ends), as the simulator's
     truth reports it (loco_core.scenario.nearest_level_name); None for explicit `polach` parameters."""
     if "level" in entry:
-        return entry["level"]
+        level: str = entry["level"]
+        return level
     if "condition" in entry:
         names = ADHESION_LEVEL_NAMES
         return names[min(max(math.floor(float(entry["condition"]) + 0.5), 0), len(names) - 1)]
@@ -491,18 +497,18 @@ def _wear_cell(entry: Mapping[str, Any]) -> str:
     return f"{entry['mean']:.2f} s / {_share_cell(entry[_share_key(SUPPRESSION_LIMITS_S[0])])} ({entry['n']})"
 
 
-def _environments(records: Sequence[Mapping[str, Any]]) -> dict[str, tuple[dict, list[str]]]:
+def _environments(records: Sequence[Mapping[str, Any]]) -> dict[str, tuple[dict[str, Any], list[str]]]:
     """The numeric environments the records ran in: {fingerprint: (environment, [case ids])}, most cases first."""
-    found: dict[str, tuple[dict, list[str]]] = {}
+    found: dict[str, tuple[dict[str, Any], list[str]]] = {}
     for r in records:
         env = r.get("numeric_env")
         if env:
-            found.setdefault(numerics.fingerprint(env), (env, []))[1].append(r["id"])
+            found.setdefault(cast(str, numerics.fingerprint(env)), (env, []))[1].append(r["id"])  # env: not empty
     return dict(sorted(found.items(), key=lambda item: -len(item[1][1])))
 
 
 def _environment_lines(
-    environments: Mapping[str, tuple[dict, list[str]]], records: Sequence[Mapping[str, Any]]
+    environments: Mapping[str, tuple[dict[str, Any], list[str]]], records: Sequence[Mapping[str, Any]]
 ) -> list[str]:
     unrecorded = sum(not r.get("numeric_env") for r in records)
     tail = f" ({unrecorded} case(s) ran before environments were recorded.)" if unrecorded else ""
@@ -554,7 +560,7 @@ def _manifest_wall(out: Path) -> tuple[float | None, int]:
     return (sum(walls) if walls else None), len(runs)
 
 
-def write_report(outcome, *, plots: bool = True) -> Path:
+def write_report(outcome: SweepOutcome, *, plots: bool = True) -> Path:
     """Write report.md, summary.json and the plots for an engine.SweepOutcome; returns report.md's path."""
     spec, out = outcome.spec, outcome.out
     records = [outcome.records[c.id] for c in spec.cases if c.id in outcome.records]

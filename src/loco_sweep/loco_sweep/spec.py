@@ -45,7 +45,7 @@ import re
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import AbstractSet, Any, Callable, Mapping, cast
 
 import numpy as np
 import yaml
@@ -84,7 +84,8 @@ class Case:
     @property
     def text(self) -> str:
         """The scenario as a YAML file (what `loco offline` reads)."""
-        return yaml.safe_dump(dict(self.scenario), sort_keys=False)
+        text: str = yaml.safe_dump(dict(self.scenario), sort_keys=False)
+        return text
 
     @property
     def controller(self) -> str:
@@ -101,7 +102,7 @@ class SweepSpec:
     description: str
     source: str
     base: Mapping[str, Any]
-    grid: Mapping[str, list]
+    grid: Mapping[str, list[Any]]
     random: Mapping[str, Mapping[str, Any]]
     factor_order: tuple[str, ...]
     draws: int = 1
@@ -116,7 +117,12 @@ def _kind(section: Any) -> str:
 
 
 def check_keys(
-    data: Mapping[str, Any], required: set[str], where: str, *, optional: set[str] = frozenset(), what: str = "key"
+    data: Mapping[str, Any],
+    required: AbstractSet[str],
+    where: str,
+    *,
+    optional: AbstractSet[str] = frozenset(),
+    what: str = "key",
 ) -> None:
     """Reject the first unknown and the first missing key, naming it after `where` (the mapping it is
     missing from): `x.yaml: missing key 'base'`, never `x.yaml.base: ...` as if it were there."""
@@ -131,21 +137,23 @@ def check_keys(
 
 
 # --------------------------------------------------------------------- factor values
-def _float(minimum=None, maximum=None, strict=False, unit=""):
-    def check(value, where):
+def _float(
+    minimum: float | None = None, maximum: float | None = None, strict: bool = False, unit: str = ""
+) -> Callable[[Any, str], float]:
+    def check(value: Any, where: str) -> float:
         return number(value, where, unit=unit, minimum=minimum, maximum=maximum, strict=strict)
 
     return check
 
 
-def _int(minimum=None, maximum=None):
-    def check(value, where):
+def _int(minimum: int | None = None, maximum: int | None = None) -> Callable[[Any, str], int]:
+    def check(value: Any, where: str) -> int:
         return int(number(value, where, minimum=minimum, maximum=maximum, integer=True))
 
     return check
 
 
-def _controller(value, where):
+def _controller(value: Any, where: str) -> dict[str, Any]:
     section = {"kind": value} if isinstance(value, str) else value
     if not isinstance(section, Mapping) or section.get("kind") not in CONTROLLER_KINDS:
         raise ConfigError(
@@ -155,18 +163,19 @@ def _controller(value, where):
     return dict(section)
 
 
-def _estimator(value, where):
+def _estimator(value: Any, where: str) -> str:
     if value not in ESTIMATOR_KINDS:
         raise ConfigError(f"{where}: expected an estimator kind ({', '.join(ESTIMATOR_KINDS)}), got {value!r}")
-    return value
+    kind: str = value
+    return kind
 
 
-def _schedule_value(key: str, check_item: Callable[[Any, str], Any]):
-    def check(value, where):
+def _schedule_value(key: str, check_item: Callable[[Any, str], Any]) -> Callable[[Any, str], Any]:
+    def check(value: Any, where: str) -> Any:
         if isinstance(value, list):
             if not value:
                 raise ConfigError(f"{where}: expected a non-empty schedule [{{t: seconds, {key}: ...}}, ...]")
-            out = []
+            out: list[dict[str, Any]] = []
             for i, item in enumerate(value):
                 if not isinstance(item, Mapping):
                     raise ConfigError(f"{where}[{i}]: expected a mapping {{t: seconds, {key}: ...}}")
@@ -200,7 +209,7 @@ def _adhesion_plain(kind: str, value: Any, where: str) -> Any:
     return checked
 
 
-def _adhesion_item(item: Any, where: str) -> dict:
+def _adhesion_item(item: Any, where: str) -> dict[str, Any]:
     """One adhesion schedule entry {t, level | condition | polach}."""
     if not isinstance(item, Mapping):
         raise ConfigError(f"{where}: expected a mapping {{t: seconds, level | condition | polach: ...}}")
@@ -212,7 +221,7 @@ def _adhesion_item(item: Any, where: str) -> dict:
     }
 
 
-def _adhesion(value, where):
+def _adhesion(value: Any, where: str) -> Any:
     """The adhesion factor's value: a schedule, or throughout one level name, condition (a number) or
     {level | condition | polach: ...}."""
     if isinstance(value, list):
@@ -227,14 +236,14 @@ def _adhesion(value, where):
     return _adhesion_plain(kind, value, where)
 
 
-def _adhesion_entry(t: float, value: Any) -> dict:
+def _adhesion_entry(t: float, value: Any) -> dict[str, Any]:
     """The schedule entry that sets one adhesion value (as _adhesion returns it) from time t."""
     if isinstance(value, Mapping):
         return {"t": t, **copy.deepcopy(dict(value))}
     return {"t": t, "level" if isinstance(value, str) else "condition": value}
 
 
-def _radius(value, where):
+def _radius(value: Any, where: str) -> float | list[float]:
     if isinstance(value, list):
         if len(value) != 4:
             raise ConfigError(f"{where}: expected one fraction or 4, one per wheelset [11, 12, 21, 22], got {value!r}")
@@ -291,7 +300,7 @@ APPLY_ORDER = tuple(FACTORS)
 
 
 # ----------------------------------------------------------------------- distributions
-def _pair(value, where, integer=False):
+def _pair(value: Any, where: str, integer: bool = False) -> tuple[float, float]:
     if not isinstance(value, list) or len(value) != 2:
         raise ConfigError(f"{where}: expected [low, high], got {value!r}")
     low, high = (number(v, f"{where}[{i}]", integer=integer) for i, v in enumerate(value))
@@ -300,7 +309,7 @@ def _pair(value, where, integer=False):
     return (int(low), int(high)) if integer else (low, high)
 
 
-def _check_distribution(name: str, data: Mapping[str, Any], where: str, duration_s: float) -> dict:
+def _check_distribution(name: str, data: Mapping[str, Any], where: str, duration_s: float) -> dict[str, Any]:
     factor = FACTORS[name]
     if len(data) != 1:
         raise ConfigError(
@@ -348,7 +357,7 @@ def _sequence_item(name: str, value: Any, where: str) -> Any:
     return _adhesion(value, where)
 
 
-def _sequence_items(name: str, values: Any, where: str) -> list:
+def _sequence_items(name: str, values: Any, where: str) -> list[Any]:
     if not isinstance(values, list) or not values:
         raise ConfigError(f"{where}: expected a non-empty list of values")
     return [_sequence_item(name, v, f"{where}[{i}]") for i, v in enumerate(values)]
@@ -358,7 +367,7 @@ def _is_range(item: Any) -> bool:
     return isinstance(item, Mapping) and "uniform" in item
 
 
-def _check_sequence(name: str, arg: Any, w: str, duration_s: float) -> dict:
+def _check_sequence(name: str, arg: Any, w: str, duration_s: float) -> dict[str, Any]:
     adhesion = name == "adhesion"
     if not isinstance(arg, Mapping):
         raise ConfigError(f"{w}: expected a mapping {{values, switches, min_dwell_s, first}}")
@@ -441,7 +450,7 @@ def draw_stream(seed: int, draw: int, name: str) -> np.random.Generator:
 
 
 # ----------------------------------------------------------------------- applying
-def apply_factor(scenario: dict, name: str, value: Any) -> None:
+def apply_factor(scenario: dict[str, Any], name: str, value: Any) -> None:
     """Set one factor's value in a scenario mapping (in place)."""
     if name == "controller":
         scenario["controller"] = dict(value)
@@ -545,8 +554,8 @@ def spec_from_mapping(data: Mapping[str, Any], source: str, base_dir: Path) -> S
     factors = data["factors"]
     if not isinstance(factors, Mapping) or not factors:
         raise ConfigError(f"{where} factors: expected a non-empty mapping of factor: values")
-    grid: dict[str, list] = {}
-    random: dict[str, dict] = {}
+    grid: dict[str, list[Any]] = {}
+    random: dict[str, dict[str, Any]] = {}
     for fname, values in factors.items():
         w = f"{where} factors.{fname}"
         if fname not in FACTORS:
@@ -590,7 +599,7 @@ def _with_cases(spec: SweepSpec, duration_s: float) -> SweepSpec:
         for point in points:
             values = {**dict(zip(names, point)), **drawn}
             factors = {n: values[n] for n in spec.factor_order}
-            scenario = copy.deepcopy(spec.base)
+            scenario = cast(dict[str, Any], copy.deepcopy(spec.base))  # a dict (spec_from_mapping)
             for n in APPLY_ORDER:
                 if n in factors:
                     apply_factor(scenario, n, factors[n])

@@ -17,7 +17,7 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Sequence, cast
 
 import numpy as np
 
@@ -73,7 +73,8 @@ def variant(record: dict[str, Any]) -> str:
     if isinstance(controller, str):
         return controller
     rest = {key: value for key, value in controller.items() if key != "kind"}
-    return controller["kind"] + (" " + json.dumps(rest, separators=(",", ":")) if rest else "")
+    kind: str = controller["kind"]
+    return kind + (" " + json.dumps(rest, separators=(",", ":")) if rest else "")
 
 
 def worst_axle_events(metrics: Sequence[dict[str, Any]]) -> np.ndarray:
@@ -99,7 +100,8 @@ def _median_utilisation(metrics: list[dict[str, Any]]) -> float | None:
 def _velocity_error(estimator: dict[str, Any]) -> float | None:
     """The velocity target's figure of one estimator's errors (VELOCITY_FROM_CONVERGENCE)."""
     if VELOCITY_FROM_CONVERGENCE in estimator:
-        return estimator[VELOCITY_FROM_CONVERGENCE]
+        error: float | None = estimator[VELOCITY_FROM_CONVERGENCE]
+        return error
     return estimator.get("velocity_max_abs_error_mps")
 
 
@@ -112,10 +114,10 @@ def _velocity_share(metrics: list[dict[str, Any]]) -> float | None:
 def _levels(record: dict[str, Any]) -> set[str]:
     """The named adhesion levels of a case's schedule (a condition's nearest; explicit Polach parameters none)."""
     schedule = (record.get("scenario") or {}).get("adhesion") or ()
-    return {schedule_level(e) for e in schedule if isinstance(e, dict)} - {None}
+    return cast(set[str], {schedule_level(e) for e in schedule if isinstance(e, dict)} - {None})
 
 
-def _percent(x: float) -> str:
+def _percent(x: float | np.floating[Any]) -> str:
     return f"{100.0 * x:.1f} %"
 
 
@@ -193,7 +195,7 @@ def row(name: str, records: list[dict[str, Any]]) -> list[str]:
         )
     )
 
-    def q(values, fmt: str, *quantiles: Callable) -> str:
+    def q(values: Sequence[float] | np.ndarray, fmt: str, *quantiles: Callable[[Any], object]) -> str:
         return " / ".join(format(f(values), fmt) for f in quantiles) if len(values) else "-"
 
     convergence = (

@@ -12,7 +12,7 @@ from __future__ import annotations
 import signal
 
 
-def dask_setup(worker) -> None:
+def dask_setup(worker: object) -> None:
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:  # not the process's main thread: leave it
