@@ -695,14 +695,10 @@ class _LinkHealth:
                 self.levels[level] = self.levels.get(level, 0) + 1
 
     def result(self) -> dict[str, Any]:
-        if TYPE_CHECKING:  # loco_pcc_bridge is not typed throughout: mypy does not follow it from here
-            LINK_STATES: tuple[str, ...]
-        else:
-            from loco_pcc_bridge.link import LINK_STATES
         from loco_bag.cdr import wire_types
+        from loco_core.messages import diagnostic_level_names
 
-        status_type = wire_types("diagnostic_msgs/msg/DiagnosticStatus")
-        names = {getattr(status_type, name): name for name in LINK_STATES}
+        names = diagnostic_level_names(wire_types)
         return {
             "diagnostics": self.count,
             "states": {names.get(lv, str(lv)): self.levels[lv] for lv in sorted(self.levels)},

@@ -26,6 +26,8 @@ TypeResolver = Callable[[str], Any]
 """Full type name -> message class (rosbags' or rclpy's): the messages it builds are of either system, typed Any."""
 MOTOR_NAMES = ["motor_11", "motor_12", "motor_21", "motor_22"]
 RADAR_INVALID_VARIANCE = -1.0
+DIAGNOSTIC_LEVELS = ("OK", "WARN", "ERROR", "STALE")
+"""diagnostic_msgs/DiagnosticStatus's level names, lowest first (the PCC link's states, loco_pcc_bridge.link)."""
 
 TRUTH_SCALARS = ("position", "velocity", "acceleration", "rail_angle", "body_pitch", "coupler_force", "wagon_velocity")
 TRUTH_AXLES = (
@@ -380,3 +382,9 @@ def ground_truth_msg(types: TypeResolver, truth: Any, reuse: Any = None) -> Any:
     msg.adhesion_level = int(truth.adhesion_level)
     msg.sim_flags = int(truth.sim_flags)
     return _copy_fields(msg, truth, TRUTH_SCALARS, TRUTH_AXLES, np.asarray)
+
+
+def diagnostic_level_names(types: TypeResolver) -> dict[int, str]:
+    """DiagnosticStatus level -> its name (DIAGNOSTIC_LEVELS), from the message type's constants."""
+    status = types("diagnostic_msgs/msg/DiagnosticStatus")
+    return {int(getattr(status, name)): name for name in DIAGNOSTIC_LEVELS}

@@ -293,14 +293,14 @@ class GraphStatus:
         self._count_rate(period, info)
 
     def _on_diagnostics(self, data: bytes, info: dict) -> None:
-        from loco_pcc_bridge.link import LINK_STATES
         from loco_bag.cdr import wire_types
+        from loco_core.messages import diagnostic_level_names
 
         msg = decode(data, "diagnostic_msgs/msg/DiagnosticArray")
         if not msg.status:
             return
         status = msg.status[0]
-        levels = {getattr(wire_types("diagnostic_msgs/msg/DiagnosticStatus"), n): n for n in LINK_STATES}
+        levels = diagnostic_level_names(wire_types)
         self.link_state = levels.get(int(status.level), str(status.level))
         self.link = {kv.key: kv.value for kv in status.values}
         self.link["message"] = status.message
