@@ -380,6 +380,8 @@ class TrdpPort:
 
     @property
     def bound(self) -> Endpoint:
+        if self.sock is None:
+            raise LinkError("the bridge's UDP endpoint is closed")
         host, port = self.sock.getsockname()
         return Endpoint(host, port)
 
@@ -493,7 +495,8 @@ class TrdpPort:
             if frame is None:
                 return None
             header = self.receiver.last_header
-            if self.receiver.counters.resyncs != restarts_before and header.sequence_counter == 0:
+            restarted = self.receiver.counters.resyncs != restarts_before
+            if restarted and header is not None and header.sequence_counter == 0:
                 self.counters.restarts += 1
                 self.freshness.restart()
                 self._last_notch = self._last_radar_ns = None
@@ -536,7 +539,7 @@ class TrdpPort:
         frame = TorqueCommandFrame(
             sample_time_ns=stamp_ns,
             sample_index=newest.sample_index,
-            torque_setpoint=tuple(torque),
+            torque_setpoint=(float(torque[0]), float(torque[1]), float(torque[2]), float(torque[3])),
             mode=int(mode),
             fault_flags=int(fault_flags),
         )
@@ -717,7 +720,7 @@ class TrdpPort:
         pcc_time = 0 if newest is None else newest.stamp_ns + (now - newest.received_ns)
         return LinkStatus(state=state, message=message, values=values, pcc_time_ns=pcc_time)
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         with self._lock:
             return {
                 "receiver": asdict(self.receiver.counters),
@@ -737,7 +740,7 @@ class TrdpPort:
         }
 
 
-def _counts(counters) -> dict[str, int]:
+def _counts(counters: Any) -> dict[str, int]:
     """A counters dataclass as {name: value}: dataclasses.asdict's deep copy costs more than the rest of a status."""
     return {f.name: getattr(counters, f.name) for f in fields(counters)}
 

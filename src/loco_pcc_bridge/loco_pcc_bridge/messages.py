@@ -49,7 +49,7 @@ class SampleMessages:
         """(topic, CDR bytes) in publish order."""
         meas = sample.measurements
         out: list[tuple[str, Any]] = []
-        if sample.notch_changed:
+        if sample.notch_changed and sample.notch is not None:  # changed: a valid notch
             out.append(("notch", m.notch_msg(wire_types, meas.stamp_ns, sample.notch)))
         out += m.sensor_msgs(wire_types, meas, self.g, self.noise, sample.radar_new, self._last)
         return [(topic, to_cdr(msg)) for topic, msg in out]
