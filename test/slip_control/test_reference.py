@@ -188,3 +188,40 @@ def test_continuous_condition_holds_in_the_creep_region_and_falls_faster_than_it
                 break
     assert steps_to["fall"] * 1e-3 == pytest.approx(FALL_TIME_S, rel=0.1)
     assert steps_to["rise"] * 1e-3 == pytest.approx(RISE_TIME_S, rel=0.1)
+
+
+@pytest.mark.parametrize("lam", [-0.004, -0.001, 0.0])
+def test_continuous_condition_holds_where_mu_hat_is_above_every_curve(params, tables, lam):
+    """mu_hat = 0.14 (a wet rail's pull) at a slip read at or below zero, as under worn wheels whose radius the
+    estimator has not learned yet: no condition of the grid explains the point, so the reading
+    holds, on wet as at the start, instead of rising to the grid's top (beyond dry), which would set the
+    reference and the ceiling above the rail's when it drops."""
+    q0, v = static_wheel_load(params), 4.8
+    wet = curves(params)["wet"]
+    lam_wet = 1.3 * wet.peak(q0, v)[0]
+    mu_wet = float(wet.adhesion_coefficient_at(q0, lam_wet, v))
+    ref = SlipRatioReference(params, tables, mode="continuous")
+    for _ in range(2000):
+        ref.update(mu_wet, 2 * q0, lam_wet, v)
+    assert ref.condition == pytest.approx(2.0, abs=0.02)  # wet, read beyond its peak
+    for _ in range(2000):  # 2 s: ten rise times
+        ref.update(0.14, 2 * q0, lam, v)
+    assert ref.condition == pytest.approx(2.0, abs=0.02)
+
+
+def test_continuous_condition_follows_a_drop_as_fast_as_algorithm_1(params, tables):
+    """A drop from wet to very low, read beyond the very low peak: Algorithm 1 steps to very low in a period;
+    the continuous reading is within half a level of it in 10 ms. With the earlier 20 ms fall time it took
+    about 35 ms, and in the sweep's drops to very low at 2.4-5 m/s the slip then ran to 1.1 m/s where
+    Algorithm 1's stayed below 0.87 (docs/controller.md)."""
+    q0, v = static_wheel_load(params), 4.8
+    wet, very_low = curves(params)["wet"], curves(params)["very_low"]
+    continuous = SlipRatioReference(params, tables, mode="continuous")
+    lam_wet = 1.3 * wet.peak(q0, v)[0]
+    for _ in range(2000):
+        continuous.update(float(wet.adhesion_coefficient_at(q0, lam_wet, v)), 2 * q0, lam_wet, v)
+    lam = 1.3 * very_low.peak(q0, v)[0]
+    mu = float(very_low.adhesion_coefficient_at(q0, lam, v))
+    for _ in range(10):
+        continuous.update(mu, 2 * q0, lam, v)
+    assert continuous.condition < 0.5

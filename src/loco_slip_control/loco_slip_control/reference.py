@@ -393,10 +393,12 @@ MIN_SPREAD = 0.01
 """The condition is read only where the grid's curves differ by more than this in mu at lambda_hat (about
 the estimator's mu noise, docs/estimator.md); below it (the creep region, where every curve has nearly
 the same slope) mu_hat cannot tell them apart and the condition holds, as Algorithm 1's level does."""
-FALL_TIME_S = 0.02
+FALL_TIME_S = 0.005
 RISE_TIME_S = 0.2
-"""The condition follows a fall (worse adhesion: the slip loop must know at once) within ~20 ms, a rise within
-~0.2 s: one noisy period cannot raise the reference."""
+"""The condition follows a fall (worse adhesion: the slip loop must know at once) within ~5 ms, nearly as
+Algorithm 1 steps down a level in a period (at 20 ms, drops to very low at low speed let the slip run 30 %
+further than Algorithm 1's: docs/controller.md), a rise within ~0.2 s: one noisy period cannot raise the
+reference."""
 
 
 def condition_levels(params: LocoParameters) -> tuple[AdhesionLevel, ...]:
@@ -430,12 +432,15 @@ def detect_condition(
 
     mu_k = f_Polach(condition k, Q, lambda_hat, v_hat) (5.21) for every grid condition; mu_hat is placed
     between the first pair that brackets it (from the lowest condition: the most cautious reading where
-    curves cross), beyond the ends at the ends. Held where the curves do not differ by MIN_SPREAD. Then
-    a first-order step toward it: `fall` or `rise` (dt over the time constant) of the way.
+    curves cross), below the lowest at the lowest. Held where the curves do not differ by MIN_SPREAD, and
+    where mu_hat is above every curve: no condition of the grid explains that operating point (a lambda_hat
+    biased low, e.g. at or below zero under worn wheels while the axle pulls), so it tells nothing, where
+    taking it for the highest condition would raise the reference above the rail's. Then a first-order
+    step toward it: `fall` or `rise` (dt over the time constant) of the way.
     """
     n = curves.shape[0]
     lowest, highest = math.inf, -math.inf
-    found, target, previous = False, float(n - 1), 0.0  # none brackets it: the highest
+    found, target, previous = False, position, 0.0  # none brackets it: held
     for k in range(n):
         mu_k = _expected(curves, k, normal_force, slip_ratio, velocity)
         lowest = mu_k if mu_k < lowest else lowest
