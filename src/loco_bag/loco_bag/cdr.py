@@ -10,18 +10,18 @@ import functools
 from typing import Any, Callable
 
 from loco_bag.cdr_codegen import codec
-from loco_bag.typestore import shared_typestore
+from loco_bag.typestore import store_for
 
 
 def wire_types(name: str) -> Any:
     """The rosbags class of a full type name, for what a node publishes as CDR."""
-    return shared_typestore().types[name]
+    return store_for(name).types[name]
 
 
 @functools.cache
 def _codec(type_name: str) -> tuple[Callable[[Any], bytes], Callable[[bytes], Any]] | None:
     """The generated (encode, decode) of a type (loco_bag.cdr_codegen), or None: rosbags then."""
-    return codec(shared_typestore(), type_name)
+    return codec(store_for(type_name), type_name)
 
 
 def to_cdr(msg: Any) -> bytes:
@@ -35,7 +35,7 @@ def to_cdr(msg: Any) -> bytes:
     generated = _codec(msg.__msgtype__)
     if generated is not None:
         return generated[0](msg)
-    return bytes(shared_typestore().serialize_cdr(msg, msg.__msgtype__))
+    return bytes(store_for(msg.__msgtype__).serialize_cdr(msg, msg.__msgtype__))
 
 
 def from_cdr(data: bytes, type_name: str) -> Any:
@@ -47,4 +47,4 @@ def from_cdr(data: bytes, type_name: str) -> Any:
     generated = _codec(type_name)
     if generated is not None and data[1:2] == b"\x01" and data[:1] == b"\x00":
         return generated[1](data)
-    return shared_typestore().deserialize_cdr(data, type_name)
+    return store_for(type_name).deserialize_cdr(data, type_name)
