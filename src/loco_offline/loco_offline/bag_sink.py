@@ -57,6 +57,14 @@ _TRUTH_AXLES = operator.attrgetter(*m.TRUTH_AXLES)
 _TRUTH_SCALARS = operator.attrgetter(*m.TRUTH_SCALARS)
 _TRUTH_INT_FIELDS = ("adhesion_level", "sim_flags")
 _TRUTH_INTS = operator.attrgetter("stamp_ns", *_TRUTH_INT_FIELDS)
+_IMU_WIRE_FIELDS = (
+    "orientation.y",
+    "orientation.w",
+    "angular_velocity.y",
+    "linear_acceleration.x",
+    "linear_acceleration.z",
+)
+"""The Imu fields of loco_core.messages.imu_wire's values, in its order."""
 
 
 class _ChunkColumns:
@@ -94,20 +102,26 @@ class _ChunkColumns:
     def __init__(self, periods: int, estimators: int, memory: Any = None):
         self.periods = periods
         offset = 0
-        for name, (shape, dtype) in self.SHAPES.items():
-            lead = (estimators, periods) if name.startswith("estimate") else (periods,)
-            count = math.prod(lead + shape)
+        for name, shape, dtype in self._arrays(periods, estimators):
+            count = math.prod(shape)
             if memory is None:
-                array = np.zeros(lead + shape, dtype=dtype)
+                array = np.zeros(shape, dtype=dtype)
             else:
-                array = np.frombuffer(memory, dtype=dtype, count=count, offset=offset).reshape(lead + shape)
+                array = np.frombuffer(memory, dtype=dtype, count=count, offset=offset).reshape(shape)
             offset += count * 8
             setattr(self, name, array)
 
     @classmethod
+    def _arrays(cls, periods: int, estimators: int) -> list[tuple[str, tuple[int, ...], Any]]:
+        """(name, whole shape, dtype) of each array (8-byte items), in their order in the buffer."""
+        return [
+            (name, ((estimators, periods) if name.startswith("estimate") else (periods,)) + shape, dtype)
+            for name, (shape, dtype) in cls.SHAPES.items()
+        ]
+
+    @classmethod
     def nbytes(cls, periods: int, estimators: int) -> int:
-        rows = {name: estimators * periods if name.startswith("estimate") else periods for name in cls.SHAPES}
-        return sum(rows[name] * math.prod(shape) * 8 for name, (shape, _) in cls.SHAPES.items())
+        return sum(math.prod(shape) * 8 for _, shape, _ in cls._arrays(periods, estimators))
 
     def put(
         self, k: int, measurement: Measurements, truth: Any, estimates: Sequence[Estimate], command: TorqueCommand
@@ -154,9 +168,12 @@ class _Topics:
             layouts[topic] = RecordLayout.of(m.estimate_msg(t, Estimate(stamp_ns=0), name))
         return layouts
 
-    def blobs(self, layouts: dict[str, RecordLayout], c: _ChunkColumns, n: int) -> dict[str, tuple[bytes, int]]:
+    def blobs(
+        self, layouts: dict[str, RecordLayout], c: _ChunkColumns, n: int, radar: np.ndarray
+    ) -> dict[str, tuple[bytes, int]]:
         """Per topic, (the CDR bytes of the chunk's first n periods' messages back to back, one message's size):
-        the bytes the message builders of loco_core.messages and one serialisation each would give."""
+        the bytes the message builders of loco_core.messages and one serialisation each would give. `radar`:
+        per period, whether it carries a new radar sample."""
         stamps = c.measured_ints[:n, 0]
         scalars = c.measured_scalars[:n]
         columns: dict[str, tuple[int, dict[str, Any]]] = {
@@ -165,7 +182,6 @@ class _Topics:
                 {**stamp_columns(stamps), "velocity": c.measured_axles[:n, 0], "effort": c.measured_axles[:n, 1]},
             )
         }
-        radar = c.measured_ints[:n, 1] == stamps
         speed = scalars[radar, 0]
         valid = np.isfinite(speed)
         covariance = np.zeros((speed.size, 36))
@@ -180,19 +196,7 @@ class _Topics:
         )
         g = self.g
         wire = np.array([m.imu_wire(pitch, rate, acceleration, g) for _, acceleration, pitch, rate in scalars.tolist()])
-        columns["imu"] = (
-            n,
-            {
-                **stamp_columns(stamps),
-                **{
-                    name: wire[:, i] if n else []
-                    for i, name in enumerate(
-                        ("orientation.y", "orientation.w", "angular_velocity.y")
-                        + ("linear_acceleration.x", "linear_acceleration.z")
-                    )
-                },
-            },
-        )
+        columns["imu"] = (n, {**stamp_columns(stamps), **{name: wire[:, i] for i, name in enumerate(_IMU_WIRE_FIELDS)}})
         for i, (topic, _) in enumerate(self.estimates):
             columns[topic] = (
                 n,
@@ -241,9 +245,10 @@ class _Topics:
             payload["scenario"] = head
         if n:
             stamps = c.measured_ints[:n, 0]
-            payload["stamps"] = stamps.tolist()
-            payload["radar"] = np.flatnonzero(c.measured_ints[:n, 1] == stamps).tolist()
-            payload["blobs"] = self.blobs(layouts, c, n)
+            radar = c.measured_ints[:n, 1] == stamps
+            payload["stamps"] = stamps
+            payload["radar"] = np.flatnonzero(radar)
+            payload["blobs"] = self.blobs(layouts, c, n, radar)
             payload["order"] = [topic for topic, _ in self.estimates] + ["torque_command", "sim/ground_truth"]
         return payload
 

@@ -43,7 +43,6 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from loco_core.messages import DIAGNOSTIC_LEVELS
 from loco_core.signals import MODE_FALLBACK, Measurements
 from loco_trdp.datasets import (
     PCC_COMMAND_MISSED,
@@ -58,10 +57,6 @@ from loco_trdp.datasets import (
 from loco_trdp.sequence import ReceiverCounters, TelegramReceiver, TelegramSender
 from loco_trdp.telegram import DEFAULT_TIMEOUT_NS, PD_UDP_PORT
 from loco_trdp.udp import MAX_DATAGRAM, Endpoint, LinkError, open_udp, route_address
-
-LINK_STATES = DIAGNOSTIC_LEVELS
-"""Link states, by the names of diagnostic_msgs/DiagnosticStatus's levels (the node maps them)."""
-
 
 # ------------------------------------------------------------------ samples
 FRESH, STALE, REPEATED_INDEX, BACKWARDS_INDEX = "fresh", "stale", "repeated sample_index", "backwards sample_index"
