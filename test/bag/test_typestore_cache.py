@@ -31,6 +31,7 @@ def test_the_cached_definitions_are_the_full_stores_and_close_over_every_field_t
         for _, descriptor in definition[1]:
             assert set(ts._referenced(descriptor)) <= set(store.fielddefs), name
         assert store.generate_msgdef(name) == full.generate_msgdef(name), name  # what a bag's schema records say
+        assert store.hash_rihs01(name) == full.hash_rihs01(name), name  # what metadata.yaml records
 
 
 def test_a_corrupt_cache_file_is_rebuilt(tmp_path, monkeypatch):

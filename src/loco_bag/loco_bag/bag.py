@@ -46,7 +46,7 @@ from loco_bag.mcap import (
     read_summary,
     read_summary_chunks,
 )
-from loco_bag.typestore import shared_typestore, typestore
+from loco_bag.typestore import shared_typestore, store_for
 
 if TYPE_CHECKING:
     from loco_bag.cdr_columns import RecordLayout
@@ -112,7 +112,6 @@ class BagWriter:
         if self.path.exists():
             raise BagError(f"{self.path}: already exists (choose a new --out directory)")
         self.namespace = namespace
-        self.store = typestore()
         self._mcap: McapWriter | None = None
         self._by_table: dict[str, int] = {}
         self._channels: list[_Channel] = []
@@ -121,7 +120,7 @@ class BagWriter:
 
     def types(self, name: str) -> Any:
         """The typestore class of a full type name (the `types` resolver of loco_core.messages)."""
-        return self.store.types[name]
+        return store_for(name).types[name]
 
     def __enter__(self) -> "BagWriter":
         try:
@@ -173,10 +172,11 @@ class BagWriter:
     ) -> int:
         """Declare a bag topic by its recorded name and type (reindex); its channel id."""
         mcap = self._open()
-        if msgtype not in self.store.types:
+        store = store_for(msgtype)  # the process's cached store; the full one only for a type outside the project's
+        if msgtype not in store.types:
             raise BagError(f"{self.path}: topic {name} has type {msgtype}, which this project does not know")
         if msgtype not in self._schemas:
-            definition, _ = self.store.generate_msgdef(msgtype, ros_version=2)
+            definition, _ = store.generate_msgdef(msgtype, ros_version=2)
             encoding = "ros2idl" if definition.startswith("=" * 80 + "\nIDL: ") else "ros2msg"
             self._schemas[msgtype] = len(self._schemas) + 1
             mcap.add_schema(self._schemas[msgtype], msgtype, encoding, definition)
@@ -186,7 +186,7 @@ class BagWriter:
             msgtype,
             serialization_format,
             tuple(offered_qos),
-            self.store.hash_rihs01(msgtype),
+            store.hash_rihs01(msgtype),
         )
         self._channels.append(channel)
         mcap.add_channel(
@@ -201,7 +201,7 @@ class BagWriter:
     # ------------------------------------------------------------------ messages
     def serialize(self, topic: str, msg: Any) -> bytes:
         """A message of a table topic as its CDR bytes."""
-        return bytes(self.store.serialize_cdr(msg, TOPIC_TYPES[topic]))
+        return bytes(store_for(TOPIC_TYPES[topic]).serialize_cdr(msg, TOPIC_TYPES[topic]))
 
     def write(self, topic: str, stamp_ns: int, msg: Any) -> None:
         self.write_raw(topic, stamp_ns, self.serialize(topic, msg))
@@ -394,10 +394,9 @@ def read_raw(path: Path | str, topics: Sequence[str] | None = None) -> Iterator[
 
 def read_bag(path: Path | str, topics: tuple[str, ...] | None = None) -> BagContents:
     """Read the named topics (default: all known) of a bag directory."""
-    store = typestore()
     messages: dict[str, list[Any]] = defaultdict(list)
     for topic, _, raw in read_raw(path, topics):
-        messages[topic].append(store.deserialize_cdr(raw, TOPIC_TYPES[topic]))
+        messages[topic].append(store_for(TOPIC_TYPES[topic]).deserialize_cdr(raw, TOPIC_TYPES[topic]))
     return BagContents(path=Path(path), messages=dict(messages))
 
 
