@@ -2,7 +2,8 @@
 side with that loop, `loco offline` and `loco report` end to end (each a process of its own, as a user runs it).
 
 The end-to-end figures are also given as ratios to the loop measured in the same run; the loop and `loco
-offline` run REPEATS times each, and the fastest of each is compared. On a loaded machine
+offline` run REPEATS times each, one after the other in turn (a machine whose speed drifts within the run
+slows both alike), and the fastest of each is compared. On a loaded machine
 they overstate: the bag writer and the figures run beside the loop and each other on the other core, which a
 load takes away. Each child's peak resident memory comes from wait4 (through a small process, `_MEASURE`).
 """
@@ -21,9 +22,9 @@ from loco_core.scenario import load_scenario, scenario_from_mapping
 from loco_bench.controller_step import bench_controller
 
 LOCO = [sys.executable, "-m", "loco_cli.main"]
-REPEATS = 3
-"""The closed loop and `loco offline` each run this often, and their fastest run counts (a busy machine's
-stalls only ever add time); the other commands run once."""
+REPEATS = 5
+"""The closed loop and `loco offline` each run this often, in turn, and their fastest run counts (a busy
+machine's stalls only ever add time); the other commands run once."""
 IMPORTS = [
     sys.executable,
     "-c",
@@ -44,27 +45,32 @@ def run(args) -> dict:
         text = yaml.safe_dump(data, sort_keys=False)
     steps = 2000 if args.quick else 20000
     result = {"controller_step": bench_controller(scenario.parameters(), steps, dt=scenario.dt)}
-    walls, builds = [], []
-    for _ in range(REPEATS):
-        t0 = time.perf_counter()
-        loop = OfflineLoop(scenario)
-        builds.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        loop.run()
-        walls.append(time.perf_counter() - t0)
-        del loop
-    wall, build = min(walls), builds[0]
-    result["closed_loop"] = {
-        "walls_s": walls,
-        "scenario": scenario.name,
-        "simulated_s": scenario.duration_s,
-        "wall_s": wall,
-        "construction_s": build,
-        "realtime_factor": scenario.duration_s / wall,
-        "us_per_period": wall / scenario.periods * 1e6,
-        "includes": "sim + sensors + truth + simplified estimator + seed controller, per period",
-    }
-    result["end_to_end"] = end_to_end(text, wall)
+    with tempfile.TemporaryDirectory(prefix="loco-bench-control-") as tmp:
+        scratch = Path(tmp)
+        scenario_file = scratch / "scenario.yaml"
+        scenario_file.write_text(text)
+        walls, builds, offline = [], [], []
+        for i in range(REPEATS):  # in turn: the loop in this process, then `loco offline` as a user runs it
+            t0 = time.perf_counter()
+            loop = OfflineLoop(scenario)
+            builds.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            loop.run()
+            walls.append(time.perf_counter() - t0)
+            del loop
+            offline.append(_timed(LOCO + ["offline", str(scenario_file), "--out", str(scratch / f"np{i}")], scratch))
+        wall, build = min(walls), builds[0]
+        result["closed_loop"] = {
+            "walls_s": walls,
+            "scenario": scenario.name,
+            "simulated_s": scenario.duration_s,
+            "wall_s": wall,
+            "construction_s": build,
+            "realtime_factor": scenario.duration_s / wall,
+            "us_per_period": wall / scenario.periods * 1e6,
+            "includes": "sim + sensors + truth + simplified estimator + seed controller, per period",
+        }
+        result["end_to_end"] = end_to_end(scratch, scenario_file, _fastest(offline), wall)
     return result
 
 
@@ -81,9 +87,8 @@ with open(sys.argv[1], "w") as f:
 inherits the RSS high-water mark of the process it was forked and exec'd from (Linux), here the benchmark's."""
 
 
-def _best_of(commands: list[list[str]], scratch: Path) -> dict:
-    """_timed of each command; the fastest run's figures, with every run's wall time."""
-    runs = [_timed(command, scratch) for command in commands]
+def _fastest(runs: list[dict]) -> dict:
+    """The fastest run's figures (_timed), with every run's wall time."""
     return {**min(runs, key=lambda run: run["wall_s"]), "walls_s": [run["wall_s"] for run in runs]}
 
 
@@ -104,24 +109,20 @@ def _timed(command: list[str], scratch: Path) -> dict:
     return {"wall_s": wall, "peak_rss_MB": maxrss / 1024}
 
 
-def end_to_end(scenario_text: str, loop_wall_s: float) -> dict:
-    """`loco offline` and `loco report` as a user runs them (no plots, their default) and with `--plots`, on its
-    bag, against the loop."""
-    with tempfile.TemporaryDirectory(prefix="loco-bench-control-") as tmp:
-        tmp = Path(tmp)
-        scenario = tmp / "scenario.yaml"
-        scenario.write_text(scenario_text)
-        bag = str(tmp / "plots" / "bag")
-        runs = {
-            "imports": _timed(IMPORTS, tmp),
-            "offline": _best_of(
-                [LOCO + ["offline", str(scenario), "--out", str(tmp / f"np{i}")] for i in range(REPEATS)], tmp
-            ),
-            "offline_plots": _timed(LOCO + ["offline", str(scenario), "--out", str(tmp / "plots"), "--plots"], tmp),
-            "report": _timed(LOCO + ["report", bag, "--out", str(tmp / "report")], tmp),
-            "report_plots": _timed(LOCO + ["report", bag, "--out", str(tmp / "report_plots"), "--plots"], tmp),
-        }
-        bag_bytes = sum(f.stat().st_size for f in (tmp / "plots" / "bag").iterdir())
+def end_to_end(scratch: Path, scenario_file: Path, offline: dict, loop_wall_s: float) -> dict:
+    """`loco offline` (`offline`: its runs beside the loop's) and `loco report` as a user runs them (no plots,
+    their default) and with `--plots`, on its bag, against the loop."""
+    bag = str(scratch / "plots" / "bag")
+    runs = {
+        "imports": _timed(IMPORTS, scratch),
+        "offline": offline,
+        "offline_plots": _timed(
+            LOCO + ["offline", str(scenario_file), "--out", str(scratch / "plots"), "--plots"], scratch
+        ),
+        "report": _timed(LOCO + ["report", bag, "--out", str(scratch / "report")], scratch),
+        "report_plots": _timed(LOCO + ["report", bag, "--out", str(scratch / "report_plots"), "--plots"], scratch),
+    }
+    bag_bytes = sum(f.stat().st_size for f in (scratch / "plots" / "bag").iterdir())
     for figures in runs.values():
         figures["over_loop"] = figures["wall_s"] / loop_wall_s
     runs["report"]["minus_loop_s"] = runs["report"]["wall_s"] - loop_wall_s
