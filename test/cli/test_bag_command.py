@@ -101,15 +101,38 @@ def _bad(tmp_path, case: str):
         (bag / "b.mcap").write_bytes(b"")
     elif case == "not_mcap":
         (bag / "bag.mcap").write_bytes(b"not an mcap at all")
+    elif case == "not_metadata":
+        (bag / "metadata.yaml").write_text("foo: 1\n")
     return bag
 
 
 @pytest.mark.parametrize(
     ("case", "message"),
-    [("missing", "no such bag directory"), ("two_mcaps", "expected one .mcap file"), ("not_mcap", "not an MCAP file")],
+    [
+        ("missing", "no such bag directory"),
+        ("empty", "not a bag directory (no metadata.yaml and no .mcap file)"),
+        ("two_mcaps", "expected one .mcap file"),
+        ("not_mcap", "not an MCAP file"),
+    ],
 )
 @pytest.mark.parametrize("action", ["reindex", "info"])
 def test_user_errors_are_one_line(tmp_path, capsys, action, case, message):
     assert main(["bag", action, str(_bad(tmp_path, case))]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("loco: error: ") and message in err
+
+
+@pytest.mark.parametrize(
+    ("command", "case", "message"),
+    [
+        ("info", "not_metadata", "not a readable rosbag2: A metadata key is missing"),
+        ("report", "empty", "not a bag directory (no metadata.yaml and no .mcap file)"),
+        ("report", "not_metadata", "not a readable rosbag2: A metadata key is missing"),
+    ],
+)
+def test_a_directory_that_is_no_bag_is_one_line(tmp_path, capsys, command, case, message):
+    bag = str(_bad(tmp_path, case))
+    argv = ["bag", "info", bag] if command == "info" else ["report", bag, "--out", str(tmp_path / "report")]
+    assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("loco: error: ") and message in err

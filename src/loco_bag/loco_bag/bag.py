@@ -181,12 +181,7 @@ class BagWriter:
             self._schemas[msgtype] = len(self._schemas) + 1
             mcap.add_schema(self._schemas[msgtype], msgtype, encoding, definition)
         channel = _Channel(
-            len(self._channels) + 1,
-            name,
-            msgtype,
-            serialization_format,
-            tuple(offered_qos),
-            store.hash_rihs01(msgtype),
+            len(self._channels) + 1, name, msgtype, serialization_format, tuple(offered_qos), store.hash_rihs01(msgtype)
         )
         self._channels.append(channel)
         mcap.add_channel(
@@ -374,11 +369,18 @@ def _parse_qos(text: str) -> Any:
     return parse_qos(text)
 
 
+def check_bag_path(path: Path) -> None:
+    """BagError unless `path` exists and, if a directory, holds a bag's files (metadata.yaml or an MCAP)."""
+    if not path.exists():
+        raise BagError(f"{path}: no such bag")
+    if path.is_dir() and not (path / "metadata.yaml").is_file() and not any(path.glob("*.mcap")):
+        raise BagError(f"{path}: not a bag directory (no metadata.yaml and no .mcap file)")
+
+
 def read_raw(path: Path | str, topics: Sequence[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
     """(table topic name, log time ns, CDR bytes) of the named topics (default: all known), in log order."""
     path = Path(path)
-    if not path.exists():
-        raise BagError(f"{path}: no such bag")
+    check_bag_path(path)
     try:
         with _rosbags_reader()(path) as reader:
             wanted = {c.id: relative_name(c.topic) for c in reader.connections}
@@ -637,8 +639,7 @@ class ColumnReader:
 
     def __init__(self, path: Path | str, wanted: Mapping[str, Sequence[str] | None]):
         self.path = Path(path)
-        if not self.path.exists():
-            raise BagError(f"{self.path}: no such bag")
+        check_bag_path(self.path)
         self.counts: dict[str, int] = defaultdict(int)
         self._channels: dict[int, str] = {}
         self._channel_counts: dict[int, int] = {}

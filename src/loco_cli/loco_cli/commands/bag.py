@@ -40,10 +40,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _check_directory(bag: Path) -> None:
-    from loco_bag.bag import BagError
+    from loco_bag.bag import BagError, check_bag_path
 
     if not bag.is_dir():
         raise BagError(f"{bag}: no such bag directory")
+    check_bag_path(bag)
 
 
 def reindex_bag(bag: Path) -> list[str]:
@@ -63,31 +64,43 @@ def bag_info(bag: Path) -> list[str]:
 
 
 def _indexed_info(bag: Path) -> list[str]:
-    import yaml
     from rosbags.rosbag2 import Reader
+    from rosbags.rosbag2.errors import ReaderError
 
-    with Reader(bag) as reader:
-        meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-        start = meta["starting_time"]["nanoseconds_since_epoch"]
-        duration = meta["duration"]["nanoseconds"]
-        size = sum(p.stat().st_size for p in bag.iterdir() if p.is_file())
-        lines = [
-            f"Bag:         {bag}",
-            f"Files:       {', '.join(meta['relative_file_paths'])}",
-            f"Bag size:    {_size(size)} (all files)",
-            f"Storage id:  {meta['storage_identifier']}",
-            f"ROS distro:  {meta.get('ros_distro')}",
-            f"Duration:    {duration * 1e-9:.9f} s",
-            f"Start:       {_when(start)}",
-            f"End:         {_when(start + duration)}",
-            f"Messages:    {reader.message_count}",
-            f"Topics:      {len(reader.connections)} (streams with their mean rate over the bag's duration)",
-        ]
-        lines += [
-            _topic_line(c.topic, c.msgtype, c.msgcount, c.ext.serialization_format, c.ext.offered_qos_profiles)
-            + _rate(c.topic, c.msgcount, duration)
-            for c in reader.connections
-        ]
+    from loco_bag.bag import BagError
+
+    try:
+        with Reader(bag) as reader:
+            return _described(bag, reader)
+    except (ReaderError, OSError) as error:  # e.g. a metadata.yaml that is not a bag's
+        raise BagError(f"{bag}: not a readable rosbag2: {error}") from None
+
+
+def _described(bag: Path, reader) -> list[str]:
+    """`ros2 bag info`'s lines of an open rosbags Reader."""
+    import yaml
+
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    start = meta["starting_time"]["nanoseconds_since_epoch"]
+    duration = meta["duration"]["nanoseconds"]
+    size = sum(p.stat().st_size for p in bag.iterdir() if p.is_file())
+    lines = [
+        f"Bag:         {bag}",
+        f"Files:       {', '.join(meta['relative_file_paths'])}",
+        f"Bag size:    {_size(size)} (all files)",
+        f"Storage id:  {meta['storage_identifier']}",
+        f"ROS distro:  {meta.get('ros_distro')}",
+        f"Duration:    {duration * 1e-9:.9f} s",
+        f"Start:       {_when(start)}",
+        f"End:         {_when(start + duration)}",
+        f"Messages:    {reader.message_count}",
+        f"Topics:      {len(reader.connections)} (streams with their mean rate over the bag's duration)",
+    ]
+    lines += [
+        _topic_line(c.topic, c.msgtype, c.msgcount, c.ext.serialization_format, c.ext.offered_qos_profiles)
+        + _rate(c.topic, c.msgcount, duration)
+        for c in reader.connections
+    ]
     return lines
 
 
