@@ -108,6 +108,7 @@ def test_missing_params_file_is_one_line_and_nonzero(module, tmp_path):
         (["-p", "scenario:=/nonexistent.yaml"], "no such file"),
         (["-p", "fallback_ramp_s:=abc"], "fallback_ramp_s"),
         (["-p", "clock_rate_hz:=0.0"], "clock_rate_hz"),
+        (["-p", "spin_wiat:=false"], "parameter spin_wiat: loco_sim has no such parameter (its parameters: "),
     ],
 )
 def test_bad_sim_parameter_is_one_line_and_nonzero(args, words):
@@ -115,6 +116,16 @@ def test_bad_sim_parameter_is_one_line_and_nonzero(args, words):
     assert result.returncode != 0
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in result.stderr, result.stderr
+
+
+def test_a_misspelt_key_in_a_params_file_is_one_line_and_nonzero(tmp_path):
+    params = tmp_path / "controller.yaml"  # ROS 2 alone would keep the default and say nothing
+    params.write_text("loco_slip_control:\n  ros__parameters:\n    start_timout_s: 5.0\n")
+    result = _node("loco_slip_control.node", "--params-file", str(params))
+    assert result.returncode != 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "parameter start_timout_s: loco_slip_control has no such parameter" in lines[0]
+    assert "start_timeout_s" in lines[0] and "Traceback" not in result.stderr, result.stderr
 
 
 def _container(*argv: str) -> subprocess.CompletedProcess:

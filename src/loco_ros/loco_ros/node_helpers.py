@@ -231,6 +231,19 @@ def declare(
     return value
 
 
+def check_overrides(node: Node) -> None:
+    """A NodeError for a parameter given to the node (--params-file, -p) that it has not declared.
+
+    ROS 2 keeps such an override unused without a word, so a misspelt name would leave its
+    default in force. QoS overrides (`qos_overrides.*`, read when a publisher is made) pass.
+    """
+    given = getattr(node, "_parameter_overrides", {})  # rclpy's store of the node's --ros-args overrides
+    unknown = sorted(name for name in given if not node.has_parameter(name) and not name.startswith("qos_overrides."))
+    if unknown:
+        declared = ", ".join(sorted(node.get_parameters_by_prefix("")))
+        raise NodeError(f"parameter {unknown[0]}: {node.get_name()} has no such parameter (its parameters: {declared})")
+
+
 def existing_file(value: str, parameter: str) -> Path:
     path = Path(value)
     if not value:

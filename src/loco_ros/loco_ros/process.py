@@ -20,7 +20,7 @@ from rclpy.signals import SignalHandlerOptions
 from loco_core.errors import LocoError
 from loco_core.realtime import precise_timeouts
 from loco_ros import intra
-from loco_ros.node_helpers import EXIT_FATAL, NodeError, fatal, report_line
+from loco_ros.node_helpers import EXIT_FATAL, NodeError, check_overrides, fatal, report_line
 
 
 SPIN_BATCH = 50
@@ -125,6 +125,7 @@ def run_nodes(
                 )
             except ROS_ARGS_ERRORS as error:
                 raise NodeError(rcl_message(error, cli_args or argv)) from None
+            check_overrides(nodes[-1])
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
