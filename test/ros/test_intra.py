@@ -174,6 +174,53 @@ def test_a_due_call_at_goes_before_the_background_samples(bus_nodes):
     assert order == ["tick", "recorded", "recorded", "recorded"]
 
 
+def _queue_frames(bus_nodes, received, count: int):
+    bus, (pub_node, sub_node) = bus_nodes
+    pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
+    rc.subscription(sub_node, JOINT_STATE, "motor_feedback", received.append)
+    for k in range(count):
+        pub.publish(_frame(k))
+
+
+def test_lock_step_polls_the_executor_once_its_time_has_come(bus_nodes, monkeypatch):
+    monkeypatch.setattr(intra, "POLL_EXECUTOR_NS", 0)  # the poll is due from the start
+    received: list = []
+    _queue_frames(bus_nodes, received, 3)
+    assert bus_nodes[0].run() == 0.0
+    assert len(received) == 1  # no call at a time pending: the executor's turn after one sample
+
+
+def test_real_time_polls_the_executor_in_the_slack_not_between_a_sample_and_the_tick(bus_nodes, monkeypatch):
+    monkeypatch.setattr(intra, "POLL_EXECUTOR_NS", 0)
+    bus = bus_nodes[0]
+    received: list = []
+    _queue_frames(bus_nodes, received, 3)
+    ticks: list = []
+    bus.call_at(time.perf_counter_ns() + intra.POLL_SLACK_NS // 2, lambda: ticks.append(1))  # the tick is close
+    assert bus.run() == 0.0
+    assert len(received) == 3 and ticks == [1]  # every sample and the tick before the executor's turn
+
+
+def test_real_time_takes_the_executor_turn_when_the_tick_is_far_enough(bus_nodes, monkeypatch):
+    monkeypatch.setattr(intra, "POLL_EXECUTOR_NS", 0)
+    bus = bus_nodes[0]
+    ticks: list = []
+    bus.call_at(time.perf_counter_ns() + (intra.POLL_SLACK_NS + intra.SPIN_AHEAD_NS) // 2, lambda: ticks.append(1))
+    assert bus.run() == 0.0
+    assert ticks == []  # polled in the slack; the tick is still to come
+
+
+def test_real_time_defers_a_poll_no_longer_than_its_bound(bus_nodes, monkeypatch):
+    monkeypatch.setattr(intra, "POLL_EXECUTOR_NS", 0)
+    monkeypatch.setattr(intra, "POLL_DEFER_NS", 0)
+    bus = bus_nodes[0]
+    received: list = []
+    _queue_frames(bus_nodes, received, 3)
+    bus.call_at(time.perf_counter_ns() + intra.POLL_SLACK_NS // 2, lambda: None)
+    assert bus.run() == 0.0
+    assert len(received) == 1  # overdue at once: the executor's turn after one sample, as in lock-step
+
+
 # ------------------------------------------------ departures from ROS 2 semantics (docs/interfaces.md)
 def test_the_bus_is_an_attribute_of_the_rclpy_context(bus_nodes, rclpy_context):
     bus, (node, _) = bus_nodes

@@ -31,6 +31,10 @@ Rules (docs/interfaces.md lists where they depart from ROS 2's semantics):
   bridge's receive thread) queues and wakes the executor.
 - `call_at(due_ns, fn)`: fn on the spinning thread at due_ns, spin-waiting the last stretch
   (the real-time PCC tick); DDS writes and recording are done first, in the wait.
+- The executor is polled every POLL_EXECUTOR_NS while the bus is busy. With calls at a time
+  pending (real time), a due poll waits for a stretch of at least POLL_SLACK_NS before the next
+  one, as long as POLL_DEFER_NS: a spin_once (0.1-0.2 ms) then does not fall between a sample
+  and its command.
 """
 
 from __future__ import annotations
@@ -48,6 +52,10 @@ LOW_PRIORITY_BACKLOG = 32
 """Queued DDS writes or background samples that are served even while foreground work waits."""
 POLL_EXECUTOR_NS = 1_000_000
 """While the bus is busy, the executor (timers, samples from other processes) is polled this often."""
+POLL_SLACK_NS = 400_000
+"""Real time: a due poll waits for a wait this long before the next call at a time (the slack after a command)."""
+POLL_DEFER_NS = 5_000_000
+"""Real time: how long past its time a poll may wait for such a slack."""
 SPIN_AHEAD_NS = 2_000_000
 """A call_at this close is spin-waited for; a later one lets the executor sleep until then."""
 IDLE_TIMEOUT_S = 0.1
@@ -239,6 +247,8 @@ class Bus:
                 wait = due - clock()
                 if wait > SPIN_AHEAD_NS:
                     return (wait - SPIN_AHEAD_NS) * 1e-9
+                if wait > POLL_SLACK_NS and clock() >= poll_at:  # the executor's turn: in the slack
+                    return 0.0
                 while clock() < due and not fg and not self.stop_requested:  # fg: from another thread
                     pass
                 if self.stop_requested:
@@ -247,7 +257,7 @@ class Bus:
                     heapq.heappop(self.timed)[2]()
             else:
                 return IDLE_TIMEOUT_S
-            if clock() >= poll_at or self.stop_requested:
+            if self.stop_requested or clock() >= poll_at + (POLL_DEFER_NS if self.timed else 0):
                 return 0.0
 
     def _low_priority(self) -> None:
