@@ -363,6 +363,15 @@ def _reader_errors() -> tuple[type[Exception], ...]:
     return (ReaderError, OSError)
 
 
+@contextmanager
+def rosbags_errors(path: Path) -> Iterator[None]:
+    """What a failing rosbags Reader raises inside the block, as one BagError line naming `path`."""
+    try:
+        yield
+    except _reader_errors() as error:
+        raise BagError(f"{path}: not a readable rosbag2: {error}") from None
+
+
 def _parse_qos(text: str) -> Any:
     from rosbags.rosbag2.metadata import parse_qos
 
@@ -381,17 +390,12 @@ def read_raw(path: Path | str, topics: Sequence[str] | None = None) -> Iterator[
     """(table topic name, log time ns, CDR bytes) of the named topics (default: all known), in log order."""
     path = Path(path)
     check_bag_path(path)
-    try:
-        with _rosbags_reader()(path) as reader:
-            wanted = {c.id: relative_name(c.topic) for c in reader.connections}
-            wanted = {
-                i: name for i, name in wanted.items() if name in TOPIC_TYPES and (topics is None or name in topics)
-            }
-            connections = [c for c in reader.connections if c.id in wanted]
-            for connection, log_ns, raw in reader.messages(connections=connections):
-                yield wanted[connection.id], int(log_ns), bytes(raw)
-    except _reader_errors() as error:
-        raise BagError(f"{path}: not a readable rosbag2: {error}") from None
+    with rosbags_errors(path), _rosbags_reader()(path) as reader:
+        wanted = {c.id: relative_name(c.topic) for c in reader.connections}
+        wanted = {i: name for i, name in wanted.items() if name in TOPIC_TYPES and (topics is None or name in topics)}
+        connections = [c for c in reader.connections if c.id in wanted]
+        for connection, log_ns, raw in reader.messages(connections=connections):
+            yield wanted[connection.id], int(log_ns), bytes(raw)
 
 
 def read_bag(path: Path | str, topics: tuple[str, ...] | None = None) -> BagContents:
@@ -661,24 +665,17 @@ class ColumnReader:
         one finished MCAP (no YAML to parse), else as rosbags' Reader lists them."""
         mcap = sorted(self.path.glob("*.mcap")) if self.path.is_dir() else []
         if len(mcap) == 1 and (self.path / "metadata.yaml").is_file():
-            with self._errors(), mcap[0].open("rb") as f:
+            with rosbags_errors(self.path), mcap[0].open("rb") as f:
                 summary = read_summary(f, mcap[0].stat().st_size)
             counts = None if summary is None else summary.message_counts
             if summary is not None and counts is not None and not any(span.compression for span in summary.chunks):
                 return [(i, topic, msgtype, counts.get(i, 0)) for i, (topic, msgtype) in summary.channels.items()]
-        with self._errors(), _rosbags_reader()(self.path) as reader:
+        with rosbags_errors(self.path), _rosbags_reader()(self.path) as reader:
             return [(c.id, c.topic, c.msgtype, c.msgcount) for c in reader.connections]
-
-    @contextmanager
-    def _errors(self) -> Iterator[None]:
-        try:
-            yield
-        except _reader_errors() as error:
-            raise BagError(f"{self.path}: not a readable rosbag2: {error}") from None
 
     def batches(self) -> Iterator[dict[str, TopicColumns]]:
         mcap = sorted(self.path.glob("*.mcap"))
-        with self._errors():
+        with rosbags_errors(self.path):
             raw = (
                 _mcap_batches(mcap[0], self._channels, self._channel_counts)
                 if len(mcap) == 1 and not _compressed(mcap[0])

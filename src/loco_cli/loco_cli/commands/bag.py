@@ -65,15 +65,11 @@ def bag_info(bag: Path) -> list[str]:
 
 def _indexed_info(bag: Path) -> list[str]:
     from rosbags.rosbag2 import Reader
-    from rosbags.rosbag2.errors import ReaderError
 
-    from loco_bag.bag import BagError
+    from loco_bag.bag import rosbags_errors
 
-    try:
-        with Reader(bag) as reader:
-            return _described(bag, reader)
-    except (ReaderError, OSError) as error:  # e.g. a metadata.yaml that is not a bag's
-        raise BagError(f"{bag}: not a readable rosbag2: {error}") from None
+    with rosbags_errors(bag), Reader(bag) as reader:  # e.g. a metadata.yaml that is not a bag's: one line
+        return _described(bag, reader)
 
 
 def _described(bag: Path, reader) -> list[str]:
