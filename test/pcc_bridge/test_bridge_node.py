@@ -116,10 +116,18 @@ class Harness:
     def send(self, data: bytes) -> None:
         self.pcc.send(data, self.port)
 
+    def send_read(self, data: bytes) -> None:
+        """Send one telegram and wait until the bridge has read it, so that the next is never read in the same
+        batch (where the older of two fresh frames is superseded by design, as after a stall of this process)."""
+        receiver = self.node.port.receiver
+        before = receiver.counters.received
+        self.send(data)
+        assert self.wait(lambda: receiver.counters.received > before), "the bridge did not read a telegram"
+
     def close(self) -> None:
-        self.node.finish()
-        self._stop = True
+        self._stop = True  # first, as a process stops spinning before its nodes finish (loco_ros.process)
         self._thread.join()
+        self.node.finish()
         self.executor.shutdown()
         self.probe.destroy_node()
         self.node.destroy_node()
@@ -298,8 +306,7 @@ def test_faulty_telegrams_are_not_published_and_are_counted_in_diagnostics(harne
         good[7][0],
     ]
     for data in telegrams:
-        harness.send(data)
-        time.sleep(0.002)
+        harness.send_read(data)
     assert harness.wait(lambda: len(harness.received["motor_feedback"]) == 4)
     time.sleep(0.1)
     stamps = [m.stamp_of(msg) for msg in harness.received["motor_feedback"]]
@@ -349,8 +356,7 @@ def test_an_out_of_range_notch_is_never_published_and_is_counted(harness_factory
     harness.listen("/diagnostics")
     start(harness)
     for notch in (5, 9, 255, 5, 6):
-        harness.send(harness.frame(notch=notch)[0])
-        time.sleep(0.002)
+        harness.send_read(harness.frame(notch=notch)[0])
     assert harness.wait(lambda: len(harness.received["motor_feedback"]) == 5)
     assert harness.wait(lambda: len(harness.received["notch"]) == 2)
     time.sleep(0.05)
