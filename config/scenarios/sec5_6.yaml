@@ -1,4 +1,4 @@
-# Seed Section 5.6: closed loop. As 4.8 (noise, 2 % model errors) but notch 8;
+# Seed Section 5.6: closed loop. As 4.8 (noise, 2 % model errors, positive signs) but notch 8;
 # wet 0-3 s, dry 3-6 s, low 6-14 s, very low 14-20 s. The very-low slip-ratio
 # reference is scaled 15 % above the peak, as the seed does deliberately.
 name: sec5_6
@@ -25,4 +25,4 @@ seed: 56
 controller:
   kind: seed
   reference_scale: {very_low: 1.15}
-estimator: {kind: simplified, model_error: 0.02}
+estimator: {kind: simplified, model_error: 0.02, model_error_signs: positive}

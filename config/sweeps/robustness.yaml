@@ -24,6 +24,8 @@ description: >-
 base: ../scenarios/sec5_6.yaml
 set:
   duration_s: 8.0
+  estimator: {kind: simplified, model_error: 0.02}   # random model-error signs (the default), per case seed:
+                   # lengths err against each other, unlike the seed scenarios' positive signs
   substeps: 2      # 0.5 ms plant steps, the PCC still at 1 kHz: one step a period can fall into a period-2
                    # orbit of the creep force after a rise to dry at low speed (docs/controller.md)
 draws: 64

@@ -11,6 +11,7 @@ set:
     - {t: 0.0, level: dry}
     - {t: 0.8, level: low}
   controller: {kind: seed}
+  estimator: {kind: simplified, model_error: 0.02}   # random model-error signs (the default), as robustness.yaml
 seed: 13
 worst: 1
 factors:

@@ -1,7 +1,9 @@
 """Structure and physics of the estimation models and their derived outputs."""
 
 import numpy as np
+import pytest
 
+from loco_core.params import load_parameters
 from loco_core.suspension import suspension_elements
 from loco_estimator.full import full_model, full_normal_force_rows
 from loco_estimator.pitch import vertical_pitch_matrices
@@ -97,17 +99,23 @@ def test_grade_term_of_4_34_vanishes(params):
     assert np.all(np.abs(G_u[3:, 0]) <= 1e-12 * scale)
 
 
-def test_full_static_normal_forces_sum_to_weight(params, reduced):
-    model = full_model(params, reduced)
-    n = model.n_states
-    _, K, _, G_F, G_u = vertical_pitch_matrices(params)
-    beta = 0.0175
+def _full_static_state(model_params, reduced, beta=0.0175):
+    """The full model's static state under 3 kN m per motor on a grade beta (uniform motion), and its
+    normal forces (4.52)-(4.53); the forces are the plant's (nominal parameters), the model `model_params`'."""
+    params = load_parameters()
+    n = full_model(model_params, reduced).n_states
+    _, K, _, G_F, G_u = vertical_pitch_matrices(model_params)
     u = np.array([np.sin(beta), np.cos(beta), 3e3, 3e3, 3e3, 3e3])
     x = np.zeros(n)
     x[7:11] = 3e3 * params.traction.R / params.geometry.r
     x[11] = x[7:11].sum() - params.masses.locomotive * params.environment.g * np.sin(beta)
     x[1:7] = np.linalg.solve(K, G_F @ x[7:12] + G_u @ u)
-    fn = full_normal_force_rows(params, n) @ np.concatenate([x, u])
+    return x, u, full_normal_force_rows(model_params, n) @ np.concatenate([x, u])
+
+
+def test_full_static_normal_forces_sum_to_weight(params, reduced):
+    beta = 0.0175
+    x, u, fn = _full_static_state(params, reduced, beta)
     np.testing.assert_allclose(fn.sum(), params.masses.locomotive * params.environment.g * np.cos(beta), rtol=1e-9)
     # the static pitch balance agrees with the simplified statics to within the suspension's effect
     simple = simplified_normal_forces(params, 0.0, x[7:11], x[11], np.sin(beta), np.cos(beta))
@@ -125,3 +133,32 @@ def test_perturbation_is_seeded_and_spares_masses_and_radius(params):
     # the gear ratio is a ratio of tooth counts, known exactly: not a model error
     assert ("traction", "R") not in perturbed_fields(params) and a.traction.R == params.traction.R
     assert all(section != "masses" for section, _ in perturbed_fields(params))
+
+
+def test_positive_model_errors_raise_every_parameter_by_the_fraction(params):
+    """The seed's "2 % added" (signs positive): each perturbed parameter x 1.02, the rest untouched, no draw."""
+    a = perturb_parameters(params, np.random.default_rng(7), signs="positive")
+    assert a == perturb_parameters(params, np.random.default_rng(8), signs="positive")
+    for section, name in perturbed_fields(params):
+        ratio = getattr(getattr(a, section), name) / getattr(getattr(params, section), name)
+        assert abs(ratio - 1.02) < 1e-12, (section, name)
+    assert a.masses == params.masses and a.geometry.r == params.geometry.r and a.traction == params.traction
+
+
+def test_positive_model_errors_keep_the_static_load_split_random_ones_do_not(params, reduced):
+    """Why the seed's Section 4.8 figures need the positive reading: the full model's static normal forces
+    (4.52)-(4.53) depend on ratios of lengths and stiffnesses, which a common +2 % keeps and random signs do
+    not. sec4_8's draw (seed 48 + MODEL_ERROR_SEED_OFFSET) moves axle 12's load by -1.2 %: the steady bias its
+    full estimator showed with random signs, 0.0013 in mu against the seed's 0.001."""
+    from loco_estimator.factory import MODEL_ERROR_SEED_OFFSET
+
+    *_, nominal = _full_static_state(params, reduced)
+    positive = perturb_parameters(params, np.random.default_rng(7), signs="positive")
+    sec4_8_draw = perturb_parameters(params, np.random.default_rng(48 + MODEL_ERROR_SEED_OFFSET), signs="random")
+    np.testing.assert_allclose(_full_static_state(positive, reduced)[2], nominal, rtol=1e-9)
+    assert (_full_static_state(sec4_8_draw, reduced)[2] / nominal - 1.0)[1] < -0.01
+
+
+def test_unknown_model_error_signs_are_refused(params):
+    with pytest.raises(ValueError, match="signs must be one of positive, random"):
+        perturb_parameters(params, np.random.default_rng(7), signs="negative")

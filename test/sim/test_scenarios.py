@@ -201,6 +201,28 @@ def test_a_rate_where_the_full_estimator_has_no_gain_is_one_line():
 
 
 @pytest.mark.parametrize(
+    "estimator, words",
+    [
+        (
+            {"kind": "simplified", "model_error": 0.02, "model_error_signs": "negative"},
+            "must be one of positive, random",
+        ),
+        ({"kind": "simplified", "model_error_sign": "positive"}, "estimator.model_error_sign: unknown key"),
+        ({"kind": "simplified", "model_error": 1.5}, "estimator.model_error: must be in [0, 1)"),
+    ],
+)
+def test_a_bad_model_error_is_one_line(estimator, words):
+    import dataclasses
+
+    from loco_estimator.factory import build_estimators
+
+    scenario = dataclasses.replace(load_scenario(CONFIG_DIR / "scenarios" / "sec5_6.yaml"), estimator=estimator)
+    with pytest.raises(ConfigError) as error:
+        build_estimators(scenario, scenario.parameters())
+    assert words in str(error.value) and "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize(
     "changes",
     [
         {"pcc_rate_hz": 500.0, "wagon_count": 400, "wagon_mass_each_kg": 112.5e3},  # the heaviest train

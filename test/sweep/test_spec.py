@@ -17,7 +17,7 @@ SWEEPS = CONFIG_DIR / "sweeps"
 BASE = {
     "name": "t",
     "base": "../scenarios/sec5_6.yaml",
-    "set": {"duration_s": 4.0},
+    "set": {"duration_s": 4.0, "estimator": {"kind": "simplified", "model_error": 0.02}},  # as robustness.yaml
     "draws": 3,
     "seed": 5,
     "factors": {

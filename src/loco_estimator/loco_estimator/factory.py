@@ -16,11 +16,14 @@ from loco_core.params import LocoParameters
 from loco_core.scenario import Scenario
 from loco_estimator.core import EstimatorConfig
 from loco_estimator.full import FullEstimator
-from loco_estimator.perturb import perturb_parameters
+from loco_estimator.perturb import SIGNS, perturb_parameters
 from loco_estimator.simplified import SimplifiedEstimator
 
 MODEL_ERROR_SEED_OFFSET = 1_000_003
 """The model-error draw uses seed + this, so it is independent of the sensor-noise stream."""
+DEFAULT_SIGNS = "random"
+"""estimator.model_error_signs when a scenario does not name it (loco_estimator.perturb)."""
+ESTIMATOR_KEYS = ("kind", "model_error", "model_error_signs")
 
 
 def estimator_parameters(scenario: Scenario, params: LocoParameters) -> LocoParameters:
@@ -28,9 +31,15 @@ def estimator_parameters(scenario: Scenario, params: LocoParameters) -> LocoPara
     fraction = scenario.estimator.get("model_error", 0.0)
     if not isinstance(fraction, (int, float)) or not 0.0 <= fraction < 1.0:
         raise ConfigError(f"{scenario.source}: estimator.model_error: must be in [0, 1), got {fraction!r}")
+    signs = scenario.estimator.get("model_error_signs", DEFAULT_SIGNS)
+    if signs not in SIGNS:
+        raise ConfigError(
+            f"{scenario.source}: estimator.model_error_signs: must be one of {', '.join(SIGNS)}, got {signs!r}"
+        )
     if fraction == 0.0:
         return params
-    return perturb_parameters(params, np.random.default_rng(scenario.seed + MODEL_ERROR_SEED_OFFSET), fraction)
+    rng = np.random.default_rng(scenario.seed + MODEL_ERROR_SEED_OFFSET)
+    return perturb_parameters(params, rng, fraction, signs)
 
 
 def build_estimators(
@@ -41,10 +50,10 @@ def build_estimators(
     The first one feeds the controller.
     """
     kind = scenario.estimator["kind"] if kind is None else kind
-    unknown = set(scenario.estimator) - {"kind", "model_error"}
+    unknown = set(scenario.estimator) - set(ESTIMATOR_KEYS)
     if unknown:
         raise ConfigError(
-            f"{scenario.source}: estimator.{sorted(unknown)[0]}: unknown key (expected kind, model_error)"
+            f"{scenario.source}: estimator.{sorted(unknown)[0]}: unknown key (expected {', '.join(ESTIMATOR_KEYS)})"
         )
     if kind == "none":
         return {}

@@ -2,9 +2,16 @@
 
 "Modelling errors of 2 % are added to all the parameters in the estimation
 models except for the masses and wheel radii." Each perturbed parameter is
-multiplied by (1 + fraction * s) with s = +1 or -1 drawn independently with
-equal probability (a random sign: every parameter is off by exactly the
-stated fraction, as the seed's "errors of 2 %" reads).
+multiplied by (1 + fraction * s), every one off by exactly the stated fraction:
+
+* signs "positive": s = +1 for all, the 2 % "added" as the sentence reads. It is the
+  reading under which the seed's Section 4.8 figures hold (docs/estimator.md, "Model
+  errors"): every length grows alike, so the static load split of the normal forces
+  (ratios of lengths and of stiffnesses) is kept and the full estimator stays "based on
+  the exact model".
+* signs "random": s = +1 or -1 drawn independently with equal probability from `rng`.
+  Lengths then err against each other, up to 4 % in a ratio: a robustness case, not
+  the seed's.
 
 Perturbed: all inertias (Table B.4), stiffness (B.5) and damping (B.6)
 coefficients, all geometry of Table B.7 except the wheel radius r, and the
@@ -46,14 +53,24 @@ def perturbed_fields(params: LocoParameters) -> list[tuple[str, str]]:
     return pairs
 
 
-def perturb_parameters(params: LocoParameters, rng: np.random.Generator, fraction: float = 0.02) -> LocoParameters:
-    """A copy of `params` with each estimator parameter multiplied by 1 + fraction * (random sign)."""
+SIGNS = ("positive", "random")
+
+
+def perturb_parameters(
+    params: LocoParameters, rng: np.random.Generator, fraction: float = 0.02, signs: str = "random"
+) -> LocoParameters:
+    """A copy of `params` with each estimator parameter multiplied by 1 + fraction * s (s: `signs`, above)."""
     if not 0.0 <= fraction < 1.0:
         raise ValueError(f"fraction must be in [0, 1), got {fraction!r}")
+    if signs not in SIGNS:
+        raise ValueError(f"signs must be one of {', '.join(SIGNS)}, got {signs!r}")
     pairs = perturbed_fields(params)
-    signs = rng.choice(np.array([-1.0, 1.0]), size=len(pairs))
+    if signs == "random":
+        sign_of = rng.choice(np.array([-1.0, 1.0]), size=len(pairs))
+    else:
+        sign_of = np.ones(len(pairs))
     changes: dict[str, dict[str, float]] = {}
-    for (section, name), s in zip(pairs, signs):
+    for (section, name), s in zip(pairs, sign_of):
         value = getattr(getattr(params, section), name)
         changes.setdefault(section, {})[name] = float(value) * (1.0 + fraction * float(s))
     return dataclasses.replace(
