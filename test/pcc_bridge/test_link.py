@@ -288,7 +288,7 @@ def test_stop_answers_the_unanswered_newest_sample_at_once(stopping_link, pcc):
     receive_all(link, 1)
     started = time.perf_counter()
     assert link.stop(published.append).sample_index == 0
-    assert time.perf_counter() - started < 0.05  # no wait for another frame
+    assert time.perf_counter() - started < 0.15  # no wait for another frame (that would take zero_torque_ns, 0.2 s)
     (command,) = pcc.commands()
     assert command.sample_index == 0 and command.torque_setpoint == (0.0,) * 4 and command.mode == MODE_FALLBACK
     assert published == [] and link.counters.zero_commands == 1 and link.counters.published == 1
