@@ -183,6 +183,15 @@ def test_mu_error_full_below_0_001_after_0_5_s(run):
 
 
 @pytest.mark.slow
+def test_the_full_estimators_normal_forces_are_the_more_accurate_on_every_axle(run):
+    """Seed 4.8 (Fig 4.7): "The full estimator produces more accurate estimates" of the normal forces. After
+    0.5 s measured 0.15-0.38 kN (full) against 3.1-6.1 kN (simplified, which has no bogie suspension)."""
+    full = run.metrics["full"]["normal_force_max_abs_error_N"]
+    simplified = run.metrics["simplified"]["normal_force_max_abs_error_N"]
+    assert all(full[axle] < simplified[axle] for axle in full), (full, simplified)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ESTIMATORS)
 def test_velocity_error_within_0_008(run, kind):
     """Seed: within 0.008 m/s, the whole run. Ours 0.00792 at t = 2.942 s, the radar noise through the
