@@ -55,7 +55,7 @@ from loco_core.signals import STATUS_MEASUREMENT_REJECTED
 from loco_estimator.core import EstimatorConfig
 from loco_estimator.factory import estimator_parameters
 from loco_estimator.metrics import SEED, estimator_metrics
-from loco_estimator.simplified import SimplifiedEstimator
+from loco_estimator.simplified import SimplifiedEstimator, static_normal_forces
 
 SCENARIO = CONFIG_DIR / "scenarios" / "sec4_8.yaml"
 NOTCH_STEP_S = 5.0
@@ -189,6 +189,19 @@ def test_the_full_estimators_normal_forces_are_the_more_accurate_on_every_axle(r
     full = run.metrics["full"]["normal_force_max_abs_error_N"]
     simplified = run.metrics["simplified"]["normal_force_max_abs_error_N"]
     assert all(full[axle] < simplified[axle] for axle in full), (full, simplified)
+
+
+@pytest.mark.slow
+def test_the_simplified_normal_forces_beat_constant_axle_loads_on_every_axle(run):
+    """Seed 4.8: the simplified estimator "can produce normal force estimates that are superior to assuming
+    that the normal forces remain constant" (the static axle loads, (4.55)-(4.58) at rest). After 0.5 s measured
+    max 3.1-6.1 kN against 5.7-9.6 kN, RMS 1.1-3.1 kN against 4.8-6.2 kN."""
+    after = run.t >= SEED.mu_convergence_s
+    truth = run.truth["normal_force"][after]
+    constant = np.abs(static_normal_forces(run.params) - truth)
+    estimated = np.abs(run.estimates["simplified"]["normal_force"][after] - truth)
+    assert np.all(estimated.max(axis=0) < constant.max(axis=0))
+    assert np.all(np.sqrt((estimated**2).mean(axis=0)) < np.sqrt((constant**2).mean(axis=0)))
 
 
 @pytest.mark.slow
