@@ -16,6 +16,7 @@ from loco_core import messages
 from loco_core.params import CONFIG_DIR
 from loco_core.polach import curves
 from loco_core.scenario import load_scenario
+from loco_core.signals import LEVEL_CODES
 from loco_core.traction import torque_setpoint
 from loco_slip_control.metrics import control_metrics
 from loco_slip_control.reference import build_reference_tables
@@ -94,6 +95,26 @@ def test_slip_does_not_recur_after_suppression(closed_loop):
     ):
         after = (t > t_drop + suppression) & (t < t_end)
         assert np.all(truth["slip_ratio"][after, 3] <= 1.1 * command["slip_ratio_reference"][after])
+
+
+def test_the_true_level_is_detected_whenever_the_rear_wheelset_slips_unstably(closed_loop):
+    """Seed 5.6.2: "the correct slip ratio reference is detected when unstable slip occurs during low adhesion"
+    (Algorithm 1's level; in the stable region the levels lie too close to tell apart, which the seed says too).
+    In the low and very-low phases, wherever the rear wheelset's true slip ratio is beyond its level's peak,
+    the detected level is the true one (measured with the seed's controller: from 7 ms after the drop to low,
+    23 ms to very low, to the end of each phase)."""
+    scenario, recording, t, truth, command, _ = closed_loop
+    for level, (start, end) in (("low", (6.0, 14.0)), ("very_low", (14.0, 20.0))):
+        peak = curves(recording.params)[level]
+        phase = np.flatnonzero((t >= start) & (t < end))
+        unstable = [
+            k
+            for k in phase
+            if truth["slip_ratio"][k, 3] > peak.peak(0.5 * truth["normal_force"][k, 3], truth["velocity"][k])[0]
+        ]
+        if scenario.controller["kind"] == "seed":
+            assert unstable, level  # the drop makes the rear wheelset slip (smc and mpc keep it stable in very low)
+        assert np.all(command["detected_level"][unstable] == LEVEL_CODES[level]), level
 
 
 def test_commands_are_finite_and_within_the_setpoint(closed_loop):
