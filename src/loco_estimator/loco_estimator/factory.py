@@ -16,13 +16,11 @@ from loco_core.params import LocoParameters
 from loco_core.scenario import Scenario
 from loco_estimator.core import EstimatorConfig
 from loco_estimator.full import FullEstimator
-from loco_estimator.perturb import SIGNS, perturb_parameters
+from loco_estimator.perturb import DEFAULT_SIGNS, SIGNS, perturb_parameters
 from loco_estimator.simplified import SimplifiedEstimator
 
 MODEL_ERROR_SEED_OFFSET = 1_000_003
 """The model-error draw uses seed + this, so it is independent of the sensor-noise stream."""
-DEFAULT_SIGNS = "random"
-"""estimator.model_error_signs when a scenario does not name it (loco_estimator.perturb)."""
 ESTIMATOR_KEYS = ("kind", "model_error", "model_error_signs")
 
 

@@ -54,10 +54,12 @@ def perturbed_fields(params: LocoParameters) -> list[tuple[str, str]]:
 
 
 SIGNS = ("positive", "random")
+DEFAULT_SIGNS = "random"
+"""When a scenario does not name estimator.model_error_signs (the sweeps' robustness draws)."""
 
 
 def perturb_parameters(
-    params: LocoParameters, rng: np.random.Generator, fraction: float = 0.02, signs: str = "random"
+    params: LocoParameters, rng: np.random.Generator, fraction: float = 0.02, signs: str = DEFAULT_SIGNS
 ) -> LocoParameters:
     """A copy of `params` with each estimator parameter multiplied by 1 + fraction * s (s: `signs`, above)."""
     if not 0.0 <= fraction < 1.0:
