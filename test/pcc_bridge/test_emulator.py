@@ -203,7 +203,8 @@ def test_stale_and_mismatched_commands_are_not_applied(tmp_path):
 
     summary, truth, _ = run_emulator(tmp_path, answer, watchdog_periods=WATCHDOG, fallback_ramp_s=RAMP_S)
     periods = int(DURATION_S * RATE_HZ)
-    assert summary["mismatched_commands"] == periods - 1
+    # every frame after the first answered with a wrong index; the answer to the last may come after the end
+    assert periods - 2 <= summary["mismatched_commands"] <= periods - 1
     assert summary["deadline_misses"] >= periods - 1
     assert summary["fallback_entries"] == 1
 
