@@ -29,7 +29,7 @@ Measured (noise seed 48, both estimators alike unless named):
   has no bogie suspension, 4.8 kN low while the front axles slip); mu within 0.001 (full) after 0.148 s,
   then 0.00069 at most; acceleration within 0.007 after 0.266 s (0.707 s with the seed's coupler-force
   process noise, docs/estimator.md), then 0.0039 m/s^2; slip ratio within 0.026 after 0.100 s, then
-  0.0064; velocity 0.00792 m/s (t = 2.942 s); rail angle 0.00133 rad.
+  0.0064 (0.0108 with the notch step); velocity 0.00792 m/s (t = 2.942 s); rail angle 0.00133 rad.
 * after the notch step: adhesion forces lag the step by up to 3.0 kN (28 % of it) and re-converge
   in 0.119 s; mu is back within its figure after 0.124 s (simplified) and 0.115 s (full); acceleration
   within 0.007 after 0.200 s (0.429 s with the seed's coupler noise), peak 0.059 m/s^2: the adhesion
