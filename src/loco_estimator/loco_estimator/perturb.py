@@ -67,10 +67,7 @@ def perturb_parameters(
     if signs not in SIGNS:
         raise ValueError(f"signs must be one of {', '.join(SIGNS)}, got {signs!r}")
     pairs = perturbed_fields(params)
-    if signs == "random":
-        sign_of = rng.choice(np.array([-1.0, 1.0]), size=len(pairs))
-    else:
-        sign_of = np.ones(len(pairs))
+    sign_of = rng.choice(np.array([-1.0, 1.0]), size=len(pairs)) if signs == "random" else np.ones(len(pairs))
     changes: dict[str, dict[str, float]] = {}
     for (section, name), s in zip(pairs, sign_of):
         value = getattr(getattr(params, section), name)

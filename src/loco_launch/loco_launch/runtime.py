@@ -26,7 +26,7 @@ def _entries(venv: Path) -> tuple[list[tuple[str, str]], dict[str, str]]:
         ("PATH", str(venv / "bin")),
         # The ROS wheels' libraries: what their bootstrap (ros_wheels_bootstrapper.pth) would put on
         # LD_LIBRARY_PATH before re-executing the interpreter, which every Python process would
-        # otherwise do once at start (30-40 ms: a second interpreter start and site).
+        # otherwise do once at start (a second interpreter start and site; docs/benchmarks.md).
         *(("LD_LIBRARY_PATH", str(lib)) for lib in _ros_wheel_libraries(venv, python)),
         # loco_msgs: type support is found through the ament index, its libraries and Python
         # modules through the search paths.
@@ -54,15 +54,13 @@ def _entries(venv: Path) -> tuple[list[tuple[str, str]], dict[str, str]]:
 UNSET = ("ROS_LOCALHOST_ONLY",)
 ROS_WHEELS_BOOTSTRAP_DONE = "_ROS_WHEELS_BOOTSTRAP_COMPLETE"
 """The ROS wheels' bootstrap re-executes the interpreter with their libraries unless this is set."""
+BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def _ros_wheel_libraries(venv: Path, python: str) -> list[Path]:
     """The venv's lib and the ROS wheels' bundled library folders (site-packages/ros_*.libs), sorted."""
     site_packages = venv / "lib" / python / "site-packages"
     return [venv / "lib", *sorted(path for path in site_packages.glob("ros_*.libs") if path.is_dir())]
-
-
-BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def runtime_environment(base: Mapping[str, str], venv: Path | None = None) -> dict[str, str]:

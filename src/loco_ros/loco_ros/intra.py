@@ -33,7 +33,7 @@ Rules (docs/interfaces.md lists where they depart from ROS 2's semantics):
   (the real-time PCC tick); DDS writes and recording are done first, in the wait.
 - The executor is polled every POLL_EXECUTOR_NS while the bus is busy. With calls at a time
   pending (real time), a due poll waits for a stretch of at least POLL_SLACK_NS before the next
-  one, as long as POLL_DEFER_NS: a spin_once (0.1-0.2 ms) then does not fall between a sample
+  one, as long as POLL_DEFER_NS: a spin_once then does not fall between a sample
   and its command.
 """
 
