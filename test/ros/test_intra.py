@@ -36,6 +36,14 @@ def _stamps(received) -> list[int]:
     return [m.stamp_of(msg) for msg in received]
 
 
+def _settle(bus) -> None:
+    """Run the bus until its queues are empty: one run() returns after POLL_EXECUTOR_NS of work to let the
+    executor poll (a first delivery in a fresh process, with its first-use costs, can take that long)."""
+    bus.run()
+    while bus.foreground or bus.background or bus.outbound:
+        bus.run()
+
+
 def test_a_local_sample_reaches_the_subscriber_with_its_qos_depth(bus_nodes):
     bus, (pub_node, sub_node) = bus_nodes
     pub = rc.publisher(pub_node, JOINT_STATE, "motor_feedback")
@@ -45,7 +53,7 @@ def test_a_local_sample_reaches_the_subscriber_with_its_qos_depth(bus_nodes):
     for k in range(3):
         pub.publish(_frame(k))
     assert latest == [] and stream == []  # delivered by the loop, not inside publish
-    bus.run()
+    _settle(bus)
     assert _stamps(latest) == [2_000_000]  # the newest only, as a LATEST reader takes it
     assert _stamps(stream) == [0, 1_000_000, 2_000_000]  # all of them, in order
 
@@ -85,7 +93,7 @@ def test_an_outside_subscriber_gets_the_sample_over_dds(bus_nodes, ros_domain_id
         rc.stream_subscription(bus_nodes[1][1], JOINT_STATE, "motor_feedback", local.append)
         pub.publish(_frame(7))
         assert len(bus.outbound) == 1 and not received  # the DDS write waits for the local work
-        bus.run()
+        _settle(bus)
         assert _stamps(local) == [7_000_000] and not bus.outbound
         while not received and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
@@ -105,7 +113,7 @@ def test_a_latched_sample_reaches_a_later_local_subscription(bus_nodes):
     pub.publish(String(data="current"))
     received = []
     rc.subscription(sub_node, "std_msgs/msg/String", "scenario", received.append)
-    bus.run()
+    _settle(bus)
     assert [msg.data for msg in received] == ["current"]  # transient local, keep last 1
 
 
@@ -119,7 +127,7 @@ def test_background_subscriptions_wait_for_the_foreground(bus_nodes):
     rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", lambda msg: order.append("estimator"))
     pub.publish(_frame(0))
     pub.publish(_frame(1))
-    bus.run()
+    _settle(bus)
     assert order == ["estimator", "recorder", "recorder"]
 
 
@@ -154,7 +162,7 @@ def test_local_subscriptions_of_a_sample_share_one_decoded_message(bus_nodes):
     rc.stream_subscription(pub_node, JOINT_STATE, "motor_feedback", second.append)
     for k in range(2):
         pub.publish(_frame(k))
-        bus.run()
+        _settle(bus)
     assert [a is b for a, b in zip(first, second)] == [True, True]  # decoded once per sample
     assert _stamps(first) == _stamps(second) == [0, 1_000_000]
     assert not first[1].velocity.flags.writeable  # nobody can change it under the other
@@ -170,7 +178,7 @@ def test_a_due_call_at_goes_before_the_background_samples(bus_nodes):
     for k in range(3):
         pub.publish(_frame(k))
     bus.call_at(time.perf_counter_ns(), lambda: order.append("tick"))  # due now: the PCC tick
-    bus.run()
+    _settle(bus)
     assert order == ["tick", "recorded", "recorded", "recorded"]
 
 
@@ -239,7 +247,7 @@ def test_local_delivery_ignores_reliability_where_dds_would_not_match(bus_nodes)
     received = []
     rc.stream_subscription(sub_node, JOINT_STATE, "motor_feedback", received.append)  # reliable, the topic's
     pub.publish(_frame(3))
-    bus.run()
+    _settle(bus)
     assert _stamps(received) == [3_000_000]
 
 
