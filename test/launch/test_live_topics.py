@@ -48,7 +48,7 @@ def live_run(tmp_path_factory):
             "echo_latched": ["echo", "notch", "--run", str(out), "--once", "--timeout", "90"],
             "echo_gated": ["echo", "/estimate", "--run", str(out), "--once", "--timeout", "90"],
             "hz": ["hz", "motor_feedback", "--run", str(out), "-n", "2", "--timeout", "90"],
-            "unknown": ["echo", "nope", "--run", str(out), "--timeout", "2"],
+            "unknown": ["echo", "nope", "--run", str(out), "--timeout", "90"],  # answered once the run begins
         }
         processes = {name: _start(argv) for name, argv in commands.items()}
         results = {name: _finish(process) for name, process in processes.items()}
@@ -102,6 +102,7 @@ def test_an_unknown_topic_is_one_line_naming_the_graphs_topics(live_run):
     result = live_run[3]["unknown"]
     assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
     assert "unknown topic nope" in result.stderr and "/torque_command" in result.stderr
+    assert "not begun" not in result.stderr
 
 
 def test_the_status_line_shows_while_the_graph_runs_and_the_summary_follows(live_run):
@@ -131,6 +132,9 @@ def test_an_empty_domain_a_bad_one_and_none_given_are_one_line(ros_domain_id, tm
     empty = _topic("echo", "estimate", "--domain", str(ros_domain_id), "--timeout", "1")
     assert empty.returncode == 2 and empty.stderr.count("\n") == 1, empty.stderr
     assert f"no publisher of /estimate on ROS domain {ros_domain_id} within 1 s" in empty.stderr
+    unknown = _topic("echo", "nope", "--domain", str(ros_domain_id), "--timeout", "1")
+    assert unknown.returncode == 2 and unknown.stderr.count("\n") == 1, unknown.stderr
+    assert "topics there: none; its graph has not begun its run" in unknown.stderr  # not the reader's own
     bad = _topic("hz", "estimate", "--domain", "999")
     assert bad.returncode == 2 and "a ROS domain id is 0..232" in bad.stderr and bad.stderr.count("\n") == 1
     env = {key: value for key, value in os.environ.items() if key != "ROS_DOMAIN_ID"}

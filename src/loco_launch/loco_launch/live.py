@@ -75,36 +75,48 @@ from outside that matched before the graph's own would be counted as one of them
 could start before its last reader: such a topic is read only once the graph runs (wait_until_running)."""
 
 
-def wait_until_running(live: "LiveGraph", timeout_s: float) -> None:
-    """Return once the graph's run has begun: a sim/status sample (the sim publishes it from its first
-    period, after every wait) or, against a PCC, /diagnostics with published samples; LiveError on timeout."""
-    seen: list[bool] = []
+class RunBegun:
+    """Whether the graph's run has begun: a sim/status sample (the sim publishes it from its first period,
+    after every wait) or, against a PCC, /diagnostics with published samples. Use as a context manager;
+    `begun` turns true as the LiveGraph spins."""
 
-    def on_status(_data: bytes) -> None:
-        seen.append(True)
+    def __init__(self, live: "LiveGraph"):
+        self.live, self.begun = live, False
+        self.subscriptions = [
+            live.subscribe("/sim/status", "loco_msgs/msg/SimStatus", self._on_status, qos=stream_qos(1)),
+            live.subscribe(
+                "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", self._on_diagnostics, qos=stream_qos(1)
+            ),
+        ]
 
-    def on_diagnostics(data: bytes) -> None:
+    def _on_status(self, _data: bytes) -> None:
+        self.begun = True
+
+    def _on_diagnostics(self, data: bytes) -> None:
         msg = decode(data, "diagnostic_msgs/msg/DiagnosticArray")
         values = {kv.key: kv.value for status in msg.status for kv in status.values}
         if values.get("published", "0") not in ("", "0"):
-            seen.append(True)
+            self.begun = True
 
-    subscriptions = [
-        live.subscribe("/sim/status", "loco_msgs/msg/SimStatus", on_status, qos=stream_qos(1)),
-        live.subscribe("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", on_diagnostics, qos=stream_qos(1)),
-    ]
+    def __enter__(self) -> "RunBegun":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for subscription in self.subscriptions:
+            self.live.node.destroy_subscription(subscription)
+
+
+def wait_until_running(live: "LiveGraph", timeout_s: float) -> None:
+    """Return once the graph's run has begun (RunBegun); LiveError on timeout."""
     deadline = time.monotonic() + timeout_s
-    try:
-        while not seen:
+    with RunBegun(live) as run:
+        while not run.begun:
             if time.monotonic() >= deadline:
                 raise LiveError(
                     f"the graph on ROS domain {live.domain_id} has not begun its run within "
                     f"{timeout_s:g} s (no sim/status, no /diagnostics with samples)"
                 )
             live.spin_for(0.1)
-    finally:
-        for subscription in subscriptions:
-            live.node.destroy_subscription(subscription)
 
 
 def stream_qos(depth: int):

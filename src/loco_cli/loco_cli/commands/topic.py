@@ -21,12 +21,12 @@ from loco_cli.commands.paths import positive_count
 NAME = "topic"
 HELP = "a running graph's topics: list, echo (messages as YAML), hz (rate)"
 DISCOVERY_S = 1.0
-"""How long `list` (and an unknown topic) waits for discovery before answering."""
+"""How long `list` waits for discovery before answering."""
 SETTLE_S = 0.5
 DISCOVERY_LIMIT_S = 5.0
-"""`list` answers once the discovered topics and their endpoint counts have not changed for SETTLE_S
-(discovery is eventually consistent: a busy graph's endpoints can take more than DISCOVERY_S to be
-announced), and at the latest DISCOVERY_LIMIT_S after DISCOVERY_S."""
+"""`list` (and an unknown topic's error) answers once the discovered topics and their endpoint counts have
+not changed for SETTLE_S (discovery is eventually consistent: a busy graph's endpoints can take more than
+DISCOVERY_S to be announced), and at the latest DISCOVERY_LIMIT_S after DISCOVERY_S."""
 
 
 def _graph_arguments(parser: argparse.ArgumentParser) -> None:
@@ -149,29 +149,40 @@ def _graph_topics(live) -> dict[str, list[str]]:
 
 
 def _resolve(live, topic: str, timeout_s: float, run_dir: Path | None) -> tuple[str, str]:
-    """(absolute name, type) of a topic with a publisher; LiveError when none comes within the timeout."""
-    from loco_launch.live import LiveError
+    """(absolute name, type) of a topic with a publisher; LiveError when none comes within the timeout, or
+    at once for a name that is none of loco's topics and not on the graph once its run has begun."""
+    from loco_launch.live import LiveError, RunBegun
     from loco_core.topics import BY_NAME
 
     name = topic if topic.startswith("/") else "/" + topic
     known = BY_NAME.get(name.lstrip("/")) or BY_NAME.get(name)
     deadline = time.monotonic() + timeout_s
-    while True:
-        types = live.topic_types().get(name)
-        if types and live.node.count_publishers(name):
-            return name, known.type if known is not None and known.type in types else types[0]
-        if time.monotonic() >= deadline:
-            break
-        live.spin_for(0.1)
-        _check_run(run_dir)
-    where = f"ROS domain {live.domain_id}"
+    with RunBegun(live) as run:
+        while True:
+            types = live.topic_types().get(name)
+            if types and live.node.count_publishers(name):
+                return name, known.type if known is not None and known.type in types else types[0]
+            if known is None and run.begun and name not in (topics := _settled_topics(live)):
+                raise _unknown_topic(live, topic, topics, begun=True)
+            if time.monotonic() >= deadline:
+                break
+            live.spin_for(0.1)
+            _check_run(run_dir)
+        begun = run.begun
     if known is None and not types:
-        others = ", ".join(sorted(_graph_topics(live))) or "none"
-        raise LiveError(f"unknown topic {topic} on {where} (topics there: {others})")
+        raise _unknown_topic(live, topic, _settled_topics(live), begun)
     raise LiveError(
-        f"no publisher of {name} on {where} within {timeout_s:g} s (is the graph running? "
+        f"no publisher of {name} on ROS domain {live.domain_id} within {timeout_s:g} s (is the graph running? "
         f"`loco topic list --domain {live.domain_id}`)"
     )
+
+
+def _unknown_topic(live, topic: str, topics: dict[str, tuple[list[str], int, int]], begun: bool):
+    from loco_launch.live import LiveError
+
+    published = ", ".join(sorted(name for name, (_, publishers, _) in topics.items() if publishers)) or "none"
+    state = "" if begun else "; its graph has not begun its run"
+    return LiveError(f"unknown topic {topic} on ROS domain {live.domain_id} (topics there: {published}{state})")
 
 
 def _check_run(run_dir: Path | None) -> None:
