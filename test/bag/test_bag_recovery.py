@@ -361,8 +361,10 @@ def test_recorder_killed_mid_run_is_reindexed_by_loco_report(tmp_path, capsys, c
     assert (tmp_path / "report" / "metrics.json").is_file()
     recovered = _messages(out / "bag")
     assert len(recovered) > flushed  # what came after the snapshot was flushed too
-    snapshot_messages = _streamed(snapshot / "bag.mcap")
-    assert recovered[: len(snapshot_messages)] == snapshot_messages
+    # every message on disk at the snapshot, byte for byte; not as a prefix: the reader orders by log time (the
+    # header stamp), and a latched sample (the notch, stamped 0) may reach the recorder after the first periods
+    on_disk = Counter(_streamed(snapshot / "bag.mcap"))
+    assert on_disk and not on_disk - Counter(recovered)
     connections = _connections(out / "bag")
     for topic in ("/scenario", "/notch", "/motor_feedback", "/imu", "/estimate", "/torque_command"):
         assert topic in connections, topic
