@@ -217,23 +217,30 @@ def test_real_pcc_address_runs_without_truth_and_lists_what_it_skipped(tmp_path)
     from loco_analysis.report import report_run
 
     bridge_port, pcc_port = free_udp_ports(2)
-    pcc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "loco_sim.pcc_emulator",
-            str(scenario(tmp_path, 30.0, "pcc.yaml")),
-            "--bridge",
-            f"127.0.0.1:{bridge_port}",
-            "--listen",
-            f"127.0.0.1:{pcc_port}",
-            "--out",
-            str(tmp_path / "pcc"),
-        ],
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-    )
+    with (tmp_path / "pcc.out").open("w") as pcc_out:  # the child keeps its own descriptor
+        pcc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "loco_sim.pcc_emulator",
+                str(scenario(tmp_path, 30.0, "pcc.yaml")),
+                "--bridge",
+                f"127.0.0.1:{bridge_port}",
+                "--listen",
+                f"127.0.0.1:{pcc_port}",
+                "--out",
+                str(tmp_path / "pcc"),
+            ],
+            cwd=ROOT,
+            stdout=pcc_out,
+        )
     try:
+        # a real PCC is up before the graph starts: the run's duration counts from the graph's connection
+        # (docs/pcc-link.md), and a loaded machine can take longer than that to start the emulator
+        end = time.monotonic() + 60
+        while "periods at" not in (tmp_path / "pcc.out").read_text():
+            assert pcc.poll() is None and time.monotonic() < end, "the PCC emulator did not start"
+            time.sleep(0.02)
         out = tmp_path / "run"
         result = run_graph(
             GraphConfig(
