@@ -187,6 +187,34 @@ def test_port_in_use_fails_configure(harness_factory):
     assert f"cannot bind udp://127.0.0.1:{first.port}" in second.node.transition_error
 
 
+def test_a_destroyed_bridge_leaves_the_graph_while_its_object_lives(rclpy_context, ros_domain_id):
+    """destroy_node releases the lifecycle state machine too (rclpy's LifecycleNode does not): the node, and
+    with it its context's DDS participant, are gone though the object is still referenced."""
+    import rclpy
+    from rclpy.context import Context
+
+    from loco_pcc_bridge.node import BridgeNode
+
+    def within(condition, timeout_s: float = 10.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not condition() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return condition()
+
+    outside = Context()
+    rclpy.init(context=outside, domain_id=ros_domain_id)
+    observer = rclpy.create_node("observer", context=outside)
+    try:
+        args = ["--ros-args", "--params-file", str(PARAMS), "-p", f"scenario_file:={SEC5_6}"]
+        bridge = BridgeNode(context=rclpy_context, cli_args=args, use_global_arguments=False)
+        assert within(lambda: "loco_pcc_bridge" in observer.get_node_names())
+        bridge.destroy_node()
+        assert within(lambda: "loco_pcc_bridge" not in observer.get_node_names()), "the destroyed bridge lingers"
+    finally:
+        observer.destroy_node()
+        outside.try_shutdown()
+
+
 def _bridge_process(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "loco_pcc_bridge.node", "--ros-args", "--params-file", str(PARAMS), *args],

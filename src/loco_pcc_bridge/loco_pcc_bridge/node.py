@@ -186,6 +186,14 @@ class BridgeNode(LifecycleNode):
             {"node": NODE_NAME, "event": "stopped", "published_by_topic": dict(self.counter.counts), **summary}
         )
 
+    def destroy_node(self) -> None:
+        """rclpy's LifecycleNode leaves its state machine, which holds the node and so the context's DDS
+        participant alive as long as this object lives: a process making and destroying bridges (a test, a
+        container) kept one participant per bridge, and Fast DDS can deadlock destroying a participant
+        while others of the same process are discovering."""
+        super().destroy_node()
+        self._state_machine.destroy_when_not_in_use()
+
 
 def main() -> int:
     return process_main(NODE_NAME, BridgeNode)
