@@ -187,10 +187,7 @@ class BridgeNode(LifecycleNode):
         )
 
     def destroy_node(self) -> None:
-        """rclpy's LifecycleNode leaves its state machine, which holds the node and so the context's DDS
-        participant alive as long as this object lives: a process making and destroying bridges (a test, a
-        container) kept one participant per bridge, and Fast DDS can deadlock destroying a participant
-        while others of the same process are discovering."""
+        """And the lifecycle state machine: rclpy leaves it holding the node and its DDS participant."""
         super().destroy_node()
         self._state_machine.destroy_when_not_in_use()
 
