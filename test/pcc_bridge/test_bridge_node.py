@@ -77,7 +77,8 @@ class Harness:
         self.received[topic] = []
         rc.subscription(self.probe, BY_NAME[topic].type, topic, self.received[topic].append, raw=raw)
 
-    def wait(self, condition, timeout_s: float = 5.0) -> bool:
+    @staticmethod
+    def wait(condition, timeout_s: float = 5.0) -> bool:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             if condition():
@@ -195,21 +196,16 @@ def test_a_destroyed_bridge_leaves_the_graph_while_its_object_lives(rclpy_contex
 
     from loco_pcc_bridge.node import BridgeNode
 
-    def within(condition, timeout_s: float = 10.0) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while not condition() and time.monotonic() < deadline:
-            time.sleep(0.02)
-        return condition()
-
     outside = Context()
     rclpy.init(context=outside, domain_id=ros_domain_id)
     observer = rclpy.create_node("observer", context=outside)
     try:
         args = ["--ros-args", "--params-file", str(PARAMS), "-p", f"scenario_file:={SEC5_6}"]
         bridge = BridgeNode(context=rclpy_context, cli_args=args, use_global_arguments=False)
-        assert within(lambda: "loco_pcc_bridge" in observer.get_node_names())
+        assert Harness.wait(lambda: "loco_pcc_bridge" in observer.get_node_names(), 10.0)
         bridge.destroy_node()
-        assert within(lambda: "loco_pcc_bridge" not in observer.get_node_names()), "the destroyed bridge lingers"
+        gone = Harness.wait(lambda: "loco_pcc_bridge" not in observer.get_node_names(), 10.0)
+        assert gone, "the destroyed bridge lingers"
     finally:
         observer.destroy_node()
         outside.try_shutdown()

@@ -149,17 +149,19 @@ def _hil_graph(tmp_path: Path, duration_s: float, compose: str):
     )
 
 
-def _ticking(emulator, timeout_s: float = 60.0) -> None:
-    """Wait until the emulator process has started its clock (its first stdout line)."""
+def _ticking(out_path: Path, process: subprocess.Popen, timeout_s: float = 60.0) -> None:
+    """Wait until an emulator process has started its clock (its first stdout line, in `out_path`)."""
     end = time.monotonic() + timeout_s
-    while "periods at" not in emulator.out_path.read_text() and time.monotonic() < end:
+    while "periods at" not in out_path.read_text():
+        assert process.poll() is None and time.monotonic() < end, "the PCC emulator did not start"
         time.sleep(0.02)
 
 
 def test_bridge_killed_emulator_falls_back_within_the_watchdog_and_ramps_to_zero(tmp_path):
     with _hil_graph(tmp_path, 3.0, "none") as graph:
         graph.wait_connected(60)
-        _ticking(graph.start_emulator())
+        emulator = graph.start_emulator()
+        _ticking(emulator.out_path, emulator.process)
         time.sleep(0.8)  # ~200 periods under control
         graph.nodes["loco_pcc_bridge"].process.kill()
         summary = graph._wait(graph.emulator_finished, 60, "the emulator did not finish", ("loco_pcc_bridge",))
@@ -187,7 +189,7 @@ def test_emulator_killed_diagnostics_go_stale_and_no_command_is_computed(tmp_pat
     with _hil_graph(tmp_path, 10.0, "all") as graph:
         graph.wait_connected(60)
         emulator = graph.start_emulator()
-        _ticking(emulator)
+        _ticking(emulator.out_path, emulator.process)
         time.sleep(1.6)  # at least one diagnostics period while it runs
         emulator.process.send_signal(signal.SIGKILL)
         killed_at = time.monotonic()
@@ -237,10 +239,7 @@ def test_real_pcc_address_runs_without_truth_and_lists_what_it_skipped(tmp_path)
     try:
         # a real PCC is up before the graph starts: the run's duration counts from the graph's connection
         # (docs/pcc-link.md), and a loaded machine can take longer than that to start the emulator
-        end = time.monotonic() + 60
-        while "periods at" not in (tmp_path / "pcc.out").read_text():
-            assert pcc.poll() is None and time.monotonic() < end, "the PCC emulator did not start"
-            time.sleep(0.02)
+        _ticking(tmp_path / "pcc.out", pcc)
         out = tmp_path / "run"
         result = run_graph(
             GraphConfig(
